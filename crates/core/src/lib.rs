@@ -1,0 +1,15 @@
+//! mpo-ahrs core: attitude and heading estimation without allocation or I/O in per-sample paths.
+//!
+//! Conventions (SYSTEM.md section 2): navigation frame NED, body frame FRD, Z-Y-X Euler angles
+//! (yaw, pitch, roll), Hamilton quaternions scalar first, body-to-navigation; SI units.
+#![cfg_attr(not(feature = "std"), no_std)]
+
+pub mod rotation;
+pub mod kinematics;
+pub mod measurement;
+pub mod ekf;
+pub mod driver;
+pub mod linalg;
+pub mod kautz;
+pub mod mpc;
+pub mod magcal;

@@ -1,0 +1,131 @@
+"""The in-memory sensor log: time-stamped, multi-rate streams in the project's conventions.
+
+Every stream holds its own timestamps, so a log keeps each sensor at its native rate. Inside a
+``SensorLog`` everything is in the project's frames and SI units (SYSTEM.md section 2):
+
+* body frame Forward-Right-Down (FRD), navigation frame North-East-Down (NED);
+* quaternions Hamilton, scalar first, body-to-navigation;
+* gyroscope rad/s, accelerometer specific force m/s^2, magnetometer in a consistent unit (uT),
+  GPS latitude/longitude in degrees, altitude in metres, velocity NED in m/s.
+
+Readers of foreign formats convert at the boundary; estimators and evaluation never see other
+frames or units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["STREAMS", "Stream", "SensorLog", "LogError"]
+
+
+class LogError(ValueError):
+    """Bad input: the message names the file, the stream, and the line or sample concerned."""
+
+
+#: Known stream kinds: column names and their SI units, in storage order.
+STREAMS: dict[str, tuple[tuple[str, str], ...]] = {
+    "imu": (
+        ("gyro_x", "rad/s"), ("gyro_y", "rad/s"), ("gyro_z", "rad/s"),
+        ("accel_x", "m/s^2"), ("accel_y", "m/s^2"), ("accel_z", "m/s^2"),
+    ),
+    "mag": (("mag_x", "uT"), ("mag_y", "uT"), ("mag_z", "uT")),
+    "gps": (
+        ("lat", "deg"), ("lon", "deg"), ("alt", "m"),
+        ("vel_n", "m/s"), ("vel_e", "m/s"), ("vel_d", "m/s"),
+    ),
+    # Reference attitude (truth, reference INS or an onboard filter), body-to-NED.
+    "ref": (("ref_qw", "1"), ("ref_qx", "1"), ("ref_qy", "1"), ("ref_qz", "1")),
+    # An estimator's output: attitude body-to-NED and gyroscope bias estimate.
+    "est": (
+        ("est_qw", "1"), ("est_qx", "1"), ("est_qy", "1"), ("est_qz", "1"),
+        ("est_bgx", "rad/s"), ("est_bgy", "rad/s"), ("est_bgz", "rad/s"),
+    ),
+}
+
+
+@dataclass
+class Stream:
+    """One sensor stream: ``t`` (n,) seconds, strictly increasing; ``data`` (n, k) in SI units."""
+
+    kind: str
+    t: np.ndarray
+    data: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.kind not in STREAMS:
+            raise LogError(f"unknown stream kind {self.kind!r}; known: {', '.join(STREAMS)}")
+        self.t = np.ascontiguousarray(self.t, dtype=np.float64).reshape(-1)
+        ncol = len(STREAMS[self.kind])
+        self.data = np.ascontiguousarray(self.data, dtype=np.float64).reshape(-1, ncol)
+        if len(self.t) != len(self.data):
+            raise LogError(
+                f"stream {self.kind!r}: {len(self.t)} timestamps but {len(self.data)} rows of data"
+            )
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in STREAMS[self.kind])
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[:, self.columns.index(name)]
+
+    def slice(self, start: int, stop: int) -> "Stream":
+        return Stream(self.kind, self.t[start:stop], self.data[start:stop])
+
+
+@dataclass
+class SensorLog:
+    """A multi-rate log: a mapping from stream kind to ``Stream``, plus JSON-serialisable metadata.
+
+    ``meta`` keys used by the project (all optional):
+
+    * ``vehicle``: ``"car"``, ``"flight"`` or ``"unknown"``;
+    * ``gps_course_is_heading``: whether the GPS course over ground equals the heading (a car
+      without side slip: true; an aircraft in wind: false);
+    * ``declination_deg``: magnetic declination at the site, degrees east;
+    * ``source``: where the log came from (file name, scenario and seed...).
+    """
+
+    streams: dict[str, Stream] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __contains__(self, kind: str) -> bool:
+        return kind in self.streams
+
+    def __getitem__(self, kind: str) -> Stream:
+        try:
+            return self.streams[kind]
+        except KeyError:
+            raise LogError(
+                f"the log has no {kind!r} stream (it has: {', '.join(self.streams) or 'none'})"
+            ) from None
+
+    def add(self, kind: str, t: np.ndarray, data: np.ndarray) -> "SensorLog":
+        self.streams[kind] = Stream(kind, t, data)
+        return self
+
+    # Convenience views of the common columns.
+    @property
+    def gyro(self) -> np.ndarray:
+        return self["imu"].data[:, 0:3]
+
+    @property
+    def accel(self) -> np.ndarray:
+        return self["imu"].data[:, 3:6]
+
+    @property
+    def t_imu(self) -> np.ndarray:
+        return self["imu"].t
+
+    def duration(self) -> float:
+        ts = [s.t for s in self.streams.values() if len(s)]
+        if not ts:
+            return 0.0
+        return float(max(t[-1] for t in ts) - min(t[0] for t in ts))
