@@ -4,6 +4,7 @@
 //! (yaw, pitch, roll), Hamilton quaternions scalar first, body-to-navigation; SI units.
 #![cfg_attr(not(feature = "std"), no_std)]
 
+mod fmath;
 pub mod rotation;
 pub mod kinematics;
 pub mod measurement;

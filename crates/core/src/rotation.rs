@@ -1,0 +1,349 @@
+//! Rotations between Z-Y-X Euler angles, direction cosine matrices and quaternions.
+//!
+//! `C_b^n = Rz(psi) Ry(theta) Rx(phi)` maps body (FRD) vectors to navigation (NED) vectors
+//! (SYSTEM.md (3)); quaternions are Hamilton, scalar first, body-to-navigation, so
+//! `v_n = q ⊗ v_b ⊗ q*`.
+
+use crate::fmath::{atan2, cos, fabs, floor, sin, sqrt};
+use nalgebra::{Matrix3, Quaternion, Vector3};
+
+use core::f64::consts::{PI, TAU};
+
+/// Z-Y-X Euler angles in radians: roll `phi` about x, pitch `theta` about y, yaw `psi` about z.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct Euler {
+    pub roll: f64,
+    pub pitch: f64,
+    pub yaw: f64,
+}
+
+impl Euler {
+    pub const fn new(roll: f64, pitch: f64, yaw: f64) -> Self {
+        Self { roll, pitch, yaw }
+    }
+
+    pub fn as_vector(&self) -> Vector3<f64> {
+        Vector3::new(self.roll, self.pitch, self.yaw)
+    }
+
+    pub fn from_vector(v: &Vector3<f64>) -> Self {
+        Self::new(v[0], v[1], v[2])
+    }
+}
+
+/// Wrap an angle to (−π, π].
+#[inline]
+pub fn wrap_pi(a: f64) -> f64 {
+    let w = a - TAU * floor((a + PI) / TAU);
+    // floor maps a = π to −π; the half-open interval the project uses is (−π, π].
+    if w <= -PI {
+        w + TAU
+    } else {
+        w
+    }
+}
+
+/// Wrap an angle to [0, 2π), the range in which yaw is reported.
+#[inline]
+pub fn wrap_2pi(a: f64) -> f64 {
+    let w = a - TAU * floor(a / TAU);
+    if w >= TAU {
+        0.0
+    } else {
+        w
+    }
+}
+
+/// `C_b^n` of SYSTEM.md (3).
+pub fn dcm_from_euler(e: &Euler) -> Matrix3<f64> {
+    let (sf, cf) = (sin(e.roll), cos(e.roll));
+    let (st, ct) = (sin(e.pitch), cos(e.pitch));
+    let (sp, cp) = (sin(e.yaw), cos(e.yaw));
+    Matrix3::new(
+        ct * cp,
+        sf * st * cp - cf * sp,
+        cf * st * cp + sf * sp,
+        ct * sp,
+        sf * st * sp + cf * cp,
+        cf * st * sp - sf * cp,
+        -st,
+        sf * ct,
+        cf * ct,
+    )
+}
+
+/// Euler angles of `C_b^n`; yaw in (−π, π]. Pitch uses atan2 rather than asin so that it stays
+/// accurate next to ±90°, where asin loses half the digits.
+pub fn euler_from_dcm(c: &Matrix3<f64>) -> Euler {
+    euler_from_elements(c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)], c[(0, 1)], c[(1, 1)])
+}
+
+/// Below this |cos(pitch)| roll and yaw are individually ill conditioned (the elements they are
+/// read from are O(cos pitch) while their rounding errors are not), so roll is recovered from the
+/// combination `roll ∓ yaw`, which stays well defined at gimbal lock.
+const GIMBAL_COS: f64 = 1e-4;
+
+fn euler_from_elements(c00: f64, c10: f64, c20: f64, c21: f64, c22: f64, c01: f64, c11: f64) -> Euler {
+    let horiz = sqrt(c21 * c21 + c22 * c22);
+    let pitch = atan2(-c20, horiz);
+    let yaw = atan2(c10, c00);
+    let roll = if horiz < GIMBAL_COS {
+        // c01 = sφ sθ cψ − cφ sψ and c11 = sφ sθ sψ + cφ cψ are (sin(φ−ψ), cos(φ−ψ)) at
+        // pitch +90° and (−sin(φ+ψ), cos(φ+ψ)) at −90°.
+        if c20 < 0.0 {
+            wrap_pi(atan2(c01, c11) + yaw)
+        } else {
+            wrap_pi(atan2(-c01, c11) - yaw)
+        }
+    } else {
+        atan2(c21, c22)
+    };
+    Euler::new(roll, pitch, yaw)
+}
+
+/// Body-to-navigation quaternion of Euler angles.
+pub fn quat_from_euler(e: &Euler) -> Quaternion<f64> {
+    let (sf, cf) = (sin(0.5 * e.roll), cos(0.5 * e.roll));
+    let (st, ct) = (sin(0.5 * e.pitch), cos(0.5 * e.pitch));
+    let (sp, cp) = (sin(0.5 * e.yaw), cos(0.5 * e.yaw));
+    Quaternion::new(
+        cp * ct * cf + sp * st * sf,
+        cp * ct * sf - sp * st * cf,
+        cp * st * cf + sp * ct * sf,
+        sp * ct * cf - cp * st * sf,
+    )
+}
+
+/// Euler angles of a unit body-to-navigation quaternion; yaw in (−π, π].
+pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    euler_from_elements(
+        w * w + x * x - y * y - z * z,
+        2.0 * (x * y + w * z),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        w * w - x * x - y * y + z * z,
+        2.0 * (x * y - w * z),
+        w * w - x * x + y * y - z * z,
+    )
+}
+
+/// `C_b^n` of a unit body-to-navigation quaternion.
+pub fn dcm_from_quat(q: &Quaternion<f64>) -> Matrix3<f64> {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    Matrix3::new(
+        w * w + x * x - y * y - z * z,
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        w * w - x * x + y * y - z * z,
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        w * w - x * x - y * y + z * z,
+    )
+}
+
+/// Unit quaternion of a rotation matrix (Shepperd's method: the largest diagonal term picks the
+/// division that is well conditioned). The sign is chosen with a non-negative scalar part.
+pub fn quat_from_dcm(c: &Matrix3<f64>) -> Quaternion<f64> {
+    let tr = c[(0, 0)] + c[(1, 1)] + c[(2, 2)];
+    let q = if tr >= c[(0, 0)] && tr >= c[(1, 1)] && tr >= c[(2, 2)] {
+        let s = 2.0 * sqrt(1.0 + tr);
+        Quaternion::new(
+            0.25 * s,
+            (c[(2, 1)] - c[(1, 2)]) / s,
+            (c[(0, 2)] - c[(2, 0)]) / s,
+            (c[(1, 0)] - c[(0, 1)]) / s,
+        )
+    } else if c[(0, 0)] >= c[(1, 1)] && c[(0, 0)] >= c[(2, 2)] {
+        let s = 2.0 * sqrt(1.0 + c[(0, 0)] - c[(1, 1)] - c[(2, 2)]);
+        Quaternion::new(
+            (c[(2, 1)] - c[(1, 2)]) / s,
+            0.25 * s,
+            (c[(0, 1)] + c[(1, 0)]) / s,
+            (c[(0, 2)] + c[(2, 0)]) / s,
+        )
+    } else if c[(1, 1)] >= c[(2, 2)] {
+        let s = 2.0 * sqrt(1.0 - c[(0, 0)] + c[(1, 1)] - c[(2, 2)]);
+        Quaternion::new(
+            (c[(0, 2)] - c[(2, 0)]) / s,
+            (c[(0, 1)] + c[(1, 0)]) / s,
+            0.25 * s,
+            (c[(1, 2)] + c[(2, 1)]) / s,
+        )
+    } else {
+        let s = 2.0 * sqrt(1.0 - c[(0, 0)] - c[(1, 1)] + c[(2, 2)]);
+        Quaternion::new(
+            (c[(1, 0)] - c[(0, 1)]) / s,
+            (c[(0, 2)] + c[(2, 0)]) / s,
+            (c[(1, 2)] + c[(2, 1)]) / s,
+            0.25 * s,
+        )
+    };
+    let q = q / q.norm();
+    if q.w < 0.0 {
+        -q
+    } else {
+        q
+    }
+}
+
+/// Rotation angle (rad, in [0, π]) between two unit quaternions: `2 acos|<q1, q2>|`, computed
+/// through atan2 so that small angles keep their digits.
+pub fn quat_angle_between(q1: &Quaternion<f64>, q2: &Quaternion<f64>) -> f64 {
+    let d = q1.conjugate() * q2;
+    let v = sqrt(d.i * d.i + d.j * d.j + d.k * d.k);
+    2.0 * atan2(v, fabs(d.w))
+}
+
+/// Quaternion of the rotation vector `phi` (rad): `exp(phi/2)`. Exact for any angle; the
+/// Taylor branch keeps full precision for tiny rotations.
+#[inline]
+pub fn quat_exp(phi: &Vector3<f64>) -> Quaternion<f64> {
+    let a2 = phi.norm_squared();
+    let a = sqrt(a2);
+    let (s, c) = if a < 1e-4 {
+        // sin(a/2)/a and cos(a/2) to O(a^6): below rounding error for a < 1e-4.
+        (0.5 - a2 / 48.0 + a2 * a2 / 3840.0, 1.0 - a2 / 8.0 + a2 * a2 / 384.0)
+    } else {
+        (sin(0.5 * a) / a, cos(0.5 * a))
+    };
+    Quaternion::new(c, s * phi[0], s * phi[1], s * phi[2])
+}
+
+/// Rotation vector (rad) of a unit quaternion: the inverse of [`quat_exp`], angle in [0, π].
+pub fn quat_log(q: &Quaternion<f64>) -> Vector3<f64> {
+    let q = if q.w < 0.0 { -*q } else { *q };
+    let v = Vector3::new(q.i, q.j, q.k);
+    let s = v.norm();
+    if s < 1e-12 {
+        return 2.0 * v / q.w;
+    }
+    let angle = 2.0 * atan2(s, q.w);
+    v * (angle / s)
+}
+
+/// Skew-symmetric matrix of `v`: `skew(v) * u = v × u`.
+#[inline]
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn dcm_dist(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+        (a - b).abs().max()
+    }
+
+    fn random_euler(rng: &mut ChaCha8Rng) -> Euler {
+        Euler::new(
+            rng.gen_range(-PI..PI),
+            rng.gen_range(-PI / 2.0..PI / 2.0),
+            rng.gen_range(-PI..PI),
+        )
+    }
+
+    #[test]
+    fn dcm_matches_elementary_rotations() {
+        // C_b^n = Rz(psi) Ry(theta) Rx(phi), built independently from elementary matrices.
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..100 {
+            let e = random_euler(&mut rng);
+            let rx = Matrix3::new(1.0, 0.0, 0.0, 0.0, cos(e.roll), -sin(e.roll), 0.0, sin(e.roll), cos(e.roll));
+            let ry = Matrix3::new(cos(e.pitch), 0.0, sin(e.pitch), 0.0, 1.0, 0.0, -sin(e.pitch), 0.0, cos(e.pitch));
+            let rz = Matrix3::new(cos(e.yaw), -sin(e.yaw), 0.0, sin(e.yaw), cos(e.yaw), 0.0, 0.0, 0.0, 1.0);
+            assert!(dcm_dist(&(rz * ry * rx), &dcm_from_euler(&e)) < 1e-15);
+        }
+    }
+
+    #[test]
+    fn round_trips_over_random_attitudes() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        for _ in 0..10_000 {
+            let e = random_euler(&mut rng);
+            let c = dcm_from_euler(&e);
+            let q = quat_from_euler(&e);
+            assert!(dcm_dist(&dcm_from_quat(&q), &c) < 1e-12);
+            let e2 = euler_from_dcm(&c);
+            let e3 = euler_from_quat(&q);
+            assert!((e2.pitch - e.pitch).abs() < 1e-12);
+            assert!((e3.pitch - e.pitch).abs() < 1e-12);
+            // Next to ±90° only roll ∓ yaw is defined: that case has its own test below.
+            if e.pitch.abs() < 1.55 {
+                for r in [e2, e3] {
+                    assert!(wrap_pi(r.roll - e.roll).abs() < 1e-12, "{e:?} {r:?}");
+                    assert!(wrap_pi(r.yaw - e.yaw).abs() < 1e-12);
+                }
+            }
+            let q2 = quat_from_dcm(&c);
+            assert!(quat_angle_between(&q, &q2) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn round_trips_next_to_gimbal_lock() {
+        // Within 1e-6 rad of ±90° roll and yaw are individually ill conditioned (only their
+        // sum or difference is defined), so the round trip is checked on the rotation itself
+        // and on pitch.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for i in 0..10_000 {
+            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let pitch = sign * (PI / 2.0 - rng.gen_range(0.0..1e-6));
+            let e = Euler::new(rng.gen_range(-PI..PI), pitch, rng.gen_range(-PI..PI));
+            let c = dcm_from_euler(&e);
+            let e2 = euler_from_dcm(&c);
+            assert!((e2.pitch - e.pitch).abs() < 1e-12);
+            assert!(dcm_dist(&dcm_from_euler(&e2), &c) < 1e-12);
+            let q = quat_from_euler(&e);
+            let e3 = euler_from_quat(&q);
+            assert!((e3.pitch - e.pitch).abs() < 1e-12);
+            assert!(quat_angle_between(&quat_from_euler(&e3), &q) < 1e-12);
+            assert!(quat_angle_between(&quat_from_dcm(&c), &q) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn quaternion_rotates_like_dcm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        for _ in 0..100 {
+            let e = random_euler(&mut rng);
+            let q = quat_from_euler(&e);
+            let v = Vector3::new(rng.gen(), rng.gen(), rng.gen());
+            let vq = q * Quaternion::new(0.0, v[0], v[1], v[2]) * q.conjugate();
+            let vc = dcm_from_euler(&e) * v;
+            assert!((Vector3::new(vq.i, vq.j, vq.k) - vc).norm() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn wrapping() {
+        assert_eq!(wrap_pi(PI), PI);
+        assert_eq!(wrap_pi(-PI), PI);
+        assert!((wrap_pi(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-15);
+        assert!((wrap_2pi(-0.1) - (TAU - 0.1)).abs() < 1e-15);
+        assert_eq!(wrap_2pi(TAU), 0.0);
+        for k in -50..50 {
+            let a = 0.3 + k as f64 * TAU;
+            assert!((wrap_pi(a) - 0.3).abs() < 1e-12);
+            assert!((wrap_2pi(a) - 0.3).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn exp_log_inverse() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..1000 {
+            // Norms below π, where the logarithm's principal branch is the identity.
+            let scale = [1e-9, 1e-5, 1e-3, 1.0, 1.8][rng.gen_range(0..5)];
+            let v = Vector3::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)) * scale;
+            let q = quat_exp(&v);
+            assert!((q.norm() - 1.0).abs() < 1e-15);
+            assert!((quat_log(&q) - v).norm() <= 1e-14 * (1.0 + v.norm()));
+        }
+    }
+}
