@@ -1,0 +1,108 @@
+//! Running an estimator over multi-rate streams: the interface every estimator implements and
+//! the time-ordered merge of IMU, magnetometer and GPS samples.
+//!
+//! Order of events: for each IMU sample `k` at `t_k`, first the magnetometer and GPS samples with
+//! `t < t_k` (oldest first, magnetometer before GPS at equal times), then IMU sample `k`, then
+//! the magnetometer and GPS samples stamped exactly `t_k`, then the output row `k`. Feeding the
+//! same samples in consecutive chunks therefore gives exactly the result of one call.
+
+use nalgebra::{Quaternion, Vector3};
+
+/// Status bits of an output row: what the estimator did since the previous row.
+pub mod flags {
+    pub const ACCEL_USED: u32 = 1 << 0;
+    pub const ACCEL_REJECTED: u32 = 1 << 1;
+    pub const ACCEL_GATED: u32 = 1 << 2;
+    pub const MAG_USED: u32 = 1 << 3;
+    pub const MAG_GATED: u32 = 1 << 4;
+    pub const COURSE_USED: u32 = 1 << 5;
+    pub const COURSE_GATED: u32 = 1 << 6;
+    pub const PITCH_SATURATED: u32 = 1 << 7;
+    pub const HEADING_UNINITIALISED: u32 = 1 << 8;
+    pub const ACCEL_COMPENSATED: u32 = 1 << 9;
+    pub const GAIN_FAILED: u32 = 1 << 10;
+    pub const NOT_INITIALISED: u32 = 1 << 11;
+}
+
+/// One output row.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Output {
+    /// Body-to-NED attitude, scalar first.
+    pub quat: [f64; 4],
+    /// Roll, pitch, yaw (rad); yaw in (−π, π].
+    pub euler: [f64; 3],
+    /// Gyroscope bias estimate (rad/s, body).
+    pub gyro_bias: [f64; 3],
+    /// One-sigma uncertainty of roll, pitch, yaw (rad) as the estimator sees it.
+    pub sigma: [f64; 3],
+    /// [`flags`] bits.
+    pub flags: u32,
+}
+
+/// What the driver needs from an attitude estimator. Samples arrive in time order.
+pub trait Estimator {
+    /// Gyroscope `omega` (rad/s) averaged over `(t_prev, t]` and specific force (m/s^2).
+    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>);
+    /// Magnetic field, body frame, any consistent unit.
+    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>);
+    /// GPS fix: latitude (deg), longitude (deg), altitude (m), NED velocity (m/s).
+    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>);
+    /// The current estimate, with the flags gathered since the last call, which clears them.
+    fn take_output(&mut self) -> Output;
+}
+
+/// Output attitude as a quaternion (for tests and bindings).
+pub fn output_quat(o: &Output) -> Quaternion<f64> {
+    Quaternion::new(o.quat[0], o.quat[1], o.quat[2], o.quat[3])
+}
+
+/// Input streams as borrowed rows. `imu` rows are gyro xyz then accel xyz; `gps` rows are
+/// lat, lon, alt, vel N, E, D.
+#[derive(Clone, Copy, Debug)]
+pub struct Streams<'a> {
+    pub t_imu: &'a [f64],
+    pub imu: &'a [[f64; 6]],
+    pub t_mag: &'a [f64],
+    pub mag: &'a [[f64; 3]],
+    pub t_gps: &'a [f64],
+    pub gps: &'a [[f64; 6]],
+}
+
+/// Runs `est` over the streams, writing one output row per IMU sample into `out`
+/// (`out.len()` must equal `t_imu.len()`). Returns the number of rows written.
+pub fn run<E: Estimator>(est: &mut E, s: &Streams<'_>, out: &mut [Output]) -> usize {
+    assert_eq!(s.t_imu.len(), s.imu.len());
+    assert_eq!(s.t_mag.len(), s.mag.len());
+    assert_eq!(s.t_gps.len(), s.gps.len());
+    assert_eq!(out.len(), s.t_imu.len());
+    let (mut im, mut ig) = (0usize, 0usize);
+    let aux_until = |est: &mut E, t: f64, inclusive: bool, im: &mut usize, ig: &mut usize| loop {
+        let before = |x: f64| if inclusive { x <= t } else { x < t };
+        let tm = s.t_mag.get(*im).copied().filter(|&x| before(x));
+        let tg = s.t_gps.get(*ig).copied().filter(|&x| before(x));
+        match (tm, tg) {
+            (Some(a), Some(b)) if a <= b => {
+                est.update_mag(a, &Vector3::from(s.mag[*im]));
+                *im += 1;
+            }
+            (Some(a), None) => {
+                est.update_mag(a, &Vector3::from(s.mag[*im]));
+                *im += 1;
+            }
+            (_, Some(b)) => {
+                let g = &s.gps[*ig];
+                est.update_gps(b, &Vector3::new(g[0], g[1], g[2]), &Vector3::new(g[3], g[4], g[5]));
+                *ig += 1;
+            }
+            (None, None) => break,
+        }
+    };
+    for (k, (&t, row)) in s.t_imu.iter().zip(s.imu.iter()).enumerate() {
+        aux_until(est, t, false, &mut im, &mut ig);
+        est.update_imu(t, &Vector3::new(row[0], row[1], row[2]), &Vector3::new(row[3], row[4], row[5]));
+        aux_until(est, t, true, &mut im, &mut ig);
+        out[k] = est.take_output();
+    }
+    aux_until(est, f64::INFINITY, true, &mut im, &mut ig);
+    s.t_imu.len()
+}

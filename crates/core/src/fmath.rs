@@ -12,7 +12,7 @@ macro_rules! unary {
     )*};
 }
 
-unary!(sin, cos, tan, asin, acos, atan, sqrt, floor, exp);
+unary!(sin, cos, sqrt, floor);
 
 #[inline(always)]
 pub fn atan2(y: f64, x: f64) -> f64 {

@@ -8,6 +8,7 @@ mod fmath;
 pub mod rotation;
 pub mod kinematics;
 pub mod measurement;
+pub mod aiding;
 pub mod ekf;
 pub mod driver;
 pub mod linalg;

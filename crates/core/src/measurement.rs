@@ -1,0 +1,143 @@
+//! Measurement models of SYSTEM.md section 4: roll and pitch from gravity, tilt-compensated
+//! magnetic heading (6)-(7), GPS course over ground, and the kinematic acceleration that GPS
+//! aiding removes from the accelerometer.
+
+use nalgebra::Vector3;
+
+use crate::fmath::{atan2, cos, sin, sqrt};
+use crate::rotation::wrap_2pi;
+
+/// Roll and pitch (rad) of the specific force `f` (m/s^2, FRD) when it is gravity alone:
+/// `phi = atan2(−f_y, −f_z)`, `theta = atan2(f_x, sqrt(f_y² + f_z²))`.
+#[inline]
+pub fn tilt_from_accel(f: &Vector3<f64>) -> (f64, f64) {
+    (atan2(-f[1], -f[2]), atan2(f[0], sqrt(f[1] * f[1] + f[2] * f[2])))
+}
+
+/// The magnetic field projected on the local horizontal plane, `(M_h_x, M_h_y)` of (6).
+#[inline]
+pub fn horizontal_field(m: &Vector3<f64>, roll: f64, pitch: f64) -> (f64, f64) {
+    let (sf, cf) = (sin(roll), cos(roll));
+    let (st, ct) = (sin(pitch), cos(pitch));
+    (ct * m[0] + st * sf * m[1] + cf * st * m[2], cf * m[1] - sf * m[2])
+}
+
+/// Tilt-compensated magnetic heading (rad, [0, 2π)): `atan2(−M_h_y, M_h_x)` of (6)-(7).
+#[inline]
+pub fn magnetic_heading(m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
+    let (hx, hy) = horizontal_field(m, roll, pitch);
+    wrap_2pi(atan2(-hy, hx))
+}
+
+/// GPS course over ground (rad, [0, 2π)) of the NED velocity, or `None` below `min_speed` (m/s),
+/// where the direction of a noisy small velocity means nothing.
+#[inline]
+pub fn gps_course(v_ned: &Vector3<f64>, min_speed: f64) -> Option<f64> {
+    let speed = sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1]);
+    if speed >= min_speed && speed > 0.0 {
+        Some(wrap_2pi(atan2(v_ned[1], v_ned[0])))
+    } else {
+        None
+    }
+}
+
+/// Kinematic acceleration in the body frame (m/s^2): `a_b = ω × v_b + a_t v̂_b`, the transport
+/// term of a body velocity `v_b` (m/s) held constant in body axes (a car without side slip, an
+/// aircraft in a steady turn) plus the along-track acceleration `a_t` (m/s^2). The accelerometer
+/// measures `f = a_b − g_b`, so `f − a_b` is gravity alone.
+#[inline]
+pub fn kinematic_accel(omega: &Vector3<f64>, v_b: &Vector3<f64>, along_track: f64) -> Vector3<f64> {
+    let speed = v_b.norm();
+    let mut a = omega.cross(v_b);
+    if speed > 1e-6 {
+        a += v_b * (along_track / speed);
+    }
+    a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rotation::{dcm_from_euler, Euler};
+    use core::f64::consts::PI;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The paper's piecewise heading (7), written independently of the atan2 form.
+    fn heading_piecewise_deg(hx: f64, hy: f64) -> f64 {
+        let deg = 180.0 / PI;
+        if hx == 0.0 {
+            if hy < 0.0 {
+                90.0
+            } else {
+                270.0
+            }
+        } else if hx < 0.0 {
+            180.0 - (hy / hx).atan() * deg
+        } else if hy <= 0.0 {
+            -(hy / hx).atan() * deg
+        } else {
+            360.0 - (hy / hx).atan() * deg
+        }
+    }
+
+    #[test]
+    fn piecewise_heading_equals_atan2_on_a_grid() {
+        let mut n = 0;
+        for i in 0..=72 {
+            for j in -12..=12 {
+                // Field directions on a grid of azimuths and elevations, plus attitudes.
+                let az = i as f64 * 5.0 * PI / 180.0;
+                let el = j as f64 * 7.0 * PI / 180.0;
+                let m_dir = Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
+                for &(roll, pitch) in &[(0.0, 0.0), (0.3, -0.2), (-0.5, 0.4)] {
+                    let (hx, hy) = horizontal_field(&m_dir, roll, pitch);
+                    let a = magnetic_heading(&m_dir, roll, pitch) * 180.0 / PI;
+                    let b = heading_piecewise_deg(hx, hy);
+                    let d = (a - b).rem_euclid(360.0);
+                    assert!(d.min(360.0 - d) < 1e-9, "hx={hx} hy={hy}: {a} vs {b}");
+                    n += 1;
+                }
+            }
+        }
+        assert!(n > 5000);
+        // The exact axes, where the piecewise form has its special cases.
+        for &(hx, hy) in &[(0.0, -1.0), (0.0, 1.0), (1.0, 0.0), (-1.0, 0.0)] {
+            let a = wrap_2pi(atan2(-hy, hx)) * 180.0 / PI;
+            assert!((a - heading_piecewise_deg(hx, hy)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn heading_and_tilt_recover_true_attitude() {
+        // A field and gravity rotated into the body by a known attitude give that attitude back.
+        let mut rng = ChaCha8Rng::seed_from_u64(20);
+        let m_n = Vector3::new(26.4, 2.7, 39.9);
+        let g_n = Vector3::new(0.0, 0.0, 9.8);
+        for _ in 0..1000 {
+            let e = Euler::new(rng.gen_range(-1.2..1.2), rng.gen_range(-1.2..1.2), rng.gen_range(-PI..PI));
+            let cnb = dcm_from_euler(&e).transpose();
+            let f = -(cnb * g_n);
+            let (roll, pitch) = tilt_from_accel(&f);
+            assert!((roll - e.roll).abs() < 1e-12 && (pitch - e.pitch).abs() < 1e-12);
+            let psi = magnetic_heading(&(cnb * m_n), roll, pitch);
+            let expected = wrap_2pi(e.yaw - atan2(m_n[1], m_n[0]));
+            let d = wrap_2pi(psi - expected);
+            assert!(d.min(2.0 * PI - d) < 1e-10);
+        }
+    }
+
+    #[test]
+    fn course_needs_speed() {
+        assert!(gps_course(&Vector3::new(0.5, 0.5, 0.0), 2.0).is_none());
+        let c = gps_course(&Vector3::new(-3.0, -3.0, 1.0), 2.0).unwrap();
+        assert!((c - 1.25 * PI).abs() < 1e-12);
+    }
+
+    #[test]
+    fn kinematic_accel_of_a_turning_car() {
+        // 20 m/s forward, yawing right at 0.3 rad/s: centripetal 6 m/s^2 to the right (+y).
+        let a = kinematic_accel(&Vector3::new(0.0, 0.0, 0.3), &Vector3::new(20.0, 0.0, 0.0), 1.5);
+        assert!((a - Vector3::new(1.5, 6.0, 0.0)).norm() < 1e-12);
+    }
+}
