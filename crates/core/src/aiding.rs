@@ -46,6 +46,12 @@ pub struct AidingSettings {
     pub heading_correction: [f64; 5],
     /// Use the magnetometer at all.
     pub use_mag: bool,
+    /// Form the GPS acceleration measurement ([`VelocityDelta`]) at each fix.
+    pub gps_accel_update: bool,
+    /// Keep levelling on every accelerometer sample while GPS is fresh. Off for aircraft,
+    /// whose turns and turbulence the per-sample compensation cannot follow: the GPS
+    /// acceleration measurement then carries the tilt.
+    pub accel_when_gps: bool,
 }
 
 impl Default for AidingSettings {
@@ -62,6 +68,8 @@ impl Default for AidingSettings {
             declination: 0.0,
             heading_correction: [0.0; 5],
             use_mag: true,
+            gps_accel_update: true,
+            accel_when_gps: true,
         }
     }
 }
@@ -118,42 +126,111 @@ struct Fix {
     speed: f64,
     course: Option<f64>,
     v_b: Vector3<f64>,
+    /// Along-track acceleration averaged over the interval that ended at this fix, m/s^2.
     along_track: f64,
+    /// Means over that interval of the along-track specific force and of the along-track
+    /// component of the estimated gravity, m/s^2 (see [`Aiding::tilt`]).
+    mean_f: f64,
+    mean_g: f64,
+    /// Whether the interval means exist (false at the first fix and after a GPS gap).
+    has_window: bool,
+}
+
+/// Sums over the current GPS interval, for the interval means of [`Fix`].
+#[derive(Clone, Copy, Debug, Default)]
+struct Window {
+    sum_f: f64,
+    sum_g: f64,
+    n: u32,
+    /// Sum of the specific force rotated into NED with the running estimate, m/s^2.
+    sum_f_n: Vector3<f64>,
+    n_f_n: u32,
+}
+
+/// The GPS acceleration measurement of one fix interval: over `(t_prev, t]` the mean NED
+/// acceleration is exactly `(v_k − v_{k−1}) / Δt`, and the mean specific force is that minus
+/// gravity, so with the specific force rotated by the estimate, `f̄_n`, the residual
+/// `nu = (v_k − v_{k−1}) / Δt − g_n − f̄_n` equals `φ × f̄_n` for a small attitude error `φ`
+/// (NED, the rotation that corrects the estimate). It observes tilt without any lag or
+/// dependence on how the vehicle turned within the interval, and heading whenever the
+/// vehicle accelerates horizontally.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VelocityDelta {
+    /// Residual, m/s^2 (NED).
+    pub nu: Vector3<f64>,
+    /// Mean specific force in NED over the interval, m/s^2.
+    pub f_mean_n: Vector3<f64>,
+    /// Interval length, s.
+    pub dt: f64,
+}
+
+/// What a GPS fix yields for the estimators.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GpsMeasurements {
+    pub course: Option<Course>,
+    pub velocity_delta: Option<VelocityDelta>,
 }
 
 #[derive(Clone, Debug)]
 pub struct Aiding {
     pub settings: AidingSettings,
     fix: Option<Fix>,
+    window: Window,
+    last_vel: Option<(f64, Vector3<f64>)>,
 }
 
 impl Aiding {
     pub fn new(settings: AidingSettings) -> Self {
-        Self { settings, fix: None }
+        Self { settings, fix: None, window: Window::default(), last_vel: None }
+    }
+
+    /// Whether a GPS fix recent enough to aid at time `t` exists.
+    pub fn gps_fresh(&self, t: f64) -> bool {
+        self.fix.is_some_and(|f| t >= f.t && t - f.t <= self.settings.gps_timeout)
+    }
+
+    /// Adds one accelerometer sample, rotated into NED by the current estimate `c_bn`, to the
+    /// interval mean of the GPS acceleration measurement.
+    #[inline]
+    pub fn accumulate(&mut self, f: &Vector3<f64>, c_bn: &Matrix3<f64>) {
+        if self.settings.gps_accel_update {
+            self.window.sum_f_n += c_bn * f;
+            self.window.n_f_n += 1;
+        }
     }
 
     /// Records a GPS fix at time `t` (s) with NED velocity (m/s); `c_nb` is the current estimate
-    /// of `C_n^b`. Returns the course measurement when the course is a heading and valid.
-    pub fn on_gps(&mut self, t: f64, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> Option<Course> {
+    /// of `C_n^b`. Returns the course (when the course is a heading and valid) and the GPS
+    /// acceleration measurement (when the previous fix is recent and the interval has samples).
+    pub fn on_gps(&mut self, t: f64, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> GpsMeasurements {
         let speed = sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1] + v_ned[2] * v_ned[2]);
-        let along_track = match self.fix {
-            // Fixes further apart than the timeout say nothing about the present acceleration.
-            Some(prev) if t - prev.t > 0.0 && t - prev.t <= self.settings.gps_timeout => {
-                (speed - prev.speed) / (t - prev.t)
+        let w = core::mem::take(&mut self.window);
+        let velocity_delta = match self.last_vel {
+            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= self.settings.gps_timeout && w.n_f_n > 0 => {
+                let dt = t - tp;
+                let f_mean_n = w.sum_f_n / f64::from(w.n_f_n);
+                let g_n = Vector3::new(0.0, 0.0, self.settings.gravity);
+                Some(VelocityDelta { nu: (v_ned - vp) / dt - g_n - f_mean_n, f_mean_n, dt })
             }
-            _ => 0.0,
+            _ => None,
+        };
+        self.last_vel = Some((t, *v_ned));
+        let (along_track, mean_f, mean_g, has_window) = match self.fix {
+            // Fixes further apart than the timeout say nothing about the present acceleration.
+            Some(prev) if t - prev.t > 0.0 && t - prev.t <= self.settings.gps_timeout && w.n > 0 => {
+                let n = f64::from(w.n);
+                ((speed - prev.speed) / (t - prev.t), w.sum_f / n, w.sum_g / n, true)
+            }
+            _ => (0.0, 0.0, 0.0, false),
         };
         let v_b = match self.settings.body_velocity {
             BodyVelocity::Forward => Vector3::new(speed, 0.0, 0.0),
             BodyVelocity::FromGps => c_nb * v_ned,
         };
         let course = gps_course(v_ned, self.settings.gps_min_speed);
-        self.fix = Some(Fix { t, speed, course, v_b, along_track });
-        if self.settings.gps_course_is_heading {
-            course.map(|yaw| Course { yaw, speed })
-        } else {
-            None
-        }
+        self.fix = Some(Fix { t, speed, course, v_b, along_track, mean_f, mean_g, has_window });
+        let course = if self.settings.gps_course_is_heading { course.map(|yaw| Course { yaw, speed }) } else { None };
+        GpsMeasurements { course, velocity_delta }
     }
 
     /// The latest valid GPS course (rad), whether or not it is a heading; for initialisation.
@@ -161,20 +238,45 @@ impl Aiding {
         self.fix.filter(|f| t - f.t <= self.settings.gps_timeout).and_then(|f| f.course)
     }
 
-    /// Roll/pitch from the accelerometer `f` (m/s^2) at time `t` with body rate `omega` (rad/s),
-    /// or `None` when `|f_c|` is too far from gravity to be levelled on.
-    pub fn tilt(&self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>) -> Option<Tilt> {
+    /// Roll/pitch from the accelerometer `f` (m/s^2) at time `t` with body rate `omega` (rad/s)
+    /// and the current roll/pitch estimate (rad), or `None` when `|f_c|` is too far from
+    /// gravity to be levelled on.
+    ///
+    /// The lateral and vertical kinematic acceleration is `ω × v_b`, known at once from the
+    /// gyro. The along-track part is known from GPS only as an average over the last fix
+    /// interval, up to 1.5 s old: used as it is, it lags and tilts pitch whenever the vehicle
+    /// speeds up or brakes. So it is brought up to date with the accelerometer itself: along
+    /// the track `a_u = f_u + g_u` (`g_u` the estimated gravity component), hence
+    /// `a_u(t) = ā_u(GPS) + (f_u(t) − f̄_u) + (g_u(t) − ḡ_u)` over the same interval. The
+    /// resulting measurement carries the interval-averaged pitch error, free of lag.
+    pub fn tilt(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64) -> Option<Tilt> {
+        if !self.settings.accel_when_gps && self.gps_fresh(t) {
+            return None;
+        }
         let mut fc = *f;
         let mut compensated = false;
         if self.settings.accel_compensation {
             if let Some(fix) = self.fix.filter(|x| t - x.t <= self.settings.gps_timeout && t >= x.t) {
-                // Speed extrapolated from the fix with the along-track acceleration.
-                let scale = if fix.speed > 0.5 {
-                    (fix.speed + fix.along_track * (t - fix.t)).max(0.0) / fix.speed
+                let speed = fix.v_b.norm();
+                let mut along = fix.along_track;
+                if speed > 0.5 {
+                    let u = fix.v_b / speed;
+                    let g = self.settings.gravity;
+                    let g_b = Vector3::new(-sin(pitch), sin(roll) * cos(pitch), cos(roll) * cos(pitch)) * g;
+                    let (f_u, g_u) = (f.dot(&u), g_b.dot(&u));
+                    self.window.sum_f += f_u;
+                    self.window.sum_g += g_u;
+                    self.window.n += 1;
+                    if fix.has_window {
+                        along += (f_u - fix.mean_f) + (g_u - fix.mean_g);
+                    }
+                }
+                let v_now = if fix.speed > 0.5 {
+                    fix.v_b * ((fix.speed + along * (t - fix.t)).max(0.0) / fix.speed)
                 } else {
-                    1.0
+                    fix.v_b
                 };
-                fc -= kinematic_accel(omega, &(fix.v_b * scale), fix.along_track);
+                fc -= kinematic_accel(omega, &v_now, along);
                 compensated = true;
             }
         }
@@ -209,14 +311,14 @@ mod tests {
         let g = 9.80665;
         let f = Vector3::new(0.0, 6.0, -g);
         let omega = Vector3::new(0.0, 0.0, 0.3);
-        let raw = a.tilt(0.0, &omega, &f);
+        let raw = a.tilt(0.0, &omega, &f, 0.0, 0.0);
         assert!(raw.is_none() || raw.unwrap().roll.abs() > 0.3);
         a.on_gps(0.0, &Vector3::new(0.0, 20.0, 0.0), &Matrix3::identity());
-        let t = a.tilt(0.5, &omega, &f).unwrap();
+        let t = a.tilt(0.5, &omega, &f, 0.0, 0.0).unwrap();
         assert!(t.compensated && t.roll.abs() < 1e-12 && t.pitch.abs() < 1e-12);
         assert!((t.variance_scale - 1.0).abs() < 1e-12);
         // Stale GPS stops aiding.
-        let stale = a.tilt(10.0, &omega, &f);
+        let stale = a.tilt(10.0, &omega, &f, 0.0, 0.0);
         assert!(stale.map_or(true, |s| !s.compensated));
     }
 
@@ -237,13 +339,35 @@ mod tests {
     }
 
     #[test]
+    fn velocity_delta_observes_attitude_error() {
+        // Constant NED acceleration; the estimate is off by a small rotation φ: the residual
+        // must be φ × f̄_n.
+        let a_n = Vector3::new(1.5, -2.0, 0.3);
+        let g = 9.80665;
+        let truth = dcm_from_euler(&Euler::new(0.2, -0.1, 0.7));
+        let phi = Vector3::new(0.004, -0.003, 0.01);
+        let est = (Matrix3::identity() - crate::rotation::skew(&phi)) * truth;
+        let f_b = truth.transpose() * (a_n - Vector3::new(0.0, 0.0, g));
+        let mut a = Aiding::new(AidingSettings { gravity: g, ..Default::default() });
+        let v0 = Vector3::new(10.0, 0.0, 0.0);
+        assert!(a.on_gps(0.0, &v0, &truth.transpose()).velocity_delta.is_none());
+        for _ in 0..100 {
+            a.accumulate(&f_b, &est);
+        }
+        let d = a.on_gps(1.0, &(v0 + a_n), &truth.transpose()).velocity_delta.unwrap();
+        let expected = phi.cross(&d.f_mean_n);
+        // Equal to first order in φ: the remainder is about |φ|²|f|/2.
+        assert!((d.nu - expected).norm() < 0.02 * expected.norm(), "{} vs {}", d.nu, expected);
+    }
+
+    #[test]
     fn course_only_when_it_is_a_heading() {
         let v = Vector3::new(10.0, 10.0, 0.0);
         let mut car = Aiding::new(AidingSettings { gps_course_is_heading: true, ..Default::default() });
-        let c = car.on_gps(0.0, &v, &Matrix3::identity()).unwrap();
+        let c = car.on_gps(0.0, &v, &Matrix3::identity()).course.unwrap();
         assert!((c.yaw - core::f64::consts::FRAC_PI_4).abs() < 1e-12);
         let mut plane = Aiding::new(AidingSettings::default());
-        assert!(plane.on_gps(0.0, &v, &Matrix3::identity()).is_none());
+        assert!(plane.on_gps(0.0, &v, &Matrix3::identity()).course.is_none());
         assert!(plane.latest_course(0.5).is_some());
     }
 }

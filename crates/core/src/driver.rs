@@ -22,6 +22,8 @@ pub mod flags {
     pub const ACCEL_COMPENSATED: u32 = 1 << 9;
     pub const GAIN_FAILED: u32 = 1 << 10;
     pub const NOT_INITIALISED: u32 = 1 << 11;
+    pub const GPS_ACCEL_USED: u32 = 1 << 12;
+    pub const GPS_ACCEL_GATED: u32 = 1 << 13;
 }
 
 /// One output row.

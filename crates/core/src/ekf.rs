@@ -9,9 +9,9 @@
 //! with wrapped heading innovations and innovation gating. With `gyro_bias = false` the bias
 //! block of the covariance stays zero, which is exactly the paper's 3-state filter.
 
-use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::aiding::{Aiding, AidingSettings};
+use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::sqrt;
 use crate::kinematics::{euler_rates_jacobian, propagate_euler, rate_matrix};
@@ -31,8 +31,11 @@ pub struct EkfSettings {
     pub tilt_noise: f64,
     /// Standard deviation of the magnetic heading measurement, rad.
     pub heading_noise: f64,
-    /// GPS velocity noise, m/s: the course's standard deviation is this over the ground speed.
+    /// GPS velocity noise, m/s: the course's standard deviation is this over the ground speed,
+    /// and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
     pub course_noise: f64,
+    /// Extra standard deviation of the GPS acceleration measurement, m/s^2 (vibration, model).
+    pub accel_meas_noise: f64,
     /// Innovations beyond this many standard deviations are rejected (0 disables gating).
     pub gate_sigma: f64,
     /// After this many consecutive rejections of one measurement it is accepted again, so a
@@ -55,6 +58,7 @@ impl Default for EkfSettings {
             tilt_noise: 2.0 * deg,
             heading_noise: 3.0 * deg,
             course_noise: 0.2,
+            accel_meas_noise: 0.05,
             gate_sigma: 5.0,
             gate_recover: 200,
             init_tilt_sigma: 2.0 * deg,
@@ -73,6 +77,7 @@ impl EkfSettings {
             (self.tilt_noise, "tilt_noise must be positive (rad)"),
             (self.heading_noise, "heading_noise must be positive (rad)"),
             (self.course_noise, "course_noise must be positive (m/s)"),
+            (self.accel_meas_noise, "accel_meas_noise must be positive (m/s^2)"),
             (self.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
             (self.init_heading_sigma, "init_heading_sigma must be positive (rad)"),
         ];
@@ -125,13 +130,14 @@ pub struct Ekf {
     heading_set: bool,
     pending_mag: Option<Vector3<f64>>,
     omega: Vector3<f64>,
-    gates: [Gate; 3],
+    gates: [Gate; 4],
     flags: u32,
 }
 
 const TILT: usize = 0;
 const HEADING: usize = 1;
 const COURSE: usize = 2;
+const GPS_ACCEL: usize = 3;
 
 impl Ekf {
     pub fn new(settings: EkfSettings) -> Result<Self, &'static str> {
@@ -146,7 +152,7 @@ impl Ekf {
             heading_set: false,
             pending_mag: None,
             omega: Vector3::zeros(),
-            gates: [Gate::default(); 3],
+            gates: [Gate::default(); 4],
             flags: 0,
         })
     }
@@ -240,6 +246,36 @@ impl Ekf {
     fn c_nb(&self) -> Matrix3<f64> {
         dcm_from_euler(&self.euler()).transpose()
     }
+
+    /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] M δe`, where `M` maps Euler-angle
+    /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
+    /// axis `Rz e2`, and `e3`).
+    fn update_velocity_delta(&mut self, d: &VelocityDelta) -> bool {
+        let e = self.euler();
+        let (st, ct) = (crate::fmath::sin(e.pitch), crate::fmath::cos(e.pitch));
+        let (sp, cp) = (crate::fmath::sin(e.yaw), crate::fmath::cos(e.yaw));
+        let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
+        let ha = -crate::rotation::skew(&d.f_mean_n) * m;
+        let mut h = Matrix3x6::zeros();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&ha);
+        let sv = self.s.course_noise / d.dt;
+        let r = 2.0 * sv * sv + self.s.accel_meas_noise * self.s.accel_meas_noise;
+        let pht = self.p * h.transpose();
+        let s = h * pht + Matrix3::identity() * r;
+        let Some(s_inv) = s.try_inverse() else { return false };
+        let m2 = (d.nu.transpose() * s_inv * d.nu)[0];
+        if !self.gates[GPS_ACCEL].pass(sqrt(m2), 1.0, self.s.gate_sigma, self.s.gate_recover) {
+            return false;
+        }
+        let k = pht * s_inv;
+        self.x += k * d.nu;
+        // Joseph-free form kept symmetric: P − K S K^T.
+        self.p -= k * s * k.transpose();
+        self.p = (self.p + self.p.transpose()) * 0.5;
+        self.x[0] = wrap_pi(self.x[0]);
+        self.x[2] = wrap_pi(self.x[2]);
+        true
+    }
 }
 
 impl Estimator for Ekf {
@@ -256,7 +292,7 @@ impl Estimator for Ekf {
         self.t = t;
         self.omega = *gyro;
         let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
-        match self.aiding.tilt(t, &w, accel) {
+        match self.aiding.tilt(t, &w, accel, self.x[0], self.x[1]) {
             Some(tilt) => {
                 if tilt.compensated {
                     self.flags |= flags::ACCEL_COMPENSATED;
@@ -278,6 +314,9 @@ impl Estimator for Ekf {
                 }
             }
             None => self.flags |= flags::ACCEL_REJECTED,
+        }
+        if self.s.aiding.gps_accel_update {
+            self.aiding.accumulate(accel, &dcm_from_euler(&self.euler()));
         }
     }
 
@@ -303,7 +342,7 @@ impl Estimator for Ekf {
     }
 
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        let course = self.aiding.on_gps(t, vel_ned, &self.c_nb());
+        let gm = self.aiding.on_gps(t, vel_ned, &self.c_nb());
         if !self.initialised {
             return;
         }
@@ -313,7 +352,14 @@ impl Estimator for Ekf {
             }
             return;
         }
-        if let Some(c) = course {
+        if let Some(d) = gm.velocity_delta {
+            if self.update_velocity_delta(&d) {
+                self.flags |= flags::GPS_ACCEL_USED;
+            } else {
+                self.flags |= flags::GPS_ACCEL_GATED;
+            }
+        }
+        if let Some(c) = gm.course {
             let sd = self.s.course_noise / c.speed;
             if self.update_state(2, wrap_pi(c.yaw - self.x[2]), sd * sd, COURSE) {
                 self.flags |= flags::COURSE_USED;

@@ -1,6 +1,12 @@
+//! Python bindings of the mpo-ahrs core (module `mpo_ahrs._core`).
 use pyo3::prelude::*;
 
+mod estimators;
+mod magcal;
+
 #[pymodule]
-fn _core(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    estimators::register(m)?;
+    magcal::register(m)?;
     Ok(())
 }

@@ -1,0 +1,30 @@
+# Set-up and everyday commands. A fresh machine needs only `make paper` or `make test`: the
+# first run creates .venv from the locked requirements and builds the Rust extension.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+OUT ?= out
+
+.PHONY: paper test build bench clean-venv
+
+$(BIN)/activate: requirements.lock
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -r requirements.lock
+	touch $(BIN)/activate
+
+build: $(BIN)/activate
+	VIRTUAL_ENV=$(CURDIR)/$(VENV) PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/maturin develop --release --quiet
+
+# The main job: simulate, estimate and score the car scenario (becomes `mpo-ahrs paper`).
+paper: build
+	$(BIN)/python -m mpo_ahrs.cli demo --out $(OUT)
+
+# Every test: the Rust core's and the Python package's.
+test: build
+	cargo test --release -p mpo-ahrs-core
+	$(BIN)/python -m pytest -q
+
+bench: build
+	cargo bench -p mpo-ahrs-core
+	$(BIN)/python bench/throughput.py

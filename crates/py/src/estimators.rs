@@ -1,0 +1,378 @@
+//! Python classes of the estimators: one generic binding over the core's `Estimator` trait,
+//! so every estimator gets the same batch (`process`) and streaming (`update_*`) API.
+
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use mpo_ahrs_core::aiding::BodyVelocity;
+use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
+use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
+use nalgebra::Vector3;
+
+/// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
+fn check_stream(name: &str, t: &[f64], rows: &[f64], width: usize, last_t: f64) -> PyResult<()> {
+    if rows.len() != t.len() * width {
+        return Err(PyValueError::new_err(format!(
+            "{name}: {} timestamps but {} values (expected {} per sample)",
+            t.len(),
+            rows.len(),
+            width
+        )));
+    }
+    let mut prev = last_t;
+    for (i, &ti) in t.iter().enumerate() {
+        if !ti.is_finite() {
+            return Err(PyValueError::new_err(format!("{name}: timestamp of sample {i} is not finite ({ti})")));
+        }
+        if ti <= prev {
+            return Err(PyValueError::new_err(format!(
+                "{name}: timestamp of sample {i} ({ti} s) does not increase (previous {prev} s); samples must be in time order without duplicates"
+            )));
+        }
+        prev = ti;
+        if let Some(j) = rows[i * width..(i + 1) * width].iter().position(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!("{name}: sample {i} (t = {ti} s) has a non-finite value in column {j}")));
+        }
+    }
+    Ok(())
+}
+
+fn rows<const W: usize>(flat: &[f64]) -> &[[f64; W]] {
+    // SAFETY: [f64; W] has the layout of W consecutive f64, and the length is a multiple of W
+    // (checked by `check_stream`).
+    unsafe { core::slice::from_raw_parts(flat.as_ptr() as *const [f64; W], flat.len() / W) }
+}
+
+fn vec3(name: &str, v: &[f64]) -> PyResult<Vector3<f64>> {
+    if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+        return Err(PyValueError::new_err(format!("{name} must be 3 finite numbers, got {v:?}")));
+    }
+    Ok(Vector3::new(v[0], v[1], v[2]))
+}
+
+/// Output rows as a dict of numpy arrays.
+fn outputs_to_dict<'py>(py: Python<'py>, out: &[Output]) -> PyResult<Bound<'py, PyDict>> {
+    let n = out.len();
+    let quat = PyArray2::<f64>::zeros(py, [n, 4], false);
+    let euler = PyArray2::<f64>::zeros(py, [n, 3], false);
+    let bias = PyArray2::<f64>::zeros(py, [n, 3], false);
+    let sigma = PyArray2::<f64>::zeros(py, [n, 3], false);
+    let fl = PyArray1::<u32>::zeros(py, [n], false);
+    {
+        // SAFETY: freshly created, contiguous arrays that nothing else references yet.
+        let (q, e, b, s, f) = unsafe {
+            (
+                quat.as_slice_mut()?,
+                euler.as_slice_mut()?,
+                bias.as_slice_mut()?,
+                sigma.as_slice_mut()?,
+                fl.as_slice_mut()?,
+            )
+        };
+        for (k, o) in out.iter().enumerate() {
+            q[4 * k..4 * k + 4].copy_from_slice(&o.quat);
+            e[3 * k..3 * k + 3].copy_from_slice(&o.euler);
+            b[3 * k..3 * k + 3].copy_from_slice(&o.gyro_bias);
+            s[3 * k..3 * k + 3].copy_from_slice(&o.sigma);
+            f[k] = o.flags;
+        }
+    }
+    let d = PyDict::new(py);
+    d.set_item("quat", quat)?;
+    d.set_item("euler", euler)?;
+    d.set_item("gyro_bias", bias)?;
+    d.set_item("sigma", sigma)?;
+    d.set_item("flags", fl)?;
+    Ok(d)
+}
+
+/// State shared by every estimator binding: the time of the last sample per stream, for the
+/// ordering checks across calls.
+#[derive(Default, Clone, Copy)]
+struct Clock {
+    imu: f64,
+    mag: f64,
+    gps: f64,
+}
+
+impl Clock {
+    fn new() -> Self {
+        Self { imu: f64::NEG_INFINITY, mag: f64::NEG_INFINITY, gps: f64::NEG_INFINITY }
+    }
+}
+
+type Arr1<'py> = Option<PyReadonlyArray1<'py, f64>>;
+type Arr2<'py> = Option<PyReadonlyArray2<'py, f64>>;
+
+fn slice_or_empty<'a>(a: &'a Option<PyReadonlyArray1<'_, f64>>) -> PyResult<&'a [f64]> {
+    match a {
+        Some(x) => x.as_slice().map_err(|_| PyValueError::new_err("arrays must be contiguous")),
+        None => Ok(&[]),
+    }
+}
+
+fn slice2_or_empty<'a>(name: &str, a: &'a Option<PyReadonlyArray2<'_, f64>>, width: usize) -> PyResult<&'a [f64]> {
+    match a {
+        Some(x) => {
+            if x.shape()[1] != width {
+                return Err(PyValueError::new_err(format!("{name} must have {width} columns, got {}", x.shape()[1])));
+            }
+            x.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous")))
+        }
+        None => Ok(&[]),
+    }
+}
+
+/// Runs a chunk through `est`, checking inputs first so that bad samples raise instead of
+/// producing NaN.
+#[allow(clippy::too_many_arguments)]
+fn process_chunk<'py, E: Estimator + Send>(
+    py: Python<'py>,
+    est: &mut E,
+    clock: &mut Clock,
+    t_imu: PyReadonlyArray1<'py, f64>,
+    imu: PyReadonlyArray2<'py, f64>,
+    t_mag: Arr1<'py>,
+    mag: Arr2<'py>,
+    t_gps: Arr1<'py>,
+    gps: Arr2<'py>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let ti = t_imu.as_slice().map_err(|_| PyValueError::new_err("t_imu must be contiguous"))?;
+    let imu = Some(imu);
+    let im = slice2_or_empty("imu", &imu, 6)?;
+    let tm = slice_or_empty(&t_mag)?;
+    let mg = slice2_or_empty("mag", &mag, 3)?;
+    let tg = slice_or_empty(&t_gps)?;
+    let gp = slice2_or_empty("gps", &gps, 6)?;
+    if t_mag.is_some() != mag.is_some() || t_gps.is_some() != gps.is_some() {
+        return Err(PyTypeError::new_err("give timestamps and values together (t_mag with mag, t_gps with gps)"));
+    }
+    check_stream("imu", ti, im, 6, clock.imu)?;
+    check_stream("mag", tm, mg, 3, clock.mag)?;
+    check_stream("gps", tg, gp, 6, clock.gps)?;
+    let streams = Streams { t_imu: ti, imu: rows::<6>(im), t_mag: tm, mag: rows::<3>(mg), t_gps: tg, gps: rows::<6>(gp) };
+    let mut out = vec![Output::default(); ti.len()];
+    py.allow_threads(|| run(est, &streams, &mut out));
+    clock.imu = ti.last().copied().unwrap_or(clock.imu);
+    clock.mag = tm.last().copied().unwrap_or(clock.mag);
+    clock.gps = tg.last().copied().unwrap_or(clock.gps);
+    outputs_to_dict(py, &out)
+}
+
+fn check_time(name: &str, t: f64, last: &mut f64) -> PyResult<()> {
+    if !t.is_finite() || t <= *last {
+        return Err(PyValueError::new_err(format!("{name}: timestamp {t} s does not increase (previous {} s)", *last)));
+    }
+    *last = t;
+    Ok(())
+}
+
+fn output_to_dict<'py>(py: Python<'py>, o: &Output) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("quat", o.quat.to_vec())?;
+    d.set_item("euler", o.euler.to_vec())?;
+    d.set_item("gyro_bias", o.gyro_bias.to_vec())?;
+    d.set_item("sigma", o.sigma.to_vec())?;
+    d.set_item("flags", o.flags)?;
+    Ok(d)
+}
+
+/// Reads keyword settings into a settings struct through a table of named setters, so that an
+/// unknown key is refused with the list of valid ones.
+fn apply_settings<S>(
+    kind: &str,
+    s: &mut S,
+    kwargs: Option<&Bound<'_, PyDict>>,
+    set: &dyn Fn(&mut S, &str, &Bound<'_, PyAny>) -> PyResult<bool>,
+    names: &[&str],
+) -> PyResult<()> {
+    if let Some(kw) = kwargs {
+        for (k, v) in kw.iter() {
+            let key: String = k.extract()?;
+            if !set(s, &key, &v)? {
+                return Err(PyValueError::new_err(format!(
+                    "unknown {kind} setting {key:?}; valid settings: {}",
+                    names.join(", ")
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Generates, from one list of plain fields, the setting names, a keyword setter and a
+/// to-dict function, so that the three can never disagree.
+macro_rules! settings_table {
+    ($names:ident, $set:ident, $to_dict:ident, $ty:ty, [$($field:ident),* $(,)?], $fallback:expr, $fallback_dict:expr) => {
+        const $names: &[&str] = &[$(stringify!($field)),*];
+        fn $set(s: &mut $ty, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
+            match key {
+                $(stringify!($field) => s.$field = v.extract()?,)*
+                _ => return $fallback(s, key, v),
+            }
+            Ok(true)
+        }
+        fn $to_dict(d: &Bound<'_, PyDict>, s: &$ty) -> PyResult<()> {
+            $(d.set_item(stringify!($field), s.$field)?;)*
+            $fallback_dict(d, s)
+        }
+    };
+}
+
+type Aiding = mpo_ahrs_core::aiding::AidingSettings;
+
+/// The aiding settings that are not plain numbers or flags.
+fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
+    match key {
+        "body_velocity" => {
+            let s: String = v.extract()?;
+            a.body_velocity = match s.as_str() {
+                "forward" => BodyVelocity::Forward,
+                "gps" => BodyVelocity::FromGps,
+                _ => return Err(PyValueError::new_err(format!("body_velocity must be 'forward' or 'gps', got {s:?}"))),
+            }
+        }
+        "heading_correction" => {
+            let c: Vec<f64> = v.extract()?;
+            a.heading_correction = c
+                .try_into()
+                .map_err(|_| PyValueError::new_err("heading_correction must be 5 numbers [A, B, C, D, E] (rad)"))?;
+        }
+        _ => return Ok(false),
+    }
+    Ok(true)
+}
+
+fn aiding_special_to_dict(d: &Bound<'_, PyDict>, a: &Aiding) -> PyResult<()> {
+    d.set_item("body_velocity", if a.body_velocity == BodyVelocity::Forward { "forward" } else { "gps" })?;
+    d.set_item("heading_correction", PyList::new(d.py(), a.heading_correction)?)
+}
+
+settings_table!(
+    AIDING_PLAIN, set_aiding, aiding_to_dict, Aiding,
+    [gravity, accel_reject, accel_soft, accel_compensation, gps_timeout, gps_min_speed,
+     gps_course_is_heading, declination, use_mag, gps_accel_update, accel_when_gps],
+    set_aiding_special, aiding_special_to_dict
+);
+
+/// All aiding setting names, plain and special.
+pub(crate) fn aiding_names() -> Vec<&'static str> {
+    AIDING_PLAIN.iter().copied().chain(["body_velocity", "heading_correction"]).collect()
+}
+
+settings_table!(
+    EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
+    [gyro_bias, gyro_noise, bias_walk, tilt_noise, heading_noise, course_noise, accel_meas_noise, gate_sigma,
+     gate_recover, init_tilt_sigma, init_heading_sigma, init_bias_sigma],
+    |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| set_aiding(&mut s.aiding, k, v),
+    |d: &Bound<'_, PyDict>, s: &EkfSettings| aiding_to_dict(d, &s.aiding)
+);
+
+/// Euler-angle Extended Kalman Filter (SYSTEM.md section 6). Keyword settings (SI units:
+/// rad, rad/s, m/s^2, m/s, s) are listed by `Ekf.setting_names()`; `process` runs chunks of a
+/// log in time order and keeps its state between calls; `update_*` take single samples.
+#[pyclass(module = "mpo_ahrs._core")]
+pub struct PyEkf {
+    inner: Ekf,
+    clock: Clock,
+}
+
+#[pymethods]
+impl PyEkf {
+    #[new]
+    #[pyo3(signature = (**kwargs))]
+    fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let mut s = EkfSettings::default();
+        apply_settings("EKF", &mut s, kwargs, &set_ekf, &Self::setting_names())?;
+        let inner = Ekf::new(s).map_err(|e| PyValueError::new_err(format!("invalid EKF settings: {e}")))?;
+        Ok(Self { inner, clock: Clock::new() })
+    }
+
+    #[staticmethod]
+    fn setting_names() -> Vec<&'static str> {
+        EKF_NAMES.iter().copied().chain(aiding_names()).collect()
+    }
+
+    /// The settings in force, as a dict.
+    fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        ekf_to_dict(&d, self.inner.settings())?;
+        Ok(d)
+    }
+
+    /// Runs a chunk: `t_imu` (n,) s, `imu` (n, 6) gyro rad/s + specific force m/s^2 (body);
+    /// optional `t_mag`/`mag` (m, 3) and `t_gps`/`gps` (k, 6: lat deg, lon deg, alt m, vel NED
+    /// m/s). Returns a dict of arrays, one row per IMU sample: `quat` (n, 4) body-to-NED,
+    /// `euler` (n, 3) rad, `gyro_bias` (n, 3) rad/s, `sigma` (n, 3) rad, `flags` (n,) uint32.
+    #[pyo3(signature = (t_imu, imu, t_mag=None, mag=None, t_gps=None, gps=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn process<'py>(
+        &mut self,
+        py: Python<'py>,
+        t_imu: PyReadonlyArray1<'py, f64>,
+        imu: PyReadonlyArray2<'py, f64>,
+        t_mag: Arr1<'py>,
+        mag: Arr2<'py>,
+        t_gps: Arr1<'py>,
+        gps: Arr2<'py>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        process_chunk(py, &mut self.inner, &mut self.clock, t_imu, imu, t_mag, mag, t_gps, gps)
+    }
+
+    /// One IMU sample: gyro (rad/s, averaged over the interval ending at `t`) and specific force.
+    fn update_imu(&mut self, t: f64, gyro: Vec<f64>, accel: Vec<f64>) -> PyResult<()> {
+        let (g, a) = (vec3("gyro", &gyro)?, vec3("accel", &accel)?);
+        check_time("imu", t, &mut self.clock.imu)?;
+        self.inner.update_imu(t, &g, &a);
+        Ok(())
+    }
+
+    fn update_mag(&mut self, t: f64, mag: Vec<f64>) -> PyResult<()> {
+        let m = vec3("mag", &mag)?;
+        check_time("mag", t, &mut self.clock.mag)?;
+        self.inner.update_mag(t, &m);
+        Ok(())
+    }
+
+    /// One GPS fix: `lla` (lat deg, lon deg, alt m) and NED velocity (m/s).
+    fn update_gps(&mut self, t: f64, lla: Vec<f64>, vel_ned: Vec<f64>) -> PyResult<()> {
+        let (p, v) = (vec3("lla", &lla)?, vec3("vel_ned", &vel_ned)?);
+        check_time("gps", t, &mut self.clock.gps)?;
+        self.inner.update_gps(t, &p, &v);
+        Ok(())
+    }
+
+    /// The current estimate (and the flags since the last call) as a dict.
+    fn output<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        output_to_dict(py, &self.inner.take_output())
+    }
+}
+
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyEkf>()?;
+    m.add("EKF_SETTING_NAMES", PyEkf::setting_names())?;
+    let fl = PyDict::new(m.py());
+    use mpo_ahrs_core::driver::flags as f;
+    for (name, bit) in [
+        ("ACCEL_USED", f::ACCEL_USED),
+        ("ACCEL_REJECTED", f::ACCEL_REJECTED),
+        ("ACCEL_GATED", f::ACCEL_GATED),
+        ("MAG_USED", f::MAG_USED),
+        ("MAG_GATED", f::MAG_GATED),
+        ("COURSE_USED", f::COURSE_USED),
+        ("COURSE_GATED", f::COURSE_GATED),
+        ("PITCH_SATURATED", f::PITCH_SATURATED),
+        ("HEADING_UNINITIALISED", f::HEADING_UNINITIALISED),
+        ("ACCEL_COMPENSATED", f::ACCEL_COMPENSATED),
+        ("GAIN_FAILED", f::GAIN_FAILED),
+        ("NOT_INITIALISED", f::NOT_INITIALISED),
+        ("GPS_ACCEL_USED", f::GPS_ACCEL_USED),
+        ("GPS_ACCEL_GATED", f::GPS_ACCEL_GATED),
+    ] {
+        fl.set_item(name, bit)?;
+    }
+    m.add("FLAGS", fl)?;
+    Ok(())
+}

@@ -1,0 +1,176 @@
+"""Running the estimators on sensor logs, in memory or streamed in chunks from a file.
+
+The estimators live in the Rust core (``mpo_ahrs._core``); this module chooses settings from
+the log's metadata (vehicle kind, declination), feeds the streams and returns the estimate as an
+``est`` stream (body-to-NED quaternion and gyroscope bias) next to the log's reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .log import LogError, SensorLog
+
+__all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "estimate_file", "EstimateResult"]
+
+#: Estimator names and their classes in the core. Each takes keyword settings (SI units).
+ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf}
+
+
+def vehicle_settings(meta: Mapping[str, Any]) -> dict[str, Any]:
+    """Settings that follow from what the log says about the vehicle.
+
+    * a car's GPS course is its heading and its body velocity is forward (no side slip);
+    * an aircraft's course is its track (wind), so the course is not used as heading; its turns
+      and turbulence defeat per-sample accelerometer levelling, so while GPS is fresh the tilt
+      comes from the GPS acceleration measurement alone;
+    * the declination (degrees east in ``meta["declination_deg"]``) turns magnetic heading
+      into true heading.
+    """
+    vehicle = meta.get("vehicle", "unknown")
+    course_is_heading = bool(meta.get("gps_course_is_heading", vehicle == "car"))
+    s: dict[str, Any] = {
+        "gps_course_is_heading": course_is_heading,
+        "body_velocity": "forward" if vehicle == "car" else "gps",
+        "accel_when_gps": vehicle != "flight",
+    }
+    if meta.get("declination_deg") is not None:
+        s["declination"] = math.radians(float(meta["declination_deg"]))
+    return s
+
+
+def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: Mapping[str, Any] | None = None):
+    """An estimator object ready for ``process`` chunks; explicit ``settings`` override the
+    vehicle-derived ones."""
+    try:
+        cls = ESTIMATORS[name]
+    except KeyError:
+        raise LogError(f"unknown estimator {name!r}; choose one of: {', '.join(ESTIMATORS)}") from None
+    s = vehicle_settings(meta or {})
+    s.update(settings or {})
+    try:
+        return cls(**s)
+    except ValueError as e:
+        raise LogError(f"invalid settings for {name}: {e}") from None
+
+
+class EstimateResult:
+    """Per-IMU-sample output of an estimator: ``t`` (s), ``quat`` body-to-NED, ``euler`` (rad),
+    ``gyro_bias`` (rad/s), ``sigma`` (rad) and ``flags`` (see ``mpo_ahrs._core.FLAGS``)."""
+
+    def __init__(self, t: np.ndarray, out: Mapping[str, np.ndarray]):
+        self.t = t
+        self.quat = out["quat"]
+        self.euler = out["euler"]
+        self.gyro_bias = out["gyro_bias"]
+        self.sigma = out["sigma"]
+        self.flags = out["flags"]
+
+    def flag_counts(self) -> dict[str, int]:
+        return {name: int(np.count_nonzero(self.flags & bit)) for name, bit in _core.FLAGS.items()}
+
+
+def _feed(est, log: SensorLog) -> dict[str, np.ndarray]:
+    imu = log["imu"]
+    kw: dict[str, np.ndarray] = {}
+    if "mag" in log and len(log["mag"]):
+        kw["t_mag"], kw["mag"] = log["mag"].t, log["mag"].data
+    if "gps" in log and len(log["gps"]):
+        kw["t_gps"], kw["gps"] = log["gps"].t, log["gps"].data
+    try:
+        return est.process(imu.t, imu.data, **kw)
+    except ValueError as e:
+        raise LogError(f"{log.meta.get('source', '<memory>')}: {e}") from None
+
+
+def estimate(
+    log: SensorLog,
+    estimator: str = "ekf",
+    settings: Mapping[str, Any] | None = None,
+) -> tuple[SensorLog, EstimateResult]:
+    """Estimate the attitude over a whole in-memory log.
+
+    Returns a new log holding the ``est`` stream (one row per IMU sample) and, if present, the
+    input's ``ref`` stream, plus the full result arrays.
+    """
+    est = make_estimator(estimator, log.meta, settings)
+    res = EstimateResult(log.t_imu, _feed(est, log))
+    out = _result_log(log, res, estimator, est.settings())
+    return out, res
+
+
+def _result_meta(meta: Mapping[str, Any], estimator: str, settings: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(meta)
+    out["estimator"] = estimator
+    out["estimator_settings"] = {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in settings.items()}
+    return out
+
+
+def _result_log(log: SensorLog, res: EstimateResult, estimator: str, settings: Mapping[str, Any]) -> SensorLog:
+    out = SensorLog(meta=_result_meta(log.meta, estimator, settings))
+    out.add("est", res.t, np.hstack([res.quat, res.gyro_bias]))
+    if "ref" in log:
+        out.streams["ref"] = log["ref"]
+    return out
+
+
+def estimate_file(
+    in_path: str | Path,
+    out_path: str | Path,
+    estimator: str = "ekf",
+    settings: Mapping[str, Any] | None = None,
+    chunk_samples: int = 1_000_000,
+    progress: bool = False,
+) -> dict[str, int]:
+    """Stream a log file through an estimator chunk by chunk and write the estimate.
+
+    Memory stays bounded by ``chunk_samples`` whatever the log's length; the result is identical
+    to the in-memory ``estimate`` (the core processes samples in the same order). Returns the
+    counts of each status flag over the run.
+    """
+    from .io import LogWriter, iter_log_chunks
+
+    chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples)
+    counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
+    writer = None
+    est = None
+    bar = None
+    try:
+        for chunk in chunks:
+            if est is None:
+                est = make_estimator(estimator, chunk.meta, settings)
+                meta = _result_meta(chunk.meta, estimator, est.settings())
+                kinds = ["est"] + (["ref"] if "ref" in chunk else [])
+                writer = LogWriter(out_path, kinds, meta)
+                if progress:
+                    from tqdm import tqdm
+
+                    bar = tqdm(desc=f"estimate {Path(in_path).name}", unit=" samples", unit_scale=True)
+            if "imu" not in chunk:
+                # A window without IMU samples still carries magnetometer/GPS data in order.
+                chunk = SensorLog(dict(chunk.streams), chunk.meta)
+                chunk.add("imu", np.empty(0), np.empty((0, 6)))
+            res = EstimateResult(chunk["imu"].t, _feed(est, chunk))
+            for name, n in res.flag_counts().items():
+                counts[name] += n
+            piece = SensorLog()
+            piece.add("est", res.t, np.hstack([res.quat, res.gyro_bias]))
+            if "ref" in chunk:
+                piece.streams["ref"] = chunk["ref"]
+            writer.append(piece)
+            if bar is not None:
+                bar.update(len(res.t))
+    finally:
+        if writer is not None:
+            writer.close()
+        if bar is not None:
+            bar.close()
+    if est is None:
+        raise LogError(f"{in_path}: the log holds no samples")
+    return counts

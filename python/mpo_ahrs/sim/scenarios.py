@@ -1,0 +1,236 @@
+"""The scenario registry and the simulation entry points ``simulate`` / ``simulate_with_truth``."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..log import SensorLog
+from ..rotations import wrap_pi
+from ._quat import body_rates, nav_to_body
+from .geodesy import ned_to_lla
+from .sensors import (
+    G0, VehicleConstants, accel_measurements, draw_vehicle, engine_vibration, gps_errors,
+    gyro_measurements, load_disturbances, mag_measurements, reference_ins, road_disturbances,
+)
+from .trajectory import CAR_REST_START_S, car_kinematics, flight_kinematics
+
+SITE = (38.08, 46.29, 1350.0)  #: latitude deg, longitude deg, altitude m (near Tabriz)
+EARTH_FIELD_NED_UT = np.array([26.4, 2.7, 39.9])
+DECLINATION_DEG = math.degrees(math.atan2(EARTH_FIELD_NED_UT[1], EARTH_FIELD_NED_UT[0]))
+GRAVITY_NED = np.array([0.0, 0.0, G0])
+
+# Sub-stream ids of numpy.random.default_rng([seed, scenario code, stream]).
+_TRAJECTORY, _GYRO, _ACCEL, _MAG, _GPS, _REF, _DISTURBANCE, _VIBRATION, _VEHICLE = range(1, 10)
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario family of SCENARIOS.md."""
+
+    name: str
+    code: int  #: part of every random stream's seed, so car and flight seeds are unrelated
+    vehicle: str
+    default_duration_s: float
+    gps_course_is_heading: bool
+    hard_iron_range_uT: tuple[float, float]
+    electrical_load_range_uT: tuple[float, float]
+    engine_vibration: bool
+    description: str
+
+
+SCENARIOS: dict[str, ScenarioSpec] = {
+    "car": ScenarioSpec(
+        "car", 1, "car", 1200.0, True, (5.0, 20.0), (0.0, 0.0), True,
+        "mountain roads: 30 s at rest, two 20 s stops, straights, curves and hairpins (>= 10 "
+        "turns both ways), grade <= 8 %, 8-30 m/s, engine vibration, transient magnetic anomalies",
+    ),
+    "flight": ScenarioSpec(
+        "flight", 2, "flight", 900.0, False, (2.0, 8.0), (3.0, 8.0), False,
+        "light aircraft: take-off roll, climb, coordinated turns 15-40 deg both ways, climbs and "
+        "descents, 35-55 m/s, wind 5-10 m/s with gusts (crab), turbulence, electrical-load field",
+    ),
+}
+
+
+@dataclass
+class Truth:
+    """The exact simulated state at the IMU timestamps ``t`` (s), NED / body FRD, SI units.
+
+    ``quat`` body->NED (n, 4); ``euler`` roll, pitch, yaw (rad, yaw wrapped to (-pi, pi]);
+    ``pos_ned`` m from the site (the start); ``vel_ned`` m/s, ``acc_ned`` m/s^2; ``omega_body``
+    rad/s, the ideal gyro (sample k rotates quat[k] into quat[k+1] in 1/rate_hz);
+    ``wind_ned`` m/s (air mass velocity; zero for the car); ``airspeed`` m/s (car: speed);
+    ``mag_disturbance_body`` uT, the transient/electrical-load field added to the magnetometer;
+    ``disturbance_intervals`` (start s, end s) of those disturbances.
+    """
+
+    t: np.ndarray
+    quat: np.ndarray
+    euler: np.ndarray
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
+    acc_ned: np.ndarray
+    omega_body: np.ndarray
+    wind_ned: np.ndarray
+    airspeed: np.ndarray
+    mag_disturbance_body: np.ndarray
+    disturbance_intervals: list[tuple[float, float]]
+
+
+def _check_args(seed: int, vehicle_seed: int, rate_hz: float, gps_rate_hz: float,
+                duration_s: float, reference: str, gps_latency_s: float) -> None:
+    for name, value in (("seed", seed), ("vehicle_seed", vehicle_seed)):
+        if not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+    if not rate_hz > 0 or not gps_rate_hz > 0:
+        raise ValueError(f"rates must be positive, got rate_hz={rate_hz}, gps_rate_hz={gps_rate_hz}")
+    if not round(duration_s * rate_hz) >= 8:  # the quintic velocity spline needs a few knots
+        raise ValueError(f"duration_s={duration_s} gives fewer than 8 IMU samples at {rate_hz} Hz")
+    if reference not in ("truth", "ins"):
+        raise ValueError(f"reference must be 'truth' or 'ins', got {reference!r}")
+    if not gps_latency_s >= 0:
+        raise ValueError(f"gps_latency_s must be >= 0, got {gps_latency_s}")
+
+
+def simulate_with_truth(
+    scenario: str,
+    seed: int,
+    *,
+    vehicle_seed: int | None = None,
+    rate_hz: float = 100.0,
+    gps_rate_hz: float = 1.0,
+    duration_s: float | None = None,
+    distortion: bool = True,
+    ideal: bool = False,
+    reference: str = "truth",
+    gps_outages: list[tuple[float, float]] | None = None,
+    gps_latency_s: float = 0.0,
+) -> tuple[SensorLog, Truth]:
+    """Simulate one run of ``scenario`` ("car" or "flight"); see ``simulate`` for the arguments.
+
+    Returns the sensor log and the exact truth at the IMU timestamps.
+    """
+    vehicle_seed = seed if vehicle_seed is None else vehicle_seed
+    spec = SCENARIOS.get(scenario)
+    if spec is None:
+        raise ValueError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
+    duration = spec.default_duration_s if duration_s is None else float(duration_s)
+    _check_args(seed, vehicle_seed, rate_hz, gps_rate_hz, duration, reference, gps_latency_s)
+
+    def rng(stream: int) -> np.random.Generator:
+        return np.random.default_rng([int(seed), spec.code, stream])
+
+    dt = 1.0 / rate_hz
+    n = int(round(duration * rate_hz))
+    t_all = np.arange(n + 1) * dt
+    if spec.name == "car":
+        kin = car_kinematics(rng(_TRAJECTORY), t_all, duration, spec.default_duration_s)
+    else:
+        kin = flight_kinematics(rng(_TRAJECTORY), t_all, duration)
+    t, q = t_all[:n], kin.quat[:n]
+    omega = body_rates(kin.quat, dt)
+    f_b = nav_to_body(q, kin.acc[:n] - GRAVITY_NED)
+    m_b = nav_to_body(q, EARTH_FIELD_NED_UT)
+
+    drawn = draw_vehicle(np.random.default_rng([int(vehicle_seed), spec.code, _VEHICLE]),
+                         spec.hard_iron_range_uT, spec.electrical_load_range_uT)
+    disturbance, intervals = np.zeros((n, 3)), []
+    if ideal:
+        vehicle = VehicleConstants.ideal()
+        gyro, accel, mag = omega, f_b, m_b
+    else:
+        vehicle = drawn if distortion else drawn.without_distortion()
+        if distortion and spec.name == "car":
+            disturbance, intervals = road_disturbances(
+                rng(_DISTURBANCE), t, lambda v: nav_to_body(q, v), duration, CAR_REST_START_S + 5.0)
+        elif distortion:
+            # Switched on only once airborne (take-off and climb-out take about 100 s).
+            disturbance, intervals = load_disturbances(
+                rng(_DISTURBANCE), t, vehicle.electrical_load_uT, duration, 120.0)
+        sensed = f_b + (engine_vibration(rng(_VIBRATION), t, kin.speed[:n]) if spec.engine_vibration else 0.0)
+        gyro = gyro_measurements(rng(_GYRO), omega, dt, vehicle)
+        accel = accel_measurements(rng(_ACCEL), sensed, dt, vehicle)
+        mag = mag_measurements(rng(_MAG), m_b, disturbance, vehicle)
+
+    # GPS: fixes at multiples of 1/gps_rate_hz within the IMU span, of the state latency earlier.
+    t_gps = np.arange(int(math.floor(t[-1] * gps_rate_hz + 1e-9)) + 1) / gps_rate_hz
+    t_fix = np.clip(t_gps - gps_latency_s, 0.0, None)
+    pos_gps, vel_gps = kin.pos_spline(t_fix), kin.vel_spline(t_fix)
+    if not ideal:
+        e_pos, e_vel = gps_errors(rng(_GPS), len(t_gps), 1.0 / gps_rate_hz)
+        pos_gps, vel_gps = pos_gps + e_pos, vel_gps + e_vel
+    keep = np.ones(len(t_gps), dtype=bool)
+    for start, length in gps_outages or []:
+        keep &= ~((t_gps >= start) & (t_gps < start + length))
+    gps = np.hstack((ned_to_lla(pos_gps, SITE), vel_gps))[keep]
+
+    ref = q if reference == "truth" else reference_ins(rng(_REF), q, dt)
+    log = SensorLog(meta={
+        "vehicle": spec.vehicle,
+        "gps_course_is_heading": spec.gps_course_is_heading,
+        "declination_deg": DECLINATION_DEG,
+        "earth_field_ned_uT": EARTH_FIELD_NED_UT.tolist(),
+        "site": list(SITE),
+        "gravity_m_s2": G0,
+        "source": f"sim:{scenario}:seed={seed}:vehicle_seed={vehicle_seed}",
+        "scenario": scenario,
+        "seed": int(seed),
+        "vehicle_seed": int(vehicle_seed),
+        "rate_hz": float(rate_hz),
+        "gps_rate_hz": float(gps_rate_hz),
+        "gps_latency_s": float(gps_latency_s),
+        "gps_outages": [[float(a), float(b)] for a, b in gps_outages or []],
+        "duration_s": duration,
+        "distortion": bool(distortion and not ideal),
+        "ideal": bool(ideal),
+        "reference": reference,
+        "mag_disturbance_intervals_s": [list(iv) for iv in intervals],
+        **vehicle.to_meta(),
+    })
+    log.add("imu", t, np.hstack((gyro, accel)))
+    log.add("mag", t, mag)
+    log.add("gps", t_gps[keep], gps)
+    log.add("ref", t, ref)
+    euler = kin.euler[:n].copy()
+    euler[:, 2] = wrap_pi(euler[:, 2])
+    truth = Truth(
+        t=t, quat=q, euler=euler, pos_ned=kin.pos[:n], vel_ned=kin.vel[:n], acc_ned=kin.acc[:n],
+        omega_body=omega, wind_ned=kin.wind[:n], airspeed=kin.airspeed[:n],
+        mag_disturbance_body=disturbance, disturbance_intervals=intervals,
+    )
+    return log, truth
+
+
+def simulate(
+    scenario: str,
+    seed: int,
+    *,
+    vehicle_seed: int | None = None,
+    rate_hz: float = 100.0,
+    gps_rate_hz: float = 1.0,
+    duration_s: float | None = None,
+    distortion: bool = True,
+    ideal: bool = False,
+    reference: str = "truth",
+    gps_outages: list[tuple[float, float]] | None = None,
+    gps_latency_s: float = 0.0,
+) -> SensorLog:
+    """Simulate one deterministic run of a SCENARIOS.md scenario and return its ``SensorLog``.
+
+    scenario: "car" or "flight". seed: trajectory and noise draws. vehicle_seed: vehicle constants
+    (hard/soft iron, turn-on biases, scale factors, misalignment, electrical load), default = seed.
+    rate_hz: IMU and magnetometer rate; gps_rate_hz: GPS rate. duration_s: None = the scenario's
+    (car 1200 s, flight 900 s); shorter runs keep the rules that fit. distortion: vehicle magnetic
+    distortion and disturbances on/off. ideal: no sensor errors at all (IMU, magnetometer, GPS,
+    vibration, distortion). reference: "truth" (exact) or "ins" (Vitans-like, ~0.075 deg per axis,
+    slowly varying). gps_outages: (start s, length s) intervals without GPS. gps_latency_s: each
+    fix stamped this much after the instant it describes.
+    """
+    return simulate_with_truth(
+        scenario, seed, vehicle_seed=vehicle_seed, rate_hz=rate_hz, gps_rate_hz=gps_rate_hz,
+        duration_s=duration_s, distortion=distortion, ideal=ideal, reference=reference,
+        gps_outages=gps_outages, gps_latency_s=gps_latency_s,
+    )[0]
