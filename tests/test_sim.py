@@ -124,7 +124,8 @@ def strapdown(q0: np.ndarray, gyro: np.ndarray, dt: float) -> np.ndarray:
 def test_strapdown_reproduces_truth(full):
     log, truth = full
     dt = 1.0 / log.meta["rate_hz"]
-    q = strapdown(truth.quat[0], log.gyro[:-1], dt)
+    # Gyro sample k covers the interval ending at t[k]: it carries quat[k-1] into quat[k].
+    q = strapdown(truth.quat[0], log.gyro[1:], dt)
     err = (Rotation.from_quat(np.roll(q, -1, axis=1)).inv()
            * Rotation.from_quat(np.roll(truth.quat, -1, axis=1))).magnitude()
     assert err.max() < 1e-9
@@ -155,7 +156,8 @@ def test_ideal_magnetometer_and_gps(full):
     np.testing.assert_allclose(log["mag"].data, to_body(truth.quat, M_N), atol=1e-9)
     np.testing.assert_array_equal(log["mag"].t, log.t_imu)
     gps = log["gps"]
-    idx = np.rint(gps.t * log.meta["rate_hz"]).astype(int)
+    # IMU sample k is at (k + 1) / rate (the first gyro interval ends one sample in).
+    idx = np.rint(gps.t * log.meta["rate_hz"]).astype(int) - 1
     np.testing.assert_allclose(lla_to_ned(gps.data[:, :3], log.meta["site"]), truth.pos_ned[idx], atol=1e-6)
     np.testing.assert_allclose(gps.data[:, 3:], truth.vel_ned[idx], atol=1e-9)
     np.testing.assert_array_equal(log["ref"].data, truth.quat)
@@ -188,7 +190,7 @@ def test_car_rules(car_full):
     assert log.duration() == pytest.approx(1200.0, abs=0.02)
     # Rest at the start and two stops.
     rests = [(t[a], (b - a) * dt) for a, b in runs(speed < 1e-6)]
-    assert rests[0][0] == 0.0 and rests[0][1] >= 29.0
+    assert rests[0][0] == t[0] and rests[0][1] >= 29.0
     assert len([r for r in rests[1:] if r[1] >= 19.0]) == 2
     # Heading: >= 10 full turns, both ways (>= 3 each).
     d = np.diff(np.unwrap(truth.euler[:, 2]))
@@ -378,7 +380,7 @@ def test_gps_error_model():
     log, truth = simulate_with_truth("car", 26, rate_hz=10.0)
     gps = log["gps"]
     assert len(gps) == 1200 and np.all(np.diff(gps.t) == 1.0)
-    idx = np.rint(gps.t * 10.0).astype(int)
+    idx = np.rint(gps.t * 10.0).astype(int) - 1  # IMU sample k is at (k + 1) / rate
     e_pos = lla_to_ned(gps.data[:, :3], log.meta["site"]) - truth.pos_ned[idx]
     e_vel = gps.data[:, 3:] - truth.vel_ned[idx]
     np.testing.assert_allclose(e_vel.std(axis=0), 0.1, rtol=0.15)
@@ -398,7 +400,7 @@ def test_gps_outages_and_latency():
     log, truth = simulate_with_truth("car", 27, duration_s=200.0, rate_hz=10.0, ideal=True,
                                      gps_latency_s=0.5, gps_rate_hz=2.0)
     gps = log["gps"]
-    idx = np.rint((gps.t - 0.5) * 10.0).astype(int)
+    idx = np.rint((gps.t - 0.5) * 10.0).astype(int) - 1  # IMU sample k is at (k + 1) / rate
     ok = idx >= 0
     np.testing.assert_allclose(lla_to_ned(gps.data[ok, :3], log.meta["site"]), truth.pos_ned[idx[ok]], atol=1e-6)
     np.testing.assert_allclose(gps.data[ok, 3:], truth.vel_ned[idx[ok]], atol=1e-9)

@@ -19,6 +19,9 @@
 //! For documentation and tests the module also provides the classical Laplace-domain Kautz
 //! functions of (37) with the all-pass numerators restored, and the paper's printed version
 //! (numerator `(s − p)` dropped), which is not orthonormal.
+//!
+//! Available with the `std` feature only (dynamically sized matrices need an allocator).
+#![cfg(feature = "std")]
 
 use crate::linalg::{self, Expm, LinalgError};
 use core::fmt;

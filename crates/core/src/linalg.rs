@@ -10,6 +10,9 @@
 //! nalgebra provides `DMatrix::exp()`, but it allocates on every call and cannot reuse buffers,
 //! so the exponential here is an own scaling-and-squaring Padé implementation (Higham 2005) that
 //! works in place; the tests compare it with nalgebra's.
+//!
+//! Available with the `std` feature only (dynamically sized matrices need an allocator).
+#![cfg(feature = "std")]
 
 use core::fmt;
 use nalgebra::{DMatrix, DVector};

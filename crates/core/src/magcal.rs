@@ -781,8 +781,12 @@ pub struct EllipsoidOptions {
     /// `det W = 1` (a volume-preserving correction) and `B` is the ellipsoid's geometric-mean
     /// radius. Ignored by the `Eye` model, whose `W` is `I` by definition.
     pub expected_strength: Option<f64>,
-    /// Minimum spread ratio sqrt(λ_min/λ_max) of the sample covariance (default 0.02; a flat
-    /// circle of samples with 0.3 % noise has about 0.005).
+    /// Minimum spread ratio sqrt(λ_min/λ_max) of the sample covariance (default 0.2). Every model
+    /// needs the samples to explore the third dimension: a ring of samples (a vehicle that only
+    /// yaws) lies on infinitely many spheres and ellipsoids. In simulation (12000 samples, 0.125 uT
+    /// noise, a 'sym' distortion, ±A° of pitch and roll) the ratio is 0.03 / 0.07 / 0.14 / 0.21 /
+    /// 0.33 / 0.47 for A = 2 / 5 / 10 / 15 / 25 / 40°, and the 'sym' fit's offset error 38 / 10 /
+    /// 15 / 4.4 / 0.36 / 0.06 uT: below about 0.2 the numbers would be wild.
     pub min_spread: f64,
     /// Maximum condition number of the column-normalised algebraic design matrix (default 1e4).
     pub max_cond: f64,
@@ -800,7 +804,7 @@ impl Default for EllipsoidOptions {
             max_robust_iter: 8,
             refine: true,
             expected_strength: None,
-            min_spread: 0.02,
+            min_spread: 0.2,
             max_cond: 1e4,
             max_axis_ratio: 3.0,
         }
@@ -829,6 +833,9 @@ pub struct EllipsoidFit {
     pub n_inliers: usize,
     /// Spread ratio of the samples (see [`EllipsoidOptions::min_spread`]).
     pub spread_ratio: f64,
+    /// Normalised condition number of the algebraic fit's design matrix (see
+    /// [`EllipsoidOptions::max_cond`]).
+    pub cond: f64,
     /// Reject-and-refit rounds performed.
     pub robust_iterations: usize,
 }
@@ -974,13 +981,13 @@ fn sqrtm_spd(m: &Matrix3<f64>, max_axis_ratio: f64) -> Result<Matrix3<f64>, CalE
 }
 
 /// Algebraic quadric fit on the masked normalised points; returns `U, b` with
-/// `|U (p − b)| = 1` on the fitted ellipsoid.
+/// `|U (p − b)| = 1` on the fitted ellipsoid, and the design's normalised condition number.
 fn algebraic_fit<const P: usize>(
     model: EllipsoidModel,
     pts: &[Vector3<f64>],
     mask: &[bool],
     opts: &EllipsoidOptions,
-) -> Result<(Matrix3<f64>, Vector3<f64>), CalError> {
+) -> Result<(Matrix3<f64>, Vector3<f64>, f64), CalError> {
     let t = alg_map::<P>(model);
     let mut info = SqrtInfo::<P>::new();
     for p in masked(pts, mask) {
@@ -1023,10 +1030,10 @@ fn algebraic_fit<const P: usize>(
     if !(k > 0.0) {
         return Err(CalError::NotPositiveDefinite);
     }
-    Ok((sqrtm_spd(&(a / k), opts.max_axis_ratio)?, centre))
+    Ok((sqrtm_spd(&(a / k), opts.max_axis_ratio)?, centre, cond))
 }
 
-/// Norm residual `|U(p − b)| − 1` and its gradient with respect to the full parameters.
+/// Relative norm residual `|U(p − b)| − 1` and its gradient with respect to the full parameters.
 fn residual_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> (f64, SVector<f64, 9>) {
     let d = p - b;
     let v = u * d;
@@ -1051,13 +1058,48 @@ fn residual_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> (f64, S
     (n - 1.0, row)
 }
 
+/// Mean radius `ρ = det(U)^(-1/3)` of the ellipsoid `|U x| = 1` and its gradient with respect to
+/// the full parameters, `None` unless `U` is positive definite.
+///
+/// The refinement minimises `ρ (|U(p − b)| − 1)`, which is about the distance of `p` to the
+/// ellipsoid in field units. The relative residual `|U(p − b)| − 1` alone divides that distance by
+/// the radius and so rewards larger ellipsoids: on weakly constrained data (a band of headings)
+/// it drifts to huge, distant ellipsoids.
+fn mean_radius(u: &Matrix3<f64>) -> Option<(f64, SVector<f64, 9>)> {
+    let det = u.determinant();
+    if !(det > 0.0) {
+        return None;
+    }
+    let ui = u.try_inverse()?;
+    let rho = libm::cbrt(1.0 / det);
+    // ∂ det U / ∂U = det U · U^-T; an off-diagonal parameter moves two entries.
+    let k = -rho / 3.0;
+    let grad = SVector::<f64, 9>::from([
+        k * ui[(0, 0)],
+        k * ui[(1, 1)],
+        k * ui[(2, 2)],
+        2.0 * k * ui[(0, 1)],
+        2.0 * k * ui[(0, 2)],
+        2.0 * k * ui[(1, 2)],
+        0.0,
+        0.0,
+        0.0,
+    ]);
+    rho.is_finite().then_some((rho, grad))
+}
+
+/// Sum of squared distance residuals `ρ² Σ (|U(p − b)| − 1)²` (∞ if `U` is not positive definite).
 fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
-    masked(pts, mask)
+    let Some((rho, _)) = mean_radius(u) else {
+        return f64::INFINITY;
+    };
+    let sum: f64 = masked(pts, mask)
         .map(|p| {
             let r = (u * (p - b)).norm() - 1.0;
             r * r
         })
-        .sum()
+        .sum();
+    rho * rho * sum
 }
 
 /// Levenberg-Marquardt (Marquardt's diagonal scaling) on the norm residual over the masked points,
@@ -1075,13 +1117,17 @@ fn lm_refine<const P: usize>(
     let mut c = cost(&u, &b, pts, mask);
     let mut mu = 1e-3;
     for _ in 0..100 {
+        let Some((rho, drho)) = mean_radius(&u) else {
+            break;
+        };
         let mut jtj = SMatrix::<f64, P, P>::zeros();
         let mut jtr = SVector::<f64, P>::zeros();
         for p in masked(pts, mask) {
             let (r, row9) = residual_row(&u, &b, p);
-            let j = t * row9;
+            // e = ρ r: ∂e = ρ ∂r + r ∂ρ.
+            let j = t * (row9 * rho + drho * r);
             jtj += j * j.transpose();
-            jtr += j * r;
+            jtr += j * (rho * r);
         }
         let mut accepted = false;
         while mu < 1e10 {
@@ -1134,8 +1180,10 @@ fn median(v: &mut [f64]) -> f64 {
 /// 2. Algebraic least-squares fit of the quadric on centred and scaled samples (QR), converted
 ///    to centre and the symmetric square root of the quadric matrix; rejected unless positive
 ///    definite with a plausible axis ratio.
-/// 3. Optional Levenberg-Marquardt refinement of the relative norm residual `|U(m − b)| − 1`
-///    (`U = W/B`; the overall scale of `W` and `B` is not observable from the samples alone).
+/// 3. Optional Levenberg-Marquardt refinement of the norm residual `|W₁(m − b)| − ρ` with
+///    `det W₁ = 1`, `ρ` the ellipsoid's mean radius (about the distance to the ellipsoid, uT),
+///    parametrised as `ρ (|U(m − b)| − 1)`, `U = W₁/ρ`; the overall scale of `W` and `B` is not
+///    observable from the samples alone.
 /// 4. Robust mode: reject samples whose relative norm residual departs from the median by more
 ///    than `k_mad` robust σ (MAD), refit from the previous solution, until the inlier set is
 ///    stable or `max_robust_iter` rounds.
@@ -1204,7 +1252,8 @@ pub fn fit_ellipsoid(
         EllipsoidModel::Diag => fit_once::<6>(model, &pts, mask, opts, start),
         EllipsoidModel::Sym => fit_once::<9>(model, &pts, mask, opts, start),
     };
-    let (mut u, mut b) = fit(&mask, None)?;
+    let (mut u, mut b, first_cond) = fit(&mask, None)?;
+    let mut cond = first_cond.unwrap_or(f64::NAN);
     let mut rounds = 0;
     if opts.robust {
         while rounds < opts.max_robust_iter {
@@ -1224,7 +1273,8 @@ pub fn fit_ellipsoid(
             }
             mask = new_mask;
             rounds += 1;
-            (u, b) = fit(&mask, Some((u, b)))?;
+            let (u_new, b_new, c) = fit(&mask, Some((u, b)))?;
+            (u, b, cond) = (u_new, b_new, c.unwrap_or(cond));
         }
     }
 
@@ -1267,40 +1317,49 @@ pub fn fit_ellipsoid(
         n_samples: n,
         n_inliers: mask.iter().filter(|&&k| k).count(),
         spread_ratio: spread,
+        cond,
         robust_iterations: rounds,
     })
 }
 
+/// `U`, `b` in normalised coordinates and, when the algebraic fit ran, its condition number.
+type FitOnce = Result<(Matrix3<f64>, Vector3<f64>, Option<f64>), CalError>;
+
 /// One fit on the masked points: algebraic (or warm start), then the optional refinement; the
 /// refined `U` is checked again so refinement cannot produce an implausible correction.
+
 fn fit_once<const P: usize>(
     model: EllipsoidModel,
     pts: &[Vector3<f64>],
     mask: &[bool],
     opts: &EllipsoidOptions,
     start: Option<(Matrix3<f64>, Vector3<f64>)>,
-) -> Result<(Matrix3<f64>, Vector3<f64>), CalError> {
-    let (u0, b0) = match (start, opts.refine) {
-        (Some(s), true) => s,
-        _ => algebraic_fit::<P>(model, pts, mask, opts)?,
+) -> FitOnce {
+    let (u0, b0, cond) = match (start, opts.refine) {
+        (Some((u, b)), true) => (u, b, None),
+        _ => {
+            let (u, b, cond) = algebraic_fit::<P>(model, pts, mask, opts)?;
+            (u, b, Some(cond))
+        }
     };
     if !opts.refine {
-        return Ok((u0, b0));
+        return Ok((u0, b0, cond));
     }
     let (u, b) = lm_refine::<P>(model, pts, mask, u0, b0);
     sqrtm_spd(&(u * u), opts.max_axis_ratio)?;
-    Ok((u, b))
+    Ok((u, b, cond))
 }
 
 /// Automatic model choice from the number of samples `n` and the spread ratio `ρ`
 /// (sqrt(λ_min/λ_max) of the sample covariance; 1 for full sphere coverage, 0.5 for a hemisphere,
-/// near 0 for a vehicle that only yaws): `Sym` if `n ≥ 100` and `ρ ≥ 0.35`, `Diag` if `n ≥ 50` and
-/// `ρ ≥ 0.2`, else `Eye` (the sphere fit, whose 4 parameters need the least coverage).
+/// near 0 for a vehicle that only yaws): with `ρ ≥ 0.3` `Sym` if `n ≥ 100`, `Diag` if `n ≥ 50`;
+/// otherwise `Eye`, the sphere fit, whose 4 parameters need the least data (and which still
+/// refuses `ρ` below [`EllipsoidOptions::min_spread`]).
 pub fn choose_model(samples: &[[f64; 3]]) -> EllipsoidModel {
     let (n, rho) = (samples.len(), spread_ratio(samples));
-    if n >= 100 && rho >= 0.35 {
+    if n >= 100 && rho >= 0.3 {
         EllipsoidModel::Sym
-    } else if n >= 50 && rho >= 0.2 {
+    } else if n >= 50 && rho >= 0.3 {
         EllipsoidModel::Diag
     } else {
         EllipsoidModel::Eye
@@ -1974,20 +2033,31 @@ mod tests {
         assert_eq!(choose_model(&full[..30]), EllipsoidModel::Eye);
         let fit = fit_ellipsoid_auto(&full, &EllipsoidOptions::default()).unwrap();
         assert_eq!(fit.model, EllipsoidModel::Sym);
-        // Yaw through all headings with only ±5° of pitch and roll: poor coverage → sphere fit.
+        // A vehicle yawing through all headings with ±A° of pitch and roll.
         let h = Vector3::from(EARTH);
-        let car: Vec<[f64; 3]> = (0..2000)
-            .map(|k| {
-                let t = k as f64;
-                let r = Rotation3::from_euler_angles(
-                    5.0 * DEG * libm::sin(t * 0.013),
-                    5.0 * DEG * libm::sin(t * 0.0071),
-                    t * 0.01,
-                );
-                (s * (r.inverse() * h) + b).into()
-            })
-            .collect();
-        assert!(spread_ratio(&car) < 0.2);
+        let drive = |amp: f64| -> Vec<[f64; 3]> {
+            (0..2000)
+                .map(|k| {
+                    let t = k as f64;
+                    let r = Rotation3::from_euler_angles(
+                        amp * DEG * libm::sin(t * 0.013),
+                        amp * DEG * libm::sin(t * 0.0071),
+                        t * 0.01,
+                    );
+                    (s * (r.inverse() * h) + b).into()
+                })
+                .collect()
+        };
+        // ±5°: too flat for any 3-D fit, refused rather than fitted.
+        let flat = drive(5.0);
+        assert!(matches!(
+            fit_ellipsoid_auto(&flat, &EllipsoidOptions::default()),
+            Err(CalError::Degenerate { spread_ratio }) if spread_ratio < 0.2
+        ));
+        // ±15°: enough for a sphere, not for the soft-iron models.
+        let car = drive(15.0);
+        let rho = spread_ratio(&car);
+        assert!((0.2..0.3).contains(&rho), "spread {rho}");
         assert_eq!(choose_model(&car), EllipsoidModel::Eye);
         let fit = fit_ellipsoid_auto(&car, &EllipsoidOptions::default()).unwrap();
         assert_eq!(fit.model, EllipsoidModel::Eye);

@@ -27,6 +27,9 @@
 //! cyclically until `N` terms are filled: with n poles and `N > n` the list repeats from the
 //! slowest pole. If a single term remains and the next unit is a pair `−a ± jb`, the real pole
 //! `−√(a² + b²)` (same natural frequency) fills it.
+//!
+//! Available with the `std` feature only (dynamically sized matrices need an allocator).
+#![cfg(feature = "std")]
 
 use crate::kautz::{self, KautzError, Pole};
 use crate::linalg::{self, CareSolution, CareWorkspace, HorizonIntegral, LinalgError};

@@ -282,6 +282,7 @@ fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py,
     d.set_item("n_samples", f.n_samples)?;
     d.set_item("n_inliers", f.n_inliers)?;
     d.set_item("spread_ratio", f.spread_ratio)?;
+    d.set_item("cond", f.cond)?;
     d.set_item("robust_iterations", f.robust_iterations)?;
     Ok(d)
 }
@@ -293,11 +294,11 @@ fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py,
 /// (choice by sample count and spread, falling back to simpler models). robust: MAD trimming of the
 /// norm residual; refine: Levenberg-Marquardt after the algebraic fit; expected_strength (uT):
 /// scale the correction to this field norm (else det(correction) = 1). Other keywords override
-/// the core's defaults (k_mad 3.5, min_sigma 0.002, max_robust_iter 8, min_spread 0.02,
+/// the core's defaults (k_mad 3.5, min_sigma 0.002, max_robust_iter 8, min_spread 0.2,
 /// max_cond 1e4, max_axis_ratio 3).
 /// Returns a dict: model, offset (3,), soft_iron (3, 3), correction (3, 3), field_strength,
 /// before / after {rms_pct, std_pct, max_pct} of the field norm against field_strength over the
-/// inliers, n_samples, n_inliers, spread_ratio, robust_iterations.
+/// inliers, n_samples, n_inliers, spread_ratio, cond (of the algebraic design), robust_iterations.
 /// Raises ValueError for degenerate (planar), too few, non-finite or non-ellipsoidal data.
 #[pyfunction]
 #[pyo3(signature = (m, model="sym", robust=true, *, refine=true, expected_strength=None, k_mad=None, min_sigma=None, max_robust_iter=None, min_spread=None, max_cond=None, max_axis_ratio=None))]

@@ -9,6 +9,7 @@ magnetic field in µT) and raises ``LogError`` naming the file and what is wrong
 
 from __future__ import annotations
 
+import io
 import inspect
 from pathlib import Path
 from typing import Callable
@@ -62,8 +63,8 @@ def _hdf5_keys(p: Path) -> set[str]:
 def _mat_names(p: Path) -> set[str]:
     import scipy.io
 
-    check_mat5(p)  # scipy crashes on some corrupted files instead of raising
-    return {name for name, _, _ in scipy.io.whosmat(p)}
+    # check_mat5: scipy crashes on some corrupted files instead of raising.
+    return {name for name, _, _ in scipy.io.whosmat(io.BytesIO(check_mat5(p)))}
 
 
 def detect_format(path: str | Path) -> str:

@@ -11,6 +11,7 @@ errors are the same in either earth frame, so the benchmark's metrics are unchan
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,8 +69,7 @@ def _load_hdf5(p: Path, matlab: bool) -> dict[str, np.ndarray | float]:
 def _load_mat5(p: Path) -> dict[str, np.ndarray | float]:
     import scipy.io
 
-    check_mat5(p)
-    mat = scipy.io.loadmat(p, variable_names=list(_ARRAYS) + ["sampling_rate"])
+    mat = scipy.io.loadmat(io.BytesIO(check_mat5(p)), variable_names=list(_ARRAYS) + ["sampling_rate"])
     out: dict[str, np.ndarray | float] = {k: np.asarray(mat[k]) for k in _ARRAYS if k in mat}
     if "sampling_rate" in mat:
         out["sampling_rate"] = float(np.asarray(mat["sampling_rate"]).reshape(-1)[0])

@@ -11,6 +11,7 @@ wherever ``GPS_TOW`` (GPS time of week) changes, and only new fixes become GPS s
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 from typing import Any
 
@@ -78,8 +79,7 @@ def read_thor(
     import scipy.io
 
     p = check_file(path)
-    check_mat5(p)
-    mat = scipy.io.loadmat(p, squeeze_me=True, struct_as_record=False)
+    mat = scipy.io.loadmat(io.BytesIO(check_mat5(p)), squeeze_me=True, struct_as_record=False)
     fd = mat.get("flight_data")
     if fd is None or not hasattr(fd, "_fieldnames"):
         names = ", ".join(k for k in mat if not k.startswith("__")) or "none"

@@ -61,7 +61,7 @@ class Truth:
 
     ``quat`` body->NED (n, 4); ``euler`` roll, pitch, yaw (rad, yaw wrapped to (-pi, pi]);
     ``pos_ned`` m from the site (the start); ``vel_ned`` m/s, ``acc_ned`` m/s^2; ``omega_body``
-    rad/s, the ideal gyro (sample k rotates quat[k] into quat[k+1] in 1/rate_hz);
+    rad/s, the ideal gyro (sample k rotates quat[k-1] into quat[k]: the interval ending at t[k]);
     ``wind_ned`` m/s (air mass velocity; zero for the car); ``airspeed`` m/s (car: speed);
     ``mag_disturbance_body`` uT, the transient/electrical-load field added to the magnetometer;
     ``disturbance_intervals`` (start s, end s) of those disturbances.
@@ -130,9 +130,11 @@ def simulate_with_truth(
         kin = car_kinematics(rng(_TRAJECTORY), t_all, duration, spec.default_duration_s)
     else:
         kin = flight_kinematics(rng(_TRAJECTORY), t_all, duration)
-    t, q = t_all[:n], kin.quat[:n]
+    # Output samples 1..n: gyro sample k is the rate over the interval that ends at t[k], the
+    # convention of real IMUs (and of the estimators), which integrate it into sample k.
+    t, q = t_all[1:], kin.quat[1:]
     omega = body_rates(kin.quat, dt)
-    f_b = nav_to_body(q, kin.acc[:n] - GRAVITY_NED)
+    f_b = nav_to_body(q, kin.acc[1:] - GRAVITY_NED)
     m_b = nav_to_body(q, EARTH_FIELD_NED_UT)
 
     drawn = draw_vehicle(np.random.default_rng([int(vehicle_seed), spec.code, _VEHICLE]),
@@ -150,13 +152,14 @@ def simulate_with_truth(
             # Switched on only once airborne (take-off and climb-out take about 100 s).
             disturbance, intervals = load_disturbances(
                 rng(_DISTURBANCE), t, vehicle.electrical_load_uT, duration, 120.0)
-        sensed = f_b + (engine_vibration(rng(_VIBRATION), t, kin.speed[:n]) if spec.engine_vibration else 0.0)
+        sensed = f_b + (engine_vibration(rng(_VIBRATION), t, kin.speed[1:]) if spec.engine_vibration else 0.0)
         gyro = gyro_measurements(rng(_GYRO), omega, dt, vehicle)
         accel = accel_measurements(rng(_ACCEL), sensed, dt, vehicle)
         mag = mag_measurements(rng(_MAG), m_b, disturbance, vehicle)
 
     # GPS: fixes at multiples of 1/gps_rate_hz within the IMU span, of the state latency earlier.
-    t_gps = np.arange(int(math.floor(t[-1] * gps_rate_hz + 1e-9)) + 1) / gps_rate_hz
+    t_gps = np.arange(int(math.ceil(t[0] * gps_rate_hz - 1e-9)),
+                      int(math.floor(t[-1] * gps_rate_hz + 1e-9)) + 1) / gps_rate_hz
     t_fix = np.clip(t_gps - gps_latency_s, 0.0, None)
     pos_gps, vel_gps = kin.pos_spline(t_fix), kin.vel_spline(t_fix)
     if not ideal:
@@ -194,11 +197,11 @@ def simulate_with_truth(
     log.add("mag", t, mag)
     log.add("gps", t_gps[keep], gps)
     log.add("ref", t, ref)
-    euler = kin.euler[:n].copy()
+    euler = kin.euler[1:].copy()
     euler[:, 2] = wrap_pi(euler[:, 2])
     truth = Truth(
-        t=t, quat=q, euler=euler, pos_ned=kin.pos[:n], vel_ned=kin.vel[:n], acc_ned=kin.acc[:n],
-        omega_body=omega, wind_ned=kin.wind[:n], airspeed=kin.airspeed[:n],
+        t=t, quat=q, euler=euler, pos_ned=kin.pos[1:], vel_ned=kin.vel[1:], acc_ned=kin.acc[1:],
+        omega_body=omega, wind_ned=kin.wind[1:], airspeed=kin.airspeed[1:],
         mag_disturbance_body=disturbance, disturbance_intervals=intervals,
     )
     return log, truth
