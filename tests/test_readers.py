@@ -323,13 +323,16 @@ def test_thor_airborne_span(thor_log):
         read_thor(THOR, airborne_only=True, airborne_speed_mps=100.0)
 
 
-def write_thor_like(path: Path, n: int = 500, drop: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def write_thor_like(path: Path, n: int = 500, drop: tuple[str, ...] = (),
+                    **fields: np.ndarray) -> dict[str, np.ndarray]:
+    """A small UMN-layout MAT file (savemat), with ``fields`` overriding the defaults."""
     rng = np.random.default_rng(3)
     t = 0.02 * np.arange(1, n + 1)
     fd = {k: rng.normal(size=n) * 0.01 for k in ("p", "q", "r", "ax", "ay", "hx", "hy", "hz", "vn", "ve", "vd")}
     fd.update(time=t, az=np.full(n, -9.81), lat=np.full(n, 45.0), lon=np.full(n, -93.0), alt=np.full(n, 250.0),
               GPS_TOW=np.floor(t) + 1000.0, phi=np.full(n, 0.1), theta=np.full(n, -0.2), psi=np.full(n, 3.0),
               navValid=np.zeros(n), imuStatus=np.full(n, 3.0))
+    fd.update(fields)
     for k in drop:
         fd.pop(k)
     scipy.io.savemat(path, {"flight_data": fd})
@@ -338,10 +341,14 @@ def write_thor_like(path: Path, n: int = 500, drop: tuple[str, ...] = ()) -> dic
 
 def test_thor_synthetic_file_and_missing_fields(tmp_path):
     p = tmp_path / "flight.mat"
-    fd = write_thor_like(p)
+    nav = np.zeros(500)
+    nav[:10] = nav[480:] = 1  # not yet initialised; then a GPS outage until the end
+    fd = write_thor_like(p, navValid=nav)
     log = read_foreign(p)
     assert len(log["gps"]) == len(np.unique(fd["GPS_TOW"]))
     np.testing.assert_allclose(log["ref"].data[0], euler_to_quat(0.1, -0.2, 3.0))
+    assert log["ref"].t[0] == fd["time"][10] and len(log["ref"]) == 490
+    assert log.meta["ref_coasting_spans_s"] == [[fd["time"][480], fd["time"][499]]]
     missing = tmp_path / "nop.mat"
     write_thor_like(missing, drop=("p",))
     with pytest.raises(LogError, match="nop.mat: flight_data lacks required field.*p"):
@@ -562,7 +569,7 @@ def fuzz_seeds(tmp_path_factory) -> list[Path]:
             f[k] = v
         f.attrs["sampling_rate"] = 285.0
     nmea = d / "gps.nmea"
-    nmea.write_text("\n".join(nmea_fixes(dt.datetime(2022, 1, 1, tzinfo=dt.timezone.utc), 20)) + "\n")
+    nmea.write_text("\n".join(nmea_fixes(dt.datetime(2022, 1, 1, tzinfo=dt.UTC), 20)) + "\n")
     bin_ = d / "flight.bin"
     write_dataflash(bin_)
     seeds = [ulg, mat, csv, h5, nmea, bin_]
@@ -598,8 +605,14 @@ def test_fuzz_bounded(tmp_path, fuzz_seeds):
 
 
 @pytest.mark.parametrize("path,limit", [(SAMPLE, 2.0), (THOR, 2.0)])
-def test_readers_are_fast(path, limit):
-    read_foreign(path)  # warm imports
+def test_readers_are_fast(tmp_path, path, limit):
+    # Warm the imports on a small file of the same format (not this one: no cache may help).
+    small = tmp_path / f"small{path.suffix}"
+    if path.suffix == ".mat":
+        write_thor_like(small)
+    else:
+        rewrite_ulog(SITL, small, {"sensor_combined"})
+    read_foreign(small)
     t0 = time.perf_counter()
     read_foreign(path)
     assert time.perf_counter() - t0 < limit
@@ -637,7 +650,7 @@ def nmea_fixes(start: dt.datetime, n: int, speed: float = 10.0, course_deg: floa
 
 
 def test_nmea_fixes_units_and_times_across_midnight(tmp_path):
-    start = dt.datetime(2021, 12, 31, 23, 59, 57, tzinfo=dt.timezone.utc)
+    start = dt.datetime(2021, 12, 31, 23, 59, 57, tzinfo=dt.UTC)
     p = tmp_path / "gps.nmea"
     p.write_text("\r\n".join(nmea_fixes(start, 6, course_deg=30.0)) + "\r\n")
     assert detect_format(p) == "nmea"
@@ -659,7 +672,7 @@ def test_nmea_fixes_units_and_times_across_midnight(tmp_path):
 
 
 def test_nmea_invalid_fixes_checksums_and_no_fix(tmp_path):
-    start = dt.datetime(2022, 5, 1, 12, 0, 0, tzinfo=dt.timezone.utc)
+    start = dt.datetime(2022, 5, 1, 12, 0, 0, tzinfo=dt.UTC)
     lines = nmea_fixes(start, 10, vtg=False)
     # Epoch 3 invalid in both sentences (GGA quality 0, RMC status V).
     from pynmea2 import NMEASentence
@@ -676,7 +689,8 @@ def test_nmea_invalid_fixes_checksums_and_no_fix(tmp_path):
     assert len(gps) == 9 and 3 not in np.round(gps.t - start.timestamp())
     lines[10] = lines[10].replace("5", "6", 1)  # a corrupted character: checksum fails
     p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(LogError, match=r"a.nmea: corrupted: 1 of 20 sentences fail their checksum \(first at line 11\)"):
+    with pytest.raises(LogError, match=r"a.nmea: corrupted: 1 of 20 sentences fail their checksum "
+                                       r"\(first at line 11\)"):
         read_nmea(p)
     assert read_nmea(p, max_bad_fraction=0.1).meta["nmea_bad_sentences"] == 1
     gsv = tmp_path / "gsv.nmea"
@@ -697,7 +711,7 @@ def test_axis_map_accepts_exactly_the_24_rotations():
     ok = 0
     for perm in permutations(range(3)):
         for signs in product((0, 1), repeat=3):
-            code = "".join(("FRD"[a], "BLU"[a])[s] for a, s in zip(perm, signs))
+            code = "".join(("FRD"[a], "BLU"[a])[s] for a, s in zip(perm, signs, strict=True))
             try:
                 m = axis_map(code)
             except LogError:
@@ -724,14 +738,17 @@ def write_mapped(tmp_path: Path, n: int = 60) -> tuple[Path, dict[str, np.ndarra
     m_b = c_nb @ np.array([20.0, 1.0, 45.0])
     w_b = rng.normal(size=(n, 3))
     M = axis_map("FLU")  # v_b = M v_s
-    to_s = lambda v: v @ M  # v_s = M^T v_b, row-wise
+
+    def to_s(v: np.ndarray) -> np.ndarray:
+        return v @ M  # v_s = M^T v_b, row-wise
+
     q_enu_ned = quat_conj(np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0]))
     q_s_enu = quat_multiply(quat_multiply(q_enu_ned, q_bn), dcm_to_quat(M))
     t_ms = 10.0 * np.arange(n) + 5000
-    cols = {"t_ms": t_ms, **dict(zip(("gx", "gy", "gz"), np.degrees(to_s(w_b)).T)),
-            **dict(zip(("ax", "ay", "az"), (to_s(f_b) / 9.80665).T)),
-            **dict(zip(("mx", "my", "mz"), (to_s(m_b) / 100.0).T)),
-            **dict(zip(("qw", "qx", "qy", "qz"), q_s_enu.T))}
+    cols = {"t_ms": t_ms, **dict(zip(("gx", "gy", "gz"), np.degrees(to_s(w_b)).T, strict=True)),
+            **dict(zip(("ax", "ay", "az"), (to_s(f_b) / 9.80665).T, strict=True)),
+            **dict(zip(("mx", "my", "mz"), (to_s(m_b) / 100.0).T, strict=True)),
+            **dict(zip(("qw", "qx", "qy", "qz"), q_s_enu.T, strict=True))}
     lines = [",".join(cols)]
     for i in range(n):
         cells = [repr(float(v[i])) for v in cols.values()]
@@ -889,7 +906,8 @@ def write_rosbag(path: Path, version: int, n: int = 100, with_imu: bool = True) 
     m_b = c_nb @ np.array([18.0, 2.0, 44.0])
     w_b = rng.normal(size=(n, 3))
     M = axis_map("FLU")
-    q_s_enu = quat_multiply(quat_multiply(quat_conj(np.array([0, np.sqrt(0.5), np.sqrt(0.5), 0])), q_bn), dcm_to_quat(M))
+    q_enu_ned = quat_conj(np.array([0, np.sqrt(0.5), np.sqrt(0.5), 0]))
+    q_s_enu = quat_multiply(quat_multiply(q_enu_ned, q_bn), dcm_to_quat(M))
 
     def header(k: float, frame: str = "imu"):
         sec = int(k)
@@ -899,7 +917,10 @@ def write_rosbag(path: Path, version: int, n: int = 100, with_imu: bool = True) 
         return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
 
     V3, Q = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
-    vec = lambda v: V3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+    def vec(v):
+        return V3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
     cov = np.zeros(9)
     if version == 1:
         from rosbags.rosbag1 import Writer
@@ -961,7 +982,8 @@ def test_rosbag_conventions(tmp_path, version):
 def test_rosbag_missing_imu_and_choice(tmp_path):
     p = tmp_path / "noimu.bag"
     write_rosbag(p, 1, with_imu=False)
-    with pytest.raises(LogError, match=r"noimu.bag: no sensor_msgs/Imu topic; the bag has /fix \(sensor_msgs/msg/NavSatFix\), /fix_velocity"):
+    with pytest.raises(LogError, match=r"noimu.bag: no sensor_msgs/Imu topic; "
+                                       r"the bag has /fix \(sensor_msgs/msg/NavSatFix\), /fix_velocity"):
         read_foreign(p)
     with pytest.raises(LogError, match="topic '/nope' for mag is not a sensor_msgs/msg/MagneticField topic"):
         read_rosbag(tmp_path / "noimu.bag", topics={"mag": "/nope"})
@@ -969,3 +991,20 @@ def test_rosbag_missing_imu_and_choice(tmp_path):
     cut.write_bytes(p.read_bytes()[:3000])
     with pytest.raises(LogError, match="cut.bag"):
         read_foreign(cut)
+
+
+def test_axes_option_rotates_body_frame_consistently(sample_log):
+    """Re-expressing a log in another body frame changes body components but not the physics:
+    the specific force and field rotated to NED by the (re-expressed) reference are unchanged."""
+    turned = read_foreign(SAMPLE, axes="RBD")  # x right, y back, z down: 90° yaw mount
+    np.testing.assert_allclose(turned.accel[:, 0], -sample_log.accel[:, 1])
+    np.testing.assert_allclose(turned.accel[:, 1], sample_log.accel[:, 0])
+    np.testing.assert_allclose(turned.accel[:, 2], sample_log.accel[:, 2])
+    j = np.clip(np.searchsorted(sample_log["ref"].t, sample_log.t_imu), 0, len(sample_log["ref"]) - 1)
+    f_ned = quat_rotate(sample_log["ref"].data[j], sample_log.accel)
+    np.testing.assert_allclose(quat_rotate(turned["ref"].data[j], turned.accel), f_ned, atol=1e-9)
+    assert turned.meta["axes"] == "sensor RBD mapped to FRD"
+    same = read_foreign(SAMPLE, axes="FRD")
+    np.testing.assert_allclose(same.accel, sample_log.accel)
+    with pytest.raises(LogError, match="right-handed"):
+        read_foreign(SAMPLE, axes="FRU")

@@ -134,6 +134,9 @@ pub struct Ekf {
     flags: u32,
 }
 
+/// Initial tilt uncertainty (rad) when the first samples show motion.
+const MOVING_START_TILT_SIGMA: f64 = 0.5;
+
 const TILT: usize = 0;
 const HEADING: usize = 1;
 const COURSE: usize = 2;
@@ -169,9 +172,14 @@ impl Ekf {
         &self.p
     }
 
-    fn initialise(&mut self, t: f64, accel: &Vector3<f64>) {
+    fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = crate::measurement::tilt_from_accel(accel);
-        let (ti, hi, bi) = (self.s.init_tilt_sigma, self.s.init_heading_sigma, self.s.init_bias_sigma);
+        let (mut ti, hi, bi) = (self.s.init_tilt_sigma, self.s.init_heading_sigma, self.s.init_bias_sigma);
+        // Started while moving: the levelled attitude may be off by the acceleration's tilt,
+        // so it must not be trusted enough to gate out the measurements that correct it.
+        if (accel.norm() - self.s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
+            ti = ti.max(MOVING_START_TILT_SIGMA);
+        }
         self.x = Vector6::new(roll, pitch, 0.0, 0.0, 0.0, 0.0);
         let bias_var = if self.s.gyro_bias { bi * bi } else { 0.0 };
         self.p = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
@@ -281,7 +289,7 @@ impl Ekf {
 impl Estimator for Ekf {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         if !self.initialised {
-            self.initialise(t, accel);
+            self.initialise(t, gyro, accel);
             self.omega = *gyro;
             return;
         }

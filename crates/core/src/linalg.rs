@@ -15,7 +15,9 @@
 #![cfg(feature = "std")]
 
 use core::fmt;
-use nalgebra::{DMatrix, DVector};
+/// The matrix types of this module's API (re-exported so that dependants need not name
+/// nalgebra themselves).
+pub use nalgebra::{DMatrix, DVector};
 
 /// Errors of the linear-algebra routines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -1007,11 +1009,6 @@ pub fn horizon_integral(
     Ok((hi.i, hi.e))
 }
 
-/// Column vector from a slice (small helper shared by the sibling modules).
-pub fn column(v: &[f64]) -> DVector<f64> {
-    DVector::from_column_slice(v)
-}
-
 #[cfg(test)]
 pub(crate) mod testutil {
     //! Helpers shared by the tests of linalg, kautz and mpc.
@@ -1140,8 +1137,8 @@ mod tests {
         for n in [3, 6, 9] {
             let v = random_matrix(&mut rng, n, n) + DMatrix::identity(n, n) * 2.0;
             let d: Vec<f64> = (0..n).map(|_| rng.gen_range(-4.0..2.0)).collect();
-            let a = &v * DMatrix::from_diagonal(&column(&d)) * v.clone().try_inverse().unwrap();
-            let ed = DMatrix::from_diagonal(&column(&d.iter().map(|x| x.exp()).collect::<Vec<_>>()));
+            let a = &v * DMatrix::from_diagonal(&DVector::from_column_slice(&d)) * v.clone().try_inverse().unwrap();
+            let ed = DMatrix::from_diagonal(&d.iter().map(|x| x.exp()).collect::<DVector<f64>>());
             let expect = &v * ed * v.clone().try_inverse().unwrap();
             assert!(rel_diff(&expm(&a).unwrap(), &expect) < 1e-11, "n={n}");
         }

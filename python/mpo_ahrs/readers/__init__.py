@@ -12,10 +12,10 @@ from __future__ import annotations
 import io
 import inspect
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 from ..log import LogError, SensorLog
-from ._common import check_file, fail, parser_guard
+from ._common import axis_map, check_file, fail, parser_guard, remap_axes
 from ._matfile import check_mat5
 from .broad import BroadTrial, list_broad_trials, read_broad, read_broad_trial
 from .csvmap import mapping_for, read_mapped_csv
@@ -27,7 +27,7 @@ from .umn_thor import read_thor
 from .xio import XIO_HEADER, read_xio_csv
 
 __all__ = [
-    "FORMATS", "detect_format", "read_foreign",
+    "FORMATS", "detect_format", "read_foreign", "axis_map", "remap_axes",
     "read_ulog", "read_dataflash", "read_rosbag", "read_thor", "read_xio_csv", "read_nmea",
     "read_mapped_csv", "read_broad", "read_broad_trial", "BroadTrial", "list_broad_trials",
 ]
@@ -101,11 +101,16 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-def read_foreign(path: str | Path, format: str | None = None, **options) -> SensorLog:
+def read_foreign(
+    path: str | Path, format: str | None = None, *, axes: str | None = None, **options
+) -> SensorLog:
     """Read a log in any supported foreign format; ``format`` (a ``FORMATS`` key) skips detection.
 
-    ``options`` go to the format's reader (see each ``read_*``); an option the reader does not
-    take raises ``TypeError`` listing the ones it does.
+    ``axes``: where the IMU is mounted in the vehicle other than the reader assumes, the
+    directions in the vehicle of the read log's x, y, z axes (e.g. ``"RBD"``, any of the 24 codes
+    of ``axis_map``); the log is then re-expressed in the vehicle's FRD frame. ``options`` go to
+    the format's reader (see each ``read_*``); an option the reader does not take raises
+    ``TypeError`` listing the ones it does.
     """
     if format is None:
         format = detect_format(path)
@@ -117,4 +122,5 @@ def read_foreign(path: str | Path, format: str | None = None, **options) -> Sens
     unknown = sorted(set(options) - set(accepted))
     if unknown:
         raise TypeError(f"{format} reader: unknown option(s) {unknown}; it accepts {accepted}")
-    return reader(path, **options)
+    log = reader(path, **options)
+    return log if axes is None else remap_axes(log, axes)

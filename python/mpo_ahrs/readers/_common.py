@@ -6,7 +6,8 @@ import contextlib
 import functools
 import io
 from pathlib import Path
-from typing import Callable, Iterator, TypeVar
+from typing import TypeVar
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -89,6 +90,29 @@ def axis_map(code: str) -> np.ndarray:
     if not np.isclose(np.linalg.det(m), 1.0):
         raise LogError(f"axes {code!r}: not a right-handed frame (a repeated axis or a mirror image)")
     return m
+
+
+def remap_axes(log: SensorLog, axes: str) -> SensorLog:
+    """The log re-expressed in the FRD body frame, for sensor axes pointing as ``axes`` says
+    (see ``axis_map``): vectors ``v_b = M v_s``; attitudes ``q_b^n = q_s^n ⊗ q(C_b^s)``,
+    ``C_b^s = M^T``. Streams without a sensor frame (GPS) are unchanged."""
+    from ..rotations import dcm_to_quat, quat_multiply, quat_normalize
+
+    m = axis_map(axes)
+    out = SensorLog(meta={**log.meta, "axes": f"sensor {axes.upper()} mapped to FRD"})
+    q_sb = dcm_to_quat(m.T)
+    for kind, s in log.streams.items():
+        d = s.data.copy()
+        if kind == "imu":
+            d[:, :3], d[:, 3:] = d[:, :3] @ m.T, d[:, 3:] @ m.T
+        elif kind == "mag":
+            d = d @ m.T
+        elif kind in ("ref", "est"):
+            d[:, :4] = quat_normalize(quat_multiply(d[:, :4], q_sb))
+            if kind == "est":
+                d[:, 4:] = d[:, 4:] @ m.T
+        out.add(kind, s.t, d)
+    return out
 
 
 def changed_rows(values: np.ndarray) -> np.ndarray:

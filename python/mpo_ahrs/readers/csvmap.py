@@ -29,9 +29,9 @@ Example mapping (TOML; JSON with the same structure works too)::
     frame = "NED"            # the earth frame: NED or ENU; the body is the sensor frame above
 
 A stream's sample exists on the rows where its columns are all filled (empty cells mean no
-sample: multi-rate logs); a row with only some of them filled is an error. Sensor-frame vectors
-become FRD body vectors with ``axis_map(axes)``; a sensor-to-earth reference quaternion becomes
-body-to-NED as ``q_b^n = q(NED<-earth) ⊗ q_s^earth ⊗ q(C_b^s)``.
+sample: multi-rate logs); a row with only some of them filled is an error. Sensor-frame data
+become FRD body data with ``remap_axes(log, axes)``; a sensor-to-earth reference quaternion
+becomes body-to-NED as ``q_b^n = q(NED<-earth) ⊗ q_s^earth ⊗ q(C_b^s)``.
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 
 from ..log import SensorLog
-from ..rotations import Q_NED_FROM_ENU, dcm_to_quat, euler_to_quat, quat_multiply, quat_normalize
-from ._common import G0, UT_PER_GAUSS, add_stream, axis_map, changed_rows, check_file, fail, guarded
+from ..rotations import enu_to_ned_quat, euler_to_quat, quat_normalize
+from ._common import G0, UT_PER_GAUSS, add_stream, axis_map, changed_rows, check_file, fail, guarded, remap_axes
 
 __all__ = ["read_mapped_csv", "mapping_for"]
 
@@ -119,7 +119,10 @@ def read_mapped_csv(path: str | Path, *, mapping: str | Path | dict[str, Any] | 
             plan[kind] = cols(spec[kind].get("columns"), n, f"{kind}.columns")
     if "ref" in spec:
         r = spec["ref"]
-        plan["ref"] = cols(r["quaternion"], 4, "ref.quaternion") if "quaternion" in r else cols(r.get("euler"), 3, "ref.euler")
+        if "quaternion" in r:
+            plan["ref"] = cols(r["quaternion"], 4, "ref.quaternion")
+        else:
+            plan["ref"] = cols(r.get("euler"), 3, "ref.euler")
     used = sorted({c for v in plan.values() for c in v})
     data = np.genfromtxt(p, delimiter=delim, skip_header=1, usecols=used, filling_values=np.nan,
                          invalid_raise=True, ndmin=2, encoding="utf-8")
@@ -127,11 +130,12 @@ def read_mapped_csv(path: str | Path, *, mapping: str | Path | dict[str, Any] | 
         raise fail(p, "no data rows after the header")
     col = {c: data[:, i] for i, c in enumerate(used)}
     t = col[plan["time"][0]] * _unit(_TIME, spec, "time_unit", "s", where)
-    m = axis_map(spec.get("axes", "FRD"))
+    axes = spec.get("axes", "FRD")
+    axis_map(axes)  # an invalid code fails before the data are converted
     log = SensorLog(meta={"source": str(p), "format": "csv_mapped", "mapping": where,
                           "vehicle": spec.get("vehicle", "unknown"),
                           "gps_course_is_heading": bool(spec.get("gps_course_is_heading", False)),
-                          "mag_unit": "uT", "axes": spec.get("axes", "FRD")})
+                          "mag_unit": "uT"})
     if "declination_deg" in spec:
         log.meta["declination_deg"] = float(spec["declination_deg"])
 
@@ -150,10 +154,10 @@ def read_mapped_csv(path: str | Path, *, mapping: str | Path | dict[str, Any] | 
     ti, b = rows("imu")
     gyro = b[:, :3] * _unit(_GYRO, imu, "gyro_unit", "rad/s", where)
     acc = b[:, 3:] * _unit(_ACCEL, imu, "accel_unit", "m/s^2", where) * (-1.0 if imu.get("accel_negate") else 1.0)
-    add_stream(log, "imu", ti, np.hstack([gyro @ m.T, acc @ m.T]), p, "mapped imu columns")
+    add_stream(log, "imu", ti, np.hstack([gyro, acc]), p, "mapped imu columns")
     if "mag" in plan:
         tm, b = rows("mag", spec["mag"].get("held", False))
-        add_stream(log, "mag", tm, b * _unit(_MAG, spec["mag"], "unit", "uT", where) @ m.T, p, "mapped mag columns")
+        add_stream(log, "mag", tm, b * _unit(_MAG, spec["mag"], "unit", "uT", where), p, "mapped mag columns")
     if "gps" in plan:
         tg, b = rows("gps", spec["gps"].get("held", False))
         b[:, :2] *= _unit(_LATLON, spec["gps"], "latlon_unit", "deg", where)
@@ -169,9 +173,6 @@ def read_mapped_csv(path: str | Path, *, mapping: str | Path | dict[str, Any] | 
         frame = r.get("frame", "NED")
         if frame not in ("NED", "ENU"):
             raise fail(where, f"ref.frame = {frame!r}: NED or ENU expected")
-        if frame == "ENU":
-            q = quat_multiply(Q_NED_FROM_ENU, q)
-        # The reference rotates sensor axes; the body axes are M times them: C_b^n = C_s^n M^T.
-        q = quat_normalize(quat_multiply(q, dcm_to_quat(m.T)))
-        add_stream(log, "ref", tr, q, p, "mapped ref columns")
-    return log
+        add_stream(log, "ref", tr, enu_to_ned_quat(q) if frame == "ENU" else q, p, "mapped ref columns")
+    # Built in the sensor frame, then re-expressed in FRD.
+    return remap_axes(log, axes)

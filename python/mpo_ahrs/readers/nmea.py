@@ -116,7 +116,7 @@ def read_nmea(path: str | Path, *, max_bad_fraction: float = 0.01) -> SensorLog:
         if dated:
             # Epochs before the first RMC take its date.
             day = e.date or first_date
-            times.append(dt.datetime.combine(day, dt.time(), tzinfo=dt.timezone.utc).timestamp() + e.tod)
+            times.append(dt.datetime.combine(day, dt.time(), tzinfo=dt.UTC).timestamp() + e.tod)
         else:
             times.append(day_offset + e.tod)
         rows.append(r)

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..log import SensorLog
-from ..rotations import Q_NED_FROM_ENU, dcm_to_quat, quat_multiply, quat_normalize
-from ._common import add_stream, axis_map, fail, guarded
+from ..rotations import enu_to_ned_quat, quat_normalize
+from ._common import add_stream, fail, guarded, remap_axes
 
 __all__ = ["read_rosbag", "ROS1_MAGIC", "is_ros2_bag"]
 
@@ -30,8 +30,6 @@ _TYPES = {
     "fix": "sensor_msgs/msg/NavSatFix",
     "vel": "geometry_msgs/msg/TwistStamped",
 }
-_FLU = axis_map("FLU")
-_Q_SENSOR_FROM_BODY = dcm_to_quat(_FLU.T)
 #: Largest time between a fix and the velocity sample paired with it, s.
 VEL_PAIR_TOLERANCE_S = 0.5
 
@@ -100,25 +98,25 @@ def read_rosbag(path: str | Path, *, topics: dict[str, str] | None = None) -> Se
                 v = msg.twist.linear
                 data[role].append((t, v.x, v.y, v.z))
     log = SensorLog(meta={"source": str(p), "format": "ros_bag", "vehicle": "unknown",
-                          "gps_course_is_heading": False, "mag_unit": "uT", "axes": "ROS FLU mapped to FRD",
+                          "gps_course_is_heading": False, "mag_unit": "uT",
                           "topics": {role: conns[0].topic for role, conns in chosen.items()}})
     if not data["imu"]:
         raise fail(p, f"IMU topic {log.meta['topics']['imu']!r} has no messages")
     imu = np.array(data["imu"], dtype=np.float64)
-    add_stream(log, "imu", imu[:, 0], np.hstack([imu[:, 1:4] @ _FLU.T, imu[:, 4:7] @ _FLU.T]), p,
-               log.meta["topics"]["imu"])
+    # Built in the sensor's FLU frame with NED earth frame, then re-expressed in FRD.
+    add_stream(log, "imu", imu[:, 0], imu[:, 1:7], p, log.meta["topics"]["imu"])
     has_q = imu[:, 11] != -1.0  # REP 145: covariance[0] = −1 means "no orientation estimate"
     if has_q.any():
-        q = quat_multiply(quat_multiply(Q_NED_FROM_ENU, quat_normalize(imu[has_q, 7:11])), _Q_SENSOR_FROM_BODY)
-        add_stream(log, "ref", imu[has_q, 0], quat_normalize(q), p, log.meta["topics"]["imu"] + " orientation")
+        q = enu_to_ned_quat(quat_normalize(imu[has_q, 7:11]))
+        add_stream(log, "ref", imu[has_q, 0], q, p, log.meta["topics"]["imu"] + " orientation")
         log.meta["reference"] = "onboard"
     if data.get("mag"):
         mag = np.array(data["mag"], dtype=np.float64)
-        add_stream(log, "mag", mag[:, 0], mag[:, 1:] * 1e6 @ _FLU.T, p, log.meta["topics"]["mag"])
+        add_stream(log, "mag", mag[:, 0], mag[:, 1:] * 1e6, p, log.meta["topics"]["mag"])
     if data.get("fix"):
         _add_gps(log, p, np.array(data["fix"], dtype=np.float64),
                  np.array(data.get("vel", []), dtype=np.float64).reshape(-1, 4))
-    return log
+    return remap_axes(log, "FLU")
 
 
 def _add_gps(log: SensorLog, p: Path, fix: np.ndarray, vel: np.ndarray) -> None:

@@ -50,10 +50,12 @@ def _info(mat: dict[str, Any]) -> dict[str, Any]:
     info = mat.get("flight_info")
     if info is None or not hasattr(info, "_fieldnames"):
         return {}
-    out = {}
+    out: dict[str, Any] = {}
     for k in info._fieldnames:
         v = getattr(info, k)
-        out[k] = v.item() if isinstance(v, np.ndarray) and v.size == 1 else v if isinstance(v, (str, int, float)) else str(v)
+        if isinstance(v, np.ndarray) and v.size == 1:
+            v = v.item()
+        out[k] = v if isinstance(v, (str, int, float)) else str(v)  # JSON-able meta
     return out
 
 
@@ -130,9 +132,12 @@ def read_thor(
         first = int(np.argmin(invalid))
         q = euler_to_quat(field("phi"), field("theta"), field("psi"))
         add_stream(log, "ref", t[first:], q[first:], p, "flight_data phi theta psi")
-        edges = np.flatnonzero(np.diff(invalid[first:].astype(int))) + first + 1
+        # Edges alternate: start of an invalid span, start of the next valid one (or the end).
+        edges = list(np.flatnonzero(np.diff(invalid[first:].astype(int))) + first + 1)
+        if len(edges) % 2:
+            edges.append(len(t))
         log.meta["ref_coasting_spans_s"] = [
-            [float(t[a]), float(t[b - 1])] for a, b in zip(edges[::2], np.r_[edges[1::2], len(t)])
+            [float(t[a]), float(t[b - 1])] for a, b in zip(edges[::2], edges[1::2], strict=True)
         ]
         log.meta["reference"] = "onboard"
         log.meta["reference_note"] = "the aircraft's own 15-state GPS/INS filter, not an independent INS"

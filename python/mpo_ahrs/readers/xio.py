@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..log import SensorLog
-from ._common import G0, add_stream, axis_map, changed_rows, check_file, fail, guarded
+from ._common import G0, add_stream, changed_rows, check_file, fail, guarded, remap_axes
 
 __all__ = ["read_xio_csv", "XIO_HEADER"]
 
@@ -28,8 +28,6 @@ _COLUMNS = (
     "Accelerometer X (g)", "Accelerometer Y (g)", "Accelerometer Z (g)",
     "Magnetometer X (uT)", "Magnetometer Y (uT)", "Magnetometer Z (uT)",
 )
-# FLU sensor axes to FRD body axes: a 180° rotation about x.
-_TO_FRD = axis_map("FLU")
 
 
 @guarded("x-io CSV")
@@ -59,13 +57,10 @@ def read_xio_csv(path: str | Path, *, hold_mag: bool = True, salvage: bool = Fal
         # numpy names the offending line counting from the first data line.
         raise fail(p, f"bad data row (line numbers after the header): {e}") from None
     t = rows[:, 0]
-    gyro = np.deg2rad(rows[:, 1:4]) @ _TO_FRD.T
-    acc = rows[:, 4:7] * G0 @ _TO_FRD.T
-    mag = rows[:, 7:10] @ _TO_FRD.T
+    gyro, acc, mag = np.deg2rad(rows[:, 1:4]), rows[:, 4:7] * G0, rows[:, 7:10]
     log = SensorLog(meta={"source": str(p), "format": "xio_csv", "vehicle": "unknown",
-                          "gps_course_is_heading": False, "mag_unit": "uT",
-                          "axes": "sensor FLU mapped to FRD: (x, -y, -z)"})
+                          "gps_course_is_heading": False, "mag_unit": "uT"})
     add_stream(log, "imu", t, np.hstack([gyro, acc]), p, "gyroscope and accelerometer columns")
     new = changed_rows(mag) if hold_mag else np.ones(len(t), bool)
     add_stream(log, "mag", t[new], mag[new], p, "magnetometer columns")
-    return log
+    return remap_axes(log, "FLU")  # (x, y, z)_FRD = (x, −y, −z)_FLU
