@@ -212,6 +212,10 @@ def test_ellipsoid_fit_matches_independent_numpy_fit():
     assert cal.before["std_pct"] == pytest.approx(100 * np.std(raw), rel=1e-9)
     assert cal.after["rms_pct"] < 0.4 < 10 < cal.before["rms_pct"]
     assert cal.span.coverage["spread_ratio"] > 0.7  # an ellipsoid, not a sphere
+    # Coverage: smallest principal std of the calibrated field over the strength (full sphere 0.577).
+    cov_ref = np.sqrt(np.linalg.eigvalsh(np.cov(h.T, bias=True))[0]) / strength
+    assert cal.span.coverage["coverage"] == pytest.approx(cov_ref, rel=1e-9)
+    assert cov_ref > 0.5
 
 
 def test_ellipsoid_robust_and_models():
@@ -239,6 +243,18 @@ def test_ellipsoid_refuses_degenerate_data():
     planar = yaw.inv().apply(EARTH_NED) + HARD + 0.125 * rng.standard_normal((500, 3))
     with pytest.raises(ValueError, match="degenerate field samples"):
         fit_ellipsoid(planar, "sym")
+    # A stationary sensor (the field plus noise) and a car that hardly pitches or rolls.
+    blob = EARTH_NED + rng.standard_normal((500, 3))
+    with pytest.raises(ValueError, match="do not lie on an ellipsoid"):
+        fit_ellipsoid(blob, "auto")
+    tilt = Rotation.from_euler("ZYX", np.column_stack([np.linspace(0, 8 * np.pi, 2000),
+                                                       np.radians(4) * np.sin(np.arange(2000) * 0.01),
+                                                       np.radians(4) * np.sin(np.arange(2000) * 0.017)]))
+    flat = tilt.inv().apply(EARTH_NED) @ SOFT.T + HARD + 0.125 * rng.standard_normal((2000, 3))
+    with pytest.raises(ValueError, match="cover too little of the sphere"):
+        fit_ellipsoid(flat, "eye")
+    with pytest.raises(ValueError, match="cover too little of the sphere|implausible soft-iron"):
+        fit_ellipsoid(flat, "sym")
     with pytest.raises(ValueError, match="too few samples: 8 given, at least 9"):
         fit_ellipsoid(cloud(rng, 8, SOFT, HARD, 0.0), "sym")
     m = cloud(rng, 100, SOFT, HARD, 0.1)

@@ -20,7 +20,7 @@ from .log import LogError, SensorLog
 __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "estimate_file", "EstimateResult"]
 
 #: Estimator names and their classes in the core. Each takes keyword settings (SI units).
-ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf}
+ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo}
 
 
 def vehicle_settings(meta: Mapping[str, Any]) -> dict[str, Any]:

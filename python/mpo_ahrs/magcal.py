@@ -57,7 +57,8 @@ class DataSpan:
     ``source``: free text (log file, scenario and seed...); ``t_start``/``t_end``: time range of the
     samples used (s, the log's clock; None if unknown); ``n_samples``: samples given to the fit;
     ``coverage``: what the data covered (harmonic: occupied sectors, largest empty arc in degrees,
-    condition number; ellipsoid: the spread ratio of the field cloud).
+    condition number; ellipsoid: the spread ratio of the raw field cloud and the coverage of the
+    calibrated one, see ``_core.ellipsoid_fit``).
     """
 
     source: str = ""
@@ -279,7 +280,7 @@ def fit_ellipsoid(m: np.ndarray, model: str = "sym", robust: bool = True, *,
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"field samples must have shape (n, 3), got {arr.shape}")
     res = _core.ellipsoid_fit(arr, model, robust, **options)
-    span = DataSpan.of(source, t, len(arr), {"spread_ratio": res["spread_ratio"]})
+    span = DataSpan.of(source, t, len(arr), {"spread_ratio": res["spread_ratio"], "coverage": res["coverage"]})
     return EllipsoidCalibration(res["model"], res["offset"], res["soft_iron"], res["correction"],
                                 res["field_strength"], res["before"], res["after"],
                                 res["n_inliers"], span)

@@ -1,1 +1,132 @@
-fn main() {}
+//! Estimator speed: the cost of one filter step and of a whole one-minute 100 Hz run.
+//!
+//!     cargo bench -p mpo-ahrs-core --bench estimators
+//!
+//! Input is synthesised here (no I/O): a sensor that rolls, pitches and turns one full circle per
+//! minute, with gyro bias and noise, gyro + accelerometer + magnetometer at 100 Hz. The motion is
+//! periodic over the minute, so the step benchmarks can cycle through the same samples for as
+//! long as criterion wants, with time still increasing. One function per estimator group: each
+//! estimator adds its own `fn <name>_benches(c: &mut Criterion)` and lists it in
+//! `criterion_group!` at the bottom. Measurement times are short so that the whole bench stays
+//! under about a minute.
+
+use core::f64::consts::TAU;
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
+use criterion::measurement::WallTime;
+use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
+use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::rotation::{dcm_from_euler, Euler};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Sample interval, s (100 Hz).
+const DT: f64 = 0.01;
+/// One minute at 100 Hz; the synthetic motion has exactly this period.
+const MINUTE: usize = 6000;
+
+/// Synthetic sensor data: IMU rows (gyro rad/s, specific force m/s^2, FRD) and magnetometer
+/// rows (uT), one of each per sample.
+struct Synthetic {
+    t: Vec<f64>,
+    imu: Vec<[f64; 6]>,
+    mag: Vec<[f64; 3]>,
+}
+
+impl Synthetic {
+    /// `n` samples at 100 Hz of Euler angles roll = 0.2 sin(2π t/20), pitch = 0.1 sin(2π t/30),
+    /// yaw = 2π t/60 (all periodic over 60 s), plus gyro bias and uniform noise.
+    fn new(n: usize, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let g_n = Vector3::new(0.0, 0.0, 9.80665);
+        let m_n = Vector3::new(26.4, 2.7, 39.9);
+        let bias = Vector3::new(0.004, -0.003, 0.002);
+        let mut noise = |s: f64| Vector3::new(rng.gen_range(-s..s), rng.gen_range(-s..s), rng.gen_range(-s..s));
+        let (mut t, mut imu, mut mag) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+        for k in 0..n {
+            let tk = k as f64 * DT;
+            let (wr, wp, wy) = (TAU / 20.0, TAU / 30.0, TAU / 60.0);
+            let (roll, pitch, yaw) = (0.2 * (wr * tk).sin(), 0.1 * (wp * tk).sin(), wy * tk);
+            let (droll, dpitch, dyaw) = (0.2 * wr * (wr * tk).cos(), 0.1 * wp * (wp * tk).cos(), wy);
+            // Body rates from Euler rates (inverse of SYSTEM.md (4)).
+            let (sf, cf, st, ct) = (roll.sin(), roll.cos(), pitch.sin(), pitch.cos());
+            let w = Vector3::new(droll - dyaw * st, dpitch * cf + dyaw * sf * ct, -dpitch * sf + dyaw * cf * ct);
+            let c_nb = dcm_from_euler(&Euler::new(roll, pitch, yaw)).transpose();
+            let gyro = w + bias + noise(0.005);
+            let f = -(c_nb * g_n) + noise(0.05);
+            let m = c_nb * m_n + noise(0.3);
+            t.push(tk);
+            imu.push([gyro[0], gyro[1], gyro[2], f[0], f[1], f[2]]);
+            mag.push([m[0], m[1], m[2]]);
+        }
+        Self { t, imu, mag }
+    }
+
+    fn streams(&self, with_mag: bool) -> Streams<'_> {
+        let (t_mag, mag): (&[f64], &[[f64; 3]]) = if with_mag { (&self.t, &self.mag) } else { (&[], &[]) };
+        Streams { t_imu: &self.t, imu: &self.imu, t_mag, mag, t_gps: &[], gps: &[] }
+    }
+}
+
+fn configure(group: &mut BenchmarkGroup<'_, WallTime>) {
+    group.warm_up_time(Duration::from_millis(500));
+    group.measurement_time(Duration::from_secs(3));
+    group.sample_size(30);
+}
+
+/// Benchmarks one step (one IMU + one magnetometer sample, then the output row the driver
+/// takes) of an estimator that has been running on the synthetic minute, cycling through it.
+fn bench_step<E: Estimator>(group: &mut BenchmarkGroup<'_, WallTime>, name: &str, mut est: E, data: &Synthetic, with_mag: bool) {
+    let mut out = vec![Output::default(); data.t.len()];
+    // Converged state: one minute first, then continue in time from there.
+    run(&mut est, &data.streams(with_mag), &mut out);
+    let mut k = data.t.len();
+    group.throughput(Throughput::Elements(1));
+    group.bench_function(name, |b| {
+        b.iter(|| {
+            let i = k % data.t.len();
+            let t = k as f64 * DT;
+            let r = &data.imu[i];
+            est.update_imu(t, &Vector3::new(r[0], r[1], r[2]), &Vector3::new(r[3], r[4], r[5]));
+            if with_mag {
+                est.update_mag(t, &Vector3::from(data.mag[i]));
+            }
+            k += 1;
+            black_box(est.take_output())
+        })
+    });
+}
+
+/// Benchmarks `driver::run` over the whole minute from a fresh estimator made by `make`.
+fn bench_run<E: Estimator>(group: &mut BenchmarkGroup<'_, WallTime>, name: &str, make: impl Fn() -> E, data: &Synthetic, with_mag: bool) {
+    let streams = data.streams(with_mag);
+    let mut out = vec![Output::default(); data.t.len()];
+    group.throughput(Throughput::Elements(data.t.len() as u64));
+    group.bench_function(name, |b| {
+        b.iter(|| {
+            let mut est = make();
+            run(&mut est, black_box(&streams), &mut out);
+            black_box(&out);
+        })
+    });
+}
+
+fn ekf_benches(c: &mut Criterion) {
+    let data = Synthetic::new(MINUTE, 1);
+    let bias = EkfSettings::default();
+    let no_bias = EkfSettings { gyro_bias: false, ..bias };
+    let mut group = c.benchmark_group("ekf");
+    configure(&mut group);
+    bench_step(&mut group, "step 9D bias (imu+mag+output)", Ekf::new(bias).unwrap(), &data, true);
+    bench_step(&mut group, "step 6D bias (imu+output)", Ekf::new(bias).unwrap(), &data, false);
+    bench_run(&mut group, "run 1 min 100 Hz 9D bias", || Ekf::new(bias).unwrap(), &data, true);
+    bench_run(&mut group, "run 1 min 100 Hz 9D no bias", || Ekf::new(no_bias).unwrap(), &data, true);
+    bench_run(&mut group, "run 1 min 100 Hz 6D bias", || Ekf::new(bias).unwrap(), &data, false);
+    group.finish();
+}
+
+criterion_group!(benches, ekf_benches);
+criterion_main!(benches);

@@ -117,13 +117,11 @@ pub fn lu_factor(a: &mut DMatrix<f64>, piv: &mut [usize]) -> Result<f64, LinalgE
                 p = i;
             }
         }
-        // `!(best > 0)` also catches NaN.
-        if !(best > 0.0) || !best.is_finite() {
-            return Err(if best.is_nan() || best.is_infinite() {
-                LinalgError::NonFinite
-            } else {
-                LinalgError::Singular
-            });
+        if !best.is_finite() {
+            return Err(LinalgError::NonFinite);
+        }
+        if best == 0.0 {
+            return Err(LinalgError::Singular);
         }
         piv[k] = p;
         if p != k {
@@ -158,8 +156,8 @@ pub fn lu_solve(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64>) {
     let l = lu.as_slice();
     let bs = b.as_mut_slice();
     for col in bs.chunks_exact_mut(n) {
-        for k in 0..n {
-            col.swap(k, piv[k]);
+        for (k, &p) in piv.iter().enumerate().take(n) {
+            col.swap(k, p);
         }
         // Forward substitution with the unit lower factor, column oriented.
         for k in 0..n {
@@ -180,6 +178,30 @@ pub fn lu_solve(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64>) {
                     *c -= uv * v;
                 }
             }
+        }
+    }
+}
+
+/// Solves `a^T x = b` in place from the factors of [`lu_factor`] (`a^T = U^T L^T P`).
+pub fn lu_solve_transposed(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64>) {
+    let n = lu.nrows();
+    debug_assert_eq!(b.nrows(), n);
+    let l = lu.as_slice();
+    for col in b.as_mut_slice().chunks_exact_mut(n) {
+        // U^T y = b: row i of U^T is column i of U above the diagonal.
+        for i in 0..n {
+            let ui = &l[i * n..i * n + i];
+            let dot: f64 = ui.iter().zip(col[..i].iter()).map(|(u, y)| u * y).sum();
+            col[i] = (col[i] - dot) / l[i * n + i];
+        }
+        // L^T z = y (unit diagonal): row i of L^T is column i of L below the diagonal.
+        for i in (0..n).rev() {
+            let li = &l[i * n + i + 1..(i + 1) * n];
+            let dot: f64 = li.iter().zip(col[i + 1..].iter()).map(|(l, z)| l * z).sum();
+            col[i] -= dot;
+        }
+        for k in (0..n).rev() {
+            col.swap(k, piv[k]);
         }
     }
 }
@@ -241,7 +263,7 @@ pub fn cholesky_solve(l: &DMatrix<f64>, b: &mut DMatrix<f64>) {
 /// double precision (Higham 2005, Table 2.3).
 const PADE_THETA: [(usize, f64); 5] = [
     (3, 1.495585217958292e-2),
-    (5, 2.539398330063230e-1),
+    (5, 2.539_398_330_063_23e-1),
     (7, 9.504178996162932e-1),
     (9, 2.097847961257068e0),
     (13, 5.371920351148152e0),
@@ -640,7 +662,7 @@ impl CareWorkspace {
         // A closed-loop pole at rounding level from the imaginary axis is an unreachable
         // marginal mode (P then blows up to ~1/ε), not a stabilising solution.
         let margin = 1e-10 * norm1(&self.acl);
-        if sol.eig_re.iter().any(|&re| !(re < -margin)) {
+        if sol.eig_re.iter().any(|&re| re.is_nan() || re >= -margin) {
             return Err(LinalgError::NoStabilisingSolution);
         }
         Ok(())
@@ -721,7 +743,7 @@ impl CareWorkspace {
         let qr = lhs.qr();
         let rr = qr.r();
         let scale = rr.diagonal().amax();
-        if !(scale > 0.0) || rr.diagonal().iter().any(|d| d.abs() <= 1e-13 * scale) {
+        if scale.is_nan() || scale <= 0.0 || rr.diagonal().iter().any(|d| d.abs() <= 1e-13 * scale) {
             return Err(LinalgError::NoStabilisingSolution);
         }
         let qtb = qr.q().tr_mul(&rhs);
@@ -747,8 +769,13 @@ impl CareWorkspace {
         sol: &mut CareSolution,
     ) -> Result<(), LinalgError> {
         let mut best_res = care_residual(a, q, &self.g, &sol.p, &mut self.nn, &mut self.nn2);
+        let residual_scale = |p: &DMatrix<f64>, g: &DMatrix<f64>| {
+            let np = norm1(p);
+            norm1(q) + 2.0 * norm1(a) * np + norm1(g) * np * np
+        };
         for _ in 0..NEWTON_KLEINMAN_STEPS {
-            if best_res == 0.0 {
+            // Stop at rounding level (the first step usually gets there).
+            if best_res <= 16.0 * f64::EPSILON * residual_scale(&sol.p, &self.g) {
                 break;
             }
             self.gain_and_closed_loop(a, b, &sol.p, &mut sol.k);
@@ -782,9 +809,7 @@ impl CareWorkspace {
         }
         // A wrong invariant subspace (imaginary-axis Hamiltonian eigenvalues) shows as a large
         // residual relative to the size of the terms of the equation.
-        let np = norm1(&sol.p);
-        let scale = norm1(q) + 2.0 * norm1(a) * np + norm1(&self.g) * np * np;
-        if best_res <= 1e-8 * scale {
+        if best_res <= 1e-8 * residual_scale(&sol.p, &self.g) {
             Ok(())
         } else {
             Err(LinalgError::NoStabilisingSolution)
@@ -887,37 +912,84 @@ pub fn care(
 ///
 /// Van Loan's block exponential `expm([[−M^T, W], [0, M]] h) = [[F11, F12], [0, E(h)]]`,
 /// `I(h) = E(h)^T F12`, is taken on the sub-interval `h = T/2^k` with `k` the smallest making the
-/// block's 1-norm at most θ13 (so the Padé approximant needs no squaring and the `e^{−M^T h}`
-/// block is harmless), followed by `k` interval doublings `I(2h) = I(h) + E(h)^T I(h) E(h)`,
-/// `E(2h) = E(h)^2`. Valid for any `M` (stable, marginal, unstable); only a true overflow of
-/// `I(T)` is reported (as `NonFinite`).
+/// block's 1-norm at most θ13 (so the degree-13 Padé approximant needs no squaring and the
+/// `e^{−M^T h}` block is harmless), followed by `k` interval doublings
+/// `I(2h) = I(h) + E(h)^T I(h) E(h)`, `E(2h) = E(h)^2`. Valid for any `M` (stable, marginal,
+/// unstable); only a true overflow of `I(T)` is reported (as `NonFinite`).
+///
+/// The Padé approximant is evaluated blockwise on d×d blocks: every polynomial `p` of the
+/// block-triangular matrix `V` has the (1,1) block `p(−M^T h) = ±p(M h)^T` (even/odd `p`), so
+/// each product costs three d×d products instead of eight, and the (1,1) block is never formed.
+/// With `p(V)` = `N` (numerator) and `D` (denominator), `E(h) = D22^{-1} N22` and, because
+/// polynomials of `M` commute, `I(h) = E^T D11^{-1} (N12 − D12 E) = D22^{-T} (N12 − D12 E)`: one
+/// d×d LU serves both.
 #[derive(Debug, Clone)]
 pub struct HorizonIntegral {
     d: usize,
-    van_loan: DMatrix<f64>,
-    f: DMatrix<f64>,
-    expm: Expm,
+    x: DMatrix<f64>,
+    y: DMatrix<f64>,
+    d2: DMatrix<f64>,
+    u2: DMatrix<f64>,
+    d4: DMatrix<f64>,
+    u4: DMatrix<f64>,
+    d6: DMatrix<f64>,
+    u6: DMatrix<f64>,
+    td: DMatrix<f64>,
+    tu: DMatrix<f64>,
+    wd: DMatrix<f64>,
+    wu: DMatrix<f64>,
+    dn: DMatrix<f64>,
+    un: DMatrix<f64>,
+    trans: DMatrix<f64>,
+    piv: Vec<usize>,
     e: DMatrix<f64>,
-    et: DMatrix<f64>,
     i: DMatrix<f64>,
-    tmp: DMatrix<f64>,
-    tmp2: DMatrix<f64>,
     doublings: u32,
+}
+
+/// Product of two elements `[[σ A^T, Au], [0, A]]`, `[[·, Bu], [0, B]]` of the Van Loan block
+/// algebra: `(out, out_u) = (A B, σ A^T Bu + Au B)`.
+#[allow(clippy::too_many_arguments)]
+fn van_loan_mul(
+    sign: f64,
+    a: &DMatrix<f64>,
+    au: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    bu: &DMatrix<f64>,
+    out: &mut DMatrix<f64>,
+    out_u: &mut DMatrix<f64>,
+    trans: &mut DMatrix<f64>,
+) {
+    out.gemm(1.0, a, b, 0.0);
+    a.transpose_to(trans);
+    out_u.gemm(sign, trans, bu, 0.0);
+    out_u.gemm(1.0, au, b, 1.0);
 }
 
 impl HorizonIntegral {
     /// Workspace for `d × d` matrices `M`, `W`.
     pub fn new(d: usize) -> Self {
+        let z = || DMatrix::zeros(d, d);
         HorizonIntegral {
             d,
-            van_loan: DMatrix::zeros(2 * d, 2 * d),
-            f: DMatrix::zeros(2 * d, 2 * d),
-            expm: Expm::new(2 * d),
-            e: DMatrix::zeros(d, d),
-            et: DMatrix::zeros(d, d),
-            i: DMatrix::zeros(d, d),
-            tmp: DMatrix::zeros(d, d),
-            tmp2: DMatrix::zeros(d, d),
+            x: z(),
+            y: z(),
+            d2: z(),
+            u2: z(),
+            d4: z(),
+            u4: z(),
+            d6: z(),
+            u6: z(),
+            td: z(),
+            tu: z(),
+            wd: z(),
+            wu: z(),
+            dn: z(),
+            un: z(),
+            trans: z(),
+            piv: vec![0; d],
+            e: z(),
+            i: z(),
             doublings: 0,
         }
     }
@@ -928,7 +1000,7 @@ impl HorizonIntegral {
         if m.shape() != (d, d) || w.shape() != (d, d) {
             return Err(LinalgError::Dimension);
         }
-        if !(horizon.is_finite() && horizon >= 0.0) || !all_finite(m) || !all_finite(w) {
+        if !(horizon.is_finite() && horizon >= 0.0 && all_finite(m) && all_finite(w)) {
             return Err(LinalgError::NonFinite);
         }
         // Scale W to the size of M so that W does not dictate the sub-interval; I is linear in W.
@@ -939,17 +1011,11 @@ impl HorizonIntegral {
         } else {
             1.0
         };
-        for j in 0..d {
-            for i in 0..d {
-                self.van_loan[(i, j)] = -m[(j, i)];
-                self.van_loan[(i, j + d)] = w_scale * w[(i, j)];
-                self.van_loan[(i + d, j)] = 0.0;
-                self.van_loan[(i + d, j + d)] = m[(i, j)];
-            }
-        }
-        let norm = norm1(&self.van_loan) * horizon;
-        let k = if norm > EXPM_THETA13 {
-            (norm / EXPM_THETA13).log2().ceil() as u32
+        // 1-norm of the Van Loan matrix [[−M^T, sW], [0, M]]: max over its columns.
+        let norm_rows_m = m.row_iter().map(|r| r.iter().map(|v| v.abs()).sum::<f64>()).fold(0.0, f64::max);
+        let norm_vl = norm_rows_m.max(w_scale * norm_w + norm_m) * horizon;
+        let k = if norm_vl > EXPM_THETA13 {
+            (norm_vl / EXPM_THETA13).log2().ceil() as u32
         } else {
             0
         };
@@ -958,27 +1024,85 @@ impl HorizonIntegral {
         }
         self.doublings = k;
         let h = horizon * 0.5f64.powi(k as i32);
-        self.expm.compute(&self.van_loan, h, &mut self.f)?;
-        self.e.copy_from(&self.f.view((d, d), (d, d)));
-        self.tmp.copy_from(&self.f.view((0, d), (d, d)));
-        // nalgebra's gemm_tr is a loop of dot products; an explicit transpose lets gemm use
-        // the blocked kernel.
-        self.e.transpose_to(&mut self.et);
-        self.i.gemm(1.0 / w_scale, &self.et, &self.tmp, 0.0);
+        self.x.copy_from(m);
+        self.x *= h;
+        self.y.copy_from(w);
+        self.y *= w_scale * h;
+        self.pade13_blocks();
+        // E(h) = D22^{-1} N22, I(h) = D22^{-T} (N12 − D12 E) / s.
+        lu_factor(&mut self.td, &mut self.piv)?;
+        self.e.copy_from(&self.wd);
+        lu_solve(&self.td, &self.piv, &mut self.e);
+        self.i.copy_from(&self.wu);
+        self.i.gemm(-1.0, &self.tu, &self.e, 1.0);
+        lu_solve_transposed(&self.td, &self.piv, &mut self.i);
+        self.i *= 1.0 / w_scale;
         symmetrize(&mut self.i);
         for _ in 0..k {
-            self.tmp.gemm(1.0, &self.i, &self.e, 0.0);
-            self.e.transpose_to(&mut self.et);
-            self.i.gemm(1.0, &self.et, &self.tmp, 1.0);
+            self.td.gemm(1.0, &self.i, &self.e, 0.0);
+            self.e.transpose_to(&mut self.trans);
+            self.i.gemm(1.0, &self.trans, &self.td, 1.0);
             symmetrize(&mut self.i);
-            self.tmp2.gemm(1.0, &self.e, &self.e, 0.0);
-            core::mem::swap(&mut self.e, &mut self.tmp2);
+            self.td.gemm(1.0, &self.e, &self.e, 0.0);
+            core::mem::swap(&mut self.e, &mut self.td);
         }
         if all_finite(&self.i) && all_finite(&self.e) {
             Ok(())
         } else {
             Err(LinalgError::NonFinite)
         }
+    }
+
+    /// Degree-13 Padé parts of `V = [[−X^T, Y], [0, X]]` on blocks: on return `(wd, wu)` hold
+    /// the numerator's (2,2) and (1,2) blocks and `(td, tu)` the denominator's.
+    fn pade13_blocks(&mut self) {
+        let b = &PADE13;
+        let s = self;
+        // V is odd (σ = −1), its even powers have σ = +1.
+        van_loan_mul(-1.0, &s.x, &s.y, &s.x, &s.y, &mut s.d2, &mut s.u2, &mut s.trans);
+        van_loan_mul(1.0, &s.d2, &s.u2, &s.d2, &s.u2, &mut s.d4, &mut s.u4, &mut s.trans);
+        van_loan_mul(1.0, &s.d4, &s.u4, &s.d2, &s.u2, &mut s.d6, &mut s.u6, &mut s.trans);
+        // Odd part: U = V [V6 (b13 V6 + b11 V4 + b9 V2) + b7 V6 + b5 V4 + b3 V2 + b1 I].
+        s.combine(b[13], b[11], b[9]);
+        van_loan_mul(1.0, &s.d6, &s.u6, &s.td, &s.tu, &mut s.wd, &mut s.wu, &mut s.trans);
+        s.add_even(b[7], b[5], b[3], b[1]);
+        van_loan_mul(-1.0, &s.x, &s.y, &s.wd, &s.wu, &mut s.dn, &mut s.un, &mut s.trans);
+        // Even part: V6 (b12 V6 + b10 V4 + b8 V2) + b6 V6 + b4 V4 + b2 V2 + b0 I.
+        s.combine(b[12], b[10], b[8]);
+        van_loan_mul(1.0, &s.d6, &s.u6, &s.td, &s.tu, &mut s.wd, &mut s.wu, &mut s.trans);
+        s.add_even(b[6], b[4], b[2], b[0]);
+        // Numerator (V + U) into (wd, wu), denominator (V − U) into (td, tu).
+        s.td.copy_from(&s.wd);
+        s.td -= &s.dn;
+        s.tu.copy_from(&s.wu);
+        s.tu -= &s.un;
+        s.wd += &s.dn;
+        s.wu += &s.un;
+    }
+
+    /// `(td, tu) := c6 V6 + c4 V4 + c2 V2`.
+    fn combine(&mut self, c6: f64, c4: f64, c2: f64) {
+        self.td.copy_from(&self.d6);
+        self.td *= c6;
+        add_scaled(&mut self.td, c4, &self.d4);
+        add_scaled(&mut self.td, c2, &self.d2);
+        self.tu.copy_from(&self.u6);
+        self.tu *= c6;
+        add_scaled(&mut self.tu, c4, &self.u4);
+        add_scaled(&mut self.tu, c2, &self.u2);
+    }
+
+    /// `(wd, wu) += c6 V6 + c4 V4 + c2 V2 + c0 I`.
+    fn add_even(&mut self, c6: f64, c4: f64, c2: f64, c0: f64) {
+        add_scaled(&mut self.wd, c6, &self.d6);
+        add_scaled(&mut self.wd, c4, &self.d4);
+        add_scaled(&mut self.wd, c2, &self.d2);
+        for i in 0..self.d {
+            self.wd[(i, i)] += c0;
+        }
+        add_scaled(&mut self.wu, c6, &self.u6);
+        add_scaled(&mut self.wu, c4, &self.u4);
+        add_scaled(&mut self.wu, c2, &self.u2);
     }
 
     /// `I(T)` of the last [`compute`](Self::compute).
@@ -1103,6 +1227,10 @@ mod tests {
             lu_solve(&lu, &piv, &mut sol);
             assert!(rel_diff(&sol, &x) < 1e-9, "n={n}");
             assert!((log_det - a.determinant().abs().ln()).abs() < 1e-9);
+            let bt = a.transpose() * &x;
+            let mut sol_t = bt.clone();
+            lu_solve_transposed(&lu, &piv, &mut sol_t);
+            assert!(rel_diff(&sol_t, &x) < 1e-9, "transposed n={n}");
 
             let s = random_spd(&mut rng, n);
             let b = &s * &x;
@@ -1138,7 +1266,7 @@ mod tests {
             let v = random_matrix(&mut rng, n, n) + DMatrix::identity(n, n) * 2.0;
             let d: Vec<f64> = (0..n).map(|_| rng.gen_range(-4.0..2.0)).collect();
             let a = &v * DMatrix::from_diagonal(&DVector::from_column_slice(&d)) * v.clone().try_inverse().unwrap();
-            let ed = DMatrix::from_diagonal(&d.iter().map(|x| x.exp()).collect::<DVector<f64>>());
+            let ed = DMatrix::from_diagonal(&DVector::from_iterator(n, d.iter().map(|x| x.exp())));
             let expect = &v * ed * v.clone().try_inverse().unwrap();
             assert!(rel_diff(&expm(&a).unwrap(), &expect) < 1e-11, "n={n}");
         }

@@ -76,6 +76,14 @@ pub enum CalError {
     /// Ellipsoid fit: the samples span (nearly) a plane or a line. `spread_ratio` is
     /// sqrt(λ_min/λ_max) of the sample covariance (1 for a full sphere, 0 for a plane).
     Degenerate { spread_ratio: f64 },
+    /// Ellipsoid fit: the calibrated samples cover too little of the sphere. `coverage` is the
+    /// smallest principal standard deviation of the calibrated field over the field strength
+    /// (0.577 for a full sphere, 0.29 for a hemisphere, about 0 for a ring or a stationary sensor).
+    PoorCoverage { coverage: f64 },
+    /// Ellipsoid fit: the calibrated field norm still scatters by `rms_pct` % of the strength (RMS
+    /// over the inliers), more than any real calibration leaves: the samples do not lie on an
+    /// ellipsoid (a noise blob, a sensor that is not a magnetometer, heavy disturbance).
+    PoorFit { rms_pct: f64 },
     /// Ellipsoid fit: the column-normalised design matrix is too ill-conditioned.
     IllConditioned { cond: f64 },
     /// Ellipsoid fit: the fitted quadric is not an ellipsoid.
@@ -104,6 +112,17 @@ impl fmt::Display for CalError {
             CalError::Degenerate { spread_ratio } => write!(
                 f,
                 "degenerate field samples (nearly planar or collinear): spread ratio {spread_ratio:.3e}"
+            ),
+            CalError::PoorCoverage { coverage } => write!(
+                f,
+                "field samples cover too little of the sphere: smallest calibrated spread \
+                 {:.1} % of the field strength",
+                100.0 * coverage
+            ),
+            CalError::PoorFit { rms_pct } => write!(
+                f,
+                "field samples do not lie on an ellipsoid: calibrated norm scatters by \
+                 {rms_pct:.1} % RMS"
             ),
             CalError::IllConditioned { cond } => {
                 write!(f, "ill-conditioned ellipsoid fit: condition number {cond:.3e}")
@@ -781,13 +800,22 @@ pub struct EllipsoidOptions {
     /// `det W = 1` (a volume-preserving correction) and `B` is the ellipsoid's geometric-mean
     /// radius. Ignored by the `Eye` model, whose `W` is `I` by definition.
     pub expected_strength: Option<f64>,
-    /// Minimum spread ratio sqrt(λ_min/λ_max) of the sample covariance (default 0.2). Every model
-    /// needs the samples to explore the third dimension: a ring of samples (a vehicle that only
-    /// yaws) lies on infinitely many spheres and ellipsoids. In simulation (12000 samples, 0.125 uT
-    /// noise, a 'sym' distortion, ±A° of pitch and roll) the ratio is 0.03 / 0.07 / 0.14 / 0.21 /
-    /// 0.33 / 0.47 for A = 2 / 5 / 10 / 15 / 25 / 40°, and the 'sym' fit's offset error 38 / 10 /
-    /// 15 / 4.4 / 0.36 / 0.06 uT: below about 0.2 the numbers would be wild.
+    /// Minimum spread ratio sqrt(λ_min/λ_max) of the raw sample covariance (default 0.02): a cheap
+    /// test, before fitting, for samples on a plane or a line (a flat circle of samples with 0.3 %
+    /// noise has about 0.005).
     pub min_spread: f64,
+    /// Minimum coverage after the fit (default 0.1): the smallest principal standard deviation of
+    /// the calibrated samples over the field strength, 0.577 for a full sphere. A scale-free
+    /// spread ratio cannot tell a sphere from a noise blob (a stationary sensor) or a small cap of
+    /// a huge sphere; this can. Every model needs the samples to explore the third dimension: in
+    /// simulation (12000 samples, 0.125 uT noise, a 'sym' distortion, ±A° of pitch and roll while
+    /// yawing, field 47.9 uT with 56° dip) the coverage is about 0.01 / 0.03 / 0.05 / 0.08 / 0.13
+    /// / 0.18 for A = 2 / 5 / 10 / 15 / 25 / 40°, and the 'sym' fit's offset error 38 / 10 / 15 /
+    /// 4.4 / 0.36 / 0.06 uT.
+    pub min_coverage: f64,
+    /// Maximum RMS of the calibrated field norm about the strength over the inliers (%, default
+    /// 10; good calibrations leave 0.3-3 %).
+    pub max_rms_pct: f64,
     /// Maximum condition number of the column-normalised algebraic design matrix (default 1e4).
     pub max_cond: f64,
     /// Maximum ratio of the largest to smallest principal axis of `W` (default 3; vehicle soft
@@ -804,7 +832,9 @@ impl Default for EllipsoidOptions {
             max_robust_iter: 8,
             refine: true,
             expected_strength: None,
-            min_spread: 0.2,
+            min_spread: 0.02,
+            min_coverage: 0.1,
+            max_rms_pct: 10.0,
             max_cond: 1e4,
             max_axis_ratio: 3.0,
         }
@@ -833,6 +863,8 @@ pub struct EllipsoidFit {
     pub n_inliers: usize,
     /// Spread ratio of the samples (see [`EllipsoidOptions::min_spread`]).
     pub spread_ratio: f64,
+    /// Coverage of the calibrated samples (see [`EllipsoidOptions::min_coverage`]).
+    pub coverage: f64,
     /// Normalised condition number of the algebraic fit's design matrix (see
     /// [`EllipsoidOptions::max_cond`]).
     pub cond: f64,
@@ -854,18 +886,7 @@ pub fn spread_ratio(samples: &[[f64; 3]]) -> f64 {
 }
 
 fn spread_of(pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
-    let (n, mean) = masked_mean(pts, mask);
-    if n < 2.0 {
-        return 0.0;
-    }
-    let cov = masked(pts, mask)
-        .map(|p| {
-            let d = p - mean;
-            d * d.transpose()
-        })
-        .sum::<Matrix3<f64>>()
-        / n;
-    let ev = SymmetricEigen::new(cov).eigenvalues;
+    let ev = covariance_eigenvalues(masked(pts, mask));
     let (lmin, lmax) = (ev.min().max(0.0), ev.max());
     if lmax > 0.0 {
         libm::sqrt(lmin / lmax)
@@ -874,7 +895,34 @@ fn spread_of(pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
     }
 }
 
-fn masked<'a>(pts: &'a [Vector3<f64>], mask: &'a [bool]) -> impl Iterator<Item = &'a Vector3<f64>> {
+/// Smallest eigenvalue of the covariance of the points (≥ 0).
+fn min_variance(pts: &[Vector3<f64>]) -> f64 {
+    covariance_eigenvalues(pts.iter()).min().max(0.0)
+}
+
+/// Eigenvalues of the covariance of the points (zeros for fewer than two).
+fn covariance_eigenvalues<'a>(pts: impl Iterator<Item = &'a Vector3<f64>> + Clone) -> Vector3<f64> {
+    let (n, sum) = pts
+        .clone()
+        .fold((0.0, Vector3::zeros()), |(n, s), p| (n + 1.0, s + p));
+    if n < 2.0 {
+        return Vector3::zeros();
+    }
+    let mean = sum / n;
+    let cov = pts
+        .map(|p| {
+            let d = p - mean;
+            d * d.transpose()
+        })
+        .sum::<Matrix3<f64>>()
+        / n;
+    SymmetricEigen::new(cov).eigenvalues
+}
+
+fn masked<'a>(
+    pts: &'a [Vector3<f64>],
+    mask: &'a [bool],
+) -> impl Iterator<Item = &'a Vector3<f64>> + Clone {
     pts.iter().zip(mask).filter(|(_, &k)| k).map(|(p, _)| p)
 }
 
@@ -1189,6 +1237,9 @@ fn median(v: &mut [f64]) -> f64 {
 ///    stable or `max_robust_iter` rounds.
 /// 5. Scale: `B = expected_strength` if given, else `det W = 1`; `Eye` has `W = I`, `B` the
 ///    radius.
+/// 6. Acceptance: refused unless the calibrated samples explore all three dimensions of the
+///    sphere (`min_coverage`, which also rejects huge spheres fitted to a small cap) and lie on
+///    it (`max_rms_pct`, which rejects small spheres fitted to a noise blob).
 pub fn fit_ellipsoid(
     samples: &[[f64; 3]],
     model: EllipsoidModel,
@@ -1295,11 +1346,18 @@ pub fn fit_ellipsoid(
         .inverse();
     let soft_iron = (soft_iron + soft_iron.transpose()) * 0.5;
     let inliers = || masked(&raw, &mask);
+    let calibrated: Vec<Vector3<f64>> = inliers().map(|m| correction * (m - offset)).collect();
+    let coverage = libm::sqrt(min_variance(&calibrated)) / strength;
+    if !(coverage >= opts.min_coverage) {
+        return Err(CalError::PoorCoverage { coverage });
+    }
     let before = NormStats::of(inliers().map(|m| m.norm()), strength);
-    let after = NormStats::of(
-        inliers().map(|m| (correction * (m - offset)).norm()),
-        strength,
-    );
+    let after = NormStats::of(calibrated.iter().map(|h| h.norm()), strength);
+    if !(after.rms_pct <= opts.max_rms_pct) {
+        return Err(CalError::PoorFit {
+            rms_pct: after.rms_pct,
+        });
+    }
     let values_ok = strength.is_finite()
         && offset.iter().all(|v| v.is_finite())
         && soft_iron.iter().all(|v| v.is_finite());
@@ -1317,6 +1375,7 @@ pub fn fit_ellipsoid(
         n_samples: n,
         n_inliers: mask.iter().filter(|&&k| k).count(),
         spread_ratio: spread,
+        coverage,
         cond,
         robust_iterations: rounds,
     })
@@ -1327,7 +1386,6 @@ type FitOnce = Result<(Matrix3<f64>, Vector3<f64>, Option<f64>), CalError>;
 
 /// One fit on the masked points: algebraic (or warm start), then the optional refinement; the
 /// refined `U` is checked again so refinement cannot produce an implausible correction.
-
 fn fit_once<const P: usize>(
     model: EllipsoidModel,
     pts: &[Vector3<f64>],
@@ -2050,17 +2108,41 @@ mod tests {
         };
         // ±5°: too flat for any 3-D fit, refused rather than fitted.
         let flat = drive(5.0);
+        for model in [EllipsoidModel::Eye, EllipsoidModel::Sym] {
+            assert!(matches!(
+                fit_ellipsoid(&flat, model, &EllipsoidOptions::default()),
+                Err(CalError::PoorCoverage { coverage }) if coverage < 0.05
+            ));
+        }
+        // ±15°: coverage just below 0.1, refused; ±18°: spread below the soft-iron models' 0.3,
+        // so the sphere is chosen and accepted.
         assert!(matches!(
-            fit_ellipsoid_auto(&flat, &EllipsoidOptions::default()),
-            Err(CalError::Degenerate { spread_ratio }) if spread_ratio < 0.2
+            fit_ellipsoid_auto(&drive(15.0), &EllipsoidOptions::default()),
+            Err(CalError::PoorCoverage { coverage }) if coverage > 0.09
         ));
-        // ±15°: enough for a sphere, not for the soft-iron models.
-        let car = drive(15.0);
+        let car = drive(18.0);
         let rho = spread_ratio(&car);
         assert!((0.2..0.3).contains(&rho), "spread {rho}");
         assert_eq!(choose_model(&car), EllipsoidModel::Eye);
         let fit = fit_ellipsoid_auto(&car, &EllipsoidOptions::default()).unwrap();
         assert_eq!(fit.model, EllipsoidModel::Eye);
-        assert!(fit.after.rms_pct < fit.before.rms_pct);
+        assert!(fit.coverage >= 0.1 && fit.after.rms_pct < fit.before.rms_pct);
+        // A stationary sensor: an isotropic noise blob has spread ratio near 1, and a small
+        // sphere through it fits badly.
+        let mut rng = ChaCha8Rng::seed_from_u64(16);
+        let blob: Vec<[f64; 3]> = (0..500)
+            .map(|_| {
+                [
+                    20.0 + gauss(&mut rng),
+                    -5.0 + gauss(&mut rng),
+                    40.0 + gauss(&mut rng),
+                ]
+            })
+            .collect();
+        assert!(spread_ratio(&blob) > 0.8);
+        assert!(matches!(
+            fit_ellipsoid_auto(&blob, &EllipsoidOptions::default()),
+            Err(CalError::PoorFit { rms_pct }) if rms_pct > 20.0
+        ));
     }
 }

@@ -9,6 +9,7 @@ use pyo3::types::{PyDict, PyList};
 use mpo_ahrs_core::aiding::BodyVelocity;
 use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
 use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::mpo::{GainPolicy, Mpo, MpoSettings};
 use nalgebra::Vector3;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
@@ -270,89 +271,180 @@ settings_table!(
     |d: &Bound<'_, PyDict>, s: &EkfSettings| aiding_to_dict(d, &s.aiding)
 );
 
-/// Euler-angle Extended Kalman Filter (SYSTEM.md section 6). Keyword settings (SI units:
-/// rad, rad/s, m/s^2, m/s, s) are listed by `Ekf.setting_names()`; `process` runs chunks of a
-/// log in time order and keeps its state between calls; `update_*` take single samples.
-#[pyclass(module = "mpo_ahrs._core")]
-pub struct PyEkf {
-    inner: Ekf,
-    clock: Clock,
+/// Generates an estimator class with the shared batch (`process`) and streaming (`update_*`)
+/// API around a core estimator type, its settings type and settings table.
+macro_rules! estimator_class {
+    ($(#[$doc:meta])* $py:ident, $label:literal, $inner:ty, $settings:ty, $new:expr, $set:ident, $to_dict:ident, $names:expr, $extra:ident) => {
+        $(#[$doc])*
+        #[pyclass(module = "mpo_ahrs._core")]
+        pub struct $py {
+            inner: $inner,
+            settings: $settings,
+            clock: Clock,
+        }
+
+        #[pymethods]
+        impl $py {
+            #[new]
+            #[pyo3(signature = (**kwargs))]
+            fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+                let mut s = <$settings>::default();
+                apply_settings($label, &mut s, kwargs, &$set, &Self::setting_names())?;
+                let inner = $new(s).map_err(|e| PyValueError::new_err(format!("invalid {} settings: {e}", $label)))?;
+                Ok(Self { inner, settings: s, clock: Clock::new() })
+            }
+
+            /// Names of the keyword settings.
+            #[staticmethod]
+            fn setting_names() -> Vec<&'static str> {
+                $names
+            }
+
+            /// The settings in force, as a dict.
+            fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                let d = PyDict::new(py);
+                $to_dict(&d, &self.settings)?;
+                Ok(d)
+            }
+
+            /// Runs a chunk: `t_imu` (n,) s, `imu` (n, 6) gyro rad/s + specific force m/s^2
+            /// (body); optional `t_mag`/`mag` (m, 3) and `t_gps`/`gps` (k, 6: lat deg, lon deg,
+            /// alt m, vel NED m/s). Returns a dict of arrays, one row per IMU sample: `quat`
+            /// (n, 4) body-to-NED, `euler` (n, 3) rad, `gyro_bias` (n, 3) rad/s, `sigma` (n, 3)
+            /// rad, `flags` (n,) uint32. State is kept between calls.
+            #[pyo3(signature = (t_imu, imu, t_mag=None, mag=None, t_gps=None, gps=None))]
+            #[allow(clippy::too_many_arguments)]
+            fn process<'py>(
+                &mut self,
+                py: Python<'py>,
+                t_imu: PyReadonlyArray1<'py, f64>,
+                imu: PyReadonlyArray2<'py, f64>,
+                t_mag: Arr1<'py>,
+                mag: Arr2<'py>,
+                t_gps: Arr1<'py>,
+                gps: Arr2<'py>,
+            ) -> PyResult<Bound<'py, PyDict>> {
+                process_chunk(py, &mut self.inner, &mut self.clock, t_imu, imu, t_mag, mag, t_gps, gps)
+            }
+
+            /// One IMU sample: gyro (rad/s, averaged over the interval ending at `t`) and
+            /// specific force (m/s^2).
+            fn update_imu(&mut self, t: f64, gyro: Vec<f64>, accel: Vec<f64>) -> PyResult<()> {
+                let (g, a) = (vec3("gyro", &gyro)?, vec3("accel", &accel)?);
+                check_time("imu", t, &mut self.clock.imu)?;
+                self.inner.update_imu(t, &g, &a);
+                Ok(())
+            }
+
+            /// One magnetometer sample (body frame, uT).
+            fn update_mag(&mut self, t: f64, mag: Vec<f64>) -> PyResult<()> {
+                let m = vec3("mag", &mag)?;
+                check_time("mag", t, &mut self.clock.mag)?;
+                self.inner.update_mag(t, &m);
+                Ok(())
+            }
+
+            /// One GPS fix: `lla` (lat deg, lon deg, alt m) and NED velocity (m/s).
+            fn update_gps(&mut self, t: f64, lla: Vec<f64>, vel_ned: Vec<f64>) -> PyResult<()> {
+                let (p, v) = (vec3("lla", &lla)?, vec3("vel_ned", &vel_ned)?);
+                check_time("gps", t, &mut self.clock.gps)?;
+                self.inner.update_gps(t, &p, &v);
+                Ok(())
+            }
+
+            /// The current estimate (and the flags since the last call) as a dict.
+            fn output<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                output_to_dict(py, &self.inner.take_output())
+            }
+
+            /// Estimator-specific statistics (e.g. gain computations of the MPO).
+            fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                $extra(py, &self.inner)
+            }
+        }
+    };
 }
 
-#[pymethods]
-impl PyEkf {
-    #[new]
-    #[pyo3(signature = (**kwargs))]
-    fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let mut s = EkfSettings::default();
-        apply_settings("EKF", &mut s, kwargs, &set_ekf, &Self::setting_names())?;
-        let inner = Ekf::new(s).map_err(|e| PyValueError::new_err(format!("invalid EKF settings: {e}")))?;
-        Ok(Self { inner, clock: Clock::new() })
-    }
-
-    #[staticmethod]
-    fn setting_names() -> Vec<&'static str> {
-        EKF_NAMES.iter().copied().chain(aiding_names()).collect()
-    }
-
-    /// The settings in force, as a dict.
-    fn settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(py);
-        ekf_to_dict(&d, self.inner.settings())?;
-        Ok(d)
-    }
-
-    /// Runs a chunk: `t_imu` (n,) s, `imu` (n, 6) gyro rad/s + specific force m/s^2 (body);
-    /// optional `t_mag`/`mag` (m, 3) and `t_gps`/`gps` (k, 6: lat deg, lon deg, alt m, vel NED
-    /// m/s). Returns a dict of arrays, one row per IMU sample: `quat` (n, 4) body-to-NED,
-    /// `euler` (n, 3) rad, `gyro_bias` (n, 3) rad/s, `sigma` (n, 3) rad, `flags` (n,) uint32.
-    #[pyo3(signature = (t_imu, imu, t_mag=None, mag=None, t_gps=None, gps=None))]
-    #[allow(clippy::too_many_arguments)]
-    fn process<'py>(
-        &mut self,
-        py: Python<'py>,
-        t_imu: PyReadonlyArray1<'py, f64>,
-        imu: PyReadonlyArray2<'py, f64>,
-        t_mag: Arr1<'py>,
-        mag: Arr2<'py>,
-        t_gps: Arr1<'py>,
-        gps: Arr2<'py>,
-    ) -> PyResult<Bound<'py, PyDict>> {
-        process_chunk(py, &mut self.inner, &mut self.clock, t_imu, imu, t_mag, mag, t_gps, gps)
-    }
-
-    /// One IMU sample: gyro (rad/s, averaged over the interval ending at `t`) and specific force.
-    fn update_imu(&mut self, t: f64, gyro: Vec<f64>, accel: Vec<f64>) -> PyResult<()> {
-        let (g, a) = (vec3("gyro", &gyro)?, vec3("accel", &accel)?);
-        check_time("imu", t, &mut self.clock.imu)?;
-        self.inner.update_imu(t, &g, &a);
-        Ok(())
-    }
-
-    fn update_mag(&mut self, t: f64, mag: Vec<f64>) -> PyResult<()> {
-        let m = vec3("mag", &mag)?;
-        check_time("mag", t, &mut self.clock.mag)?;
-        self.inner.update_mag(t, &m);
-        Ok(())
-    }
-
-    /// One GPS fix: `lla` (lat deg, lon deg, alt m) and NED velocity (m/s).
-    fn update_gps(&mut self, t: f64, lla: Vec<f64>, vel_ned: Vec<f64>) -> PyResult<()> {
-        let (p, v) = (vec3("lla", &lla)?, vec3("vel_ned", &vel_ned)?);
-        check_time("gps", t, &mut self.clock.gps)?;
-        self.inner.update_gps(t, &p, &v);
-        Ok(())
-    }
-
-    /// The current estimate (and the flags since the last call) as a dict.
-    fn output<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        output_to_dict(py, &self.inner.take_output())
-    }
+fn no_stats<'py, T>(py: Python<'py>, _e: &T) -> PyResult<Bound<'py, PyDict>> {
+    Ok(PyDict::new(py))
 }
+
+fn mpo_stats<'py>(py: Python<'py>, e: &Mpo) -> PyResult<Bound<'py, PyDict>> {
+    let st = e.correction().stats();
+    let d = PyDict::new(py);
+    d.set_item("gains_computed", st.computed)?;
+    d.set_item("gains_failed", st.failed)?;
+    Ok(d)
+}
+
+estimator_class!(
+    /// Euler-angle Extended Kalman Filter (SYSTEM.md section 6). Keyword settings (SI units:
+    /// rad, rad/s, m/s^2, m/s, s) are listed by `setting_names()`.
+    PyEkf, "EKF", Ekf, EkfSettings, Ekf::new, set_ekf, ekf_to_dict,
+    EKF_NAMES.iter().copied().chain(aiding_names()).collect(), no_stats
+);
+
+/// The gain policy as two settings: `gain_policy` ("every-step", "periodic", "on-change") and
+/// `gain_param` (the period in s, or the relative tolerance).
+fn set_mpo_special(s: &mut MpoSettings, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
+    let param = |p: &GainPolicy| match *p {
+        GainPolicy::EveryStep => 0.0,
+        GainPolicy::Periodic(x) | GainPolicy::OnChange(x) => x,
+    };
+    match key {
+        "gain_policy" => {
+            let name: String = v.extract()?;
+            let x = param(&s.policy);
+            s.policy = match name.as_str() {
+                "every-step" => GainPolicy::EveryStep,
+                "periodic" => GainPolicy::Periodic(if x > 0.0 { x } else { 1.0 }),
+                "on-change" => GainPolicy::OnChange(if x > 0.0 { x } else { 0.05 }),
+                _ => return Err(PyValueError::new_err(format!(
+                    "gain_policy must be 'every-step', 'periodic' or 'on-change', got {name:?}"
+                ))),
+            };
+        }
+        "gain_param" => {
+            let x: f64 = v.extract()?;
+            s.policy = match s.policy {
+                GainPolicy::EveryStep => GainPolicy::EveryStep,
+                GainPolicy::Periodic(_) => GainPolicy::Periodic(x),
+                GainPolicy::OnChange(_) => GainPolicy::OnChange(x),
+            };
+        }
+        _ => return set_ekf(&mut s.filter, key, v),
+    }
+    Ok(true)
+}
+
+fn mpo_special_to_dict(d: &Bound<'_, PyDict>, s: &MpoSettings) -> PyResult<()> {
+    let (name, x) = match s.policy {
+        GainPolicy::EveryStep => ("every-step", 0.0),
+        GainPolicy::Periodic(x) => ("periodic", x),
+        GainPolicy::OnChange(x) => ("on-change", x),
+    };
+    d.set_item("gain_policy", name)?;
+    d.set_item("gain_param", x)?;
+    ekf_to_dict(d, &s.filter)
+}
+
+settings_table!(
+    MPO_NAMES, set_mpo, mpo_to_dict, MpoSettings, [horizon, terms, alpha, q_scale],
+    set_mpo_special, mpo_special_to_dict
+);
+
+estimator_class!(
+    /// Kautz-basis Model Predictive Observer (SYSTEM.md section 7) on the same state and
+    /// measurements as the EKF: `horizon` T_p (s), `terms` N, `alpha` (1/s), `gain_policy`
+    /// and `gain_param`, plus every EKF setting (used as the weights Q, R).
+    PyMpo, "MPO", Mpo, MpoSettings, Mpo::new, set_mpo, mpo_to_dict,
+    MPO_NAMES.iter().copied().chain(["gain_policy", "gain_param"]).chain(EKF_NAMES.iter().copied()).chain(aiding_names()).collect(),
+    mpo_stats
+);
 
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEkf>()?;
-    m.add("EKF_SETTING_NAMES", PyEkf::setting_names())?;
+    m.add_class::<PyMpo>()?;
     let fl = PyDict::new(m.py());
     use mpo_ahrs_core::driver::flags as f;
     for (name, bit) in [

@@ -3,10 +3,12 @@ use pyo3::prelude::*;
 
 mod estimators;
 mod magcal;
+mod mpc;
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     estimators::register(m)?;
     magcal::register(m)?;
+    mpc::register(m)?;
     Ok(())
 }

@@ -282,6 +282,7 @@ fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py,
     d.set_item("n_samples", f.n_samples)?;
     d.set_item("n_inliers", f.n_inliers)?;
     d.set_item("spread_ratio", f.spread_ratio)?;
+    d.set_item("coverage", f.coverage)?;
     d.set_item("cond", f.cond)?;
     d.set_item("robust_iterations", f.robust_iterations)?;
     Ok(d)
@@ -294,14 +295,16 @@ fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py,
 /// (choice by sample count and spread, falling back to simpler models). robust: MAD trimming of the
 /// norm residual; refine: Levenberg-Marquardt after the algebraic fit; expected_strength (uT):
 /// scale the correction to this field norm (else det(correction) = 1). Other keywords override
-/// the core's defaults (k_mad 3.5, min_sigma 0.002, max_robust_iter 8, min_spread 0.2,
-/// max_cond 1e4, max_axis_ratio 3).
+/// the core's defaults (k_mad 3.5, min_sigma 0.002, max_robust_iter 8, min_spread 0.02,
+/// min_coverage 0.1, max_rms_pct 10, max_cond 1e4, max_axis_ratio 3).
 /// Returns a dict: model, offset (3,), soft_iron (3, 3), correction (3, 3), field_strength,
 /// before / after {rms_pct, std_pct, max_pct} of the field norm against field_strength over the
-/// inliers, n_samples, n_inliers, spread_ratio, cond (of the algebraic design), robust_iterations.
-/// Raises ValueError for degenerate (planar), too few, non-finite or non-ellipsoidal data.
+/// inliers, n_samples, n_inliers, spread_ratio, coverage (smallest principal std of the calibrated
+/// field over the strength; 0.577 full sphere), cond (of the algebraic design), robust_iterations.
+/// Raises ValueError for degenerate (planar), poorly covering, too few, non-finite or
+/// non-ellipsoidal data.
 #[pyfunction]
-#[pyo3(signature = (m, model="sym", robust=true, *, refine=true, expected_strength=None, k_mad=None, min_sigma=None, max_robust_iter=None, min_spread=None, max_cond=None, max_axis_ratio=None))]
+#[pyo3(signature = (m, model="sym", robust=true, *, refine=true, expected_strength=None, k_mad=None, min_sigma=None, max_robust_iter=None, min_spread=None, min_coverage=None, max_rms_pct=None, max_cond=None, max_axis_ratio=None))]
 #[allow(clippy::too_many_arguments)]
 fn ellipsoid_fit<'py>(
     py: Python<'py>,
@@ -314,6 +317,8 @@ fn ellipsoid_fit<'py>(
     min_sigma: Option<f64>,
     max_robust_iter: Option<usize>,
     min_spread: Option<f64>,
+    min_coverage: Option<f64>,
+    max_rms_pct: Option<f64>,
     max_cond: Option<f64>,
     max_axis_ratio: Option<f64>,
 ) -> PyResult<Bound<'py, PyDict>> {
@@ -327,6 +332,8 @@ fn ellipsoid_fit<'py>(
         min_sigma: min_sigma.unwrap_or(d.min_sigma),
         max_robust_iter: max_robust_iter.unwrap_or(d.max_robust_iter),
         min_spread: min_spread.unwrap_or(d.min_spread),
+        min_coverage: min_coverage.unwrap_or(d.min_coverage),
+        max_rms_pct: max_rms_pct.unwrap_or(d.max_rms_pct),
         max_cond: max_cond.unwrap_or(d.max_cond),
         max_axis_ratio: max_axis_ratio.unwrap_or(d.max_axis_ratio),
     };

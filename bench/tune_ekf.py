@@ -1,0 +1,65 @@
+"""Tune the EKF's defaults on the tuning seeds (0-99) of the car and flight scenarios.
+
+Prints, for each candidate setting, the mean absolute roll/pitch/yaw error (deg) averaged over
+the seeds, and the candidate with the lowest sum. Reporting seeds (1000+) are never used here.
+
+    python bench/tune_ekf.py --scenario flight --seeds 0:100:5
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+
+import numpy as np
+from tqdm import tqdm
+
+from mpo_ahrs.estimate import estimate
+from mpo_ahrs.evaluate import evaluate_log
+from mpo_ahrs.sim import simulate
+
+GRID = {
+    "tilt_noise": [0.02, 0.035, 0.06],
+    "heading_noise": [0.03, 0.05, 0.1],
+    "bias_walk": [1e-5, 3e-5, 1e-4],
+}
+
+
+def seeds_from(spec: str) -> list[int]:
+    start, stop, *step = (int(x) for x in spec.split(":"))
+    seeds = list(range(start, stop, step[0] if step else 1))
+    if any(s >= 1000 for s in seeds):
+        raise SystemExit("tuning uses seeds below 1000 only; 1000+ are for reporting")
+    return seeds
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--scenario", choices=["car", "flight"], required=True)
+    p.add_argument("--seeds", default="0:100:5", help="start:stop[:step] within 0-99 (default 0:100:5)")
+    p.add_argument("--json", help="write all results here")
+    a = p.parse_args()
+    seeds = seeds_from(a.seeds)
+    logs = [simulate(a.scenario, s, distortion=False) for s in tqdm(seeds, desc="simulate")]
+    names = list(GRID)
+    results = []
+    for values in tqdm(list(itertools.product(*GRID.values())), desc="grid"):
+        settings = dict(zip(names, values))
+        errs = []
+        for log in logs:
+            out, _ = estimate(log, "ekf", settings)
+            summary, _ = evaluate_log(out)
+            errs.append([summary["errors_deg"][k]["mean"] for k in ("roll", "pitch", "yaw")])
+        m = np.mean(errs, axis=0)
+        results.append({"settings": settings, "mean_abs_deg": m.tolist(), "score": float(m.sum())})
+    results.sort(key=lambda r: r["score"])
+    for r in results[:10]:
+        print(json.dumps(r))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

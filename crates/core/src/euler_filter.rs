@@ -1,0 +1,423 @@
+//! The Euler-angle attitude filter of the paper (state `x = (phi, theta, psi, b_x, b_y, b_z)`),
+//! generic over how a measurement corrects the state: the EKF's covariance-based correction
+//! ([`crate::ekf`]) or the Model Predictive Observer's gain ([`crate::mpo`]).
+//!
+//! Everything else is shared here: exact propagation of the mean through the quaternion
+//! exponential (no forward-Euler error at high rates, no singularity at ±90°), initialisation
+//! from the first accelerometer/magnetometer samples, the measurements of [`crate::aiding`]
+//! (levelled roll/pitch, calibrated heading, GPS course, GPS acceleration), wrapped angle
+//! innovations, and innovation gating. With `gyro_bias = false` the bias states stay at zero:
+//! the paper's 3-state filter.
+
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
+
+use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
+use crate::driver::{flags, Estimator, Output};
+use crate::fmath::{cos, sin, sqrt};
+use crate::kinematics::propagate_euler;
+use crate::measurement::tilt_from_accel;
+use crate::rotation::{dcm_from_euler, quat_from_euler, skew, wrap_pi, Euler};
+
+/// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
+/// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
+/// dual predictive-control design, in the same units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FilterSettings {
+    pub aiding: AidingSettings,
+    /// Estimate gyroscope biases (false: the paper's 3-state filter).
+    pub gyro_bias: bool,
+    /// Gyroscope white-noise density, rad/s/√Hz (angle random walk).
+    pub gyro_noise: f64,
+    /// Gyroscope bias random-walk density, rad/s/√s.
+    pub bias_walk: f64,
+    /// Standard deviation of the accelerometer roll/pitch measurement, rad.
+    pub tilt_noise: f64,
+    /// Standard deviation of the magnetic heading measurement, rad.
+    pub heading_noise: f64,
+    /// GPS velocity noise, m/s: the course's standard deviation is this over the ground speed,
+    /// and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
+    pub course_noise: f64,
+    /// Extra standard deviation of the GPS acceleration measurement, m/s^2 (vibration, model).
+    pub accel_meas_noise: f64,
+    /// Innovations beyond this many standard deviations are rejected (0 disables gating).
+    pub gate_sigma: f64,
+    /// After this many consecutive rejections of one measurement it is accepted again, so a
+    /// filter that has drifted away cannot lock itself out for good.
+    pub gate_recover: u32,
+    /// Initial one-sigma uncertainties: tilt and heading (rad), bias (rad/s).
+    pub init_tilt_sigma: f64,
+    pub init_heading_sigma: f64,
+    pub init_bias_sigma: f64,
+}
+
+impl Default for FilterSettings {
+    fn default() -> Self {
+        let deg = core::f64::consts::PI / 180.0;
+        Self {
+            aiding: AidingSettings::default(),
+            gyro_bias: true,
+            gyro_noise: 2.0 * deg / 60.0, // 2 °/√h
+            bias_walk: 1e-5,
+            tilt_noise: 2.0 * deg,
+            heading_noise: 3.0 * deg,
+            course_noise: 0.2,
+            accel_meas_noise: 0.05,
+            gate_sigma: 5.0,
+            gate_recover: 200,
+            init_tilt_sigma: 2.0 * deg,
+            init_heading_sigma: 5.0 * deg,
+            init_bias_sigma: 0.5 * deg,
+        }
+    }
+}
+
+impl FilterSettings {
+    /// Checks every value, naming the first invalid one.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        self.aiding.validate()?;
+        let positive = [
+            (self.gyro_noise, "gyro_noise must be positive (rad/s/√Hz)"),
+            (self.tilt_noise, "tilt_noise must be positive (rad)"),
+            (self.heading_noise, "heading_noise must be positive (rad)"),
+            (self.course_noise, "course_noise must be positive (m/s)"),
+            (self.accel_meas_noise, "accel_meas_noise must be positive (m/s^2)"),
+            (self.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
+            (self.init_heading_sigma, "init_heading_sigma must be positive (rad)"),
+        ];
+        for (v, msg) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(msg);
+            }
+        }
+        let non_negative = [
+            (self.bias_walk, "bias_walk must be non-negative (rad/s/√s)"),
+            (self.gate_sigma, "gate_sigma must be non-negative"),
+            (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
+        ];
+        for (v, msg) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(msg);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How measurements correct the state: the part in which the EKF and the MPO differ.
+pub trait Correction {
+    /// Starts from the initial covariance `p0`.
+    fn init(&mut self, s: &FilterSettings, p0: &Matrix6<f64>);
+    /// The heading was set outright with variance `var`: forget its correlations.
+    fn reset_heading(&mut self, var: f64);
+    /// Time update over `dt` at the attitude `e` (before the step) with the bias-corrected body
+    /// rate `w`; returns status flags (e.g. a failed gain computation).
+    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
+    /// The covariance used for gating and reported as uncertainty.
+    fn covariance(&self) -> &Matrix6<f64>;
+    /// State increment for a direct measurement of state `i` (0 roll, 1 pitch, 2 yaw) with
+    /// innovation `nu`, variance `r`, arriving every `dt_meas` seconds.
+    fn scalar(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
+    /// State increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`,
+    /// arriving every `dt_meas` seconds; `None` if it cannot be used.
+    fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
+}
+
+/// Consecutive-rejection counter of one gated measurement channel.
+#[derive(Clone, Copy, Debug, Default)]
+struct Gate {
+    rejected: u32,
+}
+
+impl Gate {
+    /// Whether a squared Mahalanobis distance `m2` passes; counts rejections.
+    fn pass(&mut self, m2: f64, sigma: f64, recover: u32) -> bool {
+        if sigma <= 0.0 || m2 <= sigma * sigma || self.rejected >= recover {
+            self.rejected = 0;
+            true
+        } else {
+            self.rejected += 1;
+            false
+        }
+    }
+}
+
+/// Initial tilt uncertainty (rad) when the first samples show motion.
+const MOVING_START_TILT_SIGMA: f64 = 0.5;
+
+const TILT: usize = 0;
+const HEADING: usize = 1;
+const COURSE: usize = 2;
+const GPS_ACCEL: usize = 3;
+
+/// Running estimate of a measurement's sampling interval (s), for the sampled-data correction.
+#[derive(Clone, Copy, Debug)]
+struct Interval {
+    last: f64,
+    dt: f64,
+}
+
+impl Interval {
+    fn new(dt: f64) -> Self {
+        Self { last: f64::NAN, dt }
+    }
+
+    /// Records a sample at `t`; returns the interval to use (the typical one, so that a gap
+    /// does not turn one sample into a huge correction).
+    fn tick(&mut self, t: f64) -> f64 {
+        let d = t - self.last;
+        if d.is_finite() && d > 0.0 {
+            // Exponential average, quick to settle and deaf to single gaps.
+            self.dt = if d < 3.0 * self.dt { 0.9 * self.dt + 0.1 * d } else { self.dt };
+        }
+        self.last = t;
+        self.dt
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct EulerFilter<C: Correction> {
+    s: FilterSettings,
+    aiding: Aiding,
+    corr: C,
+    x: Vector6<f64>,
+    t: f64,
+    initialised: bool,
+    heading_set: bool,
+    pending_mag: Option<Vector3<f64>>,
+    gates: [Gate; 4],
+    intervals: [Interval; 3],
+    flags: u32,
+}
+
+impl<C: Correction> EulerFilter<C> {
+    pub fn with_correction(settings: FilterSettings, corr: C) -> Result<Self, &'static str> {
+        settings.validate()?;
+        Ok(Self {
+            s: settings,
+            aiding: Aiding::new(settings.aiding),
+            corr,
+            x: Vector6::zeros(),
+            t: 0.0,
+            initialised: false,
+            heading_set: false,
+            pending_mag: None,
+            gates: [Gate::default(); 4],
+            intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
+            flags: 0,
+        })
+    }
+
+    pub fn settings(&self) -> &FilterSettings {
+        &self.s
+    }
+
+    pub fn correction(&self) -> &C {
+        &self.corr
+    }
+
+    pub fn euler(&self) -> Euler {
+        Euler::new(self.x[0], self.x[1], self.x[2])
+    }
+
+    pub fn covariance(&self) -> &Matrix6<f64> {
+        self.corr.covariance()
+    }
+
+    fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let (roll, pitch) = tilt_from_accel(accel);
+        let s = &self.s;
+        let (mut ti, hi, bi) = (s.init_tilt_sigma, s.init_heading_sigma, s.init_bias_sigma);
+        // Started while moving: the levelled attitude may be off by the acceleration's tilt,
+        // so it must not be trusted enough to gate out the measurements that correct it.
+        if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
+            ti = ti.max(MOVING_START_TILT_SIGMA);
+        }
+        self.x = Vector6::new(roll, pitch, 0.0, 0.0, 0.0, 0.0);
+        let bias_var = if s.gyro_bias { bi * bi } else { 0.0 };
+        let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
+        self.corr.init(&self.s, &p0);
+        self.t = t;
+        self.initialised = true;
+        if let Some(m) = self.pending_mag.take() {
+            self.set_heading(self.aiding.heading(&m, roll, pitch));
+        }
+    }
+
+    /// Sets the heading outright (first magnetometer or course sample): an initial guess of
+    /// zero carries no information to keep.
+    fn set_heading(&mut self, yaw: f64) {
+        self.x[2] = wrap_pi(yaw);
+        self.corr.reset_heading(self.s.init_heading_sigma * self.s.init_heading_sigma);
+        self.heading_set = true;
+    }
+
+    fn apply(&mut self, dx: &Vector6<f64>) {
+        self.x += dx;
+        self.x[0] = wrap_pi(self.x[0]);
+        self.x[2] = wrap_pi(self.x[2]);
+        if !self.s.gyro_bias {
+            self.x.fixed_rows_mut::<3>(3).fill(0.0);
+        }
+    }
+
+    /// Gated direct measurement of state `i`.
+    fn measure(&mut self, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
+        let s = self.corr.covariance()[(i, i)] + r;
+        if !self.gates[gate].pass(nu * nu / s, self.s.gate_sigma, self.s.gate_recover) {
+            return false;
+        }
+        let dx = self.corr.scalar(&self.s, i, nu, r, dt_meas);
+        self.apply(&dx);
+        true
+    }
+
+    /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] M δe`, where `M` maps Euler-angle
+    /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
+    /// axis `Rz e2`, and `e3`).
+    fn measure_velocity_delta(&mut self, d: &VelocityDelta) -> bool {
+        let e = self.euler();
+        let (st, ct) = (sin(e.pitch), cos(e.pitch));
+        let (sp, cp) = (sin(e.yaw), cos(e.yaw));
+        let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
+        let mut h = Matrix3x6::zeros();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n) * m));
+        let sv = self.s.course_noise / d.dt;
+        let r = 2.0 * sv * sv + self.s.accel_meas_noise * self.s.accel_meas_noise;
+        let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
+        let Some(s_inv) = sm.try_inverse() else { return false };
+        let m2 = (d.nu.transpose() * s_inv * d.nu)[0];
+        if !self.gates[GPS_ACCEL].pass(m2, self.s.gate_sigma, self.s.gate_recover) {
+            return false;
+        }
+        match self.corr.vector(&self.s, &h, &d.nu, r, d.dt) {
+            Some(dx) => {
+                self.apply(&dx);
+                true
+            }
+            None => false,
+        }
+    }
+}
+
+impl<C: Correction> Estimator for EulerFilter<C> {
+    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        if !self.initialised {
+            self.initialise(t, gyro, accel);
+            return;
+        }
+        let dt = t - self.t;
+        let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
+        if dt > 0.0 {
+            let e = self.euler();
+            self.flags |= self.corr.predict(&self.s, &e, &w, dt);
+            if crate::kinematics::rate_matrix(&e).1 {
+                self.flags |= flags::PITCH_SATURATED;
+            }
+            let e2 = propagate_euler(&e, &w, dt);
+            self.x[0] = e2.roll;
+            self.x[1] = e2.pitch;
+            self.x[2] = e2.yaw;
+        }
+        self.t = t;
+        let dt_tilt = self.intervals[TILT].tick(t);
+        match self.aiding.tilt(t, &w, accel, self.x[0], self.x[1]) {
+            Some(tilt) => {
+                if tilt.compensated {
+                    self.flags |= flags::ACCEL_COMPENSATED;
+                }
+                let r = self.s.tilt_noise * self.s.tilt_noise * tilt.variance_scale;
+                // Roll and pitch are gated together: a disturbance shows in both.
+                let nu_r = wrap_pi(tilt.roll - self.x[0]);
+                let nu_p = tilt.pitch - self.x[1];
+                let p = self.corr.covariance();
+                let m2 = nu_r * nu_r / (p[(0, 0)] + r) + nu_p * nu_p / (p[(1, 1)] + r);
+                if self.gates[TILT].pass(m2, self.s.gate_sigma, self.s.gate_recover) {
+                    let dx = self.corr.scalar(&self.s, 0, nu_r, r, dt_tilt);
+                    self.apply(&dx);
+                    let nu_p = tilt.pitch - self.x[1];
+                    let dx = self.corr.scalar(&self.s, 1, nu_p, r, dt_tilt);
+                    self.apply(&dx);
+                    self.flags |= flags::ACCEL_USED;
+                } else {
+                    self.flags |= flags::ACCEL_GATED;
+                }
+            }
+            None => self.flags |= flags::ACCEL_REJECTED,
+        }
+        if self.s.aiding.gps_accel_update {
+            self.aiding.accumulate(accel, &dcm_from_euler(&self.euler()));
+        }
+    }
+
+    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>) {
+        if !self.s.aiding.use_mag {
+            return;
+        }
+        if !self.initialised {
+            self.pending_mag = Some(*mag);
+            return;
+        }
+        let dt_mag = self.intervals[HEADING].tick(t);
+        let yaw = self.aiding.heading(mag, self.x[0], self.x[1]);
+        if !self.heading_set {
+            self.set_heading(yaw);
+            return;
+        }
+        let r = self.s.heading_noise * self.s.heading_noise;
+        if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
+            self.flags |= flags::MAG_USED;
+        } else {
+            self.flags |= flags::MAG_GATED;
+        }
+    }
+
+    fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+        let c_nb = dcm_from_euler(&self.euler()).transpose();
+        let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
+        if !self.initialised {
+            return;
+        }
+        let dt_gps = self.intervals[COURSE].tick(t);
+        if !self.heading_set && !self.s.aiding.use_mag {
+            if let Some(c) = self.aiding.latest_course(t).filter(|_| self.s.aiding.gps_course_is_heading) {
+                self.set_heading(c);
+            }
+            return;
+        }
+        if let Some(d) = gm.velocity_delta {
+            if self.measure_velocity_delta(&d) {
+                self.flags |= flags::GPS_ACCEL_USED;
+            } else {
+                self.flags |= flags::GPS_ACCEL_GATED;
+            }
+        }
+        if let Some(c) = gm.course {
+            let sd = self.s.course_noise / c.speed;
+            if self.measure(2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
+                self.flags |= flags::COURSE_USED;
+            } else {
+                self.flags |= flags::COURSE_GATED;
+            }
+        }
+    }
+
+    fn take_output(&mut self) -> Output {
+        let e = self.euler();
+        let q = quat_from_euler(&e);
+        let mut f = core::mem::take(&mut self.flags);
+        if !self.initialised {
+            f |= flags::NOT_INITIALISED;
+        }
+        if !self.heading_set {
+            f |= flags::HEADING_UNINITIALISED;
+        }
+        let p = self.corr.covariance();
+        Output {
+            quat: [q.w, q.i, q.j, q.k],
+            euler: [e.roll, e.pitch, e.yaw],
+            gyro_bias: [self.x[3], self.x[4], self.x[5]],
+            sigma: [sqrt(p[(0, 0)].max(0.0)), sqrt(p[(1, 1)].max(0.0)), sqrt(p[(2, 2)].max(0.0))],
+            flags: f,
+        }
+    }
+}

@@ -1,0 +1,353 @@
+//! The paper's Model Predictive Observer (SYSTEM.md section 7) on the Euler-angle state: the
+//! [`EulerFilter`] with a gain from the continuous-time MPC of the dual system, the input
+//! expanded in Kautz functions placed at the LQR poles ([`crate::mpc`]).
+//!
+//! Gain: at the linearisation `F = [[J, −E], [0, 0]]` (`J` the Jacobian of the Euler rates,
+//! `E` the rate matrix; only the angle block without bias states), `H = [I 0]` (roll, pitch and
+//! heading are observed directly), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time
+//! measurement weights `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h)` (`Δ` each measurement's
+//! sampling interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`.
+//!
+//! Sampled data (SYSTEM.md 7.5): a measurement of state `i` with innovation `ν` held over its
+//! interval `Δ` drives `ẋ = L_i (y − x_i)`, whose exact solution is `x += L_i ν (1 − e^{−ℓΔ})/ℓ`
+//! with `ℓ = L_ii`: the correction never overshoots (`x_i` moves by at most `ν`), for any
+//! sampling interval, unlike a raw `Δ L ν`. Measurements whose variance differs from the
+//! design's (inflated accelerometer noise, the GPS course) scale `L_i` by the ratio of the
+//! continuous-time weights.
+//!
+//! The covariance used for gating and reported as uncertainty is the stabilising solution of
+//! the dual Riccati equation, i.e. the Kalman-Bucy covariance of the same weights.
+
+use nalgebra::{DMatrix, Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
+
+use crate::driver::flags;
+use crate::euler_filter::{Correction, EulerFilter, FilterSettings};
+use crate::kinematics::{euler_rates_jacobian, rate_matrix};
+use crate::mpc::{MpcDesign, ObserverWorkspace};
+use crate::rotation::Euler;
+
+/// When the gain is recomputed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GainPolicy {
+    /// At every IMU step (the paper). In this AHRS the accelerometer is a measurement at every
+    /// IMU sample, so "at each measurement" is this policy.
+    EveryStep,
+    /// At most once per period (s), e.g. once per GPS epoch.
+    Periodic(f64),
+    /// When the linearisation `F` (or a measurement interval) has changed by more than this
+    /// relative Frobenius norm since the last computation.
+    OnChange(f64),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MpoSettings {
+    pub filter: FilterSettings,
+    /// Prediction horizon `T_p`, s.
+    pub horizon: f64,
+    /// Kautz functions per dual input `N`.
+    pub terms: usize,
+    /// Exponential data weighting `α`, 1/s.
+    pub alpha: f64,
+    pub policy: GainPolicy,
+    /// Multiplier of the process weight `Q` in the design. The noise-based weights give
+    /// closed-loop time constants of several seconds (the bias modes far longer), beyond a
+    /// horizon of a few seconds, where the receding-horizon gain is much weaker than the LQR
+    /// gain; raising `Q` moves the LQR poles inside the horizon.
+    pub q_scale: f64,
+}
+
+impl Default for MpoSettings {
+    fn default() -> Self {
+        Self {
+            filter: FilterSettings::default(),
+            horizon: 2.0,
+            terms: 5,
+            alpha: 0.0,
+            policy: GainPolicy::OnChange(0.05),
+            q_scale: 30.0,
+        }
+    }
+}
+
+impl MpoSettings {
+    pub fn validate(&self) -> Result<(), &'static str> {
+        self.filter.validate()?;
+        if !(self.horizon.is_finite() && self.horizon > 0.0) {
+            return Err("horizon must be positive (s)");
+        }
+        if self.terms == 0 || self.terms > 40 {
+            return Err("terms must be between 1 and 40");
+        }
+        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
+            return Err("alpha must be non-negative (1/s)");
+        }
+        if !(self.q_scale.is_finite() && self.q_scale > 0.0) {
+            return Err("q_scale must be positive");
+        }
+        match self.policy {
+            GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("the gain period must be positive (s)"),
+            GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("the gain tolerance must be non-negative"),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// The MPO.
+pub type Mpo = EulerFilter<MpoCorrection>;
+
+impl Mpo {
+    pub fn new(settings: MpoSettings) -> Result<Self, &'static str> {
+        settings.validate()?;
+        EulerFilter::with_correction(settings.filter, MpoCorrection::new(&settings))
+    }
+}
+
+/// Gain statistics of a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GainStats {
+    pub computed: u64,
+    pub failed: u64,
+}
+
+#[derive(Clone, Debug)]
+pub struct MpoCorrection {
+    design: MpcDesign,
+    policy: GainPolicy,
+    q_scale: f64,
+    /// States in the design: 6 with bias states, 3 without.
+    n: usize,
+    ws: ObserverWorkspace,
+    f: DMatrix<f64>,
+    h: DMatrix<f64>,
+    q: DMatrix<f64>,
+    r: DMatrix<f64>,
+    f_last: DMatrix<f64>,
+    /// Measurement intervals (s) the current gain was designed for: roll/pitch, heading.
+    design_dt: [f64; 2],
+    /// Intervals seen since, for the change test.
+    seen_dt: [f64; 2],
+    l: Matrix6x3<f64>,
+    p: Matrix6<f64>,
+    have_gain: bool,
+    since: f64,
+    /// IMU steps since the last accelerometer roll/pitch measurement: when there are none
+    /// (aircraft with GPS), the GPS roll/pitch pseudo-measurements set the tilt interval.
+    steps_without_tilt: u32,
+    stats: GainStats,
+}
+
+impl MpoCorrection {
+    fn new(s: &MpoSettings) -> Self {
+        let n = if s.filter.gyro_bias { 6 } else { 3 };
+        let mut h = DMatrix::zeros(3, n);
+        for i in 0..3 {
+            h[(i, i)] = 1.0;
+        }
+        Self {
+            design: MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr },
+            policy: s.policy,
+            q_scale: s.q_scale,
+            n,
+            ws: ObserverWorkspace::new(n, 3, s.terms),
+            f: DMatrix::zeros(n, n),
+            h,
+            q: DMatrix::zeros(n, n),
+            r: DMatrix::zeros(3, 3),
+            f_last: DMatrix::zeros(n, n),
+            design_dt: [0.01, 0.01],
+            seen_dt: [0.01, 0.01],
+            l: Matrix6x3::zeros(),
+            p: Matrix6::zeros(),
+            have_gain: false,
+            since: 0.0,
+            steps_without_tilt: u32::MAX,
+            stats: GainStats::default(),
+        }
+    }
+
+    pub fn stats(&self) -> GainStats {
+        self.stats
+    }
+
+    /// The current gain `L` (6×3; rows of absent bias states are zero).
+    pub fn gain(&self) -> &Matrix6x3<f64> {
+        &self.l
+    }
+
+    fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
+        let j = euler_rates_jacobian(e, w);
+        let (em, _) = rate_matrix(e);
+        let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
+        for r in 0..3 {
+            for c in 0..3 {
+                self.f[(r, c)] = j[(r, c)];
+                self.q[(r, c)] = qa[(r, c)];
+                if self.n == 6 {
+                    self.f[(r, c + 3)] = -em[(r, c)];
+                }
+            }
+        }
+        if self.n == 6 {
+            // The bias walk keeps the dual problem well posed even when it is tiny.
+            let qb = (s.bias_walk * s.bias_walk).max(1e-14) * self.q_scale;
+            for i in 3..6 {
+                self.q[(i, i)] = qb;
+            }
+        }
+    }
+
+    fn needs_gain(&self, dt: f64) -> bool {
+        if !self.have_gain {
+            return true;
+        }
+        match self.policy {
+            GainPolicy::EveryStep => true,
+            GainPolicy::Periodic(period) => self.since + dt >= period,
+            GainPolicy::OnChange(tol) => {
+                let df = (&self.f - &self.f_last).norm();
+                let rel_dt = (0..2).map(|k| (self.seen_dt[k] / self.design_dt[k] - 1.0).abs()).fold(0.0, f64::max);
+                df > tol * self.f_last.norm().max(1e-9) || rel_dt > tol
+            }
+        }
+    }
+
+    fn compute_gain(&mut self, s: &FilterSettings) -> bool {
+        self.design_dt = self.seen_dt;
+        let rt = s.tilt_noise * s.tilt_noise;
+        let rh = s.heading_noise * s.heading_noise;
+        self.r[(0, 0)] = rt * self.design_dt[0];
+        self.r[(1, 1)] = rt * self.design_dt[0];
+        self.r[(2, 2)] = rh * self.design_dt[1];
+        self.f_last.copy_from(&self.f);
+        self.since = 0.0;
+        self.stats.computed += 1;
+        let Ok(l) = self.ws.gain(&self.design, &self.f, &self.h, &self.q, &self.r) else {
+            self.stats.failed += 1;
+            return false;
+        };
+        if !l.iter().all(|v| v.is_finite()) {
+            self.stats.failed += 1;
+            return false;
+        }
+        self.l.fill(0.0);
+        for r in 0..self.n {
+            for c in 0..3 {
+                self.l[(r, c)] = l[(r, c)];
+            }
+        }
+        if let Some(lqr) = self.ws.dual().lqr() {
+            self.p.fill(0.0);
+            for r in 0..self.n {
+                for c in 0..self.n {
+                    self.p[(r, c)] = lqr.p[(r, c)];
+                }
+            }
+        }
+        self.have_gain = true;
+        true
+    }
+}
+
+impl Correction for MpoCorrection {
+    fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
+        self.p = *p0;
+        self.have_gain = false;
+    }
+
+    fn reset_heading(&mut self, var: f64) {
+        for j in 0..6 {
+            self.p[(2, j)] = 0.0;
+            self.p[(j, 2)] = 0.0;
+        }
+        self.p[(2, 2)] = var;
+    }
+
+    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
+        self.linearise(s, e, w);
+        let mut f = 0;
+        if self.needs_gain(dt) && !self.compute_gain(s) {
+            // The previous gain stays in force: a failed design never produces NaN.
+            f |= flags::GAIN_FAILED;
+        }
+        self.since += dt;
+        self.steps_without_tilt = self.steps_without_tilt.saturating_add(1);
+        f
+    }
+
+    fn covariance(&self) -> &Matrix6<f64> {
+        &self.p
+    }
+
+    fn scalar(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        if i < 2 {
+            self.steps_without_tilt = 0;
+        }
+        self.correct(s, i, nu, r, dt, true)
+    }
+
+    fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
+        // The MPO's measurements are direct angle observations: turn the GPS acceleration into
+        // roll/pitch pseudo-measurements by least squares on its tilt columns.
+        let ht = h.fixed_view::<3, 2>(0, 0).into_owned();
+        let cov = (ht.transpose() * ht).try_inverse()?;
+        let d = cov * ht.transpose() * nu;
+        let sole = self.steps_without_tilt > 200;
+        let mut dx = self.correct(s, 0, d[0], r * cov[(0, 0)], dt, sole);
+        dx += self.correct(s, 1, d[1], r * cov[(1, 1)], dt, sole);
+        Some(dx)
+    }
+}
+
+impl MpoCorrection {
+    /// The exact sampled-data correction of one direct measurement (module docs); `record`
+    /// says whether its interval is the one the design should assume.
+    fn correct(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64, record: bool) -> Vector6<f64> {
+        let k = if i == 2 { 1 } else { 0 };
+        if record {
+            self.seen_dt[k] = dt;
+        }
+        if !self.have_gain {
+            return Vector6::zeros();
+        }
+        let nominal = if i == 2 { s.heading_noise * s.heading_noise } else { s.tilt_noise * s.tilt_noise };
+        // Continuous-time weight of the design over that of this measurement.
+        let scale = (nominal * self.design_dt[k]) / (r * dt);
+        let li: Vector6<f64> = self.l.column(i) * scale;
+        let ell = li[i];
+        let factor = if ell * dt > 1e-9 { (1.0 - (-ell * dt).exp()) / ell } else { dt };
+        li * (nu * factor)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Duality on the AHRS linearisation: with a horizon of 10 slowest closed-loop time
+    /// constants the MPO gain equals the steady-state Kalman-Bucy gain `P Hᵀ R⁻¹`.
+    #[test]
+    fn long_horizon_gain_is_kalman_bucy() {
+        for (e, w) in [
+            (Euler::new(0.0, 0.0, 0.0), Vector3::zeros()),
+            (Euler::new(0.3, -0.2, 1.0), Vector3::new(0.1, -0.05, 0.3)),
+        ] {
+            let base = MpoSettings { q_scale: 100.0, terms: 6, ..Default::default() };
+            let mut c = MpoCorrection::new(&base);
+            c.linearise(&base.filter, &e, &w);
+            assert!(c.compute_gain(&base.filter));
+            let lqr = c.ws.dual().lqr().unwrap();
+            let slowest = lqr.eig_re.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
+            let s = MpoSettings { horizon: 10.0 / slowest, ..base };
+            let mut c = MpoCorrection::new(&s);
+            c.linearise(&s.filter, &e, &w);
+            c.compute_gain(&s.filter);
+            let r = c.ws.gain(&c.design, &c.f, &c.h, &c.q, &c.r).map(|_| ());
+            assert!(r.is_ok(), "{r:?} at horizon {} s", s.horizon);
+            let lqr = c.ws.dual().lqr().unwrap();
+            let kb = &lqr.p.columns(0, 3) * c.r.clone().try_inverse().unwrap();
+            let l = c.l.fixed_view::<6, 3>(0, 0).into_owned();
+            let diff = (DMatrix::from_iterator(6, 3, l.iter().copied()) - &kb).norm() / kb.norm();
+            assert!(diff < 1e-3, "relative difference {diff:e} at horizon {} s", s.horizon);
+        }
+    }
+}
