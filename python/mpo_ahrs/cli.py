@@ -93,7 +93,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_demo(a: argparse.Namespace) -> int:
-    """Simulate the car scenario, estimate with the EKF, and print the paper-style table."""
+    """Simulate car and flight, estimate with the EKF and the MPO, print the paper-style tables."""
     from .estimate import estimate
     from .evaluate import evaluate_log, format_table
     from .io import write_log
@@ -105,14 +105,17 @@ def _cmd_demo(a: argparse.Namespace) -> int:
     for scenario in ("car", "flight"):
         log = simulate(scenario, a.seed, distortion=False)
         write_log(log, out / f"{scenario}_run.h5")
-        est_log, _ = estimate(log, "ekf")
-        write_log(est_log, out / f"{scenario}_ekf.h5")
-        summary, _ = evaluate_log(est_log)
-        results[scenario] = summary
+        ours = {}
+        for name in ("ekf", "mpo"):
+            est_log, _ = estimate(log, name)
+            write_log(est_log, out / f"{scenario}_{name}.h5")
+            summary, _ = evaluate_log(est_log)
+            ours[f"ours {name.upper()}"] = summary["errors_deg"]
+        results[scenario] = ours
         paper = {f"paper {k}": {ang: {"mean": v["mean"][i], "std": v["std"][i]}
                                 for i, ang in enumerate(("roll", "pitch", "yaw"))}
                  for k, v in PAPER_TABLES[scenario].items()}
-        print(format_table({"ours EKF": summary["errors_deg"], **paper},
+        print(format_table({**ours, **paper},
                            title=f"\n{scenario} (seed {a.seed}, magnetic distortion off): absolute errors (deg)"))
     (out / "demo.json").write_text(json.dumps(results, indent=2))
     print(f"\nwrote {out}/")
@@ -169,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print JSON instead of the table")
     v.set_defaults(func=_cmd_evaluate)
 
-    d = sub.add_parser("demo", help="simulate car and flight, run the EKF, print the tables",
+    d = sub.add_parser("demo", help="simulate car and flight, run the EKF and MPO, print the tables",
                        description="The end-to-end path on built-in data: simulate, estimate, evaluate.")
     d.add_argument("--seed", type=int, default=1000, help="simulation seed (default 1000)")
     d.add_argument("--out", default="out", help="output folder (default out/)")

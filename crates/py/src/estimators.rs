@@ -53,40 +53,65 @@ fn vec3(name: &str, v: &[f64]) -> PyResult<Vector3<f64>> {
     Ok(Vector3::new(v[0], v[1], v[2]))
 }
 
-/// Output rows as a dict of numpy arrays.
-fn outputs_to_dict<'py>(py: Python<'py>, out: &[Output]) -> PyResult<Bound<'py, PyDict>> {
-    let n = out.len();
-    let quat = PyArray2::<f64>::zeros(py, [n, 4], false);
-    let euler = PyArray2::<f64>::zeros(py, [n, 3], false);
-    let bias = PyArray2::<f64>::zeros(py, [n, 3], false);
-    let sigma = PyArray2::<f64>::zeros(py, [n, 3], false);
-    let fl = PyArray1::<u32>::zeros(py, [n], false);
-    {
-        // SAFETY: freshly created, contiguous arrays that nothing else references yet.
-        let (q, e, b, s, f) = unsafe {
-            (
-                quat.as_slice_mut()?,
-                euler.as_slice_mut()?,
-                bias.as_slice_mut()?,
-                sigma.as_slice_mut()?,
-                fl.as_slice_mut()?,
-            )
-        };
-        for (k, o) in out.iter().enumerate() {
-            q[4 * k..4 * k + 4].copy_from_slice(&o.quat);
-            e[3 * k..3 * k + 3].copy_from_slice(&o.euler);
-            b[3 * k..3 * k + 3].copy_from_slice(&o.gyro_bias);
-            s[3 * k..3 * k + 3].copy_from_slice(&o.sigma);
-            f[k] = o.flags;
+/// Rows of the output buffer that `run_into` fills per call of the driver: few enough to stay in
+/// cache until they are copied into the numpy arrays, so no whole-chunk `Vec<Output>` is needed.
+const BLOCK_ROWS: usize = 1024;
+
+/// The numpy output arrays of a chunk, as flat row-major slices.
+struct OutputArrays<'a> {
+    quat: &'a mut [f64],
+    euler: &'a mut [f64],
+    bias: &'a mut [f64],
+    sigma: &'a mut [f64],
+    flags: &'a mut [u32],
+}
+
+impl OutputArrays<'_> {
+    /// Copies `rows` into rows `at..at + rows.len()`.
+    fn write(&mut self, at: usize, rows: &[Output]) {
+        for (k, o) in (at..).zip(rows) {
+            self.quat[4 * k..4 * k + 4].copy_from_slice(&o.quat);
+            self.euler[3 * k..3 * k + 3].copy_from_slice(&o.euler);
+            self.bias[3 * k..3 * k + 3].copy_from_slice(&o.gyro_bias);
+            self.sigma[3 * k..3 * k + 3].copy_from_slice(&o.sigma);
+            self.flags[k] = o.flags;
         }
     }
-    let d = PyDict::new(py);
-    d.set_item("quat", quat)?;
-    d.set_item("euler", euler)?;
-    d.set_item("gyro_bias", bias)?;
-    d.set_item("sigma", sigma)?;
-    d.set_item("flags", fl)?;
-    Ok(d)
+}
+
+/// `driver::run` over `s`, writing the rows straight into `out` block by block. Each block gets
+/// the magnetometer and GPS samples stamped before the next block's first IMU sample; the driver
+/// processes those left after its last IMU sample at the end of the call, which is where a
+/// single call over all samples processes them, so the result is the same.
+fn run_into<E: Estimator>(est: &mut E, s: &Streams<'_>, out: &mut OutputArrays<'_>) {
+    let n = s.t_imu.len();
+    if n == 0 {
+        run(est, s, &mut []);
+        return;
+    }
+    let mut buf = vec![Output::default(); BLOCK_ROWS.min(n)];
+    let (mut m0, mut g0) = (0usize, 0usize);
+    for a in (0..n).step_by(BLOCK_ROWS) {
+        let b = (a + BLOCK_ROWS).min(n);
+        let (m1, g1) = match s.t_imu.get(b) {
+            Some(&t_next) => (
+                m0 + s.t_mag[m0..].partition_point(|&x| x < t_next),
+                g0 + s.t_gps[g0..].partition_point(|&x| x < t_next),
+            ),
+            None => (s.t_mag.len(), s.t_gps.len()),
+        };
+        let block = Streams {
+            t_imu: &s.t_imu[a..b],
+            imu: &s.imu[a..b],
+            t_mag: &s.t_mag[m0..m1],
+            mag: &s.mag[m0..m1],
+            t_gps: &s.t_gps[g0..g1],
+            gps: &s.gps[g0..g1],
+        };
+        run(est, &block, &mut buf[..b - a]);
+        out.write(a, &buf[..b - a]);
+        (m0, g0) = (m1, g1);
+    }
 }
 
 /// State shared by every estimator binding: the time of the last sample per stream, for the
@@ -154,12 +179,35 @@ fn process_chunk<'py, E: Estimator + Send>(
     check_stream("mag", tm, mg, 3, clock.mag)?;
     check_stream("gps", tg, gp, 6, clock.gps)?;
     let streams = Streams { t_imu: ti, imu: rows::<6>(im), t_mag: tm, mag: rows::<3>(mg), t_gps: tg, gps: rows::<6>(gp) };
-    let mut out = vec![Output::default(); ti.len()];
-    py.allow_threads(|| run(est, &streams, &mut out));
+    let n = ti.len();
+    let quat = PyArray2::<f64>::zeros(py, [n, 4], false);
+    let euler = PyArray2::<f64>::zeros(py, [n, 3], false);
+    let bias = PyArray2::<f64>::zeros(py, [n, 3], false);
+    let sigma = PyArray2::<f64>::zeros(py, [n, 3], false);
+    let fl = PyArray1::<u32>::zeros(py, [n], false);
+    {
+        // SAFETY: freshly created, contiguous arrays that nothing else references yet.
+        let mut out = unsafe {
+            OutputArrays {
+                quat: quat.as_slice_mut()?,
+                euler: euler.as_slice_mut()?,
+                bias: bias.as_slice_mut()?,
+                sigma: sigma.as_slice_mut()?,
+                flags: fl.as_slice_mut()?,
+            }
+        };
+        py.allow_threads(|| run_into(est, &streams, &mut out));
+    }
     clock.imu = ti.last().copied().unwrap_or(clock.imu);
     clock.mag = tm.last().copied().unwrap_or(clock.mag);
     clock.gps = tg.last().copied().unwrap_or(clock.gps);
-    outputs_to_dict(py, &out)
+    let d = PyDict::new(py);
+    d.set_item("quat", quat)?;
+    d.set_item("euler", euler)?;
+    d.set_item("gyro_bias", bias)?;
+    d.set_item("sigma", sigma)?;
+    d.set_item("flags", fl)?;
+    Ok(d)
 }
 
 fn check_time(name: &str, t: f64, last: &mut f64) -> PyResult<()> {
