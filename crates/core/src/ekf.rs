@@ -9,7 +9,7 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::euler_filter::{Correction, EulerFilter, FilterSettings};
+use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
 use crate::kinematics::{euler_rates_jacobian, rate_matrix};
 use crate::rotation::Euler;
 
@@ -37,11 +37,7 @@ impl Correction for KalmanCorrection {
     }
 
     fn reset_heading(&mut self, var: f64) {
-        for j in 0..6 {
-            self.p[(2, j)] = 0.0;
-            self.p[(j, 2)] = 0.0;
-        }
-        self.p[(2, 2)] = var;
+        forget_heading(&mut self.p, var);
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {

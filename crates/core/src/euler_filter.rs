@@ -122,6 +122,16 @@ pub trait Correction {
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
 }
 
+/// Drops the correlations of the heading and sets its variance: after the heading was set
+/// outright it carries no relation to the other states.
+pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
+    for j in 0..6 {
+        p[(2, j)] = 0.0;
+        p[(j, 2)] = 0.0;
+    }
+    p[(2, 2)] = var;
+}
+
 /// Consecutive-rejection counter of one gated measurement channel.
 #[derive(Clone, Copy, Debug, Default)]
 struct Gate {

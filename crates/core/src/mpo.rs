@@ -21,7 +21,7 @@
 use nalgebra::{DMatrix, Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
 
 use crate::driver::flags;
-use crate::euler_filter::{Correction, EulerFilter, FilterSettings};
+use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
 use crate::kinematics::{euler_rates_jacobian, rate_matrix};
 use crate::mpc::{MpcDesign, ObserverWorkspace};
 use crate::rotation::Euler;
@@ -255,11 +255,7 @@ impl Correction for MpoCorrection {
     }
 
     fn reset_heading(&mut self, var: f64) {
-        for j in 0..6 {
-            self.p[(2, j)] = 0.0;
-            self.p[(j, 2)] = 0.0;
-        }
-        self.p[(2, 2)] = var;
+        forget_heading(&mut self.p, var);
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
