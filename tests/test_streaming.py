@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mpo_ahrs import _core
 from mpo_ahrs.estimate import estimate, estimate_file
 from mpo_ahrs.io import read_log, write_log
 from mpo_ahrs.log import SensorLog
@@ -56,3 +57,41 @@ def test_streamed_estimate_equals_in_memory(car_log: SensorLog, tmp_path: Path, 
     for flag in ("ACCEL_USED", "MAG_USED", "COURSE_USED", "GPS_ACCEL_USED"):
         assert counts[flag] > 0, flag
     assert streamed.meta["estimator"] == "ekf"
+
+
+def test_batch_process_equals_sample_by_sample_feed(car_log: SensorLog) -> None:
+    """``process`` on a whole log (the binding runs it in blocks of IMU samples) equals feeding
+    the samples one at a time in the order the core's driver documents: before IMU sample k the
+    magnetometer and GPS samples stamped earlier (magnetometer first at equal times), then IMU
+    sample k, then those stamped exactly t_k, then output row k."""
+    imu, mag, gps = car_log["imu"], car_log["mag"], car_log["gps"]
+    assert len(imu) > 5000  # several of the binding's blocks
+    batch = _core.PyEkf().process(imu.t, imu.data, mag.t, mag.data, gps.t, gps.data)
+
+    est = _core.PyEkf()
+    im = ig = 0
+
+    def feed_aux(until: float, inclusive: bool) -> None:
+        nonlocal im, ig
+        before = (lambda x: x <= until) if inclusive else (lambda x: x < until)
+        while True:
+            m_ok = im < len(mag) and before(mag.t[im])
+            g_ok = ig < len(gps) and before(gps.t[ig])
+            if m_ok and (not g_ok or mag.t[im] <= gps.t[ig]):
+                est.update_mag(float(mag.t[im]), mag.data[im].tolist())
+                im += 1
+            elif g_ok:
+                est.update_gps(float(gps.t[ig]), gps.data[ig, :3].tolist(), gps.data[ig, 3:].tolist())
+                ig += 1
+            else:
+                return
+
+    rows = []
+    for k, t in enumerate(imu.t.tolist()):
+        feed_aux(t, inclusive=False)
+        est.update_imu(t, imu.data[k, :3].tolist(), imu.data[k, 3:].tolist())
+        feed_aux(t, inclusive=True)
+        rows.append(est.output())
+    for key in ("quat", "euler", "gyro_bias", "sigma"):
+        assert same_bits(np.array([r[key] for r in rows]), batch[key]), key
+    assert np.array_equal(np.array([r["flags"] for r in rows], dtype=np.uint32), batch["flags"])

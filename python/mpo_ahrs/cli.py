@@ -16,6 +16,9 @@ from .log import LogError
 
 __all__ = ["main", "build_parser"]
 
+#: Modules that contribute subcommands through a ``register_cli(subparsers)`` function.
+PLUGIN_MODULES = (".calibrate", ".realval", ".paper", ".bench")
+
 PAPER_TABLES = {
     # SYSTEM.md section 9, degrees: mean and std of absolute errors (roll, pitch, yaw).
     "flight": {
@@ -71,7 +74,8 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
         settings.update({k: v for k, v in (("horizon", a.horizon), ("terms", a.terms)) if v is not None})
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo only")
-    counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet)
+    counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet,
+                           mag_cal=a.mag_cal)
     used = {k: v for k, v in counts.items() if v}
     print(f"wrote {a.output} ({a.estimator}); status counts: {used}")
     return 0
@@ -159,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="estimator setting in SI units (rad, rad/s, m/s^2, m/s, s), repeatable, e.g. "
                    "--set tilt_noise=0.03 --set gyro_bias=false")
+    e.add_argument("--mag-cal", metavar="FILE", default=None,
+                   help="magnetometer calibration JSON from `mpo-ahrs calibrate` (harmonic: corrects the heading; "
+                   "ellipsoid: corrects the field)")
     e.add_argument("--chunk", type=int, default=1_000_000, help="samples per chunk (default 1e6)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     e.add_argument("-o", "--output", required=True, help="output estimate (.csv or .h5)")
@@ -177,6 +184,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=1000, help="simulation seed (default 1000)")
     d.add_argument("--out", default="out", help="output folder (default out/)")
     d.set_defaults(func=_cmd_demo)
+
+    # Subcommands that live with their feature: each module adds its own parser.
+    import importlib
+
+    for name in PLUGIN_MODULES:
+        try:
+            module = importlib.import_module(name, __package__)
+        except ModuleNotFoundError as e:
+            if e.name != f"{__package__}{name}":
+                raise
+            continue
+        module.register_cli(sub)
     return p
 
 

@@ -45,6 +45,29 @@ def vehicle_settings(meta: Mapping[str, Any]) -> dict[str, Any]:
     return s
 
 
+def calibration_settings(cal: Any) -> dict[str, Any]:
+    """Estimator settings that apply a magnetometer calibration inside the core: the harmonic
+    (swinging) model corrects the heading (SYSTEM.md (15)); an ellipsoid calibration corrects
+    the field vector instead (see ``apply_calibration``)."""
+    from .magcal import HarmonicCalibration
+
+    if isinstance(cal, HarmonicCalibration):
+        return {"heading_correction": [float(c) for c in cal.coefficients]}
+    return {}
+
+
+def apply_calibration(log: SensorLog, cal: Any) -> SensorLog:
+    """The log with an ellipsoid calibration applied to its magnetometer stream (a copy; other
+    calibrations leave the log as it is)."""
+    from .magcal import EllipsoidCalibration
+
+    if isinstance(cal, EllipsoidCalibration) and "mag" in log:
+        out = SensorLog(dict(log.streams), dict(log.meta))
+        out.add("mag", log["mag"].t, cal.apply(log["mag"].data))
+        return out
+    return log
+
+
 def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: Mapping[str, Any] | None = None):
     """An estimator object ready for ``process`` chunks; explicit ``settings`` override the
     vehicle-derived ones."""
@@ -93,16 +116,28 @@ def estimate(
     log: SensorLog,
     estimator: str = "ekf",
     settings: Mapping[str, Any] | None = None,
+    mag_cal: Any = None,
 ) -> tuple[SensorLog, EstimateResult]:
     """Estimate the attitude over a whole in-memory log.
 
+    ``mag_cal``: a calibration from ``mpo_ahrs.magcal`` (or the path of its JSON artefact).
     Returns a new log holding the ``est`` stream (one row per IMU sample) and, if present, the
     input's ``ref`` stream, plus the full result arrays.
     """
-    est = make_estimator(estimator, log.meta, settings)
+    cal = _load_cal(mag_cal)
+    log = apply_calibration(log, cal)
+    est = make_estimator(estimator, log.meta, {**calibration_settings(cal), **(settings or {})})
     res = EstimateResult(log.t_imu, _feed(est, log))
     out = _result_log(log, res, estimator, est.settings())
     return out, res
+
+
+def _load_cal(mag_cal: Any) -> Any:
+    if mag_cal is None or not isinstance(mag_cal, (str, Path)):
+        return mag_cal
+    from .magcal import load_calibration
+
+    return load_calibration(mag_cal)
 
 
 def _result_meta(meta: Mapping[str, Any], estimator: str, settings: Mapping[str, Any]) -> dict[str, Any]:
@@ -127,15 +162,18 @@ def estimate_file(
     settings: Mapping[str, Any] | None = None,
     chunk_samples: int = 1_000_000,
     progress: bool = False,
+    mag_cal: Any = None,
 ) -> dict[str, int]:
     """Stream a log file through an estimator chunk by chunk and write the estimate.
 
     Memory stays bounded by ``chunk_samples`` whatever the log's length; the result is identical
-    to the in-memory ``estimate`` (the core processes samples in the same order). Returns the
-    counts of each status flag over the run.
+    to the in-memory ``estimate`` (the core processes samples in the same order). ``mag_cal`` as
+    in ``estimate``. Returns the counts of each status flag over the run.
     """
     from .io import LogWriter, iter_log_chunks
 
+    cal = _load_cal(mag_cal)
+    settings = {**calibration_settings(cal), **(settings or {})}
     chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples)
     counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
     writer = None
@@ -152,6 +190,7 @@ def estimate_file(
                     from tqdm import tqdm
 
                     bar = tqdm(desc=f"estimate {Path(in_path).name}", unit=" samples", unit_scale=True)
+            chunk = apply_calibration(chunk, cal)
             if "imu" not in chunk:
                 # A window without IMU samples still carries magnetometer/GPS data in order.
                 chunk = SensorLog(dict(chunk.streams), chunk.meta)
