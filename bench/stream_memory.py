@@ -8,12 +8,13 @@
    pitches and turns a circle a minute, with gyro bias and noise.
 2. Runs ``mpo_ahrs.estimate.estimate_file`` on it (EKF, ``chunk_samples=--chunk``) in a fresh
    Python process, which reports its wall and CPU time and its peak resident memory
-   (``getrusage(RUSAGE_SELF).ru_maxrss``), so that generating the log does not count.
+   (``getrusage(RUSAGE_SELF).ru_maxrss``), so that generating the log does not count; its RSS is
+   also sampled during the run, to show that it stays flat.
 3. Checks that ``estimate`` in memory on the first ``--check-hours`` of the same file (read with
    ``iter_log_chunks``) equals the first rows of the streamed output bit for bit: the estimator
    is causal, so the later samples cannot change those rows.
 
-The files (about 125 MB per hour at the defaults: input plus output) go to a temporary folder in
+The files (about 0.45 GB per hour at the defaults, input plus output) go to a temporary folder in
 ``--dir``, removed at the end unless ``--keep``. Exits non-zero if the check fails.
 """
 
@@ -122,6 +123,28 @@ def child_estimate(in_path: str, out_path: str, chunk: int) -> None:
     print(json.dumps({"wall_s": wall, "cpu_s": cpu, "peak_rss_mib": peak_kib / 1024, "flags": flags}))
 
 
+def run_child(log_path: Path, est_path: Path, chunk: int) -> tuple[dict[str, Any], list[float]]:
+    """Runs ``child_estimate`` in a fresh interpreter; returns its report and its resident
+    memory (MiB) sampled every 0.2 s."""
+    proc = subprocess.Popen(
+        [sys.executable, __file__, "--_child", str(log_path), str(est_path), str(chunk)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    rss: list[float] = []
+    status = Path(f"/proc/{proc.pid}/status")
+    while proc.poll() is None:
+        try:
+            line = next(x for x in status.read_text().splitlines() if x.startswith("VmRSS:"))
+            rss.append(int(line.split()[1]) / 1024)
+        except (OSError, StopIteration):
+            pass  # the process is just starting or ending
+        time.sleep(0.2)
+    out, err = proc.communicate()
+    if proc.returncode != 0:
+        raise SystemExit(f"the estimating process failed:\n{err}")
+    return json.loads(out.strip().splitlines()[-1]), rss
+
+
 def first_hours(path: Path, seconds: float, chunk: int) -> SensorLog:
     """The samples before ``seconds`` of every stream, read with ``iter_log_chunks``."""
     pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -183,18 +206,18 @@ def main() -> None:
         result["log_bytes"] = log_path.stat().st_size
         print(f"wrote {result['samples']} samples, {result['log_bytes'] / 1e9:.2f} GB, in {result['generate_s']:.0f} s")
 
-        proc = subprocess.run(
-            [sys.executable, __file__, "--_child", str(log_path), str(est_path), str(args.chunk)],
-            capture_output=True, text=True,
-        )
-        if proc.returncode != 0:
-            raise SystemExit(f"the estimating process failed:\n{proc.stderr}")
-        child = json.loads(proc.stdout.strip().splitlines()[-1])
+        child, rss = run_child(log_path, est_path, args.chunk)
         result.update({"estimate_" + k: v for k, v in child.items()})
+        # Bounded memory shows as a flat RSS: the second half of the run peaks no higher.
+        half = len(rss) // 2
+        result["rss_max_first_half_mib"] = max(rss[:half], default=0.0)
+        result["rss_max_second_half_mib"] = max(rss[half:], default=0.0)
         result["est_bytes"] = est_path.stat().st_size
         n_imu = result["samples"]["imu"]
         print(f"estimate_file: {child['wall_s']:.1f} s wall, {child['cpu_s']:.1f} s CPU "
-              f"({n_imu / child['wall_s'] / 1e6:.2f} M IMU samples/s), peak RSS {child['peak_rss_mib']:.0f} MiB")
+              f"({n_imu / child['wall_s'] / 1e6:.2f} M IMU samples/s), peak RSS {child['peak_rss_mib']:.0f} MiB "
+              f"(sampled: {result['rss_max_first_half_mib']:.0f} MiB in the first half of the run, "
+              f"{result['rss_max_second_half_mib']:.0f} MiB in the second)")
 
         w0 = time.perf_counter()
         part = first_hours(log_path, args.check_hours * 3600, args.chunk)

@@ -269,7 +269,8 @@ def thor_raw():
 def test_thor_streams_and_held_gps(thor_log, thor_raw):
     fd = thor_raw
     assert 1 / np.median(np.diff(thor_log.t_imu)) == pytest.approx(50, rel=1e-3)
-    np.testing.assert_allclose(thor_log.accel[:, 2], fd.az[1:])  # imuStatus 0 only on row 0
+    # imuStatus 0 only on row 0; the onboard bias estimate added back (raw sensor output).
+    np.testing.assert_allclose(thor_log.accel[:, 2], fd.az[1:] + fd.az_bias[1:])
     gps = thor_log["gps"]
     # Fixes: the rows where GPS_TOW takes a new (non-zero) value.
     tow = fd.GPS_TOW
@@ -280,7 +281,8 @@ def test_thor_streams_and_held_gps(thor_log, thor_raw):
     np.testing.assert_allclose(gps.column("lat"), fd.lat[rows])
     # Normalised field scaled to the site's field strength.
     assert thor_log.meta["mag_normalised"] is True
-    np.testing.assert_allclose(thor_log["mag"].data[:, 2], fd.hz[1:] * thor_log.meta["mag_scale_ut"])
+    np.testing.assert_allclose(thor_log["mag"].data[:, 2], -fd.hz[1:] * thor_log.meta["mag_scale_ut"])
+    assert thor_log.meta["mag_calibrated"] is False
     assert np.median(np.linalg.norm(thor_log["mag"].data, axis=1)) == pytest.approx(55.9, rel=0.05)
 
 
@@ -299,15 +301,48 @@ def test_thor_reference_quaternion_matches_euler(thor_log, thor_raw):
     np.testing.assert_allclose(wrap_pi(yaw - thor_raw.psi[valid]), 0, atol=1e-9)
 
 
-def test_thor_specific_force_frd_and_tilt_at_rest(thor_log):
-    # At rest on the ground, level-ish, the FRD specific force is about (0, 0, −g).
-    assert_tilt_agrees(thor_log, max_deg=5.0)
-    idx = rest_samples(thor_log)
-    roll, pitch, _ = quat_to_euler(ref_at(thor_log, thor_log.t_imu[idx]))
-    a_roll, a_pitch = tilt_from_accel(thor_log.accel[idx])
+def test_thor_specific_force_frd_and_tilt_at_rest():
+    # At rest on the ground, level-ish, the FRD specific force is about (0, 0, −g). The onboard
+    # attitude agrees with the accelerometer that its filter corrected (the logged values).
+    logged = read_thor(THOR, imu="logged")
+    assert logged.meta["imu_biases_restored"] is False
+    assert_tilt_agrees(logged, max_deg=5.0)
+    idx = rest_samples(logged)
+    roll, pitch, _ = quat_to_euler(ref_at(logged, logged.t_imu[idx]))
+    a_roll, a_pitch = tilt_from_accel(logged.accel[idx])
     # Typical agreement is much tighter than the worst sample.
     assert np.degrees(np.sqrt(np.mean(wrap_pi(roll - a_roll) ** 2))) < 2.0
     assert np.degrees(np.sqrt(np.mean((pitch - a_pitch) ** 2))) < 2.0
+
+
+def test_thor_raw_imu_has_no_step_at_filter_start(thor_log):
+    # The logged gyro is bias-corrected from the onboard filter's first valid solution on, so it
+    # steps there by the bias estimate; the restored raw output does not (the aircraft is at rest).
+    logged = read_thor(THOR, imu="logged")
+    t0 = thor_log["ref"].t[0]
+    before = (thor_log.t_imu > t0 - 5) & (thor_log.t_imu < t0)
+    after = (thor_log.t_imu >= t0) & (thor_log.t_imu < t0 + 5)
+    step_raw = thor_log.gyro[after, 0].mean() - thor_log.gyro[before, 0].mean()
+    step_logged = logged.gyro[after, 0].mean() - logged.gyro[before, 0].mean()
+    assert abs(step_logged) > 0.008 and abs(step_raw) < 0.3 * abs(step_logged)
+    np.testing.assert_array_equal(logged.gyro[before], thor_log.gyro[before])
+    with pytest.raises(LogError, match="imu="):
+        read_thor(THOR, imu="corrected")
+
+
+def test_thor_magnetometer_axes_give_a_constant_dip(thor_log):
+    # Reference-free check of the magnetometer mapping: after a sphere fit (hard iron), the angle
+    # between field and gravity is constant in steady flight and on the ground, near the WMM dip.
+    from mpo_ahrs.magcal import fit_ellipsoid
+
+    cal = fit_ellipsoid(thor_log["mag"].data, "eye")
+    m = cal.apply(thor_log["mag"].data)
+    f = thor_log.accel
+    steady = (np.abs(np.linalg.norm(f, axis=1) - G) < 0.3) & (np.linalg.norm(thor_log.gyro, axis=1) < 0.05)
+    cosang = np.einsum("ij,ij->i", m[steady], -f[steady]) / np.linalg.norm(m[steady], axis=1) / np.linalg.norm(
+        f[steady], axis=1)
+    dip = 90.0 - np.degrees(np.arccos(cosang))
+    assert np.mean(dip) == pytest.approx(69.6, abs=4.0) and np.std(dip) < 5.0
 
 
 def test_thor_airborne_span(thor_log):

@@ -23,13 +23,19 @@ __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "esti
 ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo}
 
 
-def vehicle_settings(meta: Mapping[str, Any]) -> dict[str, Any]:
+#: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's
+#: per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker one.
+MPO_Q_SCALE = {"car": 3.0, "flight": 30.0}
+
+
+def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[str, Any]:
     """Settings that follow from what the log says about the vehicle.
 
     * a car's GPS course is its heading and its body velocity is forward (no side slip);
     * an aircraft's course is its track (wind), so the course is not used as heading; its turns
       and turbulence defeat per-sample accelerometer levelling, so while GPS is fresh the tilt
       comes from the GPS acceleration measurement alone;
+    * a magnetometer the reader flags as uncalibrated (``mag_calibrated`` false) is not used;
     * the declination (degrees east in ``meta["declination_deg"]``) turns magnetic heading
       into true heading.
     """
@@ -42,6 +48,12 @@ def vehicle_settings(meta: Mapping[str, Any]) -> dict[str, Any]:
     }
     if meta.get("declination_deg") is not None:
         s["declination"] = math.radians(float(meta["declination_deg"]))
+    if meta.get("mag_calibrated") is False:
+        # A reader that found the magnetometer uncalibrated (UMN Thor): heading then comes from
+        # GPS, as in the onboard GPS/INS, unless the user passes a calibration.
+        s["use_mag"] = False
+    if estimator == "mpo" and vehicle in MPO_Q_SCALE:
+        s["q_scale"] = MPO_Q_SCALE[vehicle]
     return s
 
 
@@ -51,9 +63,12 @@ def calibration_settings(cal: Any) -> dict[str, Any]:
     the field vector instead (see ``apply_calibration``)."""
     from .magcal import HarmonicCalibration
 
+    if cal is None:
+        return {}
+    # A calibrated magnetometer is used even where the log flags the raw one as uncalibrated.
     if isinstance(cal, HarmonicCalibration):
-        return {"heading_correction": [float(c) for c in cal.coefficients]}
-    return {}
+        return {"use_mag": True, "heading_correction": [float(c) for c in cal.coefficients]}
+    return {"use_mag": True}
 
 
 def apply_calibration(log: SensorLog, cal: Any) -> SensorLog:
@@ -75,7 +90,7 @@ def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: M
         cls = ESTIMATORS[name]
     except KeyError:
         raise LogError(f"unknown estimator {name!r}; choose one of: {', '.join(ESTIMATORS)}") from None
-    s = vehicle_settings(meta or {})
+    s = vehicle_settings(meta or {}, name)
     s.update(settings or {})
     try:
         return cls(**s)

@@ -8,6 +8,10 @@ Two kinds, both computed by the Rust core (``mpo_ahrs._core``):
 * :class:`EllipsoidCalibration` -- hard-iron offset ``b`` (uT) and symmetric soft-iron correction
   ``W`` of the raw field, ``h = W (m - b)`` with ``|h|`` the field strength;
   :meth:`EllipsoidCalibration.apply` maps raw body-frame field samples to calibrated ones (uT).
+* :class:`VectorCalibration` -- attitude-aided: ``m = S (C_n^b m_n) + b`` fitted by linear least
+  squares against the expected body-frame field of a known attitude (``fit_vector``, numpy). It is
+  an :class:`EllipsoidCalibration` (same ``apply``) with a general ``S``; it is determined on data
+  that hardly tilt (a car), where the attitude-independent ellipsoid fit must refuse.
 
 A calibration is saved as a JSON artefact holding the kind, the model, its fitness figures and the
 data span it came from (:class:`DataSpan`: source, time range, sample count, coverage), so that
@@ -32,9 +36,11 @@ __all__ = [
     "DataSpan",
     "HarmonicCalibration",
     "EllipsoidCalibration",
+    "VectorCalibration",
     "HarmonicRls",
     "fit_harmonic",
     "fit_ellipsoid",
+    "fit_vector",
     "load_calibration",
 ]
 
@@ -202,13 +208,14 @@ class EllipsoidCalibration:
     span: DataSpan
 
     kind: ClassVar[str] = "ellipsoid"
+    MODELS: ClassVar[tuple[str, ...]] = ("eye", "diag", "sym")
 
     def __post_init__(self) -> None:
-        name = "EllipsoidCalibration"
+        name = type(self).__name__
         self.offset = _check_finite(name, "offset", self.offset, (3,))
         self.soft_iron = _check_finite(name, "soft_iron", self.soft_iron, (3, 3))
         self.correction = _check_finite(name, "correction", self.correction, (3, 3))
-        if self.model not in ("eye", "diag", "sym"):
+        if self.model not in self.MODELS:
             raise CalibrationError(f"{name}: unknown model {self.model!r}")
         if not (math.isfinite(self.field_strength) and self.field_strength > 0):
             raise CalibrationError(f"{name}: field strength {self.field_strength} is not positive")
@@ -286,14 +293,163 @@ def fit_ellipsoid(m: np.ndarray, model: str = "sym", robust: bool = True, *,
                                 res["n_inliers"], span)
 
 
+@dataclass
+class VectorCalibration(EllipsoidCalibration):
+    """Attitude-aided vector calibration ``m = S (C_n^b m_n) + b``, applied as ``h = W (m - b)``
+    with ``W = S^-1`` (general, not necessarily symmetric: it also absorbs a mounting rotation).
+
+    Beyond :class:`EllipsoidCalibration` (``model`` is ``"vector"``): ``reference`` names the
+    attitude the expected field came from; ``residual_rms_uT`` the RMS vector residual of the
+    inliers; ``conditioning``: ``spread_uT`` (principal standard deviations of the expected field,
+    largest first), ``cond`` (condition number of the column-normalised regression matrix),
+    ``sigma_offset_uT``/``sigma_soft_iron`` (predicted 1-sigma of ``|b|`` and of the Frobenius norm
+    of ``S`` from the residual, white-noise assumption, so optimistic for correlated errors).
+    """
+
+    reference: str = ""
+    residual_rms_uT: float = 0.0
+    conditioning: dict[str, Any] = field(default_factory=dict)
+
+    kind: ClassVar[str] = "vector"
+    MODELS: ClassVar[tuple[str, ...]] = ("vector",)
+
+    def to_json(self, path: str | Path) -> None:
+        _write(
+            path,
+            self.kind,
+            {
+                "model": self.model,
+                "offset_uT": self.offset.tolist(),
+                "soft_iron": self.soft_iron.tolist(),
+                "correction": self.correction.tolist(),
+                "field_strength_uT": self.field_strength,
+                "reference": self.reference,
+            },
+            {"norm_before_pct": self.before, "norm_after_pct": self.after, "n_inliers": self.n_inliers,
+             "residual_rms_uT": self.residual_rms_uT, "conditioning": self.conditioning},
+            self.span,
+        )
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> "VectorCalibration":
+        doc = _read(path, cls.kind)
+        p = str(path)
+        mdl, fit = doc["model"], doc["fitness"]
+        try:
+            return cls(
+                model=str(mdl["model"]),
+                offset=_check_finite(p, "model.offset_uT", mdl["offset_uT"], (3,)),
+                soft_iron=_check_finite(p, "model.soft_iron", mdl["soft_iron"], (3, 3)),
+                correction=_check_finite(p, "model.correction", mdl["correction"], (3, 3)),
+                field_strength=float(mdl["field_strength_uT"]),
+                before=dict(fit["norm_before_pct"]),
+                after=dict(fit["norm_after_pct"]),
+                n_inliers=int(fit["n_inliers"]),
+                span=doc["span"],
+                reference=str(mdl["reference"]),
+                residual_rms_uT=float(fit["residual_rms_uT"]),
+                conditioning=dict(fit["conditioning"]),
+            )
+        except KeyError as e:
+            raise CalibrationError(f"{p}: missing field {e}") from None
+        except CalibrationError as e:
+            raise CalibrationError(f"{p}: {e}") from None
+
+
+def _norm_stats(m: np.ndarray, strength: float) -> dict[str, float]:
+    """Field-norm figures (percent of ``strength``) in the convention of the ellipsoid fit."""
+    rel = np.linalg.norm(m, axis=1) / strength
+    return {"rms_pct": float(100 * np.sqrt(np.mean((rel - 1) ** 2))), "std_pct": float(100 * np.std(rel)),
+            "max_pct": float(100 * np.max(np.abs(rel - 1)))}
+
+
+def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = None, source: str = "",
+               reference: str = "", k_mad: float = 5.0, max_iter: int = 10, max_outlier_fraction: float = 0.4,
+               min_spread: float = 0.2, min_vertical_spread_uT: float = 0.1,
+               max_sigma_offset_uT: float = 0.5, max_axis_ratio: float = 3.0) -> VectorCalibration:
+    """Attitude-aided calibration from raw field samples ``m`` (n, 3) uT and the field expected at
+    the same instants in the sensor frame, ``m_expected = C_n^b m_n`` (n, 3) uT.
+
+    Solves ``m = S m_expected + b`` (12 unknowns) by linear least squares, robustly: samples whose
+    vector residual exceeds median + ``k_mad`` MAD are dropped and the fit repeated (passing
+    disturbances, a switched load). Refuses (``ValueError``) unless the expected field spreads
+    over at least two directions (principal std >= ``min_spread`` times its strength: the vehicle
+    turned), its third spread is at least ``min_vertical_spread_uT`` (some tilt) and the predicted
+    1-sigma of the offset is at most ``max_sigma_offset_uT``; also when ``S`` is not a plausible
+    distortion (condition number above ``max_axis_ratio`` or a reflection), for non-finite input, fewer than
+    12 samples, or more than ``max_outlier_fraction`` outliers.
+    """
+    m = np.asarray(m, dtype=float)
+    p = np.asarray(m_expected, dtype=float)
+    if m.ndim != 2 or m.shape[1] != 3 or p.shape != m.shape:
+        raise ValueError(f"field samples and expected field must both have shape (n, 3), got {m.shape}, {p.shape}")
+    n = len(m)
+    if n < 12:
+        raise ValueError(f"vector calibration refused: too few samples: {n} given, at least 12 needed")
+    bad = ~(np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(p), axis=1))
+    if bad.any():
+        raise ValueError(f"vector calibration refused: non-finite value at sample {int(np.argmax(bad))}")
+    strength = float(np.median(np.linalg.norm(p, axis=1)))
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(p.T, bias=True))[::-1], 0.0))
+    design = np.column_stack([p, np.ones(n)])
+    cond = float(np.linalg.cond(design / np.linalg.norm(design, axis=0)))
+    if spread[1] < min_spread * strength:
+        raise ValueError(
+            f"vector calibration refused: insufficient excitation: the expected field spreads "
+            f"{spread[1]:.2f} uT in its second direction, {min_spread * strength:.2f} uT needed (turn through "
+            "more headings)")
+    if spread[2] < min_vertical_spread_uT:
+        raise ValueError(
+            f"vector calibration refused: insufficient excitation: the expected field spreads {spread[2]:.3f} uT "
+            f"in its third direction, {min_vertical_spread_uT} uT needed (the data must include some tilt)")
+    keep = np.ones(n, dtype=bool)
+    for _ in range(max_iter):
+        sol = np.linalg.lstsq(design[keep], m[keep], rcond=None)[0]
+        r = np.linalg.norm(m - design @ sol, axis=1)
+        med = np.median(r[keep])
+        mad = 1.4826 * np.median(np.abs(r[keep] - med))
+        new = r <= med + k_mad * max(mad, 1e-9)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    n_in = int(keep.sum())
+    if n_in < (1.0 - max_outlier_fraction) * n or n_in < 12:
+        raise ValueError(f"vector calibration refused: {n - n_in} of {n} samples are outliers "
+                         f"(more than {100 * max_outlier_fraction:.0f} %)")
+    s_mat, b = sol[:3].T, sol[3]
+    resid = m[keep] - design[keep] @ sol
+    var = float(np.sum(resid**2) / max(3 * (n_in - 4), 1))  # per-axis residual variance, uT^2
+    cov = np.linalg.inv(design[keep].T @ design[keep])
+    sigma_b = float(np.sqrt(3 * var * cov[3, 3]))
+    sigma_s = float(np.sqrt(3 * var * np.trace(cov[:3, :3])))
+    if sigma_b > max_sigma_offset_uT:
+        raise ValueError(f"vector calibration refused: the offset is undetermined (predicted 1-sigma "
+                         f"{sigma_b:.2f} uT > {max_sigma_offset_uT} uT; condition number {cond:.3g})")
+    if np.linalg.det(s_mat) <= 0 or np.linalg.cond(s_mat) > max_axis_ratio:
+        raise ValueError(f"vector calibration refused: implausible soft-iron matrix (condition number "
+                         f"{np.linalg.cond(s_mat):.3g}, determinant {np.linalg.det(s_mat):.3g})")
+    w = np.linalg.inv(s_mat)
+    coverage = {"spread_major": float(spread[0] / strength), "spread_minor": float(spread[1] / strength),
+                "spread_vertical_uT": float(spread[2]), "cond": cond}
+    return VectorCalibration(
+        model="vector", offset=b, soft_iron=s_mat, correction=w, field_strength=strength,
+        before=_norm_stats(m[keep], strength), after=_norm_stats((m[keep] - b) @ w.T, strength),
+        n_inliers=n_in, span=DataSpan.of(source, t, n, coverage), reference=reference,
+        residual_rms_uT=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))),
+        conditioning={"spread_uT": spread.tolist(), "cond": cond, "sigma_offset_uT": sigma_b,
+                      "sigma_soft_iron": sigma_s},
+    )
+
+
 _KINDS: dict[str, type[HarmonicCalibration] | type[EllipsoidCalibration]] = {
     HarmonicCalibration.kind: HarmonicCalibration,
     EllipsoidCalibration.kind: EllipsoidCalibration,
+    VectorCalibration.kind: VectorCalibration,
 }
 
 
 def load_calibration(path: str | Path) -> HarmonicCalibration | EllipsoidCalibration:
-    """Read a calibration artefact of either kind."""
+    """Read a calibration artefact of any kind (a ``VectorCalibration`` is an ``EllipsoidCalibration``)."""
     kind = _read(path)["kind"]
     if kind not in _KINDS:
         raise CalibrationError(f"{path}: unknown calibration kind {kind!r} (known: {', '.join(_KINDS)})")

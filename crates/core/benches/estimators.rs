@@ -74,7 +74,7 @@ impl Synthetic {
 fn configure(group: &mut BenchmarkGroup<'_, WallTime>) {
     group.warm_up_time(Duration::from_millis(500));
     group.measurement_time(Duration::from_secs(3));
-    group.sample_size(30);
+    group.sample_size(20);
 }
 
 /// Benchmarks one step (one IMU + one magnetometer sample, then the output row the driver

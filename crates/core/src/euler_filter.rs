@@ -151,6 +151,10 @@ impl Gate {
     }
 }
 
+/// Heading uncertainty (rad) when an aircraft's track starts the heading (crab up to ~15°,
+/// and more while taxiing).
+const TRACK_AS_HEADING_SIGMA: f64 = 0.5;
+
 /// Initial tilt uncertainty (rad) when the first samples show motion.
 const MOVING_START_TILT_SIGMA: f64 = 0.5;
 
@@ -389,8 +393,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         let dt_gps = self.intervals[COURSE].tick(t);
         if !self.heading_set && !self.s.aiding.use_mag {
-            if let Some(c) = self.aiding.latest_course(t).filter(|_| self.s.aiding.gps_course_is_heading) {
+            // Without a magnetometer the course starts the heading: exactly for a car, within the
+            // crab angle for an aircraft, whose GPS acceleration updates then refine it.
+            if let Some(c) = self.aiding.latest_course(t) {
                 self.set_heading(c);
+                if !self.s.aiding.gps_course_is_heading {
+                    self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
+                }
             }
             return;
         }

@@ -46,13 +46,15 @@ pub struct MpoSettings {
     pub horizon: f64,
     /// Kautz functions per dual input `N`.
     pub terms: usize,
-    /// Exponential data weighting `α`, 1/s.
+    /// Exponential data weighting `α`, 1/s. The AHRS's closed-loop time constants (seconds for
+    /// the angles, a minute for the biases) are far longer than a horizon of a few seconds,
+    /// where the plain receding-horizon gain is up to hundreds of times weaker than the LQR gain
+    /// and leaves the biases unobserved; weighting shifts every mode by `α`, so that `α T_p ≥ 5`
+    /// puts the horizon beyond five weighted time constants while keeping the LQR limit.
     pub alpha: f64,
     pub policy: GainPolicy,
-    /// Multiplier of the process weight `Q` in the design. The noise-based weights give
-    /// closed-loop time constants of several seconds (the bias modes far longer), beyond a
-    /// horizon of a few seconds, where the receding-horizon gain is much weaker than the LQR
-    /// gain; raising `Q` moves the LQR poles inside the horizon.
+    /// Multiplier of the process weight `Q` (the noise-based `FilterSettings`) in the design:
+    /// the MPO's tuning knob between smoothing (small) and tracking (large).
     pub q_scale: f64,
 }
 
@@ -62,9 +64,9 @@ impl Default for MpoSettings {
             filter: FilterSettings::default(),
             horizon: 2.0,
             terms: 5,
-            alpha: 0.0,
+            alpha: 2.5,
             policy: GainPolicy::OnChange(0.05),
-            q_scale: 30.0,
+            q_scale: 10.0,
         }
     }
 }
@@ -345,5 +347,50 @@ mod tests {
             let diff = (DMatrix::from_iterator(6, 3, l.iter().copied()) - &kb).norm() / kb.norm();
             assert!(diff < 1e-3, "relative difference {diff:e} at horizon {} s", s.horizon);
         }
+    }
+
+    /// SYSTEM.md 7.5: the sampled observer's error dynamics over one measurement period,
+    /// `C^j Φ^k` (k IMU steps of `Φ = e^{F dt}`, j corrections `C = Π_i (I − g_i e_iᵀ)` with the
+    /// exact sampled gains), have spectral radius below 1 for IMU rates 50-1000 Hz and
+    /// measurement rates 1-1000 Hz, at linearisations along a turning, climbing trajectory.
+    #[test]
+    fn sampled_error_dynamics_are_stable() {
+        use crate::linalg::expm;
+        let mut worst: f64 = 0.0;
+        for &imu_hz in &[50.0, 100.0, 200.0, 1000.0] {
+            for &meas_hz in &[1.0, 10.0, 100.0, 1000.0] {
+                let dt = 1.0 / imu_hz;
+                let dm = 1.0 / meas_hz;
+                for k in 0..6 {
+                    let t = k as f64 * 7.0;
+                    let e = Euler::new(0.5 * (0.3 * t).sin(), 0.25 * (0.2 * t).cos(), 0.4 * t);
+                    let w = Vector3::new(0.3 * (0.7 * t).cos(), 0.1 * (0.5 * t).sin(), 0.4);
+                    let s = MpoSettings::default();
+                    let mut c = MpoCorrection::new(&s);
+                    c.seen_dt = [dm, dm];
+                    c.linearise(&s.filter, &e, &w);
+                    assert!(c.compute_gain(&s.filter));
+                    let f = expm(&(&c.f * dt)).unwrap();
+                    let phi = Matrix6::from_fn(|r, q| f[(r, q)]);
+                    let mut corr = Matrix6::<f64>::identity();
+                    for i in 0..3 {
+                        let r = if i == 2 { s.filter.heading_noise } else { s.filter.tilt_noise };
+                        let g = c.correct(&s.filter, i, 1.0, r * r, dm, false);
+                        let mut ci = Matrix6::<f64>::identity();
+                        for row in 0..6 {
+                            ci[(row, i)] -= g[row];
+                        }
+                        corr = ci * corr;
+                    }
+                    // One period of the slower of the two streams.
+                    let (imu_steps, corrections) = if dm >= dt { ((dm / dt).round() as i32, 1) } else { (1, (dt / dm).round() as i32) };
+                    let m: Matrix6<f64> = corr.pow(corrections as u32) * phi.pow(imu_steps as u32);
+                    let rho = m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max);
+                    worst = worst.max(rho);
+                    assert!(rho < 1.0, "spectral radius {rho} at imu {imu_hz} Hz, measurements {meas_hz} Hz");
+                }
+            }
+        }
+        assert!(worst > 0.5, "the check must not be vacuous: {worst}");
     }
 }

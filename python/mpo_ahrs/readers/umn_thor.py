@@ -1,12 +1,26 @@
 """UMN UAV flight-data reader: MATLAB v5 file with a struct ``flight_data`` (e.g. the Thor flights).
 
-The UMN data are already in the project's frames: body FRD, ``ax ay az`` specific force in m/s^2
+The UMN data are in the project's frames: body FRD, ``ax ay az`` specific force in m/s^2
 (about (0, 0, −9.8) level at rest), ``p q r`` in rad/s, NED GPS velocity, and the onboard GPS/INS
 filter's Z-Y-X Euler angles ``phi theta psi`` (rad, body-to-NED), converted here to quaternions.
-The magnetometer ``hx hy hz`` is calibrated and normalised (unit field norm): only its direction
-is known, so it is scaled by the local field strength ``mag_field_ut`` to give µT-sized values
-(``meta["mag_normalised"] = True`` records it). GPS values are held between the 1 Hz fixes: a fix is new
-wherever ``GPS_TOW`` (GPS time of week) changes, and only new fixes become GPS samples.
+
+The logged IMU is not the sensor's output: from its first valid solution on, the onboard filter
+subtracts its bias estimates (``p_bias``... ``az_bias``, logged as 0 before) from ``p q r ax ay
+az``, so the logged gyro steps at that instant (flight 75: ``p`` at rest −0.0199 rad/s before,
+−0.0078 after, with ``p_bias`` −0.0131). ``imu="raw"`` (default) adds the estimates back: one
+consistent sensor stream, whose biases the estimators must find themselves.
+
+The magnetometer ``hx hy hz`` is normalised (unit norm), so only its direction is known; it is
+scaled by the local field strength ``mag_field_ut`` to give µT-sized values
+(``meta["mag_normalised"]``). It is neither calibrated nor in the body frame: a sphere fit
+(no reference needed) puts its centre 1.3 field radii off the origin (hard iron), and of the 24
+axis maps only ``(x, −y, −z)`` gives a constant dip angle against the accelerometer (67.5°, WMM
+69.6° at the site); with it the field rotated to NED by the onboard attitude is constant. So the
+reader maps ``(x, −y, −z)`` and sets ``meta["mag_calibrated"] = False``: calibrate it before use
+(the onboard GPS/INS filter does not use it at all).
+
+GPS values are held between the 1 Hz fixes: a fix is new wherever ``GPS_TOW`` (GPS time of week)
+changes, and only new fixes become GPS samples.
 """
 
 from __future__ import annotations
@@ -31,6 +45,10 @@ THOR_SITE_FIELD_UT = 55.9
 #: Declination there (WMM2015: 0.35° E at 2015.0, decreasing about 0.07° a year): about 0.5° E.
 THOR_SITE_DECLINATION_DEG = 0.5
 _GPS_FIELDS = ("lat", "lon", "alt", "vn", "ve", "vd", "GPS_TOW")
+#: The onboard filter's bias estimates, subtracted from ``_IMU_FIELDS`` before logging.
+_BIAS_FIELDS = ("p_bias", "q_bias", "r_bias", "ax_bias", "ay_bias", "az_bias")
+#: Body FRD axes of the logged magnetometer axes (see the module docstring for the evidence).
+MAG_AXES = np.array([1.0, -1.0, -1.0])
 
 
 def airborne_span(t_fix: np.ndarray, speed: np.ndarray, threshold_mps: float) -> tuple[float, float] | None:
@@ -67,6 +85,7 @@ def read_thor(
     airborne_speed_mps: float = 8.0,
     mag_field_ut: float = THOR_SITE_FIELD_UT,
     declination_deg: float = THOR_SITE_DECLINATION_DEG,
+    imu: str = "raw",
 ) -> SensorLog:
     """Read a UMN ``flight_data`` MAT file (times in s on the flight computer's clock).
 
@@ -76,7 +95,9 @@ def read_thor(
     from its first valid solution (``navValid == 0``) on; later spans flagged invalid (GPS
     outages, during which its attitude coasts on the gyroscopes) are kept and listed in
     ``meta["ref_coasting_spans_s"]``. ``mag_field_ut`` scales the normalised magnetometer;
-    ``declination_deg`` (degrees east, default the site's) goes to ``meta``.
+    ``declination_deg`` (degrees east, default the site's) goes to ``meta``. ``imu``: ``"raw"``
+    restores the sensor's output by adding back the onboard bias estimates (when the file has
+    them; ``meta["imu_biases_restored"]``), ``"logged"`` keeps the values as stored.
     """
     import scipy.io
 
@@ -97,6 +118,8 @@ def read_thor(
     missing = [k for k in ("time",) + _IMU_FIELDS if k not in have]
     if missing:
         raise fail(p, f"flight_data lacks required field(s) {', '.join(missing)}")
+    if imu not in ("raw", "logged"):
+        raise fail(p, f"imu={imu!r}: choose 'raw' or 'logged'")
     t = np.atleast_1d(np.asarray(fd.time, dtype=np.float64))
     if t.ndim != 1 or len(t) == 0:
         raise fail(p, f"flight_data.time is not a non-empty vector (shape {t.shape})")
@@ -109,11 +132,17 @@ def read_thor(
     })
     # imuStatus 0 marks samples before the IMU delivered data (all zeros).
     imu_ok = field("imuStatus") != 0 if "imuStatus" in have else np.ones(len(t), bool)
-    add_stream(log, "imu", t[imu_ok], np.column_stack([field(k) for k in _IMU_FIELDS])[imu_ok], p,
-               "flight_data p q r ax ay az")
+    data = np.column_stack([field(k) for k in _IMU_FIELDS])
+    restore = imu == "raw" and set(_BIAS_FIELDS) <= have
+    if restore:
+        data += np.column_stack([field(k) for k in _BIAS_FIELDS])
+    log.meta["imu_biases_restored"] = restore
+    add_stream(log, "imu", t[imu_ok], data[imu_ok], p,
+               "flight_data p q r ax ay az" + (" + *_bias" if restore else ""))
     if {"hx", "hy", "hz"} <= have:
-        mag = np.column_stack([field(k) for k in ("hx", "hy", "hz")])[imu_ok] * mag_field_ut
+        mag = np.column_stack([field(k) for k in ("hx", "hy", "hz")])[imu_ok] * (mag_field_ut * MAG_AXES)
         add_stream(log, "mag", t[imu_ok], mag, p, "flight_data hx hy hz")
+        log.meta["mag_calibrated"] = False
 
     if set(_GPS_FIELDS) <= have:
         tow = field("GPS_TOW")

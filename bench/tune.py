@@ -1,9 +1,10 @@
-"""Tune the EKF's defaults on the tuning seeds (0-99) of the car and flight scenarios.
+"""Tune an estimator's defaults on the tuning seeds (0-99) of the car and flight scenarios.
 
 Prints, for each candidate setting, the mean absolute roll/pitch/yaw error (deg) averaged over
 the seeds, and the candidate with the lowest sum. Reporting seeds (1000+) are never used here.
 
-    python bench/tune_ekf.py --scenario flight --seeds 0:100:5
+    python bench/tune.py --scenario flight --seeds 0:100:5
+    python bench/tune.py --estimator mpo --scenario car
 """
 
 from __future__ import annotations
@@ -19,10 +20,13 @@ from mpo_ahrs.estimate import estimate
 from mpo_ahrs.evaluate import evaluate_log
 from mpo_ahrs.sim import simulate
 
-GRID = {
-    "tilt_noise": [0.02, 0.035, 0.06],
-    "heading_noise": [0.03, 0.05, 0.1],
-    "bias_walk": [1e-5, 3e-5, 1e-4],
+GRIDS = {
+    "ekf": {
+        "tilt_noise": [0.02, 0.035, 0.06],
+        "heading_noise": [0.03, 0.05, 0.1],
+        "bias_walk": [1e-5, 3e-5, 1e-4],
+    },
+    "mpo": {"q_scale": [1.0, 3.0, 10.0, 30.0, 100.0]},
 }
 
 
@@ -37,18 +41,20 @@ def seeds_from(spec: str) -> list[int]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", choices=["car", "flight"], required=True)
+    p.add_argument("--estimator", choices=sorted(GRIDS), default="ekf")
     p.add_argument("--seeds", default="0:100:5", help="start:stop[:step] within 0-99 (default 0:100:5)")
     p.add_argument("--json", help="write all results here")
     a = p.parse_args()
     seeds = seeds_from(a.seeds)
     logs = [simulate(a.scenario, s, distortion=False) for s in tqdm(seeds, desc="simulate")]
-    names = list(GRID)
+    grid = GRIDS[a.estimator]
+    names = list(grid)
     results = []
-    for values in tqdm(list(itertools.product(*GRID.values())), desc="grid"):
+    for values in tqdm(list(itertools.product(*grid.values())), desc="grid"):
         settings = dict(zip(names, values))
         errs = []
         for log in logs:
-            out, _ = estimate(log, "ekf", settings)
+            out, _ = estimate(log, a.estimator, settings)
             summary, _ = evaluate_log(out)
             errs.append([summary["errors_deg"][k]["mean"] for k in ("roll", "pitch", "yaw")])
         m = np.mean(errs, axis=0)

@@ -1,0 +1,583 @@
+"""Magnetometer calibration workflow from a sensor log: reference headings, fits, plots, CLI.
+
+Three calibrations (SYSTEM.md section 5; the fits themselves are in :mod:`mpo_ahrs.magcal`):
+
+* :func:`calibrate_harmonic` -- the paper's swinging method: the tilt-compensated magnetic heading
+  (6)-(7) against a reference *magnetic* heading (reference true heading minus the declination,
+  because the estimators add the declination after the correction (15)). References:
+  ``"gps"``, the GPS course above ``min_speed`` (a car: no side slip), sampled at the fix times
+  with the magnetic heading interpolated to them (the course is the 1 Hz, noisier series, so the
+  100 Hz heading is the one interpolated); ``"ref"``, the log's reference attitude stream (a
+  reference INS: for an aircraft, whose course is its track, not its heading), at every
+  magnetometer sample. Roll and pitch for (6) come from ``ref`` or from the accelerometer
+  (``"accel"``: levelled with the GPS-derived kinematic acceleration of a car removed, 1 s mean).
+* :func:`calibrate_ellipsoid` -- the attitude-independent 3-D ellipsoid fit of the raw field. It
+  needs the field to sweep a good part of the sphere: a car drive does not (it refuses).
+* :func:`calibrate_vector` -- attitude-aided: ``m = S C_n^b m_n + b`` against the field the world
+  model predicts in the body frame for a known attitude: ``"ref"``, the reference attitude;
+  ``"ekf"``, the project's EKF run without the magnetometer (a car: GPS course as heading); or
+  ``"gps"``, GPS course plus levelled tilt at the fix times. Determined on a car drive.
+
+Frames and units: body FRD, NED, field in uT, angles in rad unless a name says ``_deg``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .log import LogError, SensorLog
+from .magcal import (
+    EllipsoidCalibration,
+    HarmonicCalibration,
+    VectorCalibration,
+    fit_ellipsoid,
+    fit_harmonic,
+    fit_vector,
+)
+from .rotations import euler_to_dcm, quat_normalize, quat_to_dcm, quat_to_euler, tilt_from_accel, wrap_pi
+
+__all__ = [
+    "magnetic_heading",
+    "HarmonicData",
+    "harmonic_data",
+    "calibrate_harmonic",
+    "calibrate_ellipsoid",
+    "calibrate_vector",
+    "vector_data",
+    "expected_field_ned",
+    "declination_deg",
+    "interp_quat",
+    "heading_errors",
+    "plot_harmonic",
+    "plot_field",
+    "register_cli",
+]
+
+DEG = math.pi / 180.0
+
+
+# ----------------------------------------------------------------------------------- geometry
+
+
+def magnetic_heading(m: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """Tilt-compensated magnetic heading (6)-(7), ``atan2(-M_h_y, M_h_x)`` in [0, 2 pi) (rad), of
+    body-frame (FRD) field samples ``m`` (n, 3) at roll and pitch (rad)."""
+    m = np.asarray(m, dtype=float)
+    sf, cf = np.sin(roll), np.cos(roll)
+    st, ct = np.sin(pitch), np.cos(pitch)
+    hx = ct * m[..., 0] + st * sf * m[..., 1] + cf * st * m[..., 2]
+    hy = cf * m[..., 1] - sf * m[..., 2]
+    return np.mod(np.arctan2(-hy, hx), 2.0 * math.pi)
+
+
+def interp_quat(t_src: np.ndarray, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Body-to-NED quaternions ``q`` (n, 4) at ``t_src`` (s) interpolated to ``t`` (s) by
+    normalised linear interpolation (accurate for the small rotations between samples of a
+    reference stream); the sign is made continuous first. Times outside the span are clamped."""
+    q = np.array(q, dtype=float)
+    flips = np.cumsum(np.r_[0, np.sum(q[1:] * q[:-1], axis=1) < 0]) % 2 == 1
+    q[flips] *= -1.0
+    if len(t_src) == len(t) and np.array_equal(t_src, t):
+        return quat_normalize(q)
+    out = np.column_stack([np.interp(t, t_src, q[:, k]) for k in range(4)])
+    return quat_normalize(out)
+
+
+def _require(log: SensorLog, *kinds: str) -> None:
+    """The streams exist, are non-empty and finite (an in-memory log need not be validated)."""
+    src = log.meta.get("source", "<memory>")
+    for kind in kinds:
+        if kind not in log or len(log[kind]) == 0:
+            raise LogError(f"{src}: calibration needs a non-empty {kind!r} stream")
+        bad = ~np.all(np.isfinite(log[kind].data), axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise LogError(f"{src}: {kind} stream: non-finite value at sample {i} (t = {log[kind].t[i]:.3f} s)")
+
+
+def declination_deg(log: SensorLog, declination: float | None = None, date: Any = None) -> float:
+    """Declination (deg, east positive): ``declination`` if given, else the log's
+    ``meta["declination_deg"]``, else the world magnetic model at the mean GPS position on
+    ``date`` (decimal year or date). Raises ``LogError`` when none of these is available."""
+    if declination is not None:
+        return float(declination)
+    if log.meta.get("declination_deg") is not None:
+        return float(log.meta["declination_deg"])
+    return _world_model(log, date, "the declination (pass --declination-deg)").declination_deg
+
+
+def expected_field_ned(log: SensorLog, field_ned: Sequence[float] | None = None, date: Any = None) -> np.ndarray:
+    """Expected Earth field (3,) uT NED: ``field_ned`` if given, else ``meta["earth_field_ned_uT"]``,
+    else the world magnetic model at the mean GPS position on ``date``."""
+    if field_ned is not None:
+        return np.asarray(field_ned, dtype=float).reshape(3)
+    if log.meta.get("earth_field_ned_uT") is not None:
+        return np.asarray(log.meta["earth_field_ned_uT"], dtype=float).reshape(3)
+    return _world_model(log, date, "the expected field (pass --field-ned or --date)").field_ned
+
+
+def _world_model(log: SensorLog, date: Any, what: str):
+    from .geomag import earth_field
+
+    src = log.meta.get("source", "<memory>")
+    if date is None or "gps" not in log or len(log["gps"]) == 0:
+        raise LogError(f"{src}: cannot determine {what}: the log has no metadata for it "
+                       "and no GPS position with a date for the world magnetic model")
+    lat, lon, alt = np.median(log["gps"].data[:, :3], axis=0)
+    try:
+        return earth_field(float(lat), float(lon), float(alt), date)
+    except ValueError as e:
+        raise LogError(f"{src}: {e}") from None
+
+
+def _levelled_tilt(log: SensorLog, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch (rad) at ``t`` from the accelerometer averaged over 1 s. For a car the
+    kinematic acceleration ``omega x v_b + (dV/dt) x_b`` with ``v_b = (V, 0, 0)`` (no side slip)
+    is removed first, V and dV/dt from the GPS speed; other vehicles are levelled uncompensated
+    (wrong in turns: use the reference attitude instead)."""
+    imu = log["imu"]
+    f = imu.data[:, 3:6].copy()
+    if log.meta.get("vehicle") == "car" and "gps" in log and len(log["gps"]) > 1:
+        g = log["gps"]
+        speed = np.linalg.norm(g.data[:, 3:6], axis=1)
+        v = np.interp(imu.t, g.t, speed)
+        a_long = np.interp(imu.t, g.t, np.gradient(speed, g.t))
+        w = imu.data[:, 0:3]
+        f -= np.column_stack([a_long, w[:, 2] * v, -w[:, 1] * v])
+    dt = float(np.median(np.diff(imu.t))) if len(imu) > 1 else 1.0
+    k = max(1, int(round(1.0 / dt)))
+    kernel = np.ones(k) / k
+    # Edge samples average fewer points ("same" with renormalisation) rather than zeros.
+    norm = np.convolve(np.ones(len(f)), kernel, mode="same")
+    fs = np.column_stack([np.convolve(f[:, i], kernel, mode="same") / norm for i in range(3)])
+    roll, pitch = tilt_from_accel(fs)
+    return np.interp(t, imu.t, roll), np.interp(t, imu.t, pitch)
+
+
+def _roll_pitch(log: SensorLog, t: np.ndarray, source: str) -> tuple[np.ndarray, np.ndarray]:
+    if source == "ref":
+        _require(log, "ref")
+        roll, pitch, _ = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
+        return roll, pitch
+    if source == "accel":
+        _require(log, "imu")
+        return _levelled_tilt(log, t)
+    raise LogError(f"roll_pitch must be 'ref' or 'accel', got {source!r}")
+
+
+def _gps_course(log: SensorLog, min_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """GPS fix times (s, corrected for ``meta["gps_latency_s"]``) and course (rad) above
+    ``min_speed`` (m/s)."""
+    _require(log, "gps")
+    g = log["gps"]
+    vn, ve = g.data[:, 3], g.data[:, 4]
+    ok = np.hypot(vn, ve) >= min_speed
+    t = g.t[ok] - float(log.meta.get("gps_latency_s", 0.0) or 0.0)
+    return t, np.mod(np.arctan2(ve[ok], vn[ok]), 2.0 * math.pi)
+
+
+def _at(t_src: np.ndarray, angle: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Angles (rad) interpolated to ``t`` through their unwrapped series, in [0, 2 pi)."""
+    return np.mod(np.interp(t, t_src, np.unwrap(angle)), 2.0 * math.pi)
+
+
+def _inside(t_src: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return (t >= t_src[0]) & (t <= t_src[-1])
+
+
+# ----------------------------------------------------------------------------------- harmonic
+
+
+@dataclass
+class HarmonicData:
+    """Pairs of the harmonic fit: ``t`` (s), ``psi_hat`` the tilt-compensated magnetic heading,
+    ``psi_ref`` the reference magnetic heading, ``pitch`` (rad); ``describe`` names the sources."""
+
+    t: np.ndarray
+    psi_hat: np.ndarray
+    psi_ref: np.ndarray
+    pitch: np.ndarray
+    describe: str
+
+
+def harmonic_data(log: SensorLog, reference: str = "gps", min_speed: float = 5.0, roll_pitch: str = "ref",
+                  declination: float | None = None, date: Any = None) -> HarmonicData:
+    """The (magnetic heading, reference magnetic heading) pairs of a log; see the module doc."""
+    _require(log, "mag")
+    mag = log["mag"]
+    dec = declination_deg(log, declination, date)
+    if reference == "gps":
+        t_course, course = _gps_course(log, min_speed)
+        keep = _inside(mag.t, t_course)
+        t, course = t_course[keep], course[keep]
+        roll, pitch = _roll_pitch(log, mag.t, roll_pitch)
+        psi_hat = _at(mag.t, magnetic_heading(mag.data, roll, pitch), t)
+        pitch_t = np.interp(t, mag.t, pitch)
+        psi_ref = np.mod(course - dec * DEG, 2.0 * math.pi)
+        what = (f"reference GPS course at the fixes with speed >= {min_speed:g} m/s (magnetic heading "
+                f"interpolated to the fix times)")
+        return HarmonicData(t, psi_hat, psi_ref, pitch_t, f"{what}; roll/pitch {roll_pitch}; "
+                            f"magnetic = true - declination {dec:.3f} deg")
+    if reference == "ref":
+        _require(log, "ref")
+        keep = _inside(log["ref"].t, mag.t)
+        t, m = mag.t[keep], mag.data[keep]
+        roll_r, pitch_r, yaw = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
+        roll, pitch = (roll_r, pitch_r) if roll_pitch == "ref" else _roll_pitch(log, t, roll_pitch)
+        psi_ref = np.mod(yaw - dec * DEG, 2.0 * math.pi)
+        return HarmonicData(t, magnetic_heading(m, roll, pitch), psi_ref, pitch,
+                            f"reference heading from the log's reference attitude 'ref' "
+                            f"({log.meta.get('reference', 'reference INS')}), not the GPS course; "
+                            f"roll/pitch {roll_pitch}; magnetic = true - declination {dec:.3f} deg")
+    raise LogError(f"reference must be 'gps' or 'ref', got {reference!r}")
+
+
+def calibrate_harmonic(log: SensorLog, reference: str = "gps", min_speed: float = 5.0, roll_pitch: str = "ref",
+                       declination: float | None = None, date: Any = None,
+                       **limits: float) -> HarmonicCalibration:
+    """Harmonic (swinging) calibration (8)-(15) of a log against ``reference`` ("gps": course above
+    ``min_speed`` m/s; "ref": the reference attitude), roll/pitch from ``roll_pitch`` ("ref" or
+    "accel"). The artefact's ``span.source`` records the log and the sources used. ``limits``
+    override the excitation test (see ``magcal.fit_harmonic``). Raises ``LogError`` explaining a
+    refusal."""
+    return _fit(log, harmonic_data(log, reference, min_speed, roll_pitch, declination, date), **limits)
+
+
+def _fit(log: SensorLog, d: HarmonicData, **limits: float) -> HarmonicCalibration:
+    src = log.meta.get("source", "<memory>")
+    try:
+        return fit_harmonic(d.psi_hat, d.psi_ref, t=d.t, source=f"{src} [{d.describe}]", **limits)
+    except ValueError as e:
+        raise LogError(f"{src}: {e}") from None
+
+
+# ---------------------------------------------------------------------------------- ellipsoid
+
+
+def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True,
+                        expected_strength: float | None = None, **options: Any) -> EllipsoidCalibration:
+    """Attitude-independent ellipsoid calibration of the log's magnetometer stream (``model``:
+    "auto", "sym", "diag", "eye"). ``expected_strength`` (uT) defaults to the norm of the log's
+    expected field when its metadata has one. Raises ``LogError`` explaining a refusal."""
+    _require(log, "mag")
+    mag = log["mag"]
+    if expected_strength is None and log.meta.get("earth_field_ned_uT") is not None:
+        expected_strength = float(np.linalg.norm(log.meta["earth_field_ned_uT"]))
+    if expected_strength is not None:
+        options["expected_strength"] = float(expected_strength)
+    try:
+        return fit_ellipsoid(mag.data, model, robust, t=mag.t, source=log.meta.get("source", "<memory>"), **options)
+    except ValueError as e:
+        raise LogError(f"{log.meta.get('source', '<memory>')}: {e}") from None
+
+
+# ------------------------------------------------------------------------------------- vector
+
+
+def vector_data(log: SensorLog, attitude: str = "ref", min_speed: float = 5.0,
+                field_ned: Sequence[float] | None = None,
+                date: Any = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """``(t, m, m_expected, describe)`` for :func:`calibrate_vector`: raw field samples and the
+    expected body-frame field ``C_n^b m_n`` (uT). ``attitude``: "ref" (the reference attitude at
+    every magnetometer sample), "ekf" (the magnetometer-free EKF, see ``_magfree_attitude``) or
+    "gps" (the GPS course as true heading, since the world-model field
+    is in the true NED frame, with the levelled accelerometer tilt, at the fix times above
+    ``min_speed``; the field interpolated to them)."""
+    _require(log, "mag")
+    mag = log["mag"]
+    m_n = expected_field_ned(log, field_ned, date)
+    if attitude == "ref":
+        _require(log, "ref")
+        keep = _inside(log["ref"].t, mag.t)
+        t, m = mag.t[keep], mag.data[keep]
+        c_bn = quat_to_dcm(interp_quat(log["ref"].t, log["ref"].data, t))
+        what = f"attitude from the reference 'ref' ({log.meta.get('reference', 'reference INS')})"
+    elif attitude == "ekf":
+        _require(log, "imu", "gps")
+        t_imu, q = _magfree_attitude(log)
+        keep = _inside(t_imu, mag.t)
+        t, m = mag.t[keep], mag.data[keep]
+        c_bn = quat_to_dcm(interp_quat(t_imu, q, t))
+        what = "attitude from the project's EKF without magnetometer (GPS course, GPS-aided levelling)"
+    elif attitude == "gps":
+        t_c, course = _gps_course(log, min_speed)
+        keep = _inside(mag.t, t_c)
+        t, course = t_c[keep], course[keep]
+        roll, pitch = _levelled_tilt(log, t)
+        m = np.column_stack([np.interp(t, mag.t, mag.data[:, k]) for k in range(3)])
+        c_bn = euler_to_dcm(roll, pitch, course)
+        what = f"attitude from the GPS course (speed >= {min_speed:g} m/s) and the levelled accelerometer"
+    else:
+        raise LogError(f"attitude must be 'ref', 'ekf' or 'gps', got {attitude!r}")
+    # C_n^b m_n = (C_b^n)^T m_n.
+    expected = np.einsum("nji,j->ni", c_bn, m_n)
+    return t, m, expected, f"{what}; expected field {np.round(m_n, 2).tolist()} uT NED"
+
+
+def _magfree_attitude(log: SensorLog) -> tuple[np.ndarray, np.ndarray]:
+    """IMU times (s) and body-to-NED quaternions of the EKF run without the magnetometer, only
+    where its heading is initialised (from the GPS course: this needs a vehicle whose course is
+    its heading, a car)."""
+    from . import _core
+    from .estimate import estimate
+
+    if not log.meta.get("gps_course_is_heading", log.meta.get("vehicle") == "car"):
+        raise LogError(f"{log.meta.get('source', '<memory>')}: attitude 'ekf' needs a vehicle whose GPS course "
+                       "is its heading (a car); use the reference attitude ('ref')")
+    _, res = estimate(log, "ekf", settings={"use_mag": False})
+    ok = (res.flags & (_core.FLAGS["HEADING_UNINITIALISED"] | _core.FLAGS["NOT_INITIALISED"])) == 0
+    return res.t[ok], res.quat[ok]
+
+
+def calibrate_vector(log: SensorLog, attitude: str = "ref", min_speed: float = 5.0,
+                     field_ned: Sequence[float] | None = None, date: Any = None,
+                     **options: Any) -> VectorCalibration:
+    """Attitude-aided vector calibration ``m = S C_n^b m_n + b`` of a log (see ``vector_data`` and
+    ``magcal.fit_vector``; ``options`` are passed to the fit). Raises ``LogError`` explaining a
+    refusal (poor excitation or conditioning, too many outliers...)."""
+    t, m, expected, what = vector_data(log, attitude, min_speed, field_ned, date)
+    src = log.meta.get("source", "<memory>")
+    try:
+        return fit_vector(m, expected, t=t, source=f"{src} [{what}]", reference=what, **options)
+    except ValueError as e:
+        raise LogError(f"{src}: {e}") from None
+
+
+# --------------------------------------------------------------------------------- evaluation
+
+
+def heading_errors(log: SensorLog, cal: HarmonicCalibration | EllipsoidCalibration | None = None,
+                   declination: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Magnetic heading error of a calibration on a log, judged against its reference attitude:
+    ``(t, wrap(psi_ref - psi_cal))`` (s, rad) at the magnetometer samples inside the ``ref`` span,
+    ``psi_ref`` the reference yaw minus the declination, ``psi_cal`` the heading (6)-(7)
+    tilt-compensated with the *reference* roll and pitch (so only the calibration is judged) of
+    the raw field (``cal`` None), of the harmonic-corrected heading, or of the corrected field."""
+    _require(log, "mag", "ref")
+    mag = log["mag"]
+    keep = _inside(log["ref"].t, mag.t)
+    t, m = mag.t[keep], mag.data[keep]
+    roll, pitch, yaw = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
+    if isinstance(cal, EllipsoidCalibration):
+        m = cal.apply(m)
+    psi = magnetic_heading(m, roll, pitch)
+    if isinstance(cal, HarmonicCalibration):
+        psi = cal.apply(psi)
+    dec = declination_deg(log, declination) * DEG
+    return t, wrap_pi(yaw - dec - psi)
+
+
+# -------------------------------------------------------------------------------------- plots
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | Path) -> list[Path]:
+    """The paper's Figs. 4-5 for a harmonic fit: heading error against magnetic heading before
+    (with the fitted curve (8)) and after calibration, and the error over time before/after.
+    Writes ``harmonic_error_vs_heading.png`` and ``harmonic_error_vs_time.png`` into ``out_dir``."""
+    plt = _pyplot()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    before = np.degrees(wrap_pi(data.psi_ref - data.psi_hat))
+    after = np.degrees(wrap_pi(data.psi_ref - cal.apply(data.psi_hat)))
+    grid = np.linspace(0.0, 2.0 * math.pi, 721)
+    rms = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+
+    fig, ax = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    ax[0].plot(np.degrees(data.psi_hat), before, ".", ms=2, alpha=0.4, label=f"before (RMS {rms(before):.2f} deg)")
+    ax[0].plot(np.degrees(grid), np.degrees(cal.correction(grid)), "r-", lw=2, label="fitted model (8)")
+    ax[1].plot(np.degrees(data.psi_hat), after, ".", ms=2, alpha=0.4, color="C2",
+               label=f"after (RMS {rms(after):.2f} deg)")
+    for a in ax:
+        a.set_ylabel("heading error (deg)")
+        a.grid(True, alpha=0.3)
+        a.legend(loc="upper right")
+    ax[1].set_xlabel("magnetic heading (deg)")
+    ax[0].set_title("Heading error vs heading (harmonic / swinging calibration)")
+    fig.tight_layout()
+    p1 = out / "harmonic_error_vs_heading.png"
+    fig.savefig(p1, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.plot(data.t, before, ".", ms=2, alpha=0.4, label="before")
+    ax.plot(data.t, after, ".", ms=2, alpha=0.6, label="after")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("heading error (deg)")
+    ax.set_title("Heading error over time")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    p2 = out / "harmonic_error_vs_time.png"
+    fig.savefig(p2, dpi=110)
+    plt.close(fig)
+    return [p1, p2]
+
+
+def plot_field(m: np.ndarray, cal: EllipsoidCalibration, out_dir: str | Path, max_points: int = 6000) -> Path:
+    """Raw and calibrated field clouds (uT) in the three body-plane projections with the circle of
+    the field strength (the sphere's outline). Writes ``<kind>_field_clouds.png``."""
+    plt = _pyplot()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    step = max(1, len(m) // max_points)
+    raw = np.asarray(m, dtype=float)[::step]
+    cor = cal.apply(raw)
+    r = cal.field_strength
+    circle = np.linspace(0, 2 * math.pi, 361)
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4.6))
+    for a, (i, j) in zip(ax, ((0, 1), (0, 2), (1, 2))):
+        a.plot(raw[:, i], raw[:, j], ".", ms=1.5, alpha=0.4, label="raw")
+        a.plot(cor[:, i], cor[:, j], ".", ms=1.5, alpha=0.4, label="calibrated")
+        a.plot(r * np.cos(circle), r * np.sin(circle), "k-", lw=1, label=f"sphere |m| = {r:.1f} uT")
+        a.set_xlabel(f"m_{'xyz'[i]} (uT)")
+        a.set_ylabel(f"m_{'xyz'[j]} (uT)")
+        a.set_aspect("equal", adjustable="datalim")
+        a.grid(True, alpha=0.3)
+    ax[0].legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"{cal.kind} calibration: field norm RMS {cal.before['rms_pct']:.2f} % -> "
+                 f"{cal.after['rms_pct']:.2f} % of {r:.1f} uT")
+    fig.tight_layout()
+    p = out / f"{cal.kind}_field_clouds.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+# ---------------------------------------------------------------------------------------- CLI
+
+
+def _read(path: str):
+    from .io import read_log
+
+    return read_log(path, required=("mag",))
+
+
+def _print_span(cal: Any) -> None:
+    s = cal.span
+    span = "" if s.t_start is None else f", t {s.t_start:.1f}-{s.t_end:.1f} s"
+    print(f"  data: {s.n_samples} samples{span}; {s.source}")
+    print("  coverage: " + ", ".join(f"{k} {v:.4g}" for k, v in s.coverage.items()))
+
+
+def _cmd_harmonic(a: argparse.Namespace) -> int:
+    log = _read(a.log)
+    data = harmonic_data(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg)
+    cal = _fit(log, data)
+    cal.to_json(a.output)
+    coef = ", ".join(f"{n} {math.degrees(c):+.3f}" for n, c in zip("ABCDE", cal.coefficients))
+    print(f"wrote {a.output}: harmonic calibration, coefficients (deg): {coef}")
+    print(f"  RMS heading error on the fitted data: {math.degrees(cal.rms_before):.2f} deg before, "
+          f"{math.degrees(cal.rms_residual):.2f} deg after")
+    _print_span(cal)
+    if a.plots:
+        for p in plot_harmonic(data, cal, a.plots):
+            print(f"  plot: {p}")
+    return 0
+
+
+def _print_field_cal(cal: EllipsoidCalibration, output: str) -> None:
+    print(f"wrote {output}: {cal.kind} calibration (model {cal.model}), field strength {cal.field_strength:.2f} uT")
+    print(f"  hard-iron offset (uT): {np.round(cal.offset, 3).tolist()}")
+    print(f"  soft-iron matrix S: {np.round(cal.soft_iron, 4).tolist()}")
+    print(f"  field norm vs strength: RMS {cal.before['rms_pct']:.2f} % -> {cal.after['rms_pct']:.2f} %, "
+          f"max {cal.before['max_pct']:.2f} % -> {cal.after['max_pct']:.2f} %; {cal.n_inliers} inliers")
+    _print_span(cal)
+
+
+def _cmd_ellipsoid(a: argparse.Namespace) -> int:
+    log = _read(a.log)
+    cal = calibrate_ellipsoid(log, a.model, not a.no_robust, a.strength)
+    cal.to_json(a.output)
+    _print_field_cal(cal, a.output)
+    if a.plots:
+        print(f"  plot: {plot_field(log['mag'].data, cal, a.plots)}")
+    return 0
+
+
+def _cmd_vector(a: argparse.Namespace) -> int:
+    log = _read(a.log)
+    cal = calibrate_vector(log, a.attitude, a.min_speed, a.field_ned, a.date)
+    cal.to_json(a.output)
+    _print_field_cal(cal, a.output)
+    c = cal.conditioning
+    print(f"  conditioning: expected-field spread {np.round(c['spread_uT'], 3).tolist()} uT, condition number "
+          f"{c['cond']:.3g}, predicted 1-sigma |b| {c['sigma_offset_uT']:.3g} uT; vector residual "
+          f"{cal.residual_rms_uT:.3f} uT RMS")
+    if a.plots:
+        print(f"  plot: {plot_field(log['mag'].data, cal, a.plots)}")
+    return 0
+
+
+def _field(text: str) -> list[float]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError(f"expected N,E,D in uT, got {text!r}")
+    return v
+
+
+def register_cli(subparsers: Any) -> None:
+    """Add ``mpo-ahrs calibrate {harmonic,ellipsoid,vector} LOG -o cal.json``."""
+    c = subparsers.add_parser(
+        "calibrate", help="fit a magnetometer calibration from a log (JSON artefact for estimate --mag-cal)",
+        description="Magnetometer calibration from a log. harmonic: the paper's swinging method (heading "
+        "error vs heading, 5 Fourier terms) against the GPS course or a reference attitude; ellipsoid: "
+        "attitude-independent hard/soft iron from the raw field (needs the sensor turned through much of "
+        "the sphere); vector: hard/soft iron against the world-model field rotated by a known attitude "
+        "(works on a car drive). Poor data are refused with an explanation (exit code 2).")
+    sub = c.add_subparsers(dest="calibration", required=True)
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("log", help="input log (our .csv/.h5 or a supported foreign format)")
+        p.add_argument("-o", "--output", required=True, help="calibration artefact to write (.json)")
+        p.add_argument("--plots", metavar="DIR", default=None, help="write the diagnostic plots (PNG) into DIR")
+
+    h = sub.add_parser("harmonic", help="swinging / harmonic heading calibration (SYSTEM.md (8)-(15))")
+    common(h)
+    h.add_argument("--reference", choices=["gps", "ref"], default="gps",
+                   help="reference heading: gps = GPS course (a car; no side slip), ref = the log's reference "
+                   "attitude (a reference INS; use it for aircraft, whose course is the track) (default gps)")
+    h.add_argument("--min-speed", type=float, default=5.0, help="GPS course used above this speed, m/s (default 5)")
+    h.add_argument("--roll-pitch", choices=["ref", "accel"], default="ref",
+                   help="roll/pitch for the tilt compensation: the reference attitude or the levelled "
+                   "accelerometer (default ref)")
+    h.add_argument("--declination-deg", type=float, default=None,
+                   help="magnetic declination, deg east (default: from the log's metadata)")
+    h.set_defaults(func=_cmd_harmonic)
+
+    e = sub.add_parser("ellipsoid", help="attitude-independent hard/soft-iron ellipsoid fit")
+    common(e)
+    e.add_argument("--model", choices=["auto", "sym", "diag", "eye"], default="auto",
+                   help="soft-iron model (MATLAB magcal names; eye = sphere fit) (default auto)")
+    e.add_argument("--strength", type=float, default=None,
+                   help="expected field strength, uT (default: from the log's metadata, else the fitted radius)")
+    e.add_argument("--no-robust", action="store_true", help="keep outliers (no MAD rejection)")
+    e.set_defaults(func=_cmd_ellipsoid)
+
+    v = sub.add_parser("vector", help="attitude-aided hard/soft-iron fit m = S C_n^b m_n + b")
+    common(v)
+    v.add_argument("--attitude", choices=["ref", "ekf", "gps"], default="ref",
+                   help="attitude source: the log's reference attitude; the EKF without magnetometer (a car: GPS "
+                   "course as heading); or GPS course + levelled tilt at the fixes (default ref)")
+    v.add_argument("--min-speed", type=float, default=5.0, help="with --attitude gps: speed threshold, m/s")
+    v.add_argument("--field-ned", type=_field, default=None, metavar="N,E,D",
+                   help="expected Earth field, uT NED (default: log metadata, else the WMM with --date)")
+    v.add_argument("--date", type=float, default=None, help="decimal year for the world magnetic model")
+    v.set_defaults(func=_cmd_vector)
