@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= out
 
-.PHONY: paper test build bench clean-venv
+.PHONY: paper test build bench chromium
 
 $(BIN)/activate: requirements.lock
 	$(PY) -m venv $(VENV)
@@ -16,12 +16,16 @@ $(BIN)/activate: requirements.lock
 build: $(BIN)/activate
 	VIRTUAL_ENV=$(CURDIR)/$(VENV) PATH=$(CURDIR)/$(BIN):$$PATH $(BIN)/maturin develop --release --quiet
 
-# The main job: simulate, estimate and score the car scenario (becomes `mpo-ahrs paper`).
+# The main job: the paper's experiments on simulated car and flight runs (tables, figures, report).
 paper: build
-	$(BIN)/python -m mpo_ahrs.cli demo --out $(OUT)
+	$(BIN)/python -m mpo_ahrs.cli paper --out $(OUT)/paper
+
+# Headless Chromium for the report's rendering test (Debian's package; needs root or sudo).
+chromium:
+	command -v chromium >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null)
 
 # Every test: the Rust core's and the Python package's.
-test: build
+test: build chromium
 	cargo test --release -p mpo-ahrs-core
 	$(BIN)/python -m pytest -q
 

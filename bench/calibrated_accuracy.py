@@ -11,9 +11,11 @@ is the track), the 3-D ellipsoid fit when it does not refuse. Each is applied by
 over the run, next to the undistorted run ``simulate(scenario, s, distortion=False)``.
 
 The disturbances (car: road anomalies of 2-5 s; flight: an electrical load of 3-8 uT switched on
-for 30-120 s, twice) are not part of any calibration. The rows "... , disturbances masked" drop
-the magnetometer samples inside the simulator's disturbance intervals: what a field-consistency
-check in the estimator would achieve at best; the estimators have none yet.
+for 30-120 s, twice) are not part of any calibration, and the estimators have no field-consistency
+gate yet. Rows "..., norm screen": the field calibrated and screened by
+``mpo_ahrs.calibrate.screen_field`` (norm test, no truth used); rows "..., disturbances masked":
+the magnetometer samples inside the simulator's disturbance intervals dropped (an oracle: the best
+such a gate could do).
 
     python bench/calibrated_accuracy.py [--first 1000] [--seeds 20] [--scenarios car flight] [--json F]
 """
@@ -28,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from mpo_ahrs.calibrate import calibrate_ellipsoid, calibrate_harmonic, calibrate_vector
+from mpo_ahrs.calibrate import calibrate_ellipsoid, calibrate_harmonic, calibrate_vector, screen_field
 from mpo_ahrs.estimate import estimate
 from mpo_ahrs.evaluate import evaluate_log
 from mpo_ahrs.log import LogError, SensorLog
@@ -71,6 +73,8 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
             row["refusals"][name] = str(e).split(": ", 1)[-1]
             continue
         row[name] = mean_abs(ev, cal)
+        if name != "harmonic":
+            row[f"{name}, norm screen"] = mean_abs(screen_field(ev, cal))
         row[f"{name}, disturbances masked"] = mean_abs(masked(ev), cal)
     return row
 
@@ -78,7 +82,7 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
 def table(scenario: str, rows: list[dict[str, Any]]) -> str:
     keys = ["undistorted", "uncalibrated"]
     for name in ("vector", "harmonic", "ellipsoid"):
-        keys += [name, f"{name}, disturbances masked"]
+        keys += [name, f"{name}, norm screen", f"{name}, disturbances masked"]
     und = np.array([r["undistorted"] for r in rows])
     lines = [f"{scenario}, seeds {rows[0]['seed']}-{rows[-1]['seed']}: EKF mean absolute error (deg), mean ± std "
              "over seeds; Δ = mean difference to the undistorted runs of the same seeds (max over seeds)",

@@ -20,6 +20,7 @@ from mpo_ahrs.calibrate import (
     heading_errors,
     interp_quat,
     magnetic_heading,
+    screen_field,
 )
 from mpo_ahrs.cli import main
 from mpo_ahrs.estimate import apply_calibration
@@ -146,6 +147,29 @@ def test_vector_artefact_round_trip_and_estimate_applies_it(tmp_path):
     log.add("mag", np.arange(10.0), p[:10] @ S_GEN.T + B)
     out = apply_calibration(log, back)
     np.testing.assert_allclose(out["mag"].data, (log["mag"].data - back.offset) @ back.correction.T)
+
+
+def test_screen_field_removes_a_switched_load_and_its_hold():
+    rng = np.random.default_rng(6)
+    n, rate = 6000, 100.0
+    t = np.arange(n) / rate
+    p = orientations(rng, n, 5.0).inv().apply(EARTH_NED)
+    m = p @ S_GEN.T + B + 0.1 * rng.standard_normal((n, 3))
+    cal = fit_vector(m, p)
+    # A 4 uT body-fixed load on from 20 s to 30 s, along the field (norm +8 %) most of the time.
+    load = (t >= 20.0) & (t < 30.0)
+    m_load = m.copy()
+    m_load[load] += S_GEN @ (4.0 * EARTH_NED / np.linalg.norm(EARTH_NED))
+    log = SensorLog(meta={"source": "synthetic"})
+    log.add("mag", t, m_load)
+    out = screen_field(log, cal, max_dev_pct=0.5, window_s=1.0, hold_s=5.0)
+    kept = np.isin(t, out["mag"].t)
+    # Removed: the load (less the half window before its smoothed norm crosses) and 5 s after.
+    removed = ~kept
+    assert np.all(removed[(t >= 20.5) & (t < 35.0)])
+    assert np.all(kept[(t < 19.0) | (t > 36.0)])
+    np.testing.assert_allclose(out["mag"].data, cal.apply(m_load[kept]))
+    assert out.meta["mag_screened"]["removed"] == int(removed.sum())
 
 
 # ------------------------------------------------------------- the study on simulated car drives
@@ -287,7 +311,7 @@ def test_poor_drives_are_refused_clearly(drives):
         with pytest.raises(LogError, match="non-finite value at sample 1234"):
             fit()
     with pytest.raises(LogError, match="non-empty 'gps' stream"):
-        calibrate_harmonic(bad, "gps")
+        calibrate_harmonic(still, "gps")
 
 
 def test_cli_calibrate(drives, tmp_path, capsys):
@@ -300,7 +324,8 @@ def test_cli_calibrate(drives, tmp_path, capsys):
     assert "coefficients (deg)" in text and "deg after" in text and "sectors" in text
     cal = load_calibration(out)
     np.testing.assert_allclose(cal.coefficients, calibrate_harmonic(cal_log).coefficients, atol=1e-5)
-    assert sorted(p.name for p in plots.iterdir()) == ["harmonic_error_vs_heading.png", "harmonic_error_vs_time.png"]
+    assert sorted(p.name for p in plots.iterdir()) == ["harmonic_error_vs_heading.png", "harmonic_error_vs_time.png",
+                                                        "harmonic_residual_vs_pitch.png"]
     assert main(["calibrate", "vector", str(path), "-o", str(tmp_path / "v.json"), "--plots", str(plots)]) == 0
     assert "predicted 1-sigma" in capsys.readouterr().out and (plots / "vector_field_clouds.png").exists()
     assert main(["calibrate", "ellipsoid", str(path), "-o", str(tmp_path / "e.json")]) == 2

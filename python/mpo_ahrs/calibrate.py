@@ -54,6 +54,7 @@ __all__ = [
     "declination_deg",
     "interp_quat",
     "heading_errors",
+    "screen_field",
     "plot_harmonic",
     "plot_field",
     "register_cli",
@@ -373,6 +374,32 @@ def heading_errors(log: SensorLog, cal: HarmonicCalibration | EllipsoidCalibrati
     return t, wrap_pi(yaw - dec - psi)
 
 
+def screen_field(log: SensorLog, cal: EllipsoidCalibration, max_dev_pct: float = 0.5, window_s: float = 1.0,
+                 hold_s: float = 10.0) -> SensorLog:
+    """The log with its magnetometer samples calibrated by ``cal`` and those inconsistent with a
+    constant field removed: where the calibrated norm, averaged over ``window_s`` (centred, so
+    offline only), departs from the field strength by more than ``max_dev_pct`` %, and for
+    ``hold_s`` after (a switched load or a passing vehicle changes the norm for most, not all, of
+    its duration). A stopgap for the field-consistency gate the estimators do not have yet; the
+    returned log carries the calibrated field, so estimate it without ``mag_cal``."""
+    _require(log, "mag")
+    mag = log["mag"]
+    h = cal.apply(mag.data)
+    dev = np.linalg.norm(h, axis=1) / cal.field_strength - 1.0
+    dt = float(np.median(np.diff(mag.t))) if len(mag) > 1 else 1.0
+    k = max(1, int(round(window_s / dt)))
+    smooth = np.convolve(dev, np.ones(k), mode="same") / np.convolve(np.ones(len(dev)), np.ones(k), mode="same")
+    flagged = np.abs(smooth) > max_dev_pct / 100.0
+    # Time of the latest flagged sample at or before each sample.
+    last = np.maximum.accumulate(np.where(flagged, np.arange(len(dev)), -1))
+    held = (last >= 0) & (mag.t - mag.t[np.maximum(last, 0)] <= hold_s)
+    out = SensorLog(dict(log.streams), dict(log.meta))
+    out.add("mag", mag.t[~held], h[~held])
+    out.meta["mag_screened"] = {"max_dev_pct": max_dev_pct, "window_s": window_s, "hold_s": hold_s,
+                                "removed": int(held.sum())}
+    return out
+
+
 # -------------------------------------------------------------------------------------- plots
 
 
@@ -387,8 +414,9 @@ def _pyplot():
 
 def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | Path) -> list[Path]:
     """The paper's Figs. 4-5 for a harmonic fit: heading error against magnetic heading before
-    (with the fitted curve (8)) and after calibration, and the error over time before/after.
-    Writes ``harmonic_error_vs_heading.png`` and ``harmonic_error_vs_time.png`` into ``out_dir``."""
+    (with the fitted curve (8)) and after calibration, and the error over time before/after; plus
+    the residual against pitch. Writes ``harmonic_error_vs_heading.png``,
+    ``harmonic_error_vs_time.png`` and ``harmonic_residual_vs_pitch.png`` into ``out_dir``."""
     plt = _pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -425,7 +453,19 @@ def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | P
     p2 = out / "harmonic_error_vs_time.png"
     fig.savefig(p2, dpi=110)
     plt.close(fig)
-    return [p1, p2]
+
+    # The heading-only model cannot follow errors that depend on the tilt (the vertical hard iron).
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(np.degrees(data.pitch), after, ".", ms=2, alpha=0.5, color="C2")
+    ax.set_xlabel("pitch (deg)")
+    ax.set_ylabel("heading error after calibration (deg)")
+    ax.set_title("Residual vs pitch")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    p3 = out / "harmonic_residual_vs_pitch.png"
+    fig.savefig(p3, dpi=110)
+    plt.close(fig)
+    return [p1, p2, p3]
 
 
 def plot_field(m: np.ndarray, cal: EllipsoidCalibration, out_dir: str | Path, max_points: int = 6000) -> Path:

@@ -1,4 +1,5 @@
-"""The ``mpo-ahrs`` command line: simulate, estimate, evaluate (and the demo main job).
+"""The ``mpo-ahrs`` command line: simulate, estimate, evaluate, and the feature subcommands
+(calibrate, compare, paper, ...) that their modules register.
 
 Every subcommand explains its options with ``--help``; units are SI unless an option says
 otherwise (angles on the command line are in degrees where the name says ``_deg``).
@@ -18,19 +19,6 @@ __all__ = ["main", "build_parser"]
 
 #: Modules that contribute subcommands through a ``register_cli(subparsers)`` function.
 PLUGIN_MODULES = (".calibrate", ".realval", ".paper", ".bench")
-
-PAPER_TABLES = {
-    # SYSTEM.md section 9, degrees: mean and std of absolute errors (roll, pitch, yaw).
-    "flight": {
-        "MPO": {"mean": (2.1206, 1.1052, 0.1101), "std": (6.0782, 3.4592, 0.1267)},
-        "EKF": {"mean": (2.2053, 1.4249, 0.3524), "std": (6.3429, 3.4633, 0.6515)},
-    },
-    "car": {
-        "MPO": {"mean": (0.3883, 0.1326, 2.0152), "std": (0.3863, 0.1254, 3.2029)},
-        "EKF": {"mean": (0.5894, 0.1586, 13.6646), "std": (0.5505, 0.1877, 45.4148)},
-    },
-}
-
 
 def _parse_settings(items: Sequence[str]) -> dict[str, Any]:
     """``key=value`` pairs; values parsed as JSON when they can be (numbers, true/false, lists)."""
@@ -96,36 +84,6 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_demo(a: argparse.Namespace) -> int:
-    """Simulate car and flight, estimate with the EKF and the MPO, print the paper-style tables."""
-    from .estimate import estimate
-    from .evaluate import evaluate_log, format_table
-    from .io import write_log
-    from .sim import simulate
-
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for scenario in ("car", "flight"):
-        log = simulate(scenario, a.seed, distortion=False)
-        write_log(log, out / f"{scenario}_run.h5")
-        ours = {}
-        for name in ("ekf", "mpo"):
-            est_log, _ = estimate(log, name)
-            write_log(est_log, out / f"{scenario}_{name}.h5")
-            summary, _ = evaluate_log(est_log)
-            ours[f"ours {name.upper()}"] = summary["errors_deg"]
-        results[scenario] = ours
-        paper = {f"paper {k}": {ang: {"mean": v["mean"][i], "std": v["std"][i]}
-                                for i, ang in enumerate(("roll", "pitch", "yaw"))}
-                 for k, v in PAPER_TABLES[scenario].items()}
-        print(format_table({**ours, **paper},
-                           title=f"\n{scenario} (seed {a.seed}, magnetic distortion off): absolute errors (deg)"))
-    (out / "demo.json").write_text(json.dumps(results, indent=2))
-    print(f"\nwrote {out}/")
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mpo-ahrs",
@@ -178,12 +136,6 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--skip", type=float, default=0.0, help="ignore the first SKIP seconds (default 0)")
     v.add_argument("--json", action="store_true", help="print JSON instead of the table")
     v.set_defaults(func=_cmd_evaluate)
-
-    d = sub.add_parser("demo", help="simulate car and flight, run the EKF and MPO, print the tables",
-                       description="The end-to-end path on built-in data: simulate, estimate, evaluate.")
-    d.add_argument("--seed", type=int, default=1000, help="simulation seed (default 1000)")
-    d.add_argument("--out", default="out", help="output folder (default out/)")
-    d.set_defaults(func=_cmd_demo)
 
     # Subcommands that live with their feature: each module adds its own parser.
     import importlib

@@ -25,7 +25,7 @@ ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo}
 
 #: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's
 #: per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker one.
-MPO_Q_SCALE = {"car": 3.0, "flight": 30.0}
+MPO_Q_SCALE = {"car": 3.0, "flight": 100.0}
 
 
 def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[str, Any]:

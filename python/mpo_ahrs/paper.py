@@ -1,0 +1,318 @@
+"""``mpo-ahrs paper``: the paper's experiments reproduced on simulated car and flight runs.
+
+For each scenario and seed ``s`` (a vehicle of its own, ``vehicle_seed = s``):
+
+1. a *calibration drive* (seed ``s + 50000``, same vehicle) is flown or driven, and the swinging
+   (harmonic) calibration (8)-(15) is fitted on it: against the GPS course in the car, and
+   against the simulated reference INS in flight, where the course is the track, not the
+   heading; roll and pitch for the tilt compensation come from the levelled accelerometer (car)
+   or the reference INS (flight);
+2. on the *evaluation drive* (seed ``s``, same vehicle, magnetic distortion on) the EKF and the
+   MPO (and, in flight, the MPO at the paper's other horizons and term counts) run with that
+   calibration, and are scored against the simulated truth as in Tables 2-4: mean and standard
+   deviation of the absolute roll, pitch and yaw errors, yaw wrapped.
+
+Outputs (``--out``): the tables in the terminal and in ``paper.json``, Figures 4-9 as PNG, and
+a self-contained ``report.html``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import html
+import json
+import platform
+import subprocess
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .log import LogError
+
+__all__ = ["PAPER", "run_paper", "register_cli"]
+
+ANGLES = ("roll", "pitch", "yaw")
+CAL_SEED_OFFSET = 50000
+
+#: SYSTEM.md section 9 (degrees): (mean, std) of |error| for roll, pitch, yaw.
+PAPER = {
+    "flight": {
+        "MPO Tp=2 N=5": ((2.1206, 1.1052, 0.1101), (6.0782, 3.4592, 0.1267)),
+        "MPO Tp=2 N=10": ((2.0012, 0.8976, 0.0234), (5.1342, 3.0980, 0.0054)),
+        "MPO Tp=4 N=5": ((2.2117, 0.9943, 0.1075), (5.8750, 3.2376, 0.1075)),
+        "EKF": ((2.2053, 1.4249, 0.3524), (6.3429, 3.4633, 0.6515)),
+    },
+    "car": {
+        "MPO Tp=2 N=5": ((0.3883, 0.1326, 2.0152), (0.3863, 0.1254, 3.2029)),
+        "EKF": ((0.5894, 0.1586, 13.6646), (0.5505, 0.1877, 45.4148)),
+    },
+}
+
+#: Estimator runs per scenario: label -> (estimator, settings).
+RUNS = {
+    "car": {"EKF": ("ekf", {}), "MPO Tp=2 N=5": ("mpo", {"horizon": 2.0, "terms": 5})},
+    "flight": {
+        "EKF": ("ekf", {}),
+        "MPO Tp=2 N=5": ("mpo", {"horizon": 2.0, "terms": 5}),
+        "MPO Tp=2 N=10": ("mpo", {"horizon": 2.0, "terms": 10}),
+        "MPO Tp=4 N=5": ("mpo", {"horizon": 4.0, "terms": 5}),
+    },
+}
+
+
+@dataclass
+class RunResult:
+    scenario: str
+    seed: int
+    calibration: dict[str, Any]
+    errors: dict[str, list[list[float]]]  # label -> [mean(3), std(3)]
+    cost_us: dict[str, float]
+    series: dict[str, Any] | None  # time series for the figures (first seed only)
+    settings: dict[str, dict[str, Any]]
+
+
+def _calibrate(scenario: str, seed: int, duration: float | None):
+    from .calibrate import calibrate_harmonic, harmonic_data
+    from .sim import simulate
+
+    reference = "gps" if scenario == "car" else "ref"
+    cal_log = simulate(scenario, seed + CAL_SEED_OFFSET, vehicle_seed=seed, duration_s=duration,
+                       reference="truth" if scenario == "car" else "ins")
+    roll_pitch = "accel" if scenario == "car" else "ref"
+    data = harmonic_data(cal_log, reference=reference, roll_pitch=roll_pitch)
+    cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch)
+    return cal, data
+
+
+def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
+    """Calibrate, estimate and score one (scenario, seed); runs in a worker process."""
+    scenario, seed, duration, keep_series, plot_dir = job
+    from .calibrate import heading_errors, plot_harmonic
+    from .estimate import estimate
+    from .evaluate import evaluate_log
+    from .sim import simulate
+
+    cal, data = _calibrate(scenario, seed, duration)
+    log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration)
+    _, raw_err = heading_errors(log)
+    _, cal_err = heading_errors(log, cal)
+    calibration = {
+        "coefficients": [float(c) for c in cal.coefficients],
+        "rms_fit_deg": float(np.degrees(cal.rms_residual)),
+        "rms_uncalibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(raw_err**2)))),
+        "rms_calibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(cal_err**2)))),
+        "reference": "GPS course" if scenario == "car" else "simulated reference INS",
+    }
+    if keep_series:
+        plot_harmonic(data, cal, Path(plot_dir) / f"{scenario}_calibration")
+    errors, cost, settings, series = {}, {}, {}, None
+    for label, (name, extra) in RUNS[scenario].items():
+        t0 = time.perf_counter()
+        est_log, res = estimate(log, name, extra, mag_cal=cal)
+        cost[label] = 1e6 * (time.perf_counter() - t0) / len(res.t)
+        summary, err = evaluate_log(est_log)
+        errors[label] = [[summary["errors_deg"][k][s] for k in ANGLES] for s in ("mean", "std")]
+        settings[label] = est_log.meta.get("estimator_settings", {})
+        if keep_series and label in ("EKF", "MPO Tp=2 N=5"):
+            series = series or {"t": err.t[::10].tolist(), "ref": np.degrees(_euler(log["ref"].data[::10])).tolist()}
+            series[label] = {"est": np.degrees(res.euler[::10]).tolist(),
+                             "err": np.column_stack([err.roll, err.pitch, err.yaw])[::10].tolist()}
+    return RunResult(scenario, seed, calibration, errors, cost, series, settings)
+
+
+def _euler(q: np.ndarray) -> np.ndarray:
+    from .rotations import quat_to_euler
+
+    return np.column_stack(quat_to_euler(q))
+
+
+def _figures(results: list[RunResult], out: Path) -> list[Path]:
+    """Figures 6-9: estimates of EKF and MPO against the reference, and their errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    numbers = {"flight": (6, 7), "car": (8, 9)}
+    for r in results:
+        if r.series is None:
+            continue
+        s = r.series
+        t = np.array(s["t"])
+        ref = np.array(s["ref"])
+        ref[:, 2] = np.mod(ref[:, 2], 360.0)
+        f_est, f_err = numbers[r.scenario]
+        fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+        for i, ax in enumerate(axes):
+            ax.plot(t, ref[:, i], "k", lw=1.2, label="reference (truth)")
+            for label, style in (("EKF", "C0--"), ("MPO Tp=2 N=5", "C3-")):
+                est = np.array(s[label]["est"])
+                if i == 2:
+                    est[:, 2] = np.mod(est[:, 2], 360.0)
+                ax.plot(t, est[:, i], style, lw=0.8, label=label)
+            ax.set_ylabel(f"{ANGLES[i]} (deg)")
+            ax.grid(alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel("time (s)")
+        fig.suptitle(f"Figure {f_est}: {r.scenario} seed {r.seed}, estimated attitude")
+        p = out / f"fig{f_est}_{r.scenario}_attitude.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+        fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+        for i, ax in enumerate(axes):
+            for label, style in (("EKF", "C0-"), ("MPO Tp=2 N=5", "C3-")):
+                ax.plot(t, np.array(s[label]["err"])[:, i], style, lw=0.8, label=label)
+            ax.set_ylabel(f"{ANGLES[i]} error (deg)")
+            ax.grid(alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel("time (s)")
+        fig.suptitle(f"Figure {f_err}: {r.scenario} seed {r.seed}, attitude errors (yaw wrapped)")
+        p = out / f"fig{f_err}_{r.scenario}_errors.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=90)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def _tables(results: list[RunResult]) -> dict[str, Any]:
+    """Mean over seeds and spread (std over seeds) of each run's mean and std of |error|."""
+    tables: dict[str, Any] = {}
+    for scenario in ("flight", "car"):
+        rs = [r for r in results if r.scenario == scenario]
+        if not rs:
+            continue
+        rows = {}
+        for label in RUNS[scenario]:
+            arr = np.array([r.errors[label] for r in rs])  # seeds x 2 x 3
+            rows[label] = {"mean": arr.mean(axis=0).tolist(), "spread": arr.std(axis=0).tolist(),
+                           "us_per_sample": float(np.median([r.cost_us[label] for r in rs]))}
+        cal = np.array([[r.calibration["rms_uncalibrated_eval_deg"], r.calibration["rms_calibrated_eval_deg"]] for r in rs])
+        tables[scenario] = {"seeds": [r.seed for r in rs], "rows": rows,
+                            "heading_rms_eval_deg": {"uncalibrated": cal[:, 0].mean(), "harmonic": cal[:, 1].mean()}}
+    return tables
+
+
+def _format(tables: dict[str, Any]) -> str:
+    lines = []
+    names = {"flight": "Table 2 / Table 4 (flight)", "car": "Table 3 (car)"}
+    for scenario, tab in tables.items():
+        seeds = tab["seeds"]
+        lines.append(f"\n{names[scenario]}: absolute errors (deg), ours = mean over seeds {seeds[0]}-{seeds[-1]} "
+                     f"(± spread over seeds) against the simulated truth; paper = real test against a Vitans INS")
+        lines.append(f"{'':30s}{'roll φ':>17s}{'pitch θ':>17s}{'yaw ψ':>17s}{'us/sample':>11s}")
+        for label, row in tab["rows"].items():
+            for j, stat in enumerate(("mean", "std")):
+                ours = "".join(f"{m:9.3f} ±{s:6.3f}" for m, s in zip(row["mean"][j], row["spread"][j]))
+                lines.append(f"{'ours ' + label + ' ' + stat:30s}{ours}{row['us_per_sample']:11.1f}")
+                paper = PAPER[scenario].get(label)
+                if paper:
+                    lines.append(f"{'paper ' + label + ' ' + stat:30s}" + "".join(f"{v:17.4f}" for v in paper[j]))
+        h = tab["heading_rms_eval_deg"]
+        lines.append(f"magnetic heading RMS on the evaluation drives: uncalibrated {h['uncalibrated']:.2f}°, "
+                     f"harmonic calibration {h['harmonic']:.2f}° (companion paper, car: 19.96° → 7.14°)")
+    return "\n".join(lines)
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import scipy
+
+    from . import _core
+
+    v = {"python": platform.python_version(), "numpy": numpy.__version__, "scipy": scipy.__version__,
+         "machine": platform.platform(), "core": getattr(_core, "__file__", "")}
+    try:
+        v["git"] = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                  cwd=Path(__file__).parent, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        v["git"] = "unknown"
+    return v
+
+
+def _html(tables: dict[str, Any], figures: list[Path], settings: dict[str, Any], versions: dict[str, str],
+          text_tables: str) -> str:
+    def img(p: Path) -> str:
+        data = base64.b64encode(p.read_bytes()).decode()
+        return f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(p.stem)}</figcaption></figure>'
+
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>mpo-ahrs: paper reproduction</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;margin:1em 0}"
+             "td,th{border:1px solid #999;padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}"
+             "pre{background:#f6f6f6;padding:8px;overflow-x:auto}</style></head><body>",
+             "<h1>Reproduction of Vosoughi, Keighobadi, Faraji (2017) on simulated runs</h1>",
+             "<p>Ours: mean over seeds (± spread over seeds) of each run's mean and standard deviation of the absolute "
+             "errors against the simulated truth. Paper: real car and flight tests against a Vitans INS.</p>"]
+    for scenario, tab in tables.items():
+        title = "Tables 2 and 4: flight test" if scenario == "flight" else "Table 3: car test"
+        parts.append(f"<h2>{title}</h2><table class='results' id='table-{scenario}'><tr><th>estimator</th><th>statistic</th>"
+                     "<th>roll φ (deg)</th><th>pitch θ (deg)</th><th>yaw ψ (deg)</th><th>µs/sample</th></tr>")
+        for label, row in tab["rows"].items():
+            for j, stat in enumerate(("mean", "std")):
+                cells = "".join(f"<td>{m:.3f} ± {s:.3f}</td>" for m, s in zip(row["mean"][j], row["spread"][j]))
+                parts.append(f"<tr><td>ours {html.escape(label)}</td><td>{stat} |error|</td>{cells}<td>{row['us_per_sample']:.1f}</td></tr>")
+                paper = PAPER[scenario].get(label)
+                if paper:
+                    parts.append(f"<tr><td>paper {html.escape(label)}</td><td>{stat} |error|</td>"
+                                 + "".join(f"<td>{v:.4f}</td>" for v in paper[j]) + "<td></td></tr>")
+        parts.append("</table>")
+    parts.append("<h2>Figures</h2>")
+    parts.extend(img(p) for p in figures)
+    parts.append("<h2>Tables as printed</h2><pre>" + html.escape(text_tables) + "</pre>")
+    parts.append("<h2>Settings</h2><pre>" + html.escape(json.dumps(settings, indent=1)) + "</pre>")
+    parts.append("<h2>Versions</h2><pre>" + html.escape(json.dumps(versions, indent=1)) + "</pre></body></html>")
+    return "\n".join(parts)
+
+
+def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: float | None = None,
+              progress: bool = True) -> dict[str, Any]:
+    """Run the reproduction and write tables, figures and the report into ``out``."""
+    from tqdm import tqdm
+
+    if not seeds:
+        raise LogError("paper: give at least one seed")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    work = [(sc, s, duration_s, s == seeds[0], str(out)) for sc in ("car", "flight") for s in seeds]
+    results: list[RunResult] = []
+    with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
+        for r in tqdm(pool.map(_one, work), total=len(work), desc="paper", disable=not progress):
+            results.append(r)
+    tables = _tables(results)
+    text = _format(tables)
+    figures = sorted(out.glob("*_calibration/*.png")) + _figures(results, out)
+    settings = {f"{r.scenario} {k}": v for r in results if r.series is not None for k, v in r.settings.items()}
+    report = {"tables": tables, "calibration": {f"{r.scenario} {r.seed}": r.calibration for r in results},
+              "paper": PAPER, "versions": _versions()}
+    (out / "paper.json").write_text(json.dumps(report, indent=1, default=float))
+    (out / "report.html").write_text(_html(tables, figures, settings, report["versions"], text))
+    print(text)
+    print(f"\nwrote {out}/report.html, paper.json and {len(figures)} figures")
+    return report
+
+
+def _cmd(a: argparse.Namespace) -> int:
+    lo, _, hi = a.seeds.partition(":")
+    seeds = list(range(int(lo), int(hi))) if hi else [int(lo)]
+    run_paper(seeds, a.out, jobs=a.jobs, duration_s=a.duration, progress=not a.quiet)
+    return 0
+
+
+def register_cli(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "paper", help="reproduce the paper's Tables 2-4 and Figures 4-9 on simulated car and flight runs",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", default="1000:1008", help="seeds as START:STOP (default 1000:1008) or one seed")
+    p.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--duration", type=float, default=None, help="shorten every run to this many seconds (tests)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd)

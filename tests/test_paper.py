@@ -1,0 +1,63 @@
+"""`mpo-ahrs paper` with a reduced seed count and shortened runs, and the report rendered in
+headless Chromium (Debian's package, installed by `make test`)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpo_ahrs.cli import main
+from mpo_ahrs.paper import PAPER, RUNS
+
+
+@pytest.fixture(scope="module")
+def paper_out(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("paper")
+    assert main(["paper", "--seeds", "1000:1002", "--duration", "600", "--out", str(out), "--jobs", "2", "-q"]) == 0
+    return out
+
+
+def test_tables_and_figures_written(paper_out: Path) -> None:
+    import json
+
+    report = json.loads((paper_out / "paper.json").read_text())
+    for scenario in ("car", "flight"):
+        tab = report["tables"][scenario]
+        assert tab["seeds"] == [1000, 1001]
+        assert set(tab["rows"]) == set(RUNS[scenario])
+        for row in tab["rows"].values():
+            arr = np.array(row["mean"])
+            assert arr.shape == (2, 3) and np.all(np.isfinite(arr)) and np.all(arr >= 0)
+    names = {p.name for p in paper_out.rglob("*.png")}
+    for n in (6, 7, 8, 9):
+        assert any(name.startswith(f"fig{n}_") for name in names), names
+    assert any("calibration" in str(p.parent) for p in paper_out.rglob("*.png"))
+
+
+def test_report_renders_in_chromium(paper_out: Path, tmp_path: Path) -> None:
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert chromium, "headless Chromium is part of the test set-up (make chromium)"
+    report = paper_out / "report.html"
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars"]
+    dom = subprocess.run([chromium, *flags, "--dump-dom", report.as_uri()], capture_output=True, text=True,
+                         timeout=120).stdout
+    # Every table and its rows, with the paper's figures next to ours, and every figure inline.
+    for scenario in ("car", "flight"):
+        assert f"id=\"table-{scenario}\"" in dom
+    assert f"{PAPER['car']['EKF'][0][2]:.4f}" in dom
+    assert len(re.findall(r"<img[^>]+src=\"data:image/png;base64,", dom)) >= 6
+    shot = tmp_path / "report.png"
+    subprocess.run([chromium, *flags, "--window-size=1200,2600", f"--screenshot={shot}", report.as_uri()],
+                   capture_output=True, timeout=120, check=True)
+    from PIL import Image
+
+    img = np.asarray(Image.open(shot).convert("L"), dtype=float)
+    assert img.shape[0] >= 2000 and img.shape[1] >= 1000
+    # A rendered page with tables and plots, not a blank or error page: much ink in many rows.
+    ink_rows = np.mean(img < 200, axis=1) > 0.01
+    assert ink_rows.mean() > 0.3, ink_rows.mean()
