@@ -132,26 +132,22 @@ def test_heading_vs_track_recovers_wind_and_heading_offset():
 
 def test_magnetometer_rule():
     rng = np.random.default_rng(4)
-    n = 3000
+    n = 300
     dirs = rng.normal(size=(n, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    offset = np.array([20.0, -10.0, 25.0])
     log = SensorLog(meta={"source": "mag"})
-    log.add("mag", np.arange(n) * 0.01, 30.0 * dirs + offset)
+    log.add("mag", np.arange(n) * 0.01, 30.0 * dirs + np.array([20.0, -10.0, 25.0]))
     # Calibrated by the logger: used as it is.
     cal, settings, note = magnetometer_rule(log)
     assert cal is None and settings == {} and "as logged" in note
-    # Flagged uncalibrated: the sphere fit on the log finds the hard iron.
+    # Flagged uncalibrated by the reader: not used, as by an onboard GPS/INS, and the same rule
+    # as the estimate module's vehicle settings.
     log.meta["mag_calibrated"] = False
-    cal, settings, _ = magnetometer_rule(log)
-    np.testing.assert_allclose(cal.offset, offset, atol=0.5)
-    assert settings == {}
-    # A planar field cannot be calibrated: the magnetometer is not used.
-    flat = dirs.copy()
-    flat[:, 2] = 0.0
-    log.add("mag", np.arange(n) * 0.01, 30.0 * flat + offset)
     cal, settings, note = magnetometer_rule(log)
     assert cal is None and settings == {"use_mag": False} and "not used" in note
+    from mpo_ahrs.estimate import vehicle_settings
+
+    assert vehicle_settings(log.meta)["use_mag"] is False
 
 
 def test_scoring_window_uses_the_airborne_span():

@@ -2,7 +2,8 @@
 
 For each scenario and seed ``s`` (a vehicle of its own, ``vehicle_seed = s``):
 
-1. a *calibration drive* (seed ``s + 50000``, same vehicle) is flown or driven, and the swinging
+1. a *calibration drive* (seed ``s + 50000``, same vehicle; another drive if the fit refuses
+   one whose headings do not determine the model) is flown or driven, and the swinging
    (harmonic) calibration (8)-(15) is fitted on it: against the GPS course in the car, and
    against the simulated reference INS in flight, where the course is the track, not the
    heading; roll and pitch for the tilt compensation come from the levelled accelerometer (car)
@@ -38,6 +39,7 @@ __all__ = ["PAPER", "run_paper", "register_cli"]
 
 ANGLES = ("roll", "pitch", "yaw")
 CAL_SEED_OFFSET = 50000
+CAL_ATTEMPTS = 3
 
 #: SYSTEM.md section 9 (degrees): (mean, std) of |error| for roll, pitch, yaw.
 PAPER = {
@@ -77,16 +79,27 @@ class RunResult:
 
 
 def _calibrate(scenario: str, seed: int, duration: float | None):
+    """The harmonic fit on a calibration drive of the vehicle. A drive whose headings do not
+    determine the five coefficients is refused by the fit; as a user would, drive again (up to
+    ``CAL_ATTEMPTS`` drives). Returns the calibration, its data and the drives used."""
     from .calibrate import calibrate_harmonic, harmonic_data
+    from .magcal import CalibrationError
     from .sim import simulate
 
     reference = "gps" if scenario == "car" else "ref"
-    cal_log = simulate(scenario, seed + CAL_SEED_OFFSET, vehicle_seed=seed, duration_s=duration,
-                       reference="truth" if scenario == "car" else "ins")
     roll_pitch = "accel" if scenario == "car" else "ref"
-    data = harmonic_data(cal_log, reference=reference, roll_pitch=roll_pitch)
-    cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch)
-    return cal, data
+    refusals = []
+    for attempt in range(CAL_ATTEMPTS):
+        cal_seed = seed + CAL_SEED_OFFSET * (attempt + 1)
+        cal_log = simulate(scenario, cal_seed, vehicle_seed=seed, duration_s=duration,
+                           reference="truth" if scenario == "car" else "ins")
+        try:
+            cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch)
+        except (CalibrationError, LogError) as e:
+            refusals.append(f"drive seed {cal_seed}: {e}")
+            continue
+        return cal, harmonic_data(cal_log, reference=reference, roll_pitch=roll_pitch), refusals
+    raise LogError(f"{scenario} vehicle {seed}: no calibration drive was usable: " + "; ".join(refusals))
 
 
 def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
@@ -97,7 +110,7 @@ def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
     from .evaluate import evaluate_log
     from .sim import simulate
 
-    cal, data = _calibrate(scenario, seed, duration)
+    cal, data, refusals = _calibrate(scenario, seed, duration)
     log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration)
     _, raw_err = heading_errors(log)
     _, cal_err = heading_errors(log, cal)
@@ -107,6 +120,7 @@ def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
         "rms_uncalibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(raw_err**2)))),
         "rms_calibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(cal_err**2)))),
         "reference": "GPS course" if scenario == "car" else "simulated reference INS",
+        "refused_drives": refusals,
     }
     if keep_series:
         plot_harmonic(data, cal, Path(plot_dir) / f"{scenario}_calibration")

@@ -101,20 +101,14 @@ class Comparison:
 
 def magnetometer_rule(log: SensorLog) -> tuple[Any, dict[str, Any], str]:
     """The magnetometer handling for a log, the same rule for every log: ``(mag_cal, settings,
-    description)``. A magnetometer the reader flags as uncalibrated gets the sphere fit on the
-    log's own field samples (no reference involved); if the fit is refused, it is not used."""
+    description)``. A magnetometer the reader flags as uncalibrated is not used, as an onboard
+    GPS/INS does not use it (``mpo_ahrs.estimate.vehicle_settings`` applies the same rule): the
+    heading then starts from the GPS course and the GPS acceleration refines it."""
     if "mag" not in log or len(log["mag"]) == 0:
         return None, {}, "none in the log"
     if log.meta.get("mag_calibrated", True) is not False:
         return None, {}, "as logged (calibrated by the logger)"
-    from .magcal import fit_ellipsoid
-
-    try:
-        cal = fit_ellipsoid(log["mag"].data, "eye", t=log["mag"].t, source=str(log.meta.get("source", "")))
-    except ValueError as e:
-        return None, {"use_mag": False}, f"uncalibrated and the sphere fit refused ({e}): not used"
-    return cal, {}, (f"uncalibrated: sphere fit on the log, offset {np.round(cal.offset, 1).tolist()} uT, "
-                     f"field norm spread {cal.before['std_pct']:.0f} % -> {cal.after['std_pct']:.1f} %")
+    return None, {"use_mag": False}, "flagged uncalibrated by the reader: not used (GPS/INS heading)"
 
 
 def scoring_window(log: SensorLog, skip_s: float = SKIP_S) -> tuple[float, float]:
