@@ -135,7 +135,7 @@ def objective(per_trial: Mapping[str, dict[str, float]], nine_d: bool) -> float:
 #: Settings and the values the coordinate search tries (SI units: rad, rad/s, m/s^2, s).
 GRIDS: dict[str, dict[str, list[Any]]] = {
     "common": {
-        "gyro_noise": [0.002, 0.004, 0.007, 0.012, 0.02],
+        "gyro_noise": [0.001, 0.002, 0.005, 0.01, 0.02],
         "tilt_noise": [0.02, 0.04, 0.08, 0.15, 0.3],
         "heading_noise": [0.05, 0.1, 0.2, 0.4, 0.8],
         "bias_walk": [1e-6, 1e-5, 3e-5, 1e-4, 3e-4],
@@ -144,12 +144,17 @@ GRIDS: dict[str, dict[str, list[Any]]] = {
         "mag_norm_tol": [0.03, 0.06, 0.1, 0.2],
         "mag_dip_tol": [0.03, 0.06, 0.1, 0.2],
         "mag_accept_time": [2.0, 5.0, 10.0, 30.0],
-        "rest_gyro": [0.01, 0.03, 0.06],
+        "rest_gyro": [0.02, 0.05, 0.1],
+        "rest_bias_noise": [0.003, 0.01, 0.03],
+        "accel_lp_tau": [0.5, 1.5, 3.0, 6.0],
+        "mag_undisturbed_time": [0.2, 0.5, 1.5],
+        "mag_new_min_gyro": [0.1, 0.35, 1.0],
     },
-    "esmpo": {"horizon": [1.0, 2.0, 4.0, 8.0], "terms": [2, 4, 6]},
+    "esmpo": {"horizon": [5.0, 20.0, 60.0, 200.0], "terms": [2, 4, 6], "q_scale": [0.3, 1.0, 3.0, 10.0]},
 }
 #: Settings that only matter with the magnetometer (skipped in the 6D search).
-MAG_ONLY = {"heading_noise", "mag_norm_tol", "mag_dip_tol", "mag_accept_time"}
+MAG_ONLY = {"heading_noise", "mag_norm_tol", "mag_dip_tol", "mag_accept_time", "mag_undisturbed_time",
+            "mag_new_min_gyro"}
 
 
 def coordinate_search(trials: list[Trial], name: str, nine_d: bool, rounds: int,

@@ -40,6 +40,10 @@ __all__ = ["PAPER", "run_paper", "register_cli"]
 ANGLES = ("roll", "pitch", "yaw")
 CAL_SEED_OFFSET = 50000
 CAL_ATTEMPTS = 3
+#: A car crosses a 30° heading sector in a second or two of a curve, which a 1 Hz course samples
+#: once or twice: one sample makes a sector occupied (the condition-number test still guards
+#: the regression).
+CAL_LIMITS = {"min_sector_weight": 1.0}
 
 #: SYSTEM.md section 9 (degrees): (mean, std) of |error| for roll, pitch, yaw.
 PAPER = {
@@ -94,12 +98,12 @@ def _calibrate(scenario: str, seed: int, duration: float | None):
         cal_log = simulate(scenario, cal_seed, vehicle_seed=seed, duration_s=duration,
                            reference="truth" if scenario == "car" else "ins")
         try:
-            cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch)
+            cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch, **CAL_LIMITS)
         except (CalibrationError, LogError) as e:
             refusals.append(f"drive seed {cal_seed}: {e}")
             continue
         return cal, harmonic_data(cal_log, reference=reference, roll_pitch=roll_pitch), refusals
-    raise LogError(f"{scenario} vehicle {seed}: no calibration drive was usable: " + "; ".join(refusals))
+    return None, None, refusals
 
 
 def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
@@ -113,17 +117,23 @@ def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
     cal, data, refusals = _calibrate(scenario, seed, duration)
     log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration)
     _, raw_err = heading_errors(log)
-    _, cal_err = heading_errors(log, cal)
     calibration = {
-        "coefficients": [float(c) for c in cal.coefficients],
-        "rms_fit_deg": float(np.degrees(cal.rms_residual)),
-        "rms_uncalibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(raw_err**2)))),
-        "rms_calibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(cal_err**2)))),
         "reference": "GPS course" if scenario == "car" else "simulated reference INS",
         "refused_drives": refusals,
+        "rms_uncalibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(raw_err**2)))),
     }
-    if keep_series:
-        plot_harmonic(data, cal, Path(plot_dir) / f"{scenario}_calibration")
+    if cal is not None:
+        _, cal_err = heading_errors(log, cal)
+        calibration.update({
+            "coefficients": [float(c) for c in cal.coefficients],
+            "rms_fit_deg": float(np.degrees(cal.rms_residual)),
+            "rms_calibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(cal_err**2)))),
+        })
+        if keep_series:
+            plot_harmonic(data, cal, Path(plot_dir) / f"{scenario}_calibration")
+    else:
+        # No drive determined the model: the vehicle runs uncalibrated, and the table says so.
+        calibration["rms_calibrated_eval_deg"] = None
     errors, cost, settings, series = {}, {}, {}, None
     for label, (name, extra) in RUNS[scenario].items():
         t0 = time.perf_counter()
@@ -209,9 +219,12 @@ def _tables(results: list[RunResult]) -> dict[str, Any]:
             arr = np.array([r.errors[label] for r in rs])  # seeds x 2 x 3
             rows[label] = {"mean": arr.mean(axis=0).tolist(), "spread": arr.std(axis=0).tolist(),
                            "us_per_sample": float(np.median([r.cost_us[label] for r in rs]))}
-        cal = np.array([[r.calibration["rms_uncalibrated_eval_deg"], r.calibration["rms_calibrated_eval_deg"]] for r in rs])
+        raw = [r.calibration["rms_uncalibrated_eval_deg"] for r in rs]
+        fitted = [r.calibration["rms_calibrated_eval_deg"] for r in rs if r.calibration["rms_calibrated_eval_deg"] is not None]
         tables[scenario] = {"seeds": [r.seed for r in rs], "rows": rows,
-                            "heading_rms_eval_deg": {"uncalibrated": cal[:, 0].mean(), "harmonic": cal[:, 1].mean()}}
+                            "heading_rms_eval_deg": {"uncalibrated": float(np.mean(raw)),
+                                                     "harmonic": float(np.mean(fitted)) if fitted else None},
+                            "uncalibrated_vehicles": [r.seed for r in rs if r.calibration["rms_calibrated_eval_deg"] is None]}
     return tables
 
 
@@ -231,8 +244,11 @@ def _format(tables: dict[str, Any]) -> str:
                 if paper:
                     lines.append(f"{'paper ' + label + ' ' + stat:30s}" + "".join(f"{v:17.4f}" for v in paper[j]))
         h = tab["heading_rms_eval_deg"]
+        fitted = "n/a" if h["harmonic"] is None else f"{h['harmonic']:.2f}°"
         lines.append(f"magnetic heading RMS on the evaluation drives: uncalibrated {h['uncalibrated']:.2f}°, "
-                     f"harmonic calibration {h['harmonic']:.2f}° (companion paper, car: 19.96° → 7.14°)")
+                     f"harmonic calibration {fitted} (companion paper, car: 19.96° → 7.14°)")
+        if tab["uncalibrated_vehicles"]:
+            lines.append(f"vehicles whose calibration drives were all refused (run uncalibrated): {tab['uncalibrated_vehicles']}")
     return "\n".join(lines)
 
 

@@ -6,16 +6,21 @@
 //! minute, with gyro bias and noise, gyro + accelerometer + magnetometer at 100 Hz. The motion is
 //! periodic over the minute, so the step benchmarks can cycle through the same samples for as
 //! long as criterion wants, with time still increasing. One function per estimator group: each
-//! estimator adds its own `fn <name>_benches(c: &mut Criterion)` and lists it in
+//! estimator adds its own `fn <name>_benches(c: &mut Criterion<ThreadCpuTime>)` and lists it in
 //! `criterion_group!` at the bottom. Measurement times are short so that the whole bench stays
 //! under about a minute.
+//!
+//! Times are the benchmark thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), not wall-clock: on a
+//! machine shared with other jobs (or a VM whose host steals cycles) wall-clock medians of this
+//! single-threaded code swing by tens of percent between runs, while on an idle machine the two
+//! agree.
 
 use core::f64::consts::TAU;
 use std::hint::black_box;
 use std::time::Duration;
 
+use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
-use criterion::measurement::WallTime;
 use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
 use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
 use mpo_ahrs_core::rotation::{dcm_from_euler, Euler};
@@ -71,7 +76,94 @@ impl Synthetic {
     }
 }
 
-fn configure(group: &mut BenchmarkGroup<'_, WallTime>) {
+/// CPU time of the calling thread, ns.
+#[cfg(target_os = "linux")]
+fn thread_cpu_ns() -> u64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: a valid clock id and a valid out-pointer; the C library is linked by std.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Elsewhere: wall-clock time since the first call, ns.
+#[cfg(not(target_os = "linux"))]
+fn thread_cpu_ns() -> u64 {
+    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    START.get_or_init(std::time::Instant::now).elapsed().as_nanos() as u64
+}
+
+/// Criterion measurement of the benchmark thread's CPU time.
+struct ThreadCpuTime;
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns() - start
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &NanosFormatter
+    }
+}
+
+/// Formats nanoseconds as criterion does for wall-clock time; throughput in elements/s.
+struct NanosFormatter;
+
+impl ValueFormatter for NanosFormatter {
+    fn scale_values(&self, ns: f64, values: &mut [f64]) -> &'static str {
+        let (factor, unit) = match ns {
+            x if x < 1e3 => (1.0, "ns"),
+            x if x < 1e6 => (1e-3, "µs"),
+            x if x < 1e9 => (1e-6, "ms"),
+            _ => (1e-9, "s"),
+        };
+        values.iter_mut().for_each(|v| *v *= factor);
+        unit
+    }
+
+    fn scale_throughputs(&self, ns: f64, throughput: &Throughput, values: &mut [f64]) -> &'static str {
+        let per_iter = match *throughput {
+            Throughput::Elements(n) | Throughput::Bytes(n) | Throughput::BytesDecimal(n) => n as f64,
+        };
+        let (div, unit) = match per_iter * 1e9 / ns {
+            r if r < 1e3 => (1.0, "elem/s"),
+            r if r < 1e6 => (1e3, "Kelem/s"),
+            _ => (1e6, "Melem/s"),
+        };
+        values.iter_mut().for_each(|v| *v = per_iter * 1e9 / *v / div);
+        unit
+    }
+
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
+type Group<'a> = BenchmarkGroup<'a, ThreadCpuTime>;
+
+fn configure(group: &mut Group<'_>) {
     group.warm_up_time(Duration::from_millis(500));
     group.measurement_time(Duration::from_secs(3));
     group.sample_size(20);
@@ -79,7 +171,7 @@ fn configure(group: &mut BenchmarkGroup<'_, WallTime>) {
 
 /// Benchmarks one step (one IMU + one magnetometer sample, then the output row the driver
 /// takes) of an estimator that has been running on the synthetic minute, cycling through it.
-fn bench_step<E: Estimator>(group: &mut BenchmarkGroup<'_, WallTime>, name: &str, mut est: E, data: &Synthetic, with_mag: bool) {
+fn bench_step<E: Estimator>(group: &mut Group<'_>, name: &str, mut est: E, data: &Synthetic, with_mag: bool) {
     let mut out = vec![Output::default(); data.t.len()];
     // Converged state: one minute first, then continue in time from there.
     run(&mut est, &data.streams(with_mag), &mut out);
@@ -101,7 +193,7 @@ fn bench_step<E: Estimator>(group: &mut BenchmarkGroup<'_, WallTime>, name: &str
 }
 
 /// Benchmarks `driver::run` over the whole minute from a fresh estimator made by `make`.
-fn bench_run<E: Estimator>(group: &mut BenchmarkGroup<'_, WallTime>, name: &str, make: impl Fn() -> E, data: &Synthetic, with_mag: bool) {
+fn bench_run<E: Estimator>(group: &mut Group<'_>, name: &str, make: impl Fn() -> E, data: &Synthetic, with_mag: bool) {
     let streams = data.streams(with_mag);
     let mut out = vec![Output::default(); data.t.len()];
     group.throughput(Throughput::Elements(data.t.len() as u64));
@@ -114,7 +206,7 @@ fn bench_run<E: Estimator>(group: &mut BenchmarkGroup<'_, WallTime>, name: &str,
     });
 }
 
-fn ekf_benches(c: &mut Criterion) {
+fn ekf_benches(c: &mut Criterion<ThreadCpuTime>) {
     let data = Synthetic::new(MINUTE, 1);
     let bias = EkfSettings::default();
     let no_bias = EkfSettings { gyro_bias: false, ..bias };
@@ -128,5 +220,9 @@ fn ekf_benches(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, ekf_benches);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime);
+    targets = ekf_benches
+}
 criterion_main!(benches);
