@@ -184,6 +184,10 @@ impl Aiding {
         Self { settings, fix: None, window: Window::default(), last_vel: None }
     }
 
+    pub fn has_gps(&self) -> bool {
+        self.last_vel.is_some()
+    }
+
     /// Whether a GPS fix recent enough to aid at time `t` exists.
     pub fn gps_fresh(&self, t: f64) -> bool {
         self.fix.is_some_and(|f| t >= f.t && t - f.t <= self.settings.gps_timeout)
@@ -292,6 +296,9 @@ impl Aiding {
     /// Calibrated true heading (rad, [0, 2π)) of the field `m` at the given roll and pitch.
     pub fn heading(&self, m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
         let psi = magnetic_heading(m, roll, pitch);
+        if self.settings.heading_correction == [0.0; 5] {
+            return wrap_2pi(psi + self.settings.declination);
+        }
         let [a, b, c, d, e] = self.settings.heading_correction;
         let (s1, c1) = (sin(psi), cos(psi));
         let (s2, c2) = (2.0 * s1 * c1, c1 * c1 - s1 * s1);

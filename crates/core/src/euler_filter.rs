@@ -14,7 +14,8 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{cos, sin, sqrt};
-use crate::kinematics::propagate_euler;
+use crate::kinematics::propagate_quat;
+use crate::rotation::euler_from_quat;
 use crate::measurement::tilt_from_accel;
 use crate::rotation::{dcm_from_euler, quat_from_euler, skew, wrap_pi, Euler};
 
@@ -32,7 +33,11 @@ pub struct FilterSettings {
     pub bias_walk: f64,
     /// Standard deviation of the accelerometer roll/pitch measurement, rad.
     pub tilt_noise: f64,
-    /// Standard deviation of the magnetic heading measurement, rad.
+    /// Standard deviation of one magnetic heading sample, rad. Large by default: the error of a
+    /// calibrated magnetometer is mostly slow (residual distortion, disturbances), not white, so
+    /// at 100 Hz it must not outvote the GPS course (car) or the GPS acceleration in turns
+    /// (aircraft); chosen on seeds 0-3 of both scenarios, distorted and calibrated as in
+    /// `mpo-ahrs paper`, and undistorted (`bench/tune.py`).
     pub heading_noise: f64,
     /// GPS velocity noise, m/s: the course's standard deviation is this over the ground speed,
     /// and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
@@ -59,7 +64,7 @@ impl Default for FilterSettings {
             gyro_noise: 2.0 * deg / 60.0, // 2 °/√h
             bias_walk: 1e-5,
             tilt_noise: 2.0 * deg,
-            heading_noise: 3.0 * deg,
+            heading_noise: 0.5,
             course_noise: 0.2,
             accel_meas_noise: 0.05,
             gate_sigma: 5.0,
@@ -201,6 +206,7 @@ pub struct EulerFilter<C: Correction> {
     gates: [Gate; 4],
     intervals: [Interval; 3],
     flags: u32,
+    q_out: Option<([f64; 3], nalgebra::Quaternion<f64>)>,
 }
 
 impl<C: Correction> EulerFilter<C> {
@@ -218,6 +224,7 @@ impl<C: Correction> EulerFilter<C> {
             gates: [Gate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
             flags: 0,
+            q_out: None,
         })
     }
 
@@ -327,7 +334,11 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             if crate::kinematics::rate_matrix(&e).1 {
                 self.flags |= flags::PITCH_SATURATED;
             }
-            let e2 = propagate_euler(&e, &w, dt);
+            let q0 = match self.q_out {
+                Some((eo, q)) if eo == [e.roll, e.pitch, e.yaw] => q,
+                _ => quat_from_euler(&e),
+            };
+            let e2 = euler_from_quat(&propagate_quat(&q0, &w, dt));
             self.x[0] = e2.roll;
             self.x[1] = e2.pitch;
             self.x[2] = e2.yaw;
@@ -358,7 +369,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             }
             None => self.flags |= flags::ACCEL_REJECTED,
         }
-        if self.s.aiding.gps_accel_update {
+        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
             self.aiding.accumulate(accel, &dcm_from_euler(&self.euler()));
         }
     }
@@ -423,6 +434,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
     fn take_output(&mut self) -> Output {
         let e = self.euler();
         let q = quat_from_euler(&e);
+        self.q_out = Some(([e.roll, e.pitch, e.yaw], q));
         let mut f = core::mem::take(&mut self.flags);
         if !self.initialised {
             f |= flags::NOT_INITIALISED;
