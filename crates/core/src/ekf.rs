@@ -10,7 +10,7 @@
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
-use crate::kinematics::{euler_rates_jacobian, rate_matrix};
+use crate::kinematics::linearisation;
 use crate::rotation::Euler;
 
 /// EKF settings: the noise statistics of [`FilterSettings`].
@@ -41,8 +41,8 @@ impl Correction for KalmanCorrection {
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
-        let (em, _) = rate_matrix(e);
-        let phi = Matrix3::identity() + euler_rates_jacobian(e, w) * dt;
+        let (em, j, _) = linearisation(e, w);
+        let phi = Matrix3::identity() + j * dt;
         let gam = -em * dt;
         let paa = self.p.fixed_view::<3, 3>(0, 0).into_owned();
         let pab = self.p.fixed_view::<3, 3>(0, 3).into_owned();

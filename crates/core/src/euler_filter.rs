@@ -331,7 +331,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         if dt > 0.0 {
             let e = self.euler();
             self.flags |= self.corr.predict(&self.s, &e, &w, dt);
-            if crate::kinematics::rate_matrix(&e).1 {
+            if crate::kinematics::pitch_saturated(e.pitch) {
                 self.flags |= flags::PITCH_SATURATED;
             }
             let q0 = match self.q_out {

@@ -30,14 +30,8 @@ fn safe_cos_pitch(theta: f64) -> (f64, bool) {
 
 /// The matrix `E(phi, theta)` with `[phi_dot, theta_dot, psi_dot] = E * omega` (SYSTEM.md (4)).
 pub fn rate_matrix(e: &Euler) -> (Matrix3<f64>, bool) {
-    let (sf, cf) = (sin(e.roll), cos(e.roll));
-    let (ct, sat) = safe_cos_pitch(e.pitch);
-    let st = sin(e.pitch);
-    let tt = st / ct;
-    (
-        Matrix3::new(1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf / ct, cf / ct),
-        sat,
-    )
+    let (em, _, sat) = linearisation(e, &Vector3::zeros());
+    (em, sat)
 }
 
 /// Euler angle rates (rad/s) for body rates `omega = (p, q, r)` (rad/s, FRD).
@@ -48,25 +42,29 @@ pub fn euler_rates(e: &Euler, omega: &Vector3<f64>) -> EulerRates {
 
 /// Jacobian `∂(euler rates)/∂(phi, theta, psi)` at fixed body rates; the yaw column is zero.
 pub fn euler_rates_jacobian(e: &Euler, omega: &Vector3<f64>) -> Matrix3<f64> {
+    linearisation(e, omega).1
+}
+
+/// The rate matrix `E` and the Jacobian of the Euler rates together, sharing their sines and
+/// cosines (the estimators need both at every step): `(E, J, saturated)`.
+pub fn linearisation(e: &Euler, omega: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, bool) {
     let (sf, cf) = (sin(e.roll), cos(e.roll));
-    let (ct, _) = safe_cos_pitch(e.pitch);
+    let (ct, sat) = safe_cos_pitch(e.pitch);
     let st = sin(e.pitch);
     let (q, r) = (omega[1], omega[2]);
     let a = cf * q - sf * r; // ∂(q sφ + r cφ)/∂φ
     let b = sf * q + cf * r;
     let tt = st / ct;
     let sec2 = 1.0 / (ct * ct);
-    Matrix3::new(
-        a * tt,
-        b * sec2,
-        0.0,
-        -b,
-        0.0,
-        0.0,
-        a / ct,
-        b * st * sec2,
-        0.0,
-    )
+    let em = Matrix3::new(1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf / ct, cf / ct);
+    let j = Matrix3::new(a * tt, b * sec2, 0.0, -b, 0.0, 0.0, a / ct, b * st * sec2, 0.0);
+    (em, j, sat)
+}
+
+/// Whether `pitch` is within the band next to ±90° where the Euler rates are saturated.
+#[inline]
+pub fn pitch_saturated(pitch: f64) -> bool {
+    cos(pitch).abs() < MIN_COS_PITCH
 }
 
 /// Exact strapdown step: `q ⊗ exp(omega dt / 2)` for a body rate constant over `dt`,

@@ -22,7 +22,7 @@ use nalgebra::{DMatrix, Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
 
 use crate::driver::flags;
 use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
-use crate::kinematics::{euler_rates_jacobian, rate_matrix};
+use crate::kinematics::linearisation;
 use crate::mpc::{MpcDesign, ObserverWorkspace};
 use crate::rotation::Euler;
 
@@ -177,8 +177,7 @@ impl MpoCorrection {
     }
 
     fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
-        let j = euler_rates_jacobian(e, w);
-        let (em, _) = rate_matrix(e);
+        let (em, j, _) = linearisation(e, w);
         let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
         for r in 0..3 {
             for c in 0..3 {
