@@ -220,9 +220,60 @@ fn ekf_benches(c: &mut Criterion<ThreadCpuTime>) {
     group.finish();
 }
 
+/// The MPO: one gain computation on the AHRS linearisation (6 states, 3 measurements) and one
+/// observer step with the gain recomputed at every step, for the paper's horizons and terms;
+/// and one step with the default on-change policy.
+fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
+    use mpo_ahrs_core::kinematics::linearisation;
+    use mpo_ahrs_core::mpc::{MpcDesign, ObserverWorkspace};
+    use mpo_ahrs_core::mpo::{GainPolicy, Mpo, MpoSettings};
+    use mpo_ahrs_core::rotation::Euler;
+    use nalgebra::DMatrix;
+
+    let data = Synthetic::new(MINUTE, 2);
+    let s = MpoSettings::default();
+    let (em, j, _) = linearisation(&Euler::new(0.2, -0.1, 1.0), &Vector3::new(0.1, -0.05, 0.3));
+    let mut f = DMatrix::zeros(6, 6);
+    let mut h = DMatrix::zeros(3, 6);
+    for r in 0..3 {
+        h[(r, r)] = 1.0;
+        for q in 0..3 {
+            f[(r, q)] = j[(r, q)];
+            f[(r, q + 3)] = -em[(r, q)];
+        }
+    }
+    let qa = em * em.transpose() * (s.filter.gyro_noise * s.filter.gyro_noise * s.q_scale);
+    let mut qm = DMatrix::zeros(6, 6);
+    for r in 0..3 {
+        for q in 0..3 {
+            qm[(r, q)] = qa[(r, q)];
+        }
+        qm[(r + 3, r + 3)] = (s.filter.bias_walk * s.filter.bias_walk).max(1e-14) * s.q_scale;
+    }
+    let rm = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+        s.filter.tilt_noise.powi(2) * DT,
+        s.filter.tilt_noise.powi(2) * DT,
+        s.filter.heading_noise.powi(2) * DT,
+    ]));
+    let mut group = c.benchmark_group("mpo");
+    configure(&mut group);
+    for (horizon, terms) in [(2.0, 5), (2.0, 10), (4.0, 5), (4.0, 10)] {
+        let design = MpcDesign { horizon, terms, alpha: s.alpha, poles: mpo_ahrs_core::mpc::PoleChoice::Lqr };
+        let mut ws = ObserverWorkspace::new(6, 3, terms);
+        group.throughput(Throughput::Elements(1));
+        group.bench_function(format!("gain Tp={horizon} N={terms}"), |b| {
+            b.iter(|| black_box(ws.gain(&design, &f, &h, &qm, &rm).is_ok()))
+        });
+        let every = MpoSettings { horizon, terms, policy: GainPolicy::EveryStep, ..s };
+        bench_step(&mut group, &format!("step every-step Tp={horizon} N={terms}"), Mpo::new(every).unwrap(), &data, true);
+    }
+    bench_step(&mut group, "step on-change 0.05 Tp=2 N=5", Mpo::new(s).unwrap(), &data, true);
+    group.finish();
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().with_measurement(ThreadCpuTime);
-    targets = ekf_benches
+    targets = ekf_benches, mpo_benches
 }
 criterion_main!(benches);
