@@ -162,8 +162,25 @@ def _figures(results: list[RunResult], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    def three_panels(t, curves, ylabel: str, title: str, path: Path) -> Path:
+        """One figure of roll, pitch and yaw panels; ``curves[i]`` lists (y, style, label)."""
+        fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+        for i, ax in enumerate(axes):
+            for y, style, label in curves[i]:
+                ax.plot(t, y, style, lw=1.2 if style == "k" else 0.8, label=label)
+            ax.set_ylabel(ylabel.format(ANGLES[i]))
+            ax.grid(alpha=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel("time (s)")
+        fig.suptitle(title)
+        fig.tight_layout()
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        return path
+
     paths = []
     numbers = {"flight": (6, 7), "car": (8, 9)}
+    styles = (("EKF", "C0--"), ("MPO Tp=2 N=5", "C3-"))
     for r in results:
         if r.series is None:
             continue
@@ -171,39 +188,18 @@ def _figures(results: list[RunResult], out: Path) -> list[Path]:
         t = np.array(s["t"])
         ref = np.array(s["ref"])
         ref[:, 2] = np.mod(ref[:, 2], 360.0)
+        est = {label: np.array(s[label]["est"]) for label, _ in styles}
+        for e in est.values():
+            e[:, 2] = np.mod(e[:, 2], 360.0)
         f_est, f_err = numbers[r.scenario]
-        fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-        for i, ax in enumerate(axes):
-            ax.plot(t, ref[:, i], "k", lw=1.2, label="reference (truth)")
-            for label, style in (("EKF", "C0--"), ("MPO Tp=2 N=5", "C3-")):
-                est = np.array(s[label]["est"])
-                if i == 2:
-                    est[:, 2] = np.mod(est[:, 2], 360.0)
-                ax.plot(t, est[:, i], style, lw=0.8, label=label)
-            ax.set_ylabel(f"{ANGLES[i]} (deg)")
-            ax.grid(alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=8)
-        axes[-1].set_xlabel("time (s)")
-        fig.suptitle(f"Figure {f_est}: {r.scenario} seed {r.seed}, estimated attitude")
-        p = out / f"fig{f_est}_{r.scenario}_attitude.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
-        fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
-        for i, ax in enumerate(axes):
-            for label, style in (("EKF", "C0-"), ("MPO Tp=2 N=5", "C3-")):
-                ax.plot(t, np.array(s[label]["err"])[:, i], style, lw=0.8, label=label)
-            ax.set_ylabel(f"{ANGLES[i]} error (deg)")
-            ax.grid(alpha=0.3)
-        axes[0].legend(loc="upper right", fontsize=8)
-        axes[-1].set_xlabel("time (s)")
-        fig.suptitle(f"Figure {f_err}: {r.scenario} seed {r.seed}, attitude errors (yaw wrapped)")
-        p = out / f"fig{f_err}_{r.scenario}_errors.png"
-        fig.tight_layout()
-        fig.savefig(p, dpi=90)
-        plt.close(fig)
-        paths.append(p)
+        paths.append(three_panels(
+            t, [[(ref[:, i], "k", "reference (truth)")] + [(est[lb][:, i], st, lb) for lb, st in styles] for i in range(3)],
+            "{} (deg)", f"Figure {f_est}: {r.scenario} seed {r.seed}, estimated attitude",
+            out / f"fig{f_est}_{r.scenario}_attitude.png"))
+        paths.append(three_panels(
+            t, [[(np.array(s[lb]["err"])[:, i], st.rstrip("-") + "-", lb) for lb, st in styles] for i in range(3)],
+            "{} error (deg)", f"Figure {f_err}: {r.scenario} seed {r.seed}, attitude errors (yaw wrapped)",
+            out / f"fig{f_err}_{r.scenario}_errors.png"))
     return paths
 
 
