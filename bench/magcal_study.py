@@ -5,11 +5,12 @@ For vehicle v in [first, first + pairs): calibration drive seed 2v, evaluation d
 both ``simulate("car", seed, vehicle_seed=v)`` with the magnetic distortion on. On the
 calibration drive: the harmonic fit against the GPS course (roll/pitch from the reference, and
 from the levelled accelerometer), the attitude-independent ellipsoid fit (refused on a car: it
-hardly tilts), and the attitude-aided vector fit (reference attitude; and GPS course + levelled
-tilt; the magnetometer-free EKF attitude; GPS course + levelled tilt). On the evaluation drive: RMS magnetic heading error, tilt-compensated with the TRUE roll
-and pitch, against the true heading minus the declination, for each calibration. The road
-anomalies (5-15 uT for 2-5 s, a few per drive) are outside any vehicle calibration: the headline
-figures exclude their intervals (from the simulator's metadata), the "all samples" ones keep them.
+hardly tilts), and the attitude-aided vector fit (the true attitude; a reference INS; the
+magnetometer-free EKF attitude; GPS course + levelled tilt). On the evaluation drive: RMS
+magnetic heading error, tilt-compensated with the TRUE roll and pitch, against the true heading
+minus the declination, for each calibration. The road anomalies (5-15 uT for 2-5 s, a few per
+drive) are outside any vehicle calibration: the headline figures exclude their intervals (from
+the simulator's metadata), the "all samples" ones keep them.
 
 Also: recovered hard iron |b_fit - b| / |b| and soft iron ||S_fit - S|| / ||S|| (Frobenius; and
 relative to ||S - I||), and the harmonic residual against pitch with the part of it that the
@@ -107,6 +108,8 @@ def recovery(cal: Any, log: SensorLog) -> dict[str, float]:
 def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
     """All figures of one calibration/evaluation pair (degrees unless named otherwise)."""
     cal_log = simulate("car", 2 * vehicle, vehicle_seed=vehicle, duration_s=duration_s)
+    # The same drive with a reference INS (0.05-0.1 deg, slowly varying) instead of the truth.
+    cal_ins = simulate("car", 2 * vehicle, vehicle_seed=vehicle, duration_s=duration_s, reference="ins")
     ev_log = simulate("car", 2 * vehicle + 1, vehicle_seed=vehicle, duration_s=duration_s)
     cals: dict[str, Any] = {}
     refusals: dict[str, str] = {}
@@ -115,6 +118,7 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
         "harmonic_accel": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel"),
         "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto"),
         "vector": lambda: calibrate_vector(cal_log, "ref"),
+        "vector_ins": lambda: calibrate_vector(cal_ins, "ref"),
         "vector_ekf": lambda: calibrate_vector(cal_log, "ekf"),
         "vector_gps": lambda: calibrate_vector(cal_log, "gps"),
     }
@@ -146,7 +150,7 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
             row["pitch_bins"].append({"n": int(k.sum()), "harmonic": rms_deg(e_h[k]) if k.any() else None,
                                       "tilt_term": rms_deg(tilt[k]) if k.any() else None})
         row["hard_iron_z_uT"] = float(ev_log.meta["hard_iron_uT"][2])
-    for name in ("vector", "vector_ekf", "vector_gps", "ellipsoid"):
+    for name in ("vector", "vector_ins", "vector_ekf", "vector_gps", "ellipsoid"):
         if name in cals:
             row[f"{name}_recovery"] = recovery(cals[name], cal_log)
             if hasattr(cals[name], "conditioning"):
@@ -168,16 +172,17 @@ def report(rows: list[dict[str, Any]]) -> str:
              "| calibration | road anomalies excluded | all samples |", "|---|---|---|"]
     names = {"uncal": "none", "harmonic": "harmonic, GPS course, ref tilt",
              "harmonic_accel": "harmonic, GPS course, levelled tilt", "ellipsoid": "ellipsoid (3-D, auto)",
-             "vector": "vector, reference attitude", "vector_ekf": "vector, EKF attitude without magnetometer",
+             "vector": "vector, true attitude", "vector_ins": "vector, reference INS attitude",
+             "vector_ekf": "vector, EKF attitude without magnetometer",
              "vector_gps": "vector, GPS course + levelled tilt"}
     for key, label in names.items():
         lines.append(f"| {label} | {_stat(rows, key)} | {_stat(rows, key + '_all')} |")
-    for key in ("harmonic", "harmonic_accel", "ellipsoid", "vector", "vector_ekf", "vector_gps"):
+    for key in ("harmonic", "harmonic_accel", "ellipsoid", "vector", "vector_ins", "vector_ekf", "vector_gps"):
         refused = [r["refusals"][key] for r in rows if key in r["refusals"]]
         if refused:
             lines.append(f"{key} refused on {len(refused)} of {len(rows)} drives, e.g.: {refused[0]}")
     lines.append(f"harmonic fit RMS on the calibration drives: {_stat(rows, 'harmonic_fit_rms')}")
-    for key in ("vector", "vector_ekf", "vector_gps"):
+    for key in ("vector", "vector_ins", "vector_ekf", "vector_gps"):
         rec = [r[f"{key}_recovery"] for r in rows if f"{key}_recovery" in r]
         if rec:
             h = np.array([x["hard_rel"] for x in rec]) * 100

@@ -109,6 +109,28 @@ def test_fit_vector_recovers_a_general_distortion_robustly():
     np.testing.assert_allclose(exact.offset, B, atol=1e-8)
 
 
+def test_fit_vector_rejects_a_load_held_in_a_steady_turn():
+    """A switched load during a steady attitude is absorbed by S when the robust fit starts from
+    all samples (its residuals then hide among the others); the trimmed start keeps it out."""
+    rng = np.random.default_rng(7)
+    n = 5000
+    e = np.column_stack([np.linspace(0, 6 * np.pi, n), rng.uniform(-1, 1, (n, 2)) * 20 * DEG])
+    turn = np.arange(n) >= 0.8 * n  # the last 20 %: a slow 30-degree banked turn with the load on
+    e[turn] = np.column_stack([np.linspace(0, 0.5, turn.sum()), np.full(turn.sum(), 3 * DEG),
+                               np.full(turn.sum(), 30 * DEG)])
+    p = Rotation.from_euler("ZYX", e).inv().apply(EARTH_NED)
+    m = p @ S_GEN.T + B + 0.1 * rng.standard_normal((n, 3))
+    m[turn] += np.array([-0.2, 1.9, 5.8])
+    # Independent: ordinary least squares over all samples is pulled by about 0.07 in S...
+    design = np.column_stack([p, np.ones(n)])
+    ols = np.linalg.lstsq(design, m, rcond=None)[0]
+    assert np.linalg.norm(ols[:3].T - S_GEN) > 0.03
+    # ...the robust fit is not, and rejects exactly the loaded samples.
+    cal = fit_vector(m, p)
+    assert np.linalg.norm(cal.soft_iron - S_GEN) < 0.002 and np.linalg.norm(cal.offset - B) < 0.05
+    assert cal.n_inliers == n - turn.sum()
+
+
 def test_fit_vector_refuses_poor_data():
     rng = np.random.default_rng(4)
     flat = orientations(rng, 2000, 0.0).inv().apply(EARTH_NED)

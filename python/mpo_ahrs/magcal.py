@@ -363,6 +363,36 @@ def _norm_stats(m: np.ndarray, strength: float) -> dict[str, float]:
             "max_pct": float(100 * np.max(np.abs(rel - 1)))}
 
 
+def _trimmed(m: np.ndarray, design: np.ndarray, fraction: float, max_iter: int) -> np.ndarray:
+    """Samples kept by trimmed least squares: refit on the ``fraction`` smallest residuals until
+    the set no longer changes (concentration steps)."""
+    keep = np.ones(len(m), dtype=bool)
+    for _ in range(2 * max_iter):
+        sol = np.linalg.lstsq(design[keep], m[keep], rcond=None)[0]
+        r = np.linalg.norm(m - design @ sol, axis=1)
+        new = r <= np.quantile(r, fraction)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return keep
+
+
+def _mad_reject(m: np.ndarray, design: np.ndarray, keep: np.ndarray, k_mad: float,
+                max_iter: int) -> tuple[np.ndarray, np.ndarray]:
+    """Least squares on ``keep``, then reject residuals above median + ``k_mad`` MAD (of the kept
+    samples) and refit until the set is stable. Returns (solution (4, 3), kept samples)."""
+    for _ in range(max_iter):
+        sol = np.linalg.lstsq(design[keep], m[keep], rcond=None)[0]
+        r = np.linalg.norm(m - design @ sol, axis=1)
+        med = np.median(r[keep])
+        mad = 1.4826 * np.median(np.abs(r[keep] - med))
+        new = r <= med + k_mad * max(mad, 1e-9)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return sol, keep
+
+
 def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = None, source: str = "",
                reference: str = "", k_mad: float = 5.0, max_iter: int = 10, max_outlier_fraction: float = 0.4,
                min_spread: float = 0.2, min_vertical_spread_uT: float = 0.1,
@@ -372,7 +402,8 @@ def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = 
 
     Solves ``m = S m_expected + b`` (12 unknowns) by linear least squares, robustly: samples whose
     vector residual exceeds median + ``k_mad`` MAD are dropped and the fit repeated (passing
-    disturbances, a switched load). Refuses (``ValueError``) unless the expected field spreads
+    disturbances, a switched load), from two starts (all samples; a trimmed fit keeping the best
+    ``1 - max_outlier_fraction``, at least half), keeping the one with the smaller median residual. Refuses (``ValueError``) unless the expected field spreads
     over at least two directions (principal std >= ``min_spread`` times its strength: the vehicle
     turned), its third spread is at least ``min_vertical_spread_uT`` (some tilt) and the predicted
     1-sigma of the offset is at most ``max_sigma_offset_uT``; also when ``S`` is not a plausible
@@ -402,16 +433,13 @@ def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = 
         raise ValueError(
             f"vector calibration refused: insufficient excitation: the expected field spreads {spread[2]:.3f} uT "
             f"in its third direction, {min_vertical_spread_uT} uT needed (the data must include some tilt)")
-    keep = np.ones(n, dtype=bool)
-    for _ in range(max_iter):
-        sol = np.linalg.lstsq(design[keep], m[keep], rcond=None)[0]
-        r = np.linalg.norm(m - design @ sol, axis=1)
-        med = np.median(r[keep])
-        mad = 1.4826 * np.median(np.abs(r[keep] - med))
-        new = r <= med + k_mad * max(mad, 1e-9)
-        if np.array_equal(new, keep):
-            break
-        keep = new
+    # Two starts, the one with the smaller median residual wins: all samples, and a trimmed fit
+    # (the best ``1 - max_outlier_fraction`` of the residuals, at least half, iterated). A disturbance held
+    # during a steady attitude (an aircraft's electrical load in a long turn) is partly absorbed
+    # by S when all samples start the fit, and its residuals no longer stand out.
+    starts = [np.ones(n, dtype=bool), _trimmed(m, design, max(1.0 - max_outlier_fraction, 0.5), max_iter)]
+    fits = [_mad_reject(m, design, k, k_mad, max_iter) for k in starts]
+    sol, keep = min(fits, key=lambda f: float(np.median(np.linalg.norm(m - design @ f[0], axis=1))))
     n_in = int(keep.sum())
     if n_in < (1.0 - max_outlier_fraction) * n or n_in < 12:
         raise ValueError(f"vector calibration refused: {n - n_in} of {n} samples are outliers "
