@@ -135,22 +135,23 @@ def objective(per_trial: Mapping[str, dict[str, float]], nine_d: bool) -> float:
 #: Settings and the values the coordinate search tries (SI units: rad, rad/s, m/s^2, s).
 GRIDS: dict[str, dict[str, list[Any]]] = {
     "common": {
-        "gyro_noise": [0.001, 0.002, 0.005, 0.01, 0.02],
+        "gyro_noise": [0.0005, 0.001, 0.002, 0.005, 0.01],
         "tilt_noise": [0.02, 0.04, 0.08, 0.15, 0.3],
         "heading_noise": [0.05, 0.1, 0.2, 0.4, 0.8],
-        "bias_walk": [1e-6, 1e-5, 3e-5, 1e-4, 3e-4],
-        "accel_soft": [0.2, 0.5, 1.0, 2.0],
+        "bias_walk": [1e-7, 1e-6, 1e-5, 3e-5, 1e-4],
+        "accel_soft": [0.5, 1.0, 2.0, 4.0],
         "accel_reject": [1.5, 3.0, 6.0, 12.0],
-        "mag_norm_tol": [0.03, 0.06, 0.1, 0.2],
+        "mag_norm_tol": [0.06, 0.1, 0.2, 0.3, 0.5],
         "mag_dip_tol": [0.03, 0.06, 0.1, 0.2],
         "mag_accept_time": [2.0, 5.0, 10.0, 30.0],
         "rest_gyro": [0.02, 0.05, 0.1],
-        "rest_bias_noise": [0.003, 0.01, 0.03],
+        "rest_bias_noise": [0.001, 0.003, 0.01, 0.03, 0.1],
         "accel_lp_tau": [0.5, 1.5, 3.0, 6.0],
         "mag_undisturbed_time": [0.2, 0.5, 1.5],
         "mag_new_min_gyro": [0.1, 0.35, 1.0],
     },
-    "esmpo": {"horizon": [5.0, 20.0, 60.0, 200.0], "terms": [2, 4, 6], "q_scale": [0.3, 1.0, 3.0, 10.0]},
+    "esmpo": {"horizon": [5.0, 20.0, 60.0, 200.0], "terms": [2, 4, 6], "q_scale": [0.3, 1.0, 3.0, 10.0],
+              "rest_tau": [0.5, 2.0, 8.0]},
 }
 #: Settings that only matter with the magnetometer (skipped in the 6D search).
 MAG_ONLY = {"heading_noise", "mag_norm_tol", "mag_dip_tol", "mag_accept_time", "mag_undisturbed_time",
@@ -186,7 +187,7 @@ def coordinate_search(trials: list[Trial], name: str, nine_d: bool, rounds: int,
                 sv = score(cand)
                 if sv < best_v - 1e-6:
                     best, best_v, changed = cand, sv, True
-            log(f"  {name} {'9D' if nine_d else '6D'} round {r + 1} {k} = {best.get(k)}: {best_v:.3f}°")
+            log(f"  {name} {'9D' if nine_d else '6D'} round {r + 1} {k} = {best.get(k, 'default')}: {best_v:.3f}°")
         if not changed:
             break
     return best, best_v, len(cache)
@@ -199,7 +200,11 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2, help="passes of the coordinate search")
     ap.add_argument("--no-search", action="store_true", help="evaluate the start settings only")
     ap.add_argument("--start", type=json.loads, default={}, help="JSON dict of start settings")
+    ap.add_argument("--start-6d", type=json.loads, default=None,
+                    help="JSON dict of start settings for 6D (default: --start)")
     ap.add_argument("--no-vqf", action="store_true")
+    ap.add_argument("--every-step-check", action="store_true",
+                    help="also run the ESMPO with a gain recomputation at every sample on all trials and count failures")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
 
@@ -217,17 +222,23 @@ def main() -> None:
         res: dict[str, Any] = {}
         for nine_d in (True, False):
             dim = "9D" if nine_d else "6D"
+            start = args.start if nine_d or args.start_6d is None else args.start_6d
             if args.no_search:
-                best, n_eval = dict(args.start), 1
+                best, n_eval = dict(start), 1
             else:
-                best, _, n_eval = coordinate_search(trials, name, nine_d, args.rounds, args.start, print)
+                best, _, n_eval = coordinate_search(trials, name, nine_d, args.rounds, start, print)
             per = evaluate(trials, ours(name, best), nine_d)
             res[dim] = group_table(trials, per)
             res[f"{dim}_settings"] = best
+            if nine_d:  # one parameter set for everything: the 9D optimum without magnetometer
+                res["6D_with_9D_settings"] = group_table(trials, evaluate(trials, ours(name, best), False))
             res[f"{dim}_evaluations"] = n_eval
             res[f"{dim}_trials"] = per
             if name == "esmpo":
                 res[f"{dim}_gains"] = gain_counts(trials, best, nine_d)
+                if args.every_step_check:
+                    res[f"{dim}_gains_every_step"] = gain_counts(trials, {**best, "gain_policy": "every-step"}, nine_d)
+                print(f"esmpo {dim} gains: {res[f'{dim}_gains']} {res.get(f'{dim}_gains_every_step', '')}")
         results[name] = res
     print_tables(results)
     if args.json:
@@ -258,6 +269,8 @@ def print_tables(results: Mapping[str, Any]) -> None:
     for name, r in results.items():
         a = r["9D"]["all_trials"]
         print(f"{name}: worst 9D trial {a['worst_trial']} {a['worst_total']:.2f}°")
+        if "6D_with_9D_settings" in r:
+            print(f"{name}: 6D inclination with the 9D settings {r['6D_with_9D_settings']['all_trials']['inclination']:.3f}°")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,8 @@ Cases, all on the same arrays (gyro rad/s, specific force m/s^2, field uT; FRD, 
 
 * ``ekf 9D``: ``PyEkf().process(t, imu, t, mag)``, gyro-bias states on (the default settings);
 * ``ekf 6D``: ``PyEkf().process(t, imu)``, no magnetometer;
+* ``eskf 9D`` / ``eskf 6D``: the same with the error-state Kalman filter ``PyEskf()`` (defaults:
+  bias states, rest detection, disturbance rejection);
 * ``vqf 9D`` / ``vqf 6D``: ``vqf.VQF(0.01).updateBatch(gyr, acc[, mag])`` with default parameters.
 
 Each repetition builds a fresh estimator and runs the whole batch; the cases are interleaved so
@@ -89,6 +91,8 @@ def cases(d: dict[str, np.ndarray]) -> dict[str, Callable[[], object]]:
     return {
         "ekf 9D": lambda: _core.PyEkf().process(t, imu, t, mag),
         "ekf 6D": lambda: _core.PyEkf().process(t, imu),
+        "eskf 9D": lambda: _core.PyEskf().process(t, imu, t, mag),
+        "eskf 6D": lambda: _core.PyEskf().process(t, imu),
         "vqf 9D": lambda: vqf.VQF(dt).updateBatch(gyr, acc, mag),
         "vqf 6D": lambda: vqf.VQF(dt).updateBatch(gyr, acc),
     }
@@ -155,10 +159,11 @@ def main() -> None:
         wall, cpu = statistics.median(tt["wall"]), statistics.median(tt["cpu"])
         rows[name] = {"wall_s": wall, "cpu_s": cpu, "samples_per_s_wall": n / wall, "samples_per_s_cpu": n / cpu}
     ratios = {
-        dim: {
-            "wall": rows[f"ekf {dim}"]["samples_per_s_wall"] / rows[f"vqf {dim}"]["samples_per_s_wall"],
-            "cpu": rows[f"ekf {dim}"]["samples_per_s_cpu"] / rows[f"vqf {dim}"]["samples_per_s_cpu"],
+        f"{ours} {dim}": {
+            "wall": rows[f"{ours} {dim}"]["samples_per_s_wall"] / rows[f"vqf {dim}"]["samples_per_s_wall"],
+            "cpu": rows[f"{ours} {dim}"]["samples_per_s_cpu"] / rows[f"vqf {dim}"]["samples_per_s_cpu"],
         }
+        for ours in ("ekf", "eskf")
         for dim in ("9D", "6D")
     }
 
@@ -169,8 +174,8 @@ def main() -> None:
     for name, r in rows.items():
         print(f"{name:8s} {r['wall_s']:8.3f} {r['cpu_s']:8.3f} "
               f"{r['samples_per_s_wall'] / 1e6:18.3f} {r['samples_per_s_cpu'] / 1e6:17.3f}")
-    for dim, r in ratios.items():
-        print(f"ours / VQF {dim}: {r['cpu']:.2f} (CPU time), {r['wall']:.2f} (wall-clock)")
+    for case, r in ratios.items():
+        print(f"{case} / VQF: {r['cpu']:.2f} (CPU time), {r['wall']:.2f} (wall-clock)")
 
     if args.json:
         result = {"samples": n, "data": args.data, "reps": args.reps, "machine": info,

@@ -58,10 +58,10 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
     from .estimate import estimate_file
 
     settings = _parse_settings(a.set)
-    if a.estimator == "mpo":
+    if a.estimator in ("mpo", "esmpo"):
         settings.update({k: v for k, v in (("horizon", a.horizon), ("terms", a.terms)) if v is not None})
     elif a.horizon is not None or a.terms is not None:
-        raise LogError("--horizon and --terms apply to --estimator mpo only")
+        raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
     counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet,
                            mag_cal=a.mag_cal)
     used = {k: v for k, v in counts.items() if v}
@@ -114,8 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run an estimator over a log, streaming it in chunks so that memory stays "
                        "bounded; writes the estimate (body-to-NED quaternion, gyro bias) and the log's reference.")
     e.add_argument("log", help="input log (our .csv/.h5, or a supported foreign format)")
-    e.add_argument("--estimator", default="ekf", choices=["ekf", "mpo"],
-                   help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer (default ekf)")
+    e.add_argument("--estimator", default="ekf", choices=["ekf", "mpo", "eskf", "esmpo"],
+                   help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
+                   "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
     e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s (default 2)")
     e.add_argument("--terms", type=int, default=None, help="MPO Kautz functions per dual input N (default 5)")
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -20,7 +20,7 @@ from .log import LogError, SensorLog
 __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "estimate_file", "EstimateResult"]
 
 #: Estimator names and their classes in the core. Each takes keyword settings (SI units).
-ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo}
+ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo, "eskf": _core.PyEskf, "esmpo": _core.PyEsmpo}
 
 
 #: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's

@@ -17,3 +17,9 @@ pub mod linalg;
 pub mod kautz;
 pub mod mpc;
 pub mod magcal;
+pub mod disturbance;
+pub mod eskf;
+#[cfg(feature = "std")]
+pub mod model_mpo;
+#[cfg(feature = "std")]
+pub mod esmpo;

@@ -17,13 +17,17 @@
 //!
 //! The covariance used for gating and reported as uncertainty is the stabilising solution of
 //! the dual Riccati equation, i.e. the Kalman-Bucy covariance of the same weights.
+//!
+//! The gain design under the recomputation policy and the sampled-data correction are those of
+//! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
 
-use nalgebra::{DMatrix, Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
+use nalgebra::{Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
 
 use crate::driver::flags;
 use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
 use crate::kinematics::linearisation;
-use crate::mpc::{MpcDesign, ObserverWorkspace};
+use crate::model_mpo::ModelMpo;
+use crate::mpc::MpcDesign;
 use crate::rotation::Euler;
 
 /// When the gain is recomputed.
@@ -113,62 +117,47 @@ pub struct GainStats {
 
 #[derive(Clone, Debug)]
 pub struct MpoCorrection {
-    design: MpcDesign,
-    policy: GainPolicy,
+    /// The linearisation `(F, G = I, H = [I 0], Q, R)` and its gain.
+    model: ModelMpo,
     q_scale: f64,
     /// States in the design: 6 with bias states, 3 without.
     n: usize,
-    ws: ObserverWorkspace,
-    f: DMatrix<f64>,
-    h: DMatrix<f64>,
-    q: DMatrix<f64>,
-    r: DMatrix<f64>,
-    f_last: DMatrix<f64>,
     /// Measurement intervals (s) the current gain was designed for: roll/pitch, heading.
     design_dt: [f64; 2],
     /// Intervals seen since, for the change test.
     seen_dt: [f64; 2],
     l: Matrix6x3<f64>,
     p: Matrix6<f64>,
-    have_gain: bool,
-    since: f64,
     /// IMU steps since the last accelerometer roll/pitch measurement: when there are none
     /// (aircraft with GPS), the GPS roll/pitch pseudo-measurements set the tilt interval.
     steps_without_tilt: u32,
-    stats: GainStats,
 }
 
 impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
         let n = if s.filter.gyro_bias { 6 } else { 3 };
-        let mut h = DMatrix::zeros(3, n);
+        let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
+        let mut model = ModelMpo::new(n, n, 3, design, s.policy);
         for i in 0..3 {
-            h[(i, i)] = 1.0;
+            model.h[(i, i)] = 1.0;
+        }
+        for i in 0..n {
+            model.g[(i, i)] = 1.0;
         }
         Self {
-            design: MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr },
-            policy: s.policy,
+            model,
             q_scale: s.q_scale,
             n,
-            ws: ObserverWorkspace::new(n, 3, s.terms),
-            f: DMatrix::zeros(n, n),
-            h,
-            q: DMatrix::zeros(n, n),
-            r: DMatrix::zeros(3, 3),
-            f_last: DMatrix::zeros(n, n),
             design_dt: [0.01, 0.01],
             seen_dt: [0.01, 0.01],
             l: Matrix6x3::zeros(),
             p: Matrix6::zeros(),
-            have_gain: false,
-            since: 0.0,
             steps_without_tilt: u32::MAX,
-            stats: GainStats::default(),
         }
     }
 
     pub fn stats(&self) -> GainStats {
-        self.stats
+        self.model.stats()
     }
 
     /// The current gain `L` (6×3; rows of absent bias states are zero).
@@ -176,15 +165,18 @@ impl MpoCorrection {
         &self.l
     }
 
+    /// Sets `F`, `Q` (as `Q_c` with `G = I`) and `R` of the model at the attitude `e` with the
+    /// body rate `w`, for the measurement intervals seen.
     fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
         let (em, j, _) = linearisation(e, w);
         let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
+        let m = &mut self.model;
         for r in 0..3 {
             for c in 0..3 {
-                self.f[(r, c)] = j[(r, c)];
-                self.q[(r, c)] = qa[(r, c)];
+                m.f[(r, c)] = j[(r, c)];
+                m.qc[(r, c)] = qa[(r, c)];
                 if self.n == 6 {
-                    self.f[(r, c + 3)] = -em[(r, c)];
+                    m.f[(r, c + 3)] = -em[(r, c)];
                 }
             }
         }
@@ -192,67 +184,43 @@ impl MpoCorrection {
             // The bias walk keeps the dual problem well posed even when it is tiny.
             let qb = (s.bias_walk * s.bias_walk).max(1e-14) * self.q_scale;
             for i in 3..6 {
-                self.q[(i, i)] = qb;
+                m.qc[(i, i)] = qb;
             }
         }
-    }
-
-    fn needs_gain(&self, dt: f64) -> bool {
-        if !self.have_gain {
-            return true;
-        }
-        match self.policy {
-            GainPolicy::EveryStep => true,
-            GainPolicy::Periodic(period) => self.since + dt >= period,
-            GainPolicy::OnChange(tol) => {
-                let df = (&self.f - &self.f_last).norm();
-                let rel_dt = (0..2).map(|k| (self.seen_dt[k] / self.design_dt[k] - 1.0).abs()).fold(0.0, f64::max);
-                df > tol * self.f_last.norm().max(1e-9) || rel_dt > tol
-            }
-        }
-    }
-
-    fn compute_gain(&mut self, s: &FilterSettings) -> bool {
-        self.design_dt = self.seen_dt;
         let rt = s.tilt_noise * s.tilt_noise;
         let rh = s.heading_noise * s.heading_noise;
-        self.r[(0, 0)] = rt * self.design_dt[0];
-        self.r[(1, 1)] = rt * self.design_dt[0];
-        self.r[(2, 2)] = rh * self.design_dt[1];
-        self.f_last.copy_from(&self.f);
-        self.since = 0.0;
-        self.stats.computed += 1;
-        let Ok(l) = self.ws.gain(&self.design, &self.f, &self.h, &self.q, &self.r) else {
-            self.stats.failed += 1;
-            return false;
-        };
-        if !l.iter().all(|v| v.is_finite()) {
-            self.stats.failed += 1;
-            return false;
+        m.r[(0, 0)] = rt * self.seen_dt[0];
+        m.r[(1, 1)] = rt * self.seen_dt[0];
+        m.r[(2, 2)] = rh * self.seen_dt[1];
+    }
+
+    /// Refreshes the gain by the policy; `false` if a computation failed.
+    fn refresh(&mut self, dt: f64) -> bool {
+        let result = self.model.refresh(dt);
+        if !matches!(result, Ok(false)) {
+            self.design_dt = self.seen_dt;
         }
-        self.l.fill(0.0);
-        for r in 0..self.n {
-            for c in 0..3 {
-                self.l[(r, c)] = l[(r, c)];
-            }
-        }
-        if let Some(lqr) = self.ws.dual().lqr() {
+        if matches!(result, Ok(true)) {
+            let (l, p) = (self.model.gain(), self.model.covariance());
+            self.l.fill(0.0);
             self.p.fill(0.0);
             for r in 0..self.n {
+                for c in 0..3 {
+                    self.l[(r, c)] = l[(r, c)];
+                }
                 for c in 0..self.n {
-                    self.p[(r, c)] = lqr.p[(r, c)];
+                    self.p[(r, c)] = p[(r, c)];
                 }
             }
         }
-        self.have_gain = true;
-        true
+        result.is_ok()
     }
 }
 
 impl Correction for MpoCorrection {
     fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
-        self.have_gain = false;
+        self.model.reset();
     }
 
     fn reset_heading(&mut self, var: f64) {
@@ -262,11 +230,10 @@ impl Correction for MpoCorrection {
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
         self.linearise(s, e, w);
         let mut f = 0;
-        if self.needs_gain(dt) && !self.compute_gain(s) {
+        if !self.refresh(dt) {
             // The previous gain stays in force: a failed design never produces NaN.
             f |= flags::GAIN_FAILED;
         }
-        self.since += dt;
         self.steps_without_tilt = self.steps_without_tilt.saturating_add(1);
         f
     }
@@ -303,22 +270,27 @@ impl MpoCorrection {
         if record {
             self.seen_dt[k] = dt;
         }
-        if !self.have_gain {
-            return Vector6::zeros();
-        }
         let nominal = if i == 2 { s.heading_noise * s.heading_noise } else { s.tilt_noise * s.tilt_noise };
         // Continuous-time weight of the design over that of this measurement.
         let scale = (nominal * self.design_dt[k]) / (r * dt);
-        let li: Vector6<f64> = self.l.column(i) * scale;
-        let ell = li[i];
-        let factor = if ell * dt > 1e-9 { (1.0 - (-ell * dt).exp()) / ell } else { dt };
-        li * (nu * factor)
+        let mut inc = [0.0; 6];
+        self.model.increment(i, i, nu, scale, dt, &mut inc[..self.n]);
+        Vector6::from(inc)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::DMatrix;
+
+    impl MpoCorrection {
+        /// Designs a gain now, whatever the policy says.
+        fn design_now(&mut self) -> bool {
+            self.model.reset();
+            self.refresh(0.0)
+        }
+    }
 
     /// Duality on the AHRS linearisation: with a horizon of 10 slowest closed-loop time
     /// constants the MPO gain equals the steady-state Kalman-Bucy gain `P Hᵀ R⁻¹`.
@@ -331,17 +303,15 @@ mod tests {
             let base = MpoSettings { q_scale: 100.0, terms: 6, ..Default::default() };
             let mut c = MpoCorrection::new(&base);
             c.linearise(&base.filter, &e, &w);
-            assert!(c.compute_gain(&base.filter));
-            let lqr = c.ws.dual().lqr().unwrap();
+            assert!(c.design_now());
+            let lqr = c.model.workspace().dual().lqr().unwrap();
             let slowest = lqr.eig_re.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
             let s = MpoSettings { horizon: 10.0 / slowest, ..base };
             let mut c = MpoCorrection::new(&s);
             c.linearise(&s.filter, &e, &w);
-            c.compute_gain(&s.filter);
-            let r = c.ws.gain(&c.design, &c.f, &c.h, &c.q, &c.r).map(|_| ());
-            assert!(r.is_ok(), "{r:?} at horizon {} s", s.horizon);
-            let lqr = c.ws.dual().lqr().unwrap();
-            let kb = &lqr.p.columns(0, 3) * c.r.clone().try_inverse().unwrap();
+            assert!(c.design_now(), "failed at horizon {} s", s.horizon);
+            let lqr = c.model.workspace().dual().lqr().unwrap();
+            let kb = &lqr.p.columns(0, 3) * c.model.r.clone().try_inverse().unwrap();
             let l = c.l.fixed_view::<6, 3>(0, 0).into_owned();
             let diff = (DMatrix::from_iterator(6, 3, l.iter().copied()) - &kb).norm() / kb.norm();
             assert!(diff < 1e-3, "relative difference {diff:e} at horizon {} s", s.horizon);
@@ -368,8 +338,8 @@ mod tests {
                     let mut c = MpoCorrection::new(&s);
                     c.seen_dt = [dm, dm];
                     c.linearise(&s.filter, &e, &w);
-                    assert!(c.compute_gain(&s.filter));
-                    let f = expm(&(&c.f * dt)).unwrap();
+                    assert!(c.design_now());
+                    let f = expm(&(&c.model.f * dt)).unwrap();
                     let phi = Matrix6::from_fn(|r, q| f[(r, q)]);
                     let mut corr = Matrix6::<f64>::identity();
                     for i in 0..3 {

@@ -514,5 +514,101 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         fl.set_item(name, bit)?;
     }
     m.add("FLAGS", fl)?;
+    register_error_state(m)?;
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Error-state (multiplicative quaternion) estimators: ESKF and ESMPO (issue 7).
+
+use mpo_ahrs_core::disturbance::DisturbanceSettings;
+use mpo_ahrs_core::eskf::{es_flags, EsSettings, Eskf};
+use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
+
+settings_table!(
+    DISTURBANCE_NAMES, set_disturbance, disturbance_to_dict, DisturbanceSettings,
+    [rest_detection, rest_gyro, rest_accel, rest_time, rest_filter_tau, rest_bias_noise, accel_recover_time,
+     mag_rejection, mag_norm_tol, mag_dip_tol, mag_ref_tau, mag_accept_time, mag_new_min_gyro, mag_undisturbed_time],
+    |_s: &mut DisturbanceSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
+    |_d: &Bound<'_, PyDict>, _s: &DisturbanceSettings| Ok(())
+);
+
+settings_table!(
+    ES_NAMES, set_es, es_to_dict, EsSettings,
+    [gyro_bias, gyro_noise, bias_walk, tilt_noise, accel_lp_tau, heading_noise, mag_vector, course_noise, accel_meas_noise,
+     gate_sigma, gate_timeout, init_tilt_sigma, init_heading_sigma, init_bias_sigma],
+    |s: &mut EsSettings, k: &str, v: &Bound<'_, PyAny>| {
+        if set_disturbance(&mut s.disturbance, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
+    },
+    |d: &Bound<'_, PyDict>, s: &EsSettings| {
+        disturbance_to_dict(d, &s.disturbance)?;
+        aiding_to_dict(d, &s.aiding)
+    }
+);
+
+fn es_names() -> Vec<&'static str> {
+    ES_NAMES.iter().chain(DISTURBANCE_NAMES).copied().chain(aiding_names()).collect()
+}
+
+estimator_class!(
+    /// Error-state (multiplicative quaternion) Kalman filter: all attitudes, gravity-direction
+    /// and heading-only magnetometer updates, rest detection, acceleration and magnetic
+    /// disturbance rejection. Keyword settings (SI units: rad, rad/s, m/s^2, m/s, s) are listed
+    /// by `setting_names()`; `sigma` is the roll/pitch/yaw one-sigma of the error covariance.
+    PyEskf, "ESKF", Eskf, EsSettings, Eskf::new, set_es, es_to_dict, es_names(), no_stats
+);
+
+/// The MPO settings proper; the gain policy is parsed by the Euler-angle MPO's own setter.
+fn set_esmpo_special(s: &mut EsmpoSettings, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
+    match key {
+        "gain_policy" | "gain_param" => {
+            let mut m = MpoSettings { policy: s.policy, ..Default::default() };
+            set_mpo_special(&mut m, key, v)?;
+            s.policy = m.policy;
+            Ok(true)
+        }
+        _ => set_es(&mut s.filter, key, v),
+    }
+}
+
+fn esmpo_special_to_dict(d: &Bound<'_, PyDict>, s: &EsmpoSettings) -> PyResult<()> {
+    let m = PyDict::new(d.py());
+    mpo_special_to_dict(&m, &MpoSettings { policy: s.policy, ..Default::default() })?;
+    for k in ["gain_policy", "gain_param"] {
+        d.set_item(k, m.get_item(k)?)?;
+    }
+    es_to_dict(d, &s.filter)
+}
+
+settings_table!(
+    ESMPO_NAMES, set_esmpo, esmpo_to_dict, EsmpoSettings, [horizon, terms, alpha, q_scale, rest_tau],
+    set_esmpo_special, esmpo_special_to_dict
+);
+
+fn esmpo_stats<'py>(py: Python<'py>, e: &Esmpo) -> PyResult<Bound<'py, PyDict>> {
+    let st = e.correction().stats();
+    let d = PyDict::new(py);
+    d.set_item("gains_computed", st.computed)?;
+    d.set_item("gains_failed", st.failed)?;
+    Ok(d)
+}
+
+estimator_class!(
+    /// Error-state Model Predictive Observer: the ESKF's model and measurements with the
+    /// Kautz/LQR MPO gain (`horizon` T_p s, `terms` N, `alpha` 1/s, `q_scale`, `gain_policy`,
+    /// `gain_param`); `stats()` counts gain computations and failures.
+    PyEsmpo, "ESMPO", Esmpo, EsmpoSettings, Esmpo::new, set_esmpo, esmpo_to_dict,
+    ESMPO_NAMES.iter().copied().chain(["gain_policy", "gain_param"]).chain(es_names()).collect(),
+    esmpo_stats
+);
+
+/// Adds the error-state classes and their status flags to the module (after `FLAGS` exists).
+fn register_error_state(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyEskf>()?;
+    m.add_class::<PyEsmpo>()?;
+    let fl = m.getattr("FLAGS")?;
+    for (name, bit) in [("REST", es_flags::REST), ("MAG_DISTURBED", es_flags::MAG_DISTURBED), ("MAG_NEW_FIELD", es_flags::MAG_NEW_FIELD)] {
+        fl.set_item(name, bit)?;
+    }
     Ok(())
 }

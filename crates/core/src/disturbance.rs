@@ -1,0 +1,362 @@
+//! Disturbance handling for the error-state estimators ([`crate::eskf`]): rest detection (which
+//! feeds the gyro-bias estimate), the timeout of acceleration rejection, magnetic disturbance
+//! rejection against a learned field reference, and a chi-square gate that recovers after a
+//! timeout. Every threshold is a setting of [`DisturbanceSettings`] with its unit; all state is
+//! fixed-size, nothing allocates.
+
+use nalgebra::Vector3;
+
+use crate::fmath::{fabs, sqrt};
+
+/// Thresholds and time constants of the disturbance handling.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DisturbanceSettings {
+    /// Detect rest and then measure the gyro bias directly.
+    pub rest_detection: bool,
+    /// At rest the low-passed gyro reading stays below this norm, rad/s.
+    pub rest_gyro: f64,
+    /// ... and the specific force within this distance of its low-passed value, m/s^2.
+    pub rest_accel: f64,
+    /// ... for at least this long, s.
+    pub rest_time: f64,
+    /// Time constant of the low-pass filters of rest detection, s.
+    pub rest_filter_tau: f64,
+    /// Standard deviation of the bias measurement at rest (the low-passed gyro), rad/s.
+    pub rest_bias_noise: f64,
+    /// After the accelerometer has been rejected (`| |f| − g |` above `accel_reject`) for this
+    /// long, s, it is used again (with its inflated noise): a sustained acceleration must not
+    /// leave the tilt to the gyro for ever.
+    pub accel_recover_time: f64,
+    /// Reject magnetometer samples whose norm or dip angle disagrees with the learned field.
+    pub mag_rejection: bool,
+    /// Largest relative deviation of the field norm from the reference, dimensionless.
+    pub mag_norm_tol: f64,
+    /// Largest deviation of the dip angle from the reference, rad.
+    pub mag_dip_tol: f64,
+    /// Time constant with which the reference follows accepted samples, s.
+    pub mag_ref_tau: f64,
+    /// A different field that stays consistent (within the same tolerances) for this long
+    /// while the sensor turns faster than `mag_new_min_gyro`, s, becomes the new reference (a
+    /// changed homogeneous environment). Counting only turning time tests the new field over
+    /// many orientations: a magnet attached to the sensor, whose sum with the earth's field
+    /// changes norm and dip as the sensor turns, is never accepted.
+    pub mag_accept_time: f64,
+    /// Turn rate above which the time of a candidate field counts, rad/s.
+    pub mag_new_min_gyro: f64,
+    /// After a disturbance the field must agree with the reference for this long, s, before
+    /// it is used again: samples that agree by chance amid a disturbance are not used.
+    pub mag_undisturbed_time: f64,
+}
+
+impl Default for DisturbanceSettings {
+    fn default() -> Self {
+        Self {
+            rest_detection: true,
+            rest_gyro: 0.05,
+            rest_accel: 0.5,
+            rest_time: 1.5,
+            rest_filter_tau: 0.5,
+            rest_bias_noise: 0.01,
+            accel_recover_time: 5.0,
+            mag_rejection: true,
+            mag_norm_tol: 0.1,
+            mag_dip_tol: 0.1,
+            mag_ref_tau: 30.0,
+            mag_accept_time: 10.0,
+            mag_new_min_gyro: 0.35,
+            mag_undisturbed_time: 0.5,
+        }
+    }
+}
+
+impl DisturbanceSettings {
+    /// Checks every value, naming the first invalid one.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        let positive = [
+            (self.rest_gyro, "rest_gyro must be positive (rad/s)"),
+            (self.rest_accel, "rest_accel must be positive (m/s^2)"),
+            (self.rest_filter_tau, "rest_filter_tau must be positive (s)"),
+            (self.rest_bias_noise, "rest_bias_noise must be positive (rad/s)"),
+            (self.mag_norm_tol, "mag_norm_tol must be positive"),
+            (self.mag_dip_tol, "mag_dip_tol must be positive (rad)"),
+            (self.mag_ref_tau, "mag_ref_tau must be positive (s)"),
+        ];
+        for (v, msg) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(msg);
+            }
+        }
+        let non_negative = [
+            (self.rest_time, "rest_time must be non-negative (s)"),
+            (self.accel_recover_time, "accel_recover_time must be non-negative (s)"),
+            (self.mag_accept_time, "mag_accept_time must be non-negative (s)"),
+            (self.mag_new_min_gyro, "mag_new_min_gyro must be non-negative (rad/s)"),
+            (self.mag_undisturbed_time, "mag_undisturbed_time must be non-negative (s)"),
+        ];
+        for (v, msg) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(msg);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Weight of a new sample in a first-order low-pass with time constant `tau` after `dt`.
+#[inline]
+fn lowpass_weight(dt: f64, tau: f64) -> f64 {
+    (dt / (tau + dt)).clamp(0.0, 1.0)
+}
+
+/// Rest detection on low-passed gyro and accelerometer readings.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RestDetector {
+    gyro_lp: Vector3<f64>,
+    accel_lp: Vector3<f64>,
+    started: bool,
+    /// Start of the current still period, s (NaN while moving).
+    still_since: f64,
+}
+
+impl RestDetector {
+    /// Adds one IMU sample (rad/s, m/s^2) taken `dt` s after the previous one; returns the
+    /// low-passed gyro reading (rad/s, the bias plus noise) once the sensor has been still for
+    /// `rest_time`.
+    pub fn update(&mut self, s: &DisturbanceSettings, t: f64, dt: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) -> Option<Vector3<f64>> {
+        if !self.started {
+            *self = Self { gyro_lp: *gyro, accel_lp: *accel, started: true, still_since: t };
+        }
+        let k = lowpass_weight(dt, s.rest_filter_tau);
+        self.gyro_lp += (gyro - self.gyro_lp) * k;
+        self.accel_lp += (accel - self.accel_lp) * k;
+        let still = self.gyro_lp.norm_squared() < s.rest_gyro * s.rest_gyro
+            && (accel - self.accel_lp).norm_squared() < s.rest_accel * s.rest_accel;
+        if !still {
+            self.still_since = f64::NAN;
+            return None;
+        }
+        if self.still_since.is_nan() {
+            self.still_since = t;
+        }
+        (t - self.still_since >= s.rest_time).then_some(self.gyro_lp)
+    }
+}
+
+/// The accelerometer's rejection with recovery: rejected while its deviation from gravity is
+/// above the bound, unless that has lasted `accel_recover_time`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AccelRejection {
+    rejected_since: Option<f64>,
+}
+
+impl AccelRejection {
+    /// Whether a sample at `t` whose `| |f| − g |` is `dev` (m/s^2) is used.
+    pub fn accept(&mut self, s: &DisturbanceSettings, t: f64, dev: f64, bound: f64) -> bool {
+        if dev <= bound {
+            self.rejected_since = None;
+            return true;
+        }
+        let since = *self.rejected_since.get_or_insert(t);
+        t - since >= s.accel_recover_time
+    }
+}
+
+/// A field reference: norm (any consistent unit) and dip angle (rad, positive down).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Field {
+    norm: f64,
+    dip: f64,
+}
+
+impl Field {
+    fn matches(&self, s: &DisturbanceSettings, other: &Field) -> bool {
+        fabs(other.norm / self.norm - 1.0) <= s.mag_norm_tol && fabs(other.dip - self.dip) <= s.mag_dip_tol
+    }
+
+    fn follow(&mut self, other: &Field, k: f64) {
+        self.norm += (other.norm - self.norm) * k;
+        self.dip += (other.dip - self.dip) * k;
+    }
+}
+
+/// Magnetic disturbance rejection: each sample's norm and dip (from the estimated vertical)
+/// against a reference learned from the accepted samples; a different field that stays
+/// consistent for `mag_accept_time` replaces the reference.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct MagMonitor {
+    reference: Option<Field>,
+    /// A differing field: its running mean, the turning time it has been seen for (s), and
+    /// its sample count.
+    candidate: Option<(Field, f64, u32)>,
+    /// Since when the field has agreed with the reference, s.
+    undisturbed_since: f64,
+    last_t: Option<f64>,
+}
+
+/// What the monitor decided about one magnetometer sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MagVerdict {
+    /// Agrees with the reference.
+    Accepted,
+    /// Disagrees: not to be used.
+    Disturbed,
+    /// A new field has been consistent long enough and is now the reference.
+    NewField,
+}
+
+impl MagMonitor {
+    /// Judges a sample at `t` with field vector `m_n` in the estimated NED frame, taken while
+    /// the sensor turns at `turn_rate` (rad/s).
+    pub fn check(&mut self, s: &DisturbanceSettings, t: f64, m_n: &Vector3<f64>, turn_rate: f64) -> MagVerdict {
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        let norm = m_n.norm();
+        // A zero (or non-finite) field has no direction to judge.
+        if norm.is_nan() || norm <= 0.0 {
+            return MagVerdict::Disturbed;
+        }
+        let f = Field { norm, dip: crate::fmath::atan2(m_n[2], sqrt(m_n[0] * m_n[0] + m_n[1] * m_n[1])) };
+        let Some(reference) = self.reference.as_mut() else {
+            // The first field is taken as undisturbed.
+            self.reference = Some(f);
+            self.undisturbed_since = f64::NEG_INFINITY;
+            return MagVerdict::Accepted;
+        };
+        if !s.mag_rejection {
+            return MagVerdict::Accepted;
+        }
+        if reference.matches(s, &f) {
+            reference.follow(&f, lowpass_weight(dt, s.mag_ref_tau));
+            self.candidate = None;
+            return if t - self.undisturbed_since >= s.mag_undisturbed_time { MagVerdict::Accepted } else { MagVerdict::Disturbed };
+        }
+        self.undisturbed_since = t;
+        match self.candidate.as_mut() {
+            Some((c, turning, n)) if c.matches(s, &f) => {
+                *n += 1;
+                c.follow(&f, 1.0 / f64::from(*n));
+                if turn_rate >= s.mag_new_min_gyro {
+                    *turning += dt;
+                }
+                if *turning >= s.mag_accept_time {
+                    self.reference = Some(*c);
+                    self.candidate = None;
+                    self.undisturbed_since = f64::NEG_INFINITY;
+                    return MagVerdict::NewField;
+                }
+            }
+            _ => self.candidate = Some((f, 0.0, 1)),
+        }
+        MagVerdict::Disturbed
+    }
+
+    /// The reference dip angle (rad), once learned.
+    pub fn reference_dip(&self) -> Option<f64> {
+        self.reference.map(|r| r.dip)
+    }
+}
+
+/// Chi-square gate of one measurement channel that stops rejecting after `timeout` s of
+/// consecutive rejections, so that a filter that has drifted cannot lock itself out.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TimeoutGate {
+    rejected_since: Option<f64>,
+}
+
+impl TimeoutGate {
+    /// Whether a squared Mahalanobis distance `m2` passes `sigma` standard deviations at `t`
+    /// (`sigma` 0 disables the gate).
+    pub fn pass(&mut self, t: f64, m2: f64, sigma: f64, timeout: f64) -> bool {
+        if sigma <= 0.0 || m2 <= sigma * sigma {
+            self.rejected_since = None;
+            return true;
+        }
+        let since = *self.rejected_since.get_or_insert(t);
+        if t - since >= timeout {
+            self.rejected_since = None;
+            return true;
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rest_is_detected_after_the_minimum_time_only() {
+        let s = DisturbanceSettings::default();
+        let mut r = RestDetector::default();
+        let bias = Vector3::new(0.004, -0.002, 0.001);
+        let f = Vector3::new(0.0, 0.0, -9.81);
+        let dt = 0.01;
+        let mut first = None;
+        for k in 0..400 {
+            let t = k as f64 * dt;
+            if r.update(&s, t, dt, &bias, &f).is_some() && first.is_none() {
+                first = Some(t);
+            }
+        }
+        let first = first.expect("rest detected");
+        assert!((first - s.rest_time).abs() <= dt + 1e-12, "detected at {first}");
+        // Any rotation above the threshold ends it at once.
+        assert!(r.update(&s, 4.0, dt, &Vector3::new(0.0, 0.0, 5.0), &f).is_none());
+    }
+
+    #[test]
+    fn accel_rejection_recovers_after_the_timeout() {
+        let s = DisturbanceSettings { accel_recover_time: 2.0, ..Default::default() };
+        let mut a = AccelRejection::default();
+        assert!(a.accept(&s, 0.0, 0.1, 1.0));
+        assert!(!a.accept(&s, 1.0, 3.0, 1.0));
+        assert!(!a.accept(&s, 2.9, 3.0, 1.0));
+        assert!(a.accept(&s, 3.0, 3.0, 1.0));
+        assert!(a.accept(&s, 3.1, 0.1, 1.0));
+        assert!(!a.accept(&s, 3.2, 3.0, 1.0));
+    }
+
+    #[test]
+    fn magnetic_disturbance_is_rejected_and_a_stable_new_field_accepted() {
+        let s = DisturbanceSettings { mag_accept_time: 5.0, ..Default::default() };
+        let mut m = MagMonitor::default();
+        let dip: f64 = 1.1;
+        let earth = Vector3::new(dip.cos(), 0.0, dip.sin()) * 50.0;
+        for k in 0..100 {
+            assert_eq!(m.check(&s, k as f64 * 0.1, &earth, 0.0), MagVerdict::Accepted);
+        }
+        // 20 % stronger: rejected; the dip alone off by 0.2 rad: rejected.
+        assert_eq!(m.check(&s, 10.0, &(earth * 1.2), 0.0), MagVerdict::Disturbed);
+        let tilted = Vector3::new((dip - 0.2).cos(), 0.0, (dip - 0.2).sin()) * 50.0;
+        assert_eq!(m.check(&s, 10.1, &tilted, 0.0), MagVerdict::Disturbed);
+        // A horizontal rotation of the field is invisible to norm and dip: it agrees, but is
+        // used only once it has agreed for `mag_undisturbed_time` after the disturbance.
+        let turned = Vector3::new(0.0, dip.cos(), dip.sin()) * 50.0;
+        assert_eq!(m.check(&s, 10.2, &turned, 0.0), MagVerdict::Disturbed);
+        assert_eq!(m.check(&s, 10.5, &turned, 0.0), MagVerdict::Disturbed);
+        assert_eq!(m.check(&s, 10.65, &turned, 0.0), MagVerdict::Accepted);
+        // A persistent new field is accepted after 5 s of turning, not before; time at rest
+        // does not count.
+        let magnet = earth * 1.5;
+        let mut verdicts = vec![];
+        for k in 0..100 {
+            let t = 11.0 + k as f64 * 0.1;
+            let rate = if t < 13.0 { 0.0 } else { 1.0 };
+            verdicts.push((t, m.check(&s, t, &magnet, rate)));
+        }
+        let (t_new, _) = verdicts.iter().find(|(_, v)| *v == MagVerdict::NewField).copied().expect("accepted");
+        assert!((t_new - 18.0).abs() < 0.11, "new field accepted at {t_new}");
+        assert!(verdicts.iter().filter(|(t, _)| *t < 17.95).all(|(_, v)| *v == MagVerdict::Disturbed));
+        assert_eq!(m.check(&s, 21.0, &magnet, 1.0), MagVerdict::Accepted);
+        assert_eq!(m.check(&s, 21.1, &earth, 1.0), MagVerdict::Disturbed);
+    }
+
+    #[test]
+    fn gate_recovers_after_timeout() {
+        let mut g = TimeoutGate::default();
+        assert!(g.pass(0.0, 1.0, 3.0, 1.0));
+        assert!(!g.pass(0.5, 100.0, 3.0, 1.0));
+        assert!(g.pass(1.5, 100.0, 3.0, 1.0));
+        assert!(g.pass(1.6, 100.0, 0.0, 1.0));
+    }
+}

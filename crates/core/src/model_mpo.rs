@@ -1,0 +1,176 @@
+//! The generic Model Predictive Observer correction over a linearised model `(F, G, H)`, used
+//! by the error-state MPO ([`crate::esmpo`]) and meant for the Euler-angle MPO as well.
+//!
+//! [`ModelMpo`] holds a model `ẋ = F x + G w`, `y = H x + v` with weights `Q_c` (of `w`) and
+//! `R` (continuous-time, of `v`; diagonal), designs the gain `L = K_mpc(Fᵀ, Hᵀ, G Q_c Gᵀ, R)ᵀ`
+//! ([`ObserverWorkspace`]: Kautz functions at the LQR poles) under a [`GainPolicy`], and
+//! gives the exact sampled-data correction of one measured channel: a channel `j` measuring
+//! state `i` with innovation `ν` held over its interval `Δ` drives `ẋ = L_j ν`, hence
+//! `x += L_j ν (1 − e^{−ℓΔ})/ℓ` with `ℓ = L_ij`, which never overshoots. A measurement whose
+//! variance differs from the design's scales `L_j` by the ratio of the continuous-time weights.
+//! Buffers are allocated once; a gain computation reuses them.
+#![cfg(feature = "std")]
+
+use nalgebra::DMatrix;
+
+use crate::mpc::{MpcDesign, MpcError, ObserverWorkspace};
+use crate::mpo::{GainPolicy, GainStats};
+
+/// A linearised model with its MPO gain (module docs).
+#[derive(Clone, Debug)]
+pub struct ModelMpo {
+    design: MpcDesign,
+    policy: GainPolicy,
+    ws: ObserverWorkspace,
+    /// `F` (n×n), `G` (n×w), `Q_c` (w×w), `H` (p×n), `R` (p×p, diagonal): set by the owner
+    /// before each [`refresh`](Self::refresh).
+    pub f: DMatrix<f64>,
+    pub g: DMatrix<f64>,
+    pub qc: DMatrix<f64>,
+    pub h: DMatrix<f64>,
+    pub r: DMatrix<f64>,
+    q: DMatrix<f64>,
+    gq: DMatrix<f64>,
+    f_last: DMatrix<f64>,
+    r_last: DMatrix<f64>,
+    l: DMatrix<f64>,
+    p: DMatrix<f64>,
+    have_gain: bool,
+    since: f64,
+    stats: GainStats,
+}
+
+impl ModelMpo {
+    /// A model with `n` states, `w` noise inputs and `p` measurements, all matrices zero.
+    pub fn new(n: usize, w: usize, p: usize, design: MpcDesign, policy: GainPolicy) -> Self {
+        let terms = design.terms;
+        Self {
+            design,
+            policy,
+            ws: ObserverWorkspace::new(n, p, terms),
+            f: DMatrix::zeros(n, n),
+            g: DMatrix::zeros(n, w),
+            qc: DMatrix::zeros(w, w),
+            h: DMatrix::zeros(p, n),
+            r: DMatrix::zeros(p, p),
+            q: DMatrix::zeros(n, n),
+            gq: DMatrix::zeros(n, w),
+            f_last: DMatrix::zeros(n, n),
+            r_last: DMatrix::zeros(p, p),
+            l: DMatrix::zeros(n, p),
+            p: DMatrix::zeros(n, n),
+            have_gain: false,
+            since: 0.0,
+            stats: GainStats::default(),
+        }
+    }
+
+    /// Forgets the gain: the next [`refresh`](Self::refresh) designs one.
+    pub fn reset(&mut self) {
+        self.have_gain = false;
+    }
+
+    /// Whether the policy asks for a new gain, `dt` s after the previous call. `OnChange(tol)`:
+    /// the relative Frobenius change of `F`, or the largest relative change of a diagonal
+    /// element of `R` (a measurement interval), above `tol`.
+    fn due(&self, dt: f64) -> bool {
+        if !self.have_gain {
+            return true;
+        }
+        match self.policy {
+            GainPolicy::EveryStep => true,
+            GainPolicy::Periodic(period) => self.since + dt >= period,
+            GainPolicy::OnChange(tol) => {
+                // Without a temporary matrix.
+                let df: f64 = self.f.iter().zip(self.f_last.iter()).map(|(x, y)| (x - y) * (x - y)).sum();
+                let dr = (0..self.r.nrows())
+                    .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
+                    .fold(0.0, f64::max);
+                df.sqrt() > tol * self.f_last.norm().max(1e-9) || dr > tol
+            }
+        }
+    }
+
+    /// Recomputes the gain if the policy asks for it, `dt` s after the previous call;
+    /// `Ok(true)` when it did. On failure the previous gain stays in force.
+    pub fn refresh(&mut self, dt: f64) -> Result<bool, MpcError> {
+        let result = if self.due(dt) { self.compute().map(|_| true) } else { Ok(false) };
+        self.since += dt;
+        result
+    }
+
+    fn compute(&mut self) -> Result<(), MpcError> {
+        self.since = 0.0;
+        self.f_last.copy_from(&self.f);
+        self.r_last.copy_from(&self.r);
+        self.stats.computed += 1;
+        // Q = G Q_c Gᵀ without temporaries.
+        self.gq.gemm(1.0, &self.g, &self.qc, 0.0);
+        let (n, w) = self.g.shape();
+        for i in 0..n {
+            for j in 0..n {
+                self.q[(i, j)] = (0..w).map(|k| self.gq[(i, k)] * self.g[(j, k)]).sum();
+            }
+        }
+        let result = match self.ws.gain(&self.design, &self.f, &self.h, &self.q, &self.r) {
+            Ok(l) if l.iter().all(|v| v.is_finite()) => {
+                self.l.copy_from(l);
+                Ok(())
+            }
+            Ok(_) => Err(MpcError::SingularOmega),
+            Err(e) => Err(e),
+        };
+        match result {
+            Ok(()) => {
+                if let Some(lqr) = self.ws.dual().lqr() {
+                    self.p.copy_from(&lqr.p);
+                }
+                self.have_gain = true;
+            }
+            Err(_) => self.stats.failed += 1,
+        }
+        result
+    }
+
+    /// The gain `L` (n×p) in force.
+    pub fn gain(&self) -> &DMatrix<f64> {
+        &self.l
+    }
+
+    pub fn has_gain(&self) -> bool {
+        self.have_gain
+    }
+
+    /// The dual Riccati solution of the last design: the Kalman-Bucy covariance of the weights.
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        &self.p
+    }
+
+    pub fn stats(&self) -> GainStats {
+        self.stats
+    }
+
+    pub fn design(&self) -> &MpcDesign {
+        &self.design
+    }
+
+    /// The workspace of the last design (Ω, Ψ, poles, LQR).
+    pub fn workspace(&self) -> &ObserverWorkspace {
+        &self.ws
+    }
+
+    /// Writes into `out` (n) the state increment of channel `j`, which measures state `i`,
+    /// for the innovation `nu` held over `dt` s; `scale` is the design's continuous-time
+    /// weight over this measurement's. Zero before the first gain.
+    pub fn increment(&self, j: usize, i: usize, nu: f64, scale: f64, dt: f64, out: &mut [f64]) {
+        if !self.have_gain {
+            out.fill(0.0);
+            return;
+        }
+        let ell = self.l[(i, j)] * scale;
+        let factor = if ell * dt > 1e-9 { (1.0 - (-ell * dt).exp()) / ell } else { dt };
+        for (k, o) in out.iter_mut().enumerate() {
+            *o = (self.l[(k, j)] * scale) * (nu * factor);
+        }
+    }
+}
