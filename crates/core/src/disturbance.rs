@@ -81,11 +81,6 @@ impl DisturbanceSettings {
             (self.mag_dip_tol, "mag_dip_tol must be positive (rad)"),
             (self.mag_ref_tau, "mag_ref_tau must be positive (s)"),
         ];
-        for (v, msg) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(msg);
-            }
-        }
         let non_negative = [
             (self.rest_time, "rest_time must be non-negative (s)"),
             (self.accel_recover_time, "accel_recover_time must be non-negative (s)"),
@@ -93,12 +88,7 @@ impl DisturbanceSettings {
             (self.mag_new_min_gyro, "mag_new_min_gyro must be non-negative (rad/s)"),
             (self.mag_undisturbed_time, "mag_undisturbed_time must be non-negative (s)"),
         ];
-        for (v, msg) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(msg);
-            }
-        }
-        Ok(())
+        crate::settings::check_ranges(&positive, &non_negative)
     }
 }
 

@@ -134,11 +134,6 @@ impl EsSettings {
             (self.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
             (self.init_heading_sigma, "init_heading_sigma must be positive (rad)"),
         ];
-        for (v, msg) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(msg);
-            }
-        }
         let non_negative = [
             (self.bias_walk, "bias_walk must be non-negative (rad/s/√s)"),
             (self.accel_lp_tau, "accel_lp_tau must be non-negative (s)"),
@@ -146,12 +141,7 @@ impl EsSettings {
             (self.gate_timeout, "gate_timeout must be non-negative (s)"),
             (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
         ];
-        for (v, msg) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(msg);
-            }
-        }
-        Ok(())
+        crate::settings::check_ranges(&positive, &non_negative)
     }
 }
 

@@ -55,26 +55,8 @@ impl Default for EsmpoSettings {
 impl EsmpoSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.filter.validate()?;
-        if !(self.horizon.is_finite() && self.horizon > 0.0) {
-            return Err("horizon must be positive (s)");
-        }
-        if self.terms == 0 || self.terms > 40 {
-            return Err("terms must be between 1 and 40");
-        }
-        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
-            return Err("alpha must be non-negative (1/s)");
-        }
-        if !(self.q_scale.is_finite() && self.q_scale > 0.0) {
-            return Err("q_scale must be positive");
-        }
-        if !(self.rest_tau.is_finite() && self.rest_tau > 0.0) {
-            return Err("rest_tau must be positive (s)");
-        }
-        match self.policy {
-            GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("the gain period must be positive (s)"),
-            GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("the gain tolerance must be non-negative"),
-            _ => Ok(()),
-        }
+        crate::settings::check_ranges(&[(self.rest_tau, "rest_tau must be positive (s)")], &[])?;
+        crate::mpo::validate_design(self.horizon, self.terms, self.alpha, self.q_scale, self.policy)
     }
 }
 

@@ -89,22 +89,12 @@ impl FilterSettings {
             (self.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
             (self.init_heading_sigma, "init_heading_sigma must be positive (rad)"),
         ];
-        for (v, msg) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(msg);
-            }
-        }
         let non_negative = [
             (self.bias_walk, "bias_walk must be non-negative (rad/s/√s)"),
             (self.gate_sigma, "gate_sigma must be non-negative"),
             (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
         ];
-        for (v, msg) in non_negative {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(msg);
-            }
-        }
-        Ok(())
+        crate::settings::check_ranges(&positive, &non_negative)
     }
 }
 

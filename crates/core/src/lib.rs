@@ -5,6 +5,7 @@
 #![cfg_attr(not(feature = "std"), no_std)]
 
 mod fmath;
+pub mod settings;
 pub mod rotation;
 pub mod kinematics;
 pub mod measurement;

@@ -78,23 +78,24 @@ impl Default for MpoSettings {
 impl MpoSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.filter.validate()?;
-        if !(self.horizon.is_finite() && self.horizon > 0.0) {
-            return Err("horizon must be positive (s)");
-        }
-        if self.terms == 0 || self.terms > 40 {
-            return Err("terms must be between 1 and 40");
-        }
-        if !(self.alpha.is_finite() && self.alpha >= 0.0) {
-            return Err("alpha must be non-negative (1/s)");
-        }
-        if !(self.q_scale.is_finite() && self.q_scale > 0.0) {
-            return Err("q_scale must be positive");
-        }
-        match self.policy {
-            GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("the gain period must be positive (s)"),
-            GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("the gain tolerance must be non-negative"),
-            _ => Ok(()),
-        }
+        validate_design(self.horizon, self.terms, self.alpha, self.q_scale, self.policy)
+    }
+}
+
+/// Checks the MPO design settings shared by the Euler-angle and error-state MPOs: horizon `T_p`
+/// (s), Kautz terms `N`, exponential weight `alpha` (1/s), `q_scale` and the gain policy.
+pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, policy: GainPolicy) -> Result<(), &'static str> {
+    if terms == 0 || terms > 40 {
+        return Err("terms must be between 1 and 40");
+    }
+    crate::settings::check_ranges(
+        &[(horizon, "horizon must be positive (s)"), (q_scale, "q_scale must be positive")],
+        &[(alpha, "alpha must be non-negative (1/s)")],
+    )?;
+    match policy {
+        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("the gain period must be positive (s)"),
+        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("the gain tolerance must be non-negative"),
+        _ => Ok(()),
     }
 }
 

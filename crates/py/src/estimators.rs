@@ -7,9 +7,12 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use mpo_ahrs_core::aiding::BodyVelocity;
+use mpo_ahrs_core::disturbance::DisturbanceSettings;
 use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
 use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
-use mpo_ahrs_core::mpo::{GainPolicy, Mpo, MpoSettings};
+use mpo_ahrs_core::eskf::{es_flags, EsSettings, Eskf};
+use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
+use mpo_ahrs_core::mpo::{GainPolicy, GainStats, Mpo, MpoSettings};
 use nalgebra::Vector3;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
@@ -417,12 +420,16 @@ fn no_stats<'py, T>(py: Python<'py>, _e: &T) -> PyResult<Bound<'py, PyDict>> {
     Ok(PyDict::new(py))
 }
 
-fn mpo_stats<'py>(py: Python<'py>, e: &Mpo) -> PyResult<Bound<'py, PyDict>> {
-    let st = e.correction().stats();
+/// The MPO gain counters as the dict `stats()` returns.
+fn gain_stats<'py>(py: Python<'py>, st: GainStats) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("gains_computed", st.computed)?;
     d.set_item("gains_failed", st.failed)?;
     Ok(d)
+}
+
+fn mpo_stats<'py>(py: Python<'py>, e: &Mpo) -> PyResult<Bound<'py, PyDict>> {
+    gain_stats(py, e.correction().stats())
 }
 
 estimator_class!(
@@ -521,10 +528,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 // ---------------------------------------------------------------------------------------------
 // Error-state (multiplicative quaternion) estimators: ESKF and ESMPO (issue 7).
 
-use mpo_ahrs_core::disturbance::DisturbanceSettings;
-use mpo_ahrs_core::eskf::{es_flags, EsSettings, Eskf};
-use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
-
 settings_table!(
     DISTURBANCE_NAMES, set_disturbance, disturbance_to_dict, DisturbanceSettings,
     [rest_detection, rest_gyro, rest_accel, rest_time, rest_filter_tau, rest_bias_noise, accel_recover_time,
@@ -586,11 +589,7 @@ settings_table!(
 );
 
 fn esmpo_stats<'py>(py: Python<'py>, e: &Esmpo) -> PyResult<Bound<'py, PyDict>> {
-    let st = e.correction().stats();
-    let d = PyDict::new(py);
-    d.set_item("gains_computed", st.computed)?;
-    d.set_item("gains_failed", st.failed)?;
-    Ok(d)
+    gain_stats(py, e.correction().stats())
 }
 
 estimator_class!(
