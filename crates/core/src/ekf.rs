@@ -25,6 +25,32 @@ impl Ekf {
     }
 }
 
+/// The time update `P ← F P Fᵀ + Q dt` of the error covariance of the Euler-angle state over
+/// `dt` s at the attitude `e` with the body rate `w` (rad/s): the EKF's, and the MPO's
+/// covariance of its actual (non-optimal) gain.
+pub(crate) fn propagate_covariance(p: &mut Matrix6<f64>, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) {
+    let (em, j, _) = linearisation(e, w);
+    let phi = Matrix3::identity() + j * dt;
+    let gam = -em * dt;
+    let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
+    let pab = p.fixed_view::<3, 3>(0, 3).into_owned();
+    let pbb = p.fixed_view::<3, 3>(3, 3).into_owned();
+    // F P F^T with F = [[Φ, Γ], [0, I]], done blockwise (half the work of 6×6 products).
+    let top = phi * pab + gam * pbb;
+    let q_angles = em * em.transpose() * (s.gyro_noise * s.gyro_noise * dt);
+    let new_paa = (phi * paa + gam * pab.transpose()) * phi.transpose() + top * gam.transpose() + q_angles;
+    let new_paa = (new_paa + new_paa.transpose()) * 0.5;
+    p.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
+    p.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
+    p.fixed_view_mut::<3, 3>(3, 0).copy_from(&top.transpose());
+    if s.gyro_bias {
+        let qb = s.bias_walk * s.bias_walk * dt;
+        for i in 3..6 {
+            p[(i, i)] += qb;
+        }
+    }
+}
+
 /// The Kalman covariance and its updates.
 #[derive(Clone, Debug)]
 pub struct KalmanCorrection {
@@ -41,26 +67,7 @@ impl Correction for KalmanCorrection {
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
-        let (em, j, _) = linearisation(e, w);
-        let phi = Matrix3::identity() + j * dt;
-        let gam = -em * dt;
-        let paa = self.p.fixed_view::<3, 3>(0, 0).into_owned();
-        let pab = self.p.fixed_view::<3, 3>(0, 3).into_owned();
-        let pbb = self.p.fixed_view::<3, 3>(3, 3).into_owned();
-        // F P F^T with F = [[Φ, Γ], [0, I]], done blockwise (half the work of 6×6 products).
-        let top = phi * pab + gam * pbb;
-        let q_angles = em * em.transpose() * (s.gyro_noise * s.gyro_noise * dt);
-        let new_paa = (phi * paa + gam * pab.transpose()) * phi.transpose() + top * gam.transpose() + q_angles;
-        let new_paa = (new_paa + new_paa.transpose()) * 0.5;
-        self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
-        self.p.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
-        self.p.fixed_view_mut::<3, 3>(3, 0).copy_from(&top.transpose());
-        if s.gyro_bias {
-            let qb = s.bias_walk * s.bias_walk * dt;
-            for i in 3..6 {
-                self.p[(i, i)] += qb;
-            }
-        }
+        propagate_covariance(&mut self.p, s, e, w, dt);
         0
     }
 

@@ -8,7 +8,10 @@
 //! state `i` with innovation `ν` held over its interval `Δ` drives `ẋ = L_j ν`, hence
 //! `x += L_j ν (1 − e^{−ℓΔ})/ℓ` with `ℓ = L_ij`, which never overshoots. A measurement whose
 //! variance differs from the design's scales `L_j` by the ratio of the continuous-time weights.
-//! Buffers are allocated once; a gain computation reuses them.
+//! A vector measurement of channels `J` (rows `H_J`, e.g. the GPS acceleration, which observes
+//! the attitude through `−[f̄×]`) has the same exact solution in matrix form
+//! ([`vector_gain`](ModelMpo::vector_gain)). Buffers are allocated once; a gain computation
+//! reuses them.
 #![cfg(feature = "std")]
 
 use nalgebra::DMatrix;
@@ -32,6 +35,7 @@ pub struct ModelMpo {
     q: DMatrix<f64>,
     gq: DMatrix<f64>,
     f_last: DMatrix<f64>,
+    h_last: DMatrix<f64>,
     r_last: DMatrix<f64>,
     l: DMatrix<f64>,
     p: DMatrix<f64>,
@@ -56,6 +60,7 @@ impl ModelMpo {
             q: DMatrix::zeros(n, n),
             gq: DMatrix::zeros(n, w),
             f_last: DMatrix::zeros(n, n),
+            h_last: DMatrix::zeros(p, n),
             r_last: DMatrix::zeros(p, p),
             l: DMatrix::zeros(n, p),
             p: DMatrix::zeros(n, n),
@@ -71,8 +76,9 @@ impl ModelMpo {
     }
 
     /// Whether the policy asks for a new gain, `dt` s after the previous call. `OnChange(tol)`:
-    /// the relative Frobenius change of `F`, or the largest relative change of a diagonal
-    /// element of `R` (a measurement interval), above `tol`.
+    /// the relative Frobenius change of `F` or of `H` (a vector measurement's direction), or the
+    /// largest relative change of a diagonal element of `R` (a measurement interval), above
+    /// `tol`.
     fn due(&self, dt: f64) -> bool {
         if !self.have_gain {
             return true;
@@ -82,11 +88,13 @@ impl ModelMpo {
             GainPolicy::Periodic(period) => self.since + dt >= period,
             GainPolicy::OnChange(tol) => {
                 // Without a temporary matrix.
-                let df: f64 = self.f.iter().zip(self.f_last.iter()).map(|(x, y)| (x - y) * (x - y)).sum();
+                let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
                 let dr = (0..self.r.nrows())
                     .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
                     .fold(0.0, f64::max);
-                df.sqrt() > tol * self.f_last.norm().max(1e-9) || dr > tol
+                diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9)
+                    || diff(&self.h, &self.h_last) > tol * self.h_last.norm().max(1e-9)
+                    || dr > tol
             }
         }
     }
@@ -102,6 +110,7 @@ impl ModelMpo {
     fn compute(&mut self) -> Result<(), MpcError> {
         self.since = 0.0;
         self.f_last.copy_from(&self.f);
+        self.h_last.copy_from(&self.h);
         self.r_last.copy_from(&self.r);
         self.stats.computed += 1;
         // Q = G Q_c Gᵀ without temporaries.
@@ -172,5 +181,27 @@ impl ModelMpo {
         for (k, o) in out.iter_mut().enumerate() {
             *o = (self.l[(k, j)] * scale) * (nu * factor);
         }
+    }
+
+    /// The gain `K` (n×m) of the vector measurement of the channels `rows` (m of them): the
+    /// state increment is `K ν` for the innovation `ν` held over `dt` s. Held, `ν` drives
+    /// `ẋ = L_J e` with the innovation `e = ν − H_J (x − x₀)`, so `ė = −A e`, `A = H_J L_J`, and
+    /// `K = L_J ∫₀^dt e^{−A s} ds` (for one direct channel the scalar formula of
+    /// [`increment`](Self::increment)); `scale` as there. The integral is the top-right block
+    /// of `exp([[−A, I], [0, 0]] dt)`. Zero before the first gain; `None` if the exponential
+    /// fails (non-finite input).
+    pub fn vector_gain(&self, rows: core::ops::Range<usize>, scale: f64, dt: f64) -> Option<DMatrix<f64>> {
+        let (n, m) = (self.l.nrows(), rows.len());
+        if !self.have_gain {
+            return Some(DMatrix::zeros(n, m));
+        }
+        let lj = self.l.columns(rows.start, m) * scale;
+        let a = self.h.rows(rows.start, m) * &lj;
+        let mut big = DMatrix::zeros(2 * m, 2 * m);
+        big.view_mut((0, 0), (m, m)).copy_from(&(-a * dt));
+        big.view_mut((0, m), (m, m)).fill_with_identity();
+        big.view_mut((0, m), (m, m)).scale_mut(dt);
+        let e = crate::linalg::expm(&big).ok()?;
+        Some(lj * e.view((0, m), (m, m)))
     }
 }

@@ -25,6 +25,7 @@ use nalgebra::{Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
 
 use crate::driver::flags;
 use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::ekf::propagate_covariance;
 use crate::kinematics::linearisation;
 use crate::model_mpo::ModelMpo;
 use crate::mpc::MpcDesign;
@@ -115,29 +116,49 @@ pub struct GainStats {
     pub failed: u64,
 }
 
+/// Design channels: roll, pitch, heading (direct angle measurements), then the three NED rows
+/// of the GPS acceleration.
+const GPS_ROWS: core::ops::Range<usize> = 3..6;
+/// Measurement kinds, each with its weight and presence: tilt (channels 0, 1), heading (2), GPS
+/// acceleration (3-5).
+const TILT_KIND: usize = 0;
+const HEADING_KIND: usize = 1;
+const GPS_KIND: usize = 2;
+/// A kind not measured for this long (s), and for at least three of its intervals, is absent
+/// from the design: its information must not be counted on (an aircraft's accelerometer tilt
+/// while GPS aids, a heading without magnetometer), or the other channels' gains stay weak.
+const ABSENT_AFTER: f64 = 2.0;
+/// An absent direct channel stays in the design with its weight times this: no information to
+/// speak of, but every state stays detectable, so the dual problem keeps its solution.
+const ABSENT_WEIGHT: f64 = 1e6;
+
 #[derive(Clone, Debug)]
 pub struct MpoCorrection {
-    /// The linearisation `(F, G = I, H = [I 0], Q, R)` and its gain.
+    /// The linearisation `(F, G = I, H, Q, R)` over the six channels and its gain.
     model: ModelMpo,
     q_scale: f64,
     /// States in the design: 6 with bias states, 3 without.
     n: usize,
-    /// Measurement intervals (s) the current gain was designed for: roll/pitch, heading.
-    design_dt: [f64; 2],
-    /// Intervals seen since, for the change test.
-    seen_dt: [f64; 2],
+    /// Continuous-time weight per channel of each kind in the gain in force: rad² s (tilt,
+    /// heading), (m/s²)² s (GPS acceleration).
+    design_weight: [f64; 3],
+    /// Interval (s) of each kind as last measured, and the time since (s).
+    seen_dt: [f64; 3],
+    since: [f64; 3],
+    /// The GPS acceleration's `H` (Euler coordinates) and variance (m²/s⁴) at the last epoch.
+    gps_h: Matrix3x6<f64>,
+    gps_r: f64,
+    /// The direct channels' gain (6×3; rows of absent bias states are zero).
     l: Matrix6x3<f64>,
+    /// The error covariance of this observer with its actual gains (module docs).
     p: Matrix6<f64>,
-    /// IMU steps since the last accelerometer roll/pitch measurement: when there are none
-    /// (aircraft with GPS), the GPS roll/pitch pseudo-measurements set the tilt interval.
-    steps_without_tilt: u32,
 }
 
 impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
         let n = if s.filter.gyro_bias { 6 } else { 3 };
         let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
-        let mut model = ModelMpo::new(n, n, 3, design, s.policy);
+        let mut model = ModelMpo::new(n, n, 6, design, s.policy);
         for i in 0..3 {
             model.h[(i, i)] = 1.0;
         }
@@ -148,11 +169,13 @@ impl MpoCorrection {
             model,
             q_scale: s.q_scale,
             n,
-            design_dt: [0.01, 0.01],
-            seen_dt: [0.01, 0.01],
+            design_weight: [0.0; 3],
+            seen_dt: [0.01, 0.01, 1.0],
+            since: [f64::INFINITY; 3],
+            gps_h: Matrix3x6::zeros(),
+            gps_r: 1.0,
             l: Matrix6x3::zeros(),
             p: Matrix6::zeros(),
-            steps_without_tilt: u32::MAX,
         }
     }
 
@@ -160,13 +183,23 @@ impl MpoCorrection {
         self.model.stats()
     }
 
-    /// The current gain `L` (6×3; rows of absent bias states are zero).
+    /// The current gain of the direct channels `L` (6×3; rows of absent bias states are zero).
     pub fn gain(&self) -> &Matrix6x3<f64> {
         &self.l
     }
 
-    /// Sets `F`, `Q` (as `Q_c` with `G = I`) and `R` of the model at the attitude `e` with the
-    /// body rate `w`, for the measurement intervals seen.
+    fn present(&self, kind: usize) -> bool {
+        self.since[kind] <= ABSENT_AFTER.max(3.0 * self.seen_dt[kind])
+    }
+
+    /// Continuous-time weight per channel of each kind at the intervals seen.
+    fn weights(&self, s: &FilterSettings) -> [f64; 3] {
+        let nominal = [s.tilt_noise * s.tilt_noise, s.heading_noise * s.heading_noise, self.gps_r];
+        [0, 1, 2].map(|k| nominal[k] * self.seen_dt[k])
+    }
+
+    /// Sets `F`, `Q` (as `Q_c` with `G = I`) of the model at the attitude `e` with the body rate
+    /// `w`, and `H`, `R` of the channels present.
     fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
         let (em, j, _) = linearisation(e, w);
         let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
@@ -187,39 +220,67 @@ impl MpoCorrection {
                 m.qc[(i, i)] = qb;
             }
         }
-        let rt = s.tilt_noise * s.tilt_noise;
-        let rh = s.heading_noise * s.heading_noise;
-        m.r[(0, 0)] = rt * self.seen_dt[0];
-        m.r[(1, 1)] = rt * self.seen_dt[0];
-        m.r[(2, 2)] = rh * self.seen_dt[1];
+        self.set_channels(s);
+    }
+
+    fn set_channels(&mut self, s: &FilterSettings) {
+        let w = self.weights(s);
+        let inflate = |present: bool| if present { 1.0 } else { ABSENT_WEIGHT };
+        let (tilt, heading, gps) = (self.present(TILT_KIND), self.present(HEADING_KIND), self.present(GPS_KIND));
+        let m = &mut self.model;
+        m.r[(0, 0)] = w[TILT_KIND] * inflate(tilt);
+        m.r[(1, 1)] = w[TILT_KIND] * inflate(tilt);
+        m.r[(2, 2)] = w[HEADING_KIND] * inflate(heading);
+        for (k, row) in GPS_ROWS.enumerate() {
+            m.r[(row, row)] = if gps { w[GPS_KIND] } else { 1.0 };
+            for c in 0..self.n {
+                // An absent GPS acceleration carries no information at all (zero rows).
+                m.h[(row, c)] = if gps { self.gps_h[(k, c)] } else { 0.0 };
+            }
+        }
     }
 
     /// Refreshes the gain by the policy; `false` if a computation failed.
-    fn refresh(&mut self, dt: f64) -> bool {
+    fn refresh(&mut self, s: &FilterSettings, dt: f64) -> bool {
         let result = self.model.refresh(dt);
-        if !matches!(result, Ok(false)) {
-            self.design_dt = self.seen_dt;
-        }
         if matches!(result, Ok(true)) {
-            let (l, p) = (self.model.gain(), self.model.covariance());
+            self.design_weight = self.weights(s);
+            let l = self.model.gain();
             self.l.fill(0.0);
-            self.p.fill(0.0);
             for r in 0..self.n {
                 for c in 0..3 {
                     self.l[(r, c)] = l[(r, c)];
                 }
-                for c in 0..self.n {
-                    self.p[(r, c)] = p[(r, c)];
-                }
             }
         }
         result.is_ok()
+    }
+
+    /// The exact sampled-data increment of one direct measurement of state `i` (module docs)
+    /// with innovation `nu`, variance `r`, interval `dt` (s).
+    fn correct(&self, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
+        // Continuous-time weight of the design over that of this measurement.
+        let scale = self.design_weight[k] / (r * dt);
+        let mut inc = [0.0; 6];
+        self.model.increment(i, i, nu, scale, dt, &mut inc[..self.n]);
+        Vector6::from(inc)
+    }
+
+    /// Joseph update of the error covariance for the correction `δx += K (y − H δx)` with the
+    /// measurement noise `r I`: valid for any gain, so `P` stays the covariance of this
+    /// observer's error, growing while nothing is measured (for gating and output).
+    fn joseph<const M: usize>(&mut self, k: &nalgebra::SMatrix<f64, 6, M>, h: &nalgebra::SMatrix<f64, M, 6>, r: f64) {
+        let a = Matrix6::identity() - k * h;
+        let p = a * self.p * a.transpose() + k * k.transpose() * r;
+        self.p = (p + p.transpose()) * 0.5;
     }
 }
 
 impl Correction for MpoCorrection {
     fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
+        self.since = [f64::INFINITY; 3];
         self.model.reset();
     }
 
@@ -228,13 +289,16 @@ impl Correction for MpoCorrection {
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
+        for t in &mut self.since {
+            *t += dt;
+        }
         self.linearise(s, e, w);
         let mut f = 0;
-        if !self.refresh(dt) {
+        if !self.refresh(s, dt) {
             // The previous gain stays in force: a failed design never produces NaN.
             f |= flags::GAIN_FAILED;
         }
-        self.steps_without_tilt = self.steps_without_tilt.saturating_add(1);
+        propagate_covariance(&mut self.p, s, e, w, dt);
         f
     }
 
@@ -242,40 +306,37 @@ impl Correction for MpoCorrection {
         &self.p
     }
 
-    fn scalar(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
-        if i < 2 {
-            self.steps_without_tilt = 0;
-        }
-        self.correct(s, i, nu, r, dt, true)
+    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
+        self.seen_dt[k] = dt;
+        self.since[k] = 0.0;
+        let g = self.correct(i, 1.0, r, dt);
+        let mut h = nalgebra::RowVector6::zeros();
+        h[i] = 1.0;
+        self.joseph(&g, &h, r);
+        g * nu
     }
 
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
-        // The MPO's measurements are direct angle observations: turn the GPS acceleration into
-        // roll/pitch pseudo-measurements by least squares on its tilt columns.
-        let ht = h.fixed_view::<3, 2>(0, 0).into_owned();
-        let cov = (ht.transpose() * ht).try_inverse()?;
-        let d = cov * ht.transpose() * nu;
-        let sole = self.steps_without_tilt > 200;
-        let mut dx = self.correct(s, 0, d[0], r * cov[(0, 0)], dt, sole);
-        dx += self.correct(s, 1, d[1], r * cov[(1, 1)], dt, sole);
-        Some(dx)
-    }
-}
-
-impl MpoCorrection {
-    /// The exact sampled-data correction of one direct measurement (module docs); `record`
-    /// says whether its interval is the one the design should assume.
-    fn correct(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64, record: bool) -> Vector6<f64> {
-        let k = if i == 2 { 1 } else { 0 };
-        if record {
-            self.seen_dt[k] = dt;
+        // The GPS acceleration observes tilt, and heading whenever the vehicle accelerates
+        // horizontally, through its full linearisation `H = −[f̄×] M`: its own channels of the
+        // design, refreshed (by the policy) for this epoch's `H`.
+        self.seen_dt[GPS_KIND] = dt;
+        self.since[GPS_KIND] = 0.0;
+        self.gps_h = *h;
+        self.gps_r = r;
+        self.set_channels(s);
+        self.refresh(s, 0.0);
+        let scale = self.design_weight[GPS_KIND] / (r * dt);
+        let kd = self.model.vector_gain(GPS_ROWS, scale, dt)?;
+        let mut k = Matrix6x3::zeros();
+        for row in 0..self.n {
+            for c in 0..3 {
+                k[(row, c)] = kd[(row, c)];
+            }
         }
-        let nominal = if i == 2 { s.heading_noise * s.heading_noise } else { s.tilt_noise * s.tilt_noise };
-        // Continuous-time weight of the design over that of this measurement.
-        let scale = (nominal * self.design_dt[k]) / (r * dt);
-        let mut inc = [0.0; 6];
-        self.model.increment(i, i, nu, scale, dt, &mut inc[..self.n]);
-        Vector6::from(inc)
+        self.joseph(&k, h, r);
+        Some(k * nu)
     }
 }
 
@@ -286,9 +347,9 @@ mod tests {
 
     impl MpoCorrection {
         /// Designs a gain now, whatever the policy says.
-        fn design_now(&mut self) -> bool {
+        fn design_now(&mut self, s: &FilterSettings) -> bool {
             self.model.reset();
-            self.refresh(0.0)
+            self.refresh(s, 0.0)
         }
     }
 
@@ -302,18 +363,19 @@ mod tests {
         ] {
             let base = MpoSettings { q_scale: 100.0, terms: 6, ..Default::default() };
             let mut c = MpoCorrection::new(&base);
+            c.since = [0.0, 0.0, f64::INFINITY];
             c.linearise(&base.filter, &e, &w);
-            assert!(c.design_now());
+            assert!(c.design_now(&base.filter));
             let lqr = c.model.workspace().dual().lqr().unwrap();
             let slowest = lqr.eig_re.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
             let s = MpoSettings { horizon: 10.0 / slowest, ..base };
             let mut c = MpoCorrection::new(&s);
+            c.since = [0.0, 0.0, f64::INFINITY];
             c.linearise(&s.filter, &e, &w);
-            assert!(c.design_now(), "failed at horizon {} s", s.horizon);
+            assert!(c.design_now(&s.filter), "failed at horizon {} s", s.horizon);
             let lqr = c.model.workspace().dual().lqr().unwrap();
-            let kb = &lqr.p.columns(0, 3) * c.model.r.clone().try_inverse().unwrap();
-            let l = c.l.fixed_view::<6, 3>(0, 0).into_owned();
-            let diff = (DMatrix::from_iterator(6, 3, l.iter().copied()) - &kb).norm() / kb.norm();
+            let kb = &lqr.p * c.model.h.transpose() * c.model.r.clone().try_inverse().unwrap();
+            let diff = (c.model.gain() - &kb).norm() / kb.norm();
             assert!(diff < 1e-3, "relative difference {diff:e} at horizon {} s", s.horizon);
         }
     }
@@ -336,15 +398,16 @@ mod tests {
                     let w = Vector3::new(0.3 * (0.7 * t).cos(), 0.1 * (0.5 * t).sin(), 0.4);
                     let s = MpoSettings::default();
                     let mut c = MpoCorrection::new(&s);
-                    c.seen_dt = [dm, dm];
+                    c.seen_dt = [dm, dm, 1.0];
+                    c.since = [0.0, 0.0, f64::INFINITY];
                     c.linearise(&s.filter, &e, &w);
-                    assert!(c.design_now());
+                    assert!(c.design_now(&s.filter));
                     let f = expm(&(&c.model.f * dt)).unwrap();
                     let phi = Matrix6::from_fn(|r, q| f[(r, q)]);
                     let mut corr = Matrix6::<f64>::identity();
                     for i in 0..3 {
                         let r = if i == 2 { s.filter.heading_noise } else { s.filter.tilt_noise };
-                        let g = c.correct(&s.filter, i, 1.0, r * r, dm, false);
+                        let g = c.correct(i, 1.0, r * r, dm);
                         let mut ci = Matrix6::<f64>::identity();
                         for row in 0..6 {
                             ci[(row, i)] -= g[row];
