@@ -92,6 +92,10 @@ impl Esmpo {
 /// tilt weight is the design's.
 const STEPS_WITHOUT_TILT: u32 = 200;
 
+/// A vector measurement's axis whose information `|h_i|²` is below this fraction of its mean
+/// over the axes (`1 − u_i²` for `−[u×]`: within 13° of the unobserved direction) is not used.
+const MIN_AXIS_INFORMATION: f64 = 0.05;
+
 /// Which design a channel belongs to.
 const TILT: usize = 0;
 const FULL: usize = 1;
@@ -332,23 +336,39 @@ impl EsCorrection for EsmpoCorrection {
     }
 
     fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
-        // The MPO's measurements are direct attitude-error observations: turn the vector into
-        // such pseudo-measurements by least squares on the attitude columns, regularised so
-        // that a direction the vector does not observe gets a huge variance (a tiny gain).
+        // The MPO's measurements are direct attitude-error observations: take the vector one
+        // axis at a time, each by least squares on its own column with the innovation the
+        // previous axes left, at its own variance `r / |h_i|²`. `ν = −[f×] φ` never observes φ
+        // along `f`: an axis close to that direction (`|h_i|² = |f|² (1 − u_i²)` small) is
+        // skipped. (A joint, regularised solve of the three axes gave the tilt axes the huge
+        // variance of that direction whenever `f` was not exactly vertical, so that in flight,
+        // where the GPS acceleration alone carries the tilt, the tilt gain collapsed.)
         let ha = h.fixed_view::<3, 3>(0, 0).into_owned();
-        let hth = ha.transpose() * ha;
-        let eps = 1e-6 * hth.trace().max(1e-300);
-        let cov = (hth + Matrix3::identity() * eps).try_inverse()?;
-        let d = cov * ha.transpose() * nu;
-        if self.steps_without_tilt > STEPS_WITHOUT_TILT {
-            self.gps_tilt_weight = r * 0.5 * (cov[(0, 0)] + cov[(1, 1)]) * dt;
+        let scale = 0.5 * ha.norm_squared();
+        if !(scale > 0.0) {
+            return None;
         }
+        let mut rest = *nu;
         let mut dx = Vector6::zeros();
+        let mut tilt_var = [f64::INFINITY; 2];
         for i in 0..3 {
             if i == HEADING && !self.heading_observed {
                 continue;
             }
-            dx += self.attitude_increment(i, d[i] - dx[i], r * cov[(i, i)], dt, false);
+            let col = ha.column(i);
+            let hh = col.norm_squared();
+            if hh < MIN_AXIS_INFORMATION * scale {
+                continue;
+            }
+            if i < HEADING {
+                tilt_var[i] = r / hh;
+            }
+            let inc = self.attitude_increment(i, col.dot(&rest) / hh, r / hh, dt, false);
+            rest -= ha * inc.fixed_rows::<3>(0);
+            dx += inc;
+        }
+        if self.steps_without_tilt > STEPS_WITHOUT_TILT && tilt_var.iter().all(|v| v.is_finite()) {
+            self.gps_tilt_weight = 0.5 * (tilt_var[0] + tilt_var[1]) * dt;
         }
         Some(dx)
     }
