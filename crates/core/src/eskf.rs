@@ -534,7 +534,9 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             }
             None => self.flags |= flags::ACCEL_REJECTED,
         }
-        if self.s.gyro_bias && self.s.disturbance.rest_detection {
+        // A GPS ground speed above `gps_min_speed` says the vehicle is not at rest, whatever the
+        // gyro and accelerometer show (an aircraft in calm straight flight, a car cruising).
+        if self.s.gyro_bias && self.s.disturbance.rest_detection && self.aiding.latest_course(t).is_none() {
             if let Some(w_rest) = self.rest.update(&self.s.disturbance, t, dt_meas, gyro, accel) {
                 let r = self.s.disturbance.rest_bias_noise * self.s.disturbance.rest_bias_noise;
                 let mut total = Vector6::zeros();
