@@ -205,3 +205,46 @@ impl ModelMpo {
         Some(lj * e.view((0, m), (m, m)))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// For one direct channel the vector gain is the scalar exact solution; for two channels
+    /// it matches a fine Euler integration of the held-innovation dynamics `ẋ = L (ν − H x)`.
+    #[test]
+    fn vector_gain_is_the_exact_held_innovation_solution() {
+        let mut m = ModelMpo::new(4, 4, 2, MpcDesign::new(2.0, 4), GainPolicy::EveryStep);
+        for k in 0..2 {
+            m.f[(k, k + 2)] = -1.0;
+            m.g[(k, k)] = 1.0;
+            m.g[(k + 2, k + 2)] = 1.0;
+            m.qc[(k, k)] = 1e-3;
+            m.qc[(k + 2, k + 2)] = 1e-6;
+            m.r[(k, k)] = 1e-3;
+        }
+        m.h[(0, 0)] = 1.0;
+        m.h[(1, 0)] = 0.6;
+        m.h[(1, 1)] = 0.8;
+        assert!(m.refresh(0.0).unwrap());
+        let (scale, dt) = (0.7, 0.9);
+        // One channel measuring state 0 directly.
+        let k1 = m.vector_gain(0..1, scale, dt).unwrap();
+        let mut inc = [0.0; 4];
+        m.increment(0, 0, 1.0, scale, dt, &mut inc);
+        for i in 0..4 {
+            assert!((k1[(i, 0)] - inc[i]).abs() < 1e-12 * inc[0].abs(), "{k1} vs {inc:?}");
+        }
+        // Both channels against a fine integration.
+        let k2 = m.vector_gain(0..2, scale, dt).unwrap();
+        let nu = nalgebra::DVector::from_vec(vec![0.3, -0.2]);
+        let l = m.gain() * scale;
+        let mut x = nalgebra::DVector::zeros(4);
+        let n = 200_000;
+        for _ in 0..n {
+            let e = &nu - &m.h * &x;
+            x += &l * e * (dt / n as f64);
+        }
+        assert!((&k2 * &nu - &x).norm() < 1e-5 * x.norm(), "{} vs {}", &k2 * &nu, x);
+    }
+}

@@ -22,6 +22,8 @@
 //! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
 
 use nalgebra::{Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
+#[cfg(test)]
+use nalgebra::Matrix3;
 
 use crate::driver::flags;
 use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
@@ -343,7 +345,6 @@ impl Correction for MpoCorrection {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::DMatrix;
 
     impl MpoCorrection {
         /// Designs a gain now, whatever the policy says.
@@ -424,5 +425,46 @@ mod tests {
             }
         }
         assert!(worst > 0.5, "the check must not be vacuous: {worst}");
+    }
+
+    /// The GPS acceleration as the only measurement (an aircraft while GPS aids): the sampled
+    /// error dynamics over one 1 s epoch, `(I − K H) Φ` with the exact vector gain `K`, are
+    /// stable except for what `ν = φ × f̄` cannot see: the rotation about `f̄`, and the bias
+    /// behind it. Level, that is the heading (two unit moduli); banked, the heading is observed
+    /// and one unit modulus is left (the direction along `f̄`, observed as the attitude varies).
+    #[test]
+    fn gps_acceleration_alone_observes_heading_in_turns() {
+        use crate::linalg::expm;
+        use crate::rotation::{dcm_from_euler, skew};
+        let g = 9.80665;
+        for &(bank, rate, unit) in &[(0.0, 0.0, 2), (0.5, 0.15, 1), (-0.8, -0.3, 1)] {
+            let s = MpoSettings { q_scale: 100.0, ..Default::default() };
+            let e = Euler::new(bank, 0.05, 1.0);
+            let w = Vector3::new(0.0, rate * bank.sin(), rate * bank.cos());
+            // Coordinated turn: the specific force is along the body z axis.
+            let f_n = dcm_from_euler(&e) * Vector3::new(0.0, 0.0, -g / bank.cos());
+            let (st, ct, sp, cp) = (e.pitch.sin(), e.pitch.cos(), e.yaw.sin(), e.yaw.cos());
+            let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
+            let mut h = Matrix3x6::zeros();
+            h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&f_n) * m));
+            let r = 2.0 * 0.2f64.powi(2) + 0.05f64.powi(2);
+            let mut c = MpoCorrection::new(&s);
+            c.init(&s.filter, &Matrix6::identity());
+            c.linearise(&s.filter, &e, &w);
+            let dx = c.vector(&s.filter, &h, &Vector3::zeros(), r, 1.0).unwrap();
+            assert_eq!(dx, Vector6::zeros());
+            assert!(c.present(GPS_KIND) && !c.present(TILT_KIND) && !c.present(HEADING_KIND));
+            let kd = c.model.vector_gain(GPS_ROWS, 1.0, 1.0).unwrap();
+            let k = Matrix6x3::from_fn(|a, b| kd[(a, b)]);
+            let phi = expm(&(&c.model.f * 1.0)).unwrap();
+            let phi = Matrix6::from_fn(|a, b| phi[(a, b)]);
+            let step = (Matrix6::identity() - k * h) * phi;
+            let mods: Vec<f64> = step.complex_eigenvalues().iter().map(|z| z.norm()).collect();
+            assert!(mods.iter().all(|&m| m < 1.0 + 1e-6), "bank {bank}: moduli {mods:?}");
+            let stuck = mods.iter().filter(|&&m| m > 0.999).count();
+            assert_eq!(stuck, unit, "bank {bank}: moduli {mods:?}");
+            // The observed modes settle within a minute of epochs.
+            assert!(mods.iter().filter(|&&m| m <= 0.999).all(|&m| m < 0.99), "bank {bank}: moduli {mods:?}");
+        }
     }
 }
