@@ -3,20 +3,31 @@
 //! expanded in Kautz functions placed at the LQR poles ([`crate::mpc`]).
 //!
 //! Gain: at the linearisation `F = [[J, −E], [0, 0]]` (`J` the Jacobian of the Euler rates,
-//! `E` the rate matrix; only the angle block without bias states), `H = [I 0]` (roll, pitch and
-//! heading are observed directly), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time
-//! measurement weights `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h)` (`Δ` each measurement's
-//! sampling interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`.
+//! `E` the rate matrix; only the angle block without bias states), six measurement channels:
+//! roll, pitch and heading observed directly (`H` rows `e_i`) and the three NED rows of the GPS
+//! acceleration `ν = φ × f̄ = −[f̄×] M δe` (the full linearisation the EKF uses: it observes the
+//! tilt, and the heading whenever the vehicle accelerates horizontally, e.g. an aircraft in a
+//! turn), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time measurement weights
+//! `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h, r_a Δ_a I)` (`Δ` each measurement's sampling
+//! interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`. Only the measurement kinds actually arriving count: a
+//! kind not seen for 2 s (and three of its intervals) leaves the design (a direct channel keeps
+//! a weight 10⁶ times larger, so that the dual problem stays solvable; the GPS rows become
+//! zero). Otherwise, e.g. on an aircraft whose accelerometer levelling stops while GPS aids, the
+//! design counts on a tilt measurement that never comes and the GPS gain stays weak.
 //!
 //! Sampled data (SYSTEM.md 7.5): a measurement of state `i` with innovation `ν` held over its
 //! interval `Δ` drives `ẋ = L_i (y − x_i)`, whose exact solution is `x += L_i ν (1 − e^{−ℓΔ})/ℓ`
 //! with `ℓ = L_ii`: the correction never overshoots (`x_i` moves by at most `ν`), for any
-//! sampling interval, unlike a raw `Δ L ν`. Measurements whose variance differs from the
+//! sampling interval, unlike a raw `Δ L ν`; the GPS acceleration, a vector, by the matrix form
+//! of the same solution ([`ModelMpo::vector_gain`]). Measurements whose variance differs from the
 //! design's (inflated accelerometer noise, the GPS course) scale `L_i` by the ratio of the
 //! continuous-time weights.
 //!
-//! The covariance used for gating and reported as uncertainty is the stabilising solution of
-//! the dual Riccati equation, i.e. the Kalman-Bucy covariance of the same weights.
+//! The covariance used for gating and reported as uncertainty is the error covariance of this
+//! observer with the gains it actually applies: propagated with the noise model like the EKF's
+//! and Joseph-updated at each correction. It grows while nothing is measured, where the design's
+//! steady-state Riccati solution does not: with that one, after an unaided stretch (an aircraft
+//! on the ground with GPS but no heading yet) every GPS acceleration was gated out.
 //!
 //! The gain design under the recomputation policy and the sampled-data correction are those of
 //! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
