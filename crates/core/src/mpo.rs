@@ -3,28 +3,42 @@
 //! expanded in Kautz functions placed at the LQR poles ([`crate::mpc`]).
 //!
 //! Gain: at the linearisation `F = [[J, −E], [0, 0]]` (`J` the Jacobian of the Euler rates,
-//! `E` the rate matrix; only the angle block without bias states), `H = [I 0]` (roll, pitch and
-//! heading are observed directly), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time
-//! measurement weights `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h)` (`Δ` each measurement's
-//! sampling interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`.
+//! `E` the rate matrix; only the angle block without bias states), six measurement channels:
+//! roll, pitch and heading observed directly (`H` rows `e_i`) and the three NED rows of the GPS
+//! acceleration `ν = φ × f̄ = −[f̄×] M δe` (the full linearisation the EKF uses: it observes the
+//! tilt, and the heading whenever the vehicle accelerates horizontally, e.g. an aircraft in a
+//! turn), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time measurement weights
+//! `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h, r_a Δ_a I)` (`Δ` each measurement's sampling
+//! interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`. Only the measurement kinds actually arriving count: a
+//! kind not seen for 2 s (and three of its intervals) leaves the design (a direct channel keeps
+//! a weight 10⁶ times larger, so that the dual problem stays solvable; the GPS rows become
+//! zero). Otherwise, e.g. on an aircraft whose accelerometer levelling stops while GPS aids, the
+//! design counts on a tilt measurement that never comes and the GPS gain stays weak.
 //!
 //! Sampled data (SYSTEM.md 7.5): a measurement of state `i` with innovation `ν` held over its
 //! interval `Δ` drives `ẋ = L_i (y − x_i)`, whose exact solution is `x += L_i ν (1 − e^{−ℓΔ})/ℓ`
 //! with `ℓ = L_ii`: the correction never overshoots (`x_i` moves by at most `ν`), for any
-//! sampling interval, unlike a raw `Δ L ν`. Measurements whose variance differs from the
+//! sampling interval, unlike a raw `Δ L ν`; the GPS acceleration, a vector, by the matrix form
+//! of the same solution ([`ModelMpo::vector_gain`]). Measurements whose variance differs from the
 //! design's (inflated accelerometer noise, the GPS course) scale `L_i` by the ratio of the
 //! continuous-time weights.
 //!
-//! The covariance used for gating and reported as uncertainty is the stabilising solution of
-//! the dual Riccati equation, i.e. the Kalman-Bucy covariance of the same weights.
+//! The covariance used for gating and reported as uncertainty is the error covariance of this
+//! observer with the gains it actually applies: propagated with the noise model like the EKF's
+//! and Joseph-updated at each correction. It grows while nothing is measured, where the design's
+//! steady-state Riccati solution does not: with that one, after an unaided stretch (an aircraft
+//! on the ground with GPS but no heading yet) every GPS acceleration was gated out.
 //!
 //! The gain design under the recomputation policy and the sampled-data correction are those of
 //! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
 
 use nalgebra::{Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
+#[cfg(test)]
+use nalgebra::Matrix3;
 
 use crate::driver::flags;
 use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::ekf::propagate_covariance;
 use crate::kinematics::linearisation;
 use crate::model_mpo::ModelMpo;
 use crate::mpc::MpcDesign;
@@ -116,29 +130,49 @@ pub struct GainStats {
     pub failed: u64,
 }
 
+/// Design channels: roll, pitch, heading (direct angle measurements), then the three NED rows
+/// of the GPS acceleration.
+const GPS_ROWS: core::ops::Range<usize> = 3..6;
+/// Measurement kinds, each with its weight and presence: tilt (channels 0, 1), heading (2), GPS
+/// acceleration (3-5).
+const TILT_KIND: usize = 0;
+const HEADING_KIND: usize = 1;
+const GPS_KIND: usize = 2;
+/// A kind not measured for this long (s), and for at least three of its intervals, is absent
+/// from the design: its information must not be counted on (an aircraft's accelerometer tilt
+/// while GPS aids, a heading without magnetometer), or the other channels' gains stay weak.
+const ABSENT_AFTER: f64 = 2.0;
+/// An absent direct channel stays in the design with its weight times this: no information to
+/// speak of, but every state stays detectable, so the dual problem keeps its solution.
+const ABSENT_WEIGHT: f64 = 1e6;
+
 #[derive(Clone, Debug)]
 pub struct MpoCorrection {
-    /// The linearisation `(F, G = I, H = [I 0], Q, R)` and its gain.
+    /// The linearisation `(F, G = I, H, Q, R)` over the six channels and its gain.
     model: ModelMpo,
     q_scale: f64,
     /// States in the design: 6 with bias states, 3 without.
     n: usize,
-    /// Measurement intervals (s) the current gain was designed for: roll/pitch, heading.
-    design_dt: [f64; 2],
-    /// Intervals seen since, for the change test.
-    seen_dt: [f64; 2],
+    /// Continuous-time weight per channel of each kind in the gain in force: rad² s (tilt,
+    /// heading), (m/s²)² s (GPS acceleration).
+    design_weight: [f64; 3],
+    /// Interval (s) of each kind as last measured, and the time since (s).
+    seen_dt: [f64; 3],
+    since: [f64; 3],
+    /// The GPS acceleration's `H` (Euler coordinates) and variance (m²/s⁴) at the last epoch.
+    gps_h: Matrix3x6<f64>,
+    gps_r: f64,
+    /// The direct channels' gain (6×3; rows of absent bias states are zero).
     l: Matrix6x3<f64>,
+    /// The error covariance of this observer with its actual gains (module docs).
     p: Matrix6<f64>,
-    /// IMU steps since the last accelerometer roll/pitch measurement: when there are none
-    /// (aircraft with GPS), the GPS roll/pitch pseudo-measurements set the tilt interval.
-    steps_without_tilt: u32,
 }
 
 impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
         let n = if s.filter.gyro_bias { 6 } else { 3 };
         let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
-        let mut model = ModelMpo::new(n, n, 3, design, s.policy);
+        let mut model = ModelMpo::new(n, n, 6, design, s.policy);
         for i in 0..3 {
             model.h[(i, i)] = 1.0;
         }
@@ -149,11 +183,13 @@ impl MpoCorrection {
             model,
             q_scale: s.q_scale,
             n,
-            design_dt: [0.01, 0.01],
-            seen_dt: [0.01, 0.01],
+            design_weight: [0.0; 3],
+            seen_dt: [0.01, 0.01, 1.0],
+            since: [f64::INFINITY; 3],
+            gps_h: Matrix3x6::zeros(),
+            gps_r: 1.0,
             l: Matrix6x3::zeros(),
             p: Matrix6::zeros(),
-            steps_without_tilt: u32::MAX,
         }
     }
 
@@ -161,13 +197,23 @@ impl MpoCorrection {
         self.model.stats()
     }
 
-    /// The current gain `L` (6×3; rows of absent bias states are zero).
+    /// The current gain of the direct channels `L` (6×3; rows of absent bias states are zero).
     pub fn gain(&self) -> &Matrix6x3<f64> {
         &self.l
     }
 
-    /// Sets `F`, `Q` (as `Q_c` with `G = I`) and `R` of the model at the attitude `e` with the
-    /// body rate `w`, for the measurement intervals seen.
+    fn present(&self, kind: usize) -> bool {
+        self.since[kind] <= ABSENT_AFTER.max(3.0 * self.seen_dt[kind])
+    }
+
+    /// Continuous-time weight per channel of each kind at the intervals seen.
+    fn weights(&self, s: &FilterSettings) -> [f64; 3] {
+        let nominal = [s.tilt_noise * s.tilt_noise, s.heading_noise * s.heading_noise, self.gps_r];
+        [0, 1, 2].map(|k| nominal[k] * self.seen_dt[k])
+    }
+
+    /// Sets `F`, `Q` (as `Q_c` with `G = I`) of the model at the attitude `e` with the body rate
+    /// `w`, and `H`, `R` of the channels present.
     fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
         let (em, j, _) = linearisation(e, w);
         let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
@@ -188,39 +234,67 @@ impl MpoCorrection {
                 m.qc[(i, i)] = qb;
             }
         }
-        let rt = s.tilt_noise * s.tilt_noise;
-        let rh = s.heading_noise * s.heading_noise;
-        m.r[(0, 0)] = rt * self.seen_dt[0];
-        m.r[(1, 1)] = rt * self.seen_dt[0];
-        m.r[(2, 2)] = rh * self.seen_dt[1];
+        self.set_channels(s);
+    }
+
+    fn set_channels(&mut self, s: &FilterSettings) {
+        let w = self.weights(s);
+        let inflate = |present: bool| if present { 1.0 } else { ABSENT_WEIGHT };
+        let (tilt, heading, gps) = (self.present(TILT_KIND), self.present(HEADING_KIND), self.present(GPS_KIND));
+        let m = &mut self.model;
+        m.r[(0, 0)] = w[TILT_KIND] * inflate(tilt);
+        m.r[(1, 1)] = w[TILT_KIND] * inflate(tilt);
+        m.r[(2, 2)] = w[HEADING_KIND] * inflate(heading);
+        for (k, row) in GPS_ROWS.enumerate() {
+            m.r[(row, row)] = if gps { w[GPS_KIND] } else { 1.0 };
+            for c in 0..self.n {
+                // An absent GPS acceleration carries no information at all (zero rows).
+                m.h[(row, c)] = if gps { self.gps_h[(k, c)] } else { 0.0 };
+            }
+        }
     }
 
     /// Refreshes the gain by the policy; `false` if a computation failed.
-    fn refresh(&mut self, dt: f64) -> bool {
+    fn refresh(&mut self, s: &FilterSettings, dt: f64) -> bool {
         let result = self.model.refresh(dt);
-        if !matches!(result, Ok(false)) {
-            self.design_dt = self.seen_dt;
-        }
         if matches!(result, Ok(true)) {
-            let (l, p) = (self.model.gain(), self.model.covariance());
+            self.design_weight = self.weights(s);
+            let l = self.model.gain();
             self.l.fill(0.0);
-            self.p.fill(0.0);
             for r in 0..self.n {
                 for c in 0..3 {
                     self.l[(r, c)] = l[(r, c)];
                 }
-                for c in 0..self.n {
-                    self.p[(r, c)] = p[(r, c)];
-                }
             }
         }
         result.is_ok()
+    }
+
+    /// The exact sampled-data increment of one direct measurement of state `i` (module docs)
+    /// with innovation `nu`, variance `r`, interval `dt` (s).
+    fn correct(&self, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
+        // Continuous-time weight of the design over that of this measurement.
+        let scale = self.design_weight[k] / (r * dt);
+        let mut inc = [0.0; 6];
+        self.model.increment(i, i, nu, scale, dt, &mut inc[..self.n]);
+        Vector6::from(inc)
+    }
+
+    /// Joseph update of the error covariance for the correction `δx += K (y − H δx)` with the
+    /// measurement noise `r I`: valid for any gain, so `P` stays the covariance of this
+    /// observer's error, growing while nothing is measured (for gating and output).
+    fn joseph<const M: usize>(&mut self, k: &nalgebra::SMatrix<f64, 6, M>, h: &nalgebra::SMatrix<f64, M, 6>, r: f64) {
+        let a = Matrix6::identity() - k * h;
+        let p = a * self.p * a.transpose() + k * k.transpose() * r;
+        self.p = (p + p.transpose()) * 0.5;
     }
 }
 
 impl Correction for MpoCorrection {
     fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
+        self.since = [f64::INFINITY; 3];
         self.model.reset();
     }
 
@@ -229,13 +303,16 @@ impl Correction for MpoCorrection {
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
+        for t in &mut self.since {
+            *t += dt;
+        }
         self.linearise(s, e, w);
         let mut f = 0;
-        if !self.refresh(dt) {
+        if !self.refresh(s, dt) {
             // The previous gain stays in force: a failed design never produces NaN.
             f |= flags::GAIN_FAILED;
         }
-        self.steps_without_tilt = self.steps_without_tilt.saturating_add(1);
+        propagate_covariance(&mut self.p, s, e, w, dt);
         f
     }
 
@@ -243,53 +320,49 @@ impl Correction for MpoCorrection {
         &self.p
     }
 
-    fn scalar(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
-        if i < 2 {
-            self.steps_without_tilt = 0;
-        }
-        self.correct(s, i, nu, r, dt, true)
+    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
+        self.seen_dt[k] = dt;
+        self.since[k] = 0.0;
+        let g = self.correct(i, 1.0, r, dt);
+        let mut h = nalgebra::RowVector6::zeros();
+        h[i] = 1.0;
+        self.joseph(&g, &h, r);
+        g * nu
     }
 
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
-        // The MPO's measurements are direct angle observations: turn the GPS acceleration into
-        // roll/pitch pseudo-measurements by least squares on its tilt columns.
-        let ht = h.fixed_view::<3, 2>(0, 0).into_owned();
-        let cov = (ht.transpose() * ht).try_inverse()?;
-        let d = cov * ht.transpose() * nu;
-        let sole = self.steps_without_tilt > 200;
-        let mut dx = self.correct(s, 0, d[0], r * cov[(0, 0)], dt, sole);
-        dx += self.correct(s, 1, d[1], r * cov[(1, 1)], dt, sole);
-        Some(dx)
-    }
-}
-
-impl MpoCorrection {
-    /// The exact sampled-data correction of one direct measurement (module docs); `record`
-    /// says whether its interval is the one the design should assume.
-    fn correct(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64, record: bool) -> Vector6<f64> {
-        let k = if i == 2 { 1 } else { 0 };
-        if record {
-            self.seen_dt[k] = dt;
+        // The GPS acceleration observes tilt, and heading whenever the vehicle accelerates
+        // horizontally, through its full linearisation `H = −[f̄×] M`: its own channels of the
+        // design, refreshed (by the policy) for this epoch's `H`.
+        self.seen_dt[GPS_KIND] = dt;
+        self.since[GPS_KIND] = 0.0;
+        self.gps_h = *h;
+        self.gps_r = r;
+        self.set_channels(s);
+        self.refresh(s, 0.0);
+        let scale = self.design_weight[GPS_KIND] / (r * dt);
+        let kd = self.model.vector_gain(GPS_ROWS, scale, dt)?;
+        let mut k = Matrix6x3::zeros();
+        for row in 0..self.n {
+            for c in 0..3 {
+                k[(row, c)] = kd[(row, c)];
+            }
         }
-        let nominal = if i == 2 { s.heading_noise * s.heading_noise } else { s.tilt_noise * s.tilt_noise };
-        // Continuous-time weight of the design over that of this measurement.
-        let scale = (nominal * self.design_dt[k]) / (r * dt);
-        let mut inc = [0.0; 6];
-        self.model.increment(i, i, nu, scale, dt, &mut inc[..self.n]);
-        Vector6::from(inc)
+        self.joseph(&k, h, r);
+        Some(k * nu)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::DMatrix;
 
     impl MpoCorrection {
         /// Designs a gain now, whatever the policy says.
-        fn design_now(&mut self) -> bool {
+        fn design_now(&mut self, s: &FilterSettings) -> bool {
             self.model.reset();
-            self.refresh(0.0)
+            self.refresh(s, 0.0)
         }
     }
 
@@ -303,18 +376,19 @@ mod tests {
         ] {
             let base = MpoSettings { q_scale: 100.0, terms: 6, ..Default::default() };
             let mut c = MpoCorrection::new(&base);
+            c.since = [0.0, 0.0, f64::INFINITY];
             c.linearise(&base.filter, &e, &w);
-            assert!(c.design_now());
+            assert!(c.design_now(&base.filter));
             let lqr = c.model.workspace().dual().lqr().unwrap();
             let slowest = lqr.eig_re.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
             let s = MpoSettings { horizon: 10.0 / slowest, ..base };
             let mut c = MpoCorrection::new(&s);
+            c.since = [0.0, 0.0, f64::INFINITY];
             c.linearise(&s.filter, &e, &w);
-            assert!(c.design_now(), "failed at horizon {} s", s.horizon);
+            assert!(c.design_now(&s.filter), "failed at horizon {} s", s.horizon);
             let lqr = c.model.workspace().dual().lqr().unwrap();
-            let kb = &lqr.p.columns(0, 3) * c.model.r.clone().try_inverse().unwrap();
-            let l = c.l.fixed_view::<6, 3>(0, 0).into_owned();
-            let diff = (DMatrix::from_iterator(6, 3, l.iter().copied()) - &kb).norm() / kb.norm();
+            let kb = &lqr.p * c.model.h.transpose() * c.model.r.clone().try_inverse().unwrap();
+            let diff = (c.model.gain() - &kb).norm() / kb.norm();
             assert!(diff < 1e-3, "relative difference {diff:e} at horizon {} s", s.horizon);
         }
     }
@@ -337,15 +411,16 @@ mod tests {
                     let w = Vector3::new(0.3 * (0.7 * t).cos(), 0.1 * (0.5 * t).sin(), 0.4);
                     let s = MpoSettings::default();
                     let mut c = MpoCorrection::new(&s);
-                    c.seen_dt = [dm, dm];
+                    c.seen_dt = [dm, dm, 1.0];
+                    c.since = [0.0, 0.0, f64::INFINITY];
                     c.linearise(&s.filter, &e, &w);
-                    assert!(c.design_now());
+                    assert!(c.design_now(&s.filter));
                     let f = expm(&(&c.model.f * dt)).unwrap();
                     let phi = Matrix6::from_fn(|r, q| f[(r, q)]);
                     let mut corr = Matrix6::<f64>::identity();
                     for i in 0..3 {
                         let r = if i == 2 { s.filter.heading_noise } else { s.filter.tilt_noise };
-                        let g = c.correct(&s.filter, i, 1.0, r * r, dm, false);
+                        let g = c.correct(i, 1.0, r * r, dm);
                         let mut ci = Matrix6::<f64>::identity();
                         for row in 0..6 {
                             ci[(row, i)] -= g[row];
@@ -362,5 +437,46 @@ mod tests {
             }
         }
         assert!(worst > 0.5, "the check must not be vacuous: {worst}");
+    }
+
+    /// The GPS acceleration as the only measurement (an aircraft while GPS aids): the sampled
+    /// error dynamics over one 1 s epoch, `(I − K H) Φ` with the exact vector gain `K`, are
+    /// stable except for what `ν = φ × f̄` cannot see: the rotation about `f̄`, and the bias
+    /// behind it. Level, that is the heading (two unit moduli); banked, the heading is observed
+    /// and one unit modulus is left (the direction along `f̄`, observed as the attitude varies).
+    #[test]
+    fn gps_acceleration_alone_observes_heading_in_turns() {
+        use crate::linalg::expm;
+        use crate::rotation::{dcm_from_euler, skew};
+        let g = 9.80665;
+        for &(bank, rate, unit) in &[(0.0, 0.0, 2), (0.5, 0.15, 1), (-0.8, -0.3, 1)] {
+            let s = MpoSettings { q_scale: 100.0, ..Default::default() };
+            let e = Euler::new(bank, 0.05, 1.0);
+            let w = Vector3::new(0.0, rate * bank.sin(), rate * bank.cos());
+            // Coordinated turn: the specific force is along the body z axis.
+            let f_n = dcm_from_euler(&e) * Vector3::new(0.0, 0.0, -g / bank.cos());
+            let (st, ct, sp, cp) = (e.pitch.sin(), e.pitch.cos(), e.yaw.sin(), e.yaw.cos());
+            let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
+            let mut h = Matrix3x6::zeros();
+            h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&f_n) * m));
+            let r = 2.0 * 0.2f64.powi(2) + 0.05f64.powi(2);
+            let mut c = MpoCorrection::new(&s);
+            c.init(&s.filter, &Matrix6::identity());
+            c.linearise(&s.filter, &e, &w);
+            let dx = c.vector(&s.filter, &h, &Vector3::zeros(), r, 1.0).unwrap();
+            assert_eq!(dx, Vector6::zeros());
+            assert!(c.present(GPS_KIND) && !c.present(TILT_KIND) && !c.present(HEADING_KIND));
+            let kd = c.model.vector_gain(GPS_ROWS, 1.0, 1.0).unwrap();
+            let k = Matrix6x3::from_fn(|a, b| kd[(a, b)]);
+            let phi = expm(&(&c.model.f * 1.0)).unwrap();
+            let phi = Matrix6::from_fn(|a, b| phi[(a, b)]);
+            let step = (Matrix6::identity() - k * h) * phi;
+            let mods: Vec<f64> = step.complex_eigenvalues().iter().map(|z| z.norm()).collect();
+            assert!(mods.iter().all(|&m| m < 1.0 + 1e-6), "bank {bank}: moduli {mods:?}");
+            let stuck = mods.iter().filter(|&&m| m > 0.999).count();
+            assert_eq!(stuck, unit, "bank {bank}: moduli {mods:?}");
+            // The observed modes settle within a minute of epochs.
+            assert!(mods.iter().filter(|&&m| m <= 0.999).all(|&m| m < 0.99), "bank {bank}: moduli {mods:?}");
+        }
     }
 }
