@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .log import LogError, SensorLog
+from .log import LogError, SensorLog, Stream
 from .magcal import (
     EllipsoidCalibration,
     HarmonicCalibration,
@@ -208,10 +208,14 @@ class HarmonicData:
 
 
 def harmonic_data(log: SensorLog, reference: str = "gps", min_speed: float = 5.0, roll_pitch: str = "ref",
-                  declination: float | None = None, date: Any = None) -> HarmonicData:
-    """The (magnetic heading, reference magnetic heading) pairs of a log; see the module doc."""
+                  declination: float | None = None, date: Any = None,
+                  offset: np.ndarray | None = None) -> HarmonicData:
+    """The (magnetic heading, reference magnetic heading) pairs of a log; see the module doc.
+    ``offset`` (3,) uT is subtracted from the raw field first (the centred method)."""
     _require(log, "mag")
     mag = log["mag"]
+    if offset is not None:
+        mag = Stream("mag", mag.t, mag.data - np.asarray(offset, float))
     dec = declination_deg(log, declination, date)
     if reference == "gps":
         t_course, course = _gps_course(log, min_speed)
@@ -240,20 +244,35 @@ def harmonic_data(log: SensorLog, reference: str = "gps", min_speed: float = 5.0
 
 
 def calibrate_harmonic(log: SensorLog, reference: str = "gps", min_speed: float = 5.0, roll_pitch: str = "ref",
-                       declination: float | None = None, date: Any = None,
+                       declination: float | None = None, date: Any = None, centre: str | None = None,
                        **limits: float) -> HarmonicCalibration:
     """Harmonic (swinging) calibration (8)-(15) of a log against ``reference`` ("gps": course above
     ``min_speed`` m/s; "ref": the reference attitude), roll/pitch from ``roll_pitch`` ("ref" or
     "accel"). The artefact's ``span.source`` records the log and the sources used. ``limits``
     override the excitation test (see ``magcal.fit_harmonic``). Raises ``LogError`` explaining a
-    refusal."""
-    return _fit(log, harmonic_data(log, reference, min_speed, roll_pitch, declination, date), **limits)
+    refusal.
+
+    ``centre`` (None: the paper's method) names an attitude of :func:`vector_data` ("gps",
+    "ekf", "ref") for the centred method: the offset of the "level" vector model (horizontal hard
+    iron and the effective vertical offset, which with the pitch turns into the tilt term) is
+    fitted first and removed from the field, and the five terms then model only what remains
+    (soft iron: small, first and second harmonics). Without it the five terms must represent the
+    whole hard iron: a level error ``asin(r sin(...))`` with r = |b_h| / H up to 1, whose third
+    and higher harmonics it cannot, and for r >= 1 the measured heading does not go round."""
+    offset = None
+    if centre is not None:
+        offset = calibrate_vector(log, centre, min_speed, date=date, model="level").offset
+    d = harmonic_data(log, reference, min_speed, roll_pitch, declination, date, offset)
+    if offset is not None:
+        d.describe += (f"; centred: offset {np.round(offset, 2).tolist()} uT of the level vector model "
+                       f"(attitude {centre}) removed first")
+    return _fit(log, d, offset, **limits)
 
 
-def _fit(log: SensorLog, d: HarmonicData, **limits: float) -> HarmonicCalibration:
+def _fit(log: SensorLog, d: HarmonicData, offset: np.ndarray | None = None, **limits: float) -> HarmonicCalibration:
     src = log.meta.get("source", "<memory>")
     try:
-        return fit_harmonic(d.psi_hat, d.psi_ref, t=d.t, source=f"{src} [{d.describe}]", **limits)
+        return fit_harmonic(d.psi_hat, d.psi_ref, t=d.t, source=f"{src} [{d.describe}]", offset=offset, **limits)
     except ValueError as e:
         raise LogError(f"{src}: {e}") from None
 
@@ -340,7 +359,9 @@ def calibrate_vector(log: SensorLog, attitude: str = "ref", min_speed: float = 5
                      field_ned: Sequence[float] | None = None, date: Any = None,
                      **options: Any) -> VectorCalibration:
     """Attitude-aided vector calibration ``m = S C_n^b m_n + b`` of a log (see ``vector_data`` and
-    ``magcal.fit_vector``; ``options`` are passed to the fit). Raises ``LogError`` explaining a
+    ``magcal.fit_vector``; ``options`` are passed to the fit, e.g. ``model="level"`` for a car:
+    symmetric ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical offset, the part of the
+    vertical distortion a vehicle that hardly tilts determines). Raises ``LogError`` explaining a
     refusal (poor excitation or conditioning, too many outliers...)."""
     t, m, expected, what = vector_data(log, attitude, min_speed, field_ned, date)
     src = log.meta.get("source", "<memory>")
@@ -367,6 +388,8 @@ def heading_errors(log: SensorLog, cal: HarmonicCalibration | EllipsoidCalibrati
     roll, pitch, yaw = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
     if isinstance(cal, EllipsoidCalibration):
         m = cal.apply(m)
+    if isinstance(cal, HarmonicCalibration):
+        m = m - cal.offset
     psi = magnetic_heading(m, roll, pitch)
     if isinstance(cal, HarmonicCalibration):
         psi = cal.apply(psi)

@@ -57,10 +57,23 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
     return s
 
 
-def calibration_settings(cal: Any) -> dict[str, Any]:
+#: The online field-norm / dip gate (the core's ``MagMonitor``) turned on with a field
+#: calibration (ellipsoid or vector), whose corrected field has a constant norm to a fraction of a
+#: percent: a sample is not used when the NED field, low-passed over ``mag_lp_tau`` (s), departs
+#: from the learned reference by more than ``mag_norm_tol`` (relative) in norm or ``mag_dip_tol``
+#: (rad) in dip, nor for ``mag_undisturbed_time`` (s) after. A switched electrical load of 3-8 uT
+#: changes a 48 uT field by 1-15 %; the low-pass makes the per-sample noise (0.3 %) negligible.
+#: Tuned on flight seeds 0-7 and car seeds 0-3 (bench/calibrated_accuracy.py reports 1000+).
+FIELD_GATE: dict[str, Any] = {"mag_rejection": True, "mag_norm_tol": 0.005, "mag_dip_tol": 0.02,
+                              "mag_lp_tau": 0.5, "mag_undisturbed_time": 5.0}
+
+
+def calibration_settings(cal: Any, estimator: str = "ekf") -> dict[str, Any]:
     """Estimator settings that apply a magnetometer calibration inside the core: the harmonic
     (swinging) model corrects the heading (SYSTEM.md (15)); an ellipsoid calibration corrects
-    the field vector instead (see ``apply_calibration``)."""
+    the field vector instead (see ``apply_calibration``) and turns on the field gate
+    ``FIELD_GATE`` of the Euler filters ("ekf", "mpo"; their ``mag_gate``, off for a raw field,
+    whose norm varies too much). The error-state filters keep their own disturbance settings."""
     from .magcal import HarmonicCalibration
 
     if cal is None:
@@ -68,19 +81,25 @@ def calibration_settings(cal: Any) -> dict[str, Any]:
     # A calibrated magnetometer is used even where the log flags the raw one as uncalibrated.
     if isinstance(cal, HarmonicCalibration):
         return {"use_mag": True, "heading_correction": [float(c) for c in cal.coefficients]}
-    return {"use_mag": True}
+    return {"use_mag": True, **(FIELD_GATE if estimator in ("ekf", "mpo") else {})}
 
 
 def apply_calibration(log: SensorLog, cal: Any) -> SensorLog:
-    """The log with an ellipsoid calibration applied to its magnetometer stream (a copy; other
-    calibrations leave the log as it is)."""
-    from .magcal import EllipsoidCalibration
+    """The log with an ellipsoid calibration applied to its magnetometer stream, or a centred
+    harmonic calibration's offset removed from it (a copy; otherwise the log as it is)."""
+    from .magcal import EllipsoidCalibration, HarmonicCalibration
 
-    if isinstance(cal, EllipsoidCalibration) and "mag" in log:
-        out = SensorLog(dict(log.streams), dict(log.meta))
-        out.add("mag", log["mag"].t, cal.apply(log["mag"].data))
-        return out
-    return log
+    if "mag" not in log:
+        return log
+    if isinstance(cal, EllipsoidCalibration):
+        data = cal.apply(log["mag"].data)
+    elif isinstance(cal, HarmonicCalibration) and np.any(cal.offset != 0.0):
+        data = log["mag"].data - cal.offset
+    else:
+        return log
+    out = SensorLog(dict(log.streams), dict(log.meta))
+    out.add("mag", log["mag"].t, data)
+    return out
 
 
 def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: Mapping[str, Any] | None = None):
@@ -141,7 +160,7 @@ def estimate(
     """
     cal = _load_cal(mag_cal)
     log = apply_calibration(log, cal)
-    est = make_estimator(estimator, log.meta, {**calibration_settings(cal), **(settings or {})})
+    est = make_estimator(estimator, log.meta, {**calibration_settings(cal, estimator), **(settings or {})})
     res = EstimateResult(log.t_imu, _feed(est, log))
     out = _result_log(log, res, estimator, est.settings())
     return out, res
@@ -188,7 +207,7 @@ def estimate_file(
     from .io import LogWriter, iter_log_chunks
 
     cal = _load_cal(mag_cal)
-    settings = {**calibration_settings(cal), **(settings or {})}
+    settings = {**calibration_settings(cal, estimator), **(settings or {})}
     chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples)
     counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
     writer = None

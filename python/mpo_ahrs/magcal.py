@@ -139,7 +139,10 @@ class HarmonicCalibration:
 
     ``coefficients``: ``[A, B, C, D, E]`` (rad); ``rms_residual``/``rms_before``: RMS heading error
     after/before calibration on the fitted data (rad); ``limits``: the excitation limits the fit
-    passed.
+    passed; ``offset`` (3,) uT: a body-frame offset subtracted from the raw field before the
+    heading (6)-(7) is formed (zero for the paper's method; the centred method removes the hard
+    iron first, see ``calibrate.calibrate_harmonic``), so :meth:`apply` takes the heading of
+    ``m - offset``.
     """
 
     coefficients: np.ndarray
@@ -147,11 +150,13 @@ class HarmonicCalibration:
     rms_before: float
     limits: dict[str, float]
     span: DataSpan
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     kind: ClassVar[str] = "harmonic"
 
     def __post_init__(self) -> None:
         self.coefficients = _check_finite("HarmonicCalibration", "coefficients", self.coefficients, (5,))
+        self.offset = _check_finite("HarmonicCalibration", "offset", self.offset, (3,))
 
     def correction(self, psi_hat: np.ndarray | float) -> np.ndarray:
         """Heading correction (8) (rad) at the magnetic heading ``psi_hat`` (rad)."""
@@ -165,7 +170,8 @@ class HarmonicCalibration:
         _write(
             path,
             self.kind,
-            {"coefficients_rad": self.coefficients.tolist(), "terms": ["1", "sin", "cos", "sin2", "cos2"]},
+            {"coefficients_rad": self.coefficients.tolist(), "terms": ["1", "sin", "cos", "sin2", "cos2"],
+             "offset_uT": self.offset.tolist()},
             {
                 "rms_residual_rad": self.rms_residual,
                 "rms_before_rad": self.rms_before,
@@ -181,8 +187,10 @@ class HarmonicCalibration:
         try:
             coef = _check_finite(p, "model.coefficients_rad", doc["model"]["coefficients_rad"], (5,))
             fit = doc["fitness"]
+            # Artefacts written before the centred method have no offset.
+            offset = _check_finite(p, "model.offset_uT", doc["model"].get("offset_uT", [0.0, 0.0, 0.0]), (3,))
             return cls(coef, float(fit["rms_residual_rad"]), float(fit["rms_before_rad"]),
-                       dict(fit["limits"]), doc["span"])
+                       dict(fit["limits"]), doc["span"], offset)
         except KeyError as e:
             raise CalibrationError(f"{p}: missing field {e}") from None
 
@@ -264,9 +272,10 @@ class EllipsoidCalibration:
 
 
 def fit_harmonic(psi_hat: np.ndarray, psi_ref: np.ndarray, *, t: np.ndarray | None = None,
-                 source: str = "", **limits: float) -> HarmonicCalibration:
+                 source: str = "", offset: np.ndarray | None = None, **limits: float) -> HarmonicCalibration:
     """Batch harmonic calibration from magnetic headings ``psi_hat`` and reference headings
-    ``psi_ref`` (rad, paired). ``t`` (s) records the time range; ``limits`` override the excitation
+    ``psi_ref`` (rad, paired). ``t`` (s) records the time range; ``offset`` (uT) the field offset
+    already removed from the samples ``psi_hat`` came from; ``limits`` override the excitation
     test (``min_sectors``, ``max_gap_deg``, ``max_cond``, ``min_sector_weight``). Raises
     ``ValueError`` explaining a refusal (insufficient excitation, non-finite input...)."""
     h = np.ascontiguousarray(psi_hat, dtype=float).reshape(-1)
@@ -274,7 +283,7 @@ def fit_harmonic(psi_hat: np.ndarray, psi_ref: np.ndarray, *, t: np.ndarray | No
     res = _core.harmonic_fit(h, r, **limits)
     span = DataSpan.of(source, t, len(h), res["excitation"])
     return HarmonicCalibration(res["coefficients"], res["rms_residual"], res["rms_before"],
-                               res["limits"], span)
+                               res["limits"], span, np.zeros(3) if offset is None else np.asarray(offset, float))
 
 
 def fit_ellipsoid(m: np.ndarray, model: str = "sym", robust: bool = True, *,
@@ -311,7 +320,7 @@ class VectorCalibration(EllipsoidCalibration):
     conditioning: dict[str, Any] = field(default_factory=dict)
 
     kind: ClassVar[str] = "vector"
-    MODELS: ClassVar[tuple[str, ...]] = ("vector",)
+    MODELS: ClassVar[tuple[str, ...]] = ("vector", "vector-level")
 
     def to_json(self, path: str | Path) -> None:
         _write(
@@ -363,13 +372,12 @@ def _norm_stats(m: np.ndarray, strength: float) -> dict[str, float]:
             "max_pct": float(100 * np.max(np.abs(rel - 1)))}
 
 
-def _trimmed(m: np.ndarray, design: np.ndarray, fraction: float, max_iter: int) -> np.ndarray:
-    """Samples kept by trimmed least squares: refit on the ``fraction`` smallest residuals until
-    the set no longer changes (concentration steps)."""
-    keep = np.ones(len(m), dtype=bool)
+def _trimmed(solve: Any, residual: Any, n: int, fraction: float, max_iter: int) -> np.ndarray:
+    """Samples kept by trimmed least squares: refit (``solve(keep)``) on the ``fraction`` smallest
+    residuals (``residual(solution)``, (n,)) until the set no longer changes (concentration steps)."""
+    keep = np.ones(n, dtype=bool)
     for _ in range(2 * max_iter):
-        sol = np.linalg.lstsq(design[keep], m[keep], rcond=None)[0]
-        r = np.linalg.norm(m - design @ sol, axis=1)
+        r = residual(solve(keep))
         new = r <= np.quantile(r, fraction)
         if np.array_equal(new, keep):
             break
@@ -377,13 +385,13 @@ def _trimmed(m: np.ndarray, design: np.ndarray, fraction: float, max_iter: int) 
     return keep
 
 
-def _mad_reject(m: np.ndarray, design: np.ndarray, keep: np.ndarray, k_mad: float,
+def _mad_reject(solve: Any, residual: Any, keep: np.ndarray, k_mad: float,
                 max_iter: int) -> tuple[np.ndarray, np.ndarray]:
     """Least squares on ``keep``, then reject residuals above median + ``k_mad`` MAD (of the kept
-    samples) and refit until the set is stable. Returns (solution (4, 3), kept samples)."""
+    samples) and refit until the set is stable. Returns (solution, kept samples)."""
     for _ in range(max_iter):
-        sol = np.linalg.lstsq(design[keep], m[keep], rcond=None)[0]
-        r = np.linalg.norm(m - design @ sol, axis=1)
+        sol = solve(keep)
+        r = residual(sol)
         med = np.median(r[keep])
         mad = 1.4826 * np.median(np.abs(r[keep] - med))
         new = r <= med + k_mad * max(mad, 1e-9)
@@ -393,20 +401,66 @@ def _mad_reject(m: np.ndarray, design: np.ndarray, keep: np.ndarray, k_mad: floa
     return sol, keep
 
 
+#: Models of ``fit_vector``: unknowns, and which of them are ``b`` and ``S`` (with the number of
+#: entries of ``S`` each stands for, for the Frobenius-norm sigma).
+VECTOR_MODELS = ("general", "level")
+
+
+def _vector_design(p: np.ndarray, model: str) -> tuple[np.ndarray, np.ndarray, Any, list[int], list[float]]:
+    """The linear problem ``m - fixed = A x`` of ``fit_vector``: ``A`` (n, 3, k) per sample and
+    axis, ``fixed`` (n, 3), ``unpack(x) -> (S, b)``, the indices of ``b`` in ``x`` and the weights
+    of the ``S`` unknowns in the Frobenius norm of ``S``.
+
+    "general": ``S`` any 3x3 (9 unknowns, row-major) and ``b`` (3). "level": ``S`` symmetric with
+    ``S_zz`` fixed to 1, unknowns ``[S_xx, S_xy, S_xz, S_yy, S_yz, b_x, b_y, b_z]``: a vehicle that
+    hardly tilts sees an almost constant vertical field ``m_D``, so ``b_z`` and ``S_zz`` enter only
+    as ``b_z + S_zz m_D`` and only that combination is determined; this model reports it as
+    ``b_z`` (the effective vertical offset, ``b_z + (S_zz - 1) m_D``), which is what the heading
+    needs, instead of splitting it with a tilt the attitude is not accurate enough to give."""
+    n = len(p)
+    if model == "general":
+        a = np.zeros((n, 3, 12))
+        for i in range(3):
+            a[:, i, 3 * i:3 * i + 3] = p
+            a[:, i, 9 + i] = 1.0
+
+        def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            return x[:9].reshape(3, 3), x[9:].copy()
+
+        return a, np.zeros((n, 3)), unpack, [9, 10, 11], [1.0] * 9
+    if model == "level":
+        a = np.zeros((n, 3, 8))
+        px, py, pz = p[:, 0], p[:, 1], p[:, 2]
+        a[:, 0, 0], a[:, 0, 1], a[:, 0, 2], a[:, 0, 5] = px, py, pz, 1.0
+        a[:, 1, 1], a[:, 1, 3], a[:, 1, 4], a[:, 1, 6] = px, py, pz, 1.0
+        a[:, 2, 2], a[:, 2, 4], a[:, 2, 7] = px, py, 1.0
+        fixed = np.zeros((n, 3))
+        fixed[:, 2] = pz
+
+        def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            sxx, sxy, sxz, syy, syz = x[:5]
+            return np.array([[sxx, sxy, sxz], [sxy, syy, syz], [sxz, syz, 1.0]]), x[5:].copy()
+
+        return a, fixed, unpack, [5, 6, 7], [1.0, 2.0, 2.0, 1.0, 2.0]
+    raise ValueError(f"vector model must be one of {', '.join(VECTOR_MODELS)}, got {model!r}")
+
+
 def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = None, source: str = "",
-               reference: str = "", k_mad: float = 5.0, max_iter: int = 10, max_outlier_fraction: float = 0.4,
-               min_spread: float = 0.2, min_vertical_spread_uT: float = 0.1,
+               reference: str = "", model: str = "general", k_mad: float = 5.0, max_iter: int = 10,
+               max_outlier_fraction: float = 0.4, min_spread: float = 0.2, min_vertical_spread_uT: float = 0.1,
                max_sigma_offset_uT: float = 0.5, max_axis_ratio: float = 3.0) -> VectorCalibration:
     """Attitude-aided calibration from raw field samples ``m`` (n, 3) uT and the field expected at
     the same instants in the sensor frame, ``m_expected = C_n^b m_n`` (n, 3) uT.
 
-    Solves ``m = S m_expected + b`` (12 unknowns) by linear least squares, robustly: samples whose
+    Solves ``m = S m_expected + b`` by linear least squares (``model`` "general": 12 unknowns;
+    "level": symmetric ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical offset, for a
+    vehicle that hardly tilts, see ``_vector_design``), robustly: samples whose
     vector residual exceeds median + ``k_mad`` MAD are dropped and the fit repeated (passing
     disturbances, a switched load), from two starts (all samples; a trimmed fit keeping the best
     ``1 - max_outlier_fraction``, at least half), keeping the one with the smaller median residual. Refuses (``ValueError``) unless the expected field spreads
     over at least two directions (principal std >= ``min_spread`` times its strength: the vehicle
-    turned), its third spread is at least ``min_vertical_spread_uT`` (some tilt) and the predicted
-    1-sigma of the offset is at most ``max_sigma_offset_uT``; also when ``S`` is not a plausible
+    turned), for the general model its third spread is at least ``min_vertical_spread_uT`` (some
+    tilt), and the predicted 1-sigma of the offset is at most ``max_sigma_offset_uT``; also when ``S`` is not a plausible
     distortion (condition number above ``max_axis_ratio`` or a reflection), for non-finite input, fewer than
     12 samples, or more than ``max_outlier_fraction`` outliers.
     """
@@ -420,36 +474,54 @@ def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = 
     bad = ~(np.all(np.isfinite(m), axis=1) & np.all(np.isfinite(p), axis=1))
     if bad.any():
         raise ValueError(f"vector calibration refused: non-finite value at sample {int(np.argmax(bad))}")
+    a, fixed, unpack, b_idx, s_weights = _vector_design(p, model)
+    k = a.shape[2]
     strength = float(np.median(np.linalg.norm(p, axis=1)))
     spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(p.T, bias=True))[::-1], 0.0))
-    design = np.column_stack([p, np.ones(n)])
-    cond = float(np.linalg.cond(design / np.linalg.norm(design, axis=0)))
+    flat = a.reshape(-1, k)
+    cond = float(np.linalg.cond(flat / np.linalg.norm(flat, axis=0)))
     if spread[1] < min_spread * strength:
         raise ValueError(
             f"vector calibration refused: insufficient excitation: the expected field spreads "
             f"{spread[1]:.2f} uT in its second direction, {min_spread * strength:.2f} uT needed (turn through "
             "more headings)")
-    if spread[2] < min_vertical_spread_uT:
+    if model == "general" and spread[2] < min_vertical_spread_uT:
         raise ValueError(
             f"vector calibration refused: insufficient excitation: the expected field spreads {spread[2]:.3f} uT "
-            f"in its third direction, {min_vertical_spread_uT} uT needed (the data must include some tilt)")
+            f"in its third direction, {min_vertical_spread_uT} uT needed (the data must include some tilt; "
+            "for a vehicle that hardly tilts use model 'level')")
+    y = m - fixed
+
+    # Normal equations over column-scaled unknowns (a few thousand times cheaper than a QR of the
+    # 3n x k stacked matrix; the scaled system's condition number is modest, ``cond`` above).
+    scale = np.linalg.norm(flat, axis=0)
+
+    def solve(keep: np.ndarray) -> np.ndarray:
+        ak = a[keep].reshape(-1, k) / scale
+        return np.linalg.solve(ak.T @ ak, ak.T @ y[keep].reshape(-1)) / scale
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(y - a @ x, axis=1)
+
     # Two starts, the one with the smaller median residual wins: all samples, and a trimmed fit
     # (the best ``1 - max_outlier_fraction`` of the residuals, at least half, iterated). A disturbance held
     # during a steady attitude (an aircraft's electrical load in a long turn) is partly absorbed
     # by S when all samples start the fit, and its residuals no longer stand out.
-    starts = [np.ones(n, dtype=bool), _trimmed(m, design, max(1.0 - max_outlier_fraction, 0.5), max_iter)]
-    fits = [_mad_reject(m, design, k, k_mad, max_iter) for k in starts]
-    sol, keep = min(fits, key=lambda f: float(np.median(np.linalg.norm(m - design @ f[0], axis=1))))
+    starts = [np.ones(n, dtype=bool), _trimmed(solve, residual, n, max(1.0 - max_outlier_fraction, 0.5), max_iter)]
+    fits = [_mad_reject(solve, residual, keep, k_mad, max_iter) for keep in starts]
+    sol, keep = min(fits, key=lambda f: float(np.median(residual(f[0]))))
     n_in = int(keep.sum())
     if n_in < (1.0 - max_outlier_fraction) * n or n_in < 12:
         raise ValueError(f"vector calibration refused: {n - n_in} of {n} samples are outliers "
                          f"(more than {100 * max_outlier_fraction:.0f} %)")
-    s_mat, b = sol[:3].T, sol[3]
-    resid = m[keep] - design[keep] @ sol
-    var = float(np.sum(resid**2) / max(3 * (n_in - 4), 1))  # per-axis residual variance, uT^2
-    cov = np.linalg.inv(design[keep].T @ design[keep])
-    sigma_b = float(np.sqrt(3 * var * cov[3, 3]))
-    sigma_s = float(np.sqrt(3 * var * np.trace(cov[:3, :3])))
+    s_mat, b = unpack(sol)
+    resid = y[keep] - a[keep] @ sol
+    var = float(np.sum(resid**2) / max(3 * n_in - k, 1))  # per-axis residual variance, uT^2
+    ak = a[keep].reshape(-1, k)
+    cov = np.linalg.inv(ak.T @ ak)
+    s_idx = [i for i in range(k) if i not in b_idx]
+    sigma_b = float(np.sqrt(var * np.trace(cov[np.ix_(b_idx, b_idx)])))
+    sigma_s = float(np.sqrt(var * np.sum(np.array(s_weights) * np.diag(cov)[s_idx])))
     if sigma_b > max_sigma_offset_uT:
         raise ValueError(f"vector calibration refused: the offset is undetermined (predicted 1-sigma "
                          f"{sigma_b:.2f} uT > {max_sigma_offset_uT} uT; condition number {cond:.3g})")
@@ -460,7 +532,8 @@ def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = 
     coverage = {"spread_major": float(spread[0] / strength), "spread_minor": float(spread[1] / strength),
                 "spread_vertical_uT": float(spread[2]), "cond": cond}
     return VectorCalibration(
-        model="vector", offset=b, soft_iron=s_mat, correction=w, field_strength=strength,
+        model="vector" if model == "general" else "vector-level", offset=b, soft_iron=s_mat, correction=w,
+        field_strength=strength,
         before=_norm_stats(m[keep], strength), after=_norm_stats((m[keep] - b) @ w.T, strength),
         n_inliers=n_in, span=DataSpan.of(source, t, n, coverage), reference=reference,
         residual_rms_uT=float(np.sqrt(np.mean(np.sum(resid**2, axis=1)))),

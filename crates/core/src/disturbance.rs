@@ -46,6 +46,10 @@ pub struct DisturbanceSettings {
     /// After a disturbance the field must agree with the reference for this long, s, before
     /// it is used again: samples that agree by chance amid a disturbance are not used.
     pub mag_undisturbed_time: f64,
+    /// Time constant of a low-pass of the NED field before its norm and dip are judged, s (0:
+    /// each sample alone). The NED field of an undisturbed sensor is constant however it turns,
+    /// so averaging removes the sensor noise and lets the tolerances be a few times tighter.
+    pub mag_lp_tau: f64,
 }
 
 impl Default for DisturbanceSettings {
@@ -65,6 +69,7 @@ impl Default for DisturbanceSettings {
             mag_accept_time: 10.0,
             mag_new_min_gyro: 0.35,
             mag_undisturbed_time: 0.5,
+            mag_lp_tau: 0.0,
         }
     }
 }
@@ -92,6 +97,7 @@ impl DisturbanceSettings {
             (self.mag_accept_time, "mag_accept_time must be non-negative (s)"),
             (self.mag_new_min_gyro, "mag_new_min_gyro must be non-negative (rad/s)"),
             (self.mag_undisturbed_time, "mag_undisturbed_time must be non-negative (s)"),
+            (self.mag_lp_tau, "mag_lp_tau must be non-negative (s)"),
         ];
         for (v, msg) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
@@ -191,6 +197,8 @@ pub struct MagMonitor {
     /// Since when the field has agreed with the reference, s.
     undisturbed_since: f64,
     last_t: Option<f64>,
+    /// The low-passed NED field (`mag_lp_tau`), uT.
+    lp: Option<Vector3<f64>>,
 }
 
 /// What the monitor decided about one magnetometer sample.
@@ -210,6 +218,13 @@ impl MagMonitor {
     pub fn check(&mut self, s: &DisturbanceSettings, t: f64, m_n: &Vector3<f64>, turn_rate: f64) -> MagVerdict {
         let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
         self.last_t = Some(t);
+        let m_n = &if s.mag_lp_tau > 0.0 && m_n.iter().all(|v| v.is_finite()) {
+            let lp = self.lp.get_or_insert(*m_n);
+            *lp += (m_n - *lp) * lowpass_weight(dt, s.mag_lp_tau);
+            *lp
+        } else {
+            *m_n
+        };
         let norm = m_n.norm();
         // A zero (or non-finite) field has no direction to judge.
         if norm.is_nan() || norm <= 0.0 {
@@ -349,6 +364,33 @@ mod tests {
         assert!(verdicts.iter().filter(|(t, _)| *t < 17.95).all(|(_, v)| *v == MagVerdict::Disturbed));
         assert_eq!(m.check(&s, 21.0, &magnet, 1.0), MagVerdict::Accepted);
         assert_eq!(m.check(&s, 21.1, &earth, 1.0), MagVerdict::Disturbed);
+    }
+
+    #[test]
+    fn low_pass_averages_noise_and_delays_a_step() {
+        let s = DisturbanceSettings { mag_norm_tol: 0.01, mag_dip_tol: 0.01, mag_lp_tau: 0.5, ..Default::default() };
+        let raw = DisturbanceSettings { mag_lp_tau: 0.0, ..s };
+        let (mut m, mut m_raw) = (MagMonitor::default(), MagMonitor::default());
+        let earth = Vector3::new(20.0, 0.0, 40.0);
+        // Alternating +-1.5 % norm errors: each sample alone fails the 1 % test; the average passes.
+        let mut raw_rejected = 0;
+        for k in 0..200 {
+            let x = earth * if k == 0 { 1.0 } else if k % 2 == 0 { 1.015 } else { 0.985 };
+            let t = k as f64 * 0.01;
+            assert_ne!(m.check(&s, t, &x, 0.0), MagVerdict::Disturbed, "sample {k}");
+            raw_rejected += usize::from(m_raw.check(&raw, t, &x, 0.0) == MagVerdict::Disturbed);
+        }
+        assert!(raw_rejected > 150, "raw rejected {raw_rejected}");
+        // A 5 % step shows after ln(5 / 4) tau ~ 0.11 s of the average (1 % of 5 %).
+        let mut first = None;
+        for k in 0..100 {
+            let t = 2.0 + k as f64 * 0.01;
+            if m.check(&s, t, &(earth * 1.05), 0.0) == MagVerdict::Disturbed && first.is_none() {
+                first = Some(t - 2.0);
+            }
+        }
+        let first = first.expect("step detected");
+        assert!((0.08..0.16).contains(&first), "detected after {first} s");
     }
 
     #[test]

@@ -12,7 +12,9 @@
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
+use crate::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::driver::{flags, Estimator, Output};
+use crate::eskf::es_flags;
 use crate::fmath::{cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
 use crate::rotation::euler_from_quat;
@@ -53,6 +55,12 @@ pub struct FilterSettings {
     pub init_tilt_sigma: f64,
     pub init_heading_sigma: f64,
     pub init_bias_sigma: f64,
+    /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
+    /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
+    /// default (`mag_rejection` false): a raw field's norm varies by tens of percent as the
+    /// vehicle turns, so the gate is for a field-calibrated magnetometer (`estimate` turns it on
+    /// with an ellipsoid or vector calibration).
+    pub mag_gate: DisturbanceSettings,
 }
 
 impl Default for FilterSettings {
@@ -72,6 +80,7 @@ impl Default for FilterSettings {
             init_tilt_sigma: 2.0 * deg,
             init_heading_sigma: 5.0 * deg,
             init_bias_sigma: 0.5 * deg,
+            mag_gate: DisturbanceSettings { mag_rejection: false, ..Default::default() },
         }
     }
 }
@@ -80,6 +89,7 @@ impl FilterSettings {
     /// Checks every value, naming the first invalid one.
     pub fn validate(&self) -> Result<(), &'static str> {
         self.aiding.validate()?;
+        self.mag_gate.validate()?;
         let positive = [
             (self.gyro_noise, "gyro_noise must be positive (rad/s/√Hz)"),
             (self.tilt_noise, "tilt_noise must be positive (rad)"),
@@ -203,6 +213,9 @@ pub struct EulerFilter<C: Correction> {
     initialised: bool,
     heading_set: bool,
     pending_mag: Option<Vector3<f64>>,
+    mag_monitor: MagMonitor,
+    /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
+    rate: Vector3<f64>,
     gates: [Gate; 4],
     intervals: [Interval; 3],
     flags: u32,
@@ -221,6 +234,8 @@ impl<C: Correction> EulerFilter<C> {
             initialised: false,
             heading_set: false,
             pending_mag: None,
+            mag_monitor: MagMonitor::default(),
+            rate: Vector3::zeros(),
             gates: [Gate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
             flags: 0,
@@ -328,6 +343,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         let dt = t - self.t;
         let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
+        self.rate = w;
         if dt > 0.0 {
             let e = self.euler();
             self.flags |= self.corr.predict(&self.s, &e, &w, dt);
@@ -384,9 +400,23 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         let dt_mag = self.intervals[HEADING].tick(t);
         let yaw = self.aiding.heading(mag, self.x[0], self.x[1]);
+        let verdict = if self.s.mag_gate.mag_rejection {
+            let m_n = dcm_from_euler(&self.euler()) * mag;
+            self.mag_monitor.check(&self.s.mag_gate, t, &m_n, self.rate.norm())
+        } else {
+            MagVerdict::Accepted
+        };
         if !self.heading_set {
             self.set_heading(yaw);
             return;
+        }
+        match verdict {
+            MagVerdict::Disturbed => {
+                self.flags |= es_flags::MAG_DISTURBED;
+                return;
+            }
+            MagVerdict::NewField => self.flags |= es_flags::MAG_NEW_FIELD,
+            MagVerdict::Accepted => {}
         }
         let r = self.s.heading_noise * self.s.heading_noise;
         if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {

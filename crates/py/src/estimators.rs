@@ -311,12 +311,27 @@ pub(crate) fn aiding_names() -> Vec<&'static str> {
     AIDING_PLAIN.iter().copied().chain(["body_velocity", "heading_correction"]).collect()
 }
 
+// The magnetic field-norm / dip gate: `mag_gate` of the Euler filters, part of the ES
+// disturbance settings.
+settings_table!(
+    MAG_GATE_NAMES, set_mag_gate, mag_gate_to_dict, DisturbanceSettings,
+    [mag_rejection, mag_norm_tol, mag_dip_tol, mag_ref_tau, mag_accept_time, mag_new_min_gyro, mag_undisturbed_time,
+     mag_lp_tau],
+    |_s: &mut DisturbanceSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
+    |_d: &Bound<'_, PyDict>, _s: &DisturbanceSettings| Ok(())
+);
+
 settings_table!(
     EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
     [gyro_bias, gyro_noise, bias_walk, tilt_noise, heading_noise, course_noise, accel_meas_noise, gate_sigma,
      gate_recover, init_tilt_sigma, init_heading_sigma, init_bias_sigma],
-    |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| set_aiding(&mut s.aiding, k, v),
-    |d: &Bound<'_, PyDict>, s: &EkfSettings| aiding_to_dict(d, &s.aiding)
+    |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| {
+        if set_mag_gate(&mut s.mag_gate, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
+    },
+    |d: &Bound<'_, PyDict>, s: &EkfSettings| {
+        mag_gate_to_dict(d, &s.mag_gate)?;
+        aiding_to_dict(d, &s.aiding)
+    }
 );
 
 /// Generates an estimator class with the shared batch (`process`) and streaming (`update_*`)
@@ -429,7 +444,7 @@ estimator_class!(
     /// Euler-angle Extended Kalman Filter (SYSTEM.md section 6). Keyword settings (SI units:
     /// rad, rad/s, m/s^2, m/s, s) are listed by `setting_names()`.
     PyEkf, "EKF", Ekf, EkfSettings, Ekf::new, set_ekf, ekf_to_dict,
-    EKF_NAMES.iter().copied().chain(aiding_names()).collect(), no_stats
+    EKF_NAMES.iter().chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect(), no_stats
 );
 
 /// The gain policy as two settings: `gain_policy` ("every-step", "periodic", "on-change") and
@@ -486,7 +501,7 @@ estimator_class!(
     /// measurements as the EKF: `horizon` T_p (s), `terms` N, `alpha` (1/s), `gain_policy`
     /// and `gain_param`, plus every EKF setting (used as the weights Q, R).
     PyMpo, "MPO", Mpo, MpoSettings, Mpo::new, set_mpo, mpo_to_dict,
-    MPO_NAMES.iter().copied().chain(["gain_policy", "gain_param"]).chain(EKF_NAMES.iter().copied()).chain(aiding_names()).collect(),
+    MPO_NAMES.iter().copied().chain(["gain_policy", "gain_param"]).chain(EKF_NAMES.iter().copied()).chain(MAG_GATE_NAMES.iter().copied()).chain(aiding_names()).collect(),
     mpo_stats
 );
 
@@ -527,10 +542,8 @@ use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
 
 settings_table!(
     DISTURBANCE_NAMES, set_disturbance, disturbance_to_dict, DisturbanceSettings,
-    [rest_detection, rest_gyro, rest_accel, rest_time, rest_filter_tau, rest_bias_noise, accel_recover_time,
-     mag_rejection, mag_norm_tol, mag_dip_tol, mag_ref_tau, mag_accept_time, mag_new_min_gyro, mag_undisturbed_time],
-    |_s: &mut DisturbanceSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
-    |_d: &Bound<'_, PyDict>, _s: &DisturbanceSettings| Ok(())
+    [rest_detection, rest_gyro, rest_accel, rest_time, rest_filter_tau, rest_bias_noise, accel_recover_time],
+    set_mag_gate, mag_gate_to_dict
 );
 
 settings_table!(
@@ -547,7 +560,7 @@ settings_table!(
 );
 
 fn es_names() -> Vec<&'static str> {
-    ES_NAMES.iter().chain(DISTURBANCE_NAMES).copied().chain(aiding_names()).collect()
+    ES_NAMES.iter().chain(DISTURBANCE_NAMES).chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect()
 }
 
 estimator_class!(
