@@ -11,11 +11,13 @@ is the track), the 3-D ellipsoid fit when it does not refuse. Each is applied by
 over the run, next to the undistorted run ``simulate(scenario, s, distortion=False)``.
 
 The disturbances (car: road anomalies of 2-5 s; flight: an electrical load of 3-8 uT switched on
-for 30-120 s, twice) are not part of any calibration, and the estimators have no field-consistency
-gate yet. Rows "..., norm screen": the field calibrated and screened by
-``mpo_ahrs.calibrate.screen_field`` (norm test, no truth used); rows "..., disturbances masked":
-the magnetometer samples inside the simulator's disturbance intervals dropped (an oracle: the best
-such a gate could do).
+for 30-120 s, twice) are not part of any calibration: with a field calibration (vector,
+ellipsoid) ``estimate`` turns on the EKF's online field-norm / dip gate (``estimate.FIELD_GATE``);
+rows "..., no gate": the same without it; "..., norm screen": the field calibrated and screened
+offline by ``mpo_ahrs.calibrate.screen_field`` (norm test, no truth used, gate off); "...,
+disturbances masked": the magnetometer samples inside the simulator's disturbance intervals
+dropped (an oracle). Car rows "vector level, EKF attitude" and "harmonic centred" use only what a
+car's user has (no reference INS).
 
     python bench/calibrated_accuracy.py [--first 1000] [--seeds 20] [--scenarios car flight] [--json F]
 """
@@ -37,10 +39,11 @@ from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.sim import simulate
 
 ANGLES = ("roll", "pitch", "yaw")
+CALS = ("vector", "vector level, EKF attitude", "harmonic", "harmonic centred", "ellipsoid")
 
 
-def mean_abs(log: SensorLog, cal: Any = None) -> list[float]:
-    est, _ = estimate(log, "ekf", mag_cal=cal)
+def mean_abs(log: SensorLog, cal: Any = None, settings: dict[str, Any] | None = None) -> list[float]:
+    est, _ = estimate(log, "ekf", mag_cal=cal, settings=settings)
     summary, _ = evaluate_log(est)
     return [summary["errors_deg"][a]["mean"] for a in ANGLES]
 
@@ -66,6 +69,10 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
         "harmonic": lambda: calibrate_harmonic(cal_log, "gps" if scenario == "car" else "ref"),
         "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto"),
     }
+    if scenario == "car":
+        # What a car's user has: no reference INS, the EKF without magnetometer and the GPS course.
+        fits["vector level, EKF attitude"] = lambda: calibrate_vector(cal_log, "ekf", model="level")
+        fits["harmonic centred"] = lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel", centre="gps")
     for name, fit in fits.items():
         try:
             cal = fit()
@@ -73,7 +80,8 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
             row["refusals"][name] = str(e).split(": ", 1)[-1]
             continue
         row[name] = mean_abs(ev, cal)
-        if name != "harmonic":
+        if not name.startswith("harmonic"):
+            row[f"{name}, no gate"] = mean_abs(ev, cal, {"mag_rejection": False})
             row[f"{name}, norm screen"] = mean_abs(screen_field(ev, cal))
         row[f"{name}, disturbances masked"] = mean_abs(masked(ev), cal)
     return row
@@ -81,8 +89,8 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
 
 def table(scenario: str, rows: list[dict[str, Any]]) -> str:
     keys = ["undistorted", "uncalibrated"]
-    for name in ("vector", "harmonic", "ellipsoid"):
-        keys += [name, f"{name}, norm screen", f"{name}, disturbances masked"]
+    for name in CALS:
+        keys += [name, f"{name}, no gate", f"{name}, norm screen", f"{name}, disturbances masked"]
     und = np.array([r["undistorted"] for r in rows])
     lines = [f"{scenario}, seeds {rows[0]['seed']}-{rows[-1]['seed']}: EKF mean absolute error (deg), mean ± std "
              "over seeds; Δ = mean difference to the undistorted runs of the same seeds (max over seeds)",
@@ -96,7 +104,7 @@ def table(scenario: str, rows: list[dict[str, Any]]) -> str:
         cells = [f"{v[:, k].mean():.3f} ± {v[:, k].std():.3f}" for k in range(3)]
         cells += [f"{d[:, k].mean():+.3f} ({d[:, k].max():+.3f})" for k in range(3)]
         lines.append(f"| {key} | {len(have)} | " + " | ".join(cells) + " |")
-    for name in ("vector", "harmonic", "ellipsoid"):
+    for name in CALS:
         refused = [r["refusals"][name] for r in rows if name in r["refusals"]]
         if refused:
             lines.append(f"{name} refused on {len(refused)} of {len(rows)} calibration drives, e.g.: {refused[0]}")

@@ -33,10 +33,11 @@ import numpy as np
 from mpo_ahrs.calibrate import (
     calibrate_ellipsoid,
     calibrate_harmonic,
-    calibrate_vector,
     heading_errors,
     magnetic_heading,
+    vector_data,
 )
+from mpo_ahrs.magcal import fit_vector
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.rotations import euler_to_dcm, quat_to_dcm, quat_to_euler, wrap_pi
 from mpo_ahrs.sim import simulate
@@ -99,10 +100,36 @@ def hard_iron_ratio(log: SensorLog) -> float:
 
 
 def recovery(cal: Any, log: SensorLog) -> dict[str, float]:
+    """Errors of the recovered hard and soft iron relative to the simulated ones' size. For the
+    "level" model (``cal.model == "vector-level"``) the targets are what it determines: ``S``
+    with ``S_zz = 1`` and ``b_z`` the effective vertical offset ``b_z + (S_zz - 1) m_D``;
+    ``hard_z_rel`` is then the error of that offset relative to |b|."""
     s, b = np.array(log.meta["soft_iron"]), np.array(log.meta["hard_iron_uT"])
-    return {"hard_rel": float(np.linalg.norm(cal.offset - b) / np.linalg.norm(b)),
-            "soft_rel": float(np.linalg.norm(cal.soft_iron - s) / np.linalg.norm(s)),
-            "soft_rel_dev": float(np.linalg.norm(cal.soft_iron - s) / np.linalg.norm(s - np.eye(3)))}
+    s_t, b_t = s.copy(), b.copy()
+    if cal.model == "vector-level":
+        b_t[2] += (s[2, 2] - 1.0) * float(log.meta["earth_field_ned_uT"][2])
+        s_t[2, 2] = 1.0
+    return {"hard_rel": float(np.linalg.norm(cal.offset - b_t) / np.linalg.norm(b)),
+            "hard_h_rel": float(np.linalg.norm(cal.offset[:2] - b_t[:2]) / np.linalg.norm(b)),
+            "soft_rel": float(np.linalg.norm(cal.soft_iron - s_t) / np.linalg.norm(s)),
+            "soft_rel_dev": float(np.linalg.norm(cal.soft_iron - s_t) / np.linalg.norm(s - np.eye(3)))}
+
+
+def _vector_fits(log: SensorLog, attitude: str, models: tuple[str, ...]) -> dict[str, Any]:
+    """``fit_vector`` of each model on one ``vector_data`` set (an EKF attitude is run once);
+    a refusal is returned as its message."""
+    src = log.meta.get("source", "<memory>")
+    try:
+        t, m, expected, what = vector_data(log, attitude)
+    except LogError as e:
+        return {mdl: str(e).split(": ", 1)[-1] for mdl in models}
+    out: dict[str, Any] = {}
+    for mdl in models:
+        try:
+            out[mdl] = fit_vector(m, expected, t=t, source=f"{src} [{what}]", reference=what, model=mdl)
+        except ValueError as e:
+            out[mdl] = str(e)
+    return out
 
 
 def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
@@ -116,17 +143,23 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
     fits = {
         "harmonic": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="ref"),
         "harmonic_accel": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel"),
+        "harmonic_centred": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="ref", centre="gps"),
+        "harmonic_centred_accel": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel", centre="gps"),
         "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto"),
-        "vector": lambda: calibrate_vector(cal_log, "ref"),
-        "vector_ins": lambda: calibrate_vector(cal_ins, "ref"),
-        "vector_ekf": lambda: calibrate_vector(cal_log, "ekf"),
-        "vector_gps": lambda: calibrate_vector(cal_log, "gps"),
     }
     for name, fit in fits.items():
         try:
             cals[name] = fit()
         except LogError as e:
             refusals[name] = str(e).split(": ", 1)[-1]
+    for suffix, log, attitude in (("", cal_log, "ref"), ("_ins", cal_ins, "ref"), ("_ekf", cal_log, "ekf"),
+                                  ("_gps", cal_log, "gps")):
+        for mdl, res in _vector_fits(log, attitude, ("general", "level")).items():
+            name = ("vector" if mdl == "general" else "vector_level") + suffix
+            if isinstance(res, str):
+                refusals[name] = res.split(": ", 1)[-1]
+            else:
+                cals[name] = res
     t, e_raw = heading_errors(ev_log)
     clean = clean_mask(ev_log, t)
     row: dict[str, Any] = {"vehicle": vehicle, "refusals": refusals, "hard_iron_ratio": hard_iron_ratio(cal_log),
@@ -134,8 +167,10 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
     for name, cal in cals.items():
         e = heading_errors(ev_log, cal)[1]
         row[name], row[f"{name}_all"] = rms_deg(e[clean]), rms_deg(e)
+    for name in ("harmonic", "harmonic_centred"):
+        if name in cals:
+            row[f"{name}_fit_rms"] = math.degrees(cals[name].rms_residual)
     if "harmonic" in cals:
-        row["harmonic_fit_rms"] = math.degrees(cals["harmonic"].rms_residual)
         e_h = heading_errors(ev_log, cals["harmonic"])[1]
         tilt = tilt_term(ev_log)
         pitch = np.abs(quat_to_euler(ev_log["ref"].data)[1])
@@ -147,16 +182,33 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
         row["pitch_bins"] = []
         for lo, hi in zip(PITCH_BINS_DEG[:-1], PITCH_BINS_DEG[1:]):
             k = clean & (pitch >= lo * DEG) & (pitch < hi * DEG)
+            e_c = heading_errors(ev_log, cals["harmonic_centred"])[1] if "harmonic_centred" in cals else None
             row["pitch_bins"].append({"n": int(k.sum()), "harmonic": rms_deg(e_h[k]) if k.any() else None,
-                                      "tilt_term": rms_deg(tilt[k]) if k.any() else None})
+                                      "tilt_term": rms_deg(tilt[k]) if k.any() else None,
+                                      "centred": rms_deg(e_c[k]) if k.any() and e_c is not None else None})
         row["hard_iron_z_uT"] = float(ev_log.meta["hard_iron_uT"][2])
-    for name in ("vector", "vector_ins", "vector_ekf", "vector_gps", "ellipsoid"):
+    for name in VECTOR_ROWS + ("ellipsoid",):
         if name in cals:
             row[f"{name}_recovery"] = recovery(cals[name], cal_log)
             if hasattr(cals[name], "conditioning"):
                 row[f"{name}_sigma_b_uT"] = cals[name].conditioning["sigma_offset_uT"]
                 row[f"{name}_cond"] = cals[name].conditioning["cond"]
     return row
+
+
+ROW_LABELS = {
+    "uncal": "none", "harmonic": "harmonic (paper), GPS course, ref tilt",
+    "harmonic_accel": "harmonic (paper), GPS course, levelled tilt",
+    "harmonic_centred": "harmonic centred (GPS level-model offset), GPS course, ref tilt",
+    "harmonic_centred_accel": "harmonic centred, GPS course, levelled tilt (no reference at all)",
+    "ellipsoid": "ellipsoid (3-D, auto)",
+    "vector": "vector, true attitude", "vector_ins": "vector, reference INS attitude",
+    "vector_ekf": "vector, EKF attitude without magnetometer", "vector_gps": "vector, GPS course + levelled tilt",
+    "vector_level": "vector level model, true attitude", "vector_level_ins": "vector level model, reference INS",
+    "vector_level_ekf": "vector level model, EKF attitude without magnetometer",
+    "vector_level_gps": "vector level model, GPS course + levelled tilt",
+}
+VECTOR_ROWS = tuple(k for k in ROW_LABELS if k.startswith("vector"))
 
 
 def _stat(rows: list[dict[str, Any]], key: str) -> str:
@@ -170,31 +222,35 @@ def report(rows: list[dict[str, Any]]) -> str:
     lines = [f"{len(rows)} pairs, vehicles {rows[0]['vehicle']}-{rows[-1]['vehicle']}: RMS magnetic heading "
              "error on the evaluation drives (deg), mean ± std over pairs",
              "| calibration | road anomalies excluded | all samples |", "|---|---|---|"]
-    names = {"uncal": "none", "harmonic": "harmonic, GPS course, ref tilt",
-             "harmonic_accel": "harmonic, GPS course, levelled tilt", "ellipsoid": "ellipsoid (3-D, auto)",
-             "vector": "vector, true attitude", "vector_ins": "vector, reference INS attitude",
-             "vector_ekf": "vector, EKF attitude without magnetometer",
-             "vector_gps": "vector, GPS course + levelled tilt"}
-    for key, label in names.items():
+    for key, label in ROW_LABELS.items():
         lines.append(f"| {label} | {_stat(rows, key)} | {_stat(rows, key + '_all')} |")
-    for key in ("harmonic", "harmonic_accel", "ellipsoid", "vector", "vector_ins", "vector_ekf", "vector_gps"):
+    for key in ROW_LABELS:
         refused = [r["refusals"][key] for r in rows if key in r["refusals"]]
         if refused:
             lines.append(f"{key} refused on {len(refused)} of {len(rows)} drives, e.g.: {refused[0]}")
+    for key in ("harmonic", "harmonic_centred", "harmonic_centred_accel"):
+        worst = [r[key] for r in rows if key in r]
+        if worst:
+            lines.append(f"{key}: {sum(w < 3.0 for w in worst)} of {len(rows)} evaluation drives below 3 deg, "
+                         f"worst {max(worst):.2f} deg")
     lines.append(f"harmonic fit RMS on the calibration drives: {_stat(rows, 'harmonic_fit_rms')}")
-    for key in ("vector", "vector_ins", "vector_ekf", "vector_gps"):
+    for key in VECTOR_ROWS:
         rec = [r[f"{key}_recovery"] for r in rows if f"{key}_recovery" in r]
         if rec:
             h = np.array([x["hard_rel"] for x in rec]) * 100
+            hh = np.array([x["hard_h_rel"] for x in rec]) * 100
             s = np.array([x["soft_rel"] for x in rec]) * 100
             d = np.array([x["soft_rel_dev"] for x in rec]) * 100
-            lines.append(f"{key} recovery: |b_fit-b|/|b| mean {h.mean():.2f} % max {h.max():.2f} %; "
+            lines.append(f"{key} recovery ({len(rec)}): |b_fit-b|/|b| mean {h.mean():.2f} % max {h.max():.2f} % "
+                         f"(horizontal mean {hh.mean():.2f} % max {hh.max():.2f} %); "
                          f"||S_fit-S||/||S|| mean {s.mean():.3f} % max {s.max():.3f} %; "
                          f"||S_fit-S||/||S-I|| mean {d.mean():.2f} % max {d.max():.2f} %")
     lines.append("harmonic against r = |b_h|/H (horizontal error field over horizontal field), per vehicle:")
     for r in sorted(rows, key=lambda r: r["hard_iron_ratio"]):
         h = f"{r['harmonic']:.2f} deg" if "harmonic" in r else "refused (" + r["refusals"]["harmonic"].split(": ", 1)[-1][:60] + ")"
-        lines.append(f"  r {r['hard_iron_ratio']:.2f}: vehicle {r['vehicle']}, uncalibrated {r['uncal']:.1f} deg, harmonic {h}")
+        c = f"{r['harmonic_centred']:.2f} deg" if "harmonic_centred" in r else "refused"
+        lines.append(f"  r {r['hard_iron_ratio']:.2f}: vehicle {r['vehicle']}, uncalibrated {r['uncal']:.1f} deg, "
+                     f"harmonic {h}, centred {c}")
     lines.append("harmonic residual on the evaluation drives, decomposed (RMS deg):")
     lines.append(f"  tilt term (distortion x tilt, incl. the vertical hard iron): {_stat(rows, 'tilt_term')}")
     lines.append(f"  truncation term (level error beyond 5 terms): {_stat(rows, 'truncation_term')}")
@@ -207,7 +263,10 @@ def report(rows: list[dict[str, Any]]) -> str:
             n = sum(x["n"] for x in b)
             hr = math.sqrt(sum(x["n"] * x["harmonic"] ** 2 for x in b) / n)
             tt = math.sqrt(sum(x["n"] * x["tilt_term"] ** 2 for x in b) / n)
-            lines.append(f"  |pitch| {lo:.0f}-{hi:.0f} deg: {n} samples, residual {hr:.2f}, tilt term {tt:.2f}")
+            bc = [x for x in b if x["centred"] is not None]
+            cr = math.sqrt(sum(x["n"] * x["centred"] ** 2 for x in bc) / sum(x["n"] for x in bc)) if bc else math.nan
+            lines.append(f"  |pitch| {lo:.0f}-{hi:.0f} deg: {n} samples, residual {hr:.2f}, tilt term {tt:.2f}, "
+                         f"centred harmonic residual {cr:.2f}")
     return "\n".join(lines)
 
 
@@ -224,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(run_pair(v, a.duration))
         r = rows[-1]
         print(f"vehicle {v}: r {r['hard_iron_ratio']:.2f}, uncal {r['uncal']:.2f}, harmonic "
-              f"{r.get('harmonic', float('nan')):.2f}, vector {r.get('vector', float('nan')):.3f}, vector_ekf "
+              f"{r.get('harmonic', float('nan')):.2f}, centred {r.get('harmonic_centred', float('nan')):.2f}, vector {r.get('vector', float('nan')):.3f}, vector_ekf "
               f"{r.get('vector_ekf', float('nan')):.3f} deg "
               f"({time.time() - t0:.0f} s)", file=sys.stderr)
     print(report(rows))

@@ -153,6 +153,42 @@ def test_fit_vector_refuses_poor_data():
         fit_vector(m[:11], p[:11])
 
 
+def test_fit_vector_level_model_determines_what_a_level_vehicle_can():
+    """Hardly any tilt: ``b_z`` and ``S_zz`` enter only as ``b_z + S_zz m_D``; the general model
+    refuses, the level model returns everything else and that combination as its ``b_z``."""
+    rng = np.random.default_rng(8)
+    n = 4000
+    s_sym = np.array([[1.05, 0.04, -0.06], [0.04, 0.93, 0.05], [-0.06, 0.05, 1.07]])
+    p = orientations(rng, n, 0.02).inv().apply(EARTH_NED)
+    m = p @ s_sym.T + B + 0.1 * rng.standard_normal((n, 3))
+    with pytest.raises(ValueError, match="third direction.*model 'level'"):
+        fit_vector(m, p)
+    cal = fit_vector(m, p, model="level")
+    assert cal.model == "vector-level" and cal.soft_iron[2, 2] == 1.0
+    expected_s = s_sym.copy()
+    expected_s[2, 2] = 1.0
+    np.testing.assert_allclose(cal.soft_iron, expected_s, atol=0.003)
+    np.testing.assert_allclose(cal.soft_iron, cal.soft_iron.T)
+    b_eff = B + np.array([0.0, 0.0, (s_sym[2, 2] - 1.0) * EARTH_NED[2]])
+    np.testing.assert_allclose(cal.offset, b_eff, atol=0.1)
+    assert abs(cal.offset[2] - B[2]) > 2.0  # it is not b_z itself
+    # What the heading needs is exact: the calibrated field's heading at level is the true one.
+    yaw = np.linspace(0, 6 * np.pi, n)
+    level = p[np.abs(yaw % (2 * np.pi) - np.pi) < 3.0]
+    h = cal.apply(level @ s_sym.T + B)
+    np.testing.assert_allclose(wrap(np.arctan2(h[:, 1], h[:, 0]) - np.arctan2(level[:, 1], level[:, 0])), 0.0,
+                               atol=0.002)
+    # An attitude error of 0.3 deg in tilt (slowly varying) barely moves it.
+    e = np.column_stack([yaw, rng.uniform(-1, 1, (n, 2)) * 0.02 * DEG])
+    e_bad = e + np.column_stack([np.zeros(n), 0.3 * DEG * np.sin(yaw / 3)[:, None] * [1.0, -1.0]])
+    true_p = Rotation.from_euler("ZYX", e).inv().apply(EARTH_NED)
+    noisy = fit_vector(true_p @ s_sym.T + B + 0.1 * rng.standard_normal((n, 3)),
+                       Rotation.from_euler("ZYX", e_bad).inv().apply(EARTH_NED), model="level")
+    assert np.linalg.norm(noisy.offset - b_eff) < 0.05 * np.linalg.norm(B)
+    with pytest.raises(ValueError, match="vector model must be one of"):
+        fit_vector(m, p, model="diag")
+
+
 def test_vector_artefact_round_trip_and_estimate_applies_it(tmp_path):
     rng = np.random.default_rng(5)
     p = orientations(rng, 1000, 5.0).inv().apply(EARTH_NED)
@@ -246,6 +282,50 @@ def test_calibration_split_meets_the_targets(drives):
         assert np.linalg.norm(vector.soft_iron - soft) < 0.05 * np.linalg.norm(soft - np.eye(3)), v
         # The artefact says what the reference was.
         assert "GPS course" in harmonic.span.source and "declination 5.839" in harmonic.span.source
+
+
+def test_centred_harmonic_removes_the_hard_iron_first(drives, tmp_path):
+    """The centred method needs no reference attitude (GPS course, levelled accelerometer); it
+    removes the horizontal hard iron and the effective vertical offset, which the paper's five
+    terms cannot represent (higher harmonics, tilt term)."""
+    for v, (cal_log, ev_log) in drives.items():
+        paper = calibrate_harmonic(cal_log, "gps", roll_pitch="accel")
+        cal = calibrate_harmonic(cal_log, "gps", roll_pitch="accel", centre="gps")
+        hard, soft = np.array(cal_log.meta["hard_iron_uT"]), np.array(cal_log.meta["soft_iron"])
+        b_eff = hard + np.array([0.0, 0.0, (soft[2, 2] - 1.0) * cal_log.meta["earth_field_ned_uT"][2]])
+        # From the 1 Hz GPS course and the levelled accelerometer of half a drive: within 10 %
+        # (the harmonic terms take up the rest; the EKF attitude recovers it within 1 %).
+        assert np.linalg.norm(cal.offset - b_eff) < 0.10 * np.linalg.norm(hard), v
+        assert np.all(paper.offset == 0.0) and "centred" in cal.span.source
+        c, p = clean_rms_deg(ev_log, cal), clean_rms_deg(ev_log, paper)
+        assert c < 1.5 and c < 0.7 * p, (v, c, p)
+    path = tmp_path / "c.json"
+    cal.to_json(path)
+    back = load_calibration(path)
+    np.testing.assert_array_equal(back.offset, cal.offset)
+    # An artefact of the paper's method written before the offset existed still loads.
+    doc = json.loads(path.read_text())
+    del doc["model"]["offset_uT"]
+    path.write_text(json.dumps(doc))
+    assert np.all(load_calibration(path).offset == 0.0)
+    out = apply_calibration(ev_log, cal)
+    np.testing.assert_allclose(out["mag"].data, ev_log["mag"].data - cal.offset)
+    assert apply_calibration(ev_log, paper) is ev_log
+
+
+def test_field_calibrations_turn_on_the_field_gate(drives):
+    from mpo_ahrs.estimate import FIELD_GATE, calibration_settings, make_estimator
+
+    cal_log, _ = drives[PAIRS[0]]
+    vector = calibrate_vector(cal_log, "ref")
+    harmonic = calibrate_harmonic(cal_log, "gps")
+    for est in ("ekf", "mpo"):
+        s = make_estimator(est, cal_log.meta, calibration_settings(vector, est)).settings()
+        assert all(s[k] == v for k, v in FIELD_GATE.items()), est
+        assert make_estimator(est, cal_log.meta, calibration_settings(harmonic, est)).settings()["mag_rejection"] is False
+    assert make_estimator("ekf", {}).settings()["mag_rejection"] is False
+    # The error-state filters keep their own disturbance settings.
+    assert "mag_rejection" not in calibration_settings(vector, "eskf")
 
 
 def test_online_harmonic_converges_to_the_batch_fit_while_driving(drives):
@@ -350,6 +430,13 @@ def test_cli_calibrate(drives, tmp_path, capsys):
                                                         "harmonic_residual_vs_pitch.png"]
     assert main(["calibrate", "vector", str(path), "-o", str(tmp_path / "v.json"), "--plots", str(plots)]) == 0
     assert "predicted 1-sigma" in capsys.readouterr().out and (plots / "vector_field_clouds.png").exists()
+    assert main(["calibrate", "harmonic", str(path), "-o", str(tmp_path / "c.json"), "--centre", "gps"]) == 0
+    assert "centred: field offset" in capsys.readouterr().out
+    np.testing.assert_allclose(load_calibration(tmp_path / "c.json").offset,
+                               calibrate_harmonic(cal_log, centre="gps").offset, atol=1e-9)
+    assert main(["calibrate", "vector", str(path), "-o", str(tmp_path / "l.json"), "--model", "level"]) == 0
+    assert load_calibration(tmp_path / "l.json").model == "vector-level"
+    capsys.readouterr()
     assert main(["calibrate", "ellipsoid", str(path), "-o", str(tmp_path / "e.json")]) == 2
     assert "cover too little of the sphere" in capsys.readouterr().err
     assert not (tmp_path / "e.json").exists()

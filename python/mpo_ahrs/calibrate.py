@@ -16,7 +16,11 @@ Three calibrations (SYSTEM.md section 5; the fits themselves are in :mod:`mpo_ah
 * :func:`calibrate_vector` -- attitude-aided: ``m = S C_n^b m_n + b`` against the field the world
   model predicts in the body frame for a known attitude: ``"ref"``, the reference attitude;
   ``"ekf"``, the project's EKF run without the magnetometer (a car: GPS course as heading); or
-  ``"gps"``, GPS course plus levelled tilt at the fix times. Determined on a car drive.
+  ``"gps"``, GPS course plus levelled tilt at the fix times. Determined on a car drive; the
+  "level" model fixes the part a car cannot determine (``S_zz``: its ``b_z`` is the effective
+  vertical offset ``b_z + (S_zz - 1) m_D``).
+* the centred harmonic calibration (``calibrate_harmonic(..., centre=...)``): the level vector
+  model's offset removed first, then the five terms of the paper on what remains.
 
 Frames and units: body FRD, NED, field in uT, angles in rad unless a name says ``_deg``.
 """
@@ -539,15 +543,18 @@ def _print_span(cal: Any) -> None:
 
 def _cmd_harmonic(a: argparse.Namespace) -> int:
     log = _read(a.log)
-    data = harmonic_data(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg)
-    cal = _fit(log, data)
+    cal = calibrate_harmonic(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg, centre=a.centre)
     cal.to_json(a.output)
     coef = ", ".join(f"{n} {math.degrees(c):+.3f}" for n, c in zip("ABCDE", cal.coefficients))
     print(f"wrote {a.output}: harmonic calibration, coefficients (deg): {coef}")
+    if a.centre:
+        print(f"  centred: field offset {np.round(cal.offset, 3).tolist()} uT removed first (level vector model, "
+              f"attitude {a.centre})")
     print(f"  RMS heading error on the fitted data: {math.degrees(cal.rms_before):.2f} deg before, "
           f"{math.degrees(cal.rms_residual):.2f} deg after")
     _print_span(cal)
     if a.plots:
+        data = harmonic_data(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg, offset=cal.offset)
         for p in plot_harmonic(data, cal, a.plots):
             print(f"  plot: {p}")
     return 0
@@ -574,7 +581,7 @@ def _cmd_ellipsoid(a: argparse.Namespace) -> int:
 
 def _cmd_vector(a: argparse.Namespace) -> int:
     log = _read(a.log)
-    cal = calibrate_vector(log, a.attitude, a.min_speed, a.field_ned, a.date)
+    cal = calibrate_vector(log, a.attitude, a.min_speed, a.field_ned, a.date, model=a.model)
     cal.to_json(a.output)
     _print_field_cal(cal, a.output)
     c = cal.conditioning
@@ -623,6 +630,10 @@ def register_cli(subparsers: Any) -> None:
                    "accelerometer (default ref)")
     h.add_argument("--declination-deg", type=float, default=None,
                    help="magnetic declination, deg east (default: from the log's metadata)")
+    h.add_argument("--centre", choices=["gps", "ekf", "ref"], default=None,
+                   help="centred method: first fit and remove the hard iron (level vector model with this "
+                   "attitude: gps = course + levelled tilt, ekf = our EKF without magnetometer, ref = the reference); "
+                   "the five terms then model only the soft iron (default: the paper's method, no centring)")
     h.set_defaults(func=_cmd_harmonic)
 
     e = sub.add_parser("ellipsoid", help="attitude-independent hard/soft-iron ellipsoid fit")
@@ -643,4 +654,7 @@ def register_cli(subparsers: Any) -> None:
     v.add_argument("--field-ned", type=_field, default=None, metavar="N,E,D",
                    help="expected Earth field, uT NED (default: log metadata, else the WMM with --date)")
     v.add_argument("--date", type=float, default=None, help="decimal year for the world magnetic model")
+    v.add_argument("--model", choices=["general", "level"], default="general",
+                   help="general: any S (12 unknowns, needs tilt); level: symmetric S with S_zz = 1 and b_z the "
+                   "effective vertical offset b_z + (S_zz - 1) m_D, the part a car determines (default general)")
     v.set_defaults(func=_cmd_vector)
