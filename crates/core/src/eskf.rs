@@ -42,7 +42,8 @@ use crate::kinematics::propagate_quat;
 use crate::measurement::tilt_from_accel;
 use crate::rotation::{dcm_from_quat, euler_from_dcm, quat_exp, quat_from_euler, skew, wrap_pi, Euler};
 
-/// Status bits beyond [`flags`], specific to the error-state estimators.
+/// Status bits beyond [`flags`]: rest detection of the error-state estimators, and the verdicts of
+/// the magnetic field monitor (also set by the Euler filters' field gate, `FilterSettings::mag_gate`).
 pub mod es_flags {
     /// Rest detected: the gyro reading measured the bias.
     pub const REST: u32 = 1 << 14;
