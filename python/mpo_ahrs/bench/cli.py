@@ -1,0 +1,251 @@
+"""``mpo-ahrs bench broad FOLDER`` and ``mpo-ahrs bench speed``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..log import LogError
+from . import algorithms
+from .metric import errors_deg, group_table
+from .report import (format_groups, format_speed, format_summary, format_tagp, plot_groups, plot_trial_errors,
+                     run_name, write_csv, write_json, write_speed_csv)
+from .runner import Executor, Job, default_cache_dir
+from .speed import machine_info, measure, speed_table
+from .tagp import search, sweep_for
+from .trials import describe_trials, find_trials, load_trial, select_trials, trial_groups
+
+__all__ = ["register_cli", "run_broad", "make_run"]
+
+_DIMS = {"9D": True, "6D": False}
+
+
+def make_run(ex: Executor, alg: str, nine_d: bool, params: Mapping[str, Any], paths: Sequence[Path],
+             groups: Mapping[str, Sequence[str]], config: str, results: Sequence[Mapping[str, Any]] | None = None
+             ) -> dict[str, Any]:
+    """One run's report entry (see ``report``) from its jobs' results (computed or cached)."""
+    if results is None:
+        results = ex.run([Job.make(alg, nine_d, params, p) for p in paths], desc=f"{alg} {config}")
+    a = algorithms.ALGORITHMS[alg]
+    per = {r["trial"]: r["rmse"] for r in results}
+    kinds = ("total", "heading", "inclination") if nine_d else ("inclination", "total", "heading")
+    extra: dict[str, float] = {}
+    for r in results:
+        for k, v in r["extra"].items():
+            extra[k] = extra.get(k, 0.0) + v
+    return {"algorithm": alg, "label": a.label, "causal": a.causal, "dim": "9D" if nine_d else "6D",
+            "config": config, "params": dict(params), "per_trial": per, "groups": group_table(per, groups, kinds),
+            "errors": {r["trial"]: r["error"] for r in results if r["error"]}, "extra": extra,
+            "cpu_s": float(sum(r["cpu_s"] for r in results)), "samples": int(sum(r["samples"] for r in results))}
+
+
+def _algorithms(wanted: Sequence[str]) -> tuple[list[str], list[str]]:
+    names, skipped = [], []
+    for n in wanted:
+        msg = algorithms.missing_package(n)
+        if msg:
+            skipped.append(msg)
+        else:
+            names.append(n)
+    return names, skipped
+
+
+def run_broad(a: argparse.Namespace) -> dict[str, Any]:
+    """The ``bench broad`` command's work; returns the report (also printed and written)."""
+    t0 = time.perf_counter()
+    paths = select_trials(find_trials(a.folder), a.trials)
+    trials = [load_trial(str(p)) for p in paths]
+    print(describe_trials(a.folder, trials))
+    groups = trial_groups(trials)
+    names, skipped = _algorithms(a.algorithms)
+    for msg in skipped:
+        print(msg)
+    if not names:
+        raise LogError("none of the selected algorithms can run (their packages are missing)")
+    dims = [_DIMS[d] for d in a.dims]
+    cache = None if a.no_cache else Path(a.cache)
+    runs: list[dict[str, Any]] = []
+    with Executor(cache_dir=cache, workers=a.workers, scheduler=a.scheduler, progress=not a.quiet) as ex:
+        print(f"running on {ex.describe()}; cache: {cache or 'off'}")
+        jobs = {(n, d): [Job.make(n, d, {}, p) for p in paths] for n in names for d in dims}
+        flat = ex.run([j for js in jobs.values() for j in js], desc="defaults")
+        it = iter(flat)
+        for (n, d), js in jobs.items():
+            runs.append(make_run(ex, n, d, {}, paths, groups, "default", [next(it) for _ in js]))
+        if a.tagp:
+            for n in names:
+                for d in dims:
+                    sr = search(ex, n, d, paths, sweep_for(n, d, a.quick), log=(lambda s: None) if a.quiet else print)
+                    run = make_run(ex, n, d, sr.params, paths, groups, "tagp")
+                    run.update(objective=sr.value, evaluated=len(sr.history),
+                               history=[{"params": p, "objective": v} for p, v in sr.history])
+                    runs.append(run)
+        computed, cached = ex.computed, ex.cached
+        executor = ex.describe()
+    report = {"folder": str(a.folder),
+              "trials": [{"name": t.name, "groups": list(t.groups), "samples": len(t.t), "rate_hz": t.rate,
+                          "scored": int(t.scored.sum()), "file": t.path} for t in trials],
+              "groups": groups, "runs": runs, "skipped": skipped, "executor": executor,
+              "jobs": {"computed": computed, "cached": cached}, "wall_s": time.perf_counter() - t0,
+              "versions": {n: algorithms.version(n) for n in names},
+              "metric": "mean over trials of the per-trial RMSE over movement samples with a valid reference (deg)"}
+    _print(report)
+    if a.trial is not None:
+        report["trial_plot"] = str(_trial_plot(a, runs, paths))
+    if a.plots:
+        Path(a.plots).mkdir(parents=True, exist_ok=True)
+        report["group_plot"] = str(plot_groups(Path(a.plots) / "broad_groups.png", runs))
+        print(f"wrote {report['group_plot']}")
+    if a.json:
+        write_json(a.json, report)
+        print(f"wrote {a.json}")
+    if a.csv:
+        write_csv(a.csv, runs)
+        print(f"wrote {a.csv}")
+    return report
+
+
+def _print(report: Mapping[str, Any]) -> None:
+    runs = report["runs"]
+    print()
+    print(format_summary(runs))
+    for dim, kind in (("9D", "total"), ("9D", "heading"), ("6D", "inclination")):
+        table = format_groups(runs, dim, kind)
+        if table:
+            print()
+            print(table)
+    tagp = format_tagp(runs)
+    if tagp:
+        print()
+        print(tagp)
+    for r in runs:
+        if r["extra"]:
+            print(f"{run_name(r)} {r['dim']}: " + ", ".join(f"{k} {v:.0f}" for k, v in r["extra"].items()))
+        for t, e in r["errors"].items():
+            print(f"{run_name(r)} {r['dim']} failed on {t}: {e}")
+    j = report["jobs"]
+    print(f"\n{j['computed']} runs computed, {j['cached']} from the cache, {report['wall_s']:.0f} s")
+
+
+def _trial_plot(a: argparse.Namespace, runs: Sequence[Mapping[str, Any]], paths: Sequence[Path]) -> Path:
+    (p,) = select_trials(paths, [a.trial])
+    tr = load_trial(str(p))
+    series: dict[str, dict[str, Any]] = {}
+    for r in runs:
+        q, _ = algorithms.run(r["algorithm"], tr, r["dim"] == "9D", r["params"])
+        valid = np.all(np.isfinite(tr.ref), axis=1)
+        err = {k: np.full(len(tr.t), np.nan) for k in ("total", "heading", "inclination")}
+        for k, v in errors_deg(q[valid], tr.ref[valid]).items():
+            err[k][valid] = v
+        series[f"{run_name(r)} {r['dim']}"] = {"dim": r["dim"], **err}
+    Path(a.plots).mkdir(parents=True, exist_ok=True)
+    out = plot_trial_errors(Path(a.plots) / f"broad_trial_{tr.number}.png", tr.name, tr.t, tr.scored, series)
+    print(f"wrote {out}")
+    return out
+
+
+def _cmd_broad(a: argparse.Namespace) -> int:
+    if a.trial is not None and not a.plots:
+        raise LogError("--trial needs --plots DIR (where the error-over-time plot goes)")
+    if a.workers < 0:
+        raise LogError("--workers must be 0 (no Dask) or more")
+    run_broad(a)
+    return 0
+
+
+def _cmd_speed(a: argparse.Namespace) -> int:
+    if a.samples < 1000 or a.reps < 1:
+        raise LogError("--samples must be at least 1000 and --reps at least 1")
+    names, skipped = _algorithms(a.algorithms)
+    for msg in skipped:
+        print(msg)
+    os.sched_setaffinity(0, {a.cpu})
+    info = machine_info(names)
+    table = speed_table(measure(names, [_DIMS[d] for d in a.dims], a.samples, a.reps,
+                                None if a.quiet else print))
+    print(f"synthetic {a.samples} samples at 100 Hz, median of {a.reps} interleaved repetitions, CPU time, "
+          f"pinned to core {a.cpu}")
+    for k, v in info.items():
+        print(f"  {k}: {v}")
+    print(format_speed(table))
+    if a.json:
+        write_json(a.json, {"machine": info, "samples": a.samples, "reps": a.reps, "results": table,
+                            "skipped": skipped})
+        print(f"wrote {a.json}")
+    if a.csv:
+        write_speed_csv(a.csv, table)
+        print(f"wrote {a.csv}")
+    return 0
+
+
+def register_cli(subparsers: Any) -> None:
+    """Add ``mpo-ahrs bench broad FOLDER ...`` and ``mpo-ahrs bench speed ...``."""
+    b = subparsers.add_parser("bench", help="benchmarks: BROAD accuracy against the peer libraries, and speed",
+                              description="Benchmarks against the AHRS libraries users would otherwise pick.")
+    sub = b.add_subparsers(dest="bench_command", required=True)
+    all_algs = list(algorithms.ALGORITHMS)
+    alg_help = ("algorithms to run (default: all). Ours: " + ", ".join(algorithms.OURS) + " (Euler-angle EKF/MPO, "
+                "error-state ESKF/ESMPO); peers, skipped with a message when their package is missing: vqf (VQF "
+                "online), vqf-offline (offlineVQF, non-causal, reported apart), fusion (x-io Fusion, imufusion), "
+                "madgwick, mahony, ahrs-ekf (the ahrs package)")
+
+    r = sub.add_parser(
+        "broad", help="accuracy on the BROAD trials (official metric, per trial and group), with optional TAGP",
+        description="Run ours and the peer libraries on the BROAD benchmark's trials (HDF5 or MAT files in "
+        "FOLDER, groups from its trials.json), 9D (with magnetometer) and 6D (without), each with its "
+        "documented defaults, and score them with the benchmark's metric: per trial the RMSE (degrees) of the "
+        "total, heading and inclination errors over the movement samples with a valid optical reference; per "
+        "group the mean of its trials' RMSEs. 6D is judged on inclination. With --tagp, also the one parameter "
+        "set per algorithm and dimension minimising the mean total RMSE (9D) or inclination RMSE (6D) over the "
+        "given trials, swept on Dask; every run is cached so an interrupted sweep resumes.")
+    r.add_argument("folder", type=Path, help="folder with BROAD trial files (.hdf5/.h5/.mat) and trials.json")
+    r.add_argument("--algorithms", nargs="+", default=all_algs, choices=all_algs, metavar="ALG", help=alg_help)
+    r.add_argument("--dims", nargs="+", default=["9D", "6D"], choices=["9D", "6D"],
+                   help="9D: gyro, accelerometer and magnetometer; 6D: without the magnetometer (default both)")
+    r.add_argument("--trials", nargs="+", metavar="N", default=None,
+                   help="only these trials, by number (27) or full name (default: every trial in FOLDER)")
+    r.add_argument("--tagp", action="store_true",
+                   help="also run the TAGP parameter sweep of every selected algorithm (peers: every point of a "
+                   "small grid; ours: a coordinate search from the stored optimum); about 20 min on 2 cores for all")
+    r.add_argument("--quick", action="store_true",
+                   help="with --tagp: reduced grids (ours: the stored TAGP settings only), a few minutes")
+    r.add_argument("--workers", type=int, default=2,
+                   help="local Dask worker processes, one thread each (default 2; 0: run in this process, no Dask)")
+    r.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="use the existing Dask cluster at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of a local one; "
+                   "its workers must import mpo_ahrs and read FOLDER at the same path")
+    r.add_argument("--cache", metavar="DIR", default=str(default_cache_dir()),
+                   help="one JSON result per (algorithm, 9D/6D, parameters, trial, library version) (default "
+                   "%(default)s)")
+    r.add_argument("--no-cache", action="store_true", help="compute everything, store nothing")
+    r.add_argument("--json", metavar="FILE", help="write the whole report (per trial, per group, TAGP history) as JSON")
+    r.add_argument("--csv", metavar="FILE", help="write one row per (run, group) and per (run, trial) as CSV (deg)")
+    r.add_argument("--plots", metavar="DIR",
+                   help="write DIR/broad_groups.png: bar chart of the RMSE (deg) per group and algorithm")
+    r.add_argument("--trial", metavar="N", default=None,
+                   help="with --plots: also DIR/broad_trial_N.png, every run's error (deg) over time (s) on trial N")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bars or search log")
+    r.set_defaults(func=_cmd_broad)
+
+    s = sub.add_parser(
+        "speed", help="samples per second per core of every algorithm through its fastest API",
+        description="Throughput on one core, all algorithms in one run on the same synthetic arrays (100 Hz, "
+        "hand-held-like motion): ours through the batch `process`, VQF through updateBatch and offlineVQF, Fusion "
+        "through its per-sample update loop (it has no batch API), the ahrs filters through their array "
+        "constructors (pure Python: they get the first 10^4-2*10^5 samples only). Reported: median CPU time over "
+        "interleaved repetitions as samples/s, wall-clock beside, and the ratio to the fastest peer.")
+    s.add_argument("--algorithms", nargs="+", default=all_algs, choices=all_algs, metavar="ALG", help=alg_help)
+    s.add_argument("--dims", nargs="+", default=["9D", "6D"], choices=["9D", "6D"], help="default both")
+    s.add_argument("--samples", type=int, default=1_000_000, help="synthetic samples (default 10^6)")
+    s.add_argument("--reps", type=int, default=5, help="repetitions per case, median reported (default 5)")
+    s.add_argument("--cpu", type=int, default=0, help="core to pin the process to (default 0)")
+    s.add_argument("--json", metavar="FILE", help="write the results and the machine description as JSON")
+    s.add_argument("--csv", metavar="FILE", help="write one row per case as CSV")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    s.set_defaults(func=_cmd_speed)

@@ -1,0 +1,126 @@
+"""Throughput: samples per second on one core for every algorithm through its fastest API.
+
+Every algorithm's ``runner`` (the library call alone: ``process`` batch for ours,
+``VQF.updateBatch`` and ``offlineVQF``, Fusion's per-sample ``update`` loop, the ``ahrs`` array
+constructors) runs on the same synthetic arrays; the frame conversion and the input preparation
+are outside the timing. Repetitions of all cases are interleaved so that a change of load on a
+shared machine affects them alike, and the process is pinned to one core; the figure to trust
+is CPU time (median over repetitions), wall-clock is reported beside it. The pure-Python peers
+run on the first ``SLOW_SAMPLES`` samples only (their cost per sample is constant).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..rotations import euler_to_dcm
+from . import algorithms
+from .trials import Trial
+
+__all__ = ["synthetic", "synthetic_trial", "measure", "speed_table", "machine_info", "SLOW_SAMPLES"]
+
+#: Samples given to the algorithms without a compiled batch path (a full run would take minutes).
+SLOW_SAMPLES = {"fusion": 200_000, "madgwick": 20_000, "mahony": 20_000, "ahrs-ekf": 10_000}
+
+
+def synthetic(n: int, rate: float = 100.0, seed: int = 0) -> dict[str, np.ndarray]:
+    """``n`` samples at ``rate`` Hz of a sensor (FRD axes, NED) rolling (0.2 rad, 20 s period),
+    pitching (0.1 rad, 30 s) and turning one circle a minute, with gyro bias and uniform noise;
+    gyro rad/s, specific force m/s^2, field µT."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate
+    wr, wp, wy = 2 * np.pi / 20, 2 * np.pi / 30, 2 * np.pi / 60
+    roll, pitch, yaw = 0.2 * np.sin(wr * t), 0.1 * np.sin(wp * t), wy * t
+    droll, dpitch = 0.2 * wr * np.cos(wr * t), 0.1 * wp * np.cos(wp * t)
+    sf, cf, st, ct = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+    # Body rates from Euler rates (inverse of SYSTEM.md (4)).
+    gyr = np.column_stack([droll - wy * st, dpitch * cf + wy * sf * ct, -dpitch * sf + wy * cf * ct])
+    c_bn = euler_to_dcm(roll, pitch, yaw)  # (n, 3, 3) body-to-NED
+    acc = -np.einsum("kji,j->ki", c_bn, [0.0, 0.0, 9.80665])  # C_n^b (−g_n)
+    mag = np.einsum("kji,j->ki", c_bn, [26.4, 2.7, 39.9])
+    gyr += [0.004, -0.003, 0.002] + rng.uniform(-0.005, 0.005, (n, 3))
+    acc += rng.uniform(-0.05, 0.05, (n, 3))
+    mag += rng.uniform(-0.3, 0.3, (n, 3))
+    return {"t": t, "gyr": gyr, "acc": acc, "mag": mag}
+
+
+def synthetic_trial(n: int, rate: float = 100.0) -> Trial:
+    """``synthetic`` as a ``Trial`` (no reference) for the algorithms' runners."""
+    d = synthetic(n, rate)
+    return Trial("synthetic", "", (), rate, d["t"], np.ascontiguousarray(np.hstack([d["gyr"], d["acc"]])),
+                 np.ascontiguousarray(d["mag"]), np.full((n, 4), np.nan), np.zeros(n, bool))
+
+
+def _truncate(tr: Trial, n: int) -> Trial:
+    return Trial(tr.name, tr.path, tr.groups, tr.rate, tr.t[:n].copy(), np.ascontiguousarray(tr.imu[:n]),
+                 np.ascontiguousarray(tr.mag[:n]), tr.ref[:n], tr.scored[:n])
+
+
+def measure(names: Sequence[str], dims: Sequence[bool], samples: int, reps: int,
+            progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
+    """Median CPU and wall seconds of each (algorithm, 9D/6D) case, interleaved repetitions;
+    keys ``"vqf 9D"`` etc. Each case records its sample count."""
+    full = synthetic_trial(samples)
+    cases: dict[str, tuple[Callable[[], object], int]] = {}
+    for name in names:
+        n = min(samples, SLOW_SAMPLES.get(name, samples))
+        tr = full if n == samples else _truncate(full, n)
+        runner = algorithms.ALGORITHMS[name].runner
+        for nine_d in dims:
+            cases[f"{name} {'9D' if nine_d else '6D'}"] = (lambda r=runner, t=tr, d=nine_d: r(t, d, {}), n)
+    times: dict[str, dict[str, list[float]]] = {k: {"wall": [], "cpu": []} for k in cases}
+    for f, _ in cases.values():  # warm-up: imports, page-in of code and data
+        f()
+    for rep in range(reps):
+        if progress:
+            progress(f"repetition {rep + 1}/{reps}")
+        for key, (f, _) in cases.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            f()
+            times[key]["cpu"].append(time.process_time() - c0)
+            times[key]["wall"].append(time.perf_counter() - w0)
+    out = {}
+    for key, (_, n) in cases.items():
+        cpu, wall = statistics.median(times[key]["cpu"]), statistics.median(times[key]["wall"])
+        out[key] = {"samples": n, "cpu_s": cpu, "wall_s": wall, "samples_per_s_cpu": n / cpu,
+                    "samples_per_s_wall": n / wall, "raw_cpu_s": times[key]["cpu"]}
+    return out
+
+
+def speed_table(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Adds to each case its ratio (CPU samples/s) to the fastest peer of the same dimension."""
+    out = {k: dict(v) for k, v in results.items()}
+    for dim in ("9D", "6D"):
+        peers = [k for k in out if k.endswith(dim) and k.split()[0] in algorithms.PEERS]
+        if not peers:
+            continue
+        best = max(peers, key=lambda k: out[k]["samples_per_s_cpu"])
+        for k in out:
+            if k.endswith(dim):
+                out[k]["fastest_peer"] = best
+                out[k]["ratio_to_fastest_peer"] = out[k]["samples_per_s_cpu"] / out[best]["samples_per_s_cpu"]
+    return out
+
+
+def machine_info(names: Sequence[str]) -> dict[str, Any]:
+    """CPU model, core affinity, load, and the versions of what was timed."""
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {n: algorithms.version(n) for n in names}
+    return {"cpu": cpu, "logical_cpus": os.cpu_count(), "pinned_to": sorted(os.sched_getaffinity(0)),
+            "load_average": os.getloadavg(), "python": platform.python_version(), "numpy": np.__version__,
+            "platform": platform.platform(), "versions": versions}

@@ -1,0 +1,193 @@
+"""TAGP (trial-agnostic general parameters): the one parameter set per algorithm and dimension
+that minimises the mean total RMSE (9D) or the mean inclination RMSE (6D) over the given trials.
+
+Peers have one to three parameters: every combination of a small grid is run (``grid``). Ours
+have a dozen: a coordinate search from a start point (``coordinate``): one setting at a time over
+its values with the others at their best so far, for ``rounds`` passes or until nothing improves.
+The grids are sized so that the default sweep of every algorithm stays in the order of 20 min on
+two cores (the pure-Python ``ahrs`` filters dominate it: a few points each); ``quick`` shrinks
+them further (ours: the stored TAGP start point only).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .metric import objective
+from .runner import Executor, Job
+
+__all__ = ["Sweep", "sweep_for", "search", "SearchResult", "TAGP_START"]
+
+#: Start points of our error-state estimators: their TAGP optimum on the 22 shared BROAD trials
+#: (coordinate search, issue 7). SI units.
+_ES_COMMON_9D = {"accel_soft": 4.0, "rest_bias_noise": 0.001, "heading_noise": 0.8, "mag_dip_tol": 0.2,
+                 "accel_lp_tau": 1.5, "mag_undisturbed_time": 0.5, "accel_reject": 6.0}
+_ES_COMMON_6D = {"gyro_noise": 0.0005, "accel_soft": 4.0, "rest_gyro": 0.02, "rest_bias_noise": 0.03,
+                 "bias_walk": 3e-05, "accel_lp_tau": 3.0, "accel_reject": 6.0}
+TAGP_START: dict[tuple[str, str], dict[str, Any]] = {
+    ("eskf", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.002, "rest_gyro": 0.02, "tilt_noise": 0.08,
+                     "bias_walk": 3e-05, "mag_norm_tol": 0.2},
+    ("eskf", "6D"): {**_ES_COMMON_6D, "tilt_noise": 0.02},
+    ("esmpo", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.005, "rest_gyro": 0.1, "tilt_noise": 0.02,
+                      "bias_walk": 1e-05, "mag_norm_tol": 0.1, "mag_accept_time": 2.0, "mag_new_min_gyro": 0.1},
+    ("esmpo", "6D"): {**_ES_COMMON_6D, "gyro_noise": 0.001, "tilt_noise": 0.04, "rest_tau": 8.0},
+}
+
+#: Values the coordinate search tries for the error-state estimators (SI units).
+_ES_AXES: dict[str, list[Any]] = {
+    "gyro_noise": [0.0005, 0.001, 0.002, 0.005, 0.01],
+    "tilt_noise": [0.02, 0.04, 0.08, 0.15],
+    "heading_noise": [0.2, 0.4, 0.8, 1.5],
+    "bias_walk": [1e-6, 1e-5, 3e-5, 1e-4],
+    "accel_soft": [1.0, 2.0, 4.0],
+    "accel_reject": [3.0, 6.0, 12.0],
+    "mag_norm_tol": [0.1, 0.2, 0.3],
+    "mag_dip_tol": [0.1, 0.2, 0.3],
+    "rest_gyro": [0.02, 0.05, 0.1],
+    "rest_bias_noise": [0.001, 0.01, 0.03],
+    "accel_lp_tau": [0.5, 1.5, 3.0],
+    "mag_undisturbed_time": [0.5, 1.5],
+}
+_ESMPO_AXES = {"horizon": [5.0, 20.0, 60.0], "q_scale": [0.3, 1.0, 3.0], "rest_tau": [2.0, 8.0]}
+#: The Euler-angle EKF and MPO (the paper's formulation; no disturbance handling of their own).
+_EULER_AXES: dict[str, list[Any]] = {
+    "gyro_noise": [0.0003, 0.001, 0.003, 0.01],
+    "tilt_noise": [0.01, 0.035, 0.1, 0.3],
+    "heading_noise": [0.1, 0.2, 0.5, 1.0],
+    "bias_walk": [1e-6, 1e-5, 1e-4],
+    "accel_soft": [0.5, 2.0, 4.0],
+    "accel_reject": [2.0, 6.0],
+}
+_MPO_AXES = {"horizon": [0.5, 2.0, 10.0], "q_scale": [1.0, 10.0, 100.0]}
+#: Settings that only matter with the magnetometer: left out of the 6D searches.
+MAG_ONLY = {"heading_noise", "mag_norm_tol", "mag_dip_tol", "mag_accept_time", "mag_undisturbed_time",
+            "mag_new_min_gyro", "tauMag", "magnetic_rejection", "var_mag"}
+#: Fusion's rejection switched on (deg, and the timeout in samples, 5 s at BROAD's 286 Hz).
+_FUSION_REJECTION = [{}, {"acceleration_rejection": 10.0, "magnetic_rejection": 10.0, "rejection_timeout": 1430},
+                     {"acceleration_rejection": 20.0, "magnetic_rejection": 20.0, "rejection_timeout": 1430}]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """``mode`` "grid": every combination of ``axes``; "coordinate": a coordinate search from
+    ``start`` over the values of each axis, ``rounds`` passes. An axis value that is a dict is
+    merged into the parameters (several parameters that only make sense together)."""
+
+    mode: str
+    axes: Mapping[str, Sequence[Any]]
+    start: Mapping[str, Any]
+    rounds: int = 1
+
+    def points(self) -> list[dict[str, Any]]:
+        """The grid's parameter sets (grid mode)."""
+        names = list(self.axes)
+        return [_merge(self.start, dict(zip(names, combo))) for combo in itertools.product(*self.axes.values())]
+
+
+def _merge(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in update.items():
+        if isinstance(v, Mapping):
+            out.update(v)
+        else:
+            out[k] = v
+    return out
+
+
+def _no_mag(axes: Mapping[str, Sequence[Any]]) -> dict[str, Sequence[Any]]:
+    return {k: v for k, v in axes.items() if k not in MAG_ONLY}
+
+
+def sweep_for(algorithm: str, nine_d: bool, quick: bool = False) -> Sweep:
+    """The default (or ``quick``) sweep of an algorithm in 9D or 6D."""
+    dim = "9D" if nine_d else "6D"
+    if algorithm in ("eskf", "esmpo"):
+        axes = {**_ES_AXES, **(_ESMPO_AXES if algorithm == "esmpo" else {})}
+        return Sweep("coordinate", axes if nine_d else _no_mag(axes), TAGP_START[(algorithm, dim)],
+                     rounds=0 if quick else 1)
+    if algorithm in ("ekf", "mpo"):
+        axes = {**_EULER_AXES, **(_MPO_AXES if algorithm == "mpo" else {})}
+        if quick:
+            axes = {k: axes[k] for k in ("gyro_noise", "tilt_noise")}
+        return Sweep("coordinate", axes if nine_d else _no_mag(axes), {}, rounds=1)
+    if algorithm in ("vqf", "vqf-offline"):
+        axes = {"tauAcc": [1.0, 2.0, 3.0, 5.0, 8.0], "tauMag": [3.0, 9.0, 20.0, 40.0]}
+        if quick:
+            axes = {"tauAcc": [1.5, 3.0, 6.0], "tauMag": [9.0, 30.0]}
+        return Sweep("grid", axes if nine_d else _no_mag(axes), {})
+    if algorithm == "fusion":
+        gains = [0.1, 0.25, 0.5, 1.0] if not quick else [0.1, 0.5]
+        rej = _FUSION_REJECTION if nine_d else [{}, {"acceleration_rejection": 10.0, "rejection_timeout": 1430}]
+        return Sweep("grid", {"gain": gains, "rejection": rej if not quick else rej[:2]}, {})
+    if algorithm == "madgwick":
+        gains = ([0.003, 0.01, 0.041] if nine_d else [0.003, 0.01, 0.033]) if not quick else \
+            ([0.01, 0.041] if nine_d else [0.01, 0.033])
+        return Sweep("grid", {"gain": gains}, {})
+    if algorithm == "mahony":
+        axes: dict[str, Sequence[Any]] = {"k_P": [0.1, 0.3, 1.0], "k_I": [0.0, 0.3]}
+        if quick:
+            axes = {"k_P": [0.3, 1.0], "k_I": [0.3]}
+        return Sweep("grid", axes, {})
+    if algorithm == "ahrs-ekf":
+        # The defaults are variances 0.3², 0.5², 0.8²: scale the measurement noises together.
+        scales = [0.25, 1.0] if quick else [0.1, 0.3, 1.0]
+        pts = [{"var_acc": 0.5**2 / s, "var_mag": 0.8**2 / s} if nine_d else {"var_acc": 0.5**2 / s}
+               for s in scales]
+        return Sweep("grid", {"noise": pts}, {})
+    raise KeyError(algorithm)
+
+
+@dataclass
+class SearchResult:
+    """The best parameters found, their objective (deg), their per-trial results, and every
+    evaluated point as (params, objective)."""
+
+    params: dict[str, Any]
+    value: float
+    per_trial: dict[str, dict[str, float]]
+    history: list[tuple[dict[str, Any], float]]
+
+
+def search(ex: Executor, algorithm: str, nine_d: bool, paths: Sequence[Path | str], sweep: Sweep,
+           log: Callable[[str], None] = print) -> SearchResult:
+    """Run ``sweep`` over the trials ``paths`` on ``ex`` and return the best point."""
+    dim = "9D" if nine_d else "6D"
+    seen: dict[str, tuple[dict[str, Any], float, dict[str, dict[str, float]]]] = {}
+
+    def score_all(cands: list[dict[str, Any]], what: str) -> list[float]:
+        jobs = {i: [Job.make(algorithm, nine_d, c, p) for p in paths] for i, c in enumerate(cands)}
+        flat = [j for js in jobs.values() for j in js]
+        res = iter(ex.run(flat, desc=f"TAGP {algorithm} {dim} {what}"))
+        out = []
+        for i, c in enumerate(cands):
+            per = {r["trial"]: r["rmse"] for r in (next(res) for _ in jobs[i])}
+            v = objective(per, nine_d)
+            seen[repr(jobs[i][0].params)] = (c, v, per)
+            out.append(v)
+        return out
+
+    if sweep.mode == "grid":
+        pts = sweep.points()
+        score_all(pts, f"{len(pts)} points")
+    else:
+        best = dict(sweep.start)
+        best_v = score_all([best], "start")[0]
+        for r in range(sweep.rounds):
+            changed = False
+            for k, values in sweep.axes.items():
+                cands = [_merge(best, {k: v}) for v in values]
+                for c, v in zip(cands, score_all(cands, f"round {r + 1} {k}")):
+                    if v < best_v - 1e-6:
+                        best, best_v, changed = c, v, True
+                log(f"  {algorithm} {dim} round {r + 1}: {k} = {best.get(k, 'default')} -> {best_v:.3f}°")
+            if not changed:
+                break
+    params, value, per = min(seen.values(), key=lambda e: e[1])
+    if not math.isfinite(value):
+        log(f"  {algorithm} {dim}: every point of the sweep failed on some trial")
+    return SearchResult(params, value, per, [(c, v) for c, v, _ in seen.values()])
