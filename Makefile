@@ -31,4 +31,4 @@ test: build chromium
 
 bench: build
 	cargo bench -p mpo-ahrs-core
-	$(BIN)/python bench/throughput.py
+	$(BIN)/python -m mpo_ahrs.cli bench speed

@@ -2,7 +2,7 @@
 
     python bench/esmpo_cost.py [--samples 200000] [--reps 3]
 
-9D batch runs (``process``) on the synthetic 100 Hz data of ``bench/throughput.py``, one core.
+9D batch runs (``process``) on the synthetic 100 Hz data of ``mpo_ahrs.bench.speed`` (``mpo-ahrs bench speed``), one core.
 Reported per case: CPU microseconds per sample (median over repetitions) and the gain
 computations per run. ``every-step`` recomputes the gains at each IMU sample (the paper's
 policy) and is run on a tenth of the samples to keep the benchmark short.
@@ -16,9 +16,9 @@ import statistics
 import time
 
 import numpy as np
-from throughput import synthetic
 
 from mpo_ahrs import _core
+from mpo_ahrs.bench.speed import synthetic
 
 CASES = {
     "eskf": (_core.PyEskf, {}),

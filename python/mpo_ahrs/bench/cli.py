@@ -45,6 +45,22 @@ def make_run(ex: Executor, alg: str, nine_d: bool, params: Mapping[str, Any], pa
             "cpu_s": float(sum(r["cpu_s"] for r in results)), "samples": int(sum(r["samples"] for r in results))}
 
 
+def _overrides(items: Sequence[str], names: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """``ALG.KEY=VALUE`` items grouped per algorithm (values parsed as JSON where they can be)."""
+    from ..cli import _parse_settings
+
+    out: dict[str, dict[str, Any]] = {}
+    for key, value in _parse_settings(items).items():
+        alg, sep, setting = key.partition(".")
+        if not sep or not setting or alg not in algorithms.ALGORITHMS:
+            raise LogError(f"--set expects ALG.KEY=VALUE with ALG one of {', '.join(algorithms.ALGORITHMS)}; "
+                           f"got {key!r}")
+        if alg not in names:
+            raise LogError(f"--set {key}: {alg} is not among the algorithms run")
+        out.setdefault(alg, {})[setting] = value
+    return out
+
+
 def _algorithms(wanted: Sequence[str]) -> tuple[list[str], list[str]]:
     names, skipped = [], []
     for n in wanted:
@@ -68,6 +84,7 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
         print(msg)
     if not names:
         raise LogError("none of the selected algorithms can run (their packages are missing)")
+    overrides = _overrides(a.set, names)
     dims = [_DIMS[d] for d in a.dims]
     cache = None if a.no_cache else Path(a.cache)
     runs: list[dict[str, Any]] = []
@@ -78,6 +95,9 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
         it = iter(flat)
         for (n, d), js in jobs.items():
             runs.append(make_run(ex, n, d, {}, paths, groups, "default", [next(it) for _ in js]))
+        for n, params in overrides.items():
+            for d in dims:
+                runs.append(make_run(ex, n, d, params, paths, groups, "set"))
         if a.tagp:
             for n in names:
                 for d in dims:
@@ -165,10 +185,14 @@ def _cmd_speed(a: argparse.Namespace) -> int:
     names, skipped = _algorithms(a.algorithms)
     for msg in skipped:
         print(msg)
+    before = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {a.cpu})
-    info = machine_info(names)
-    table = speed_table(measure(names, [_DIMS[d] for d in a.dims], a.samples, a.reps,
-                                None if a.quiet else print))
+    try:
+        info = machine_info(names)
+        table = speed_table(measure(names, [_DIMS[d] for d in a.dims], a.samples, a.reps,
+                                    None if a.quiet else print))
+    finally:
+        os.sched_setaffinity(0, before)  # a caller in the same process (tests) keeps its cores
     print(f"synthetic {a.samples} samples at 100 Hz, median of {a.reps} interleaved repetitions, CPU time, "
           f"pinned to core {a.cpu}")
     for k, v in info.items():
@@ -210,6 +234,9 @@ def register_cli(subparsers: Any) -> None:
                    help="9D: gyro, accelerometer and magnetometer; 6D: without the magnetometer (default both)")
     r.add_argument("--trials", nargs="+", metavar="N", default=None,
                    help="only these trials, by number (27) or full name (default: every trial in FOLDER)")
+    r.add_argument("--set", action="append", default=[], metavar="ALG.KEY=VALUE",
+                   help="also run ALG with this parameter changed from its defaults, reported as 'set' (repeatable; "
+                   "ours in SI units, peers in their own, e.g. --set esmpo.gain_policy=every-step --set vqf.tauAcc=2)")
     r.add_argument("--tagp", action="store_true",
                    help="also run the TAGP parameter sweep of every selected algorithm (peers: every point of a "
                    "small grid; ours: a coordinate search from the stored optimum); about 20 min on 2 cores for all")

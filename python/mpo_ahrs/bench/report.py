@@ -91,9 +91,11 @@ def format_groups(runs: Sequence[Mapping[str, Any]], dim: str, kind: str) -> str
 
 
 def format_tagp(runs: Sequence[Mapping[str, Any]]) -> str:
-    """The TAGP parameter sets found, with the number of points evaluated."""
+    """The parameter sets of the TAGP runs (with the number of points evaluated) and of --set runs."""
     lines = []
     for r in _ordered(runs):
+        if r["config"] == "set":
+            lines.append(f"{r['label']} {r['dim']} set: {_short_params(r['params'])}")
         if r["config"] == "tagp":
             lines.append(f"{r['label']} {r['dim']} TAGP ({r.get('evaluated', '?')} points, objective "
                          f"{_f(r.get('objective'), 0, 3).strip()}°): {_short_params(r['params'])}")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
 import time
@@ -27,6 +28,9 @@ from .metric import trial_rmse
 from .trials import load_trial
 
 __all__ = ["Job", "Executor", "compute_job", "default_cache_dir", "METRIC_VERSION"]
+
+#: Rough cost per sample relative to a compiled batch filter (for the order of submission only).
+_RELATIVE_COST = {"ahrs-ekf": 1000, "madgwick": 500, "mahony": 500, "fusion": 20}
 
 #: Bump when the metric or the scored samples change: old cache entries then stop matching.
 METRIC_VERSION = 1
@@ -131,7 +135,7 @@ class Executor:
             else:
                 # One single-threaded process per worker: the peers' Python loops hold the GIL.
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             dashboard_address=None, silence_logs="error")
+                                             dashboard_address=":0", silence_logs=logging.ERROR)
                 self._client = Client(self._cluster)
         return self._client
 
@@ -198,8 +202,9 @@ class Executor:
             return
         from dask.distributed import as_completed
 
-        # Slow algorithms first, so that the cheap ones fill the gaps at the end.
-        order = sorted(jobs, key=lambda j: algorithms.ALGORITHMS[j.algorithm].ours)
+        # Longest first, so that the cheap runs fill the gaps at the end: the pure-Python peers cost
+        # up to a thousand times more per sample than the compiled ones.
+        order = sorted(jobs, key=lambda j: -_RELATIVE_COST.get(j.algorithm, 1))
         futures = {client.submit(compute_job, j, pure=False): j for j in order}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
