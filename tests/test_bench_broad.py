@@ -105,7 +105,8 @@ def test_metric_against_constructed_errors() -> None:
     r = trial_rmse(_scalar_first(est), _scalar_first(ref), mask)
     assert r["heading"] == pytest.approx(np.sqrt(np.mean(h[mask] ** 2)), abs=1e-8)
     assert r["inclination"] == pytest.approx(np.sqrt(np.mean(i[mask] ** 2)), abs=1e-6)
-    per = {"a": {"total": 1.0, "heading": 0.5, "inclination": 0.2}, "b": {"total": 3.0, "heading": 2.0, "inclination": 0.4},
+    per = {"a": {"total": 1.0, "heading": 0.5, "inclination": 0.2},
+           "b": {"total": 3.0, "heading": 2.0, "inclination": 0.4},
            "c": {"total": 2.0, "heading": 1.0, "inclination": 0.9}}
     table = group_table(per, {"all_trials": ["a", "b", "c"], "g": ["a", "c"], "absent": ["z"]})
     assert table["all_trials"]["total"] == pytest.approx(2.0) and table["all_trials"]["worst_trial"] == "b"
@@ -153,7 +154,8 @@ def test_mat_trial_scores_like_hdf5(tmp_path: Path, broad_paths: list[Path]) -> 
     assert mat.suffix == ".mat"
     ex = Executor(cache_dir=None, workers=0, progress=False)
     a, b = (ex.run([Job.make("vqf", True, {}, p)])[0] for p in (src, mat))
-    assert a["rmse"] == pytest.approx(b["rmse"], abs=1e-9) and load_trial(str(mat)).groups == load_trial(str(src)).groups
+    assert a["rmse"] == pytest.approx(b["rmse"], abs=1e-9)
+    assert load_trial(str(mat)).groups == load_trial(str(src)).groups
 
 
 def test_cache_resumes_and_survives_torn_files(tmp_path: Path, broad_paths: list[Path]) -> None:
@@ -199,7 +201,8 @@ def test_cli_json_on_two_trials(tmp_path: Path, capsys: pytest.CaptureFixture[st
     out = tmp_path / "r.json"
     csv_path = tmp_path / "r.csv"
     rc = main(["bench", "broad", str(BROAD), "--trials", "2", "27", "--algorithms", "eskf", "vqf", "--tagp",
-               "--quick", "--set", "vqf.tauAcc=2", "--workers", "0", "--cache", str(tmp_path / "c"), "--json", str(out), "--csv", str(csv_path),
+               "--quick", "--set", "vqf.tauAcc=2", "--workers", "0", "--cache", str(tmp_path / "c"),
+               "--json", str(out), "--csv", str(csv_path), "--markdown", str(tmp_path / "r.md"),
                "--plots", str(tmp_path / "p"), "--trial", "27", "-q"])
     assert rc == 0
     text = capsys.readouterr().out
@@ -222,6 +225,8 @@ def test_cli_json_on_two_trials(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert runs[("eskf", "9D", "default")]["groups"]["vibration"]["trials"] == 1
     assert (tmp_path / "p" / "broad_groups.png").stat().st_size > 10_000
     assert (tmp_path / "p" / "broad_trial_27.png").stat().st_size > 10_000
+    md = (tmp_path / "r.md").read_text()
+    assert "| ours ESKF TAGP |" in md and "| VQF default |" in md and "vibration (1)" in md
     rows = csv_path.read_text().splitlines()
     assert rows[0].startswith("algorithm,label,config,causal,dim,scope,name") and len(rows) > 20
 

@@ -14,8 +14,8 @@ import numpy as np
 from ..log import LogError
 from . import algorithms
 from .metric import errors_deg, group_table
-from .report import (format_groups, format_speed, format_summary, format_tagp, plot_groups, plot_trial_errors,
-                     run_name, write_csv, write_json, write_speed_csv)
+from .report import (format_groups, format_markdown, format_speed, format_speed_markdown, format_summary,
+                     format_tagp, plot_groups, plot_trial_errors, run_name, write_csv, write_json, write_speed_csv)
 from .runner import Executor, Job, default_cache_dir
 from .speed import machine_info, measure, speed_table
 from .tagp import search, sweep_for
@@ -128,6 +128,9 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
     if a.csv:
         write_csv(a.csv, runs)
         print(f"wrote {a.csv}")
+    if a.markdown:
+        Path(a.markdown).write_text(format_markdown(runs) + "\n")
+        print(f"wrote {a.markdown}")
     return report
 
 
@@ -205,6 +208,9 @@ def _cmd_speed(a: argparse.Namespace) -> int:
     if a.csv:
         write_speed_csv(a.csv, table)
         print(f"wrote {a.csv}")
+    if a.markdown:
+        Path(a.markdown).write_text(format_speed_markdown(table) + "\n")
+        print(f"wrote {a.markdown}")
     return 0
 
 
@@ -253,6 +259,7 @@ def register_cli(subparsers: Any) -> None:
     r.add_argument("--no-cache", action="store_true", help="compute everything, store nothing")
     r.add_argument("--json", metavar="FILE", help="write the whole report (per trial, per group, TAGP history) as JSON")
     r.add_argument("--csv", metavar="FILE", help="write one row per (run, group) and per (run, trial) as CSV (deg)")
+    r.add_argument("--markdown", metavar="FILE", help="write the summary and per-group tables (deg) as Markdown")
     r.add_argument("--plots", metavar="DIR",
                    help="write DIR/broad_groups.png: bar chart of the RMSE (deg) per group and algorithm")
     r.add_argument("--trial", metavar="N", default=None,
@@ -268,11 +275,15 @@ def register_cli(subparsers: Any) -> None:
         "constructors (pure Python: they get the first 10^4-2*10^5 samples only). Reported: median CPU time over "
         "interleaved repetitions as samples/s, wall-clock beside, and the ratio to the fastest peer.")
     s.add_argument("--algorithms", nargs="+", default=all_algs, choices=all_algs, metavar="ALG", help=alg_help)
-    s.add_argument("--dims", nargs="+", default=["9D", "6D"], choices=["9D", "6D"], help="default both")
-    s.add_argument("--samples", type=int, default=1_000_000, help="synthetic samples (default 10^6)")
+    s.add_argument("--dims", nargs="+", default=["9D", "6D"], choices=["9D", "6D"],
+                   help="9D: with the magnetometer; 6D: without (default both)")
+    s.add_argument("--samples", type=int, default=1_000_000,
+                   help="synthetic samples per case (default 10^6; at most 2*10^5 for Fusion, 2*10^4 for ahrs "
+                   "Madgwick and Mahony, 10^4 for the ahrs EKF)")
     s.add_argument("--reps", type=int, default=5, help="repetitions per case, median reported (default 5)")
     s.add_argument("--cpu", type=int, default=0, help="core to pin the process to (default 0)")
     s.add_argument("--json", metavar="FILE", help="write the results and the machine description as JSON")
     s.add_argument("--csv", metavar="FILE", help="write one row per case as CSV")
+    s.add_argument("--markdown", metavar="FILE", help="write the table as Markdown")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     s.set_defaults(func=_cmd_speed)

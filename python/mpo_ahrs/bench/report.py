@@ -18,7 +18,8 @@ import numpy as np
 
 from .metric import KINDS
 
-__all__ = ["format_summary", "format_groups", "format_speed", "write_json", "write_csv", "write_speed_csv",
+__all__ = ["format_summary", "format_groups", "format_speed", "format_markdown", "format_speed_markdown",
+           "format_tagp", "write_json", "write_csv", "write_speed_csv",
            "plot_groups", "plot_trial_errors", "run_name"]
 
 #: Short column names of the groups (trials.json's names).
@@ -113,6 +114,49 @@ def format_speed(table: Mapping[str, Mapping[str, Any]]) -> str:
     if peers:
         lines.append(f"fastest peer: {', '.join(peers)}")
     return "\n".join(lines)
+
+
+def _md(v: Any, digits: int = 2) -> str:
+    return "-" if v is None else ("fail" if not math.isfinite(v) else f"{v:.{digits}f}")
+
+
+def format_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown tables: all trials (9D total / heading / inclination, worst trial, 6D inclination),
+    then the 9D total and the 6D inclination RMSE (deg) per group."""
+    out = ["| algorithm | 9D total | heading | inclination | worst 9D trial | 6D inclination | parameters |",
+           "|---|---|---|---|---|---|---|"]
+    for (_, _), dims in _pairs(_ordered(runs)).items():
+        r = next(iter(dims.values()))
+        a = dims.get("9D", {}).get("groups", {}).get("all_trials")
+        b = dims.get("6D", {}).get("groups", {}).get("all_trials")
+        params = "; ".join(f"{d}: {_short_params(x['params'])}" for d, x in dims.items()
+                           if x["config"] != "default")
+        worst = f"{a['worst_trial'].split('_', 1)[0]}: {_md(a['worst'])}" if a else "-"
+        out.append(f"| {run_name(r)} | {_md(a and a['total'], 3)} | {_md(a and a['heading'], 3)} | "
+                   f"{_md(a and a['inclination'], 3)} | {worst} | {_md(b and b['inclination'], 3)} | "
+                   f"{params or 'defaults'} |")
+    for dim, kind in (("9D", "total"), ("6D", "inclination")):
+        sel = [r for r in _ordered(runs) if r["dim"] == dim]
+        if not sel:
+            continue
+        groups = list(sel[0]["groups"])
+        out += ["", f"{dim} {kind} RMSE (deg) per group (trials):", "",
+                "| algorithm | " + " | ".join(f"{g} ({sel[0]['groups'][g]['trials']})" for g in groups) + " |",
+                "|---|" + "---|" * len(groups)]
+        for r in sel:
+            out.append(f"| {run_name(r)} | " + " | ".join(_md(r["groups"][g][kind]) for g in groups) + " |")
+    return "\n".join(out)
+
+
+def format_speed_markdown(table: Mapping[str, Mapping[str, Any]]) -> str:
+    """The speed table as markdown."""
+    out = ["| algorithm | samples | Msamples/s (CPU, one core) | wall-clock | ratio to the fastest peer |",
+           "|---|---|---|---|---|"]
+    for k, r in table.items():
+        ratio = r.get("ratio_to_fastest_peer")
+        out.append(f"| {k} | {r['samples']} | {r['samples_per_s_cpu'] / 1e6:.4f} | "
+                   f"{r['samples_per_s_wall'] / 1e6:.4f} | {'-' if ratio is None else f'{ratio:.3f}'} |")
+    return "\n".join(out)
 
 
 def _jsonable(x: Any) -> Any:

@@ -5,8 +5,8 @@ Peers have one to three parameters: every combination of a small grid is run (``
 have a dozen: a coordinate search from a start point (``coordinate``): one setting at a time over
 its values with the others at their best so far, for ``rounds`` passes or until nothing improves.
 The grids are sized so that the default sweep of every algorithm stays in the order of 20 min on
-two cores (the pure-Python ``ahrs`` filters dominate it: a few points each); ``quick`` shrinks
-them further (ours: the stored TAGP start point only).
+two free cores (the pure-Python ``ahrs`` filters dominate it: two points each, 9D only);
+``quick`` shrinks them further (ours: the stored TAGP start point only; ahrs: the defaults).
 """
 
 from __future__ import annotations
@@ -124,21 +124,14 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False) -> Sweep:
         gains = [0.1, 0.25, 0.5, 1.0] if not quick else [0.1, 0.5]
         rej = _FUSION_REJECTION if nine_d else [{}, {"acceleration_rejection": 10.0, "rejection_timeout": 1430}]
         return Sweep("grid", {"gain": gains, "rejection": rej if not quick else rej[:2]}, {})
-    if algorithm == "madgwick":
-        gains = ([0.003, 0.01, 0.041] if nine_d else [0.003, 0.01, 0.033]) if not quick else \
-            ([0.01, 0.041] if nine_d else [0.01, 0.033])
-        return Sweep("grid", {"gain": gains}, {})
-    if algorithm == "mahony":
-        axes: dict[str, Sequence[Any]] = {"k_P": [0.1, 0.3, 1.0], "k_I": [0.0, 0.3]}
-        if quick:
-            axes = {"k_P": [0.3, 1.0], "k_I": [0.3]}
-        return Sweep("grid", axes, {})
-    if algorithm == "ahrs-ekf":
-        # The defaults are variances 0.3², 0.5², 0.8²: scale the measurement noises together.
-        scales = [0.25, 1.0] if quick else [0.1, 0.3, 1.0]
-        pts = [{"var_acc": 0.5**2 / s, "var_mag": 0.8**2 / s} if nine_d else {"var_acc": 0.5**2 / s}
-               for s in scales]
-        return Sweep("grid", {"noise": pts}, {})
+    # The ahrs filters are pure Python (about 10^4 samples/s): one run over the 22 trials costs
+    # several CPU minutes, so their default sweep is the defaults and one point in the direction the
+    # disturbed trials favour (less trust in the accelerometer and magnetometer), in 9D only;
+    # ``quick`` and 6D keep the defaults.
+    alternative = {"madgwick": {"gain": 0.01}, "mahony": {"k_P": 0.3, "k_I": 0.01},
+                   "ahrs-ekf": {"var_acc": 5 * 0.5**2, "var_mag": 5 * 0.8**2}}
+    if algorithm in alternative:
+        return Sweep("grid", {"point": [alternative[algorithm], {}] if nine_d and not quick else [{}]}, {})
     raise KeyError(algorithm)
 
 
