@@ -180,20 +180,29 @@ def test_cache_resumes_and_survives_torn_files(tmp_path: Path, broad_paths: list
 
 
 def test_tagp_on_dask_matches_in_process(tmp_path: Path, broad_paths: list[Path]) -> None:
-    """The quick VQF grid on a local Dask cluster of one worker: same optimum as in this process,
-    no worse than the defaults (which are in the grid), and a rerun is served from the cache."""
+    """The quick VQF grid on a local Dask cluster of one worker, and on an existing cluster given by
+    its scheduler address: the same optimum as in this process, no worse than the defaults (which are
+    in the grid), and a rerun is served from the cache."""
+    from dask.distributed import LocalCluster
+
     paths = select_trials(broad_paths, ["2", "27"])
     sweep = sweep_for("vqf", True, quick=True)
+    quiet = {"log": lambda s: None}
     with Executor(cache_dir=tmp_path, workers=1, progress=False) as ex:
-        on_dask = search(ex, "vqf", True, paths, sweep, log=lambda s: None)
+        on_dask = search(ex, "vqf", True, paths, sweep, **quiet)
         assert ex.computed == len(sweep.points()) * len(paths)
-    local = search(Executor(cache_dir=None, workers=0, progress=False), "vqf", True, paths, sweep, log=lambda s: None)
-    assert on_dask.params == local.params and on_dask.value == pytest.approx(local.value, abs=1e-12)
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=":0") as cluster, \
+            Executor(cache_dir=None, scheduler=cluster.scheduler_address, progress=False) as ex:
+        remote = search(ex, "vqf", True, paths, sweep, **quiet)
+        assert "scheduler" in ex.describe() and ex.computed == len(sweep.points()) * len(paths)
+    local = search(Executor(cache_dir=None, workers=0, progress=False), "vqf", True, paths, sweep, **quiet)
+    for r in (remote, local):
+        assert on_dask.params == r.params and on_dask.value == pytest.approx(r.value, abs=1e-12)
     default = objective({p.stem: r["rmse"] for p, r in zip(paths, Executor(workers=0).run(
         [Job.make("vqf", True, {}, p) for p in paths]))}, True)
     assert on_dask.value <= default + 1e-12 and len(on_dask.history) == len(sweep.points())
     rerun = Executor(cache_dir=tmp_path, workers=0, progress=False)
-    search(rerun, "vqf", True, paths, sweep, log=lambda s: None)
+    search(rerun, "vqf", True, paths, sweep, **quiet)
     assert rerun.computed == 0
 
 

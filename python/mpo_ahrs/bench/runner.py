@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..log import LogError
 from . import algorithms
 from .metric import trial_rmse
 from .trials import load_trial
@@ -128,7 +129,11 @@ class Executor:
     def client(self) -> Any:
         """The Dask client, started on first use; None when running in this process."""
         if self._client is None and (self.scheduler or self.workers > 0):
-            from dask.distributed import Client, LocalCluster
+            try:
+                from dask.distributed import Client, LocalCluster
+            except ImportError:
+                raise LogError("running on Dask needs the packages dask and distributed (pip install "
+                               "'mpo-ahrs[bench]'); --workers 0 runs without them") from None
 
             if self.scheduler:
                 self._client = Client(self.scheduler)
