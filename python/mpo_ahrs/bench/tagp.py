@@ -111,7 +111,10 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False) -> Sweep:
         return Sweep("coordinate", axes if nine_d else _no_mag(axes), TAGP_START[(algorithm, dim)],
                      rounds=0 if quick else 1)
     if algorithm in ("ekf", "mpo"):
-        axes = {**_EULER_AXES, **(_MPO_AXES if algorithm == "mpo" else {})}
+        axes = dict(_EULER_AXES)
+        if algorithm == "mpo":
+            # Its gain recomputations cost ~30x the EKF's time per sample on BROAD: fewer axes.
+            axes = {**{k: axes[k] for k in ("tilt_noise", "heading_noise")}, **_MPO_AXES}
         if quick:
             axes = {k: axes[k] for k in ("gyro_noise", "tilt_noise")}
         return Sweep("coordinate", axes if nine_d else _no_mag(axes), {}, rounds=1)
