@@ -116,7 +116,7 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False) -> Sweep:
             # Its gain recomputations cost ~30x the EKF's time per sample on BROAD: fewer axes.
             axes = {**{k: axes[k] for k in ("tilt_noise", "heading_noise")}, **_MPO_AXES}
         if quick:
-            axes = {k: axes[k] for k in ("gyro_noise", "tilt_noise")}
+            axes = {k: _EULER_AXES[k] for k in ("gyro_noise", "tilt_noise")}
         return Sweep("coordinate", axes if nine_d else _no_mag(axes), {}, rounds=1)
     if algorithm in ("vqf", "vqf-offline"):
         axes = {"tauAcc": [1.0, 2.0, 3.0, 5.0, 8.0], "tauMag": [3.0, 9.0, 20.0, 40.0]}
