@@ -7,8 +7,8 @@
 //! periodic over the minute, so the step benchmarks can cycle through the same samples for as
 //! long as criterion wants, with time still increasing. One function per estimator group: each
 //! estimator adds its own `fn <name>_benches(c: &mut Criterion<ThreadCpuTime>)` and lists it in
-//! `criterion_group!` at the bottom. Measurement times are short so that the whole bench stays
-//! under about a minute.
+//! `criterion_group!` at the bottom (groups `ekf`, `eskf`, `mpo`; `-- eskf/` runs one group).
+//! Measurement times are short so that the whole bench stays under about a minute.
 //!
 //! Times are the benchmark thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), not wall-clock: on a
 //! machine shared with other jobs (or a VM whose host steals cycles) wall-clock medians of this
@@ -220,6 +220,22 @@ fn ekf_benches(c: &mut Criterion<ThreadCpuTime>) {
     group.finish();
 }
 
+/// The error-state Kalman filter with its default settings (bias states, rest detection,
+/// disturbance rejection): the same steps and runs as the EKF's.
+fn eskf_benches(c: &mut Criterion<ThreadCpuTime>) {
+    use mpo_ahrs_core::eskf::{EsSettings, Eskf};
+
+    let data = Synthetic::new(MINUTE, 3);
+    let s = EsSettings::default();
+    let mut group = c.benchmark_group("eskf");
+    configure(&mut group);
+    bench_step(&mut group, "step 9D bias (imu+mag+output)", Eskf::new(s).unwrap(), &data, true);
+    bench_step(&mut group, "step 6D bias (imu+output)", Eskf::new(s).unwrap(), &data, false);
+    bench_run(&mut group, "run 1 min 100 Hz 9D bias", || Eskf::new(s).unwrap(), &data, true);
+    bench_run(&mut group, "run 1 min 100 Hz 6D bias", || Eskf::new(s).unwrap(), &data, false);
+    group.finish();
+}
+
 /// The MPO: one gain computation on the AHRS linearisation (6 states, 3 measurements) and one
 /// observer step with the gain recomputed at every step, for the paper's horizons and terms;
 /// and one step with the default on-change policy.
@@ -274,6 +290,6 @@ fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
 criterion_group! {
     name = benches;
     config = Criterion::default().with_measurement(ThreadCpuTime);
-    targets = ekf_benches, mpo_benches
+    targets = ekf_benches, eskf_benches, mpo_benches
 }
 criterion_main!(benches);

@@ -7,8 +7,8 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::fmath::sqrt;
 use crate::fmath::{cos, sin};
-use crate::measurement::{gps_course, kinematic_accel, magnetic_heading, tilt_from_accel};
-use crate::rotation::wrap_2pi;
+use crate::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel};
+use crate::rotation::{wrap_2pi, SinCos};
 
 /// How the body-frame velocity used for acceleration compensation is formed from GPS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -295,7 +295,13 @@ impl Aiding {
 
     /// Calibrated true heading (rad, [0, 2π)) of the field `m` at the given roll and pitch.
     pub fn heading(&self, m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
-        let psi = magnetic_heading(m, roll, pitch);
+        self.heading_sin_cos(m, SinCos::of(roll), SinCos::of(pitch))
+    }
+
+    /// [`heading`](Self::heading) from the sines and cosines of roll and pitch.
+    #[inline]
+    pub fn heading_sin_cos(&self, m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -> f64 {
+        let psi = magnetic_heading_sin_cos(m, roll, pitch);
         if self.settings.heading_correction == [0.0; 5] {
             return wrap_2pi(psi + self.settings.declination);
         }

@@ -42,6 +42,10 @@ impl Correction for KalmanCorrection {
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
         let (em, j, _) = linearisation(e, w);
+        self.predict_linearised(s, e, &em, &j, w, dt)
+    }
+
+    fn predict_linearised(&mut self, s: &FilterSettings, _e: &Euler, em: &Matrix3<f64>, j: &Matrix3<f64>, _w: &Vector3<f64>, dt: f64) -> u32 {
         let phi = Matrix3::identity() + j * dt;
         let gam = -em * dt;
         let paa = self.p.fixed_view::<3, 3>(0, 0).into_owned();
@@ -70,10 +74,10 @@ impl Correction for KalmanCorrection {
 
     fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
         let s = self.p[(i, i)] + r;
-        let k: Vector6<f64> = self.p.column(i) / s;
-        // P − K S K^T, symmetric by construction.
-        self.p -= k * k.transpose() * s;
-        k * nu
+        let c: Vector6<f64> = self.p.column(i).into_owned();
+        // P − K S Kᵀ = P − c cᵀ / S (K = c / S), symmetric by construction, in place.
+        self.p.ger(-1.0 / s, &c, &c, 1.0);
+        c * (nu / s)
     }
 
     fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {

@@ -13,11 +13,11 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
 use crate::driver::{flags, Estimator, Output};
-use crate::fmath::{cos, sin, sqrt};
-use crate::kinematics::propagate_quat;
+use crate::fmath::sqrt;
+use crate::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::rotation::euler_from_quat;
 use crate::measurement::tilt_from_accel;
-use crate::rotation::{dcm_from_euler, quat_from_euler, skew, wrap_pi, Euler};
+use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
 
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
@@ -117,6 +117,12 @@ pub trait Correction {
     /// Time update over `dt` at the attitude `e` (before the step) with the bias-corrected body
     /// rate `w`; returns status flags (e.g. a failed gain computation).
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
+    /// [`predict`](Self::predict) given the linearisation `(E, J)` of the Euler kinematics at
+    /// `e` and `w` ([`crate::kinematics::linearisation`]), which the filter has evaluated
+    /// already; by default it is evaluated again.
+    fn predict_linearised(&mut self, s: &FilterSettings, e: &Euler, _em: &Matrix3<f64>, _j: &Matrix3<f64>, w: &Vector3<f64>, dt: f64) -> u32 {
+        self.predict(s, e, w, dt)
+    }
     /// The covariance used for gating and reported as uncertainty.
     fn covariance(&self) -> &Matrix6<f64>;
     /// State increment for a direct measurement of state `i` (0 roll, 1 pitch, 2 yaw) with
@@ -206,7 +212,8 @@ pub struct EulerFilter<C: Correction> {
     gates: [Gate; 4],
     intervals: [Interval; 3],
     flags: u32,
-    q_out: Option<([f64; 3], nalgebra::Quaternion<f64>)>,
+    /// Sines and cosines of the attitude, brought up to date where they are needed.
+    trig: EulerTrig,
 }
 
 impl<C: Correction> EulerFilter<C> {
@@ -224,7 +231,7 @@ impl<C: Correction> EulerFilter<C> {
             gates: [Gate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
             flags: 0,
-            q_out: None,
+            trig: EulerTrig::new(&Euler::default()),
         })
     }
 
@@ -242,6 +249,18 @@ impl<C: Correction> EulerFilter<C> {
 
     pub fn covariance(&self) -> &Matrix6<f64> {
         self.corr.covariance()
+    }
+
+    /// The sines and cosines of the current attitude.
+    fn trig(&mut self) -> &EulerTrig {
+        self.trig.sync(&Euler::new(self.x[0], self.x[1], self.x[2]));
+        &self.trig
+    }
+
+    /// Calibrated heading (rad) of the field `m` at the current roll and pitch.
+    fn mag_heading(&mut self, m: &Vector3<f64>) -> f64 {
+        let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
+        self.aiding.heading_sin_cos(m, roll, pitch)
     }
 
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
@@ -296,9 +315,9 @@ impl<C: Correction> EulerFilter<C> {
     /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
     /// axis `Rz e2`, and `e3`).
     fn measure_velocity_delta(&mut self, d: &VelocityDelta) -> bool {
-        let e = self.euler();
-        let (st, ct) = (sin(e.pitch), cos(e.pitch));
-        let (sp, cp) = (sin(e.yaw), cos(e.yaw));
+        let (pitch, yaw) = (self.trig().pitch(), self.trig.yaw());
+        let (st, ct) = (pitch.sin, pitch.cos);
+        let (sp, cp) = (yaw.sin, yaw.cos);
         let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n) * m));
@@ -330,15 +349,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
         if dt > 0.0 {
             let e = self.euler();
-            self.flags |= self.corr.predict(&self.s, &e, &w, dt);
-            if crate::kinematics::pitch_saturated(e.pitch) {
+            let tr = *self.trig();
+            let (em, j, saturated) = linearisation_sin_cos(tr.roll(), tr.pitch(), &w);
+            self.flags |= self.corr.predict_linearised(&self.s, &e, &em, &j, &w, dt);
+            if saturated {
                 self.flags |= flags::PITCH_SATURATED;
             }
-            let q0 = match self.q_out {
-                Some((eo, q)) if eo == [e.roll, e.pitch, e.yaw] => q,
-                _ => quat_from_euler(&e),
-            };
-            let e2 = euler_from_quat(&propagate_quat(&q0, &w, dt));
+            let e2 = euler_from_quat(&propagate_quat(&tr.quat(), &w, dt));
             self.x[0] = e2.roll;
             self.x[1] = e2.pitch;
             self.x[2] = e2.yaw;
@@ -370,7 +387,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             None => self.flags |= flags::ACCEL_REJECTED,
         }
         if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
-            self.aiding.accumulate(accel, &dcm_from_euler(&self.euler()));
+            let c_bn = self.trig().dcm();
+            self.aiding.accumulate(accel, &c_bn);
         }
     }
 
@@ -383,7 +401,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         let dt_mag = self.intervals[HEADING].tick(t);
-        let yaw = self.aiding.heading(mag, self.x[0], self.x[1]);
+        let yaw = self.mag_heading(mag);
         if !self.heading_set {
             self.set_heading(yaw);
             return;
@@ -397,7 +415,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
     }
 
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        let c_nb = dcm_from_euler(&self.euler()).transpose();
+        let c_nb = self.trig().dcm().transpose();
         let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
         if !self.initialised {
             return;
@@ -433,8 +451,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
 
     fn take_output(&mut self) -> Output {
         let e = self.euler();
-        let q = quat_from_euler(&e);
-        self.q_out = Some(([e.roll, e.pitch, e.yaw], q));
+        let q = self.trig().quat();
         let mut f = core::mem::take(&mut self.flags);
         if !self.initialised {
             f |= flags::NOT_INITIALISED;

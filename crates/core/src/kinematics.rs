@@ -3,8 +3,8 @@
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
-use crate::fmath::{cos, sin};
-use crate::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler};
+use crate::fmath::cos;
+use crate::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, SinCos};
 
 /// Smallest |cos(pitch)| used in the Euler rates: below it (|pitch| within about 0.06° of 90°)
 /// the rates and Jacobians are evaluated at this bound and flagged as saturated, so that they
@@ -19,8 +19,7 @@ pub struct EulerRates {
 }
 
 #[inline]
-fn safe_cos_pitch(theta: f64) -> (f64, bool) {
-    let c = cos(theta);
+fn safe_cos_pitch(c: f64) -> (f64, bool) {
     if c.abs() < MIN_COS_PITCH {
         (MIN_COS_PITCH.copysign(c), true)
     } else {
@@ -48,9 +47,15 @@ pub fn euler_rates_jacobian(e: &Euler, omega: &Vector3<f64>) -> Matrix3<f64> {
 /// The rate matrix `E` and the Jacobian of the Euler rates together, sharing their sines and
 /// cosines (the estimators need both at every step): `(E, J, saturated)`.
 pub fn linearisation(e: &Euler, omega: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, bool) {
-    let (sf, cf) = (sin(e.roll), cos(e.roll));
-    let (ct, sat) = safe_cos_pitch(e.pitch);
-    let st = sin(e.pitch);
+    linearisation_sin_cos(SinCos::of(e.roll), SinCos::of(e.pitch), omega)
+}
+
+/// [`linearisation`] from the sines and cosines of roll and pitch.
+#[inline]
+pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, bool) {
+    let (sf, cf) = (roll.sin, roll.cos);
+    let (ct, sat) = safe_cos_pitch(pitch.cos);
+    let st = pitch.sin;
     let (q, r) = (omega[1], omega[2]);
     let a = cf * q - sf * r; // ∂(q sφ + r cφ)/∂φ
     let b = sf * q + cf * r;

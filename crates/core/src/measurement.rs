@@ -4,8 +4,8 @@
 
 use nalgebra::Vector3;
 
-use crate::fmath::{atan2, cos, sin, sqrt};
-use crate::rotation::wrap_2pi;
+use crate::fmath::{atan2, sqrt};
+use crate::rotation::{wrap_2pi, SinCos};
 
 /// Roll and pitch (rad) of the specific force `f` (m/s^2, FRD) when it is gravity alone:
 /// `phi = atan2(−f_y, −f_z)`, `theta = atan2(f_x, sqrt(f_y² + f_z²))`.
@@ -17,15 +17,27 @@ pub fn tilt_from_accel(f: &Vector3<f64>) -> (f64, f64) {
 /// The magnetic field projected on the local horizontal plane, `(M_h_x, M_h_y)` of (6).
 #[inline]
 pub fn horizontal_field(m: &Vector3<f64>, roll: f64, pitch: f64) -> (f64, f64) {
-    let (sf, cf) = (sin(roll), cos(roll));
-    let (st, ct) = (sin(pitch), cos(pitch));
+    horizontal_field_sin_cos(m, SinCos::of(roll), SinCos::of(pitch))
+}
+
+/// [`horizontal_field`] from the sines and cosines of roll and pitch.
+#[inline]
+pub fn horizontal_field_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -> (f64, f64) {
+    let (sf, cf) = (roll.sin, roll.cos);
+    let (st, ct) = (pitch.sin, pitch.cos);
     (ct * m[0] + st * sf * m[1] + cf * st * m[2], cf * m[1] - sf * m[2])
 }
 
 /// Tilt-compensated magnetic heading (rad, [0, 2π)): `atan2(−M_h_y, M_h_x)` of (6)-(7).
 #[inline]
 pub fn magnetic_heading(m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
-    let (hx, hy) = horizontal_field(m, roll, pitch);
+    magnetic_heading_sin_cos(m, SinCos::of(roll), SinCos::of(pitch))
+}
+
+/// [`magnetic_heading`] from the sines and cosines of roll and pitch.
+#[inline]
+pub fn magnetic_heading_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -> f64 {
+    let (hx, hy) = horizontal_field_sin_cos(m, roll, pitch);
     wrap_2pi(atan2(-hy, hx))
 }
 

@@ -4,7 +4,7 @@
 //! (SYSTEM.md (3)); quaternions are Hamilton, scalar first, body-to-navigation, so
 //! `v_n = q ⊗ v_b ⊗ q*`.
 
-use crate::fmath::{atan2, cos, fabs, floor, sin, sqrt};
+use crate::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE};
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
 use core::f64::consts::{PI, TAU};
@@ -34,6 +34,11 @@ impl Euler {
 /// Wrap an angle to (−π, π].
 #[inline]
 pub fn wrap_pi(a: f64) -> f64 {
+    // Already in range (nearly always): returned as it is, which is what the formula gives,
+    // without its floor (a libm call on baseline x86-64).
+    if a > -PI && a <= PI {
+        return a;
+    }
     let w = a - TAU * floor((a + PI) / TAU);
     // floor maps a = π to −π; the half-open interval the project uses is (−π, π].
     if w <= -PI {
@@ -46,6 +51,9 @@ pub fn wrap_pi(a: f64) -> f64 {
 /// Wrap an angle to [0, 2π), the range in which yaw is reported.
 #[inline]
 pub fn wrap_2pi(a: f64) -> f64 {
+    if (0.0..TAU).contains(&a) {
+        return a;
+    }
     let w = a - TAU * floor(a / TAU);
     if w >= TAU {
         0.0
@@ -54,11 +62,44 @@ pub fn wrap_2pi(a: f64) -> f64 {
     }
 }
 
+/// The sine and cosine of one angle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SinCos {
+    pub sin: f64,
+    pub cos: f64,
+}
+
+impl SinCos {
+    /// Of the angle `x` (rad).
+    #[inline]
+    pub fn of(x: f64) -> Self {
+        Self { sin: sin(x), cos: cos(x) }
+    }
+
+    /// Of the sum of this angle and the one of `d`.
+    #[inline]
+    pub fn rotated(self, d: SinCos) -> Self {
+        Self { sin: self.sin * d.cos + self.cos * d.sin, cos: self.cos * d.cos - self.sin * d.sin }
+    }
+
+    /// Of twice this angle.
+    #[inline]
+    pub fn doubled(self) -> Self {
+        Self { sin: 2.0 * self.sin * self.cos, cos: (self.cos - self.sin) * (self.cos + self.sin) }
+    }
+}
+
 /// `C_b^n` of SYSTEM.md (3).
 pub fn dcm_from_euler(e: &Euler) -> Matrix3<f64> {
-    let (sf, cf) = (sin(e.roll), cos(e.roll));
-    let (st, ct) = (sin(e.pitch), cos(e.pitch));
-    let (sp, cp) = (sin(e.yaw), cos(e.yaw));
+    dcm_from_sin_cos(SinCos::of(e.roll), SinCos::of(e.pitch), SinCos::of(e.yaw))
+}
+
+/// `C_b^n` of SYSTEM.md (3) from the sines and cosines of roll, pitch and yaw.
+#[inline]
+pub fn dcm_from_sin_cos(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Matrix3<f64> {
+    let (sf, cf) = (roll.sin, roll.cos);
+    let (st, ct) = (pitch.sin, pitch.cos);
+    let (sp, cp) = (yaw.sin, yaw.cos);
     Matrix3::new(
         ct * cp,
         sf * st * cp - cf * sp,
@@ -103,15 +144,109 @@ fn euler_from_elements(c00: f64, c10: f64, c20: f64, c21: f64, c22: f64, c01: f6
 
 /// Body-to-navigation quaternion of Euler angles.
 pub fn quat_from_euler(e: &Euler) -> Quaternion<f64> {
-    let (sf, cf) = (sin(0.5 * e.roll), cos(0.5 * e.roll));
-    let (st, ct) = (sin(0.5 * e.pitch), cos(0.5 * e.pitch));
-    let (sp, cp) = (sin(0.5 * e.yaw), cos(0.5 * e.yaw));
+    quat_from_half_angles(SinCos::of(0.5 * e.roll), SinCos::of(0.5 * e.pitch), SinCos::of(0.5 * e.yaw))
+}
+
+/// Body-to-navigation quaternion from the sines and cosines of half the roll, pitch and yaw.
+#[inline]
+fn quat_from_half_angles(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Quaternion<f64> {
+    let (sf, cf) = (roll.sin, roll.cos);
+    let (st, ct) = (pitch.sin, pitch.cos);
+    let (sp, cp) = (yaw.sin, yaw.cos);
     Quaternion::new(
         cp * ct * cf + sp * st * sf,
         cp * ct * sf - sp * st * cf,
         cp * st * cf + sp * ct * sf,
         sp * ct * cf - cp * st * sf,
     )
+}
+
+/// After this many incremental updates [`EulerTrig`] is evaluated afresh, so that rounding
+/// errors cannot accumulate (they stay within a few ulp).
+const TRIG_REFRESH: u32 = 128;
+
+/// The sines and cosines of a set of Euler angles and of their halves, kept up to date as the
+/// angles change: a small change of an angle rotates its half-angle pair by the change (whose
+/// sine and cosine come from a short series, [`sin_cos`]), a large one (or a wrap through ±π)
+/// evaluates it afresh. An estimator whose state is Euler angles needs them for its
+/// Jacobians, its quaternion and its measurement models several times per sample, after
+/// corrections of a fraction of a degree: this takes libm's sine and cosine off that path.
+/// The values equal the direct evaluation to a few ulp; the half angles have the signs of
+/// [`quat_from_euler`] (angles in (−π, π]).
+#[derive(Clone, Copy, Debug)]
+pub struct EulerTrig {
+    angles: [f64; 3],
+    half: [SinCos; 3],
+    full: [SinCos; 3],
+    updates: u32,
+}
+
+impl EulerTrig {
+    pub fn new(e: &Euler) -> Self {
+        let angles = [e.roll, e.pitch, e.yaw];
+        let half = angles.map(|a| SinCos::of(0.5 * a));
+        Self { angles, half, full: half.map(SinCos::doubled), updates: 0 }
+    }
+
+    /// Brings the values to the angles `e` (rad).
+    #[inline]
+    pub fn sync(&mut self, e: &Euler) {
+        let angles = [e.roll, e.pitch, e.yaw];
+        if angles == self.angles {
+            return;
+        }
+        if self.updates >= TRIG_REFRESH {
+            *self = Self::new(e);
+            return;
+        }
+        self.updates += 1;
+        for i in 0..3 {
+            let h = 0.5 * (angles[i] - self.angles[i]);
+            if h != 0.0 {
+                self.half[i] = if h.abs() <= SMALL_ANGLE { self.half[i].rotated(sin_cos(h).into()) } else { SinCos::of(0.5 * angles[i]) };
+                self.full[i] = self.half[i].doubled();
+            }
+        }
+        self.angles = angles;
+    }
+
+    /// Sine and cosine of the roll.
+    #[inline]
+    pub fn roll(&self) -> SinCos {
+        self.full[0]
+    }
+
+    /// Sine and cosine of the pitch.
+    #[inline]
+    pub fn pitch(&self) -> SinCos {
+        self.full[1]
+    }
+
+    /// Sine and cosine of the yaw.
+    #[inline]
+    pub fn yaw(&self) -> SinCos {
+        self.full[2]
+    }
+
+    /// [`quat_from_euler`] of the angles.
+    #[inline]
+    pub fn quat(&self) -> Quaternion<f64> {
+        quat_from_half_angles(self.half[0], self.half[1], self.half[2])
+    }
+
+    /// [`dcm_from_euler`] of the angles.
+    #[inline]
+    pub fn dcm(&self) -> Matrix3<f64> {
+        dcm_from_sin_cos(self.full[0], self.full[1], self.full[2])
+    }
+}
+
+impl From<(f64, f64)> for SinCos {
+    /// From `(sin, cos)`, the order of [`sin_cos`].
+    #[inline]
+    fn from((sin, cos): (f64, f64)) -> Self {
+        Self { sin, cos }
+    }
 }
 
 /// Euler angles of a unit body-to-navigation quaternion; yaw in (−π, π].
@@ -198,16 +333,16 @@ pub fn quat_angle_between(q1: &Quaternion<f64>, q2: &Quaternion<f64>) -> f64 {
 }
 
 /// Quaternion of the rotation vector `phi` (rad): `exp(phi/2)`. Exact for any angle; the
-/// Taylor branch keeps full precision for tiny rotations.
+/// series branch (angles up to 0.125 rad) keeps full precision for tiny rotations.
 #[inline]
 pub fn quat_exp(phi: &Vector3<f64>) -> Quaternion<f64> {
-    let a2 = phi.norm_squared();
-    let a = sqrt(a2);
-    let (s, c) = if a < 1e-4 {
-        // sin(a/2)/a and cos(a/2) to O(a^6): below rounding error for a < 1e-4.
-        (0.5 - a2 / 48.0 + a2 * a2 / 3840.0, 1.0 - a2 / 8.0 + a2 * a2 / 384.0)
+    let a = sqrt(phi.norm_squared());
+    let h = 0.5 * a;
+    let (s, c) = if h <= SMALL_ANGLE {
+        // The series of sin(a/2)/a and cos(a/2): no libm call for the rotation of one sample.
+        (0.5 * sinc_small(h), sin_cos(h).1)
     } else {
-        (sin(0.5 * a) / a, cos(0.5 * a))
+        (sin(h) / a, cos(h))
     };
     Quaternion::new(c, s * phi[0], s * phi[1], s * phi[2])
 }
