@@ -73,37 +73,42 @@ pub struct Streams<'a> {
 /// Runs `est` over the streams, writing one output row per IMU sample into `out`
 /// (`out.len()` must equal `t_imu.len()`). Returns the number of rows written.
 pub fn run<E: Estimator>(est: &mut E, s: &Streams<'_>, out: &mut [Output]) -> usize {
+    assert_eq!(out.len(), s.t_imu.len());
+    let mut rows = out.iter_mut();
+    run_with(est, s, |o| {
+        if let Some(r) = rows.next() {
+            *r = o;
+        }
+    })
+}
+
+/// As [`run`], handing the output rows in order to `sink` instead of storing them (a caller
+/// that keeps them in its own layout saves a copy). Returns the number of rows.
+pub fn run_with<E: Estimator>(est: &mut E, s: &Streams<'_>, mut sink: impl FnMut(Output)) -> usize {
     assert_eq!(s.t_imu.len(), s.imu.len());
     assert_eq!(s.t_mag.len(), s.mag.len());
     assert_eq!(s.t_gps.len(), s.gps.len());
-    assert_eq!(out.len(), s.t_imu.len());
     let (mut im, mut ig) = (0usize, 0usize);
     let aux_until = |est: &mut E, t: f64, inclusive: bool, im: &mut usize, ig: &mut usize| loop {
-        let before = |x: f64| if inclusive { x <= t } else { x < t };
-        let tm = s.t_mag.get(*im).copied().filter(|&x| before(x));
-        let tg = s.t_gps.get(*ig).copied().filter(|&x| before(x));
-        match (tm, tg) {
-            (Some(a), Some(b)) if a <= b => {
-                est.update_mag(a, &Vector3::from(s.mag[*im]));
-                *im += 1;
-            }
-            (Some(a), None) => {
-                est.update_mag(a, &Vector3::from(s.mag[*im]));
-                *im += 1;
-            }
-            (_, Some(b)) => {
-                let g = &s.gps[*ig];
-                est.update_gps(b, &Vector3::new(g[0], g[1], g[2]), &Vector3::new(g[3], g[4], g[5]));
-                *ig += 1;
-            }
-            (None, None) => break,
+        let due = |x: f64| if inclusive { x <= t } else { x < t };
+        let mag_due = *im < s.t_mag.len() && due(s.t_mag[*im]);
+        let gps_due = *ig < s.t_gps.len() && due(s.t_gps[*ig]);
+        if mag_due && !(gps_due && s.t_gps[*ig] < s.t_mag[*im]) {
+            est.update_mag(s.t_mag[*im], &Vector3::from(s.mag[*im]));
+            *im += 1;
+        } else if gps_due {
+            let g = &s.gps[*ig];
+            est.update_gps(s.t_gps[*ig], &Vector3::new(g[0], g[1], g[2]), &Vector3::new(g[3], g[4], g[5]));
+            *ig += 1;
+        } else {
+            break;
         }
     };
-    for (k, (&t, row)) in s.t_imu.iter().zip(s.imu.iter()).enumerate() {
+    for (&t, row) in s.t_imu.iter().zip(s.imu.iter()) {
         aux_until(est, t, false, &mut im, &mut ig);
         est.update_imu(t, &Vector3::new(row[0], row[1], row[2]), &Vector3::new(row[3], row[4], row[5]));
         aux_until(est, t, true, &mut im, &mut ig);
-        out[k] = est.take_output();
+        sink(est.take_output());
     }
     aux_until(est, f64::INFINITY, true, &mut im, &mut ig);
     s.t_imu.len()

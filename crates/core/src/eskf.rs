@@ -718,12 +718,15 @@ impl EsCorrection for KalmanCorrection {
             let kb = Vector3::new(k[3], k[4], k[5]);
             k.fixed_rows_mut::<3>(BIAS).copy_from(&(up * up.dot(&kb)));
             // Joseph form, the gain being no longer the optimal one:
-            // (I − K eᵢᵀ) P (I − K eᵢᵀ)ᵀ + K r Kᵀ = P − K cᵀ − c Kᵀ + S K Kᵀ (c = P eᵢ),
-            // as three rank-1 updates in place.
+            // (I − K eᵢᵀ) P (I − K eᵢᵀ)ᵀ + K r Kᵀ = P − K cᵀ − c Kᵀ + S K Kᵀ (c = P eᵢ)
+            // = P + K (S K − c)ᵀ − c Kᵀ, in one pass in place.
             let c: Vector6<f64> = self.p.column(i).into_owned();
-            self.p.ger(-1.0, &k, &c, 1.0);
-            self.p.ger(-1.0, &c, &k, 1.0);
-            self.p.ger(s, &k, &k, 1.0);
+            let u = k * s - c;
+            for col in 0..6 {
+                for row in 0..6 {
+                    self.p[(row, col)] += k[row] * u[col] - c[row] * k[col];
+                }
+            }
         } else {
             // P − K S Kᵀ = P − c cᵀ / S (c the column i), symmetric by construction, in place.
             let c: Vector6<f64> = self.p.column(i).into_owned();

@@ -15,7 +15,7 @@ use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::sqrt;
 use crate::kinematics::{linearisation_sin_cos, propagate_quat};
-use crate::rotation::euler_from_quat;
+use crate::rotation::euler_from_quat_near;
 use crate::measurement::tilt_from_accel;
 use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
 
@@ -355,7 +355,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             if saturated {
                 self.flags |= flags::PITCH_SATURATED;
             }
-            let e2 = euler_from_quat(&propagate_quat(&tr.quat(), &w, dt));
+            let e2 = euler_from_quat_near(&propagate_quat(&tr.quat(), &w, dt), &tr);
             self.x[0] = e2.roll;
             self.x[1] = e2.pitch;
             self.x[2] = e2.yaw;

@@ -51,8 +51,13 @@ pub fn wrap_pi(a: f64) -> f64 {
 /// Wrap an angle to [0, 2π), the range in which yaw is reported.
 #[inline]
 pub fn wrap_2pi(a: f64) -> f64 {
+    // The formula's own results for the usual cases (floor 0 and −1), without the floor.
     if (0.0..TAU).contains(&a) {
         return a;
+    }
+    if (-TAU..0.0).contains(&a) {
+        let w = a + TAU;
+        return if w >= TAU { 0.0 } else { w };
     }
     let w = a - TAU * floor(a / TAU);
     if w >= TAU {
@@ -263,6 +268,52 @@ pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
     )
 }
 
+/// `atan(r)` for `|r| ≤` [`SMALL_ANGLE`] by its alternating series to `r¹³/13` (the first
+/// omitted term is below `1e-18 |r|`).
+#[inline]
+fn atan_small(r: f64) -> f64 {
+    let r2 = r * r;
+    r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0 + r2 * (1.0 / 9.0 + r2 * (-1.0 / 11.0 + r2 * (1.0 / 13.0))))))
+}
+
+/// `atan2(y, x)` given an angle `a` (with its sine and cosine `sc`) close to it: `a` plus the
+/// angle from `a` to the direction `(x, y)`, by the series of [`atan_small`] when it is below
+/// [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
+#[inline]
+fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
+    let dy = y * sc.cos - x * sc.sin;
+    let dx = x * sc.cos + y * sc.sin;
+    if dx > 0.0 && dy.abs() <= SMALL_ANGLE * dx {
+        a + atan_small(dy / dx)
+    } else {
+        atan2(y, x)
+    }
+}
+
+/// Below this cos(pitch) [`euler_from_quat_near`] leaves the angles to [`euler_from_quat`], whose
+/// roll and yaw need its special handling next to gimbal lock.
+const NEAR_GIMBAL_COS: f64 = 1e-2;
+
+/// [`euler_from_quat`] of a unit quaternion `q` close to the attitude whose sines and cosines
+/// `trig` holds (the attitude one propagation step earlier): each angle is the previous one
+/// plus the small change, whose arctangent is a series, so no libm call is needed. Equal to
+/// [`euler_from_quat`] to rounding (both are `atan2` of the same elements); yaw in (−π, π].
+pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    let (c00, c10, c20) = (w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y));
+    let (c21, c22) = (2.0 * (y * z + w * x), w * w - x * x - y * y + z * z);
+    let horiz = sqrt(c21 * c21 + c22 * c22);
+    if horiz < NEAR_GIMBAL_COS {
+        return euler_from_quat(q);
+    }
+    let [roll, pitch, yaw] = trig.angles;
+    Euler::new(
+        wrap_pi(atan2_near(c21, c22, roll, trig.full[0])),
+        atan2_near(-c20, horiz, pitch, trig.full[1]),
+        wrap_pi(atan2_near(c10, c00, yaw, trig.full[2])),
+    )
+}
+
 /// `C_b^n` of a unit body-to-navigation quaternion.
 pub fn dcm_from_quat(q: &Quaternion<f64>) -> Matrix3<f64> {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
@@ -439,6 +490,56 @@ mod tests {
             assert!((e3.pitch - e.pitch).abs() < 1e-12);
             assert!(quat_angle_between(&quat_from_euler(&e3), &q) < 1e-12);
             assert!(quat_angle_between(&quat_from_dcm(&c), &q) < 1e-12);
+        }
+    }
+
+    #[test]
+    fn trig_cache_follows_small_and_large_changes() {
+        // A random walk of the angles in steps from 1e-9 rad to 0.5 rad (series and libm
+        // branches), wrapped like the filter's state, over many refresh periods.
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let mut e = random_euler(&mut rng);
+        let mut trig = EulerTrig::new(&e);
+        for _ in 0..20_000 {
+            let step = 10f64.powi(-rng.gen_range(0..10)) * 0.5;
+            e = Euler::new(
+                wrap_pi(e.roll + rng.gen_range(-step..step)),
+                (e.pitch + rng.gen_range(-step..step)).clamp(-1.5, 1.5),
+                wrap_pi(e.yaw + rng.gen_range(-step..step)),
+            );
+            trig.sync(&e);
+            for (sc, a) in [(trig.roll(), e.roll), (trig.pitch(), e.pitch), (trig.yaw(), e.yaw)] {
+                assert!((sc.sin - a.sin()).abs() < 1e-14 && (sc.cos - a.cos()).abs() < 1e-14, "{a}: {sc:?}");
+            }
+            // Same quaternion, sign included, and the same DCM as the direct functions.
+            let (q, q_direct) = (trig.quat(), quat_from_euler(&e));
+            assert!((q.coords - q_direct.coords).norm() < 1e-14, "{q:?} vs {q_direct:?}");
+            assert!(dcm_dist(&trig.dcm(), &dcm_from_euler(&e)) < 1e-14);
+        }
+    }
+
+    #[test]
+    fn euler_near_a_previous_attitude_equals_the_direct_angles() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for i in 0..20_000 {
+            // Steps from tiny to large (the fallback), at all attitudes including next to ±90°.
+            let mut e = random_euler(&mut rng);
+            if i % 10 == 0 {
+                e.pitch = (PI / 2.0 - rng.gen_range(0.0..0.02)).copysign(e.pitch);
+            }
+            let trig = EulerTrig::new(&e);
+            let scale = [1e-8, 1e-4, 0.01, 0.05, 0.3][i % 5];
+            let phi = Vector3::new(rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0), rng.gen_range(-1.0..1.0)) * scale;
+            let q = trig.quat() * quat_exp(&phi);
+            let (near, direct) = (euler_from_quat_near(&q, &trig), euler_from_quat(&q));
+            assert!((near.pitch - direct.pitch).abs() < 1e-14, "{near:?} vs {direct:?}");
+            // As good a rotation as the direct angles (which lose digits right next to ±90°).
+            let err = |e: &Euler| quat_angle_between(&quat_from_euler(e), &q);
+            assert!(err(&near) < 1e-12 + err(&direct), "{e:?}: {near:?} vs {direct:?}");
+            if direct.pitch.abs() < 1.5 {
+                assert!(wrap_pi(near.roll - direct.roll).abs() < 1e-14 && wrap_pi(near.yaw - direct.yaw).abs() < 1e-14, "{near:?} vs {direct:?}");
+            }
+            assert!(near.roll > -PI && near.roll <= PI && near.yaw > -PI && near.yaw <= PI);
         }
     }
 

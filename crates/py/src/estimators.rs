@@ -7,7 +7,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use mpo_ahrs_core::aiding::BodyVelocity;
-use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
+use mpo_ahrs_core::driver::{run_with, Estimator, Output, Streams};
 use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
 use mpo_ahrs_core::mpo::{GainPolicy, Mpo, MpoSettings};
 use nalgebra::Vector3;
@@ -21,6 +21,12 @@ fn check_stream(name: &str, t: &[f64], rows: &[f64], width: usize, last_t: f64) 
             rows.len(),
             width
         )));
+    }
+    // One pass without per-sample branches for the usual, valid input; the loop below names
+    // the first bad sample otherwise.
+    let increasing = t.first().map_or(true, |&t0| t0 > last_t) && t.windows(2).fold(true, |ok, w| ok & (w[1] > w[0]));
+    if increasing && all_finite(t) && all_finite(rows) {
+        return Ok(());
     }
     let mut prev = last_t;
     for (i, &ti) in t.iter().enumerate() {
@@ -40,6 +46,20 @@ fn check_stream(name: &str, t: &[f64], rows: &[f64], width: usize, last_t: f64) 
     Ok(())
 }
 
+/// Whether every value is finite: `x · 0` is 0 for finite `x` and NaN otherwise, summed in eight
+/// independent lanes so that the loop vectorises.
+fn all_finite(v: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let chunks = v.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, x) in acc.iter_mut().zip(c) {
+            *a += x * 0.0;
+        }
+    }
+    acc.iter().chain(rest).fold(0.0, |a, x| a + x * 0.0) == 0.0
+}
+
 fn rows<const W: usize>(flat: &[f64]) -> &[[f64; W]] {
     // SAFETY: [f64; W] has the layout of W consecutive f64, and the length is a multiple of W
     // (checked by `check_stream`).
@@ -53,10 +73,6 @@ fn vec3(name: &str, v: &[f64]) -> PyResult<Vector3<f64>> {
     Ok(Vector3::new(v[0], v[1], v[2]))
 }
 
-/// Rows of the output buffer that `run_into` fills per call of the driver: few enough to stay in
-/// cache until they are copied into the numpy arrays, so no whole-chunk `Vec<Output>` is needed.
-const BLOCK_ROWS: usize = 1024;
-
 /// The numpy output arrays of a chunk, as flat row-major slices.
 struct OutputArrays<'a> {
     quat: &'a mut [f64],
@@ -66,52 +82,25 @@ struct OutputArrays<'a> {
     flags: &'a mut [u32],
 }
 
-impl OutputArrays<'_> {
-    /// Copies `rows` into rows `at..at + rows.len()`.
-    fn write(&mut self, at: usize, rows: &[Output]) {
-        for (k, o) in (at..).zip(rows) {
-            self.quat[4 * k..4 * k + 4].copy_from_slice(&o.quat);
-            self.euler[3 * k..3 * k + 3].copy_from_slice(&o.euler);
-            self.bias[3 * k..3 * k + 3].copy_from_slice(&o.gyro_bias);
-            self.sigma[3 * k..3 * k + 3].copy_from_slice(&o.sigma);
-            self.flags[k] = o.flags;
-        }
-    }
-}
-
-/// `driver::run` over `s`, writing the rows straight into `out` block by block. Each block gets
-/// the magnetometer and GPS samples stamped before the next block's first IMU sample; the driver
-/// processes those left after its last IMU sample at the end of the call, which is where a
-/// single call over all samples processes them, so the result is the same.
+/// `driver::run` over `s`, writing each row straight into the numpy arrays `out` (which have
+/// exactly one row per IMU sample).
 fn run_into<E: Estimator>(est: &mut E, s: &Streams<'_>, out: &mut OutputArrays<'_>) {
-    let n = s.t_imu.len();
-    if n == 0 {
-        run(est, s, &mut []);
-        return;
-    }
-    let mut buf = vec![Output::default(); BLOCK_ROWS.min(n)];
-    let (mut m0, mut g0) = (0usize, 0usize);
-    for a in (0..n).step_by(BLOCK_ROWS) {
-        let b = (a + BLOCK_ROWS).min(n);
-        let (m1, g1) = match s.t_imu.get(b) {
-            Some(&t_next) => (
-                m0 + s.t_mag[m0..].partition_point(|&x| x < t_next),
-                g0 + s.t_gps[g0..].partition_point(|&x| x < t_next),
-            ),
-            None => (s.t_mag.len(), s.t_gps.len()),
-        };
-        let block = Streams {
-            t_imu: &s.t_imu[a..b],
-            imu: &s.imu[a..b],
-            t_mag: &s.t_mag[m0..m1],
-            mag: &s.mag[m0..m1],
-            t_gps: &s.t_gps[g0..g1],
-            gps: &s.gps[g0..g1],
-        };
-        run(est, &block, &mut buf[..b - a]);
-        out.write(a, &buf[..b - a]);
-        (m0, g0) = (m1, g1);
-    }
+    let mut rows = out
+        .quat
+        .chunks_exact_mut(4)
+        .zip(out.euler.chunks_exact_mut(3))
+        .zip(out.bias.chunks_exact_mut(3))
+        .zip(out.sigma.chunks_exact_mut(3))
+        .zip(out.flags.iter_mut());
+    run_with(est, s, |o| {
+        if let Some(((((q, e), b), sg), f)) = rows.next() {
+            q.copy_from_slice(&o.quat);
+            e.copy_from_slice(&o.euler);
+            b.copy_from_slice(&o.gyro_bias);
+            sg.copy_from_slice(&o.sigma);
+            *f = o.flags;
+        }
+    });
 }
 
 /// State shared by every estimator binding: the time of the last sample per stream, for the
@@ -180,11 +169,17 @@ fn process_chunk<'py, E: Estimator + Send>(
     check_stream("gps", tg, gp, 6, clock.gps)?;
     let streams = Streams { t_imu: ti, imu: rows::<6>(im), t_mag: tm, mag: rows::<3>(mg), t_gps: tg, gps: rows::<6>(gp) };
     let n = ti.len();
-    let quat = PyArray2::<f64>::zeros(py, [n, 4], false);
-    let euler = PyArray2::<f64>::zeros(py, [n, 3], false);
-    let bias = PyArray2::<f64>::zeros(py, [n, 3], false);
-    let sigma = PyArray2::<f64>::zeros(py, [n, 3], false);
-    let fl = PyArray1::<u32>::zeros(py, [n], false);
+    // SAFETY: uninitialised, but `run_into` writes every row (one per IMU sample) before the
+    // arrays are handed to Python.
+    let (quat, euler, bias, sigma, fl) = unsafe {
+        (
+            PyArray2::<f64>::new(py, [n, 4], false),
+            PyArray2::<f64>::new(py, [n, 3], false),
+            PyArray2::<f64>::new(py, [n, 3], false),
+            PyArray2::<f64>::new(py, [n, 3], false),
+            PyArray1::<u32>::new(py, [n], false),
+        )
+    };
     {
         // SAFETY: freshly created, contiguous arrays that nothing else references yet.
         let mut out = unsafe {
