@@ -30,6 +30,11 @@ impl Ekf {
 /// covariance of its actual (non-optimal) gain.
 pub(crate) fn propagate_covariance(p: &mut Matrix6<f64>, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) {
     let (em, j, _) = linearisation(e, w);
+    propagate_covariance_linearised(p, s, &em, &j, dt);
+}
+
+/// [`propagate_covariance`] given the linearisation `(E, J)` of the Euler kinematics.
+pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSettings, em: &Matrix3<f64>, j: &Matrix3<f64>, dt: f64) {
     let phi = Matrix3::identity() + j * dt;
     let gam = -em * dt;
     let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
@@ -71,16 +76,21 @@ impl Correction for KalmanCorrection {
         0
     }
 
+    fn predict_linearised(&mut self, s: &FilterSettings, _e: &Euler, em: &Matrix3<f64>, j: &Matrix3<f64>, _w: &Vector3<f64>, dt: f64) -> u32 {
+        propagate_covariance_linearised(&mut self.p, s, em, j, dt);
+        0
+    }
+
     fn covariance(&self) -> &Matrix6<f64> {
         &self.p
     }
 
     fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
         let s = self.p[(i, i)] + r;
-        let k: Vector6<f64> = self.p.column(i) / s;
-        // P − K S K^T, symmetric by construction.
-        self.p -= k * k.transpose() * s;
-        k * nu
+        let c: Vector6<f64> = self.p.column(i).into_owned();
+        // P − K S Kᵀ = P − c cᵀ / S (K = c / S), symmetric by construction, in place.
+        self.p.ger(-1.0 / s, &c, &c, 1.0);
+        c * (nu / s)
     }
 
     fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {

@@ -1,4 +1,6 @@
-//! Scalar maths that uses the platform's libm with `std` (faster) and the `libm` crate without.
+//! Scalar maths: the platform's libm with `std` (faster) and the `libm` crate without, plus the
+//! sine and cosine of small angles by their series (faster than libm on the per-sample path,
+//! where the angles are a sample's rotation or correction).
 
 macro_rules! unary {
     ($($name:ident),*) => {$(
@@ -26,7 +28,58 @@ pub fn atan2(y: f64, x: f64) -> f64 {
     }
 }
 
+/// Largest `|x|` (rad) for which [`sin_cos`] uses its series.
+pub const SMALL_ANGLE: f64 = 0.0625;
+
+/// `(sin x, cos x)`: Taylor series for `|x| ≤` [`SMALL_ANGLE`] (to `x⁹` and `x⁸`; the first
+/// omitted terms are below `3e-19` relative), libm beyond.
+#[inline]
+pub fn sin_cos(x: f64) -> (f64, f64) {
+    if x.abs() <= SMALL_ANGLE {
+        let x2 = x * x;
+        let s = x + x * x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362_880.0))));
+        let c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 * (1.0 / 40_320.0))));
+        (s, c)
+    } else {
+        (sin(x), cos(x))
+    }
+}
+
+/// `sin(x)/x` for `|x| ≤` [`SMALL_ANGLE`], by the series of [`sin_cos`] (finite at 0).
+#[inline]
+pub fn sinc_small(x: f64) -> f64 {
+    let x2 = x * x;
+    1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362_880.0))))
+}
+
 #[inline(always)]
 pub fn fabs(x: f64) -> f64 {
     x.abs()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Distance in units in the last place.
+    fn ulps(a: f64, b: f64) -> f64 {
+        (a - b).abs() / (f64::EPSILON * a.abs().max(b.abs()).max(f64::MIN_POSITIVE))
+    }
+
+    #[test]
+    fn small_angle_sine_and_cosine_agree_with_libm() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for _ in 0..100_000 {
+            let x = rng.gen_range(-SMALL_ANGLE..SMALL_ANGLE) * 10f64.powi(-rng.gen_range(0..8));
+            let (s, c) = sin_cos(x);
+            assert!(ulps(s, sin(x)) <= 1.0 && ulps(c, cos(x)) <= 1.0, "{x}");
+            assert!(ulps(sinc_small(x) * x, sin(x)) <= 2.0 || x == 0.0);
+        }
+        assert_eq!(sin_cos(0.0), (0.0, 1.0));
+        assert_eq!(sinc_small(0.0), 1.0);
+        // Beyond the series: libm itself.
+        assert_eq!(sin_cos(0.5), (sin(0.5), cos(0.5)));
+    }
 }
