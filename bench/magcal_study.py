@@ -4,9 +4,11 @@ drive of the same vehicle (the paper's calibration/evaluation split).
 For vehicle v in [first, first + pairs): calibration drive seed 2v, evaluation drive seed 2v+1,
 both ``simulate("car", seed, vehicle_seed=v)`` with the magnetic distortion on. On the
 calibration drive: the harmonic fit against the GPS course (roll/pitch from the reference, and
-from the levelled accelerometer), the attitude-independent ellipsoid fit (refused on a car: it
-hardly tilts), and the attitude-aided vector fit (the true attitude; a reference INS; the
-magnetometer-free EKF attitude; GPS course + levelled tilt). On the evaluation drive: RMS
+from the levelled accelerometer), the paper's method and the centred one (the level vector
+model's offset, GPS course + levelled tilt attitude, removed first), the attitude-independent
+ellipsoid fit (refused on a car: it hardly tilts), and the attitude-aided vector fit, general and
+level models (the true attitude; a reference INS; the magnetometer-free EKF attitude; GPS course
++ levelled tilt). On the evaluation drive: RMS
 magnetic heading error, tilt-compensated with the TRUE roll and pitch, against the true heading
 minus the declination, for each calibration. The road anomalies (5-15 uT for 2-5 s, a few per
 drive) are outside any vehicle calibration: the headline figures exclude their intervals (from
