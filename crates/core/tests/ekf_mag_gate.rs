@@ -16,6 +16,9 @@ use mpo_ahrs_core::rotation::{dcm_from_quat, euler_from_quat, wrap_pi};
 const DT: f64 = 0.01;
 const LOAD_ON: (f64, f64) = (150.0, 210.0);
 
+/// Times (s), IMU rows, magnetometer rows (uT) and the true attitude of a synthetic run.
+type Run = (Vec<f64>, Vec<[f64; 6]>, Vec<[f64; 3]>, Vec<Quaternion<f64>>);
+
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
     let u2: f64 = rng.gen();
@@ -24,7 +27,7 @@ fn normal(rng: &mut ChaCha8Rng) -> f64 {
 
 /// A gently rocking sensor turning at 3 deg/s; from `LOAD_ON.0` to `LOAD_ON.1` s an 8 uT
 /// body-frame field (along body y: a heading error of ~17 deg) is added to the magnetometer.
-fn streams() -> (Vec<f64>, Vec<[f64; 6]>, Vec<[f64; 3]>, Vec<Quaternion<f64>>) {
+fn streams() -> Run {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let g = Vector3::new(0.0, 0.0, 9.80665);
     let m_n = Vector3::new(26.4, 2.7, 39.9);
