@@ -213,14 +213,17 @@ def plot_groups(path: str | Path, runs: Sequence[Mapping[str, Any]]) -> Path:
     panels = [(d, k) for d, k in (("9D", "total"), ("6D", "inclination")) if any(r["dim"] == d for r in runs)]
     fig, axes = plt.subplots(len(panels), 1, figsize=(14, 4.2 * len(panels)), squeeze=False)
     for ax, (dim, kind) in zip(axes[:, 0], panels):
-        sel = [r for r in _ordered(runs) if r["dim"] == dim]
+        # One colour per algorithm, its default and TAGP bars side by side (TAGP hatched).
+        algs = list(dict.fromkeys(r["algorithm"] for r in _ordered(runs)))
+        sel = sorted((r for r in runs if r["dim"] == dim), key=lambda r: (algs.index(r["algorithm"]), r["config"]))
         groups = list(sel[0]["groups"])
         x = np.arange(len(groups))
         width = 0.85 / len(sel)
-        cmap = plt.get_cmap("tab20")
+        cmap = plt.get_cmap("tab10")
         for i, r in enumerate(sel):
             v = [r["groups"][g][kind] for g in groups]
-            ax.bar(x + (i - (len(sel) - 1) / 2) * width, v, width, label=run_name(r), color=cmap(i % 20),
+            ax.bar(x + (i - (len(sel) - 1) / 2) * width, v, width, label=run_name(r),
+                   color=cmap(algs.index(r["algorithm"]) % 10),
                    hatch="//" if r["config"] == "tagp" else None, edgecolor="white", linewidth=0.3)
         ax.set_xticks(x, [f"{_SHORT.get(g, g)}\n({sel[0]['groups'][g]['trials']})" for g in groups])
         ax.set_ylabel(f"{kind} RMSE (deg)")
