@@ -34,9 +34,14 @@ def run_name(run: Mapping[str, Any]) -> str:
     return f"{run['label']} {'TAGP' if run['config'] == 'tagp' else run['config']}"
 
 
+_CONFIG_ORDER = {"default": 0, "set": 1, "tagp": 2}
+
+
 def _ordered(runs: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
-    """Causal runs first, the non-causal ones (offline smoothing) apart at the end."""
-    return [r for r in runs if r["causal"]] + [r for r in runs if not r["causal"]]
+    """Per algorithm (in the order first seen) its default, --set and TAGP runs; the non-causal
+    ones (offline smoothing) apart at the end."""
+    algs = list(dict.fromkeys(r["algorithm"] for r in runs))
+    return sorted(runs, key=lambda r: (not r["causal"], algs.index(r["algorithm"]), _CONFIG_ORDER.get(r["config"], 3)))
 
 
 def _f(v: Any, width: int = 6, digits: int = 2) -> str:
@@ -215,7 +220,7 @@ def plot_groups(path: str | Path, runs: Sequence[Mapping[str, Any]]) -> Path:
     for ax, (dim, kind) in zip(axes[:, 0], panels):
         # One colour per algorithm, its default and TAGP bars side by side (TAGP hatched).
         algs = list(dict.fromkeys(r["algorithm"] for r in _ordered(runs)))
-        sel = sorted((r for r in runs if r["dim"] == dim), key=lambda r: (algs.index(r["algorithm"]), r["config"]))
+        sel = [r for r in _ordered(runs) if r["dim"] == dim]
         groups = list(sel[0]["groups"])
         x = np.arange(len(groups))
         width = 0.85 / len(sel)
