@@ -33,6 +33,7 @@ def make_run(ex: Executor, alg: str, nine_d: bool, params: Mapping[str, Any], pa
     if results is None:
         results = ex.run([Job.make(alg, nine_d, params, p) for p in paths], desc=f"{alg} {config}")
     a = algorithms.ALGORITHMS[alg]
+    params = algorithms.canonical_params(alg, nine_d, params)  # what differs from the defaults
     per = {r["trial"]: r["rmse"] for r in results}
     kinds = ("total", "heading", "inclination") if nine_d else ("inclination", "total", "heading")
     extra: dict[str, float] = {}
