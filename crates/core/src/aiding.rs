@@ -7,8 +7,8 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::fmath::sqrt;
 use crate::fmath::{cos, sin};
-use crate::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel};
-use crate::rotation::{wrap_2pi, SinCos};
+use crate::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
+use crate::rotation::{wrap_2pi, EulerTrig, SinCos};
 
 /// How the body-frame velocity used for acceleration compensation is formed from GPS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -254,6 +254,17 @@ impl Aiding {
     /// `a_u(t) = ā_u(GPS) + (f_u(t) − f̄_u) + (g_u(t) − ḡ_u)` over the same interval. The
     /// resulting measurement carries the interval-averaged pitch error, free of lag.
     pub fn tilt(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64) -> Option<Tilt> {
+        self.tilt_with(t, omega, f, roll, pitch, None)
+    }
+
+    /// [`tilt`](Self::tilt) with the levelled angles computed relative to `reference`, an
+    /// attitude close to them (the estimate before the step): the same result to rounding,
+    /// cheaper ([`tilt_from_accel_near`]).
+    pub fn tilt_near(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64, reference: &EulerTrig) -> Option<Tilt> {
+        self.tilt_with(t, omega, f, roll, pitch, Some(reference))
+    }
+
+    fn tilt_with(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64, reference: Option<&EulerTrig>) -> Option<Tilt> {
         if !self.settings.accel_when_gps && self.gps_fresh(t) {
             return None;
         }
@@ -288,7 +299,10 @@ impl Aiding {
         if dev > self.settings.accel_reject {
             return None;
         }
-        let (roll, pitch) = tilt_from_accel(&fc);
+        let (roll, pitch) = match reference {
+            Some(r) => tilt_from_accel_near(&fc, r),
+            None => tilt_from_accel(&fc),
+        };
         let r = dev / self.settings.accel_soft;
         Some(Tilt { roll, pitch, variance_scale: 1.0 + r * r, compensated })
     }

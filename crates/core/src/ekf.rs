@@ -74,10 +74,11 @@ impl Correction for KalmanCorrection {
 
     fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
         let s = self.p[(i, i)] + r;
+        let s_inv = 1.0 / s;
         let c: Vector6<f64> = self.p.column(i).into_owned();
         // P − K S Kᵀ = P − c cᵀ / S (K = c / S), symmetric by construction, in place.
-        self.p.ger(-1.0 / s, &c, &c, 1.0);
-        c * (nu / s)
+        self.p.ger(-s_inv, &c, &c, 1.0);
+        c * (nu * s_inv)
     }
 
     fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {

@@ -316,7 +316,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     fn set_quat(&mut self, q: Quaternion<f64>) {
-        self.q = q / q.norm();
+        self.q = q * (1.0 / q.norm());
         self.c_bn = dcm_from_quat(&self.q);
     }
 
@@ -369,7 +369,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     fn correct_attitude(&mut self, phi: &Vector3<f64>) {
         let h = phi * 0.5;
         let r = Quaternion::new(1.0, h[0], h[1], h[2]);
-        self.rotate_by(&(r / r.norm()));
+        self.rotate_by(&(r * (1.0 / r.norm())));
     }
 
     fn rotate_by(&mut self, r: &Quaternion<f64>) {

@@ -362,7 +362,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         self.t = t;
         let dt_tilt = self.intervals[TILT].tick(t);
-        match self.aiding.tilt(t, &w, accel, self.x[0], self.x[1]) {
+        // The sines and cosines still hold the attitude before the step: close to the levelled one.
+        match self.aiding.tilt_near(t, &w, accel, self.x[0], self.x[1], &self.trig) {
             Some(tilt) => {
                 if tilt.compensated {
                     self.flags |= flags::ACCEL_COMPENSATED;

@@ -59,10 +59,12 @@ pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<f64>) 
     let (q, r) = (omega[1], omega[2]);
     let a = cf * q - sf * r; // ∂(q sφ + r cφ)/∂φ
     let b = sf * q + cf * r;
-    let tt = st / ct;
-    let sec2 = 1.0 / (ct * ct);
-    let em = Matrix3::new(1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf / ct, cf / ct);
-    let j = Matrix3::new(a * tt, b * sec2, 0.0, -b, 0.0, 0.0, a / ct, b * st * sec2, 0.0);
+    // One division: the rest are products with the secant.
+    let sec = 1.0 / ct;
+    let tt = st * sec;
+    let sec2 = sec * sec;
+    let em = Matrix3::new(1.0, sf * tt, cf * tt, 0.0, cf, -sf, 0.0, sf * sec, cf * sec);
+    let j = Matrix3::new(a * tt, b * sec2, 0.0, -b, 0.0, 0.0, a * sec, b * st * sec2, 0.0);
     (em, j, sat)
 }
 
@@ -77,7 +79,7 @@ pub fn pitch_saturated(pitch: f64) -> bool {
 #[inline]
 pub fn propagate_quat(q: &Quaternion<f64>, omega: &Vector3<f64>, dt: f64) -> Quaternion<f64> {
     let q = q * quat_exp(&(omega * dt));
-    q / q.norm()
+    q * (1.0 / q.norm())
 }
 
 /// Exact propagation of Euler angles through the quaternion form: free of the forward-Euler

@@ -5,13 +5,20 @@
 use nalgebra::Vector3;
 
 use crate::fmath::{atan2, sqrt};
-use crate::rotation::{wrap_2pi, SinCos};
+use crate::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
 
 /// Roll and pitch (rad) of the specific force `f` (m/s^2, FRD) when it is gravity alone:
 /// `phi = atan2(−f_y, −f_z)`, `theta = atan2(f_x, sqrt(f_y² + f_z²))`.
 #[inline]
 pub fn tilt_from_accel(f: &Vector3<f64>) -> (f64, f64) {
     (atan2(-f[1], -f[2]), atan2(f[0], sqrt(f[1] * f[1] + f[2] * f[2])))
+}
+
+/// [`tilt_from_accel`] when roll and pitch are close to those of `trig` (the current estimate):
+/// the same angles to rounding, without libm's `atan2` ([`EulerTrig::atan2_near`]).
+#[inline]
+pub fn tilt_from_accel_near(f: &Vector3<f64>, trig: &EulerTrig) -> (f64, f64) {
+    (wrap_pi(trig.atan2_near(0, -f[1], -f[2])), trig.atan2_near(1, f[0], sqrt(f[1] * f[1] + f[2] * f[2])))
 }
 
 /// The magnetic field projected on the local horizontal plane, `(M_h_x, M_h_y)` of (6).
@@ -136,6 +143,21 @@ mod tests {
             let expected = wrap_2pi(e.yaw - atan2(m_n[1], m_n[0]));
             let d = wrap_2pi(psi - expected);
             assert!(d.min(2.0 * PI - d) < 1e-10);
+        }
+    }
+
+    #[test]
+    fn tilt_near_a_reference_equals_the_direct_tilt() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for i in 0..20_000 {
+            let e = Euler::new(rng.gen_range(-PI..PI), rng.gen_range(-1.5..1.5), rng.gen_range(-PI..PI));
+            let f = -(dcm_from_euler(&e).transpose() * Vector3::new(0.0, 0.0, 9.8)) * rng.gen_range(0.8..1.2);
+            // References from a hair to far away (the libm fallback).
+            let d = [1e-9, 1e-3, 0.05, 0.5][i % 4];
+            let reference = Euler::new(wrap_pi(e.roll + rng.gen_range(-d..d)), (e.pitch + rng.gen_range(-d..d)).clamp(-1.55, 1.55), e.yaw);
+            let (near, direct) = (tilt_from_accel_near(&f, &EulerTrig::new(&reference)), tilt_from_accel(&f));
+            assert!(wrap_pi(near.0 - direct.0).abs() < 1e-14 && (near.1 - direct.1).abs() < 1e-14, "{near:?} vs {direct:?}");
+            assert!(near.0 > -PI && near.0 <= PI);
         }
     }
 

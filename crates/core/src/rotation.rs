@@ -239,6 +239,13 @@ impl EulerTrig {
         quat_from_half_angles(self.half[0], self.half[1], self.half[2])
     }
 
+    /// `atan2(y, x)` for a direction whose angle is close to angle `i` (0 roll, 1 pitch, 2 yaw):
+    /// that angle plus the small difference, by a series (libm beyond 0.0625 rad). Not wrapped.
+    #[inline]
+    pub fn atan2_near(&self, i: usize, y: f64, x: f64) -> f64 {
+        atan2_near(y, x, self.angles[i], self.full[i])
+    }
+
     /// [`dcm_from_euler`] of the angles.
     #[inline]
     pub fn dcm(&self) -> Matrix3<f64> {
@@ -306,12 +313,7 @@ pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
     if horiz < NEAR_GIMBAL_COS {
         return euler_from_quat(q);
     }
-    let [roll, pitch, yaw] = trig.angles;
-    Euler::new(
-        wrap_pi(atan2_near(c21, c22, roll, trig.full[0])),
-        atan2_near(-c20, horiz, pitch, trig.full[1]),
-        wrap_pi(atan2_near(c10, c00, yaw, trig.full[2])),
-    )
+    Euler::new(wrap_pi(trig.atan2_near(0, c21, c22)), trig.atan2_near(1, -c20, horiz), wrap_pi(trig.atan2_near(2, c10, c00)))
 }
 
 /// `C_b^n` of a unit body-to-navigation quaternion.
