@@ -40,7 +40,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
 use crate::measurement::tilt_from_accel;
-use crate::rotation::{dcm_from_quat, euler_from_dcm, quat_exp, quat_from_euler, skew, wrap_pi, Euler};
+use crate::rotation::{dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerTrig};
 
 /// Status bits beyond [`flags`], specific to the error-state estimators.
 pub mod es_flags {
@@ -263,6 +263,8 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     accel_rejection: AccelRejection,
     mag_monitor: MagMonitor,
     flags: u32,
+    /// Sines and cosines of the Euler angles of the last output.
+    out_trig: EulerTrig,
 }
 
 impl<C: EsCorrection> ErrorStateFilter<C> {
@@ -291,6 +293,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             accel_rejection: AccelRejection::default(),
             mag_monitor: MagMonitor::default(),
             flags: 0,
+            out_trig: EulerTrig::new(&Euler::default()),
         })
     }
 
@@ -422,7 +425,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     /// Gated heading update that leaves the tilt alone.
     fn measure_heading(&mut self, t: f64, nu: f64, r: f64, dt: f64, gate: usize) -> bool {
-        let m2 = nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r);
+        let m2 = if self.s.gate_sigma > 0.0 { nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r) } else { 0.0 };
         if !self.gates[gate].pass(t, m2, self.s.gate_sigma, self.s.gate_timeout) {
             return false;
         }
@@ -546,7 +549,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 self.flags |= es_flags::REST;
             }
         }
-        if self.s.aiding.gps_accel_update {
+        // Samples before the first fix would be dropped at that fix: not summed at all.
+        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
             self.aiding.accumulate(accel, &self.c_bn);
         }
     }
@@ -608,7 +612,9 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     }
 
     fn take_output(&mut self) -> Output {
-        let e = self.euler();
+        // Relative to the previous output's angles, which differ by one step: no atan2.
+        let e = euler_from_dcm_near(&self.c_bn, &self.out_trig);
+        self.out_trig.sync(&e);
         let mut f = core::mem::take(&mut self.flags);
         if !self.initialised {
             f |= flags::NOT_INITIALISED;

@@ -309,11 +309,23 @@ pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     let (c00, c10, c20) = (w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y));
     let (c21, c22) = (2.0 * (y * z + w * x), w * w - x * x - y * y + z * z);
+    euler_near_from_elements([c00, c10, c20, c21, c22], trig).unwrap_or_else(|| euler_from_quat(q))
+}
+
+/// [`euler_from_dcm`] of `C_b^n` close to the attitude of `trig`, as [`euler_from_quat_near`].
+pub fn euler_from_dcm_near(c: &Matrix3<f64>, trig: &EulerTrig) -> Euler {
+    euler_near_from_elements([c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)]], trig).unwrap_or_else(|| euler_from_dcm(c))
+}
+
+/// The angles from the DCM elements `C₀₀, C₁₀, C₂₀, C₂₁, C₂₂` relative to `trig`, or `None`
+/// next to gimbal lock.
+#[inline]
+fn euler_near_from_elements([c00, c10, c20, c21, c22]: [f64; 5], trig: &EulerTrig) -> Option<Euler> {
     let horiz = sqrt(c21 * c21 + c22 * c22);
     if horiz < NEAR_GIMBAL_COS {
-        return euler_from_quat(q);
+        return None;
     }
-    Euler::new(wrap_pi(trig.atan2_near(0, c21, c22)), trig.atan2_near(1, -c20, horiz), wrap_pi(trig.atan2_near(2, c10, c00)))
+    Some(Euler::new(wrap_pi(trig.atan2_near(0, c21, c22)), trig.atan2_near(1, -c20, horiz), wrap_pi(trig.atan2_near(2, c10, c00))))
 }
 
 /// `C_b^n` of a unit body-to-navigation quaternion.
@@ -542,6 +554,9 @@ mod tests {
                 assert!(wrap_pi(near.roll - direct.roll).abs() < 1e-14 && wrap_pi(near.yaw - direct.yaw).abs() < 1e-14, "{near:?} vs {direct:?}");
             }
             assert!(near.roll > -PI && near.roll <= PI && near.yaw > -PI && near.yaw <= PI);
+            // The DCM form gives the same angles.
+            let from_dcm = euler_from_dcm_near(&dcm_from_quat(&q), &trig);
+            assert!((from_dcm.as_vector() - near.as_vector()).abs().max() < 1e-14 || direct.pitch.abs() >= 1.5, "{from_dcm:?} vs {near:?}");
         }
     }
 
