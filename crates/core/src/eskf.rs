@@ -40,7 +40,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
 use crate::measurement::tilt_from_accel;
-use crate::rotation::{dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerTrig};
+use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerTrig, SinCos};
 
 /// Status bits beyond [`flags`], specific to the error-state estimators.
 pub mod es_flags {
@@ -265,6 +265,8 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     flags: u32,
     /// Sines and cosines of the Euler angles of the last output.
     out_trig: EulerTrig,
+    /// Sine and cosine of the declination.
+    declination: SinCos,
 }
 
 impl<C: EsCorrection> ErrorStateFilter<C> {
@@ -294,6 +296,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             mag_monitor: MagMonitor::default(),
             flags: 0,
             out_trig: EulerTrig::new(&Euler::default()),
+            declination: SinCos::of(settings.aiding.declination),
         })
     }
 
@@ -401,7 +404,9 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     /// pitch, so without a correction the two are the same quantity.
     fn mag_heading_innovation(&self, m: &Vector3<f64>, m_n: &Vector3<f64>) -> f64 {
         if self.s.aiding.heading_correction == [0.0; 5] {
-            wrap_pi(self.s.aiding.declination - atan2(m_n[1], m_n[0]))
+            // The field's heading is close to the declination whenever the estimate is good.
+            let dec = self.s.aiding.declination;
+            wrap_pi(dec - atan2_near(m_n[1], m_n[0], dec, self.declination))
         } else {
             let e = self.euler();
             wrap_pi(self.aiding.heading(m, e.roll, e.pitch) - e.yaw)

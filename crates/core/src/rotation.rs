@@ -287,7 +287,7 @@ fn atan_small(r: f64) -> f64 {
 /// angle from `a` to the direction `(x, y)`, by the series of [`atan_small`] when it is below
 /// [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
 #[inline]
-fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
+pub fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
     let dy = y * sc.cos - x * sc.sin;
     let dx = x * sc.cos + y * sc.sin;
     if dx > 0.0 && dy.abs() <= SMALL_ANGLE * dx {
