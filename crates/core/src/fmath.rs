@@ -31,11 +31,19 @@ pub fn atan2(y: f64, x: f64) -> f64 {
 /// Largest `|x|` (rad) for which [`sin_cos`] uses its series.
 pub const SMALL_ANGLE: f64 = 0.0625;
 
+/// Below this `|x|` the series of [`sin_cos`] and [`sinc_small`] are cut two terms earlier
+/// (the first omitted terms are below `5e-17` relative): the usual per-sample angles are this
+/// small, and without FMA instructions every term adds to the latency.
+pub const TINY_ANGLE: f64 = 1.0 / 128.0;
+
 /// `(sin x, cos x)`: Taylor series for `|x| ≤` [`SMALL_ANGLE`] (to `x⁹` and `x⁸`; the first
 /// omitted terms are below `3e-19` relative), libm beyond.
 #[inline]
 pub fn sin_cos(x: f64) -> (f64, f64) {
-    if x.abs() <= SMALL_ANGLE {
+    if x.abs() <= TINY_ANGLE {
+        let x2 = x * x;
+        (x + x * x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0)), 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0))))
+    } else if x.abs() <= SMALL_ANGLE {
         let x2 = x * x;
         let s = x + x * x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362_880.0))));
         let c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 * (1.0 / 40_320.0))));
@@ -49,6 +57,9 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 #[inline]
 pub fn sinc_small(x: f64) -> f64 {
     let x2 = x * x;
+    if x.abs() <= TINY_ANGLE {
+        return 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0));
+    }
     1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362_880.0))))
 }
 

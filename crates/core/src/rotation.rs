@@ -4,7 +4,7 @@
 //! (SYSTEM.md (3)); quaternions are Hamilton, scalar first, body-to-navigation, so
 //! `v_n = q ⊗ v_b ⊗ q*`.
 
-use crate::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE};
+use crate::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE, TINY_ANGLE};
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
 use core::f64::consts::{PI, TAU};
@@ -275,11 +275,14 @@ pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
     )
 }
 
-/// `atan(r)` for `|r| ≤` [`SMALL_ANGLE`] by its alternating series to `r¹³/13` (the first
-/// omitted term is below `1e-18 |r|`).
+/// `atan(r)` for `|r| ≤` [`SMALL_ANGLE`] by its alternating series to `r¹³/13` (to `r⁷/7` below
+/// [`TINY_ANGLE`]; the first omitted term is below `2e-17 |r|`).
 #[inline]
 fn atan_small(r: f64) -> f64 {
     let r2 = r * r;
+    if r.abs() <= TINY_ANGLE {
+        return r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0)));
+    }
     r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0 + r2 * (1.0 / 9.0 + r2 * (-1.0 / 11.0 + r2 * (1.0 / 13.0))))))
 }
 
