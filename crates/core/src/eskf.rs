@@ -215,7 +215,9 @@ fn tilt_error(u: &Vector3<f64>) -> (f64, f64) {
         let c_inv = 1.0 / c;
         let x = s * c_inv;
         let x2 = x * x;
-        let series = INV_ODD.iter().rev().fold(0.0, |acc, k| k - x2 * acc);
+        // Four terms suffice below x = 1/128 (remainder below 2e-17), the usual case.
+        let terms = if x2 <= 1.0 / 16384.0 { &INV_ODD[..4] } else { &INV_ODD[..] };
+        let series = terms.iter().rev().fold(0.0, |acc, k| k - x2 * acc);
         series * c_inv
     } else if s < 1e-300 {
         1.0
@@ -531,7 +533,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
                     let soft = dev / self.s.aiding.accel_soft;
                     let r = self.s.tilt_noise * self.s.tilt_noise * (1.0 + soft * soft);
-                    if self.measure_tilt(t, tilt_error(&(self.f_n_lp / norm)), r, dt_meas) {
+                    if self.measure_tilt(t, tilt_error(&(self.f_n_lp * (1.0 / norm))), r, dt_meas) {
                         self.flags |= flags::ACCEL_USED;
                     } else {
                         self.flags |= flags::ACCEL_GATED;
@@ -651,8 +653,9 @@ pub fn euler_sigma(e: &Euler, c_bn: &Matrix3<f64>, p: &Matrix6<f64>) -> [f64; 3]
     };
     let ct = sqrt(c_bn[(0, 0)] * c_bn[(0, 0)] + c_bn[(1, 0)] * c_bn[(1, 0)]);
     if ct > 1e-3 {
-        let (cp, sp, tt) = (c_bn[(0, 0)] / ct, c_bn[(1, 0)] / ct, -c_bn[(2, 0)] / ct);
-        [quad(&Vector3::new(cp / ct, sp / ct, 0.0)), quad(&Vector3::new(-sp, cp, 0.0)), quad(&Vector3::new(tt * cp, tt * sp, 1.0))]
+        let sec = 1.0 / ct;
+        let (cp, sp, tt) = (c_bn[(0, 0)] * sec, c_bn[(1, 0)] * sec, -c_bn[(2, 0)] * sec);
+        [quad(&Vector3::new(cp * sec, sp * sec, 0.0)), quad(&Vector3::new(-sp, cp, 0.0)), quad(&Vector3::new(tt * cp, tt * sp, 1.0))]
     } else {
         let pi = core::f64::consts::PI;
         [pi, quad(&Vector3::new(-sin(e.yaw), cos(e.yaw), 0.0)), pi]
