@@ -40,7 +40,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
 use crate::measurement::tilt_from_accel;
-use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerTrig, SinCos};
+use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
 
 /// Status bits beyond [`flags`], specific to the error-state estimators.
 pub mod es_flags {
@@ -265,8 +265,8 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     accel_rejection: AccelRejection,
     mag_monitor: MagMonitor,
     flags: u32,
-    /// Sines and cosines of the Euler angles of the last output.
-    out_trig: EulerTrig,
+    /// The Euler angles of the last output, the reference for the next.
+    out_reference: EulerReference,
     /// Sine and cosine of the declination.
     declination: SinCos,
 }
@@ -297,7 +297,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             accel_rejection: AccelRejection::default(),
             mag_monitor: MagMonitor::default(),
             flags: 0,
-            out_trig: EulerTrig::new(&Euler::default()),
+            out_reference: EulerReference::default(),
             declination: SinCos::of(settings.aiding.declination),
         })
     }
@@ -620,8 +620,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
 
     fn take_output(&mut self) -> Output {
         // Relative to the previous output's angles, which differ by one step: no atan2.
-        let e = euler_from_dcm_near(&self.c_bn, &self.out_trig);
-        self.out_trig.sync(&e);
+        let e = euler_from_dcm_near(&self.c_bn, &mut self.out_reference);
         let mut f = core::mem::take(&mut self.flags);
         if !self.initialised {
             f |= flags::NOT_INITIALISED;

@@ -286,9 +286,9 @@ fn atan_small(r: f64) -> f64 {
     r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0 + r2 * (1.0 / 9.0 + r2 * (-1.0 / 11.0 + r2 * (1.0 / 13.0))))))
 }
 
-/// `atan2(y, x)` given an angle `a` (with its sine and cosine `sc`) close to it: `a` plus the
-/// angle from `a` to the direction `(x, y)`, by the series of [`atan_small`] when it is below
-/// [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
+/// `atan2(y, x)` given an angle `a` (with its sine and cosine `sc`, or any positive multiple of
+/// them) close to it: `a` plus the angle from `a` to the direction `(x, y)`, by the series of
+/// [`atan_small`] when it is below [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
 #[inline]
 pub fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
     let dy = y * sc.cos - x * sc.sin;
@@ -312,23 +312,48 @@ pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     let (c00, c10, c20) = (w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y));
     let (c21, c22) = (2.0 * (y * z + w * x), w * w - x * x - y * y + z * z);
-    euler_near_from_elements([c00, c10, c20, c21, c22], trig).unwrap_or_else(|| euler_from_quat(q))
+    let near = |i: usize, y: f64, x: f64| trig.atan2_near(i, y, x);
+    euler_near_from_elements([c00, c10, c20, c21, c22], near).unwrap_or_else(|| euler_from_quat(q))
 }
 
-/// [`euler_from_dcm`] of `C_b^n` close to the attitude of `trig`, as [`euler_from_quat_near`].
-pub fn euler_from_dcm_near(c: &Matrix3<f64>, trig: &EulerTrig) -> Euler {
-    euler_near_from_elements([c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)]], trig).unwrap_or_else(|| euler_from_dcm(c))
+/// The Euler angles of one attitude with the directions they were read from, as a reference
+/// for [`euler_from_dcm_near`] at the next, nearby attitude.
+#[derive(Clone, Copy, Debug)]
+pub struct EulerReference {
+    /// Roll, pitch, yaw (rad) and the direction `(cos, sin)` of each, at any positive scale.
+    angles: [(f64, SinCos); 3],
 }
 
-/// The angles from the DCM elements `C₀₀, C₁₀, C₂₀, C₂₁, C₂₂` relative to `trig`, or `None`
-/// next to gimbal lock.
+impl Default for EulerReference {
+    /// Level, heading north.
+    fn default() -> Self {
+        Self { angles: [(0.0, SinCos { sin: 0.0, cos: 1.0 }); 3] }
+    }
+}
+
+/// [`euler_from_dcm`] of `C_b^n` close to the attitude of `reference` (updated to this one), as
+/// [`euler_from_quat_near`]; the reference needs no sines and cosines: the DCM elements
+/// themselves are the directions of the angles.
+pub fn euler_from_dcm_near(c: &Matrix3<f64>, reference: &mut EulerReference) -> Euler {
+    let (c00, c10, c20, c21, c22) = (c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)]);
+    let refs = reference.angles;
+    let near = |i: usize, y: f64, x: f64| atan2_near(y, x, refs[i].0, refs[i].1);
+    let e = euler_near_from_elements([c00, c10, c20, c21, c22], near).unwrap_or_else(|| euler_from_dcm(c));
+    let horiz = sqrt(c21 * c21 + c22 * c22);
+    let dir = |sin: f64, cos: f64| SinCos { sin, cos };
+    reference.angles = [(e.roll, dir(c21, c22)), (e.pitch, dir(-c20, horiz)), (e.yaw, dir(c10, c00))];
+    e
+}
+
+/// The angles from the DCM elements `C₀₀, C₁₀, C₂₀, C₂₁, C₂₂` by `near(i, y, x)` (the atan2
+/// of angle `i` relative to a reference), or `None` next to gimbal lock.
 #[inline]
-fn euler_near_from_elements([c00, c10, c20, c21, c22]: [f64; 5], trig: &EulerTrig) -> Option<Euler> {
+fn euler_near_from_elements([c00, c10, c20, c21, c22]: [f64; 5], near: impl Fn(usize, f64, f64) -> f64) -> Option<Euler> {
     let horiz = sqrt(c21 * c21 + c22 * c22);
     if horiz < NEAR_GIMBAL_COS {
         return None;
     }
-    Some(Euler::new(wrap_pi(trig.atan2_near(0, c21, c22)), trig.atan2_near(1, -c20, horiz), wrap_pi(trig.atan2_near(2, c10, c00))))
+    Some(Euler::new(wrap_pi(near(0, c21, c22)), near(1, -c20, horiz), wrap_pi(near(2, c10, c00))))
 }
 
 /// `C_b^n` of a unit body-to-navigation quaternion.
@@ -558,7 +583,9 @@ mod tests {
             }
             assert!(near.roll > -PI && near.roll <= PI && near.yaw > -PI && near.yaw <= PI);
             // The DCM form gives the same angles.
-            let from_dcm = euler_from_dcm_near(&dcm_from_quat(&q), &trig);
+            let mut reference = EulerReference::default();
+            euler_from_dcm_near(&dcm_from_quat(&trig.quat()), &mut reference);
+            let from_dcm = euler_from_dcm_near(&dcm_from_quat(&q), &mut reference);
             assert!((from_dcm.as_vector() - near.as_vector()).abs().max() < 1e-14 || direct.pitch.abs() >= 1.5, "{from_dcm:?} vs {near:?}");
         }
     }
