@@ -40,7 +40,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
 use crate::measurement::tilt_from_accel;
-use crate::rotation::{dcm_from_quat, euler_from_dcm, quat_exp, quat_from_euler, skew, wrap_pi, Euler};
+use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
 
 /// Status bits beyond [`flags`]: rest detection of the error-state estimators, and the verdicts of
 /// the magnetic field monitor (also set by the Euler filters' field gate, `FilterSettings::mag_gate`).
@@ -206,7 +206,9 @@ fn tilt_error(u: &Vector3<f64>) -> (f64, f64) {
         let c_inv = 1.0 / c;
         let x = s * c_inv;
         let x2 = x * x;
-        let series = INV_ODD.iter().rev().fold(0.0, |acc, k| k - x2 * acc);
+        // Four terms suffice below x = 1/128 (remainder below 2e-17), the usual case.
+        let terms = if x2 <= 1.0 / 16384.0 { &INV_ODD[..4] } else { &INV_ODD[..] };
+        let series = terms.iter().rev().fold(0.0, |acc, k| k - x2 * acc);
         series * c_inv
     } else if s < 1e-300 {
         1.0
@@ -254,6 +256,10 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     accel_rejection: AccelRejection,
     mag_monitor: MagMonitor,
     flags: u32,
+    /// The Euler angles of the last output, the reference for the next.
+    out_reference: EulerReference,
+    /// Sine and cosine of the declination.
+    declination: SinCos,
 }
 
 impl<C: EsCorrection> ErrorStateFilter<C> {
@@ -282,6 +288,8 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             accel_rejection: AccelRejection::default(),
             mag_monitor: MagMonitor::default(),
             flags: 0,
+            out_reference: EulerReference::default(),
+            declination: SinCos::of(settings.aiding.declination),
         })
     }
 
@@ -307,7 +315,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     fn set_quat(&mut self, q: Quaternion<f64>) {
-        self.q = q / q.norm();
+        self.q = q * (1.0 / q.norm());
         self.c_bn = dcm_from_quat(&self.q);
     }
 
@@ -360,7 +368,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     fn correct_attitude(&mut self, phi: &Vector3<f64>) {
         let h = phi * 0.5;
         let r = Quaternion::new(1.0, h[0], h[1], h[2]);
-        self.rotate_by(&(r / r.norm()));
+        self.rotate_by(&(r * (1.0 / r.norm())));
     }
 
     fn rotate_by(&mut self, r: &Quaternion<f64>) {
@@ -389,7 +397,9 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     /// pitch, so without a correction the two are the same quantity.
     fn mag_heading_innovation(&self, m: &Vector3<f64>, m_n: &Vector3<f64>) -> f64 {
         if self.s.aiding.heading_correction == [0.0; 5] {
-            wrap_pi(self.s.aiding.declination - atan2(m_n[1], m_n[0]))
+            // The field's heading is close to the declination whenever the estimate is good.
+            let dec = self.s.aiding.declination;
+            wrap_pi(dec - atan2_near(m_n[1], m_n[0], dec, self.declination))
         } else {
             let e = self.euler();
             wrap_pi(self.aiding.heading(m, e.roll, e.pitch) - e.yaw)
@@ -413,7 +423,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     /// Gated heading update that leaves the tilt alone.
     fn measure_heading(&mut self, t: f64, nu: f64, r: f64, dt: f64, gate: usize) -> bool {
-        let m2 = nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r);
+        let m2 = if self.s.gate_sigma > 0.0 { nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r) } else { 0.0 };
         if !self.gates[gate].pass(t, m2, self.s.gate_sigma, self.s.gate_timeout) {
             return false;
         }
@@ -514,7 +524,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
                     let soft = dev / self.s.aiding.accel_soft;
                     let r = self.s.tilt_noise * self.s.tilt_noise * (1.0 + soft * soft);
-                    if self.measure_tilt(t, tilt_error(&(self.f_n_lp / norm)), r, dt_meas) {
+                    if self.measure_tilt(t, tilt_error(&(self.f_n_lp * (1.0 / norm))), r, dt_meas) {
                         self.flags |= flags::ACCEL_USED;
                     } else {
                         self.flags |= flags::ACCEL_GATED;
@@ -539,7 +549,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 self.flags |= es_flags::REST;
             }
         }
-        if self.s.aiding.gps_accel_update {
+        // Samples before the first fix would be dropped at that fix: not summed at all.
+        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
             self.aiding.accumulate(accel, &self.c_bn);
         }
     }
@@ -601,7 +612,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     }
 
     fn take_output(&mut self) -> Output {
-        let e = self.euler();
+        // Relative to the previous output's angles, which differ by one step: no atan2.
+        let e = euler_from_dcm_near(&self.c_bn, &mut self.out_reference);
         let mut f = core::mem::take(&mut self.flags);
         if !self.initialised {
             f |= flags::NOT_INITIALISED;
@@ -633,8 +645,9 @@ pub fn euler_sigma(e: &Euler, c_bn: &Matrix3<f64>, p: &Matrix6<f64>) -> [f64; 3]
     };
     let ct = sqrt(c_bn[(0, 0)] * c_bn[(0, 0)] + c_bn[(1, 0)] * c_bn[(1, 0)]);
     if ct > 1e-3 {
-        let (cp, sp, tt) = (c_bn[(0, 0)] / ct, c_bn[(1, 0)] / ct, -c_bn[(2, 0)] / ct);
-        [quad(&Vector3::new(cp / ct, sp / ct, 0.0)), quad(&Vector3::new(-sp, cp, 0.0)), quad(&Vector3::new(tt * cp, tt * sp, 1.0))]
+        let sec = 1.0 / ct;
+        let (cp, sp, tt) = (c_bn[(0, 0)] * sec, c_bn[(1, 0)] * sec, -c_bn[(2, 0)] * sec);
+        [quad(&Vector3::new(cp * sec, sp * sec, 0.0)), quad(&Vector3::new(-sp, cp, 0.0)), quad(&Vector3::new(tt * cp, tt * sp, 1.0))]
     } else {
         let pi = core::f64::consts::PI;
         [pi, quad(&Vector3::new(-sin(e.yaw), cos(e.yaw), 0.0)), pi]

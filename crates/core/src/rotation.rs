@@ -4,7 +4,7 @@
 //! (SYSTEM.md (3)); quaternions are Hamilton, scalar first, body-to-navigation, so
 //! `v_n = q ⊗ v_b ⊗ q*`.
 
-use crate::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE};
+use crate::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE, TINY_ANGLE};
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
 use core::f64::consts::{PI, TAU};
@@ -239,6 +239,13 @@ impl EulerTrig {
         quat_from_half_angles(self.half[0], self.half[1], self.half[2])
     }
 
+    /// `atan2(y, x)` for a direction whose angle is close to angle `i` (0 roll, 1 pitch, 2 yaw):
+    /// that angle plus the small difference, by a series (libm beyond 0.0625 rad). Not wrapped.
+    #[inline]
+    pub fn atan2_near(&self, i: usize, y: f64, x: f64) -> f64 {
+        atan2_near(y, x, self.angles[i], self.full[i])
+    }
+
     /// [`dcm_from_euler`] of the angles.
     #[inline]
     pub fn dcm(&self) -> Matrix3<f64> {
@@ -268,19 +275,22 @@ pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
     )
 }
 
-/// `atan(r)` for `|r| ≤` [`SMALL_ANGLE`] by its alternating series to `r¹³/13` (the first
-/// omitted term is below `1e-18 |r|`).
+/// `atan(r)` for `|r| ≤` [`SMALL_ANGLE`] by its alternating series to `r¹³/13` (to `r⁷/7` below
+/// [`TINY_ANGLE`]; the first omitted term is below `2e-17 |r|`).
 #[inline]
 fn atan_small(r: f64) -> f64 {
     let r2 = r * r;
+    if r.abs() <= TINY_ANGLE {
+        return r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0)));
+    }
     r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0 + r2 * (1.0 / 9.0 + r2 * (-1.0 / 11.0 + r2 * (1.0 / 13.0))))))
 }
 
-/// `atan2(y, x)` given an angle `a` (with its sine and cosine `sc`) close to it: `a` plus the
-/// angle from `a` to the direction `(x, y)`, by the series of [`atan_small`] when it is below
-/// [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
+/// `atan2(y, x)` given an angle `a` (with its sine and cosine `sc`, or any positive multiple of
+/// them) close to it: `a` plus the angle from `a` to the direction `(x, y)`, by the series of
+/// [`atan_small`] when it is below [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
 #[inline]
-fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
+pub fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
     let dy = y * sc.cos - x * sc.sin;
     let dx = x * sc.cos + y * sc.sin;
     if dx > 0.0 && dy.abs() <= SMALL_ANGLE * dx {
@@ -302,16 +312,48 @@ pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     let (c00, c10, c20) = (w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y));
     let (c21, c22) = (2.0 * (y * z + w * x), w * w - x * x - y * y + z * z);
+    let near = |i: usize, y: f64, x: f64| trig.atan2_near(i, y, x);
+    euler_near_from_elements([c00, c10, c20, c21, c22], near).unwrap_or_else(|| euler_from_quat(q))
+}
+
+/// The Euler angles of one attitude with the directions they were read from, as a reference
+/// for [`euler_from_dcm_near`] at the next, nearby attitude.
+#[derive(Clone, Copy, Debug)]
+pub struct EulerReference {
+    /// Roll, pitch, yaw (rad) and the direction `(cos, sin)` of each, at any positive scale.
+    angles: [(f64, SinCos); 3],
+}
+
+impl Default for EulerReference {
+    /// Level, heading north.
+    fn default() -> Self {
+        Self { angles: [(0.0, SinCos { sin: 0.0, cos: 1.0 }); 3] }
+    }
+}
+
+/// [`euler_from_dcm`] of `C_b^n` close to the attitude of `reference` (updated to this one), as
+/// [`euler_from_quat_near`]; the reference needs no sines and cosines: the DCM elements
+/// themselves are the directions of the angles.
+pub fn euler_from_dcm_near(c: &Matrix3<f64>, reference: &mut EulerReference) -> Euler {
+    let (c00, c10, c20, c21, c22) = (c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)]);
+    let refs = reference.angles;
+    let near = |i: usize, y: f64, x: f64| atan2_near(y, x, refs[i].0, refs[i].1);
+    let e = euler_near_from_elements([c00, c10, c20, c21, c22], near).unwrap_or_else(|| euler_from_dcm(c));
+    let horiz = sqrt(c21 * c21 + c22 * c22);
+    let dir = |sin: f64, cos: f64| SinCos { sin, cos };
+    reference.angles = [(e.roll, dir(c21, c22)), (e.pitch, dir(-c20, horiz)), (e.yaw, dir(c10, c00))];
+    e
+}
+
+/// The angles from the DCM elements `C₀₀, C₁₀, C₂₀, C₂₁, C₂₂` by `near(i, y, x)` (the atan2
+/// of angle `i` relative to a reference), or `None` next to gimbal lock.
+#[inline]
+fn euler_near_from_elements([c00, c10, c20, c21, c22]: [f64; 5], near: impl Fn(usize, f64, f64) -> f64) -> Option<Euler> {
     let horiz = sqrt(c21 * c21 + c22 * c22);
     if horiz < NEAR_GIMBAL_COS {
-        return euler_from_quat(q);
+        return None;
     }
-    let [roll, pitch, yaw] = trig.angles;
-    Euler::new(
-        wrap_pi(atan2_near(c21, c22, roll, trig.full[0])),
-        atan2_near(-c20, horiz, pitch, trig.full[1]),
-        wrap_pi(atan2_near(c10, c00, yaw, trig.full[2])),
-    )
+    Some(Euler::new(wrap_pi(near(0, c21, c22)), near(1, -c20, horiz), wrap_pi(near(2, c10, c00))))
 }
 
 /// `C_b^n` of a unit body-to-navigation quaternion.
@@ -540,6 +582,11 @@ mod tests {
                 assert!(wrap_pi(near.roll - direct.roll).abs() < 1e-14 && wrap_pi(near.yaw - direct.yaw).abs() < 1e-14, "{near:?} vs {direct:?}");
             }
             assert!(near.roll > -PI && near.roll <= PI && near.yaw > -PI && near.yaw <= PI);
+            // The DCM form gives the same angles.
+            let mut reference = EulerReference::default();
+            euler_from_dcm_near(&dcm_from_quat(&trig.quat()), &mut reference);
+            let from_dcm = euler_from_dcm_near(&dcm_from_quat(&q), &mut reference);
+            assert!((from_dcm.as_vector() - near.as_vector()).abs().max() < 1e-14 || direct.pitch.abs() >= 1.5, "{from_dcm:?} vs {near:?}");
         }
     }
 
