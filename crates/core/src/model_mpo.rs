@@ -37,6 +37,11 @@ pub struct ModelMpo {
     f_last: DMatrix<f64>,
     h_last: DMatrix<f64>,
     r_last: DMatrix<f64>,
+    /// The `H`, `R` whose information change was last evaluated, and that change: between
+    /// measurement epochs they stay as they are, so it is evaluated once per epoch.
+    h_seen: DMatrix<f64>,
+    r_seen: DMatrix<f64>,
+    change_seen: f64,
     l: DMatrix<f64>,
     p: DMatrix<f64>,
     have_gain: bool,
@@ -62,6 +67,9 @@ impl ModelMpo {
             f_last: DMatrix::zeros(n, n),
             h_last: DMatrix::zeros(p, n),
             r_last: DMatrix::zeros(p, p),
+            h_seen: DMatrix::zeros(p, n),
+            r_seen: DMatrix::zeros(p, p),
+            change_seen: 0.0,
             l: DMatrix::zeros(n, p),
             p: DMatrix::zeros(n, n),
             have_gain: false,
@@ -76,10 +84,9 @@ impl ModelMpo {
     }
 
     /// Whether the policy asks for a new gain, `dt` s after the previous call. `OnChange(tol)`:
-    /// the relative Frobenius change of `F` or of `H` (a vector measurement's direction), or the
-    /// largest relative change of a diagonal element of `R` (a measurement interval), above
-    /// `tol`.
-    fn due(&self, dt: f64) -> bool {
+    /// the relative Frobenius change of `F`, or the relative change of the measurements'
+    /// information ([`information_change`](Self::information_change)), above `tol`.
+    fn due(&mut self, dt: f64) -> bool {
         if !self.have_gain {
             return true;
         }
@@ -89,13 +96,46 @@ impl ModelMpo {
             GainPolicy::OnChange(tol) => {
                 // Without a temporary matrix.
                 let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
-                let dr = (0..self.r.nrows())
-                    .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
-                    .fold(0.0, f64::max);
-                diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9)
-                    || diff(&self.h, &self.h_last) > tol * self.h_last.norm().max(1e-9)
-                    || dr > tol
+                if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) {
+                    return true;
+                }
+                if self.h != self.h_seen || self.r != self.r_seen {
+                    self.h_seen.copy_from(&self.h);
+                    self.r_seen.copy_from(&self.r);
+                    self.change_seen = self.information_change();
+                }
+                self.change_seen > tol
             }
+        }
+    }
+
+    /// The change of the information `I = Hᵀ R⁻¹ H` since the last design, relative to it, both
+    /// weighted by that design's covariance `P`: `‖P^½ ΔI P^½‖ / ‖P^½ I P^½‖` (Frobenius). A
+    /// change of `H` or `R` matters as much as it changes what the design knows in units of what
+    /// it does not: a small lateral acceleration after wings-level flight, where the heading
+    /// variance is large, counts; the noise of a well-observed tilt does not. (A plain relative
+    /// change of `H` is dominated by gravity and sees neither.) Zero when `H` and `R` are those
+    /// of the last design, the case at all but measurement epochs.
+    fn information_change(&self) -> f64 {
+        if self.h == self.h_last && self.r == self.r_last {
+            return 0.0;
+        }
+        let info = |h: &DMatrix<f64>, r: &DMatrix<f64>| {
+            let w = DMatrix::from_diagonal(&r.diagonal().map(|v| 1.0 / v));
+            h.transpose() * w * h
+        };
+        let last = info(&self.h_last, &self.r_last);
+        let delta = info(&self.h, &self.r) - &last;
+        // ‖P^½ X P^½‖² = tr(P X P X) for symmetric X, without the square root of P.
+        let weighted = |x: &DMatrix<f64>| {
+            let px = &self.p * x;
+            (&px * &px).trace().max(0.0).sqrt()
+        };
+        let base = weighted(&last);
+        if base > 0.0 {
+            weighted(&delta) / base
+        } else {
+            f64::INFINITY
         }
     }
 
@@ -112,6 +152,10 @@ impl ModelMpo {
         self.f_last.copy_from(&self.f);
         self.h_last.copy_from(&self.h);
         self.r_last.copy_from(&self.r);
+        // Measured against the new design from now on.
+        self.h_seen.copy_from(&self.h);
+        self.r_seen.copy_from(&self.r);
+        self.change_seen = 0.0;
         self.stats.computed += 1;
         // Q = G Q_c Gᵀ without temporaries.
         self.gq.gemm(1.0, &self.g, &self.qc, 0.0);

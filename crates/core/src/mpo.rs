@@ -3,12 +3,13 @@
 //! expanded in Kautz functions placed at the LQR poles ([`crate::mpc`]).
 //!
 //! Gain: at the linearisation `F = [[J, −E], [0, 0]]` (`J` the Jacobian of the Euler rates,
-//! `E` the rate matrix; only the angle block without bias states), six measurement channels:
-//! roll, pitch and heading observed directly (`H` rows `e_i`) and the three NED rows of the GPS
-//! acceleration `ν = φ × f̄ = −[f̄×] M δe` (the full linearisation the EKF uses: it observes the
-//! tilt, and the heading whenever the vehicle accelerates horizontally, e.g. an aircraft in a
-//! turn), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time measurement weights
-//! `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h, r_a Δ_a I)` (`Δ` each measurement's sampling
+//! `E` the rate matrix; only the angle block without bias states), five measurement channels:
+//! roll, pitch and heading observed directly (`H` rows `e_i`) and the GPS acceleration
+//! `ν = φ × f̄ = −[f̄×] M δe` (the full linearisation the EKF uses: it observes the tilt, and the
+//! heading whenever the vehicle accelerates horizontally, e.g. an aircraft in a turn) in the two
+//! directions it observes, orthogonal to `f̄` (the third, along `f̄`, is never observed:
+//! [`gps_plane`]), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time measurement weights
+//! `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h, r_a Δ_a I₂)` (`Δ` each measurement's sampling
 //! interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`. Only the measurement kinds actually arriving count: a
 //! kind not seen for 2 s (and three of its intervals) leaves the design (a direct channel keeps
 //! a weight 10⁶ times larger, so that the dual problem stays solvable; the GPS rows become
@@ -32,7 +33,7 @@
 //! The gain design under the recomputation policy and the sampled-data correction are those of
 //! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
 
-use nalgebra::{Matrix3x6, Matrix6, Matrix6x3, Vector3, Vector6};
+use nalgebra::{Matrix2x6, Matrix3x6, Matrix6, Matrix6x2, Matrix6x3, RowVector3, Vector2, Vector3, Vector6};
 #[cfg(test)]
 use nalgebra::Matrix3;
 
@@ -129,11 +130,12 @@ pub struct GainStats {
     pub failed: u64,
 }
 
-/// Design channels: roll, pitch, heading (direct angle measurements), then the three NED rows
-/// of the GPS acceleration.
-const GPS_ROWS: core::ops::Range<usize> = 3..6;
+/// Design channels: roll, pitch, heading (direct angle measurements), then the two observable
+/// directions of the GPS acceleration ([`gps_plane`]).
+const GPS_ROWS: core::ops::Range<usize> = 3..5;
+const CHANNELS: usize = 5;
 /// Measurement kinds, each with its weight and presence: tilt (channels 0, 1), heading (2), GPS
-/// acceleration (3-5).
+/// acceleration (3, 4).
 const TILT_KIND: usize = 0;
 const HEADING_KIND: usize = 1;
 const GPS_KIND: usize = 2;
@@ -147,7 +149,7 @@ const ABSENT_WEIGHT: f64 = 1e6;
 
 #[derive(Clone, Debug)]
 pub struct MpoCorrection {
-    /// The linearisation `(F, G = I, H, Q, R)` over the six channels and its gain.
+    /// The linearisation `(F, G = I, H, Q, R)` over the five channels and its gain.
     model: ModelMpo,
     q_scale: f64,
     /// States in the design: 6 with bias states, 3 without.
@@ -158,8 +160,11 @@ pub struct MpoCorrection {
     /// Interval (s) of each kind as last measured, and the time since (s).
     seen_dt: [f64; 3],
     since: [f64; 3],
-    /// The GPS acceleration's `H` (Euler coordinates) and variance (m²/s⁴) at the last epoch.
-    gps_h: Matrix3x6<f64>,
+    /// The GPS acceleration's `H` (Euler coordinates) in its observable plane ([`gps_plane`])
+    /// and its variance (m²/s⁴) at the last epoch.
+    gps_h: Matrix2x6<f64>,
+    /// The heading (rad) at the last time update: it orients the GPS plane's axes.
+    yaw: f64,
     gps_r: f64,
     /// The direct channels' gain (6×3; rows of absent bias states are zero).
     l: Matrix6x3<f64>,
@@ -171,7 +176,7 @@ impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
         let n = if s.filter.gyro_bias { 6 } else { 3 };
         let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
-        let mut model = ModelMpo::new(n, n, 6, design, s.policy);
+        let mut model = ModelMpo::new(n, n, CHANNELS, design, s.policy);
         for i in 0..3 {
             model.h[(i, i)] = 1.0;
         }
@@ -185,7 +190,8 @@ impl MpoCorrection {
             design_weight: [0.0; 3],
             seen_dt: [0.01, 0.01, 1.0],
             since: [f64::INFINITY; 3],
-            gps_h: Matrix3x6::zeros(),
+            gps_h: Matrix2x6::zeros(),
+            yaw: 0.0,
             gps_r: 1.0,
             l: Matrix6x3::zeros(),
             p: Matrix6::zeros(),
@@ -214,6 +220,7 @@ impl MpoCorrection {
     /// Sets `F`, `Q` (as `Q_c` with `G = I`) of the model at the attitude `e` with the body rate
     /// `w`, and `H`, `R` of the channels present.
     fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
+        self.yaw = e.yaw;
         let (em, j, _) = linearisation(e, w);
         let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
         let m = &mut self.model;
@@ -290,6 +297,37 @@ impl MpoCorrection {
     }
 }
 
+/// The rows (2×3, orthonormal) projecting a GPS-acceleration residual `ν = −[f̄×] M δe` (NED)
+/// onto the plane it lives in, orthogonal to the mean specific force `f̄`: along `f̄` nothing is
+/// observed (`f̄ᵀ H = 0`), that component of the residual is noise only, and a third design
+/// channel for it only costs. `f̄`'s direction is `H`'s left null vector, the longest cross
+/// product of two columns of its angle block (each column is `⊥ f̄`). The first axis is the
+/// heading `yaw` (rad) projected onto the plane, the second completes it: in these axes `H`
+/// depends on `f̄` relative to the vehicle's heading, not on the heading itself, as the design
+/// does not (`F` is independent of yaw), so the on-change policy sees a change of `H` only when
+/// the vehicle's acceleration changes, not while it turns. `None` without a plane (`f̄ ≈ 0`).
+fn gps_plane(h: &Matrix3x6<f64>, yaw: f64) -> Option<nalgebra::Matrix2x3<f64>> {
+    let c = [0, 1, 2].map(|i| h.fixed_view::<3, 1>(0, i).into_owned());
+    let u = [c[0].cross(&c[1]), c[0].cross(&c[2]), c[1].cross(&c[2])]
+        .into_iter()
+        .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))?;
+    let scale = h.norm_squared();
+    if !(u.norm_squared() > 1e-12 * scale * scale) {
+        return None;
+    }
+    // One sign for `f̄`'s direction, so the axes do not flip between epochs.
+    let u = if u[2] < 0.0 { -u.normalize() } else { u.normalize() };
+    let along = |a: Vector3<f64>| a - u * u.dot(&a);
+    let mut a1 = along(Vector3::new(yaw.cos(), yaw.sin(), 0.0));
+    if a1.norm_squared() < 1e-6 {
+        // `f̄` along the heading (never with gravity about): the lateral axis instead.
+        a1 = along(Vector3::new(-yaw.sin(), yaw.cos(), 0.0));
+    }
+    let a1 = a1.normalize();
+    let a2 = u.cross(&a1);
+    Some(nalgebra::Matrix2x3::from_rows(&[RowVector3::from(a1.transpose()), RowVector3::from(a2.transpose())]))
+}
+
 impl Correction for MpoCorrection {
     fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
@@ -332,24 +370,28 @@ impl Correction for MpoCorrection {
 
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
         // The GPS acceleration observes tilt, and heading whenever the vehicle accelerates
-        // horizontally, through its full linearisation `H = −[f̄×] M`: its own channels of the
-        // design, refreshed (by the policy) for this epoch's `H`.
+        // horizontally, through its full linearisation `H = −[f̄×] M`, in the two directions
+        // it can see: its own channels of the design, refreshed (by the policy) for this
+        // epoch's `H`.
+        let b = gps_plane(h, self.yaw)?;
         self.seen_dt[GPS_KIND] = dt;
         self.since[GPS_KIND] = 0.0;
-        self.gps_h = *h;
+        self.gps_h = b * h;
         self.gps_r = r;
         self.set_channels(s);
         self.refresh(s, 0.0);
         let scale = self.design_weight[GPS_KIND] / (r * dt);
         let kd = self.model.vector_gain(GPS_ROWS, scale, dt)?;
-        let mut k = Matrix6x3::zeros();
+        let mut k = Matrix6x2::zeros();
         for row in 0..self.n {
-            for c in 0..3 {
+            for c in 0..2 {
                 k[(row, c)] = kd[(row, c)];
             }
         }
-        self.joseph(&k, h, r);
-        Some(k * nu)
+        let hp = self.gps_h;
+        self.joseph(&k, &hp, r);
+        let nu2: Vector2<f64> = b * nu;
+        Some(k * nu2)
     }
 }
 
@@ -466,10 +508,11 @@ mod tests {
             assert_eq!(dx, Vector6::zeros());
             assert!(c.present(GPS_KIND) && !c.present(TILT_KIND) && !c.present(HEADING_KIND));
             let kd = c.model.vector_gain(GPS_ROWS, 1.0, 1.0).unwrap();
-            let k = Matrix6x3::from_fn(|a, b| kd[(a, b)]);
+            let k = Matrix6x2::from_fn(|a, b| kd[(a, b)]);
             let phi = expm(&(&c.model.f * 1.0)).unwrap();
             let phi = Matrix6::from_fn(|a, b| phi[(a, b)]);
-            let step = (Matrix6::identity() - k * h) * phi;
+            // The gain acts on the projected residual `B ν = B H δx`.
+            let step = (Matrix6::identity() - k * c.gps_h) * phi;
             let mods: Vec<f64> = step.complex_eigenvalues().iter().map(|z| z.norm()).collect();
             assert!(mods.iter().all(|&m| m < 1.0 + 1e-6), "bank {bank}: moduli {mods:?}");
             let stuck = mods.iter().filter(|&&m| m > 0.999).count();
