@@ -84,8 +84,10 @@ impl ModelMpo {
     }
 
     /// Whether the policy asks for a new gain, `dt` s after the previous call. `OnChange(tol)`:
-    /// the relative Frobenius change of `F`, or the relative change of the measurements'
-    /// information ([`information_change`](Self::information_change)), above `tol`.
+    /// the relative Frobenius change of `F`, the largest relative change of a diagonal element
+    /// of `R` (a measurement interval, a channel leaving the design), or, when `H` changed (a
+    /// vector measurement's direction), the relative change of the measurements' information
+    /// ([`information_change`](Self::information_change)), above `tol`.
     fn due(&mut self, dt: f64) -> bool {
         if !self.have_gain {
             return true;
@@ -96,8 +98,14 @@ impl ModelMpo {
             GainPolicy::OnChange(tol) => {
                 // Without a temporary matrix.
                 let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
-                if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) {
+                let dr = (0..self.r.nrows())
+                    .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
+                    .fold(0.0, f64::max);
+                if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) || dr > tol {
                     return true;
+                }
+                if self.h == self.h_last {
+                    return false;
                 }
                 if self.h != self.h_seen || self.r != self.r_seen {
                     self.h_seen.copy_from(&self.h);
@@ -290,5 +298,35 @@ mod tests {
             x += &l * e * (dt / n as f64);
         }
         assert!((&k2 * &nu - &x).norm() < 1e-5 * x.norm(), "{} vs {}", &k2 * &nu, x);
+    }
+
+    /// The on-change policy follows the information `Hᵀ R⁻¹ H`: rotating two equally weighted
+    /// channels into each other (a large change of `H`) designs nothing, scaling `H` by √2
+    /// (information doubled: change 1, in closed form) designs a new gain.
+    #[test]
+    fn on_change_follows_the_information() {
+        let mut m = ModelMpo::new(2, 2, 2, MpcDesign::new(2.0, 4), GainPolicy::OnChange(0.05));
+        m.f[(0, 1)] = -1.0;
+        for k in 0..2 {
+            m.g[(k, k)] = 1.0;
+            m.qc[(k, k)] = 1e-3;
+            m.r[(k, k)] = 1e-2;
+        }
+        m.h[(0, 0)] = 0.6;
+        m.h[(0, 1)] = 0.8;
+        m.h[(1, 0)] = -0.8;
+        m.h[(1, 1)] = 0.6;
+        assert!(m.refresh(0.01).unwrap());
+        let h0 = m.h.clone();
+        // Rows rotated by 90°: the same information.
+        m.h.row_mut(0).copy_from(&h0.row(1));
+        m.h.row_mut(1).copy_from(&(-h0.row(0)));
+        assert!((&m.h - &h0).norm() > 1.0);
+        assert!(m.information_change() < 1e-12);
+        assert!(!m.refresh(0.01).unwrap());
+        m.h.scale_mut(2f64.sqrt());
+        assert!((m.information_change() - 1.0).abs() < 1e-12, "{}", m.information_change());
+        assert!(m.refresh(0.01).unwrap());
+        assert_eq!(m.stats().computed, 2);
     }
 }

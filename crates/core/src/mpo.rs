@@ -54,7 +54,9 @@ pub enum GainPolicy {
     /// At most once per period (s), e.g. once per GPS epoch.
     Periodic(f64),
     /// When the linearisation `F` (or a measurement interval) has changed by more than this
-    /// relative Frobenius norm since the last computation.
+    /// relative Frobenius norm since the last computation, or, for a new `H`, the measurements'
+    /// information by more than this relative amount, weighted by the design's covariance
+    /// (`ModelMpo`'s on-change test).
     OnChange(f64),
 }
 
@@ -520,5 +522,53 @@ mod tests {
             // The observed modes settle within a minute of epochs.
             assert!(mods.iter().filter(|&&m| m <= 0.999).all(|&m| m < 0.99), "bank {bank}: moduli {mods:?}");
         }
+    }
+
+    /// The mean specific force (NED) and the GPS acceleration's `H = −[f̄×] M` in a
+    /// coordinated turn at the attitude `e`.
+    fn turn_h(e: &Euler) -> (Vector3<f64>, Matrix3x6<f64>) {
+        use crate::rotation::{dcm_from_euler, skew};
+        let f_n = dcm_from_euler(e) * Vector3::new(0.0, 0.0, -9.80665 / e.roll.cos());
+        let (st, ct, sp, cp) = (e.pitch.sin(), e.pitch.cos(), e.yaw.sin(), e.yaw.cos());
+        let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
+        let mut h = Matrix3x6::zeros();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&f_n) * m));
+        (f_n, h)
+    }
+
+    /// The GPS plane: orthonormal axes orthogonal to `f̄`; the residual along `f̄` moves nothing;
+    /// the projected `H` does not depend on the heading, so the same turn at another heading
+    /// designs no new gain (on-change policy), and its increment equals that of an MPO designed
+    /// afresh at that heading.
+    #[test]
+    fn gps_plane_is_the_observed_plane_and_heading_free() {
+        let s = MpoSettings::default();
+        let r = 0.1;
+        let w = Vector3::new(0.0, 0.05, 0.1);
+        let (e1, e2) = (Euler::new(0.4, 0.05, 1.0), Euler::new(0.4, 0.05, -2.5));
+        let (f1, h1) = turn_h(&e1);
+        let (_, h2) = turn_h(&e2);
+        let b = gps_plane(&h1, e1.yaw).unwrap();
+        assert!((b * b.transpose() - nalgebra::Matrix2::identity()).norm() < 1e-12);
+        assert!((b * f1).norm() < 1e-12 * f1.norm());
+        // `H` seen in the plane: heading-free.
+        let p2 = gps_plane(&h2, e2.yaw).unwrap() * h2;
+        assert!((b * h1 - p2).norm() < 1e-12 * h1.norm(), "{} vs {}", b * h1, p2);
+        let mut c = MpoCorrection::new(&s);
+        c.init(&s.filter, &Matrix6::identity());
+        c.predict(&s.filter, &e1, &w, 0.01);
+        assert!(c.vector(&s.filter, &h1, &f1, r, 1.0).unwrap().norm() < 1e-12);
+        // A residual of a true attitude error at the second heading.
+        let dx = Vector6::new(0.01, -0.02, 0.03, 0.0, 0.0, 0.0);
+        let nu = h2 * dx;
+        let computed = c.stats().computed;
+        c.predict(&s.filter, &e2, &w, 0.01);
+        let inc = c.vector(&s.filter, &h2, &nu, r, 1.0).unwrap();
+        assert_eq!(c.stats().computed, computed, "a new heading alone must not redesign");
+        let mut fresh = MpoCorrection::new(&s);
+        fresh.init(&s.filter, &Matrix6::identity());
+        fresh.predict(&s.filter, &e2, &w, 0.01);
+        let expected = fresh.vector(&s.filter, &h2, &nu, r, 1.0).unwrap();
+        assert!(inc.norm() > 1e-4 && (inc - expected).norm() < 1e-9 * inc.norm(), "{inc} vs {expected}");
     }
 }
