@@ -188,10 +188,8 @@ def test_mpo_agrees_with_the_thor_gps_ins(thor_mpo_comparison):
     phase (46/31/28 deg)."""
     a = thor_mpo_comparison.agreements["mpo"]
     assert a.within_bounds()["roll"] and a.within_bounds()["pitch"], a.rms_deg
-    # Yaw measured 5.01 deg against the 5 deg bound (the EKF: 2.83): the MPO's bias estimate
-    # converges over minutes where the EKF's covariance transient takes seconds. A regression
-    # bound, not the acceptance bound.
-    assert a.rms_deg["yaw"] < 5.5, a.rms_deg
+    # Yaw within the issue's 5 deg (4.87 measured; the EKF: 2.83).
+    assert a.within_bounds()["yaw"], a.rms_deg
     # Independent check of the roll RMS from the difference series itself, and that the GPS
     # acceleration is used, not gated out.
     t0, t1 = thor_mpo_comparison.window_s
