@@ -37,6 +37,11 @@ pub struct ModelMpo {
     f_last: DMatrix<f64>,
     h_last: DMatrix<f64>,
     r_last: DMatrix<f64>,
+    /// The `H`, `R` whose information change was last evaluated, and that change: between
+    /// measurement epochs they stay as they are, so it is evaluated once per epoch.
+    h_seen: DMatrix<f64>,
+    r_seen: DMatrix<f64>,
+    change_seen: f64,
     l: DMatrix<f64>,
     p: DMatrix<f64>,
     have_gain: bool,
@@ -62,6 +67,9 @@ impl ModelMpo {
             f_last: DMatrix::zeros(n, n),
             h_last: DMatrix::zeros(p, n),
             r_last: DMatrix::zeros(p, p),
+            h_seen: DMatrix::zeros(p, n),
+            r_seen: DMatrix::zeros(p, p),
+            change_seen: 0.0,
             l: DMatrix::zeros(n, p),
             p: DMatrix::zeros(n, n),
             have_gain: false,
@@ -76,10 +84,11 @@ impl ModelMpo {
     }
 
     /// Whether the policy asks for a new gain, `dt` s after the previous call. `OnChange(tol)`:
-    /// the relative Frobenius change of `F` or of `H` (a vector measurement's direction), or the
-    /// largest relative change of a diagonal element of `R` (a measurement interval), above
-    /// `tol`.
-    fn due(&self, dt: f64) -> bool {
+    /// the relative Frobenius change of `F`, the largest relative change of a diagonal element
+    /// of `R` (a measurement interval, a channel leaving the design), or, when `H` changed (a
+    /// vector measurement's direction), the relative change of the measurements' information
+    /// ([`information_change`](Self::information_change)), above `tol`.
+    fn due(&mut self, dt: f64) -> bool {
         if !self.have_gain {
             return true;
         }
@@ -92,10 +101,49 @@ impl ModelMpo {
                 let dr = (0..self.r.nrows())
                     .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
                     .fold(0.0, f64::max);
-                diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9)
-                    || diff(&self.h, &self.h_last) > tol * self.h_last.norm().max(1e-9)
-                    || dr > tol
+                if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) || dr > tol {
+                    return true;
+                }
+                if self.h == self.h_last {
+                    return false;
+                }
+                if self.h != self.h_seen || self.r != self.r_seen {
+                    self.h_seen.copy_from(&self.h);
+                    self.r_seen.copy_from(&self.r);
+                    self.change_seen = self.information_change();
+                }
+                self.change_seen > tol
             }
+        }
+    }
+
+    /// The change of the information `I = Hᵀ R⁻¹ H` since the last design, relative to it, both
+    /// weighted by that design's covariance `P`: `‖P^½ ΔI P^½‖ / ‖P^½ I P^½‖` (Frobenius). A
+    /// change of `H` or `R` matters as much as it changes what the design knows in units of what
+    /// it does not: a small lateral acceleration after wings-level flight, where the heading
+    /// variance is large, counts; the noise of a well-observed tilt does not. (A plain relative
+    /// change of `H` is dominated by gravity and sees neither.) Zero when `H` and `R` are those
+    /// of the last design, the case at all but measurement epochs.
+    fn information_change(&self) -> f64 {
+        if self.h == self.h_last && self.r == self.r_last {
+            return 0.0;
+        }
+        let info = |h: &DMatrix<f64>, r: &DMatrix<f64>| {
+            let w = DMatrix::from_diagonal(&r.diagonal().map(|v| 1.0 / v));
+            h.transpose() * w * h
+        };
+        let last = info(&self.h_last, &self.r_last);
+        let delta = info(&self.h, &self.r) - &last;
+        // ‖P^½ X P^½‖² = tr(P X P X) for symmetric X, without the square root of P.
+        let weighted = |x: &DMatrix<f64>| {
+            let px = &self.p * x;
+            (&px * &px).trace().max(0.0).sqrt()
+        };
+        let base = weighted(&last);
+        if base > 0.0 {
+            weighted(&delta) / base
+        } else {
+            f64::INFINITY
         }
     }
 
@@ -112,6 +160,10 @@ impl ModelMpo {
         self.f_last.copy_from(&self.f);
         self.h_last.copy_from(&self.h);
         self.r_last.copy_from(&self.r);
+        // Measured against the new design from now on.
+        self.h_seen.copy_from(&self.h);
+        self.r_seen.copy_from(&self.r);
+        self.change_seen = 0.0;
         self.stats.computed += 1;
         // Q = G Q_c Gᵀ without temporaries.
         self.gq.gemm(1.0, &self.g, &self.qc, 0.0);
@@ -246,5 +298,35 @@ mod tests {
             x += &l * e * (dt / n as f64);
         }
         assert!((&k2 * &nu - &x).norm() < 1e-5 * x.norm(), "{} vs {}", &k2 * &nu, x);
+    }
+
+    /// The on-change policy follows the information `Hᵀ R⁻¹ H`: rotating two equally weighted
+    /// channels into each other (a large change of `H`) designs nothing, scaling `H` by √2
+    /// (information doubled: change 1, in closed form) designs a new gain.
+    #[test]
+    fn on_change_follows_the_information() {
+        let mut m = ModelMpo::new(2, 2, 2, MpcDesign::new(2.0, 4), GainPolicy::OnChange(0.05));
+        m.f[(0, 1)] = -1.0;
+        for k in 0..2 {
+            m.g[(k, k)] = 1.0;
+            m.qc[(k, k)] = 1e-3;
+            m.r[(k, k)] = 1e-2;
+        }
+        m.h[(0, 0)] = 0.6;
+        m.h[(0, 1)] = 0.8;
+        m.h[(1, 0)] = -0.8;
+        m.h[(1, 1)] = 0.6;
+        assert!(m.refresh(0.01).unwrap());
+        let h0 = m.h.clone();
+        // Rows rotated by 90°: the same information.
+        m.h.row_mut(0).copy_from(&h0.row(1));
+        m.h.row_mut(1).copy_from(&(-h0.row(0)));
+        assert!((&m.h - &h0).norm() > 1.0);
+        assert!(m.information_change() < 1e-12);
+        assert!(!m.refresh(0.01).unwrap());
+        m.h.scale_mut(2f64.sqrt());
+        assert!((m.information_change() - 1.0).abs() < 1e-12, "{}", m.information_change());
+        assert!(m.refresh(0.01).unwrap());
+        assert_eq!(m.stats().computed, 2);
     }
 }
