@@ -202,6 +202,19 @@ pub enum MagVerdict {
     NewField,
 }
 
+impl MagVerdict {
+    /// The status flags ([`crate::eskf::es_flags`]) this verdict sets, and whether the sample
+    /// must be left out.
+    pub fn flags(self) -> (u32, bool) {
+        use crate::eskf::es_flags::{MAG_DISTURBED, MAG_NEW_FIELD};
+        match self {
+            MagVerdict::Accepted => (0, false),
+            MagVerdict::Disturbed => (MAG_DISTURBED, true),
+            MagVerdict::NewField => (MAG_NEW_FIELD, false),
+        }
+    }
+}
+
 impl MagMonitor {
     /// Judges a sample at `t` with field vector `m_n` in the estimated NED frame, taken while
     /// the sensor turns at `turn_rate` (rad/s).

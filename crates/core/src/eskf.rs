@@ -35,7 +35,7 @@
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 
 use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
-use crate::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, MagVerdict, RestDetector, TimeoutGate};
+use crate::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector, TimeoutGate};
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
@@ -572,13 +572,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             self.set_heading(nu);
             return;
         }
-        match verdict {
-            MagVerdict::Disturbed => {
-                self.flags |= es_flags::MAG_DISTURBED;
-                return;
-            }
-            MagVerdict::NewField => self.flags |= es_flags::MAG_NEW_FIELD,
-            MagVerdict::Accepted => {}
+        let (verdict_flags, skip) = verdict.flags();
+        self.flags |= verdict_flags;
+        if skip {
+            return;
         }
         let used = match self.mag_monitor.reference_dip().filter(|_| self.s.mag_vector) {
             Some(dip) => self.measure_mag_vector(t, mag, dip, dt),

@@ -14,7 +14,6 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
 use crate::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::driver::{flags, Estimator, Output};
-use crate::eskf::es_flags;
 use crate::fmath::sqrt;
 use crate::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::rotation::euler_from_quat_near;
@@ -419,13 +418,10 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.set_heading(yaw);
             return;
         }
-        match verdict {
-            MagVerdict::Disturbed => {
-                self.flags |= es_flags::MAG_DISTURBED;
-                return;
-            }
-            MagVerdict::NewField => self.flags |= es_flags::MAG_NEW_FIELD,
-            MagVerdict::Accepted => {}
+        let (verdict_flags, skip) = verdict.flags();
+        self.flags |= verdict_flags;
+        if skip {
+            return;
         }
         let r = self.s.heading_noise * self.s.heading_noise;
         if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
