@@ -89,15 +89,7 @@ impl FilterSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
-        let positive = [
-            (self.gyro_noise, "gyro_noise must be positive (rad/s/√Hz)"),
-            (self.tilt_noise, "tilt_noise must be positive (rad)"),
-            (self.heading_noise, "heading_noise must be positive (rad)"),
-            (self.course_noise, "course_noise must be positive (m/s)"),
-            (self.accel_meas_noise, "accel_meas_noise must be positive (m/s^2)"),
-            (self.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
-            (self.init_heading_sigma, "init_heading_sigma must be positive (rad)"),
-        ];
+        let positive = crate::settings::noise_ranges!(self);
         let non_negative = [
             (self.bias_walk, "bias_walk must be non-negative (rad/s/√s)"),
             (self.gate_sigma, "gate_sigma must be non-negative"),

@@ -16,6 +16,23 @@ pub fn check_ranges(positive: &[(f64, &'static str)], non_negative: &[(f64, &'st
     Ok(())
 }
 
+/// The positive-value checks of the noise statistics that the Euler-angle and error-state
+/// filters' settings share (fields of the same names and units).
+macro_rules! noise_ranges {
+    ($s:expr) => {
+        [
+            ($s.gyro_noise, "gyro_noise must be positive (rad/s/√Hz)"),
+            ($s.tilt_noise, "tilt_noise must be positive (rad)"),
+            ($s.heading_noise, "heading_noise must be positive (rad)"),
+            ($s.course_noise, "course_noise must be positive (m/s)"),
+            ($s.accel_meas_noise, "accel_meas_noise must be positive (m/s^2)"),
+            ($s.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
+            ($s.init_heading_sigma, "init_heading_sigma must be positive (rad)"),
+        ]
+    };
+}
+pub(crate) use noise_ranges;
+
 #[cfg(test)]
 mod tests {
     use super::check_ranges;
