@@ -25,6 +25,7 @@ ANGLES = ("roll", "pitch", "yaw")
 POLICIES = {
     "every-step": {"gain_policy": "every-step"},
     "on-change 0.05": {"gain_policy": "on-change", "gain_param": 0.05},
+    "on-change 0.01": {"gain_policy": "on-change", "gain_param": 0.01},
     "on-change 0.2": {"gain_policy": "on-change", "gain_param": 0.2},
     "periodic 1 s": {"gain_policy": "periodic", "gain_param": 1.0},
 }
