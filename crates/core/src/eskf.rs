@@ -89,6 +89,11 @@ pub struct EsSettings {
     pub init_tilt_sigma: f64,
     pub init_heading_sigma: f64,
     pub init_bias_sigma: f64,
+    /// The output attitude is the estimate carried ahead by this time, s, at the current
+    /// bias-corrected rate (0: the estimate itself). It compensates a known latency of the
+    /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
+    /// to the reference system): causal, and the filter's own state is not changed.
+    pub output_lead: f64,
 }
 
 impl Default for EsSettings {
@@ -111,6 +116,7 @@ impl Default for EsSettings {
             init_tilt_sigma: 2.0 * deg,
             init_heading_sigma: 5.0 * deg,
             init_bias_sigma: 0.5 * deg,
+            output_lead: 0.0,
         }
     }
 }
@@ -133,6 +139,7 @@ impl EsSettings {
             (self.gate_sigma, "gate_sigma must be non-negative"),
             (self.gate_timeout, "gate_timeout must be non-negative (s)"),
             (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
+            (self.output_lead, "output_lead must be non-negative (s)"),
         ];
         crate::settings::check_ranges(&positive, &non_negative)
     }
@@ -601,8 +608,14 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     }
 
     fn take_output(&mut self) -> Output {
+        let (q, c_bn) = if self.s.output_lead > 0.0 && self.initialised {
+            let q = propagate_quat(&self.q, &self.rate, self.s.output_lead);
+            (q, dcm_from_quat(&q))
+        } else {
+            (self.q, self.c_bn)
+        };
         // Relative to the previous output's angles, which differ by one step: no atan2.
-        let e = euler_from_dcm_near(&self.c_bn, &mut self.out_reference);
+        let e = euler_from_dcm_near(&c_bn, &mut self.out_reference);
         let mut f = core::mem::take(&mut self.flags);
         if !self.initialised {
             f |= flags::NOT_INITIALISED;
@@ -611,10 +624,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             f |= flags::HEADING_UNINITIALISED;
         }
         Output {
-            quat: [self.q.w, self.q.i, self.q.j, self.q.k],
+            quat: [q.w, q.i, q.j, q.k],
             euler: [e.roll, e.pitch, e.yaw],
             gyro_bias: [self.bias[0], self.bias[1], self.bias[2]],
-            sigma: euler_sigma(&e, &self.c_bn, self.corr.covariance()),
+            sigma: euler_sigma(&e, &c_bn, self.corr.covariance()),
             flags: f,
         }
     }

@@ -547,7 +547,7 @@ settings_table!(
 settings_table!(
     ES_NAMES, set_es, es_to_dict, EsSettings,
     [gyro_bias, gyro_noise, bias_walk, tilt_noise, accel_lp_tau, heading_noise, mag_vector, course_noise, accel_meas_noise,
-     gate_sigma, gate_timeout, init_tilt_sigma, init_heading_sigma, init_bias_sigma],
+     gate_sigma, gate_timeout, init_tilt_sigma, init_heading_sigma, init_bias_sigma, output_lead],
     |s: &mut EsSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_disturbance(&mut s.disturbance, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
     },
