@@ -89,8 +89,8 @@ pub struct EsSettings {
     pub init_tilt_sigma: f64,
     pub init_heading_sigma: f64,
     pub init_bias_sigma: f64,
-    /// The output attitude is the estimate carried ahead by this time, s, at the current
-    /// bias-corrected rate (0: the estimate itself). It compensates a known latency of the
+    /// The output attitude is the estimate carried ahead by this time, s, at the rate of the
+    /// latest gyro sample as integrated (bias-corrected; 0: the estimate itself). It compensates a known latency of the
     /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
     /// to the reference system): causal, and the filter's own state is not changed.
     pub output_lead: f64,
@@ -849,6 +849,36 @@ pub(crate) mod tests {
         let mut f3 = Eskf::new(EsSettings { gyro_bias: false, ..Default::default() }).unwrap();
         let out3 = run_on(&mut f3, &r, true);
         assert!(rms(&out3, &r.truth, 20_000, quat_angle_between) > 2.0 * err);
+    }
+
+    #[test]
+    fn output_lead_compensates_latent_samples() {
+        // The filter gets each inertial sample two steps late; leading the output by those two
+        // steps at the current rate brings it back onto the truth.
+        let dt = 0.01;
+        let mut r = tumbling(30_000, dt, Vector3::new(0.01, -0.01, 0.005), 40.0, 3);
+        let delay = 2;
+        let late: Vec<[f64; 6]> = (0..r.imu.len()).map(|k| r.imu[k.saturating_sub(delay)]).collect();
+        r.imu = late;
+        let err = |lead: f64| {
+            let mut f = Eskf::new(EsSettings { output_lead: lead, ..Default::default() }).unwrap();
+            let out = run_on(&mut f, &r, false);
+            assert!(out.iter().all(|o| o.quat.iter().chain(&o.euler).all(|v| v.is_finite())));
+            (rms(&out, &r.truth, 10_000, inclination), out)
+        };
+        let (e0, out0) = err(0.0);
+        let (e1, out1) = err(delay as f64 * dt);
+        assert!(e1 < 0.5 * e0, "lead: {} deg, none: {} deg", e1.to_degrees(), e0.to_degrees());
+        // The lead changes the output only, not the filter: the same bias, and the led output
+        // is the plain one carried ahead by the rate the sample was integrated with (corrected by
+        // the bias before this sample's measurement updates).
+        for k in [10_000, 20_000, 29_999] {
+            assert_eq!(out0[k].gyro_bias, out1[k].gyro_bias);
+            let w = Vector3::new(r.imu[k][0], r.imu[k][1], r.imu[k][2]) - Vector3::from(out0[k - 1].gyro_bias);
+            let expect = propagate_quat(&crate::driver::output_quat(&out0[k]), &w, delay as f64 * dt);
+            assert!(quat_angle_between(&crate::driver::output_quat(&out1[k]), &expect) < 1e-12);
+        }
+        assert!(Eskf::new(EsSettings { output_lead: -0.01, ..Default::default() }).is_err());
     }
 
     #[test]

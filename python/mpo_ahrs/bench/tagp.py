@@ -32,7 +32,9 @@ _ES_COMMON_6D = {"gyro_noise": 0.0005, "accel_soft": 4.0, "rest_gyro": 0.02, "re
 TAGP_START: dict[tuple[str, str], dict[str, Any]] = {
     ("eskf", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.002, "rest_gyro": 0.02, "tilt_noise": 0.08,
                      "bias_walk": 3e-05, "mag_norm_tol": 0.2},
-    ("eskf", "6D"): {**_ES_COMMON_6D, "tilt_noise": 0.02},
+    # 6D: the output led by 2.5 ms (``output_lead``), the latency of BROAD's inertial samples
+    # against its optical reference (issue 7: 0.59° -> 0.45°; VQF gains as much by the same lead).
+    ("eskf", "6D"): {**_ES_COMMON_6D, "tilt_noise": 0.03, "accel_lp_tau": 2.0, "output_lead": 0.0025},
     ("esmpo", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.005, "rest_gyro": 0.1, "tilt_noise": 0.02,
                       "bias_walk": 1e-05, "mag_norm_tol": 0.1, "mag_accept_time": 2.0, "mag_new_min_gyro": 0.1},
     ("esmpo", "6D"): {**_ES_COMMON_6D, "gyro_noise": 0.001, "tilt_noise": 0.04, "rest_tau": 8.0},
@@ -41,7 +43,7 @@ TAGP_START: dict[tuple[str, str], dict[str, Any]] = {
 #: Values the coordinate search tries for the error-state estimators (SI units).
 _ES_AXES: dict[str, list[Any]] = {
     "gyro_noise": [0.0005, 0.001, 0.002, 0.005, 0.01],
-    "tilt_noise": [0.02, 0.04, 0.08, 0.15],
+    "tilt_noise": [0.02, 0.03, 0.04, 0.08, 0.15],
     "heading_noise": [0.2, 0.4, 0.8, 1.5],
     "bias_walk": [1e-6, 1e-5, 3e-5, 1e-4],
     "accel_soft": [1.0, 2.0, 4.0],
@@ -50,8 +52,9 @@ _ES_AXES: dict[str, list[Any]] = {
     "mag_dip_tol": [0.1, 0.2, 0.3],
     "rest_gyro": [0.02, 0.05, 0.1],
     "rest_bias_noise": [0.001, 0.01, 0.03],
-    "accel_lp_tau": [0.5, 1.5, 3.0],
+    "accel_lp_tau": [0.5, 1.5, 2.0, 3.0],
     "mag_undisturbed_time": [0.5, 1.5],
+    "output_lead": [0.0, 0.0025],
 }
 _ESMPO_AXES = {"horizon": [5.0, 20.0, 60.0], "q_scale": [0.3, 1.0, 3.0], "rest_tau": [2.0, 8.0]}
 #: The Euler-angle EKF and MPO (the paper's formulation; no disturbance handling of their own).
