@@ -29,7 +29,7 @@ def _angle_deg(q_est: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
 def test_settings_are_named_and_checked(cls) -> None:
     names = cls.setting_names()
     for key in ("tilt_noise", "accel_lp_tau", "rest_gyro", "mag_norm_tol", "mag_dip_tol", "mag_accept_time",
-                "accel_recover_time", "accel_reject", "declination"):
+                "accel_recover_time", "accel_reject", "declination", "output_lead"):
         assert key in names
     est = cls(mag_norm_tol=0.2, rest_time=2.0)
     assert est.settings()["mag_norm_tol"] == 0.2 and est.settings()["rest_time"] == 2.0
