@@ -233,38 +233,36 @@ class EllipsoidCalibration:
         m = np.asarray(m, dtype=float)
         return (m - self.offset) @ self.correction.T
 
+    def _model_doc(self) -> dict[str, Any]:
+        return {"model": self.model, "offset_uT": self.offset.tolist(), "soft_iron": self.soft_iron.tolist(),
+                "correction": self.correction.tolist(), "field_strength_uT": self.field_strength}
+
+    def _fitness_doc(self) -> dict[str, Any]:
+        return {"norm_before_pct": self.before, "norm_after_pct": self.after, "n_inliers": self.n_inliers}
+
+    @classmethod
+    def _fields(cls, p: str, mdl: dict[str, Any], fit: dict[str, Any]) -> dict[str, Any]:
+        """Constructor arguments from an artefact's ``model`` and ``fitness`` sections (file ``p``)."""
+        return {
+            "model": str(mdl["model"]),
+            "offset": _check_finite(p, "model.offset_uT", mdl["offset_uT"], (3,)),
+            "soft_iron": _check_finite(p, "model.soft_iron", mdl["soft_iron"], (3, 3)),
+            "correction": _check_finite(p, "model.correction", mdl["correction"], (3, 3)),
+            "field_strength": float(mdl["field_strength_uT"]),
+            "before": dict(fit["norm_before_pct"]),
+            "after": dict(fit["norm_after_pct"]),
+            "n_inliers": int(fit["n_inliers"]),
+        }
+
     def to_json(self, path: str | Path) -> None:
-        _write(
-            path,
-            self.kind,
-            {
-                "model": self.model,
-                "offset_uT": self.offset.tolist(),
-                "soft_iron": self.soft_iron.tolist(),
-                "correction": self.correction.tolist(),
-                "field_strength_uT": self.field_strength,
-            },
-            {"norm_before_pct": self.before, "norm_after_pct": self.after, "n_inliers": self.n_inliers},
-            self.span,
-        )
+        _write(path, self.kind, self._model_doc(), self._fitness_doc(), self.span)
 
     @classmethod
     def from_json(cls, path: str | Path) -> "EllipsoidCalibration":
         doc = _read(path, cls.kind)
         p = str(path)
-        mdl, fit = doc["model"], doc["fitness"]
         try:
-            return cls(
-                model=str(mdl["model"]),
-                offset=_check_finite(p, "model.offset_uT", mdl["offset_uT"], (3,)),
-                soft_iron=_check_finite(p, "model.soft_iron", mdl["soft_iron"], (3, 3)),
-                correction=_check_finite(p, "model.correction", mdl["correction"], (3, 3)),
-                field_strength=float(mdl["field_strength_uT"]),
-                before=dict(fit["norm_before_pct"]),
-                after=dict(fit["norm_after_pct"]),
-                n_inliers=int(fit["n_inliers"]),
-                span=doc["span"],
-            )
+            return cls(**cls._fields(p, doc["model"], doc["fitness"]), span=doc["span"])
         except KeyError as e:
             raise CalibrationError(f"{p}: missing field {e}") from None
         except CalibrationError as e:
@@ -322,47 +320,16 @@ class VectorCalibration(EllipsoidCalibration):
     kind: ClassVar[str] = "vector"
     MODELS: ClassVar[tuple[str, ...]] = ("vector", "vector-level")
 
-    def to_json(self, path: str | Path) -> None:
-        _write(
-            path,
-            self.kind,
-            {
-                "model": self.model,
-                "offset_uT": self.offset.tolist(),
-                "soft_iron": self.soft_iron.tolist(),
-                "correction": self.correction.tolist(),
-                "field_strength_uT": self.field_strength,
-                "reference": self.reference,
-            },
-            {"norm_before_pct": self.before, "norm_after_pct": self.after, "n_inliers": self.n_inliers,
-             "residual_rms_uT": self.residual_rms_uT, "conditioning": self.conditioning},
-            self.span,
-        )
+    def _model_doc(self) -> dict[str, Any]:
+        return {**super()._model_doc(), "reference": self.reference}
+
+    def _fitness_doc(self) -> dict[str, Any]:
+        return {**super()._fitness_doc(), "residual_rms_uT": self.residual_rms_uT, "conditioning": self.conditioning}
 
     @classmethod
-    def from_json(cls, path: str | Path) -> "VectorCalibration":
-        doc = _read(path, cls.kind)
-        p = str(path)
-        mdl, fit = doc["model"], doc["fitness"]
-        try:
-            return cls(
-                model=str(mdl["model"]),
-                offset=_check_finite(p, "model.offset_uT", mdl["offset_uT"], (3,)),
-                soft_iron=_check_finite(p, "model.soft_iron", mdl["soft_iron"], (3, 3)),
-                correction=_check_finite(p, "model.correction", mdl["correction"], (3, 3)),
-                field_strength=float(mdl["field_strength_uT"]),
-                before=dict(fit["norm_before_pct"]),
-                after=dict(fit["norm_after_pct"]),
-                n_inliers=int(fit["n_inliers"]),
-                span=doc["span"],
-                reference=str(mdl["reference"]),
-                residual_rms_uT=float(fit["residual_rms_uT"]),
-                conditioning=dict(fit["conditioning"]),
-            )
-        except KeyError as e:
-            raise CalibrationError(f"{p}: missing field {e}") from None
-        except CalibrationError as e:
-            raise CalibrationError(f"{p}: {e}") from None
+    def _fields(cls, p: str, mdl: dict[str, Any], fit: dict[str, Any]) -> dict[str, Any]:
+        return {**super()._fields(p, mdl, fit), "reference": str(mdl["reference"]),
+                "residual_rms_uT": float(fit["residual_rms_uT"]), "conditioning": dict(fit["conditioning"])}
 
 
 def _norm_stats(m: np.ndarray, strength: float) -> dict[str, float]:
