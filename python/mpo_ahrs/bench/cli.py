@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,16 +123,22 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
         Path(a.plots).mkdir(parents=True, exist_ok=True)
         report["group_plot"] = str(plot_groups(Path(a.plots) / "broad_groups.png", runs))
         print(f"wrote {report['group_plot']}")
+    _write_outputs(a, report, lambda f: write_csv(f, runs), lambda: format_markdown(runs))
+    return report
+
+
+def _write_outputs(a: argparse.Namespace, doc: Mapping[str, Any], csv: Callable[[str], None],
+                   markdown: Callable[[], str]) -> None:
+    """Writes the ``--json``, ``--csv`` and ``--markdown`` files asked for, saying so."""
     if a.json:
-        write_json(a.json, report)
+        write_json(a.json, doc)
         print(f"wrote {a.json}")
     if a.csv:
-        write_csv(a.csv, runs)
+        csv(a.csv)
         print(f"wrote {a.csv}")
     if a.markdown:
-        Path(a.markdown).write_text(format_markdown(runs) + "\n")
+        Path(a.markdown).write_text(markdown() + "\n")
         print(f"wrote {a.markdown}")
-    return report
 
 
 def _print(report: Mapping[str, Any]) -> None:
@@ -202,16 +208,8 @@ def _cmd_speed(a: argparse.Namespace) -> int:
     for k, v in info.items():
         print(f"  {k}: {v}")
     print(format_speed(table))
-    if a.json:
-        write_json(a.json, {"machine": info, "samples": a.samples, "reps": a.reps, "results": table,
-                            "skipped": skipped})
-        print(f"wrote {a.json}")
-    if a.csv:
-        write_speed_csv(a.csv, table)
-        print(f"wrote {a.csv}")
-    if a.markdown:
-        Path(a.markdown).write_text(format_speed_markdown(table) + "\n")
-        print(f"wrote {a.markdown}")
+    doc = {"machine": info, "samples": a.samples, "reps": a.reps, "results": table, "skipped": skipped}
+    _write_outputs(a, doc, lambda f: write_speed_csv(f, table), lambda: format_speed_markdown(table))
     return 0
 
 
