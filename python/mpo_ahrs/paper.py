@@ -224,6 +224,17 @@ def _tables(results: list[RunResult]) -> dict[str, Any]:
     return tables
 
 
+def _table_rows(scenario: str, tab: dict[str, Any]):
+    """Rows of one scenario's table, for the text and the HTML layout alike: (estimator label,
+    "mean" or "std", our (value, spread over seeds) per angle in deg, µs per sample, the paper's
+    figures per angle or None)."""
+    for label, row in tab["rows"].items():
+        paper = PAPER[scenario].get(label)
+        for j, stat in enumerate(("mean", "std")):
+            yield (label, stat, list(zip(row["mean"][j], row["spread"][j])), row["us_per_sample"],
+                   paper[j] if paper else None)
+
+
 def _format(tables: dict[str, Any]) -> str:
     lines = []
     names = {"flight": "Table 2 / Table 4 (flight)", "car": "Table 3 (car)"}
@@ -232,13 +243,11 @@ def _format(tables: dict[str, Any]) -> str:
         lines.append(f"\n{names[scenario]}: absolute errors (deg), ours = mean over seeds {seeds[0]}-{seeds[-1]} "
                      f"(± spread over seeds) against the simulated truth; paper = real test against a Vitans INS")
         lines.append(f"{'':30s}{'roll φ':>17s}{'pitch θ':>17s}{'yaw ψ':>17s}{'us/sample':>11s}")
-        for label, row in tab["rows"].items():
-            for j, stat in enumerate(("mean", "std")):
-                ours = "".join(f"{m:9.3f} ±{s:6.3f}" for m, s in zip(row["mean"][j], row["spread"][j]))
-                lines.append(f"{'ours ' + label + ' ' + stat:30s}{ours}{row['us_per_sample']:11.1f}")
-                paper = PAPER[scenario].get(label)
-                if paper:
-                    lines.append(f"{'paper ' + label + ' ' + stat:30s}" + "".join(f"{v:17.4f}" for v in paper[j]))
+        for label, stat, ours, us, paper in _table_rows(scenario, tab):
+            lines.append(f"{'ours ' + label + ' ' + stat:30s}" + "".join(f"{m:9.3f} ±{s:6.3f}" for m, s in ours)
+                         + f"{us:11.1f}")
+            if paper:
+                lines.append(f"{'paper ' + label + ' ' + stat:30s}" + "".join(f"{v:17.4f}" for v in paper))
         h = tab["heading_rms_eval_deg"]
         fitted = "n/a" if h["harmonic"] is None else f"{h['harmonic']:.2f}°"
         lines.append(f"magnetic heading RMS on the evaluation drives: uncalibrated {h['uncalibrated']:.2f}°, "
@@ -281,14 +290,12 @@ def _html(tables: dict[str, Any], figures: list[Path], settings: dict[str, Any],
         title = "Tables 2 and 4: flight test" if scenario == "flight" else "Table 3: car test"
         parts.append(f"<h2>{title}</h2><table class='results' id='table-{scenario}'><tr><th>estimator</th><th>statistic</th>"
                      "<th>roll φ (deg)</th><th>pitch θ (deg)</th><th>yaw ψ (deg)</th><th>µs/sample</th></tr>")
-        for label, row in tab["rows"].items():
-            for j, stat in enumerate(("mean", "std")):
-                cells = "".join(f"<td>{m:.3f} ± {s:.3f}</td>" for m, s in zip(row["mean"][j], row["spread"][j]))
-                parts.append(f"<tr><td>ours {html.escape(label)}</td><td>{stat} |error|</td>{cells}<td>{row['us_per_sample']:.1f}</td></tr>")
-                paper = PAPER[scenario].get(label)
-                if paper:
-                    parts.append(f"<tr><td>paper {html.escape(label)}</td><td>{stat} |error|</td>"
-                                 + "".join(f"<td>{v:.4f}</td>" for v in paper[j]) + "<td></td></tr>")
+        for label, stat, ours, us, paper in _table_rows(scenario, tab):
+            cells = "".join(f"<td>{m:.3f} ± {s:.3f}</td>" for m, s in ours)
+            parts.append(f"<tr><td>ours {html.escape(label)}</td><td>{stat} |error|</td>{cells}<td>{us:.1f}</td></tr>")
+            if paper:
+                parts.append(f"<tr><td>paper {html.escape(label)}</td><td>{stat} |error|</td>"
+                             + "".join(f"<td>{v:.4f}</td>" for v in paper) + "<td></td></tr>")
         parts.append("</table>")
     parts.append("<h2>Figures</h2>")
     parts.extend(img(p) for p in figures)
