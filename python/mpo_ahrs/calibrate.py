@@ -35,6 +35,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .figures import save_figure
 from .log import LogError, SensorLog, Stream
 from .magcal import (
     EllipsoidCalibration,
@@ -463,10 +464,7 @@ def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | P
         a.legend(loc="upper right")
     ax[1].set_xlabel("magnetic heading (deg)")
     ax[0].set_title("Heading error vs heading (harmonic / swinging calibration)")
-    fig.tight_layout()
-    p1 = out / "harmonic_error_vs_heading.png"
-    fig.savefig(p1, dpi=110)
-    plt.close(fig)
+    p1 = save_figure(fig, out / "harmonic_error_vs_heading.png")
 
     fig, ax = plt.subplots(figsize=(9, 4))
     ax.plot(data.t, before, ".", ms=2, alpha=0.4, label="before")
@@ -476,10 +474,7 @@ def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | P
     ax.set_title("Heading error over time")
     ax.grid(True, alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    p2 = out / "harmonic_error_vs_time.png"
-    fig.savefig(p2, dpi=110)
-    plt.close(fig)
+    p2 = save_figure(fig, out / "harmonic_error_vs_time.png")
 
     # The heading-only model cannot follow errors that depend on the tilt (the vertical hard iron).
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -488,10 +483,7 @@ def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | P
     ax.set_ylabel("heading error after calibration (deg)")
     ax.set_title("Residual vs pitch")
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    p3 = out / "harmonic_residual_vs_pitch.png"
-    fig.savefig(p3, dpi=110)
-    plt.close(fig)
+    p3 = save_figure(fig, out / "harmonic_residual_vs_pitch.png")
     return [p1, p2, p3]
 
 
@@ -518,10 +510,7 @@ def plot_field(m: np.ndarray, cal: EllipsoidCalibration, out_dir: str | Path, ma
     ax[0].legend(loc="upper right", fontsize=8)
     fig.suptitle(f"{cal.kind} calibration: field norm RMS {cal.before['rms_pct']:.2f} % -> "
                  f"{cal.after['rms_pct']:.2f} % of {r:.1f} uT")
-    fig.tight_layout()
-    p = out / f"{cal.kind}_field_clouds.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
+    p = save_figure(fig, out / f"{cal.kind}_field_clouds.png")
     return p
 
 

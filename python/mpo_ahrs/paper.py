@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from .figures import save_figure
 from .log import LogError
 
 __all__ = ["PAPER", "run_paper", "register_cli"]
@@ -173,10 +174,7 @@ def _figures(results: list[RunResult], out: Path) -> list[Path]:
         axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("time (s)")
         fig.suptitle(title)
-        fig.tight_layout()
-        fig.savefig(path, dpi=90)
-        plt.close(fig)
-        return path
+        return save_figure(fig, path, dpi=90)
 
     paths = []
     numbers = {"flight": (6, 7), "car": (8, 9)}

@@ -30,6 +30,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .evaluate import ANGLES, AttitudeErrors, attitude_errors
+from .figures import save_figure
 from .log import LogError, SensorLog
 from .rotations import quat_to_euler, tilt_from_accel, wrap_pi
 
@@ -281,10 +282,7 @@ def plot_comparison(comp: Comparison, out_dir: str | Path, stem: str | None = No
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(f"{Path(comp.source).name}: attitude (scoring window shaded)")
     axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    paths.append(out / f"{stem}_angles.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / f"{stem}_angles.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     for ax, name in zip(axes, ANGLES):
@@ -297,10 +295,7 @@ def plot_comparison(comp: Comparison, out_dir: str | Path, stem: str | None = No
         ax.legend(loc="upper right", fontsize=8)
     axes[0].set_title(f"{Path(comp.source).name}: estimate minus reference (bounds dotted)")
     axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
-    paths.append(out / f"{stem}_diff.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / f"{stem}_diff.png"))
     return paths
 
 
