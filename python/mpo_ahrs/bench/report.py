@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from ..figures import save_figure
 from .metric import KINDS
 
 __all__ = ["format_summary", "format_groups", "format_speed", "format_markdown", "format_speed_markdown",
@@ -236,11 +237,7 @@ def plot_groups(path: str | Path, runs: Sequence[Mapping[str, Any]]) -> Path:
         ax.set_title(f"BROAD, {dim}: mean over the group's trials of the per-trial {kind} RMSE")
         ax.grid(axis="y", which="both", alpha=0.3)
         ax.legend(fontsize=7, ncol=1, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def plot_trial_errors(path: str | Path, trial_name: str, t: np.ndarray, scored: np.ndarray,
@@ -267,11 +264,7 @@ def plot_trial_errors(path: str | Path, trial_name: str, t: np.ndarray, scored: 
     a2.set_ylabel("inclination error (deg)")
     a2.set_xlabel("time (s)")
     a1.set_title(f"BROAD trial {trial_name} (grey: not scored)")
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)
 
 
 def _shade(ax: Any, t: np.ndarray, mask: np.ndarray) -> None:
