@@ -209,7 +209,8 @@ fn bench_run<E: Estimator>(group: &mut Group<'_>, name: &str, make: impl Fn() ->
 fn ekf_benches(c: &mut Criterion<ThreadCpuTime>) {
     let data = Synthetic::new(MINUTE, 1);
     let bias = EkfSettings::default();
-    let no_bias = EkfSettings { gyro_bias: false, ..bias };
+    let mut no_bias = bias;
+    no_bias.noise.gyro_bias = false;
     let mut group = c.benchmark_group("ekf");
     configure(&mut group);
     bench_step(&mut group, "step 9D bias (imu+mag+output)", Ekf::new(bias).unwrap(), &data, true);
@@ -258,18 +259,18 @@ fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
             f[(r, q + 3)] = -em[(r, q)];
         }
     }
-    let qa = em * em.transpose() * (s.filter.gyro_noise * s.filter.gyro_noise * s.q_scale);
+    let qa = em * em.transpose() * (s.filter.noise.gyro_noise * s.filter.noise.gyro_noise * s.q_scale);
     let mut qm = DMatrix::zeros(6, 6);
     for r in 0..3 {
         for q in 0..3 {
             qm[(r, q)] = qa[(r, q)];
         }
-        qm[(r + 3, r + 3)] = (s.filter.bias_walk * s.filter.bias_walk).max(1e-14) * s.q_scale;
+        qm[(r + 3, r + 3)] = (s.filter.noise.bias_walk * s.filter.noise.bias_walk).max(1e-14) * s.q_scale;
     }
     let rm = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
-        s.filter.tilt_noise.powi(2) * DT,
-        s.filter.tilt_noise.powi(2) * DT,
-        s.filter.heading_noise.powi(2) * DT,
+        s.filter.noise.tilt_noise.powi(2) * DT,
+        s.filter.noise.tilt_noise.powi(2) * DT,
+        s.filter.noise.heading_noise.powi(2) * DT,
     ]));
     let mut group = c.benchmark_group("mpo");
     configure(&mut group);

@@ -42,14 +42,14 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSe
     let pbb = p.fixed_view::<3, 3>(3, 3).into_owned();
     // F P F^T with F = [[Φ, Γ], [0, I]], done blockwise (half the work of 6×6 products).
     let top = phi * pab + gam * pbb;
-    let q_angles = em * em.transpose() * (s.gyro_noise * s.gyro_noise * dt);
+    let q_angles = em * em.transpose() * (s.noise.gyro_noise * s.noise.gyro_noise * dt);
     let new_paa = (phi * paa + gam * pab.transpose()) * phi.transpose() + top * gam.transpose() + q_angles;
     let new_paa = (new_paa + new_paa.transpose()) * 0.5;
     p.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
     p.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
     p.fixed_view_mut::<3, 3>(3, 0).copy_from(&top.transpose());
-    if s.gyro_bias {
-        let qb = s.bias_walk * s.bias_walk * dt;
+    if s.noise.gyro_bias {
+        let qb = s.noise.bias_walk * s.noise.bias_walk * dt;
         for i in 3..6 {
             p[(i, i)] += qb;
         }
@@ -110,6 +110,7 @@ mod tests {
     use super::*;
     use crate::driver::{run, Output, Streams};
     use crate::rotation::wrap_pi;
+    use crate::settings::NoiseSettings;
     use crate::kinematics::propagate_quat;
     use crate::rotation::{dcm_from_quat, euler_from_quat};
     use nalgebra::Quaternion;
@@ -186,7 +187,9 @@ mod tests {
         assert!((Vector3::from(b) - bias).norm() < 0.002, "bias {b:?}");
         assert!(out.iter().all(|o| o.quat.iter().all(|v| v.is_finite())));
         // Without bias states the filter cannot remove the drift as well.
-        let mut ekf3 = Ekf::new(EkfSettings { gyro_bias: false, ..settings() }).unwrap();
+        let mut s3 = settings();
+        s3.noise.gyro_bias = false;
+        let mut ekf3 = Ekf::new(s3).unwrap();
         let mut out3 = vec![Output::default(); t.len()];
         run(&mut ekf3, &s, &mut out3);
         assert!(out3.iter().all(|o| o.gyro_bias == [0.0; 3]));
@@ -253,8 +256,9 @@ mod tests {
 
     #[test]
     fn invalid_settings_are_refused() {
-        assert!(Ekf::new(EkfSettings { tilt_noise: -1.0, ..Default::default() }).is_err());
-        assert!(Ekf::new(EkfSettings { gyro_noise: f64::NAN, ..Default::default() }).is_err());
+        let noise = NoiseSettings::default();
+        assert!(Ekf::new(EkfSettings { noise: NoiseSettings { tilt_noise: -1.0, ..noise }, ..Default::default() }).is_err());
+        assert!(Ekf::new(EkfSettings { noise: NoiseSettings { gyro_noise: f64::NAN, ..noise }, ..Default::default() }).is_err());
         let mut a = EkfSettings::default();
         a.aiding.gravity = 0.0;
         assert!(Ekf::new(a).is_err());

@@ -40,6 +40,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
 use crate::measurement::tilt_from_accel;
+use crate::settings::NoiseSettings;
 use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
 
 /// Status bits beyond [`flags`]: rest detection of the error-state estimators, and the verdicts of
@@ -59,36 +60,16 @@ pub mod es_flags {
 pub struct EsSettings {
     pub aiding: AidingSettings,
     pub disturbance: DisturbanceSettings,
-    /// Estimate gyroscope biases.
-    pub gyro_bias: bool,
-    /// Gyroscope white-noise density, rad/s/√Hz.
-    pub gyro_noise: f64,
-    /// Gyroscope bias random-walk density, rad/s/√s.
-    pub bias_walk: f64,
-    /// Standard deviation of the gravity direction from one accelerometer sample, rad.
-    pub tilt_noise: f64,
+    pub noise: NoiseSettings,
     /// Time constant of the low-pass filter of the specific force in NED, s (0: each sample
     /// as it is). Rotated into NED with the estimate, the specific force averages to gravity
     /// whenever the velocity stays bounded (hand-held motion, vibration), so the filtered
     /// direction measures the tilt without the acceleration that corrupts single samples.
     pub accel_lp_tau: f64,
-    /// Standard deviation of the heading (or field direction) from one magnetometer sample, rad.
-    pub heading_noise: f64,
     /// Use the whole magnetic field direction (tilt and heading) instead of the heading alone.
     pub mag_vector: bool,
-    /// GPS velocity noise, m/s (course: this over the ground speed; GPS acceleration: `√2`
-    /// times this over the fix interval).
-    pub course_noise: f64,
-    /// Extra standard deviation of the GPS acceleration measurement, m/s^2.
-    pub accel_meas_noise: f64,
-    /// Innovations beyond this many standard deviations are rejected (0 disables gating).
-    pub gate_sigma: f64,
     /// A channel rejected by the gate for this long, s, is accepted again.
     pub gate_timeout: f64,
-    /// Initial one-sigma uncertainties: tilt and heading (rad), bias (rad/s).
-    pub init_tilt_sigma: f64,
-    pub init_heading_sigma: f64,
-    pub init_bias_sigma: f64,
     /// The output attitude is the estimate carried ahead by this time, s, at the rate of the
     /// latest gyro sample as integrated (bias-corrected; 0: the estimate itself). It compensates a known latency of the
     /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
@@ -98,24 +79,13 @@ pub struct EsSettings {
 
 impl Default for EsSettings {
     fn default() -> Self {
-        let deg = core::f64::consts::PI / 180.0;
         Self {
             aiding: AidingSettings::default(),
             disturbance: DisturbanceSettings::default(),
-            gyro_bias: true,
-            gyro_noise: 0.005,
-            bias_walk: 1e-5,
-            tilt_noise: 0.08,
+            noise: NoiseSettings { gyro_noise: 0.005, tilt_noise: 0.08, heading_noise: 0.2, gate_sigma: 0.0, ..Default::default() },
             accel_lp_tau: 3.0,
-            heading_noise: 0.2,
             mag_vector: false,
-            course_noise: 0.2,
-            accel_meas_noise: 0.05,
-            gate_sigma: 0.0,
             gate_timeout: 2.0,
-            init_tilt_sigma: 2.0 * deg,
-            init_heading_sigma: 5.0 * deg,
-            init_bias_sigma: 0.5 * deg,
             output_lead: 0.0,
         }
     }
@@ -132,16 +102,15 @@ impl EsSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.aiding.validate()?;
         self.disturbance.validate()?;
-        let positive = crate::settings::noise_ranges!(self);
-        let non_negative = [
-            (self.bias_walk, "bias_walk must be non-negative (rad/s/√s)"),
-            (self.accel_lp_tau, "accel_lp_tau must be non-negative (s)"),
-            (self.gate_sigma, "gate_sigma must be non-negative"),
-            (self.gate_timeout, "gate_timeout must be non-negative (s)"),
-            (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
-            (self.output_lead, "output_lead must be non-negative (s)"),
-        ];
-        crate::settings::check_ranges(&positive, &non_negative)
+        self.noise.validate()?;
+        crate::settings::check_ranges(
+            &[],
+            &[
+                (self.accel_lp_tau, "accel_lp_tau must be non-negative (s)"),
+                (self.gate_timeout, "gate_timeout must be non-negative (s)"),
+                (self.output_lead, "output_lead must be non-negative (s)"),
+            ],
+        )
     }
 }
 
@@ -327,13 +296,13 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
         let s = &self.s;
-        let mut ti = s.init_tilt_sigma;
+        let mut ti = s.noise.init_tilt_sigma;
         // Started while moving: the levelled attitude may be off by the acceleration's tilt.
         if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
             ti = ti.max(0.5);
         }
-        let (hi, bi) = (s.init_heading_sigma, s.init_bias_sigma);
-        let bias_var = if s.gyro_bias { bi * bi } else { 0.0 };
+        let (hi, bi) = (s.noise.init_heading_sigma, s.noise.init_bias_sigma);
+        let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
         let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
         self.set_quat(quat_from_euler(&Euler::new(roll, pitch, 0.0)));
         self.f_n_lp = self.c_bn * accel;
@@ -349,7 +318,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     /// Rotates the estimate about the vertical by `dpsi` (rad), the heading set outright.
     fn set_heading(&mut self, dpsi: f64) {
         self.rotate(&Vector3::new(0.0, 0.0, dpsi));
-        self.corr.reset_heading(self.s.init_heading_sigma * self.s.init_heading_sigma);
+        self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
         self.heading_set = true;
         self.corr.set_heading_observed(true);
     }
@@ -380,7 +349,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     fn apply(&mut self, dx: &Vector6<f64>) {
         self.correct_attitude(&Vector3::new(dx[0], dx[1], dx[2]));
-        if self.s.gyro_bias {
+        if self.s.noise.gyro_bias {
             self.bias += Vector3::new(dx[3], dx[4], dx[5]);
         }
     }
@@ -408,8 +377,8 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     /// Gated sequential update of the tilt states from a NED tilt error.
     fn measure_tilt(&mut self, t: f64, nu: (f64, f64), r: f64, dt: f64) -> bool {
         let p = self.corr.covariance();
-        let m2 = if self.s.gate_sigma > 0.0 { nu.0 * nu.0 / (p[(0, 0)] + r) + nu.1 * nu.1 / (p[(1, 1)] + r) } else { 0.0 };
-        if !self.gates[TILT_GATE].pass(t, m2, self.s.gate_sigma, self.s.gate_timeout) {
+        let m2 = if self.s.noise.gate_sigma > 0.0 { nu.0 * nu.0 / (p[(0, 0)] + r) + nu.1 * nu.1 / (p[(1, 1)] + r) } else { 0.0 };
+        if !self.gates[TILT_GATE].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
         let dx = self.corr.scalar(&self.s, &self.c_bn, 0, nu.0, r, dt, false);
@@ -422,8 +391,8 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     /// Gated heading update that leaves the tilt alone.
     fn measure_heading(&mut self, t: f64, nu: f64, r: f64, dt: f64, gate: usize) -> bool {
-        let m2 = if self.s.gate_sigma > 0.0 { nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r) } else { 0.0 };
-        if !self.gates[gate].pass(t, m2, self.s.gate_sigma, self.s.gate_timeout) {
+        let m2 = if self.s.noise.gate_sigma > 0.0 { nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r) } else { 0.0 };
+        if !self.gates[gate].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
         let dx = self.corr.scalar(&self.s, &self.c_bn, HEADING, nu, r, dt, true);
@@ -436,7 +405,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
         let Some(s_inv) = sm.try_inverse() else { return false };
         let m2 = (nu.transpose() * s_inv * nu)[0];
-        if !self.gates[gate].pass(t, m2, self.s.gate_sigma, self.s.gate_timeout) {
+        if !self.gates[gate].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
         match self.corr.vector(&self.s, &self.c_bn, h, nu, r, dt) {
@@ -452,8 +421,8 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n)));
-        let sv = self.s.course_noise / d.dt;
-        let r = 2.0 * sv * sv + self.s.accel_meas_noise * self.s.accel_meas_noise;
+        let sv = self.s.noise.course_noise / d.dt;
+        let r = 2.0 * sv * sv + self.s.noise.accel_meas_noise * self.s.noise.accel_meas_noise;
         self.measure_vector(t, &h, &d.nu, r, d.dt, GPS_ACCEL_GATE)
     }
 
@@ -466,7 +435,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         let reference = Vector3::new(cos(dip) * cos(dec), cos(dip) * sin(dec), sin(dip));
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&u)));
-        let r = self.s.heading_noise * self.s.heading_noise;
+        let r = self.s.noise.heading_noise * self.s.noise.heading_noise;
         self.measure_vector(t, &h, &(reference - u), r, dt, MAG_GATE)
     }
 }
@@ -522,7 +491,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 let dev = (norm - self.s.aiding.gravity).abs();
                 if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
                     let soft = dev / self.s.aiding.accel_soft;
-                    let r = self.s.tilt_noise * self.s.tilt_noise * (1.0 + soft * soft);
+                    let r = self.s.noise.tilt_noise * self.s.noise.tilt_noise * (1.0 + soft * soft);
                     if self.measure_tilt(t, tilt_error(&(self.f_n_lp * (1.0 / norm))), r, dt_meas) {
                         self.flags |= flags::ACCEL_USED;
                     } else {
@@ -536,7 +505,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         // A GPS ground speed above `gps_min_speed` says the vehicle is not at rest, whatever the
         // gyro and accelerometer show (an aircraft in calm straight flight, a car cruising).
-        if self.s.gyro_bias && self.s.disturbance.rest_detection && self.aiding.latest_course(t).is_none() {
+        if self.s.noise.gyro_bias && self.s.disturbance.rest_detection && self.aiding.latest_course(t).is_none() {
             if let Some(w_rest) = self.rest.update(&self.s.disturbance, t, dt_meas, gyro, accel) {
                 let r = self.s.disturbance.rest_bias_noise * self.s.disturbance.rest_bias_noise;
                 let mut total = Vector6::zeros();
@@ -578,7 +547,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         let used = match self.mag_monitor.reference_dip().filter(|_| self.s.mag_vector) {
             Some(dip) => self.measure_mag_vector(t, mag, dip, dt),
-            None => self.measure_heading(t, nu, self.s.heading_noise * self.s.heading_noise, dt, MAG_GATE),
+            None => self.measure_heading(t, nu, self.s.noise.heading_noise * self.s.noise.heading_noise, dt, MAG_GATE),
         };
         self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
     }
@@ -601,7 +570,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         // The body x axis must have a heading: not when it points (nearly) straight up or down.
         if let Some(c) = gm.course.filter(|_| self.c_bn[(2, 0)].abs() < 0.95) {
-            let sd = self.s.course_noise / c.speed;
+            let sd = self.s.noise.course_noise / c.speed;
             let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
             self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };
         }
@@ -691,7 +660,7 @@ impl EsCorrection for KalmanCorrection {
         let top = pab + g * pbb;
         let mut new_paa = paa + g * pab.transpose() + top * g.transpose();
         new_paa = (new_paa + new_paa.transpose()) * 0.5;
-        let qa = s.gyro_noise * s.gyro_noise * dt;
+        let qa = s.noise.gyro_noise * s.noise.gyro_noise * dt;
         for i in 0..3 {
             new_paa[(i, i)] += qa;
         }
@@ -699,8 +668,8 @@ impl EsCorrection for KalmanCorrection {
         self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
         self.p.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
         self.p.fixed_view_mut::<3, 3>(3, 0).copy_from(&top.transpose());
-        if s.gyro_bias {
-            let qb = s.bias_walk * s.bias_walk * dt;
+        if s.noise.gyro_bias {
+            let qb = s.noise.bias_walk * s.noise.bias_walk * dt;
             for i in 3..6 {
                 self.p[(i, i)] += qb;
             }
@@ -846,7 +815,9 @@ pub(crate) mod tests {
         assert!((b0 - bias).norm() < 0.002, "bias {b0}");
         assert!(out.iter().all(|o| o.quat.iter().chain(&o.sigma).all(|v| v.is_finite())));
         // Without bias states the drift stays in the attitude.
-        let mut f3 = Eskf::new(EsSettings { gyro_bias: false, ..Default::default() }).unwrap();
+        let mut s3 = EsSettings::default();
+        s3.noise.gyro_bias = false;
+        let mut f3 = Eskf::new(s3).unwrap();
         let out3 = run_on(&mut f3, &r, true);
         assert!(rms(&out3, &r.truth, 20_000, quat_angle_between) > 2.0 * err);
     }
@@ -888,7 +859,8 @@ pub(crate) mod tests {
         // The simulated noise: gyro 0.005 rad/s per 100 Hz sample (density 0.0005 rad/s/√Hz),
         // accelerometer 0.05 m/s² (0.005 rad of direction), field 0.3 µT of 49 µT (0.006 rad).
         let r = tumbling(30_000, 0.01, Vector3::new(0.01, 0.0, -0.01), 0.0, 2);
-        let s = EsSettings { tilt_noise: 0.005, gyro_noise: 0.0005, heading_noise: 0.006, bias_walk: 1e-6, ..Default::default() };
+        let mut s = EsSettings::default();
+        s.noise = NoiseSettings { tilt_noise: 0.005, gyro_noise: 0.0005, heading_noise: 0.006, bias_walk: 1e-6, ..s.noise };
         let mut f = Eskf::new(s).unwrap();
         let mut nees = 0.0;
         let mut n = 0.0;
@@ -1103,7 +1075,9 @@ pub(crate) mod tests {
 
     #[test]
     fn invalid_settings_are_refused() {
-        assert!(Eskf::new(EsSettings { tilt_noise: 0.0, ..Default::default() }).is_err());
+        let mut s0 = EsSettings::default();
+        s0.noise.tilt_noise = 0.0;
+        assert!(Eskf::new(s0).is_err());
         assert!(Eskf::new(EsSettings::default().with_disturbance(|d| d.mag_norm_tol = -1.0)).is_err());
         assert!(Eskf::new(EsSettings::default().with_disturbance(|d| d.rest_time = f64::NAN)).is_err());
     }

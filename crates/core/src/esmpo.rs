@@ -118,14 +118,14 @@ fn build_error_state_model(m: &mut ModelMpo, na: usize, bias: bool, s: &EsSettin
     m.r.fill(0.0);
     for k in 0..na {
         m.g[(k, k)] = -1.0;
-        m.qc[(k, k)] = s.gyro_noise * s.gyro_noise * q_scale;
+        m.qc[(k, k)] = s.noise.gyro_noise * s.noise.gyro_noise * q_scale;
         m.h[(k, k)] = 1.0;
         m.r[(k, k)] = weights[k];
         if bias {
             m.f[(k, na + k)] = -1.0;
             m.g[(na + k, na + k)] = 1.0;
             // A floor keeps the dual problem well posed even with a tiny bias walk.
-            m.qc[(na + k, na + k)] = (s.bias_walk * s.bias_walk).max(1e-14) * q_scale;
+            m.qc[(na + k, na + k)] = (s.noise.bias_walk * s.noise.bias_walk).max(1e-14) * q_scale;
         }
     }
 }
@@ -133,7 +133,7 @@ fn build_error_state_model(m: &mut ModelMpo, na: usize, bias: bool, s: &EsSettin
 impl EsmpoCorrection {
     fn new(s: &EsmpoSettings) -> Self {
         let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: PoleChoice::Lqr };
-        let bias = s.filter.gyro_bias;
+        let bias = s.filter.noise.gyro_bias;
         let nb = if bias { 2 } else { 1 };
         let models = [
             ModelMpo::new(2 * nb, 2 * nb, 2, design.clone(), s.policy),
@@ -175,7 +175,7 @@ impl EsmpoCorrection {
 
     /// Sets the weights of the designs from the measurement intervals and refreshes the gains.
     fn refresh(&mut self, s: &EsSettings, dt: f64) -> u32 {
-        let nominal = [s.tilt_noise * s.tilt_noise, s.heading_noise * s.heading_noise, s.disturbance.rest_bias_noise * s.disturbance.rest_bias_noise];
+        let nominal = [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, s.disturbance.rest_bias_noise * s.disturbance.rest_bias_noise];
         let mut w = [nominal[0] * self.seen_dt[0], nominal[1] * self.seen_dt[1], nominal[2] * self.seen_dt[2]];
         if self.steps_without_tilt > STEPS_WITHOUT_TILT && self.gps_tilt_weight > 0.0 {
             w[0] = self.gps_tilt_weight;
@@ -227,9 +227,9 @@ impl EsmpoCorrection {
             }
         }
         if na == 2 {
-            self.heading_var = (self.heading_var + s.gyro_noise * s.gyro_noise * dt).min(core::f64::consts::PI.powi(2));
+            self.heading_var = (self.heading_var + s.noise.gyro_noise * s.noise.gyro_noise * dt).min(core::f64::consts::PI.powi(2));
             pz[(HEADING, HEADING)] = self.heading_var;
-            pz[(5, 5)] = s.init_bias_sigma * s.init_bias_sigma;
+            pz[(5, 5)] = s.noise.init_bias_sigma * s.noise.init_bias_sigma;
         }
         // T = blkdiag(I, Cᵀ) maps (φ, z) to (φ, δb).
         let mut t = Matrix6::identity();
@@ -271,7 +271,7 @@ impl EsmpoCorrection {
 impl EsCorrection for EsmpoCorrection {
     fn init(&mut self, s: &EsSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
-        self.heading_var = s.init_heading_sigma * s.init_heading_sigma;
+        self.heading_var = s.noise.init_heading_sigma * s.noise.init_heading_sigma;
         for m in &mut self.models {
             m.reset();
         }
@@ -372,7 +372,7 @@ mod tests {
         for (na, bias) in [(3, true), (2, true), (3, false)] {
             let n = if bias { 2 * na } else { na };
             let mut worst = vec![];
-            let weights = [s.tilt_noise.powi(2) * 0.0035, s.tilt_noise.powi(2) * 0.0035, s.heading_noise.powi(2) * 0.0035];
+            let weights = [s.noise.tilt_noise.powi(2) * 0.0035, s.noise.tilt_noise.powi(2) * 0.0035, s.noise.heading_noise.powi(2) * 0.0035];
             let mut probe = ModelMpo::new(n, n, na, MpcDesign::new(1.0, n), GainPolicy::EveryStep);
             build_error_state_model(&mut probe, na, bias, &s, 1.0, &weights);
             probe.refresh(0.0).unwrap();

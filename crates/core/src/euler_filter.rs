@@ -19,6 +19,7 @@ use crate::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::rotation::euler_from_quat_near;
 use crate::measurement::tilt_from_accel;
 use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
+use crate::settings::NoiseSettings;
 
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
@@ -26,34 +27,10 @@ use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterSettings {
     pub aiding: AidingSettings,
-    /// Estimate gyroscope biases (false: the paper's 3-state filter).
-    pub gyro_bias: bool,
-    /// Gyroscope white-noise density, rad/s/√Hz (angle random walk).
-    pub gyro_noise: f64,
-    /// Gyroscope bias random-walk density, rad/s/√s.
-    pub bias_walk: f64,
-    /// Standard deviation of the accelerometer roll/pitch measurement, rad.
-    pub tilt_noise: f64,
-    /// Standard deviation of one magnetic heading sample, rad. Large by default: the error of a
-    /// calibrated magnetometer is mostly slow (residual distortion, disturbances), not white, so
-    /// at 100 Hz it must not outvote the GPS course (car) or the GPS acceleration in turns
-    /// (aircraft); chosen on seeds 0-3 of both scenarios, distorted and calibrated as in
-    /// `mpo-ahrs paper`, and undistorted (`bench/tune.py`).
-    pub heading_noise: f64,
-    /// GPS velocity noise, m/s: the course's standard deviation is this over the ground speed,
-    /// and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
-    pub course_noise: f64,
-    /// Extra standard deviation of the GPS acceleration measurement, m/s^2 (vibration, model).
-    pub accel_meas_noise: f64,
-    /// Innovations beyond this many standard deviations are rejected (0 disables gating).
-    pub gate_sigma: f64,
+    pub noise: NoiseSettings,
     /// After this many consecutive rejections of one measurement it is accepted again, so a
     /// filter that has drifted away cannot lock itself out for good.
     pub gate_recover: u32,
-    /// Initial one-sigma uncertainties: tilt and heading (rad), bias (rad/s).
-    pub init_tilt_sigma: f64,
-    pub init_heading_sigma: f64,
-    pub init_bias_sigma: f64,
     /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
     /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
     /// default (`mag_rejection` false): a raw field's norm varies by tens of percent as the
@@ -64,21 +41,10 @@ pub struct FilterSettings {
 
 impl Default for FilterSettings {
     fn default() -> Self {
-        let deg = core::f64::consts::PI / 180.0;
         Self {
             aiding: AidingSettings::default(),
-            gyro_bias: true,
-            gyro_noise: 2.0 * deg / 60.0, // 2 °/√h
-            bias_walk: 1e-5,
-            tilt_noise: 2.0 * deg,
-            heading_noise: 0.5,
-            course_noise: 0.2,
-            accel_meas_noise: 0.05,
-            gate_sigma: 5.0,
+            noise: NoiseSettings::default(),
             gate_recover: 200,
-            init_tilt_sigma: 2.0 * deg,
-            init_heading_sigma: 5.0 * deg,
-            init_bias_sigma: 0.5 * deg,
             mag_gate: DisturbanceSettings { mag_rejection: false, ..Default::default() },
         }
     }
@@ -89,13 +55,7 @@ impl FilterSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
-        let positive = crate::settings::noise_ranges!(self);
-        let non_negative = [
-            (self.bias_walk, "bias_walk must be non-negative (rad/s/√s)"),
-            (self.gate_sigma, "gate_sigma must be non-negative"),
-            (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
-        ];
-        crate::settings::check_ranges(&positive, &non_negative)
+        self.noise.validate()
     }
 }
 
@@ -262,14 +222,14 @@ impl<C: Correction> EulerFilter<C> {
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
         let s = &self.s;
-        let (mut ti, hi, bi) = (s.init_tilt_sigma, s.init_heading_sigma, s.init_bias_sigma);
+        let (mut ti, hi, bi) = (s.noise.init_tilt_sigma, s.noise.init_heading_sigma, s.noise.init_bias_sigma);
         // Started while moving: the levelled attitude may be off by the acceleration's tilt,
         // so it must not be trusted enough to gate out the measurements that correct it.
         if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
             ti = ti.max(MOVING_START_TILT_SIGMA);
         }
         self.x = Vector6::new(roll, pitch, 0.0, 0.0, 0.0, 0.0);
-        let bias_var = if s.gyro_bias { bi * bi } else { 0.0 };
+        let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
         let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
         self.corr.init(&self.s, &p0);
         self.t = t;
@@ -283,7 +243,7 @@ impl<C: Correction> EulerFilter<C> {
     /// zero carries no information to keep.
     fn set_heading(&mut self, yaw: f64) {
         self.x[2] = wrap_pi(yaw);
-        self.corr.reset_heading(self.s.init_heading_sigma * self.s.init_heading_sigma);
+        self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
         self.heading_set = true;
     }
 
@@ -291,7 +251,7 @@ impl<C: Correction> EulerFilter<C> {
         self.x += dx;
         self.x[0] = wrap_pi(self.x[0]);
         self.x[2] = wrap_pi(self.x[2]);
-        if !self.s.gyro_bias {
+        if !self.s.noise.gyro_bias {
             self.x.fixed_rows_mut::<3>(3).fill(0.0);
         }
     }
@@ -299,7 +259,7 @@ impl<C: Correction> EulerFilter<C> {
     /// Gated direct measurement of state `i`.
     fn measure(&mut self, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
         let s = self.corr.covariance()[(i, i)] + r;
-        if !self.gates[gate].pass(nu * nu / s, self.s.gate_sigma, self.s.gate_recover) {
+        if !self.gates[gate].pass(nu * nu / s, self.s.noise.gate_sigma, self.s.gate_recover) {
             return false;
         }
         let dx = self.corr.scalar(&self.s, i, nu, r, dt_meas);
@@ -317,12 +277,12 @@ impl<C: Correction> EulerFilter<C> {
         let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n) * m));
-        let sv = self.s.course_noise / d.dt;
-        let r = 2.0 * sv * sv + self.s.accel_meas_noise * self.s.accel_meas_noise;
+        let sv = self.s.noise.course_noise / d.dt;
+        let r = 2.0 * sv * sv + self.s.noise.accel_meas_noise * self.s.noise.accel_meas_noise;
         let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
         let Some(s_inv) = sm.try_inverse() else { return false };
         let m2 = (d.nu.transpose() * s_inv * d.nu)[0];
-        if !self.gates[GPS_ACCEL].pass(m2, self.s.gate_sigma, self.s.gate_recover) {
+        if !self.gates[GPS_ACCEL].pass(m2, self.s.noise.gate_sigma, self.s.gate_recover) {
             return false;
         }
         match self.corr.vector(&self.s, &h, &d.nu, r, d.dt) {
@@ -365,13 +325,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 if tilt.compensated {
                     self.flags |= flags::ACCEL_COMPENSATED;
                 }
-                let r = self.s.tilt_noise * self.s.tilt_noise * tilt.variance_scale;
+                let r = self.s.noise.tilt_noise * self.s.noise.tilt_noise * tilt.variance_scale;
                 // Roll and pitch are gated together: a disturbance shows in both.
                 let nu_r = wrap_pi(tilt.roll - self.x[0]);
                 let nu_p = tilt.pitch - self.x[1];
                 let p = self.corr.covariance();
                 let m2 = nu_r * nu_r / (p[(0, 0)] + r) + nu_p * nu_p / (p[(1, 1)] + r);
-                if self.gates[TILT].pass(m2, self.s.gate_sigma, self.s.gate_recover) {
+                if self.gates[TILT].pass(m2, self.s.noise.gate_sigma, self.s.gate_recover) {
                     let dx = self.corr.scalar(&self.s, 0, nu_r, r, dt_tilt);
                     self.apply(&dx);
                     let nu_p = tilt.pitch - self.x[1];
@@ -415,7 +375,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         if skip {
             return;
         }
-        let r = self.s.heading_noise * self.s.heading_noise;
+        let r = self.s.noise.heading_noise * self.s.noise.heading_noise;
         if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
             self.flags |= flags::MAG_USED;
         } else {
@@ -449,7 +409,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             }
         }
         if let Some(c) = gm.course {
-            let sd = self.s.course_noise / c.speed;
+            let sd = self.s.noise.course_noise / c.speed;
             if self.measure(2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
                 self.flags |= flags::COURSE_USED;
             } else {

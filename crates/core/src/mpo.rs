@@ -177,7 +177,7 @@ pub struct MpoCorrection {
 
 impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
-        let n = if s.filter.gyro_bias { 6 } else { 3 };
+        let n = if s.filter.noise.gyro_bias { 6 } else { 3 };
         let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
         let mut model = ModelMpo::new(n, n, CHANNELS, design, s.policy);
         for i in 0..3 {
@@ -216,7 +216,7 @@ impl MpoCorrection {
 
     /// Continuous-time weight per channel of each kind at the intervals seen.
     fn weights(&self, s: &FilterSettings) -> [f64; 3] {
-        let nominal = [s.tilt_noise * s.tilt_noise, s.heading_noise * s.heading_noise, self.gps_r];
+        let nominal = [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, self.gps_r];
         [0, 1, 2].map(|k| nominal[k] * self.seen_dt[k])
     }
 
@@ -225,7 +225,7 @@ impl MpoCorrection {
     fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
         self.yaw = e.yaw;
         let (em, j, _) = linearisation(e, w);
-        let qa = em * em.transpose() * (s.gyro_noise * s.gyro_noise * self.q_scale);
+        let qa = em * em.transpose() * (s.noise.gyro_noise * s.noise.gyro_noise * self.q_scale);
         let m = &mut self.model;
         for r in 0..3 {
             for c in 0..3 {
@@ -238,7 +238,7 @@ impl MpoCorrection {
         }
         if self.n == 6 {
             // The bias walk keeps the dual problem well posed even when it is tiny.
-            let qb = (s.bias_walk * s.bias_walk).max(1e-14) * self.q_scale;
+            let qb = (s.noise.bias_walk * s.noise.bias_walk).max(1e-14) * self.q_scale;
             for i in 3..6 {
                 m.qc[(i, i)] = qb;
             }
@@ -463,7 +463,7 @@ mod tests {
                     let phi = Matrix6::from_fn(|r, q| f[(r, q)]);
                     let mut corr = Matrix6::<f64>::identity();
                     for i in 0..3 {
-                        let r = if i == 2 { s.filter.heading_noise } else { s.filter.tilt_noise };
+                        let r = if i == 2 { s.filter.noise.heading_noise } else { s.filter.noise.tilt_noise };
                         let g = c.correct(i, 1.0, r * r, dm);
                         let mut ci = Matrix6::<f64>::identity();
                         for row in 0..6 {

@@ -58,7 +58,7 @@ fn run_ekf(gate: bool) -> (Vec<f64>, Vec<Output>, Vec<Quaternion<f64>>) {
     let mut s = EkfSettings::default();
     s.aiding.declination = 2.7f64.atan2(26.4);
     // Heading noise for a clean field (the default 0.5 rad is for slow calibration residuals).
-    s.heading_noise = 0.05;
+    s.noise.heading_noise = 0.05;
     if gate {
         s.mag_gate = DisturbanceSettings {
             mag_rejection: true,

@@ -13,6 +13,7 @@ use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
 use mpo_ahrs_core::eskf::{es_flags, EsSettings, Eskf};
 use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
 use mpo_ahrs_core::mpo::{GainPolicy, GainStats, Mpo, MpoSettings};
+use mpo_ahrs_core::settings::NoiseSettings;
 use nalgebra::Vector3;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
@@ -320,17 +321,29 @@ settings_table!(
 );
 
 settings_table!(
-    EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
+    NOISE_NAMES, set_noise, noise_to_dict, NoiseSettings,
     [gyro_bias, gyro_noise, bias_walk, tilt_noise, heading_noise, course_noise, accel_meas_noise, gate_sigma,
-     gate_recover, init_tilt_sigma, init_heading_sigma, init_bias_sigma],
+     init_tilt_sigma, init_heading_sigma, init_bias_sigma],
+    |_s: &mut NoiseSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
+    |_d: &Bound<'_, PyDict>, _s: &NoiseSettings| Ok(())
+);
+
+settings_table!(
+    EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
+    [gate_recover],
     |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| {
-        if set_mag_gate(&mut s.mag_gate, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
+        if set_noise(&mut s.noise, k, v)? || set_mag_gate(&mut s.mag_gate, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
     },
     |d: &Bound<'_, PyDict>, s: &EkfSettings| {
+        noise_to_dict(d, &s.noise)?;
         mag_gate_to_dict(d, &s.mag_gate)?;
         aiding_to_dict(d, &s.aiding)
     }
 );
+
+fn ekf_names() -> Vec<&'static str> {
+    NOISE_NAMES.iter().chain(EKF_NAMES).chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect()
+}
 
 /// Generates an estimator class with the shared batch (`process`) and streaming (`update_*`)
 /// API around a core estimator type, its settings type and settings table.
@@ -446,7 +459,7 @@ estimator_class!(
     /// Euler-angle Extended Kalman Filter (SYSTEM.md section 6). Keyword settings (SI units:
     /// rad, rad/s, m/s^2, m/s, s) are listed by `setting_names()`.
     PyEkf, "EKF", Ekf, EkfSettings, Ekf::new, set_ekf, ekf_to_dict,
-    EKF_NAMES.iter().chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect(), no_stats
+    ekf_names(), no_stats
 );
 
 /// The gain policy as two settings: `gain_policy` ("every-step", "periodic", "on-change") and
@@ -503,7 +516,7 @@ estimator_class!(
     /// measurements as the EKF: `horizon` T_p (s), `terms` N, `alpha` (1/s), `gain_policy`
     /// and `gain_param`, plus every EKF setting (used as the weights Q, R).
     PyMpo, "MPO", Mpo, MpoSettings, Mpo::new, set_mpo, mpo_to_dict,
-    MPO_NAMES.iter().copied().chain(["gain_policy", "gain_param"]).chain(EKF_NAMES.iter().copied()).chain(MAG_GATE_NAMES.iter().copied()).chain(aiding_names()).collect(),
+    MPO_NAMES.iter().copied().chain(["gain_policy", "gain_param"]).chain(ekf_names()).collect(),
     mpo_stats
 );
 
@@ -546,19 +559,23 @@ settings_table!(
 
 settings_table!(
     ES_NAMES, set_es, es_to_dict, EsSettings,
-    [gyro_bias, gyro_noise, bias_walk, tilt_noise, accel_lp_tau, heading_noise, mag_vector, course_noise, accel_meas_noise,
-     gate_sigma, gate_timeout, init_tilt_sigma, init_heading_sigma, init_bias_sigma, output_lead],
+    [accel_lp_tau, mag_vector, gate_timeout, output_lead],
     |s: &mut EsSettings, k: &str, v: &Bound<'_, PyAny>| {
-        if set_disturbance(&mut s.disturbance, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
+        if set_noise(&mut s.noise, k, v)? || set_disturbance(&mut s.disturbance, k, v)? {
+            Ok(true)
+        } else {
+            set_aiding(&mut s.aiding, k, v)
+        }
     },
     |d: &Bound<'_, PyDict>, s: &EsSettings| {
+        noise_to_dict(d, &s.noise)?;
         disturbance_to_dict(d, &s.disturbance)?;
         aiding_to_dict(d, &s.aiding)
     }
 );
 
 fn es_names() -> Vec<&'static str> {
-    ES_NAMES.iter().chain(DISTURBANCE_NAMES).chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect()
+    NOISE_NAMES.iter().chain(ES_NAMES).chain(DISTURBANCE_NAMES).chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect()
 }
 
 estimator_class!(
