@@ -1081,101 +1081,109 @@ fn algebraic_fit<const P: usize>(
     Ok((sqrtm_spd(&(a / k), opts.max_axis_ratio)?, centre, cond))
 }
 
-/// Relative norm residual `|U(p − b)| − 1` and its gradient with respect to the full parameters.
-fn residual_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> (f64, SVector<f64, 9>) {
+/// `xᵀ E_k y` for the six symmetric basis matrices `E_k` of `U` (diagonal, then the pairs 12,
+/// 13, 23), the order of the full parameters.
+fn sym_bilinear(x: &Vector3<f64>, y: &Vector3<f64>) -> [f64; 6] {
+    [
+        x[0] * y[0],
+        x[1] * y[1],
+        x[2] * y[2],
+        x[0] * y[1] + x[1] * y[0],
+        x[0] * y[2] + x[2] * y[0],
+        x[1] * y[2] + x[2] * y[1],
+    ]
+}
+
+/// First-order (Sampson) distance of `p` to the ellipsoid `|U(x − b)| = 1`, in the units of `p`,
+/// and its gradient with respect to the full parameters: the relative residual
+/// `r = |U d| − 1`, `d = p − b`, over the length `g = |U e|` of its gradient in `p`,
+/// `e = U d / |U d|`. `None` at the centre.
+///
+/// The relative residual alone is the distance divided by the local radius, so it rewards larger
+/// ellipsoids: on weakly constrained data (a band of headings) it drifts to huge, distant ones.
+/// The distance weighs every direction of an ellipsoid correctly, which is what determines the
+/// offset from an aircraft's band of attitudes.
+fn distance_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> Option<(f64, SVector<f64, 9>)> {
     let d = p - b;
     let v = u * d;
     let n = v.norm();
-    if !(n > 0.0) {
-        // Only a sample exactly at the centre: residual −1 with no defined direction.
-        return (-1.0, SVector::zeros());
-    }
     let e = v / n;
-    let ue = u * e; // U symmetric: ∂|U d|/∂b = −Uᵀe = −U e.
-    let row = SVector::<f64, 9>::from([
-        e[0] * d[0],
-        e[1] * d[1],
-        e[2] * d[2],
-        e[0] * d[1] + e[1] * d[0],
-        e[0] * d[2] + e[2] * d[0],
-        e[1] * d[2] + e[2] * d[1],
-        -ue[0],
-        -ue[1],
-        -ue[2],
-    ]);
-    (n - 1.0, row)
-}
-
-/// Mean radius `ρ = det(U)^(-1/3)` of the ellipsoid `|U x| = 1` and its gradient with respect to
-/// the full parameters, `None` unless `U` is positive definite.
-///
-/// The refinement minimises `ρ (|U(p − b)| − 1)`, which is about the distance of `p` to the
-/// ellipsoid in field units. The relative residual `|U(p − b)| − 1` alone divides that distance by
-/// the radius and so rewards larger ellipsoids: on weakly constrained data (a band of headings)
-/// it drifts to huge, distant ellipsoids.
-fn mean_radius(u: &Matrix3<f64>) -> Option<(f64, SVector<f64, 9>)> {
-    let det = u.determinant();
-    if !(det > 0.0) {
+    let q = u * e;
+    let g = q.norm();
+    if !(n > 0.0 && g > 0.0) {
         return None;
     }
-    let ui = u.try_inverse()?;
-    let rho = libm::cbrt(1.0 / det);
-    // ∂ det U / ∂U = det U · U^-T; an off-diagonal parameter moves two entries.
-    let k = -rho / 3.0;
-    let grad = SVector::<f64, 9>::from([
-        k * ui[(0, 0)],
-        k * ui[(1, 1)],
-        k * ui[(2, 2)],
-        2.0 * k * ui[(0, 1)],
-        2.0 * k * ui[(0, 2)],
-        2.0 * k * ui[(1, 2)],
-        0.0,
-        0.0,
-        0.0,
-    ]);
-    rho.is_finite().then_some((rho, grad))
+    let qh = q / g;
+    // ∂r = eᵀ(∂U d − U ∂b); ∂g = q̂ᵀ ∂U e + aᵀ(∂U d − U ∂b) with a = (I − e eᵀ) U q̂ / n.
+    let uq = u * qh;
+    let a = (uq - e * e.dot(&uq)) / n;
+    let ua = u * a;
+    let delta = (n - 1.0) / g;
+    let (dr, dg1, dg2) = (sym_bilinear(&e, &d), sym_bilinear(&qh, &e), sym_bilinear(&a, &d));
+    let row = SVector::<f64, 9>::from_fn(|k, _| {
+        let (r_k, g_k) = match k {
+            0..=5 => (dr[k], dg1[k] + dg2[k]),
+            _ => (-q[k - 6], -ua[k - 6]),
+        };
+        (r_k - delta * g_k) / g
+    });
+    Some((delta, row))
 }
 
-/// Sum of squared distance residuals `ρ² Σ (|U(p − b)| − 1)²` (∞ if `U` is not positive definite).
-fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
-    let Some((rho, _)) = mean_radius(u) else {
+/// Robust cost `Σ ρ_H(δ_i)` of the distances of the masked points ([`distance_row`]): least
+/// squares, or Huber's with threshold `huber` (quadratic within, linear beyond). ∞ unless `U` is
+/// positive definite.
+fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool], huber: Option<f64>) -> f64 {
+    if Cholesky::new(*u).is_none() {
         return f64::INFINITY;
-    };
-    let sum: f64 = masked(pts, mask)
-        .map(|p| {
-            let r = (u * (p - b)).norm() - 1.0;
-            r * r
-        })
-        .sum();
-    rho * rho * sum
+    }
+    let mut sum = 0.0;
+    for p in masked(pts, mask) {
+        let Some((d, _)) = distance_row(u, b, p) else {
+            return f64::INFINITY;
+        };
+        let d = d.abs();
+        sum += match huber {
+            Some(c) if d > c => c * (2.0 * d - c),
+            _ => d * d,
+        };
+    }
+    sum
 }
 
-/// Levenberg-Marquardt (Marquardt's diagonal scaling) on the norm residual over the masked points,
-/// starting from `(u, b)`; returns the refined pair, never a worse one.
+/// Levenberg-Marquardt (Marquardt's diagonal scaling) on the distances of the masked points to
+/// the ellipsoid, starting from `(u, b)`; returns the refined pair, never a worse one. With
+/// `huber` the cost is Huber's (iteratively reweighted), so that a block of disturbed samples
+/// cannot pull a first fit far enough for the outlier test to keep them.
 fn lm_refine<const P: usize>(
     model: EllipsoidModel,
     pts: &[Vector3<f64>],
     mask: &[bool],
-    u0: Matrix3<f64>,
-    b0: Vector3<f64>,
+    (u0, b0): (Matrix3<f64>, Vector3<f64>),
+    huber: Option<f64>,
 ) -> (Matrix3<f64>, Vector3<f64>) {
     let t = lm_map::<P>(model);
     let mut theta = map_pinv(&t, &pack(&u0, &b0));
     let (mut u, mut b) = unpack(&(t.transpose() * theta));
-    let mut c = cost(&u, &b, pts, mask);
+    let mut c = cost(&u, &b, pts, mask, huber);
     let mut mu = 1e-3;
-    for _ in 0..100 {
-        let Some((rho, drho)) = mean_radius(&u) else {
+    for _ in 0..200 {
+        if !c.is_finite() {
             break;
-        };
+        }
         let mut jtj = SMatrix::<f64, P, P>::zeros();
         let mut jtr = SVector::<f64, P>::zeros();
         for p in masked(pts, mask) {
-            let (r, row9) = residual_row(&u, &b, p);
-            // e = ρ r: ∂e = ρ ∂r + r ∂ρ.
-            let j = t * (row9 * rho + drho * r);
-            jtj += j * j.transpose();
-            jtr += j * (rho * r);
+            let Some((d, row9)) = distance_row(&u, &b, p) else {
+                continue;
+            };
+            let h = match huber {
+                Some(hc) if d.abs() > hc => hc / d.abs(),
+                _ => 1.0,
+            };
+            let j = t * row9;
+            jtj += j * j.transpose() * h;
+            jtr += j * (d * h);
         }
         let mut accepted = false;
         while mu < 1e10 {
@@ -1189,7 +1197,7 @@ fn lm_refine<const P: usize>(
             };
             let cand = theta - ch.solve(&jtr);
             let (uc, bc) = unpack(&(t.transpose() * cand));
-            let cc = cost(&uc, &bc, pts, mask);
+            let cc = cost(&uc, &bc, pts, mask, huber);
             if cc < c {
                 let step = (cand - theta).norm();
                 let gain = (c - cc) / c.max(f64::MIN_POSITIVE);
@@ -1386,6 +1394,11 @@ type FitOnce = Result<(Matrix3<f64>, Vector3<f64>, Option<f64>), CalError>;
 
 /// One fit on the masked points: algebraic (or warm start), then the optional refinement; the
 /// refined `U` is checked again so refinement cannot produce an implausible correction.
+///
+/// Without a warm start the refinement is robust (Huber, threshold `k_mad · min_sigma` of the
+/// radius) when `opts.robust`, and when the algebraic fit of a soft-iron model fails (a band of
+/// attitudes with disturbed samples makes its quadric implausible) it starts from the sphere fit
+/// instead: the distance refinement, unlike the algebraic fit, recovers the ellipsoid from there.
 fn fit_once<const P: usize>(
     model: EllipsoidModel,
     pts: &[Vector3<f64>],
@@ -1395,15 +1408,25 @@ fn fit_once<const P: usize>(
 ) -> FitOnce {
     let (u0, b0, cond) = match (start, opts.refine) {
         (Some((u, b)), true) => (u, b, None),
-        _ => {
-            let (u, b, cond) = algebraic_fit::<P>(model, pts, mask, opts)?;
-            (u, b, Some(cond))
-        }
+        _ => match algebraic_fit::<P>(model, pts, mask, opts) {
+            Ok((u, b, cond)) => (u, b, Some(cond)),
+            Err(CalError::IllConditioned { .. } | CalError::NotPositiveDefinite | CalError::ImplausibleSoftIron { .. })
+                if opts.refine && model != EllipsoidModel::Eye =>
+            {
+                let (u, b, cond) = algebraic_fit::<4>(EllipsoidModel::Eye, pts, mask, opts)?;
+                (u, b, Some(cond))
+            }
+            Err(e) => return Err(e),
+        },
     };
     if !opts.refine {
         return Ok((u0, b0, cond));
     }
-    let (u, b) = lm_refine::<P>(model, pts, mask, u0, b0);
+    let huber = match start {
+        None if opts.robust => Some(opts.k_mad * opts.min_sigma * libm::cbrt(1.0 / u0.determinant())),
+        _ => None,
+    };
+    let (u, b) = lm_refine::<P>(model, pts, mask, (u0, b0), huber);
     sqrtm_spd(&(u * u), opts.max_axis_ratio)?;
     Ok((u, b, cond))
 }
@@ -1963,6 +1986,62 @@ mod tests {
     }
 
     #[test]
+    fn distance_gradient_matches_finite_differences() {
+        let u = Matrix3::new(0.9, 0.05, -0.02, 0.05, 1.1, 0.03, -0.02, 0.03, 1.0);
+        let b = Vector3::new(0.1, -0.2, 0.05);
+        let p = Vector3::new(0.7, 0.4, -0.6);
+        let (d0, row) = distance_row(&u, &b, &p).unwrap();
+        // The distance is first order: for a point on the sphere |p − b| = r about a unit-U
+        // centre it is |p − b| − 1 exactly.
+        let (dr, _) = distance_row(&Matrix3::identity(), &b, &p).unwrap();
+        assert!((dr - ((p - b).norm() - 1.0)).abs() < 1e-15);
+        let theta = pack(&u, &b);
+        for k in 0..9 {
+            let h = 1e-6;
+            let mut tp = theta;
+            let mut tm = theta;
+            tp[k] += h;
+            tm[k] -= h;
+            let (up, bp) = unpack(&tp);
+            let (um, bm) = unpack(&tm);
+            let fd = (distance_row(&up, &bp, &p).unwrap().0 - distance_row(&um, &bm, &p).unwrap().0) / (2.0 * h);
+            assert!((fd - row[k]).abs() < 1e-8 * (1.0 + fd.abs()), "parameter {k}: {fd} vs {}", row[k]);
+        }
+        assert!(d0.is_finite());
+    }
+
+    #[test]
+    fn ellipsoid_from_a_band_of_attitudes_with_a_disturbed_block() {
+        // An aircraft's calibration data: every heading, roll and pitch within ±25° (a band of the
+        // sphere around the dip cone, coverage about 0.1), and a 10 % block with a switched
+        // load adding 5 uT in the body frame. The algebraic quadric of such data is implausible;
+        // the distance refinement from the sphere recovers the distortion.
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let (s, b) = (soft_iron_true(), hard_iron_true());
+        let h = Vector3::from(EARTH);
+        let n = 6000;
+        let data: Vec<[f64; 3]> = (0..n)
+            .map(|k| {
+                let yaw = TWO_PI * k as f64 / 750.0;
+                let (roll, pitch) = (0.44 * libm::sin(k as f64 * 0.013), 0.3 * libm::sin(k as f64 * 0.0071 + 1.0));
+                let c_bn = Rotation3::from_euler_angles(roll, pitch, yaw);
+                let load = if (2000..2600).contains(&k) { Vector3::new(3.0, -4.0, 0.0) } else { Vector3::zeros() };
+                let e = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.125;
+                (s * (c_bn.inverse() * h) + b + load + e).into()
+            })
+            .collect();
+        let opts = EllipsoidOptions {
+            expected_strength: Some(strength()),
+            min_coverage: 0.05,
+            ..Default::default()
+        };
+        let fit = fit_ellipsoid(&data, EllipsoidModel::Sym, &opts).unwrap();
+        assert!(rel_err_v(&fit.offset, &b) < 0.02, "offset {:?}", fit.offset);
+        assert!(rel_err_m(&fit.soft_iron, &s) < 0.005, "soft iron {}", fit.soft_iron);
+        assert!(fit.n_inliers <= n - 500, "the disturbed block is rejected: {} inliers", fit.n_inliers);
+    }
+
+    #[test]
     fn ellipsoid_robust_to_outliers() {
         let mut rng = ChaCha8Rng::seed_from_u64(13);
         let (s, b) = (soft_iron_true(), hard_iron_true());
@@ -2071,7 +2150,9 @@ mod tests {
                 ..opts
             },
         );
-        assert_eq!(r, Err(CalError::NotPositiveDefinite));
+        // The algebraic quadric is indefinite; the refinement from the sphere cannot make an
+        // ellipsoid of it either.
+        assert!(matches!(r, Err(CalError::NotPositiveDefinite | CalError::ImplausibleSoftIron { .. })), "{r:?}");
         // A strongly elongated ellipsoid is refused as implausible soft iron.
         let long = Matrix3::from_diagonal(&Vector3::new(4.0, 1.0, 1.0));
         let data = cloud(&mut rng, 300, &long, &b, 0.0);
