@@ -12,7 +12,9 @@ Three calibrations (SYSTEM.md section 5; the fits themselves are in :mod:`mpo_ah
   magnetometer sample. Roll and pitch for (6) come from ``ref`` or from the accelerometer
   (``"accel"``: levelled with the GPS-derived kinematic acceleration of a car removed, 1 s mean).
 * :func:`calibrate_ellipsoid` -- the attitude-independent 3-D ellipsoid fit of the raw field. It
-  needs the field to sweep a good part of the sphere: a car drive does not (it refuses).
+  needs the field to sweep a good part of the sphere: a car drive does not (it refuses). Its
+  "level" model (also chosen by "auto" then) fits a vehicle that hardly tilts against the
+  world-model field's horizontal and vertical strengths, still without any attitude.
 * :func:`calibrate_vector` -- attitude-aided: ``m = S C_n^b m_n + b`` against the field the world
   model predicts in the body frame for a known attitude: ``"ref"``, the reference attitude;
   ``"ekf"``, the project's EKF run without the magnetometer (a car: GPS course as heading); or
@@ -40,8 +42,10 @@ from .log import LogError, SensorLog, Stream
 from .magcal import (
     EllipsoidCalibration,
     HarmonicCalibration,
+    LevelCalibration,
     VectorCalibration,
     fit_ellipsoid,
+    fit_ellipsoid_level,
     fit_harmonic,
     fit_vector,
 )
@@ -286,20 +290,58 @@ def _fit(log: SensorLog, d: HarmonicData, offset: np.ndarray | None = None, **li
 
 
 def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True,
-                        expected_strength: float | None = None, **options: Any) -> EllipsoidCalibration:
+                        expected_strength: float | None = None, field_ned: Sequence[float] | None = None,
+                        date: Any = None, **options: Any) -> EllipsoidCalibration:
     """Attitude-independent ellipsoid calibration of the log's magnetometer stream (``model``:
-    "auto", "sym", "diag", "eye"). ``expected_strength`` (uT) defaults to the norm of the log's
-    expected field when its metadata has one. Raises ``LogError`` explaining a refusal."""
+    "auto", "sym", "diag", "eye", "level"). ``expected_strength`` (uT) defaults to the norm of the
+    log's expected field when its metadata has one. Raises ``LogError`` explaining a refusal.
+
+    "level" (a vehicle that hardly tilts, see ``magcal.fit_ellipsoid_level``) needs the Earth field:
+    ``field_ned`` (uT NED), else the log's metadata, else the world model at the GPS position on
+    ``date`` (see :func:`expected_field_ned`). "auto" takes it when the 3-D fit is refused for
+    coverage (the samples cover too little of the sphere or are planar) and such a field is
+    available, and says so in ``span.source``. ``options`` go to the fit."""
     _require(log, "mag")
     mag = log["mag"]
+    src = log.meta.get("source", "<memory>")
+    if model == "level":
+        return _level(log, robust, field_ned, date, "", **options)
     if expected_strength is None and log.meta.get("earth_field_ned_uT") is not None:
         expected_strength = float(np.linalg.norm(log.meta["earth_field_ned_uT"]))
     if expected_strength is not None:
         options["expected_strength"] = float(expected_strength)
     try:
-        return fit_ellipsoid(mag.data, model, robust, t=mag.t, source=log.meta.get("source", "<memory>"), **options)
+        return fit_ellipsoid(mag.data, model, robust, t=mag.t, source=src, **options)
     except ValueError as e:
-        raise LogError(f"{log.meta.get('source', '<memory>')}: {e}") from None
+        if model != "auto" or not any(k in str(e) for k in COVERAGE_REFUSALS):
+            raise LogError(f"{src}: {e}") from None
+        try:
+            expected_field_ned(log, field_ned, date)
+        except LogError:
+            raise LogError(f"{src}: {e} (a vehicle that hardly tilts can use the level model, which needs the "
+                           "Earth field: pass --field-ned N,E,D or --date with a GPS stream)") from None
+        options.pop("expected_strength")
+        return _level(log, robust, field_ned, date, f"auto: the 3-D fit was refused ({e}); ", **options)
+
+
+#: Refusals of the 3-D ellipsoid fit that mean "not enough of the sphere": ``model="auto"`` then
+#: falls back to the level model.
+COVERAGE_REFUSALS = ("cover too little of the sphere", "degenerate field samples")
+
+
+def _level(log: SensorLog, robust: bool, field_ned: Sequence[float] | None, date: Any, note: str,
+           **options: Any) -> LevelCalibration:
+    mag = log["mag"]
+    src = log.meta.get("source", "<memory>")
+    f = expected_field_ned(log, field_ned, date)
+    if not robust:
+        options["k_mad"] = math.inf
+    source = (f"{src} [{note}level model, attitude independent, against the Earth field "
+              f"{np.round(f, 2).tolist()} uT NED]")
+    try:
+        return fit_ellipsoid_level(mag.data, f, t=mag.t, source=source, **options)
+    except ValueError as e:
+        raise LogError(f"{src}: {e}") from None
 
 
 # ------------------------------------------------------------------------------------- vector
@@ -560,9 +602,15 @@ def _print_field_cal(cal: EllipsoidCalibration, output: str) -> None:
 
 def _cmd_ellipsoid(a: argparse.Namespace) -> int:
     log = _read(a.log)
-    cal = calibrate_ellipsoid(log, a.model, not a.no_robust, a.strength)
+    cal = calibrate_ellipsoid(log, a.model, not a.no_robust, a.strength, a.field_ned, a.date)
     cal.to_json(a.output)
     _print_field_cal(cal, a.output)
+    if isinstance(cal, LevelCalibration):
+        if a.model == "auto":
+            print("  model auto: the 3-D fit was refused for coverage; fitted the level model instead (see data)")
+        print(f"  level model against H {cal.horizontal_uT:.2f} uT, D {cal.down_uT:.2f} uT ({cal.refinement}); "
+              f"S_zz fixed to 1, b_z is the effective vertical offset b_z + (S_zz - 1) D; norm residual "
+              f"{cal.residual_rms_uT:.3f} uT RMS")
     if a.plots:
         print(f"  plot: {plot_field(log['mag'].data, cal, a.plots)}")
     return 0
@@ -599,7 +647,7 @@ def register_cli(subparsers: Any) -> None:
         description="Magnetometer calibration from a log. harmonic: the paper's swinging method (heading "
         "error vs heading, 5 Fourier terms) against the GPS course or a reference attitude; ellipsoid: "
         "attitude-independent hard/soft iron from the raw field (needs the sensor turned through much of "
-        "the sphere); vector: hard/soft iron against the world-model field rotated by a known attitude "
+        "the sphere, or --model level for a vehicle that hardly tilts, against the Earth field); vector: hard/soft iron against the world-model field rotated by a known attitude "
         "(works on a car drive). Poor data are refused with an explanation (exit code 2).")
     sub = c.add_subparsers(dest="calibration", required=True)
 
@@ -627,8 +675,13 @@ def register_cli(subparsers: Any) -> None:
 
     e = sub.add_parser("ellipsoid", help="attitude-independent hard/soft-iron ellipsoid fit")
     common(e)
-    e.add_argument("--model", choices=["auto", "sym", "diag", "eye"], default="auto",
-                   help="soft-iron model (MATLAB magcal names; eye = sphere fit) (default auto)")
+    e.add_argument("--model", choices=["auto", "sym", "diag", "eye", "level"], default="auto",
+                   help="soft-iron model (MATLAB magcal names; eye = sphere fit; level = a vehicle that hardly tilts, "
+                   "against the Earth field's horizontal and vertical strengths; auto falls back to level when the "
+                   "3-D fit is refused for coverage and the field is known) (default auto)")
+    e.add_argument("--field-ned", type=_field, default=None, metavar="N,E,D",
+                   help="level model: expected Earth field, uT NED (default: log metadata, else the WMM with --date)")
+    e.add_argument("--date", type=float, default=None, help="level model: decimal year for the world magnetic model")
     e.add_argument("--strength", type=float, default=None,
                    help="expected field strength, uT (default: from the log's metadata, else the fitted radius)")
     e.add_argument("--no-robust", action="store_true", help="keep outliers (no MAD rejection)")

@@ -41,6 +41,8 @@ __all__ = [
     "fit_harmonic",
     "fit_ellipsoid",
     "fit_vector",
+    "LevelCalibration",
+    "fit_ellipsoid_level",
     "load_calibration",
 ]
 
@@ -368,9 +370,39 @@ def _mad_reject(solve: Any, residual: Any, keep: np.ndarray, k_mad: float,
     return sol, keep
 
 
+def _robust_fit(solve: Any, residual: Any, n: int, k_mad: float, max_iter: int, max_outlier_fraction: float,
+                what: str, min_inliers: int = 12) -> tuple[Any, np.ndarray]:
+    """Robust least squares from two starts, the one with the smaller median residual winning: all
+    samples, and a trimmed fit (the best ``1 - max_outlier_fraction`` of the residuals, at least
+    half, iterated), each followed by :func:`_mad_reject`. A disturbance held during a steady
+    attitude (an aircraft's electrical load in a long turn) is partly absorbed by the fit when all
+    samples start it, and its residuals no longer stand out. Raises ``ValueError`` ("``what``
+    calibration refused: ...") when more than ``max_outlier_fraction`` of the ``n`` samples (or all
+    but fewer than ``min_inliers``) are rejected. Returns (solution, kept samples)."""
+    starts = [np.ones(n, dtype=bool), _trimmed(solve, residual, n, max(1.0 - max_outlier_fraction, 0.5), max_iter)]
+    fits = [_mad_reject(solve, residual, keep, k_mad, max_iter) for keep in starts]
+    sol, keep = min(fits, key=lambda f: float(np.median(residual(f[0]))))
+    n_in = int(keep.sum())
+    if n_in < (1.0 - max_outlier_fraction) * n or n_in < min_inliers:
+        raise ValueError(f"{what} calibration refused: {n - n_in} of {n} samples are outliers "
+                         f"(more than {100 * max_outlier_fraction:.0f} %)")
+    return sol, keep
+
+
+#: Weight of the vertical residual against the field-norm residual in the Gauss-Newton refinement
+#: of ``fit_ellipsoid_level`` (see ``_level_gauss_newton``).
+VERTICAL_WEIGHT = 1.0
+
 #: Models of ``fit_vector``: unknowns, and which of them are ``b`` and ``S`` (with the number of
 #: entries of ``S`` each stands for, for the Frobenius-norm sigma).
 VECTOR_MODELS = ("general", "level")
+
+
+def _level_unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(S, b)`` of the level parametrisation ``x = [S_xx, S_xy, S_xz, S_yy, S_yz, b_x, b_y, b_z]``:
+    ``S`` symmetric with ``S_zz = 1``, ``b_z`` the effective vertical offset (see ``_vector_design``)."""
+    sxx, sxy, sxz, syy, syz = x[:5]
+    return np.array([[sxx, sxy, sxz], [sxy, syy, syz], [sxz, syz, 1.0]]), np.array(x[5:], dtype=float)
 
 
 def _vector_design(p: np.ndarray, model: str) -> tuple[np.ndarray, np.ndarray, Any, list[int], list[float]]:
@@ -403,12 +435,7 @@ def _vector_design(p: np.ndarray, model: str) -> tuple[np.ndarray, np.ndarray, A
         a[:, 2, 2], a[:, 2, 4], a[:, 2, 7] = px, py, 1.0
         fixed = np.zeros((n, 3))
         fixed[:, 2] = pz
-
-        def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            sxx, sxy, sxz, syy, syz = x[:5]
-            return np.array([[sxx, sxy, sxz], [sxy, syy, syz], [sxz, syz, 1.0]]), x[5:].copy()
-
-        return a, fixed, unpack, [5, 6, 7], [1.0, 2.0, 2.0, 1.0, 2.0]
+        return a, fixed, _level_unpack, [5, 6, 7], [1.0, 2.0, 2.0, 1.0, 2.0]
     raise ValueError(f"vector model must be one of {', '.join(VECTOR_MODELS)}, got {model!r}")
 
 
@@ -470,17 +497,8 @@ def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = 
     def residual(x: np.ndarray) -> np.ndarray:
         return np.linalg.norm(y - a @ x, axis=1)
 
-    # Two starts, the one with the smaller median residual wins: all samples, and a trimmed fit
-    # (the best ``1 - max_outlier_fraction`` of the residuals, at least half, iterated). A disturbance held
-    # during a steady attitude (an aircraft's electrical load in a long turn) is partly absorbed
-    # by S when all samples start the fit, and its residuals no longer stand out.
-    starts = [np.ones(n, dtype=bool), _trimmed(solve, residual, n, max(1.0 - max_outlier_fraction, 0.5), max_iter)]
-    fits = [_mad_reject(solve, residual, keep, k_mad, max_iter) for keep in starts]
-    sol, keep = min(fits, key=lambda f: float(np.median(residual(f[0]))))
+    sol, keep = _robust_fit(solve, residual, n, k_mad, max_iter, max_outlier_fraction, "vector")
     n_in = int(keep.sum())
-    if n_in < (1.0 - max_outlier_fraction) * n or n_in < 12:
-        raise ValueError(f"vector calibration refused: {n - n_in} of {n} samples are outliers "
-                         f"(more than {100 * max_outlier_fraction:.0f} %)")
     s_mat, b = unpack(sol)
     resid = y[keep] - a[keep] @ sol
     var = float(np.sum(resid**2) / max(3 * n_in - k, 1))  # per-axis residual variance, uT^2
@@ -509,10 +527,249 @@ def fit_vector(m: np.ndarray, m_expected: np.ndarray, *, t: np.ndarray | None = 
     )
 
 
+# ------------------------------------------------------------------------------ level ellipsoid
+
+
+@dataclass
+class LevelCalibration(EllipsoidCalibration):
+    """Attitude-independent ellipsoid calibration of a vehicle that hardly tilts (model
+    ``"level"``), fitted by :func:`fit_ellipsoid_level` against the horizontal and vertical
+    strengths ``horizontal_uT`` (H) and ``down_uT`` (D) of the Earth field (world model or given).
+    Applied like any :class:`EllipsoidCalibration`, ``h = W (m - b)``.
+
+    Parametrised like the "level" vector model: ``S`` symmetric with ``S_zz = 1`` and ``b_z`` the
+    effective vertical offset ``b_z + (S_zz - 1) D``, the only combination of the two a level
+    vehicle determines (and exactly what the heading needs). ``refinement``: "closed form" or
+    "gauss-newton" (see :func:`fit_ellipsoid_level`); ``residual_rms_uT``: RMS of the field-norm
+    residual ``|h| - sqrt(H^2 + D^2)`` of the inliers (uT).
+    """
+
+    horizontal_uT: float = 0.0
+    down_uT: float = 0.0
+    refinement: str = ""
+    residual_rms_uT: float = 0.0
+
+    kind: ClassVar[str] = "ellipsoid-level"
+    MODELS: ClassVar[tuple[str, ...]] = ("level",)
+
+    def _model_doc(self) -> dict[str, Any]:
+        return {**super()._model_doc(), "horizontal_uT": self.horizontal_uT, "down_uT": self.down_uT,
+                "refinement": self.refinement}
+
+    def _fitness_doc(self) -> dict[str, Any]:
+        return {**super()._fitness_doc(), "residual_rms_uT": self.residual_rms_uT}
+
+    @classmethod
+    def _fields(cls, p: str, mdl: dict[str, Any], fit: dict[str, Any]) -> dict[str, Any]:
+        return {**super()._fields(p, mdl, fit), "horizontal_uT": float(mdl["horizontal_uT"]),
+                "down_uT": float(mdl["down_uT"]), "refinement": str(mdl["refinement"]),
+                "residual_rms_uT": float(fit["residual_rms_uT"])}
+
+
+def _horizontal_vertical(field_ned: Any) -> tuple[float, float]:
+    """(H, D) uT from an NED field (3,) or an (H, D) pair."""
+    f = np.asarray(field_ned, dtype=float).reshape(-1)
+    if f.shape == (3,):
+        h, d = float(np.hypot(f[0], f[1])), float(f[2])
+    elif f.shape == (2,):
+        h, d = float(f[0]), float(f[1])
+    else:
+        raise ValueError(f"the field must be N,E,D or H,D in uT, got {f.shape[0]} values")
+    if not (math.isfinite(h) and math.isfinite(d) and h > 0):
+        raise ValueError(f"the field's horizontal strength must be positive and finite, got H {h}, D {d}")
+    return h, d
+
+
+def _level_closed_form(m: np.ndarray, h: float, d: float) -> np.ndarray:
+    """Level parametrisation ``x`` (see ``_level_unpack``) of samples ``m`` (n, 3) uT of a level
+    sensor turning in heading, ``m = S [H u, D] + b`` with ``u`` a unit vector:
+
+    1. ``m_xy`` traces the ellipse ``(m_xy - c)^T Q (m_xy - c) = 1`` with ``c = b_xy + S_xy,z D``
+       and ``Q = (H S_2x2)^-2``: an algebraic conic fit (trace normalised, on centred and scaled
+       samples), then ``S_2x2 = Q^-1/2 / H``, the symmetric square root (``S`` symmetric fixes
+       the rotation an ellipse leaves free);
+    2. ``m_z = c_z + p . (m_xy - c)`` with ``p = S_2x2^-1 [S_zx, S_zy]``: a plane fit;
+    3. ``b_xy = c - [S_xz, S_yz] D``, ``S_zz = 1`` and the effective ``b_z = c_z - D``.
+
+    Raises ``ValueError`` when the horizontal field does not trace an ellipse."""
+    xy = m[:, :2]
+    c0 = xy.mean(axis=0)
+    s0 = float(np.sqrt(np.mean(np.sum((xy - c0) ** 2, axis=1))))
+    u, v = ((xy - c0) / s0).T
+    # a u^2 + b uv + (1 - a) v^2 + e u + f v + g = 0
+    design = np.column_stack([u * u - v * v, u * v, u, v, np.ones_like(u)])
+    a, bb, e, f, g = np.linalg.lstsq(design, -v * v, rcond=None)[0]
+    conic = np.array([[a, bb / 2.0], [bb / 2.0, 1.0 - a]])
+    centre = np.linalg.solve(conic, -0.5 * np.array([e, f]))
+    k = float(centre @ conic @ centre - g)
+    eig, vec = np.linalg.eigh(conic / k) if k > 0 else (np.array([-1.0]), None)
+    if np.any(eig <= 0):
+        raise ValueError("level ellipsoid calibration refused: insufficient heading coverage: the horizontal "
+                         "field does not trace an ellipse (turn through more headings)")
+    # Q = conic / (k s0^2) in uT; Q^-1/2 = s0 * (conic / k)^-1/2.
+    s2 = s0 * (vec @ np.diag(eig ** -0.5) @ vec.T) / h
+    c = c0 + s0 * centre
+    plane = np.linalg.lstsq(np.column_stack([np.ones(len(m)), xy - c]), m[:, 2], rcond=None)[0]
+    s_zxy = s2 @ plane[1:]
+    b_xy = c - s_zxy * d
+    return np.array([s2[0, 0], s2[0, 1], s_zxy[0], s2[1, 1], s_zxy[1], b_xy[0], b_xy[1], plane[0] - d])
+
+
+def _level_residuals(m: np.ndarray, x: np.ndarray, h: float, d: float,
+                     jacobian: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Residuals (uT) of the level parametrisation ``x`` at samples ``m`` (n, 3): the field norm
+    ``|W (m - b)| - F`` (F = sqrt(H^2 + D^2); independent of the attitude) and the vertical
+    component ``(W (m - b))_z - D`` (zero only at level), and optionally their Jacobians (n, 8).
+    With ``W = S^-1`` and ``c = W (m - b)``: ``dc = -W (dS c + db)``, so ``d|c| = -(W c)^T (dS c +
+    db) / |c|`` and ``dc_z = -W_z (dS c + db)``, ``dS`` one of the symmetric unit perturbations."""
+    s_mat, b = _level_unpack(x)
+    w = np.linalg.inv(s_mat)
+    cal = (m - b) @ w.T
+    norm = np.linalg.norm(cal, axis=1)
+    r_norm, r_z = norm - math.hypot(h, d), cal[:, 2] - d
+    if not jacobian:
+        return r_norm, r_z, None, None
+
+    def along(g: np.ndarray) -> np.ndarray:
+        # -g^T dS c for dS = E_xx, E_xy + E_yx, E_xz + E_zx, E_yy, E_yz + E_zy, then -g^T db.
+        c0, c1, c2 = cal.T
+        g0, g1, g2 = (g[:, i] for i in range(3)) if g.ndim == 2 else g
+        return -np.column_stack([g0 * c0, g0 * c1 + g1 * c0, g0 * c2 + g2 * c0, g1 * c1, g1 * c2 + g2 * c1,
+                                 np.broadcast_to(g0, c0.shape), np.broadcast_to(g1, c0.shape),
+                                 np.broadcast_to(g2, c0.shape)])
+
+    return r_norm, r_z, along(cal @ w) / norm[:, None], along(w[2])
+
+
+def _level_gauss_newton(m: np.ndarray, x0: np.ndarray, h: float, d: float, vertical_weight: float,
+                        max_iter: int = 20) -> np.ndarray:
+    """Gauss-Newton on the stacked residuals of ``_level_residuals``, the vertical one weighted by
+    ``vertical_weight``, from ``x0``. The norm residual holds for tilted samples too (the tilt
+    moves a sample along the ellipsoid), but on level data it leaves three directions free (every
+    ellipsoid through the level ellipse fits it): the weak vertical residual fixes them."""
+    x = np.array(x0, dtype=float)
+    for _ in range(max_iter):
+        r_n, r_z, j_n, j_z = _level_residuals(m, x, h, d, jacobian=True)
+        jac = np.vstack([j_n, vertical_weight * j_z])
+        res = np.concatenate([r_n, vertical_weight * r_z])
+        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
+        x += step
+        if np.linalg.norm(step) < 1e-10 * (1.0 + np.linalg.norm(x)):
+            break
+    return x
+
+
+def _heading_coverage(psi: np.ndarray, min_sector_weight: float) -> tuple[int, float]:
+    """Occupied 30-degree sectors of the headings ``psi`` (rad; a sector counts with at least
+    ``min_sector_weight`` samples) and the largest circular run of empty ones (deg), the rule of
+    the harmonic fit's excitation test."""
+    counts = np.bincount((np.mod(psi, 2 * math.pi) // (math.pi / 6)).astype(int) % 12, minlength=12)
+    occupied = counts >= min_sector_weight
+    if not occupied.any():
+        return 0, 360.0
+    run = best = 0
+    for k in range(24):
+        run = 0 if occupied[k % 12] else run + 1
+        best = max(best, run)
+    return int(occupied.sum()), 30.0 * min(best, 12)
+
+
+def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None = None, source: str = "",
+                        refine: bool = True, vertical_weight: float = VERTICAL_WEIGHT, k_mad: float = 5.0,
+                        max_iter: int = 10, max_outlier_fraction: float = 0.4, min_spread: float = 0.2,
+                        min_sectors: int = 8, max_gap_deg: float = 90.0, min_sector_weight: float = 3.0,
+                        max_axis_ratio: float = 3.0, max_rms_pct: float = 10.0) -> LevelCalibration:
+    """Attitude-independent hard/soft-iron calibration of a vehicle that hardly tilts (a car), from
+    raw field samples ``m`` (n, 3) uT (sensor frame FRD) and the Earth field ``field_ned``: N, E,
+    D (uT, e.g. the world model at the drive's position and date) or the pair (H, D) of its
+    horizontal and down strengths. No attitude is used.
+
+    The model ``m = S [H cos psi, -H sin psi, D] + b`` of a level sensor at magnetic heading psi,
+    ``S`` symmetric, is fitted in closed form (``_level_closed_form``: an ellipse in the horizontal
+    components, a plane for the vertical one), robustly (two starts and MAD rejection as in
+    :func:`fit_vector`, on the level residual ``((|h_xy| - H)^2 + (h_z - D)^2)^1/2``), then, with
+    ``refine``, by Gauss-Newton (``_level_gauss_newton``) on the field-norm residual, which the
+    tilt of the samples does not disturb, plus the vertical residual weighted by
+    ``vertical_weight``, with MAD rejection again. Only ``b_z + (S_zz - 1) D`` is determined: ``S_zz``
+    is fixed to 1 and ``b_z`` is that effective vertical offset (as the "level" vector model).
+
+    Refuses (``ValueError``) fewer than 12 samples, non-finite input (naming the sample), a
+    horizontal field that does not turn (minor principal std of ``m_xy`` below ``min_spread`` H:
+    a straight drive, a stuck sensor) or does not trace an ellipse, calibrated headings covering
+    fewer than ``min_sectors`` of 12 sectors or leaving an empty arc above ``max_gap_deg``, an
+    implausible ``S`` (condition number above ``max_axis_ratio``, or a reflection), more than
+    ``max_outlier_fraction`` outliers, and a calibrated field norm still scattering by more than
+    ``max_rms_pct`` % RMS (the samples do not lie on an ellipsoid). Fitness: the field-norm figures before/after (percent of
+    ``sqrt(H^2 + D^2)``) over the inliers."""
+    h, d = _horizontal_vertical(field_ned)
+    strength = math.hypot(h, d)
+    m = np.asarray(m, dtype=float)
+    if m.ndim != 2 or m.shape[1] != 3:
+        raise ValueError(f"field samples must have shape (n, 3), got {m.shape}")
+    n = len(m)
+    what = "level ellipsoid calibration refused"
+    if n < 12:
+        raise ValueError(f"{what}: too few samples: {n} given, at least 12 needed")
+    bad = ~np.all(np.isfinite(m), axis=1)
+    if bad.any():
+        raise ValueError(f"{what}: non-finite value at sample {int(np.argmax(bad))}")
+    spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(m[:, :2].T, bias=True))[::-1], 0.0))
+    if spread[1] < min_spread * h:
+        raise ValueError(f"{what}: insufficient heading coverage: the horizontal field spreads {spread[1]:.2f} uT "
+                         f"in its second direction, {min_spread * h:.2f} uT needed (turn through more headings)")
+
+    def level_residual(x: np.ndarray) -> np.ndarray:
+        r_n, r_z = _level_residuals(m, x, h, d)[:2]
+        s_mat, b = _level_unpack(x)
+        cal = (m - b) @ np.linalg.inv(s_mat).T
+        return np.hypot(np.linalg.norm(cal[:, :2], axis=1) - h, r_z)
+
+    x, keep = _robust_fit(lambda k: _level_closed_form(m[k], h, d), level_residual, n, k_mad, max_iter,
+                          max_outlier_fraction, "level ellipsoid")
+    refinement = "closed form"
+    if refine:
+        x0 = x
+
+        def stacked(x: np.ndarray) -> np.ndarray:
+            r_n, r_z = _level_residuals(m, x, h, d)[:2]
+            return np.hypot(r_n, vertical_weight * r_z)
+
+        x, keep = _mad_reject(lambda k: _level_gauss_newton(m[k], x0, h, d, vertical_weight), stacked, keep,
+                              k_mad, max_iter)
+        refinement = "gauss-newton"
+    n_in = int(keep.sum())
+    if n_in < (1.0 - max_outlier_fraction) * n or n_in < 12:
+        raise ValueError(f"{what}: {n - n_in} of {n} samples are outliers (more than "
+                         f"{100 * max_outlier_fraction:.0f} %)")
+    s_mat, b = _level_unpack(x)
+    if np.linalg.det(s_mat) <= 0 or np.linalg.cond(s_mat) > max_axis_ratio:
+        raise ValueError(f"{what}: implausible soft-iron matrix (condition number {np.linalg.cond(s_mat):.3g}, "
+                         f"determinant {np.linalg.det(s_mat):.3g})")
+    w = np.linalg.inv(s_mat)
+    cal = (m[keep] - b) @ w.T
+    sectors, gap = _heading_coverage(np.arctan2(-cal[:, 1], cal[:, 0]), min_sector_weight)
+    if sectors < min_sectors or gap > max_gap_deg:
+        raise ValueError(f"{what}: insufficient heading coverage: {sectors} of 12 sectors, largest empty arc "
+                         f"{gap:.0f} deg (at least {min_sectors} sectors and at most {max_gap_deg:.0f} deg needed)")
+    coverage = {"sectors": float(sectors), "max_gap_deg": gap, "spread_major": float(spread[0] / h),
+                "spread_minor": float(spread[1] / h)}
+    after = _norm_stats(cal, strength)
+    if not after["rms_pct"] <= max_rms_pct:
+        raise ValueError(f"{what}: the samples do not lie on an ellipsoid: calibrated norm scatters by "
+                         f"{after['rms_pct']:.3g} % of the strength (RMS over the inliers), limit {max_rms_pct:g} %")
+    r_n = _level_residuals(m[keep], x, h, d)[0]
+    return LevelCalibration(
+        model="level", offset=b, soft_iron=s_mat, correction=w, field_strength=strength,
+        before=_norm_stats(m[keep], strength), after=after, n_inliers=n_in,
+        span=DataSpan.of(source, t, n, coverage), horizontal_uT=h, down_uT=d, refinement=refinement,
+        residual_rms_uT=float(np.sqrt(np.mean(r_n**2))))
+
+
 _KINDS: dict[str, type[HarmonicCalibration] | type[EllipsoidCalibration]] = {
     HarmonicCalibration.kind: HarmonicCalibration,
     EllipsoidCalibration.kind: EllipsoidCalibration,
     VectorCalibration.kind: VectorCalibration,
+    LevelCalibration.kind: LevelCalibration,
 }
 
 
