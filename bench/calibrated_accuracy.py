@@ -16,8 +16,9 @@ ellipsoid) ``estimate`` turns on the EKF's online field-norm / dip gate (``estim
 rows "..., no gate": the same without it; "..., norm screen": the field calibrated and screened
 offline by ``mpo_ahrs.calibrate.screen_field`` (norm test, no truth used, gate off); "...,
 disturbances masked": the magnetometer samples inside the simulator's disturbance intervals
-dropped (an oracle). Car rows "vector level, EKF attitude" and "harmonic centred" use only what a
-car's user has (no reference INS).
+dropped (an oracle). Car rows "vector level, EKF attitude", "harmonic centred" and "ellipsoid
+level" (attitude independent, against the world-model field) use only what a car's user has (no
+reference INS).
 
     python bench/calibrated_accuracy.py [--first 1000] [--seeds 20] [--scenarios car flight] [--json F]
 """
@@ -39,7 +40,7 @@ from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.sim import simulate
 
 ANGLES = ("roll", "pitch", "yaw")
-CALS = ("vector", "vector level, EKF attitude", "harmonic", "harmonic centred", "ellipsoid")
+CALS = ("vector", "vector level, EKF attitude", "harmonic", "harmonic centred", "ellipsoid", "ellipsoid level")
 
 
 def mean_abs(log: SensorLog, cal: Any = None, settings: dict[str, Any] | None = None) -> list[float]:
@@ -67,12 +68,14 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
     fits = {
         "vector": lambda: calibrate_vector(cal_log, "ref"),
         "harmonic": lambda: calibrate_harmonic(cal_log, "gps" if scenario == "car" else "ref"),
-        "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto"),
+        "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto", level_fallback=False),
     }
     if scenario == "car":
         # What a car's user has: no reference INS, the EKF without magnetometer and the GPS course.
         fits["vector level, EKF attitude"] = lambda: calibrate_vector(cal_log, "ekf", model="level")
         fits["harmonic centred"] = lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel", centre="gps")
+        # No attitude at all: the level ellipsoid against the world-model field.
+        fits["ellipsoid level"] = lambda: calibrate_ellipsoid(cal_log, "level")
     for name, fit in fits.items():
         try:
             cal = fit()

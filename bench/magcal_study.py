@@ -6,7 +6,8 @@ both ``simulate("car", seed, vehicle_seed=v)`` with the magnetic distortion on. 
 calibration drive: the harmonic fit against the GPS course (roll/pitch from the reference, and
 from the levelled accelerometer), the paper's method and the centred one (the level vector
 model's offset, GPS course + levelled tilt attitude, removed first), the attitude-independent
-ellipsoid fit (refused on a car: it hardly tilts), and the attitude-aided vector fit, general and
+ellipsoid fit (refused on a car: it hardly tilts), its level model (no attitude, the world-model
+field's horizontal and vertical strengths), and the attitude-aided vector fit, general and
 level models (the true attitude; a reference INS; the magnetometer-free EKF attitude; GPS course
 + levelled tilt). On the evaluation drive: RMS
 magnetic heading error, tilt-compensated with the TRUE roll and pitch, against the true heading
@@ -56,6 +57,15 @@ def clean_mask(log: SensorLog, t: np.ndarray) -> np.ndarray:
     return keep
 
 
+#: Date (decimal year) of the world magnetic model for the "ellipsoid_level_wmm" row.
+WMM_DATE = 2025.0
+
+
+def without_field(log: SensorLog) -> SensorLog:
+    """The log without the simulator's expected field in its metadata (the world model is used)."""
+    return SensorLog(dict(log.streams), {k: v for k, v in log.meta.items() if k != "earth_field_ned_uT"})
+
+
 def rms_deg(e: np.ndarray) -> float:
     return float(np.degrees(np.sqrt(np.mean(np.square(e)))))
 
@@ -103,12 +113,12 @@ def hard_iron_ratio(log: SensorLog) -> float:
 
 def recovery(cal: Any, log: SensorLog) -> dict[str, float]:
     """Errors of the recovered hard and soft iron relative to the simulated ones' size. For the
-    "level" model (``cal.model == "vector-level"``) the targets are what it determines: ``S``
-    with ``S_zz = 1`` and ``b_z`` the effective vertical offset ``b_z + (S_zz - 1) m_D``;
-    ``hard_z_rel`` is then the error of that offset relative to |b|."""
+    level models (``cal.model`` "vector-level" or "level") the targets are what they determine:
+    ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical offset ``b_z + (S_zz - 1) m_D``
+    (``m_D`` the simulator's field); ``hard_z_rel`` is then the error of that offset relative to |b|."""
     s, b = np.array(log.meta["soft_iron"]), np.array(log.meta["hard_iron_uT"])
     s_t, b_t = s.copy(), b.copy()
-    if cal.model == "vector-level":
+    if cal.model in ("vector-level", "level"):
         b_t[2] += (s[2, 2] - 1.0) * float(log.meta["earth_field_ned_uT"][2])
         s_t[2, 2] = 1.0
     return {"hard_rel": float(np.linalg.norm(cal.offset - b_t) / np.linalg.norm(b)),
@@ -147,7 +157,12 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
         "harmonic_accel": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel"),
         "harmonic_centred": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="ref", centre="gps"),
         "harmonic_centred_accel": lambda: calibrate_harmonic(cal_log, "gps", roll_pitch="accel", centre="gps"),
-        "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto"),
+        "ellipsoid": lambda: calibrate_ellipsoid(cal_log, "auto", level_fallback=False),
+        # No attitude at all: the world-model field's horizontal and vertical strengths (the
+        # simulator's, from its metadata, as the vector rows use), and pygeomag's WMM at the
+        # drive's GPS position, which differs from the simulator's field by 1.4 uT in D.
+        "ellipsoid_level": lambda: calibrate_ellipsoid(cal_log, "level"),
+        "ellipsoid_level_wmm": lambda: calibrate_ellipsoid(without_field(cal_log), "level", date=WMM_DATE),
     }
     for name, fit in fits.items():
         try:
@@ -189,7 +204,7 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
                                       "tilt_term": rms_deg(tilt[k]) if k.any() else None,
                                       "centred": rms_deg(e_c[k]) if k.any() and e_c is not None else None})
         row["hard_iron_z_uT"] = float(ev_log.meta["hard_iron_uT"][2])
-    for name in VECTOR_ROWS + ("ellipsoid",):
+    for name in RECOVERY_ROWS + ("ellipsoid",):
         if name in cals:
             row[f"{name}_recovery"] = recovery(cals[name], cal_log)
             if hasattr(cals[name], "conditioning"):
@@ -204,6 +219,8 @@ ROW_LABELS = {
     "harmonic_centred": "harmonic centred (GPS level-model offset), GPS course, ref tilt",
     "harmonic_centred_accel": "harmonic centred, GPS course, levelled tilt (no reference at all)",
     "ellipsoid": "ellipsoid (3-D, auto)",
+    "ellipsoid_level": "ellipsoid level (world-model field, no attitude)",
+    "ellipsoid_level_wmm": "ellipsoid level (pygeomag WMM at the GPS position, no attitude)",
     "vector": "vector, true attitude", "vector_ins": "vector, reference INS attitude",
     "vector_ekf": "vector, EKF attitude without magnetometer", "vector_gps": "vector, GPS course + levelled tilt",
     "vector_level": "vector level model, true attitude", "vector_level_ins": "vector level model, reference INS",
@@ -211,6 +228,7 @@ ROW_LABELS = {
     "vector_level_gps": "vector level model, GPS course + levelled tilt",
 }
 VECTOR_ROWS = tuple(k for k in ROW_LABELS if k.startswith("vector"))
+RECOVERY_ROWS = VECTOR_ROWS + ("ellipsoid_level", "ellipsoid_level_wmm")
 
 
 def _stat(rows: list[dict[str, Any]], key: str) -> str:
@@ -236,7 +254,7 @@ def report(rows: list[dict[str, Any]]) -> str:
             lines.append(f"{key}: {sum(w < 3.0 for w in worst)} of {len(rows)} evaluation drives below 3 deg, "
                          f"worst {max(worst):.2f} deg")
     lines.append(f"harmonic fit RMS on the calibration drives: {_stat(rows, 'harmonic_fit_rms')}")
-    for key in VECTOR_ROWS:
+    for key in RECOVERY_ROWS:
         rec = [r[f"{key}_recovery"] for r in rows if f"{key}_recovery" in r]
         if rec:
             h = np.array([x["hard_rel"] for x in rec]) * 100
@@ -286,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         r = rows[-1]
         print(f"vehicle {v}: r {r['hard_iron_ratio']:.2f}, uncal {r['uncal']:.2f}, harmonic "
               f"{r.get('harmonic', float('nan')):.2f}, centred {r.get('harmonic_centred', float('nan')):.2f}, vector {r.get('vector', float('nan')):.3f}, vector_ekf "
-              f"{r.get('vector_ekf', float('nan')):.3f} deg "
+              f"{r.get('vector_ekf', float('nan')):.3f}, ellipsoid level {r.get('ellipsoid_level', float('nan')):.3f} deg "
               f"({time.time() - t0:.0f} s)", file=sys.stderr)
     print(report(rows))
     if a.json:

@@ -272,7 +272,7 @@ def test_calibration_split_meets_the_targets(drives):
         harmonic = calibrate_harmonic(cal_log, "gps", min_speed=5.0, roll_pitch="ref")
         vector = calibrate_vector(cal_log, "ref")
         with pytest.raises(LogError, match="cover too little of the sphere"):
-            calibrate_ellipsoid(cal_log, "auto")
+            calibrate_ellipsoid(cal_log, "auto", level_fallback=False)
         raw, h, vec = (clean_rms_deg(ev_log, c) for c in (None, harmonic, vector))
         assert raw > 10.0, v  # the distortion is real
         assert h < 3.0, v
@@ -437,7 +437,7 @@ def test_cli_calibrate(drives, tmp_path, capsys):
     assert main(["calibrate", "vector", str(path), "-o", str(tmp_path / "l.json"), "--model", "level"]) == 0
     assert load_calibration(tmp_path / "l.json").model == "vector-level"
     capsys.readouterr()
-    assert main(["calibrate", "ellipsoid", str(path), "-o", str(tmp_path / "e.json")]) == 2
+    assert main(["calibrate", "ellipsoid", str(path), "-o", str(tmp_path / "e.json"), "--model", "eye"]) == 2
     assert "cover too little of the sphere" in capsys.readouterr().err
     assert not (tmp_path / "e.json").exists()
     assert main(["calibrate", "harmonic", str(path), "-o", str(out), "--reference", "gps",

@@ -291,7 +291,7 @@ def _fit(log: SensorLog, d: HarmonicData, offset: np.ndarray | None = None, **li
 
 def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True,
                         expected_strength: float | None = None, field_ned: Sequence[float] | None = None,
-                        date: Any = None, **options: Any) -> EllipsoidCalibration:
+                        date: Any = None, level_fallback: bool = True, **options: Any) -> EllipsoidCalibration:
     """Attitude-independent ellipsoid calibration of the log's magnetometer stream (``model``:
     "auto", "sym", "diag", "eye", "level"). ``expected_strength`` (uT) defaults to the norm of the
     log's expected field when its metadata has one. Raises ``LogError`` explaining a refusal.
@@ -300,7 +300,8 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
     ``field_ned`` (uT NED), else the log's metadata, else the world model at the GPS position on
     ``date`` (see :func:`expected_field_ned`). "auto" takes it when the 3-D fit is refused for
     coverage (the samples cover too little of the sphere or are planar) and such a field is
-    available, and says so in ``span.source``. ``options`` go to the fit."""
+    available, and says so in ``span.source`` (not with ``level_fallback`` False: the 3-D fit
+    only). ``options`` go to the fit."""
     _require(log, "mag")
     mag = log["mag"]
     src = log.meta.get("source", "<memory>")
@@ -313,7 +314,7 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
     try:
         return fit_ellipsoid(mag.data, model, robust, t=mag.t, source=src, **options)
     except ValueError as e:
-        if model != "auto" or not any(k in str(e) for k in COVERAGE_REFUSALS):
+        if model != "auto" or not level_fallback or not any(k in str(e) for k in COVERAGE_REFUSALS):
             raise LogError(f"{src}: {e}") from None
         try:
             expected_field_ned(log, field_ned, date)

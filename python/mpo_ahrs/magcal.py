@@ -678,7 +678,8 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
                         refine: bool = True, vertical_weight: float = VERTICAL_WEIGHT, k_mad: float = 5.0,
                         max_iter: int = 10, max_outlier_fraction: float = 0.4, min_spread: float = 0.2,
                         min_sectors: int = 8, max_gap_deg: float = 90.0, min_sector_weight: float = 3.0,
-                        max_axis_ratio: float = 3.0, max_rms_pct: float = 10.0) -> LevelCalibration:
+                        max_axis_ratio: float = 3.0, max_rms_pct: float = 10.0,
+                        max_tilt_deg: float = 10.0) -> LevelCalibration:
     """Attitude-independent hard/soft-iron calibration of a vehicle that hardly tilts (a car), from
     raw field samples ``m`` (n, 3) uT (sensor frame FRD) and the Earth field ``field_ned``: N, E,
     D (uT, e.g. the world model at the drive's position and date) or the pair (H, D) of its
@@ -699,7 +700,9 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     fewer than ``min_sectors`` of 12 sectors or leaving an empty arc above ``max_gap_deg``, an
     implausible ``S`` (condition number above ``max_axis_ratio``, or a reflection), more than
     ``max_outlier_fraction`` outliers, and a calibrated field norm still scattering by more than
-    ``max_rms_pct`` % RMS (the samples do not lie on an ellipsoid). Fitness: the field-norm figures before/after (percent of
+    ``max_rms_pct`` % RMS (the samples do not lie on an ellipsoid), and a vehicle that tilts by
+    more than about ``max_tilt_deg`` RMS (judged from the vertical residual ``h_z - D``, about
+    ``H sin(tilt) cos(heading)``: an aircraft banking in turns is no level vehicle). Fitness: the field-norm figures before/after (percent of
     ``sqrt(H^2 + D^2)``) over the inliers."""
     h, d = _horizontal_vertical(field_ned)
     strength = math.hypot(h, d)
@@ -757,7 +760,13 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     if not after["rms_pct"] <= max_rms_pct:
         raise ValueError(f"{what}: the samples do not lie on an ellipsoid: calibrated norm scatters by "
                          f"{after['rms_pct']:.3g} % of the strength (RMS over the inliers), limit {max_rms_pct:g} %")
-    r_n = _level_residuals(m[keep], x, h, d)[0]
+    r_n, r_z = _level_residuals(m[keep], x, h, d)[:2]
+    tilt_deg = math.degrees(math.asin(min(1.0, math.sqrt(2.0 * np.mean(r_z**2)) / h)))
+    if tilt_deg > max_tilt_deg:
+        raise ValueError(f"{what}: the vehicle tilts too much for the level model: the vertical field departs "
+                         f"from D by {np.sqrt(np.mean(r_z**2)):.2f} uT RMS, about {tilt_deg:.1f} deg of tilt "
+                         f"(limit {max_tilt_deg:g} deg; use the 3-D ellipsoid or the vector calibration)")
+    coverage["tilt_deg"] = tilt_deg
     return LevelCalibration(
         model="level", offset=b, soft_iron=s_mat, correction=w, field_strength=strength,
         before=_norm_stats(m[keep], strength), after=after, n_inliers=n_in,
