@@ -153,7 +153,7 @@ def test_refusals_name_the_reason():
         else:
             with pytest.raises(ValueError, match=r"1[0-9]{3} of 3000 samples are outliers \(more than 40 %\)"):
                 fit_ellipsoid_level(off, EARTH_NED)
-    # An aircraft banking 15 deg is no level vehicle.
+    # A vehicle banking 15 deg is no level vehicle.
     with pytest.raises(ValueError, match=r"tilts too much for the level model: .* about 1\d\.\d deg of tilt"):
         fit_ellipsoid_level(drive(rng, np.linspace(0, 4 * np.pi, n), 15.0, 0.125)[0], EARTH_NED)
     # A field 3.5 times stronger in x than in y is no plausible distortion.

@@ -322,7 +322,10 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
             raise LogError(f"{src}: {e} (a vehicle that hardly tilts can use the level model, which needs the "
                            "Earth field: pass --field-ned N,E,D or --date with a GPS stream)") from None
         options.pop("expected_strength")
-        return _level(log, robust, field_ned, date, f"auto: the 3-D fit was refused ({e}); ", **options)
+        try:
+            return _level(log, robust, field_ned, date, f"auto: the 3-D fit was refused ({e}); ", **options)
+        except LogError as level_error:
+            raise LogError(f"{src}: {e}; and the level model: {str(level_error).split(': ', 1)[-1]}") from None
 
 
 #: Refusals of the 3-D ellipsoid fit that mean "not enough of the sphere": ``model="auto"`` then

@@ -12,10 +12,15 @@ Two kinds, both computed by the Rust core (``mpo_ahrs._core``):
   squares against the expected body-frame field of a known attitude (``fit_vector``, numpy). It is
   an :class:`EllipsoidCalibration` (same ``apply``) with a general ``S``; it is determined on data
   that hardly tilt (a car), where the attitude-independent ellipsoid fit must refuse.
+* :class:`LevelCalibration` -- attitude independent again, for a vehicle that hardly tilts
+  (``fit_ellipsoid_level``, numpy): the horizontal field traces an ellipse as the heading turns,
+  the vertical one a plane over it; with the world model's horizontal and vertical strengths they
+  give a symmetric ``S`` (``S_zz = 1``) and ``b`` with the effective vertical offset, the same
+  parametrisation as the "level" vector model. An :class:`EllipsoidCalibration` (same ``apply``).
 
 A calibration is saved as a JSON artefact holding the kind, the model, its fitness figures and the
 data span it came from (:class:`DataSpan`: source, time range, sample count, coverage), so that
-``estimate --mag-cal FILE`` can apply it to another drive. :func:`load_calibration` reads either
+``estimate --mag-cal FILE`` can apply it to another drive. :func:`load_calibration` reads any
 kind.
 """
 
@@ -382,11 +387,17 @@ def _robust_fit(solve: Any, residual: Any, n: int, k_mad: float, max_iter: int, 
     starts = [np.ones(n, dtype=bool), _trimmed(solve, residual, n, max(1.0 - max_outlier_fraction, 0.5), max_iter)]
     fits = [_mad_reject(solve, residual, keep, k_mad, max_iter) for keep in starts]
     sol, keep = min(fits, key=lambda f: float(np.median(residual(f[0]))))
-    n_in = int(keep.sum())
+    _check_outliers(keep, max_outlier_fraction, what, min_inliers)
+    return sol, keep
+
+
+def _check_outliers(keep: np.ndarray, max_outlier_fraction: float, what: str, min_inliers: int = 12) -> None:
+    """Refuse (``ValueError``) when the kept samples ``keep`` are fewer than ``1 -
+    max_outlier_fraction`` of all or fewer than ``min_inliers``."""
+    n, n_in = len(keep), int(keep.sum())
     if n_in < (1.0 - max_outlier_fraction) * n or n_in < min_inliers:
         raise ValueError(f"{what} calibration refused: {n - n_in} of {n} samples are outliers "
                          f"(more than {100 * max_outlier_fraction:.0f} %)")
-    return sol, keep
 
 
 #: Weight of the vertical residual against the field-norm residual in the Gauss-Newton refinement
@@ -615,6 +626,12 @@ def _level_closed_form(m: np.ndarray, h: float, d: float) -> np.ndarray:
     return np.array([s2[0, 0], s2[0, 1], s_zxy[0], s2[1, 1], s_zxy[1], b_xy[0], b_xy[1], plane[0] - d])
 
 
+def _level_apply(m: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Calibrated field ``W (m - b)`` (n, 3) uT of the level parametrisation ``x``."""
+    s_mat, b = _level_unpack(x)
+    return (m - b) @ np.linalg.inv(s_mat).T
+
+
 def _level_residuals(m: np.ndarray, x: np.ndarray, h: float, d: float,
                      jacobian: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Residuals (uT) of the level parametrisation ``x`` at samples ``m`` (n, 3): the field norm
@@ -622,23 +639,21 @@ def _level_residuals(m: np.ndarray, x: np.ndarray, h: float, d: float,
     component ``(W (m - b))_z - D`` (zero only at level), and optionally their Jacobians (n, 8).
     With ``W = S^-1`` and ``c = W (m - b)``: ``dc = -W (dS c + db)``, so ``d|c| = -(W c)^T (dS c +
     db) / |c|`` and ``dc_z = -W_z (dS c + db)``, ``dS`` one of the symmetric unit perturbations."""
-    s_mat, b = _level_unpack(x)
-    w = np.linalg.inv(s_mat)
-    cal = (m - b) @ w.T
+    cal = _level_apply(m, x)
     norm = np.linalg.norm(cal, axis=1)
     r_norm, r_z = norm - math.hypot(h, d), cal[:, 2] - d
     if not jacobian:
         return r_norm, r_z, None, None
+    c0, c1, c2 = cal.T
 
     def along(g: np.ndarray) -> np.ndarray:
         # -g^T dS c for dS = E_xx, E_xy + E_yx, E_xz + E_zx, E_yy, E_yz + E_zy, then -g^T db.
-        c0, c1, c2 = cal.T
-        g0, g1, g2 = (g[:, i] for i in range(3)) if g.ndim == 2 else g
+        g0, g1, g2 = g.T
         return -np.column_stack([g0 * c0, g0 * c1 + g1 * c0, g0 * c2 + g2 * c0, g1 * c1, g1 * c2 + g2 * c1,
-                                 np.broadcast_to(g0, c0.shape), np.broadcast_to(g1, c0.shape),
-                                 np.broadcast_to(g2, c0.shape)])
+                                 g0, g1, g2])
 
-    return r_norm, r_z, along(cal @ w) / norm[:, None], along(w[2])
+    w = np.linalg.inv(_level_unpack(x)[0])
+    return r_norm, r_z, along(cal @ w) / norm[:, None], along(np.broadcast_to(w[2], cal.shape))
 
 
 def _level_gauss_newton(m: np.ndarray, x0: np.ndarray, h: float, d: float, vertical_weight: float,
@@ -701,9 +716,11 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     implausible ``S`` (condition number above ``max_axis_ratio``, or a reflection), more than
     ``max_outlier_fraction`` outliers, and a calibrated field norm still scattering by more than
     ``max_rms_pct`` % RMS (the samples do not lie on an ellipsoid), and a vehicle that tilts by
-    more than about ``max_tilt_deg`` RMS (judged from the vertical residual ``h_z - D``, about
-    ``H sin(tilt) cos(heading)``: an aircraft banking in turns is no level vehicle). Fitness: the field-norm figures before/after (percent of
-    ``sqrt(H^2 + D^2)``) over the inliers."""
+    more than about ``max_tilt_deg`` (``asin(|h_z - D| / H)`` at the 90th percentile over all
+    samples; ``h_z - D`` is about ``H sin(tilt) cos(heading)``: an aircraft banking in its turns is
+    no level vehicle, a car on an 8 % grade is). Fitness: the field-norm figures before/after
+    (percent of ``sqrt(H^2 + D^2)``) over the inliers; the span's coverage holds the occupied
+    sectors, the largest empty arc, the principal spreads of ``m_xy`` over H and that tilt."""
     h, d = _horizontal_vertical(field_ned)
     strength = math.hypot(h, d)
     m = np.asarray(m, dtype=float)
@@ -722,10 +739,8 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
                          f"in its second direction, {min_spread * h:.2f} uT needed (turn through more headings)")
 
     def level_residual(x: np.ndarray) -> np.ndarray:
-        r_n, r_z = _level_residuals(m, x, h, d)[:2]
-        s_mat, b = _level_unpack(x)
-        cal = (m - b) @ np.linalg.inv(s_mat).T
-        return np.hypot(np.linalg.norm(cal[:, :2], axis=1) - h, r_z)
+        cal = _level_apply(m, x)
+        return np.hypot(np.linalg.norm(cal[:, :2], axis=1) - h, cal[:, 2] - d)
 
     x, keep = _robust_fit(lambda k: _level_closed_form(m[k], h, d), level_residual, n, k_mad, max_iter,
                           max_outlier_fraction, "level ellipsoid")
@@ -740,10 +755,8 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
         x, keep = _mad_reject(lambda k: _level_gauss_newton(m[k], x0, h, d, vertical_weight), stacked, keep,
                               k_mad, max_iter)
         refinement = "gauss-newton"
+        _check_outliers(keep, max_outlier_fraction, "level ellipsoid")
     n_in = int(keep.sum())
-    if n_in < (1.0 - max_outlier_fraction) * n or n_in < 12:
-        raise ValueError(f"{what}: {n - n_in} of {n} samples are outliers (more than "
-                         f"{100 * max_outlier_fraction:.0f} %)")
     s_mat, b = _level_unpack(x)
     if np.linalg.det(s_mat) <= 0 or np.linalg.cond(s_mat) > max_axis_ratio:
         raise ValueError(f"{what}: implausible soft-iron matrix (condition number {np.linalg.cond(s_mat):.3g}, "
@@ -760,13 +773,15 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     if not after["rms_pct"] <= max_rms_pct:
         raise ValueError(f"{what}: the samples do not lie on an ellipsoid: calibrated norm scatters by "
                          f"{after['rms_pct']:.3g} % of the strength (RMS over the inliers), limit {max_rms_pct:g} %")
-    r_n, r_z = _level_residuals(m[keep], x, h, d)[:2]
-    tilt_deg = math.degrees(math.asin(min(1.0, math.sqrt(2.0 * np.mean(r_z**2)) / h)))
+    # Over all samples: the rejection would otherwise drop a banked aircraft's turns as outliers.
+    r_z90 = float(np.quantile(np.abs(_level_residuals(m, x, h, d)[1]), 0.9))
+    tilt_deg = math.degrees(math.asin(min(1.0, r_z90 / h)))
     if tilt_deg > max_tilt_deg:
         raise ValueError(f"{what}: the vehicle tilts too much for the level model: the vertical field departs "
-                         f"from D by {np.sqrt(np.mean(r_z**2)):.2f} uT RMS, about {tilt_deg:.1f} deg of tilt "
+                         f"from D by up to {r_z90:.2f} uT (90th percentile), about {tilt_deg:.1f} deg of tilt "
                          f"(limit {max_tilt_deg:g} deg; use the 3-D ellipsoid or the vector calibration)")
-    coverage["tilt_deg"] = tilt_deg
+    coverage["tilt_p90_deg"] = tilt_deg
+    r_n = _level_residuals(m[keep], x, h, d)[0]
     return LevelCalibration(
         model="level", offset=b, soft_iron=s_mat, correction=w, field_strength=strength,
         before=_norm_stats(m[keep], strength), after=after, n_inliers=n_in,
