@@ -716,8 +716,8 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     implausible ``S`` (condition number above ``max_axis_ratio``, or a reflection), more than
     ``max_outlier_fraction`` outliers, and a calibrated field norm still scattering by more than
     ``max_rms_pct`` % RMS (the samples do not lie on an ellipsoid), and a vehicle that tilts by
-    more than about ``max_tilt_deg`` (``asin(|h_z - D| / H)`` at the 90th percentile over all
-    samples; ``h_z - D`` is about ``H sin(tilt) cos(heading)``: an aircraft banking in its turns is
+    more than about ``max_tilt_deg`` (``asin(|h_z - D| / H)`` at the 90th percentile over the
+    samples whose field norm is as good as the inliers'; ``h_z - D`` is about ``H sin(tilt) cos(heading)``: an aircraft banking in its turns is
     no level vehicle, a car on an 8 % grade is). Fitness: the field-norm figures before/after
     (percent of ``sqrt(H^2 + D^2)``) over the inliers; the span's coverage holds the occupied
     sectors, the largest empty arc, the principal spreads of ``m_xy`` over H and that tilt."""
@@ -773,20 +773,22 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     if not after["rms_pct"] <= max_rms_pct:
         raise ValueError(f"{what}: the samples do not lie on an ellipsoid: calibrated norm scatters by "
                          f"{after['rms_pct']:.3g} % of the strength (RMS over the inliers), limit {max_rms_pct:g} %")
-    # Over all samples: the rejection would otherwise drop a banked aircraft's turns as outliers.
-    r_z90 = float(np.quantile(np.abs(_level_residuals(m, x, h, d)[1]), 0.9))
+    # Over all samples whose field norm is as consistent as the inliers' (the norm does not depend
+    # on the attitude): the rejection drops a banked aircraft's turns, but their norm is fine.
+    r_n, r_z = _level_residuals(m, x, h, d)[:2]
+    consistent = np.abs(r_n) <= np.max(np.abs(r_n[keep]))
+    r_z90 = float(np.quantile(np.abs(r_z[consistent]), 0.9))
     tilt_deg = math.degrees(math.asin(min(1.0, r_z90 / h)))
     if tilt_deg > max_tilt_deg:
         raise ValueError(f"{what}: the vehicle tilts too much for the level model: the vertical field departs "
                          f"from D by up to {r_z90:.2f} uT (90th percentile), about {tilt_deg:.1f} deg of tilt "
                          f"(limit {max_tilt_deg:g} deg; use the 3-D ellipsoid or the vector calibration)")
     coverage["tilt_p90_deg"] = tilt_deg
-    r_n = _level_residuals(m[keep], x, h, d)[0]
     return LevelCalibration(
         model="level", offset=b, soft_iron=s_mat, correction=w, field_strength=strength,
         before=_norm_stats(m[keep], strength), after=after, n_inliers=n_in,
         span=DataSpan.of(source, t, n, coverage), horizontal_uT=h, down_uT=d, refinement=refinement,
-        residual_rms_uT=float(np.sqrt(np.mean(r_n**2))))
+        residual_rms_uT=float(np.sqrt(np.mean(r_n[keep] ** 2))))
 
 
 _KINDS: dict[str, type[HarmonicCalibration] | type[EllipsoidCalibration]] = {
