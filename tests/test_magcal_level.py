@@ -246,3 +246,11 @@ def test_cli_ellipsoid_level(car, tmp_path, capsys):
                  "--field-ned", field]) == 0
     assert "model auto" not in capsys.readouterr().out
     np.testing.assert_allclose(load_calibration(tmp_path / "l.json").offset, cal.offset, atol=1e-9)
+
+
+def test_auto_does_not_take_the_level_model_for_a_banking_aircraft():
+    """Flight 1 (a tuning seed) covers too little of the sphere for the 3-D fit; its turns bank
+    15-40 deg, so the level model refuses too, and auto reports both reasons."""
+    log = simulate("flight", 1, vehicle_seed=1)
+    with pytest.raises(LogError, match="cover too little of the sphere.*; and the level model: .*tilts too much"):
+        calibrate_ellipsoid(log, "auto")

@@ -629,7 +629,8 @@ def _level_closed_form(m: np.ndarray, h: float, d: float) -> np.ndarray:
 def _level_apply(m: np.ndarray, x: np.ndarray) -> np.ndarray:
     """Calibrated field ``W (m - b)`` (n, 3) uT of the level parametrisation ``x``."""
     s_mat, b = _level_unpack(x)
-    return (m - b) @ np.linalg.inv(s_mat).T
+    # einsum rather than a (n, 3) @ (3, 3) matmul: BLAS threads make that 10 times slower on a busy machine.
+    return np.einsum("ij,nj->ni", np.linalg.inv(s_mat), m - b)
 
 
 def _level_residuals(m: np.ndarray, x: np.ndarray, h: float, d: float,
@@ -653,7 +654,7 @@ def _level_residuals(m: np.ndarray, x: np.ndarray, h: float, d: float,
                                  g0, g1, g2])
 
     w = np.linalg.inv(_level_unpack(x)[0])
-    return r_norm, r_z, along(cal @ w) / norm[:, None], along(np.broadcast_to(w[2], cal.shape))
+    return r_norm, r_z, along(np.einsum("ij,ni->nj", w, cal)) / norm[:, None], along(np.broadcast_to(w[2], cal.shape))
 
 
 def _level_gauss_newton(m: np.ndarray, x0: np.ndarray, h: float, d: float, vertical_weight: float,
@@ -665,9 +666,10 @@ def _level_gauss_newton(m: np.ndarray, x0: np.ndarray, h: float, d: float, verti
     x = np.array(x0, dtype=float)
     for _ in range(max_iter):
         r_n, r_z, j_n, j_z = _level_residuals(m, x, h, d, jacobian=True)
+        # Normal equations (8 x 8; the unknowns are all of order 1 or 10 uT, well scaled).
         jac = np.vstack([j_n, vertical_weight * j_z])
         res = np.concatenate([r_n, vertical_weight * r_z])
-        step = np.linalg.lstsq(jac, -res, rcond=None)[0]
+        step = np.linalg.solve(jac.T @ jac, -jac.T @ res)
         x += step
         if np.linalg.norm(step) < 1e-10 * (1.0 + np.linalg.norm(x)):
             break
@@ -762,7 +764,7 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
         raise ValueError(f"{what}: implausible soft-iron matrix (condition number {np.linalg.cond(s_mat):.3g}, "
                          f"determinant {np.linalg.det(s_mat):.3g})")
     w = np.linalg.inv(s_mat)
-    cal = (m[keep] - b) @ w.T
+    cal = _level_apply(m[keep], x)
     sectors, gap = _heading_coverage(np.arctan2(-cal[:, 1], cal[:, 0]), min_sector_weight)
     if sectors < min_sectors or gap > max_gap_deg:
         raise ValueError(f"{what}: insufficient heading coverage: {sectors} of 12 sectors, largest empty arc "
