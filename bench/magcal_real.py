@@ -44,7 +44,7 @@ def row(path: Path, data: Path) -> str:
     norm = np.linalg.norm(m, axis=1)
     raw = f"{100 * norm.std() / norm.mean():.2f}"
     try:
-        cal = calibrate_ellipsoid(log, "auto")
+        cal = calibrate_ellipsoid(log, "auto", level_fallback=False)
     except LogError as e:
         reason = str(e).split("refused: ", 1)[-1]
         return f"| {name} | {len(m)} | {raw} | refused: {reason} | | |"
