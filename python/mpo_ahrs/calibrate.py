@@ -535,7 +535,8 @@ def plot_harmonic(data: HarmonicData, cal: HarmonicCalibration, out_dir: str | P
 
 def plot_field(m: np.ndarray, cal: EllipsoidCalibration, out_dir: str | Path, max_points: int = 6000) -> Path:
     """Raw and calibrated field clouds (uT) in the three body-plane projections with the circle of
-    the field strength (the sphere's outline). Writes ``<kind>_field_clouds.png``."""
+    the field strength (the sphere's outline; for the level model also the horizontal strength's
+    circle). Writes ``<kind>_field_clouds.png``."""
     plt = _pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -553,6 +554,10 @@ def plot_field(m: np.ndarray, cal: EllipsoidCalibration, out_dir: str | Path, ma
         a.set_ylabel(f"m_{'xyz'[j]} (uT)")
         a.set_aspect("equal", adjustable="datalim")
         a.grid(True, alpha=0.3)
+    if isinstance(cal, LevelCalibration):
+        # A level vehicle's calibrated field is the sphere's section at h_z = D: a circle of radius H.
+        ax[0].plot(cal.horizontal_uT * np.cos(circle), cal.horizontal_uT * np.sin(circle), "k--", lw=1,
+                   label=f"level: |h_xy| = H = {cal.horizontal_uT:.1f} uT")
     ax[0].legend(loc="upper right", fontsize=8)
     fig.suptitle(f"{cal.kind} calibration: field norm RMS {cal.before['rms_pct']:.2f} % -> "
                  f"{cal.after['rms_pct']:.2f} % of {r:.1f} uT")
