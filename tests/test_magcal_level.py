@@ -225,6 +225,8 @@ def test_car_drive_calibrated_without_attitude(car):
     bare = SensorLog(dict(cal_log.streams), {k: v for k, v in cal_log.meta.items() if k != "earth_field_ned_uT"})
     with pytest.raises(LogError, match="cover too little of the sphere.*--field-ned"):
         calibrate_ellipsoid(bare, "auto")
+    given = calibrate_ellipsoid(bare, "auto", field_ned=cal_log.meta["earth_field_ned_uT"])
+    np.testing.assert_array_equal(given.offset, cal.offset)
     # The world model at the drive's GPS position (the simulator's field is not exactly the WMM).
     wmm = calibrate_ellipsoid(bare, "level", date=2025.5)
     assert abs(wmm.field_strength - cal.field_strength) < 2.0 and clean_rms_deg(ev_log, wmm) < 1.0

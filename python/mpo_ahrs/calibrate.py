@@ -293,8 +293,9 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
                         expected_strength: float | None = None, field_ned: Sequence[float] | None = None,
                         date: Any = None, level_fallback: bool = True, **options: Any) -> EllipsoidCalibration:
     """Attitude-independent ellipsoid calibration of the log's magnetometer stream (``model``:
-    "auto", "sym", "diag", "eye", "level"). ``expected_strength`` (uT) defaults to the norm of the
-    log's expected field when its metadata has one. Raises ``LogError`` explaining a refusal.
+    "auto", "sym", "diag", "eye", "level"). ``expected_strength`` (uT, 3-D models) defaults to the
+    norm of the log's expected field when its metadata has one. Raises ``LogError`` explaining a
+    refusal.
 
     "level" (a vehicle that hardly tilts, see ``magcal.fit_ellipsoid_level``) needs the Earth field:
     ``field_ned`` (uT NED), else the log's metadata, else the world model at the GPS position on
@@ -321,7 +322,7 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
         except LogError:
             raise LogError(f"{src}: {e} (a vehicle that hardly tilts can use the level model, which needs the "
                            "Earth field: pass --field-ned N,E,D or --date with a GPS stream)") from None
-        options.pop("expected_strength")
+        options.pop("expected_strength", None)  # the level model takes the strength from the field
         try:
             return _level(log, robust, field_ned, date, f"auto: the 3-D fit was refused ({e}); ", **options)
         except LogError as level_error:
@@ -656,8 +657,8 @@ def register_cli(subparsers: Any) -> None:
         description="Magnetometer calibration from a log. harmonic: the paper's swinging method (heading "
         "error vs heading, 5 Fourier terms) against the GPS course or a reference attitude; ellipsoid: "
         "attitude-independent hard/soft iron from the raw field (needs the sensor turned through much of "
-        "the sphere, or --model level for a vehicle that hardly tilts, against the Earth field); vector: hard/soft iron against the world-model field rotated by a known attitude "
-        "(works on a car drive). Poor data are refused with an explanation (exit code 2).")
+        "the sphere, or --model level for a vehicle that hardly tilts, against the Earth field); vector: "
+        "hard/soft iron against the world-model field rotated by a known attitude (works on a car drive). Poor data are refused with an explanation (exit code 2).")
     sub = c.add_subparsers(dest="calibration", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:

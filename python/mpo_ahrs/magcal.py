@@ -719,10 +719,11 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
     ``max_outlier_fraction`` outliers, and a calibrated field norm still scattering by more than
     ``max_rms_pct`` % RMS (the samples do not lie on an ellipsoid), and a vehicle that tilts by
     more than about ``max_tilt_deg`` (``asin(|h_z - D| / H)`` at the 90th percentile over the
-    samples whose field norm is as good as the inliers'; ``h_z - D`` is about ``H sin(tilt) cos(heading)``: an aircraft banking in its turns is
-    no level vehicle, a car on an 8 % grade is). Fitness: the field-norm figures before/after
-    (percent of ``sqrt(H^2 + D^2)``) over the inliers; the span's coverage holds the occupied
-    sectors, the largest empty arc, the principal spreads of ``m_xy`` over H and that tilt."""
+    samples whose field norm is as good as the inliers'; ``h_z - D`` is about ``H sin(tilt)
+    cos(heading)``: an aircraft banking in its turns is no level vehicle, a car on an 8 % grade is).
+    Fitness: the field-norm figures before/after (percent of ``sqrt(H^2 + D^2)``) over the
+    inliers; the span's coverage holds the occupied sectors, the largest empty arc, the principal
+    spreads of ``m_xy`` over H and that tilt."""
     h, d = _horizontal_vertical(field_ned)
     strength = math.hypot(h, d)
     m = np.asarray(m, dtype=float)
