@@ -23,7 +23,6 @@ from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.magcal import LevelCalibration, fit_ellipsoid_level, load_calibration
 from mpo_ahrs.sim import simulate
 
-DEG = math.pi / 180.0
 EARTH_NED = np.array([26.4, 2.7, 39.9])  # uT
 H, D = math.hypot(26.4, 2.7), 39.9
 S_SYM = np.array([[1.05, 0.04, -0.06], [0.04, 0.93, 0.05], [-0.06, 0.05, 1.07]])
