@@ -156,8 +156,9 @@ def cloud(rng: np.random.Generator, n: int, soft: np.ndarray, hard: np.ndarray, 
 
 
 def numpy_ellipsoid(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Independent reference: general quadric by SVD (no trace constraint), then scipy
-    least squares of det(U)^(-1/3) (|U (m - b)| - 1) with symmetric U. Returns (U, b)."""
+    """Independent reference: general quadric by SVD (no trace constraint), then scipy least
+    squares of the first-order distance to the ellipsoid, (|U d| - 1) / |U e| with d = m - b,
+    e = U d / |U d| and symmetric U. Returns (U, b)."""
     c = m.mean(axis=0)
     s = np.sqrt(np.mean(np.sum((m - c) ** 2, axis=1)))
     p = (m - c) / s
@@ -181,9 +182,10 @@ def numpy_ellipsoid(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return u + np.triu(u, 1).T, th[6:]
 
     def resid(th: np.ndarray) -> np.ndarray:
-        # Distance-like residual: the relative one times the mean radius det(U)^(-1/3).
         u, b = unpack(th)
-        return (np.linalg.norm((m - b) @ u.T, axis=1) - 1.0) / np.cbrt(np.linalg.det(u))
+        v = (m - b) @ u.T
+        n = np.linalg.norm(v, axis=1)
+        return (n - 1.0) / np.linalg.norm((v / n[:, None]) @ u.T, axis=1)
 
     sol = least_squares(resid, np.concatenate([u0[iu], b0]), xtol=1e-15, ftol=1e-15, gtol=1e-15)
     return unpack(sol.x)

@@ -207,7 +207,7 @@ def clean_rms_deg(log: SensorLog, cal) -> float:
 
 def test_car_drive_calibrated_without_attitude(car):
     cal_log, ev_log = car
-    with pytest.raises(LogError, match="cover too little of the sphere|implausible soft-iron"):
+    with pytest.raises(LogError, match="cover too little of the sphere|implausible soft-iron|not an ellipsoid"):
         calibrate_ellipsoid(cal_log, "sym")
     cal = calibrate_ellipsoid(cal_log, "auto")
     assert isinstance(cal, LevelCalibration) and "auto: the 3-D fit was refused" in cal.span.source
@@ -250,8 +250,12 @@ def test_cli_ellipsoid_level(car, tmp_path, capsys):
 
 
 def test_auto_does_not_take_the_level_model_for_a_banking_aircraft():
-    """Flight 1 (a tuning seed) covers too little of the sphere for the 3-D fit; its turns bank
-    15-40 deg, so the level model refuses too, and auto reports both reasons."""
+    """Flight 1 (a tuning seed) banks 15-40 deg in its turns: the level model refuses it, and auto
+    fits the full 3-D model, whose distance refinement determines it from that band of attitudes."""
     log = simulate("flight", 1, vehicle_seed=1)
-    with pytest.raises(LogError, match="cover too little of the sphere.*; and the level model: .*tilts too much"):
-        calibrate_ellipsoid(log, "auto")
+    with pytest.raises(LogError, match="tilts too much"):
+        calibrate_ellipsoid(log, "level")
+    cal = calibrate_ellipsoid(log, "auto")
+    assert not isinstance(cal, LevelCalibration) and cal.model == "sym"
+    s = np.array(log.meta["soft_iron"])
+    assert np.linalg.norm(cal.soft_iron - s) < 0.05 * np.linalg.norm(s)

@@ -335,7 +335,7 @@ def test_thor_magnetometer_axes_give_a_constant_dip(thor_log):
     # between field and gravity is constant in steady flight and on the ground, near the WMM dip.
     from mpo_ahrs.magcal import fit_ellipsoid
 
-    cal = fit_ellipsoid(thor_log["mag"].data, "eye")
+    cal = fit_ellipsoid(thor_log["mag"].data, "eye", min_coverage=0.05)  # a flight covers a band
     m = cal.apply(thor_log["mag"].data)
     f = thor_log.accel
     steady = (np.abs(np.linalg.norm(f, axis=1) - G) < 0.3) & (np.linalg.norm(thor_log.gyro, axis=1) < 0.05)

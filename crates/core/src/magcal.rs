@@ -1223,6 +1223,15 @@ fn residuals(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f6
     pts.iter().map(|p| (u * (p - b)).norm() - 1.0).collect()
 }
 
+/// Absolute distances of all points to the ellipsoid ([`distance_row`]; ∞ at the centre).
+fn distances(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f64> {
+    pts.iter().map(|p| distance_row(u, b, p).map_or(f64::INFINITY, |(d, _)| d.abs())).collect()
+}
+
+/// Fraction of the samples the trimmed start of the robust ellipsoid fit keeps: up to 40 %
+/// disturbed samples leave it on undisturbed ones.
+const TRIM_KEEP: f64 = 0.6;
+
 fn median(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
     let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
@@ -1279,7 +1288,7 @@ pub fn fit_ellipsoid(
         ));
     }
     let raw: Vec<Vector3<f64>> = samples.iter().map(|s| Vector3::from(*s)).collect();
-    let mut mask = match opts.robust {
+    let mask = match opts.robust {
         true => screen_gross(&raw, opts.max_axis_ratio),
         false => alloc::vec![true; n],
     };
@@ -1311,10 +1320,13 @@ pub fn fit_ellipsoid(
         EllipsoidModel::Diag => fit_once::<6>(model, &pts, mask, opts, start),
         EllipsoidModel::Sym => fit_once::<9>(model, &pts, mask, opts, start),
     };
-    let (mut u, mut b, first_cond) = fit(&mask, None)?;
-    let mut cond = first_cond.unwrap_or(f64::NAN);
-    let mut rounds = 0;
-    if opts.robust {
+    let screened = mask.clone();
+    let (u1, b1, first_cond) = fit(&mask, None)?;
+    let cond = first_cond.unwrap_or(f64::NAN);
+    // Reject samples whose relative residual departs from the median by more than `k_mad`
+    // robust σ and refit, until the inlier set settles.
+    let reject = |(mut u, mut b): (Matrix3<f64>, Vector3<f64>), mut mask: Vec<bool>| -> Result<_, CalError> {
+        let mut rounds = 0;
         while rounds < opts.max_robust_iter {
             let res = residuals(&u, &b, &pts);
             let mut work = res.clone();
@@ -1332,10 +1344,39 @@ pub fn fit_ellipsoid(
             }
             mask = new_mask;
             rounds += 1;
-            let (u_new, b_new, c) = fit(&mask, Some((u, b)))?;
-            (u, b, cond) = (u_new, b_new, c.unwrap_or(cond));
+            (u, b, _) = fit(&mask, Some((u, b)))?;
         }
-    }
+        Ok((u, b, mask, rounds))
+    };
+    let (u, b, mask, rounds) = if opts.robust {
+        // Two starts, the one with the smaller median distance wins: the robust first fit, and a
+        // trimmed fit (the nearest TRIM_KEEP of the samples, iterated). A disturbance held through
+        // a long steady stretch (an aircraft's switched load in a turn) is partly absorbed by the
+        // first fit, and its residuals no longer stand out.
+        let from_first = reject((u1, b1), mask)?;
+        let mut trimmed = Some(((u1, b1), screened.clone()));
+        for _ in 0..opts.max_robust_iter {
+            let Some((start, _)) = trimmed else { break };
+            let d = distances(&start.0, &start.1, &pts);
+            let mut work: Vec<f64> = d.iter().zip(&screened).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
+            let k = ((work.len() as f64 * TRIM_KEEP) as usize).min(work.len() - 1);
+            let (_, &mut limit, _) = work.select_nth_unstable_by(k, f64::total_cmp);
+            let tmask: Vec<bool> = d.iter().zip(&screened).map(|(v, &s)| s && *v <= limit).collect();
+            trimmed = fit(&tmask, Some(start)).ok().map(|(u, b, _)| ((u, b), tmask));
+        }
+        let from_trimmed = trimmed.and_then(|(start, tmask)| reject(start, tmask).ok());
+        let spread = |c: &(Matrix3<f64>, Vector3<f64>, Vec<bool>, usize)| {
+            let d = distances(&c.0, &c.1, &pts);
+            let mut work: Vec<f64> = d.iter().zip(&screened).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
+            median(&mut work)
+        };
+        match from_trimmed {
+            Some(t) if spread(&t) < spread(&from_first) => t,
+            _ => from_first,
+        }
+    } else {
+        (u1, b1, mask, 0)
+    };
 
     // Back to sensor units: U_m = U / scale, b_m = mean + scale b.
     let u_m = u / scale;
@@ -1433,12 +1474,14 @@ fn fit_once<const P: usize>(
 
 /// Automatic model choice from the number of samples `n` and the spread ratio `ρ`
 /// (sqrt(λ_min/λ_max) of the sample covariance; 1 for full sphere coverage, 0.5 for a hemisphere,
-/// near 0 for a vehicle that only yaws): with `ρ ≥ 0.3` `Sym` if `n ≥ 100`, `Diag` if `n ≥ 50`;
-/// otherwise `Eye`, the sphere fit, whose 4 parameters need the least data (and which still
-/// refuses `ρ` below [`EllipsoidOptions::min_spread`]).
+/// near 0 for a vehicle that only yaws): `Sym` if `n ≥ 100` and `ρ ≥ 0.2` (an aircraft's band of
+/// attitudes with ±20-30° of bank has 0.2-0.35, from which the distance refinement determines the
+/// full distortion), `Diag` if `n ≥ 50` and `ρ ≥ 0.3`; otherwise `Eye`, the sphere fit, whose 4
+/// parameters need the least data (and which still refuses `ρ` below
+/// [`EllipsoidOptions::min_spread`]).
 pub fn choose_model(samples: &[[f64; 3]]) -> EllipsoidModel {
     let (n, rho) = (samples.len(), spread_ratio(samples));
-    if n >= 100 && rho >= 0.3 {
+    if n >= 100 && rho >= 0.2 {
         EllipsoidModel::Sym
     } else if n >= 50 && rho >= 0.3 {
         EllipsoidModel::Diag
@@ -2195,19 +2238,19 @@ mod tests {
                 Err(CalError::PoorCoverage { coverage }) if coverage < 0.05
             ));
         }
-        // ±15°: coverage just below 0.1, refused; ±18°: spread below the soft-iron models' 0.3,
-        // so the sphere is chosen and accepted.
-        assert!(matches!(
-            fit_ellipsoid_auto(&drive(15.0), &EllipsoidOptions::default()),
-            Err(CalError::PoorCoverage { coverage }) if coverage > 0.09
-        ));
-        let car = drive(18.0);
-        let rho = spread_ratio(&car);
-        assert!((0.2..0.3).contains(&rho), "spread {rho}");
-        assert_eq!(choose_model(&car), EllipsoidModel::Eye);
-        let fit = fit_ellipsoid_auto(&car, &EllipsoidOptions::default()).unwrap();
-        assert_eq!(fit.model, EllipsoidModel::Eye);
-        assert!(fit.coverage >= 0.1 && fit.after.rms_pct < fit.before.rms_pct);
+        // ±15° and ±18°: spread 0.2-0.3, enough for the full model, which recovers the
+        // distortion (the sphere alone would leave a coverage below 0.1 at ±15°).
+        let known = EllipsoidOptions { expected_strength: Some(strength()), ..Default::default() };
+        for amp in [15.0, 18.0] {
+            let car = drive(amp);
+            let rho = spread_ratio(&car);
+            assert!((0.2..0.3).contains(&rho), "spread {rho}");
+            assert_eq!(choose_model(&car), EllipsoidModel::Sym);
+            let fit = fit_ellipsoid_auto(&car, &known).unwrap();
+            assert_eq!(fit.model, EllipsoidModel::Sym);
+            assert!(fit.coverage >= 0.1 && fit.after.rms_pct < fit.before.rms_pct);
+            assert!(rel_err_v(&fit.offset, &b) < 1e-3 && rel_err_m(&fit.soft_iron, &s) < 1e-4, "{:?} {}", fit.offset, fit.soft_iron);
+        }
         // A stationary sensor: an isotropic noise blob has spread ratio near 1, and a small
         // sphere through it fits badly.
         let mut rng = ChaCha8Rng::seed_from_u64(16);
