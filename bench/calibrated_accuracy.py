@@ -39,6 +39,8 @@ from mpo_ahrs.evaluate import evaluate_log
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.sim import simulate
 
+from magcal_study import recovery  # bench/ is the script's folder, hence on sys.path
+
 ANGLES = ("roll", "pitch", "yaw")
 CALS = ("vector", "vector level, EKF attitude", "harmonic", "harmonic centred", "ellipsoid", "ellipsoid level")
 
@@ -84,6 +86,7 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
             continue
         row[name] = mean_abs(ev, cal)
         if not name.startswith("harmonic"):
+            row.setdefault("recovery", {})[name] = recovery(cal, cal_log)
             row[f"{name}, no gate"] = mean_abs(ev, cal, {"mag_rejection": False})
             row[f"{name}, norm screen"] = mean_abs(screen_field(ev, cal))
         row[f"{name}, disturbances masked"] = mean_abs(masked(ev), cal)
@@ -107,6 +110,13 @@ def table(scenario: str, rows: list[dict[str, Any]]) -> str:
         cells = [f"{v[:, k].mean():.3f} ± {v[:, k].std():.3f}" for k in range(3)]
         cells += [f"{d[:, k].mean():+.3f} ({d[:, k].max():+.3f})" for k in range(3)]
         lines.append(f"| {key} | {len(have)} | " + " | ".join(cells) + " |")
+    for name in CALS:
+        rec = [r["recovery"][name] for r in rows if name in r.get("recovery", {})]
+        if rec:
+            hb, hs = (np.array([x[k] for x in rec]) * 100 for k in ("hard_rel", "soft_rel"))
+            lines.append(f"{name} recovery ({len(rec)} fits): |b_fit - b| / |b| mean {hb.mean():.2f} % median "
+                         f"{np.median(hb):.2f} % max {hb.max():.2f} % ({np.sum(hb < 5)} within 5 %); "
+                         f"||S_fit - S|| / ||S|| mean {hs.mean():.2f} % max {hs.max():.2f} %")
     for name in CALS:
         refused = [r["refusals"][name] for r in rows if name in r["refusals"]]
         if refused:
