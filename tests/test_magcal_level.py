@@ -15,13 +15,14 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from mpo_ahrs import magcal
-from mpo_ahrs.calibrate import calibrate_ellipsoid, heading_errors
+from mpo_ahrs.calibrate import calibrate_ellipsoid
 from mpo_ahrs.cli import main
 from mpo_ahrs.estimate import FIELD_GATE, apply_calibration, calibration_settings
 from mpo_ahrs.io import write_log
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.magcal import LevelCalibration, fit_ellipsoid_level, load_calibration
 from mpo_ahrs.sim import simulate
+from test_calibrate import clean_rms_deg  # heading RMS without the simulated disturbances
 
 EARTH_NED = np.array([26.4, 2.7, 39.9])  # uT
 H, D = math.hypot(26.4, 2.7), 39.9
@@ -195,14 +196,6 @@ DURATION_S = 400.0
 def car() -> tuple[SensorLog, SensorLog]:
     return (simulate("car", 2 * VEHICLE, vehicle_seed=VEHICLE, duration_s=DURATION_S),
             simulate("car", 2 * VEHICLE + 1, vehicle_seed=VEHICLE, duration_s=DURATION_S))
-
-
-def clean_rms_deg(log: SensorLog, cal) -> float:
-    t, e = heading_errors(log, cal)
-    keep = np.ones(len(t), dtype=bool)
-    for a, b in log.meta["mag_disturbance_intervals_s"]:
-        keep &= ~((t >= a) & (t <= b))
-    return math.degrees(math.sqrt(np.mean(e[keep] ** 2)))
 
 
 def test_car_drive_calibrated_without_attitude(car):
