@@ -1223,6 +1223,13 @@ fn residuals(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f6
     pts.iter().map(|p| (u * (p - b)).norm() - 1.0).collect()
 }
 
+/// Coverage of the masked points calibrated by `(u, b)` (see [`EllipsoidOptions::min_coverage`]):
+/// the smallest principal standard deviation of `U(p − b)`, whose norm is 1 on the ellipsoid.
+fn coverage_of(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
+    let calibrated: Vec<Vector3<f64>> = masked(pts, mask).map(|p| u * (p - b)).collect();
+    libm::sqrt(min_variance(&calibrated))
+}
+
 /// Absolute distances of all points to the ellipsoid ([`distance_row`]; ∞ at the centre).
 fn distances(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f64> {
     pts.iter().map(|p| distance_row(u, b, p).map_or(f64::INFINITY, |(d, _)| d.abs())).collect()
@@ -1322,6 +1329,13 @@ pub fn fit_ellipsoid(
     };
     let screened = mask.clone();
     let (u1, b1, first_cond) = fit(&mask, None)?;
+    // Outlier rejection removes samples, it cannot add coverage: data far short of it (a car's
+    // ring of headings) are refused before the robust rounds, which would search the flat
+    // valley of a degenerate fit for nothing.
+    let first_coverage = coverage_of(&u1, &b1, &pts, &mask);
+    if !(first_coverage >= 0.5 * opts.min_coverage) {
+        return Err(CalError::PoorCoverage { coverage: first_coverage });
+    }
     let cond = first_cond.unwrap_or(f64::NAN);
     // Reject samples whose relative residual departs from the median by more than `k_mad`
     // robust σ and refit, until the inlier set settles.
@@ -1396,7 +1410,7 @@ pub fn fit_ellipsoid(
     let soft_iron = (soft_iron + soft_iron.transpose()) * 0.5;
     let inliers = || masked(&raw, &mask);
     let calibrated: Vec<Vector3<f64>> = inliers().map(|m| correction * (m - offset)).collect();
-    let coverage = libm::sqrt(min_variance(&calibrated)) / strength;
+    let coverage = coverage_of(&u, &b, &pts, &mask);
     if !(coverage >= opts.min_coverage) {
         return Err(CalError::PoorCoverage { coverage });
     }
