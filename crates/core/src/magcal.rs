@@ -1154,20 +1154,21 @@ fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool],
 /// Levenberg-Marquardt (Marquardt's diagonal scaling) on the distances of the masked points to
 /// the ellipsoid, starting from `(u, b)`; returns the refined pair, never a worse one. With
 /// `huber` the cost is Huber's (iteratively reweighted), so that a block of disturbed samples
-/// cannot pull a first fit far enough for the outlier test to keep them.
+/// cannot pull a first fit far enough for the outlier test to keep them. At most `max_iter` steps.
 fn lm_refine<const P: usize>(
     model: EllipsoidModel,
     pts: &[Vector3<f64>],
     mask: &[bool],
     (u0, b0): (Matrix3<f64>, Vector3<f64>),
     huber: Option<f64>,
+    max_iter: usize,
 ) -> (Matrix3<f64>, Vector3<f64>) {
     let t = lm_map::<P>(model);
     let mut theta = map_pinv(&t, &pack(&u0, &b0));
     let (mut u, mut b) = unpack(&(t.transpose() * theta));
     let mut c = cost(&u, &b, pts, mask, huber);
     let mut mu = 1e-3;
-    for _ in 0..200 {
+    for _ in 0..max_iter {
         if !c.is_finite() {
             break;
         }
@@ -1329,13 +1330,6 @@ pub fn fit_ellipsoid(
     };
     let screened = mask.clone();
     let (u1, b1, first_cond) = fit(&mask, None)?;
-    // Outlier rejection removes samples, it cannot add coverage: data far short of it (a car's
-    // ring of headings) are refused before the robust rounds, which would search the flat
-    // valley of a degenerate fit for nothing.
-    let first_coverage = coverage_of(&u1, &b1, &pts, &mask);
-    if !(first_coverage >= 0.5 * opts.min_coverage) {
-        return Err(CalError::PoorCoverage { coverage: first_coverage });
-    }
     let cond = first_cond.unwrap_or(f64::NAN);
     // Reject samples whose relative residual departs from the median by more than `k_mad`
     // robust σ and refit, until the inlier set settles.
@@ -1481,7 +1475,10 @@ fn fit_once<const P: usize>(
         None if opts.robust => Some(opts.k_mad * opts.min_sigma * libm::cbrt(1.0 / u0.determinant())),
         _ => None,
     };
-    let (u, b) = lm_refine::<P>(model, pts, mask, (u0, b0), huber);
+    // A warm start is near its optimum unless the data leave a flat valley (a car's ring), where
+    // more iterations only wander.
+    let max_iter = if start.is_some() { 30 } else { 200 };
+    let (u, b) = lm_refine::<P>(model, pts, mask, (u0, b0), huber, max_iter);
     sqrtm_spd(&(u * u), opts.max_axis_ratio)?;
     Ok((u, b, cond))
 }
