@@ -1362,24 +1362,25 @@ pub fn fit_ellipsoid(
         // a long steady stretch (an aircraft's switched load in a turn) is partly absorbed by the
         // first fit, and its residuals no longer stand out.
         let from_first = reject((u1, b1), mask)?;
+        // Distances of all samples to the ellipsoid, and the `q`-quantile of the screened ones.
+        let quantile = |(u, b): (Matrix3<f64>, Vector3<f64>), q: f64| {
+            let d = distances(&u, &b, &pts);
+            let mut work: Vec<f64> = d.iter().zip(&screened).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
+            let k = ((work.len() as f64 * q) as usize).min(work.len() - 1);
+            let (_, &mut v, _) = work.select_nth_unstable_by(k, f64::total_cmp);
+            (d, v)
+        };
         let mut trimmed = Some(((u1, b1), screened.clone()));
         for _ in 0..opts.max_robust_iter {
             let Some((start, _)) = trimmed else { break };
-            let d = distances(&start.0, &start.1, &pts);
-            let mut work: Vec<f64> = d.iter().zip(&screened).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
-            let k = ((work.len() as f64 * TRIM_KEEP) as usize).min(work.len() - 1);
-            let (_, &mut limit, _) = work.select_nth_unstable_by(k, f64::total_cmp);
+            let (d, limit) = quantile(start, TRIM_KEEP);
             let tmask: Vec<bool> = d.iter().zip(&screened).map(|(v, &s)| s && *v <= limit).collect();
             trimmed = fit(&tmask, Some(start)).ok().map(|(u, b, _)| ((u, b), tmask));
         }
         let from_trimmed = trimmed.and_then(|(start, tmask)| reject(start, tmask).ok());
-        let spread = |c: &(Matrix3<f64>, Vector3<f64>, Vec<bool>, usize)| {
-            let d = distances(&c.0, &c.1, &pts);
-            let mut work: Vec<f64> = d.iter().zip(&screened).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
-            median(&mut work)
-        };
+        let median_distance = |c: &(Matrix3<f64>, Vector3<f64>, Vec<bool>, usize)| quantile((c.0, c.1), 0.5).1;
         match from_trimmed {
-            Some(t) if spread(&t) < spread(&from_first) => t,
+            Some(t) if median_distance(&t) < median_distance(&from_first) => t,
             _ => from_first,
         }
     } else {
