@@ -10,9 +10,8 @@ and pitch and 5° for yaw.
 Settings are the same for every log: the estimators' defaults plus what the log's metadata says
 (``mpo_ahrs.estimate.vehicle_settings``: vehicle kind, declination from the onboard filter's
 parameters), and one rule for a magnetometer the reader flags as uncalibrated
-(``meta["mag_calibrated"] is False``): it is calibrated on the log itself with the
-attitude-independent sphere fit (``magcal.fit_ellipsoid(model="eye")``, which never sees the
-reference), or not used when that fit is refused. Nothing is tuned per log.
+(``meta["mag_calibrated"] is False``): it is not used, as an onboard GPS/INS does not use it
+(``magnetometer_rule``). Nothing is tuned per log.
 
 ``reference_checks`` gives evidence on the reference itself, independent of our estimators: its
 roll/pitch against the accelerometer's tilt at rest, and, for an aircraft with an airspeed-free
