@@ -676,21 +676,6 @@ def _level_gauss_newton(m: np.ndarray, x0: np.ndarray, h: float, d: float, verti
     return x
 
 
-def _heading_coverage(psi: np.ndarray, min_sector_weight: float) -> tuple[int, float]:
-    """Occupied 30-degree sectors of the headings ``psi`` (rad; a sector counts with at least
-    ``min_sector_weight`` samples) and the largest circular run of empty ones (deg), the rule of
-    the harmonic fit's excitation test."""
-    counts = np.bincount((np.mod(psi, 2 * math.pi) // (math.pi / 6)).astype(int) % 12, minlength=12)
-    occupied = counts >= min_sector_weight
-    if not occupied.any():
-        return 0, 360.0
-    run = best = 0
-    for k in range(24):
-        run = 0 if occupied[k % 12] else run + 1
-        best = max(best, run)
-    return int(occupied.sum()), 30.0 * min(best, 12)
-
-
 def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None = None, source: str = "",
                         refine: bool = True, vertical_weight: float = VERTICAL_WEIGHT, k_mad: float = 5.0,
                         max_iter: int = 10, max_outlier_fraction: float = 0.4, min_spread: float = 0.2,
@@ -766,7 +751,7 @@ def fit_ellipsoid_level(m: np.ndarray, field_ned: Any, *, t: np.ndarray | None =
                          f"determinant {np.linalg.det(s_mat):.3g})")
     w = np.linalg.inv(s_mat)
     cal = _level_apply(m[keep], x)
-    sectors, gap = _heading_coverage(np.arctan2(-cal[:, 1], cal[:, 0]), min_sector_weight)
+    sectors, gap = _core.heading_coverage(np.arctan2(-cal[:, 1], cal[:, 0]), min_sector_weight)
     if sectors < min_sectors or gap > max_gap_deg:
         raise ValueError(f"{what}: insufficient heading coverage: {sectors} of 12 sectors, largest empty arc "
                          f"{gap:.0f} deg (at least {min_sectors} sectors and at most {max_gap_deg:.0f} deg needed)")

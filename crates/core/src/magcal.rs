@@ -393,6 +393,19 @@ fn sector_of(psi: f64) -> usize {
     k.min(N_SECTORS - 1)
 }
 
+/// Heading coverage of the headings `psi` (rad): the occupied 30° sectors (a sector counts with
+/// at least `min_sector_weight` samples) and the largest circular run of empty ones (deg), the
+/// sector rule of the harmonic fit's excitation test, for other fits that need headings round the
+/// circle.
+pub fn heading_coverage(psi: &[f64], min_sector_weight: f64) -> (usize, f64) {
+    let mut weights = [0.0; N_SECTORS];
+    for &p in psi {
+        weights[sector_of(p)] += 1.0;
+    }
+    let e = Excitation::from_parts(&weights, min_sector_weight, 0.0);
+    (e.sectors, e.largest_gap_deg)
+}
+
 /// Regression row (10): `[1, sin ψ̂, cos ψ̂, sin 2ψ̂, cos 2ψ̂]`.
 pub fn harmonic_regressor(psi_hat: f64) -> [f64; 5] {
     let (s, c) = (libm::sin(psi_hat), libm::cos(psi_hat));
@@ -2038,6 +2051,21 @@ mod tests {
             )
             .is_ok());
         }
+    }
+
+    #[test]
+    fn heading_coverage_counts_sectors_and_the_widest_gap() {
+        let deg = core::f64::consts::PI / 180.0;
+        // Sectors 0, 1 and 6 with 3 samples each, sector 9 with 2 (below the weight): the widest
+        // empty run is sectors 7-11 (5 sectors, 150°).
+        let mut psi: Vec<f64> = [5.0, 35.0, 185.0].iter().flat_map(|&a| [a * deg; 3]).collect();
+        psi.extend([275.0 * deg, 276.0 * deg, -355.0 * deg]);
+        assert_eq!(heading_coverage(&psi, 3.0), (3, 150.0));
+        // With the same rule as the batch fit's excitation test.
+        let turn: Vec<f64> = (0..360).map(|k| k as f64 * deg).collect();
+        let fit = fit_harmonic(&turn, &turn, &ExcitationLimits::default()).unwrap();
+        assert_eq!(heading_coverage(&turn, 3.0), (fit.excitation.sectors, fit.excitation.largest_gap_deg));
+        assert_eq!(heading_coverage(&[], 1.0), (0, 360.0));
     }
 
     #[test]

@@ -9,7 +9,8 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use mpo_ahrs_core::magcal::{
-    choose_model, fit_ellipsoid, fit_ellipsoid_auto, fit_harmonic, harmonic_apply, harmonic_correction, spread_ratio,
+    choose_model, fit_ellipsoid, fit_ellipsoid_auto, fit_harmonic, harmonic_apply, harmonic_correction, heading_coverage,
+    spread_ratio,
     CalError, EllipsoidFit, EllipsoidModel, EllipsoidOptions, Excitation, ExcitationLimits, HarmonicRls as CoreRls,
     NormStats, RlsConfig, RlsStatus,
 };
@@ -109,6 +110,14 @@ fn harmonic_fit<'py>(
     d.set_item("excitation", excitation_dict(py, &fit.excitation)?)?;
     d.set_item("limits", limits_dict(py, &limits)?)?;
     Ok(d)
+}
+
+/// Heading coverage of headings `psi` (rad): (occupied 30-degree sectors, largest empty arc in
+/// degrees), a sector counting with at least `min_sector_weight` samples; the sector rule of the
+/// harmonic fit's excitation test.
+#[pyfunction(name = "heading_coverage")]
+fn py_heading_coverage(psi: PyReadonlyArray1<'_, f64>, min_sector_weight: f64) -> (usize, f64) {
+    heading_coverage(&vec1(&psi), min_sector_weight)
 }
 
 /// Heading correction (8) `A + B sin psi + C cos psi + D sin 2psi + E cos 2psi` (rad) at each psi_hat.
@@ -365,6 +374,7 @@ fn ellipsoid_spread_ratio(m: PyReadonlyArray2<'_, f64>) -> PyResult<f64> {
 /// Registers the calibration functions and classes in the extension module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(harmonic_fit, m)?)?;
+    m.add_function(wrap_pyfunction!(py_heading_coverage, m)?)?;
     m.add_function(wrap_pyfunction!(py_harmonic_correction, m)?)?;
     m.add_function(wrap_pyfunction!(py_harmonic_apply, m)?)?;
     m.add_class::<PyHarmonicRls>()?;
