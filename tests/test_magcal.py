@@ -243,17 +243,18 @@ def test_ellipsoid_refuses_degenerate_data():
     rng = np.random.default_rng(12)
     yaw = Rotation.from_euler("z", np.linspace(0, 4 * np.pi, 500)[:, None])
     planar = yaw.inv().apply(EARTH_NED) + HARD + 0.125 * rng.standard_normal((500, 3))
-    with pytest.raises(ValueError, match="degenerate field samples"):
+    with pytest.raises(magcal.CoverageError, match="degenerate field samples"):
         fit_ellipsoid(planar, "sym")
     # A stationary sensor (the field plus noise) and a car that hardly pitches or rolls.
     blob = EARTH_NED + rng.standard_normal((500, 3))
-    with pytest.raises(ValueError, match="do not lie on an ellipsoid"):
+    with pytest.raises(ValueError, match="do not lie on an ellipsoid") as refused:
         fit_ellipsoid(blob, "auto")
+    assert not isinstance(refused.value, magcal.CoverageError)  # bad data, not too little motion
     tilt = Rotation.from_euler("ZYX", np.column_stack([np.linspace(0, 8 * np.pi, 2000),
                                                        np.radians(4) * np.sin(np.arange(2000) * 0.01),
                                                        np.radians(4) * np.sin(np.arange(2000) * 0.017)]))
     flat = tilt.inv().apply(EARTH_NED) @ SOFT.T + HARD + 0.125 * rng.standard_normal((2000, 3))
-    with pytest.raises(ValueError, match="cover too little of the sphere"):
+    with pytest.raises(magcal.CoverageError, match="cover too little of the sphere"):
         fit_ellipsoid(flat, "eye")
     with pytest.raises(ValueError, match="cover too little of the sphere|implausible soft-iron"):
         fit_ellipsoid(flat, "sym")

@@ -40,6 +40,7 @@ import numpy as np
 from .figures import save_figure
 from .log import LogError, SensorLog, Stream
 from .magcal import (
+    CoverageError,
     EllipsoidCalibration,
     HarmonicCalibration,
     LevelCalibration,
@@ -315,7 +316,7 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
     try:
         return fit_ellipsoid(mag.data, model, robust, t=mag.t, source=src, **options)
     except ValueError as e:
-        if model != "auto" or not level_fallback or not any(k in str(e) for k in COVERAGE_REFUSALS):
+        if model != "auto" or not level_fallback or not isinstance(e, CoverageError):
             raise LogError(f"{src}: {e}") from None
         try:
             expected_field_ned(log, field_ned, date)
@@ -327,11 +328,6 @@ def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True
             return _level(log, robust, field_ned, date, f"auto: the 3-D fit was refused ({e}); ", **options)
         except LogError as level_error:
             raise LogError(f"{src}: {e}; and the level model: {str(level_error).split(': ', 1)[-1]}") from None
-
-
-#: Refusals of the 3-D ellipsoid fit that mean "not enough of the sphere": ``model="auto"`` then
-#: falls back to the level model.
-COVERAGE_REFUSALS = ("cover too little of the sphere", "degenerate field samples")
 
 
 def _level(log: SensorLog, robust: bool, field_ned: Sequence[float] | None, date: Any, note: str,

@@ -49,6 +49,7 @@ __all__ = [
     "LevelCalibration",
     "fit_ellipsoid_level",
     "load_calibration",
+    "CoverageError",
 ]
 
 #: Identifies the artefact format; ``FORMAT_VERSION`` changes when the layout does.
@@ -57,6 +58,9 @@ FORMAT_VERSION = 1
 
 #: The online (recursive least squares) harmonic calibration of the core, re-exported.
 HarmonicRls = _core.HarmonicRls
+#: The ``ValueError`` of a fit refused because its samples do not spread enough (planar data, too
+#: little of the sphere), as opposed to bad or implausible data.
+CoverageError = _core.CoverageError
 
 
 class CalibrationError(ValueError):
@@ -296,7 +300,8 @@ def fit_ellipsoid(m: np.ndarray, model: str = "sym", robust: bool = True, *,
     """Ellipsoid calibration from raw field samples ``m`` (n, 3) uT. ``model``: ``"sym"``,
     ``"diag"``, ``"eye"`` or ``"auto"``; ``options`` are passed to the core (``expected_strength``
     in uT, ``refine``, ``k_mad``, ``max_axis_ratio``...). Raises ``ValueError`` explaining a refusal
-    (planar data, too few samples, not an ellipsoid...)."""
+    (too few samples, not an ellipsoid...), :data:`CoverageError` for planar data or too little of
+    the sphere."""
     arr = np.ascontiguousarray(m, dtype=float)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"field samples must have shape (n, 3), got {arr.shape}")

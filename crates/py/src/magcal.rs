@@ -16,8 +16,20 @@ use mpo_ahrs_core::magcal::{
 };
 use nalgebra::Matrix3;
 
+pyo3::create_exception!(
+    _core,
+    CoverageError,
+    PyValueError,
+    "A calibration refused because the samples do not spread enough (planar data, too little of \
+     the sphere): more motion, or a model that needs less of it, can succeed where this failed."
+);
+
 fn cal_err(what: &str, e: CalError) -> PyErr {
-    PyValueError::new_err(format!("{what}: {e}"))
+    let msg = format!("{what}: {e}");
+    match e {
+        CalError::PoorCoverage { .. } | CalError::Degenerate { .. } => CoverageError::new_err(msg),
+        _ => PyValueError::new_err(msg),
+    }
 }
 
 fn vec1(a: &PyReadonlyArray1<'_, f64>) -> Vec<f64> {
@@ -373,6 +385,7 @@ fn ellipsoid_spread_ratio(m: PyReadonlyArray2<'_, f64>) -> PyResult<f64> {
 
 /// Registers the calibration functions and classes in the extension module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("CoverageError", m.py().get_type::<CoverageError>())?;
     m.add_function(wrap_pyfunction!(harmonic_fit, m)?)?;
     m.add_function(wrap_pyfunction!(py_heading_coverage, m)?)?;
     m.add_function(wrap_pyfunction!(py_harmonic_correction, m)?)?;
