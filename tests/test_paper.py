@@ -61,3 +61,20 @@ def test_report_renders_in_chromium(paper_out: Path, tmp_path: Path) -> None:
     # A rendered page with tables and plots, not a blank or error page: much ink in many rows.
     ink_rows = np.mean(img < 200, axis=1) > 0.01
     assert ink_rows.mean() > 0.3, ink_rows.mean()
+
+
+def test_vehicle_refused_by_every_harmonic_drive_falls_back_to_the_ellipsoid(monkeypatch) -> None:
+    """With limits no drive meets, every harmonic fit is refused: the car is calibrated by the
+    attitude-free level ellipsoid, which brings the evaluation drive's magnetic heading close to
+    the truth (judged by the reference attitude, independently of the fit)."""
+    from mpo_ahrs import paper
+    from mpo_ahrs.calibrate import heading_errors
+    from mpo_ahrs.sim import simulate
+
+    monkeypatch.setattr(paper, "CAL_LIMITS", {**paper.CAL_LIMITS, "max_cond": 1.0})
+    cal, data, cal_log, refusals = paper._calibrate("car", 1000, 600.0)
+    assert len(refusals) == paper.CAL_ATTEMPTS and all("condition number" in r for r in refusals)
+    assert data is None and cal.kind == "ellipsoid-level" and cal_log is not None
+    ev = simulate("car", 1000, vehicle_seed=1000, duration_s=600.0)
+    rms = lambda c: float(np.degrees(np.sqrt(np.mean(heading_errors(ev, c)[1] ** 2))))  # noqa: E731
+    assert rms(cal) < 1.5 < 10.0 < rms(None)

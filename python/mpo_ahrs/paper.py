@@ -7,7 +7,9 @@ For each scenario and seed ``s`` (a vehicle of its own, ``vehicle_seed = s``):
    (harmonic) calibration (8)-(15) is fitted on it: against the GPS course in the car, and
    against the simulated reference INS in flight, where the course is the track, not the
    heading; roll and pitch for the tilt compensation come from the levelled accelerometer (car)
-   or the reference INS (flight);
+   or the reference INS (flight). A vehicle whose three drives are all refused (a hard iron near
+   the horizontal field's strength, which five terms cannot represent) is calibrated by the
+   attitude-independent ellipsoid instead (the level model in the car), and the tables say so;
 2. on the *evaluation drive* (seed ``s``, same vehicle, magnetic distortion on) the EKF and the
    MPO (and, in flight, the MPO at the paper's other horizons and term counts) run with that
    calibration, and are scored against the simulated truth as in Tables 2-4: mean and standard
@@ -45,6 +47,8 @@ CAL_ATTEMPTS = 3
 #: once or twice: one sample makes a sector occupied (the condition-number test still guards
 #: the regression).
 CAL_LIMITS = {"min_sector_weight": 1.0}
+#: The ellipsoid model of a vehicle whose harmonic fits were all refused: a car hardly tilts.
+FALLBACK_MODEL = {"car": "level", "flight": "auto"}
 
 #: SYSTEM.md section 9 (degrees): (mean, std) of |error| for roll, pitch, yaw.
 PAPER = {
@@ -86,14 +90,19 @@ class RunResult:
 def _calibrate(scenario: str, seed: int, duration: float | None):
     """The harmonic fit on a calibration drive of the vehicle. A drive whose headings do not
     determine the five coefficients is refused by the fit; as a user would, drive again (up to
-    ``CAL_ATTEMPTS`` drives). Returns the calibration, its data and the drives used."""
-    from .calibrate import calibrate_harmonic, harmonic_data
+    ``CAL_ATTEMPTS`` drives). When every drive is refused, the vehicle is calibrated as a user of
+    this library would: by the attitude-independent ellipsoid (``FALLBACK_MODEL``) on the first
+    drive it accepts; the five terms cannot represent a hard iron near the horizontal field's
+    strength, whose heading error has third and higher harmonics. Returns the calibration (None
+    if every fit was refused), its harmonic data (None for the ellipsoid), the calibration drive
+    it came from and the refusals."""
+    from .calibrate import calibrate_ellipsoid, calibrate_harmonic, harmonic_data
     from .magcal import CalibrationError
     from .sim import simulate
 
     reference = "gps" if scenario == "car" else "ref"
     roll_pitch = "accel" if scenario == "car" else "ref"
-    refusals = []
+    refusals, drives = [], []
     for attempt in range(CAL_ATTEMPTS):
         cal_seed = seed + CAL_SEED_OFFSET * (attempt + 1)
         cal_log = simulate(scenario, cal_seed, vehicle_seed=seed, duration_s=duration,
@@ -102,20 +111,26 @@ def _calibrate(scenario: str, seed: int, duration: float | None):
             cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch, **CAL_LIMITS)
         except (CalibrationError, LogError) as e:
             refusals.append(f"drive seed {cal_seed}: {e}")
+            drives.append((cal_seed, cal_log))
             continue
-        return cal, harmonic_data(cal_log, reference=reference, roll_pitch=roll_pitch), refusals
-    return None, None, refusals
+        return cal, harmonic_data(cal_log, reference=reference, roll_pitch=roll_pitch), cal_log, refusals
+    for cal_seed, cal_log in drives:
+        try:
+            return calibrate_ellipsoid(cal_log, model=FALLBACK_MODEL[scenario]), None, cal_log, refusals
+        except LogError as e:
+            refusals.append(f"drive seed {cal_seed}, ellipsoid: {e}")
+    return None, None, None, refusals
 
 
 def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
     """Calibrate, estimate and score one (scenario, seed); runs in a worker process."""
     scenario, seed, duration, keep_series, plot_dir = job
-    from .calibrate import heading_errors, plot_harmonic
+    from .calibrate import heading_errors, plot_field, plot_harmonic
     from .estimate import estimate
     from .evaluate import evaluate_log
     from .sim import simulate
 
-    cal, data, refusals = _calibrate(scenario, seed, duration)
+    cal, data, cal_log, refusals = _calibrate(scenario, seed, duration)
     log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration)
     _, raw_err = heading_errors(log)
     calibration = {
@@ -125,13 +140,19 @@ def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
     }
     if cal is not None:
         _, cal_err = heading_errors(log, cal)
-        calibration.update({
-            "coefficients": [float(c) for c in cal.coefficients],
-            "rms_fit_deg": float(np.degrees(cal.rms_residual)),
-            "rms_calibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(cal_err**2)))),
-        })
+        calibration.update({"kind": cal.kind,
+                            "rms_calibrated_eval_deg": float(np.degrees(np.sqrt(np.mean(cal_err**2))))})
+        if data is not None:
+            calibration.update({"coefficients": [float(c) for c in cal.coefficients],
+                                "rms_fit_deg": float(np.degrees(cal.rms_residual))})
+        else:
+            calibration.update({"offset_uT": cal.offset.tolist(), "soft_iron": cal.soft_iron.tolist(),
+                                "source": cal.span.source})
         if keep_series:
-            plot_harmonic(data, cal, Path(plot_dir) / f"{scenario}_calibration")
+            if data is not None:
+                plot_harmonic(data, cal, Path(plot_dir) / f"{scenario}_calibration")
+            else:
+                plot_field(cal_log["mag"].data, cal, Path(plot_dir) / f"{scenario}_calibration")
     else:
         # No drive determined the model: the vehicle runs uncalibrated, and the table says so.
         calibration["rms_calibrated_eval_deg"] = None
@@ -214,11 +235,14 @@ def _tables(results: list[RunResult]) -> dict[str, Any]:
             rows[label] = {"mean": arr.mean(axis=0).tolist(), "spread": arr.std(axis=0).tolist(),
                            "us_per_sample": float(np.median([r.cost_us[label] for r in rs]))}
         raw = [r.calibration["rms_uncalibrated_eval_deg"] for r in rs]
-        fitted = [r.calibration["rms_calibrated_eval_deg"] for r in rs if r.calibration["rms_calibrated_eval_deg"] is not None]
+        harmonic = [r.calibration["rms_calibrated_eval_deg"] for r in rs if r.calibration.get("kind") == "harmonic"]
         tables[scenario] = {"seeds": [r.seed for r in rs], "rows": rows,
                             "heading_rms_eval_deg": {"uncalibrated": float(np.mean(raw)),
-                                                     "harmonic": float(np.mean(fitted)) if fitted else None},
-                            "uncalibrated_vehicles": [r.seed for r in rs if r.calibration["rms_calibrated_eval_deg"] is None]}
+                                                     "harmonic": float(np.mean(harmonic)) if harmonic else None},
+                            "uncalibrated_vehicles": [r.seed for r in rs if r.calibration["rms_calibrated_eval_deg"] is None],
+                            # Every harmonic drive refused: calibrated by the ellipsoid instead.
+                            "ellipsoid_vehicles": {str(r.seed): [r.calibration["kind"], r.calibration["rms_calibrated_eval_deg"]]
+                                                   for r in rs if r.calibration.get("kind") not in (None, "harmonic")}}
     return tables
 
 
@@ -250,8 +274,12 @@ def _format(tables: dict[str, Any]) -> str:
         fitted = "n/a" if h["harmonic"] is None else f"{h['harmonic']:.2f}°"
         lines.append(f"magnetic heading RMS on the evaluation drives: uncalibrated {h['uncalibrated']:.2f}°, "
                      f"harmonic calibration {fitted} (companion paper, car: 19.96° → 7.14°)")
+        for seed, (kind, rms) in tab["ellipsoid_vehicles"].items():
+            lines.append(f"vehicle {seed}: every harmonic drive refused; calibrated by the {kind} fit "
+                         f"(magnetic heading RMS {rms:.2f}° on the evaluation drive)")
         if tab["uncalibrated_vehicles"]:
-            lines.append(f"vehicles whose calibration drives were all refused (run uncalibrated): {tab['uncalibrated_vehicles']}")
+            lines.append(f"vehicles whose calibration drives were all refused, harmonic and ellipsoid (run "
+                         f"uncalibrated): {tab['uncalibrated_vehicles']}")
     return "\n".join(lines)
 
 
