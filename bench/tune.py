@@ -5,6 +5,12 @@ the seeds, and the candidate with the lowest sum. Reporting seeds (1000+) are ne
 
     python bench/tune.py --scenario flight --seeds 0:100:5
     python bench/tune.py --estimator mpo --scenario car
+    python bench/tune.py --estimator mpo --scenario flight --distortion both \
+        --grid '{"q_scale": [30, 100, 300], "heading_noise": [0.5, 1.5, 2.5, 3.5, 5]}'
+
+``--distortion``: "off" (default) simulates without magnetic distortion; "calibrated" with it,
+each vehicle calibrated as ``mpo-ahrs paper`` does (its harmonic fit on the vehicle's own
+calibration drives); "both" scores the two together.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from tqdm import tqdm
 
 from mpo_ahrs.estimate import estimate
 from mpo_ahrs.evaluate import evaluate_log
+from mpo_ahrs.paper import _calibrate
 from mpo_ahrs.sim import simulate
 
 GRIDS = {
@@ -43,18 +50,27 @@ def main() -> None:
     p.add_argument("--scenario", choices=["car", "flight"], required=True)
     p.add_argument("--estimator", choices=sorted(GRIDS), default="ekf")
     p.add_argument("--seeds", default="0:100:5", help="start:stop[:step] within 0-99 (default 0:100:5)")
+    p.add_argument("--distortion", choices=["off", "calibrated", "both"], default="off",
+                   help="magnetic distortion of the runs (default off; see above)")
+    p.add_argument("--grid", type=json.loads, help="the grid as JSON {setting: [values]} (default: the estimator's)")
     p.add_argument("--json", help="write all results here")
     a = p.parse_args()
     seeds = seeds_from(a.seeds)
-    logs = [simulate(a.scenario, s, distortion=False) for s in tqdm(seeds, desc="simulate")]
-    grid = GRIDS[a.estimator]
+    runs = []  # (log, calibration or None)
+    for s in tqdm(seeds, desc="simulate"):
+        if a.distortion in ("off", "both"):
+            runs.append((simulate(a.scenario, s, distortion=False), None))
+        if a.distortion in ("calibrated", "both"):
+            cal, *_ = _calibrate(a.scenario, s, None)
+            runs.append((simulate(a.scenario, s, vehicle_seed=s), cal))
+    grid = a.grid or GRIDS[a.estimator]
     names = list(grid)
     results = []
     for values in tqdm(list(itertools.product(*grid.values())), desc="grid"):
         settings = dict(zip(names, values))
         errs = []
-        for log in logs:
-            out, _ = estimate(log, a.estimator, settings)
+        for log, cal in runs:
+            out, _ = estimate(log, a.estimator, settings, mag_cal=cal)
             summary, _ = evaluate_log(out)
             errs.append([summary["errors_deg"][k]["mean"] for k in ("roll", "pitch", "yaw")])
         m = np.mean(errs, axis=0)

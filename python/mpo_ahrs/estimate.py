@@ -23,9 +23,15 @@ __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "esti
 ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo, "eskf": _core.PyEskf, "esmpo": _core.PyEsmpo}
 
 
-#: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's
-#: per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker one.
-MPO_Q_SCALE = {"car": 3.0, "flight": 100.0}
+#: The MPO's weights per vehicle, tuned on seeds 0-99: ``q_scale`` multiplies ``Q`` (bench/tune.py
+#: --estimator mpo, distortion off): a car's per-sample levelling prefers a smoother gain, an
+#: aircraft's 1 Hz GPS tilt a quicker one. In flight the quicker gain would follow a calibrated
+#: magnetometer's slow residual (degrees in banked turns) just as quickly, and no gain can both
+#: track the GPS tilt and ignore it, as the EKF's covariance does: the heading weight
+#: ``heading_noise`` (rad) is raised instead, chosen on 20 seeds by the sum of the mean roll, pitch and yaw errors
+#: with distortion on and harmonic calibration as in ``mpo-ahrs paper``, and with distortion off
+#: (README, "The MPO").
+MPO_VEHICLE = {"car": {"q_scale": 3.0}, "flight": {"q_scale": 100.0, "heading_noise": 3.5}}
 
 
 def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[str, Any]:
@@ -52,8 +58,8 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
         # A reader that found the magnetometer uncalibrated (UMN Thor): heading then comes from
         # GPS, as in the onboard GPS/INS, unless the user passes a calibration.
         s["use_mag"] = False
-    if estimator == "mpo" and vehicle in MPO_Q_SCALE:
-        s["q_scale"] = MPO_Q_SCALE[vehicle]
+    if estimator == "mpo":
+        s.update(MPO_VEHICLE.get(vehicle, {}))
     return s
 
 
