@@ -21,6 +21,11 @@ pub enum BodyVelocity {
     FromGps,
 }
 
+/// Heading uncertainty (rad) when an aircraft's track starts the heading of a filter without a
+/// magnetometer (crab up to ~15°, and more while taxiing); its GPS acceleration updates then
+/// refine it.
+pub const TRACK_AS_HEADING_SIGMA: f64 = 0.5;
+
 /// Settings shared by all estimators for forming measurements. Units in the field names' docs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AidingSettings {

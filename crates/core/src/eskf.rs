@@ -34,7 +34,7 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 
-use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
+use crate::aiding::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
 use crate::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector, TimeoutGate};
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
@@ -560,8 +560,15 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         let dt = interval(t, self.t_gps, 1.0);
         self.t_gps = t;
         if !self.heading_set && !self.s.aiding.use_mag {
-            if let Some(c) = self.aiding.latest_course(t).filter(|_| self.s.aiding.gps_course_is_heading) {
+            // Without a magnetometer the course starts the heading: exactly for a car, within the
+            // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting
+            // for a course that is a heading would leave an aircraft without heading (and without
+            // any GPS update) for the whole flight.
+            if let Some(c) = self.aiding.latest_course(t).filter(|_| self.c_bn[(2, 0)].abs() < 0.95) {
                 self.set_heading(wrap_pi(c - heading_of(&self.c_bn)));
+                if !self.s.aiding.gps_course_is_heading {
+                    self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
+                }
             }
             return;
         }

@@ -11,7 +11,7 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::aiding::{Aiding, AidingSettings, VelocityDelta};
+use crate::aiding::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
 use crate::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::sqrt;
@@ -112,10 +112,6 @@ impl Gate {
         }
     }
 }
-
-/// Heading uncertainty (rad) when an aircraft's track starts the heading (crab up to ~15°,
-/// and more while taxiing).
-const TRACK_AS_HEADING_SIGMA: f64 = 0.5;
 
 /// Initial tilt uncertainty (rad) when the first samples show motion.
 const MOVING_START_TILT_SIGMA: f64 = 0.5;
