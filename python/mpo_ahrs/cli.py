@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from . import _core
 from .log import LogError
 
 __all__ = ["main", "build_parser"]
@@ -117,14 +118,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--estimator", default="ekf", choices=["ekf", "mpo", "eskf", "esmpo"],
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
                    "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
-    e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s (default 2)")
-    e.add_argument("--terms", type=int, default=None, help="MPO Kautz functions per dual input N (default 5)")
+    mpo, esmpo = _core.PyMpo().settings(), _core.PyEsmpo().settings()
+    e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s "
+                   f"(default {mpo['horizon']:g} for mpo, {esmpo['horizon']:g} for esmpo)")
+    e.add_argument("--terms", type=int, default=None, help="MPO Kautz functions per dual input N "
+                   f"(default {mpo['terms']} for mpo, {esmpo['terms']} for esmpo)")
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="estimator setting in SI units (rad, rad/s, m/s^2, m/s, s), repeatable, e.g. "
                    "--set tilt_noise=0.03 --set gyro_bias=false")
     e.add_argument("--mag-cal", metavar="FILE", default=None,
                    help="magnetometer calibration JSON from `mpo-ahrs calibrate` (harmonic: corrects the heading; "
-                   "ellipsoid: corrects the field)")
+                   "ellipsoid or vector: corrects the field)")
     e.add_argument("--chunk", type=int, default=1_000_000, help="samples per chunk (default 1e6)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     e.add_argument("-o", "--output", required=True, help="output estimate (.csv or .h5)")

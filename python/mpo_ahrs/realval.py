@@ -327,11 +327,11 @@ def register_cli(subparsers: Any) -> None:
     c = subparsers.add_parser(
         "compare", help="run EKF and MPO on a real log and compare with its onboard estimate or ground truth",
         description="Validation on a real recording: run the estimators with the same settings as for every log "
-        "(the log's vehicle kind and declination; an uncalibrated magnetometer calibrated by a sphere fit on the "
-        "log, or not used) and report the RMS roll/pitch/yaw difference (deg) from the log's reference, from "
-        f"{SKIP_S:g} s after the start, or over the airborne part of a flight where the reader marks it. Bounds: "
-        "roll and pitch 2°, yaw 5°. Also prints reference checks independent of our estimators (tilt at rest "
-        "against the accelerometer, heading against the GPS track on straight runs).")
+        "(the log's vehicle kind and declination; a magnetometer the reader flags as uncalibrated is not used, "
+        "the GPS then gives the heading) and report the RMS roll/pitch/yaw difference (deg) from the log's "
+        f"reference, from {SKIP_S:g} s after the start, or over the airborne part of a flight where the reader "
+        "marks it. Bounds: roll and pitch 2°, yaw 5°. Also prints reference checks independent of our "
+        "estimators (tilt at rest against the accelerometer, heading against the GPS track on straight runs).")
     c.add_argument("log", help="a log with a reference attitude (PX4 ULog, UMN Thor MAT, our .h5/.csv, ...)")
     c.add_argument("--estimator", nargs="+", default=["ekf", "mpo"], choices=["ekf", "mpo"],
                    help="estimators to run (default: ekf mpo)")
