@@ -13,7 +13,6 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from . import _core
 from .log import LogError
 
 __all__ = ["main", "build_parser"]
@@ -118,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--estimator", default="ekf", choices=["ekf", "mpo", "eskf", "esmpo"],
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
                    "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
+    from . import _core
+
     mpo, esmpo = _core.PyMpo().settings(), _core.PyEsmpo().settings()
     e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s "
                    f"(default {mpo['horizon']:g} for mpo, {esmpo['horizon']:g} for esmpo)")
