@@ -281,3 +281,18 @@ def test_speed_ratios(tmp_path: Path) -> None:
     assert main(["bench", "speed", "--algorithms", "vqf", "eskf", "--dims", "6D", "--samples", "2000", "--reps", "1",
                  "--json", str(tmp_path / "s.json"), "--csv", str(tmp_path / "s.csv"), "-q"]) == 0
     assert set(json.loads((tmp_path / "s.json").read_text())["results"]) == {"vqf 6D", "eskf 6D"}
+
+
+def test_euler_mpo_keeps_its_tilt_through_fast_translation(broad_paths: list[Path]) -> None:
+    """Fast translation rejects the accelerometer for seconds at a time. The Euler-angle MPO must
+    keep the tilt in its design meanwhile (a withheld measurement is not an absent one): when the
+    tilt left the design, its heading channel corrected roll and pitch through the kinematics and
+    the estimate diverged (trial 16: 144° total, 18: 108°), far from the Euler-angle EKF's 5.6° and
+    1.0° (the EKF itself fails trial 15, 22°: both filters integrate the Euler-angle model)."""
+    for p in select_trials(broad_paths, ["15", "16", "18"]):
+        tr = load_trial(str(p))
+        q, stats = algorithms.run("mpo", tr, True)
+        ekf, _ = algorithms.run("ekf", tr, True)
+        got, ref = trial_rmse(q, tr.ref, tr.scored), trial_rmse(ekf, tr.ref, tr.scored)
+        assert got["inclination"] < 3.0 * ref["inclination"] + 1.0, (p.name, got, ref)
+        assert got["total"] < 2.0 * ref["total"] + 10.0, (p.name, got, ref)

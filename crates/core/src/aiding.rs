@@ -269,8 +269,14 @@ impl Aiding {
         self.tilt_with(t, omega, f, roll, pitch, Some(reference))
     }
 
+    /// Whether the accelerometer's tilt is set aside at `t` by design (`accel_when_gps` off while
+    /// GPS is fresh), rather than rejected for a disturbance.
+    pub fn accel_set_aside(&self, t: f64) -> bool {
+        !self.settings.accel_when_gps && self.gps_fresh(t)
+    }
+
     fn tilt_with(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64, reference: Option<&EulerTrig>) -> Option<Tilt> {
-        if !self.settings.accel_when_gps && self.gps_fresh(t) {
+        if self.accel_set_aside(t) {
             return None;
         }
         let mut fc = *f;

@@ -79,6 +79,10 @@ pub trait Correction {
     /// State increment for a direct measurement of state `i` (0 roll, 1 pitch, 2 yaw) with
     /// innovation `nu`, variance `r`, arriving every `dt_meas` seconds.
     fn scalar(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
+    /// A measurement of state `i` arrived (every `dt_meas` seconds) but was withheld, by a
+    /// disturbance test or the gate: the measurement is there, only not trusted for now, which
+    /// the MPO's design must tell from a measurement that does not come at all.
+    fn withheld(&mut self, _i: usize, _dt_meas: f64) {}
     /// State increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`,
     /// arriving every `dt_meas` seconds; `None` if it cannot be used.
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
@@ -256,6 +260,7 @@ impl<C: Correction> EulerFilter<C> {
     fn measure(&mut self, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
         let s = self.corr.covariance()[(i, i)] + r;
         if !self.gates[gate].pass(nu * nu / s, self.s.noise.gate_sigma, self.s.gate_recover) {
+            self.corr.withheld(i, dt_meas);
             return false;
         }
         let dx = self.corr.scalar(&self.s, i, nu, r, dt_meas);
@@ -335,10 +340,16 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                     self.apply(&dx);
                     self.flags |= flags::ACCEL_USED;
                 } else {
+                    self.corr.withheld(0, dt_tilt);
                     self.flags |= flags::ACCEL_GATED;
                 }
             }
-            None => self.flags |= flags::ACCEL_REJECTED,
+            None => {
+                if !self.aiding.accel_set_aside(t) {
+                    self.corr.withheld(0, dt_tilt);
+                }
+                self.flags |= flags::ACCEL_REJECTED;
+            }
         }
         if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
             let c_bn = self.trig().dcm();
@@ -369,6 +380,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let (verdict_flags, skip) = verdict.flags();
         self.flags |= verdict_flags;
         if skip {
+            self.corr.withheld(2, dt_mag);
             return;
         }
         let r = self.s.noise.heading_noise * self.s.noise.heading_noise;

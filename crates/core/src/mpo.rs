@@ -145,6 +145,10 @@ const GPS_KIND: usize = 2;
 /// A kind not measured for this long (s), and for at least three of its intervals, is absent
 /// from the design: its information must not be counted on (an aircraft's accelerometer tilt
 /// while GPS aids, a heading without magnetometer), or the other channels' gains stay weak.
+/// Samples withheld by a disturbance test or the gate count as measured
+/// ([`Correction::withheld`]): a hand-held sensor's accelerometer, rejected through seconds of
+/// fast motion, must not take the tilt out of the design, whose heading channel would then
+/// correct roll and pitch through the kinematics (BROAD trial 16 diverged so, 144°).
 const ABSENT_AFTER: f64 = 2.0;
 /// An absent direct channel stays in the design with its weight times this: no information to
 /// speak of, but every state stays detectable, so the dual problem keeps its solution.
@@ -360,10 +364,15 @@ impl Correction for MpoCorrection {
         &self.p
     }
 
-    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+    fn withheld(&mut self, i: usize, dt: f64) {
+        // Measured, if not used: the kind stays in the design (not absent).
         let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
         self.seen_dt[k] = dt;
         self.since[k] = 0.0;
+    }
+
+    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        self.withheld(i, dt);
         let g = self.correct(i, 1.0, r, dt);
         let mut h = nalgebra::RowVector6::zeros();
         h[i] = 1.0;
