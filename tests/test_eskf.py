@@ -79,7 +79,6 @@ def test_simulated_car(name: str) -> None:
     assert np.sqrt(np.mean(err**2)) < 1.0, f"{name}: {np.sqrt(np.mean(err ** 2)):.2f} deg"
 
 
-@pytest.mark.skipif(not BROAD.is_dir(), reason="shared BROAD data not present")
 @pytest.mark.parametrize("cls", CLASSES)
 def test_broad_trial_accuracy_and_gains(cls) -> None:
     from mpo_ahrs.readers.broad import read_broad_trial
