@@ -78,15 +78,21 @@ impl AidingSettings {
     /// Checks every value, naming the first invalid one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let finite = [
-            self.gravity,
-            self.accel_reject,
-            self.accel_soft,
-            self.gps_timeout,
-            self.gps_min_speed,
-            self.declination,
+            (self.gravity, "gravity must be finite (m/s^2)"),
+            (self.accel_reject, "accel_reject must be finite (m/s^2)"),
+            (self.accel_soft, "accel_soft must be finite (m/s^2)"),
+            (self.gps_timeout, "gps_timeout must be finite (s)"),
+            (self.gps_min_speed, "gps_min_speed must be finite (m/s)"),
         ];
-        if finite.iter().chain(self.heading_correction.iter()).any(|v| !v.is_finite()) {
-            return Err("aiding settings must be finite");
+        if let Some(&(_, msg)) = finite.iter().find(|(v, _)| !v.is_finite()) {
+            return Err(msg);
+        }
+        if self.heading_correction.iter().any(|v| !v.is_finite()) {
+            return Err("heading_correction must be 5 finite numbers (rad)");
+        }
+        // A declination beyond ±π rad is not an angle east of north but one given in degrees.
+        if !(self.declination.abs() <= core::f64::consts::PI) {
+            return Err("declination must be within ±π rad (east positive; was it given in degrees?)");
         }
         if self.gravity <= 0.0 {
             return Err("gravity must be positive (m/s^2)");

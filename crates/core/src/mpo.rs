@@ -110,8 +110,8 @@ pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, pol
         &[(alpha, "alpha must be non-negative (1/s)")],
     )?;
     match policy {
-        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("the gain period must be positive (s)"),
-        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("the gain tolerance must be non-negative"),
+        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("gain_param (the gain period of gain_policy 'periodic') must be positive (s)"),
+        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("gain_param (the relative tolerance of gain_policy 'on-change') must be non-negative"),
         _ => Ok(()),
     }
 }

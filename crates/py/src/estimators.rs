@@ -239,7 +239,18 @@ fn apply_settings<S>(
     if let Some(kw) = kwargs {
         for (k, v) in kw.iter() {
             let key: String = k.extract()?;
-            if !set(s, &key, &v)? {
+            // A value of the wrong type fails in the extraction with a TypeError or OverflowError
+            // that names neither the setting nor the value: say both, as a ValueError like every
+            // other invalid setting.
+            let known = set(s, &key, &v).map_err(|e| {
+                if e.is_instance_of::<PyValueError>(v.py()) {
+                    e
+                } else {
+                    let value = v.repr().map_or_else(|_| "?".to_string(), |r| r.to_string());
+                    PyValueError::new_err(format!("invalid {kind} setting {key} = {value}: {e}"))
+                }
+            })?;
+            if !known {
                 return Err(PyValueError::new_err(format!(
                     "unknown {kind} setting {key:?}; valid settings: {}",
                     names.join(", ")
