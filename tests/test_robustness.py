@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from mpo_ahrs import _core
 from mpo_ahrs.estimate import ESTIMATORS, make_estimator
 from mpo_ahrs.log import LogError
 
@@ -61,3 +62,96 @@ def test_cli_reports_a_wrongly_typed_setting(tmp_path) -> None:
                         "-o", str(tmp_path / "est.h5")], capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     assert "tilt_noise" in r.stderr and "'abc'" in r.stderr and "Traceback" not in r.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# Samples and timing.
+
+G = 9.80665
+FIELD_NED = np.array([20.0, 0.0, 40.0])  # uT, declination 0
+
+
+def rotating_body(n: int = 3000, dt: float = 0.01, seed: int = 0, omega=None, field_ned=FIELD_NED):
+    """A body at a fixed place turning at ``omega(t)`` (rad/s, body), integrated exactly with
+    scipy: timestamps (s), IMU rows (gyro + specific force, noisy, with a gyro bias), magnetometer
+    rows (uT, noisy), the true body-to-NED quaternions (scalar first), and a static GPS fix per
+    second (t_gps, rows)."""
+    from scipy.spatial.transform import Rotation
+
+    omega = omega or (lambda t: np.array([0.1 * np.sin(t), 0.2 * np.cos(0.5 * t), 0.3]))
+    t = 1.0 + dt * np.arange(n)
+    w = np.array([omega(x) for x in t])
+    steps = Rotation.from_rotvec(w[1:] * dt)
+    rots = [Rotation.identity()]
+    for s in steps:
+        rots.append(rots[-1] * s)
+    r = Rotation.concatenate(rots)
+    rng = np.random.default_rng(seed)
+    f_b = r.inv().apply([0.0, 0.0, -G]) + rng.normal(0, 0.05, (n, 3))
+    m_b = r.inv().apply(field_ned) + rng.normal(0, 0.3, (n, 3))
+    imu = np.ascontiguousarray(np.hstack([w + rng.normal(0, 0.005, (n, 3)) + [0.01, -0.005, 0.008], f_b]))
+    q = r.as_quat()[:, [3, 0, 1, 2]]
+    every = int(round(1.0 / dt))
+    t_gps = np.ascontiguousarray(t[::every])
+    gps = np.ascontiguousarray(np.tile([45.0, 7.0, 100.0, 0.0, 0.0, 0.0], (len(t_gps), 1)))
+    return t, imu, np.ascontiguousarray(m_b), q, t_gps, gps
+
+
+def angle_deg(q_est: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Angle of the rotation between two attitudes (deg), from the quaternion inner product."""
+    return np.degrees(2.0 * np.arccos(np.clip(np.abs(np.sum(q_est * q_ref, axis=1)), 0.0, 1.0)))
+
+
+def all_finite(out: dict) -> bool:
+    return all(np.all(np.isfinite(out[k])) for k in ("quat", "euler", "gyro_bias", "sigma"))
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("jump", [10.0, 1000.0])
+def test_clock_jump_restarts_instead_of_integrating_one_gyro_sample_over_it(name: str, jump: float) -> None:
+    """Every stream's clock jumps forward while the body is turning: the one gyro reading after
+    the jump used to be integrated over the whole interval, a 150-175 deg error that the filters
+    never recovered from, reported with a sigma of about 1 deg."""
+    t, imu, mag, q, t_gps, gps = rotating_body()
+    k = 1500
+    t2, tg2 = t.copy(), t_gps.copy()
+    t2[k:] += jump
+    tg2[t_gps >= t[k]] += jump
+    out = ESTIMATORS[name]().process(t2, imu, t2, mag, tg2, gps)
+    assert all_finite(out)
+    gap = _core.FLAGS["IMU_GAP"]
+    assert np.flatnonzero(out["flags"] & gap).tolist() == [k]
+    err = angle_deg(out["quat"], q)
+    # Restarted from the levelled tilt and the magnetic heading: as good as at the start.
+    assert np.max(err[k:]) < 5.0 and np.max(err[k + 300:]) < 3.0 * max(1.0, np.max(err[1000:k]))
+    # A gap below the bound is integrated as before.
+    t3 = t.copy()
+    t3[k:] += 0.5
+    out3 = ESTIMATORS[name]().process(t3, imu, t3, mag)
+    assert not np.any(out3["flags"] & gap)
+    with pytest.raises(ValueError, match="max_imu_gap"):
+        ESTIMATORS[name](max_imu_gap=0.0)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_imu_outage_in_flight(name: str) -> None:
+    """Ten seconds of every stream lost in a simulated flight: 20 s after the outage the
+    estimate is back within 2 deg of the reference (integrating the last gyro reading over the
+    outage left the EKF 15-26 deg off for the rest of the run)."""
+    from mpo_ahrs.estimate import estimate
+    from mpo_ahrs.log import SensorLog
+    from mpo_ahrs.sim import simulate
+
+    log = simulate("flight", 3, duration_s=160.0, distortion=False)
+    cut = SensorLog(dict(log.streams), dict(log.meta))
+    for kind in ("imu", "mag", "gps"):
+        s = log[kind]
+        keep = (s.t < 80.0) | (s.t > 90.0)
+        cut.add(kind, s.t[keep], s.data[keep])
+    _, res = estimate(cut, name)
+    ref = log["ref"]
+    q_ref = ref.data[np.searchsorted(ref.t, res.t)]
+    assert np.allclose(ref.t[np.searchsorted(ref.t, res.t)], res.t)
+    err = angle_deg(res.quat, q_ref)
+    assert np.count_nonzero(res.flags & _core.FLAGS["IMU_GAP"]) == 1
+    assert np.max(err[res.t > 110.0]) < 2.0, np.max(err[res.t > 110.0])

@@ -24,6 +24,11 @@ pub mod flags {
     pub const NOT_INITIALISED: u32 = 1 << 11;
     pub const GPS_ACCEL_USED: u32 = 1 << 12;
     pub const GPS_ACCEL_GATED: u32 = 1 << 13;
+    /// The IMU interval before this sample exceeded `max_imu_gap`: the motion during the outage
+    /// is unknown, so the attitude restarted from this sample (levelled tilt, heading from the
+    /// next magnetometer or course sample), keeping the gyro bias. (Bits 14-16 are
+    /// `eskf::es_flags`.)
+    pub const IMU_GAP: u32 = 1 << 17;
 }
 
 /// One output row.

@@ -75,6 +75,9 @@ pub struct EsSettings {
     /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
     /// to the reference system): causal, and the filter's own state is not changed.
     pub output_lead: f64,
+    /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
+    /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
+    pub max_imu_gap: f64,
 }
 
 impl Default for EsSettings {
@@ -87,6 +90,7 @@ impl Default for EsSettings {
             mag_vector: false,
             gate_timeout: 2.0,
             output_lead: 0.0,
+            max_imu_gap: 1.0,
         }
     }
 }
@@ -104,7 +108,7 @@ impl EsSettings {
         self.disturbance.validate()?;
         self.noise.validate()?;
         crate::settings::check_ranges(
-            &[],
+            &[(self.max_imu_gap, "max_imu_gap must be positive (s)")],
             &[
                 (self.accel_lp_tau, "accel_lp_tau must be non-negative (s)"),
                 (self.gate_timeout, "gate_timeout must be non-negative (s)"),
@@ -453,11 +457,19 @@ fn interval(t: f64, last: f64, fallback: f64) -> f64 {
 
 impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let dt = t - self.t;
+        if self.initialised && dt > self.s.max_imu_gap {
+            // The motion during the outage is unknown: start afresh as at the start, keeping
+            // the gyro bias (which `initialise` leaves as it is).
+            self.initialised = false;
+            self.heading_set = false;
+            self.corr.set_heading_observed(false);
+            self.flags |= flags::IMU_GAP;
+        }
         if !self.initialised {
             self.initialise(t, gyro, accel);
             return;
         }
-        let dt = t - self.t;
         let w = gyro - self.bias;
         self.rate = w;
         if dt > 0.0 {

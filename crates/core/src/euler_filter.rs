@@ -37,6 +37,9 @@ pub struct FilterSettings {
     /// vehicle turns, so the gate is for a field-calibrated magnetometer (`estimate` turns it on
     /// with an ellipsoid or vector calibration).
     pub mag_gate: DisturbanceSettings,
+    /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
+    /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
+    pub max_imu_gap: f64,
 }
 
 impl Default for FilterSettings {
@@ -46,6 +49,7 @@ impl Default for FilterSettings {
             noise: NoiseSettings::default(),
             gate_recover: 200,
             mag_gate: DisturbanceSettings { mag_rejection: false, ..Default::default() },
+            max_imu_gap: 1.0,
         }
     }
 }
@@ -55,7 +59,8 @@ impl FilterSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
-        self.noise.validate()
+        self.noise.validate()?;
+        crate::settings::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
     }
 }
 
@@ -228,7 +233,9 @@ impl<C: Correction> EulerFilter<C> {
         if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
             ti = ti.max(MOVING_START_TILT_SIGMA);
         }
-        self.x = Vector6::new(roll, pitch, 0.0, 0.0, 0.0, 0.0);
+        // The gyro bias (zero at the start) is kept by a restart after an IMU outage: a slow
+        // quantity that the outage does not change.
+        self.x = Vector6::new(roll, pitch, 0.0, self.x[3], self.x[4], self.x[5]);
         let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
         let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
         self.corr.init(&self.s, &p0);
@@ -297,11 +304,17 @@ impl<C: Correction> EulerFilter<C> {
 
 impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let dt = t - self.t;
+        if self.initialised && dt > self.s.max_imu_gap {
+            // The motion during the outage is unknown: start afresh as at the start.
+            self.initialised = false;
+            self.heading_set = false;
+            self.flags |= flags::IMU_GAP;
+        }
         if !self.initialised {
             self.initialise(t, gyro, accel);
             return;
         }
-        let dt = t - self.t;
         let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
         self.rate = w;
         if dt > 0.0 {

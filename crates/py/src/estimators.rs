@@ -341,7 +341,7 @@ settings_table!(
 
 settings_table!(
     EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
-    [gate_recover],
+    [gate_recover, max_imu_gap],
     |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_noise(&mut s.noise, k, v)? || set_mag_gate(&mut s.mag_gate, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
     },
@@ -551,6 +551,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         ("NOT_INITIALISED", f::NOT_INITIALISED),
         ("GPS_ACCEL_USED", f::GPS_ACCEL_USED),
         ("GPS_ACCEL_GATED", f::GPS_ACCEL_GATED),
+        ("IMU_GAP", f::IMU_GAP),
     ] {
         fl.set_item(name, bit)?;
     }
@@ -570,7 +571,7 @@ settings_table!(
 
 settings_table!(
     ES_NAMES, set_es, es_to_dict, EsSettings,
-    [accel_lp_tau, mag_vector, gate_timeout, output_lead],
+    [accel_lp_tau, mag_vector, gate_timeout, output_lead, max_imu_gap],
     |s: &mut EsSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_noise(&mut s.noise, k, v)? || set_disturbance(&mut s.disturbance, k, v)? {
             Ok(true)
