@@ -155,3 +155,27 @@ def test_imu_outage_in_flight(name: str) -> None:
     err = angle_deg(res.quat, q_ref)
     assert np.count_nonzero(res.flags & _core.FLAGS["IMU_GAP"]) == 1
     assert np.max(err[res.t > 110.0]) < 2.0, np.max(err[res.t > 110.0])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_start_in_free_fall_waits_for_a_levellable_sample(name: str) -> None:
+    """The accelerometer reads zero (free fall) for the first 2 s: roll from a zero reading is
+    180 deg, and the filters started upside down and stayed there (errors of 14-180 deg 18 s
+    later). They now wait, flagged NOT_INITIALISED, for a sample within accel_reject of g."""
+    t, imu, mag, q, t_gps, gps = rotating_body()
+    imu[:200, 3:] = 0.0
+    out = ESTIMATORS[name]().process(t, imu, t, mag, t_gps, gps)
+    assert all_finite(out)
+    waiting = (out["flags"] & _core.FLAGS["NOT_INITIALISED"]) != 0
+    assert waiting[:200].all() and not waiting[200:].any()
+    err = angle_deg(out["quat"], q)
+    assert np.max(err[200:]) < 8.0, np.max(err[200:])
+    # Free fall in the middle of a run is bridged by the gyro, the accelerometer rejected (the
+    # error-state filters reject on the norm of the low-passed specific force: once it has
+    # dropped far enough).
+    t, imu, mag, q, t_gps, gps = rotating_body()
+    imu[1000:1200, 3:] = 0.0
+    out = ESTIMATORS[name]().process(t, imu, t, mag, t_gps, gps)
+    rejected = (out["flags"] & _core.FLAGS["ACCEL_REJECTED"]) != 0
+    assert rejected[1100:1200].all() and not (out["flags"] & _core.FLAGS["NOT_INITIALISED"]).any()
+    assert np.max(angle_deg(out["quat"], q)[1000:]) < 8.0

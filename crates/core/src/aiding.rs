@@ -75,6 +75,13 @@ impl Default for AidingSettings {
 }
 
 impl AidingSettings {
+    /// Whether the specific force `f` (m/s^2) can be levelled on: its norm within
+    /// `accel_reject` of gravity. Roll and pitch from a sample in free fall or a shock are
+    /// arbitrary (a zero reading gives roll 180°), so the estimators do not start from one.
+    pub fn can_level(&self, f: &Vector3<f64>) -> bool {
+        (f.norm() - self.gravity).abs() <= self.accel_reject
+    }
+
     /// Checks every value, naming the first invalid one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let finite = [

@@ -467,7 +467,9 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             self.flags |= flags::IMU_GAP;
         }
         if !self.initialised {
-            self.initialise(t, gyro, accel);
+            if self.s.aiding.can_level(accel) {
+                self.initialise(t, gyro, accel);
+            }
             return;
         }
         let w = gyro - self.bias;

@@ -312,7 +312,9 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.flags |= flags::IMU_GAP;
         }
         if !self.initialised {
-            self.initialise(t, gyro, accel);
+            if self.s.aiding.can_level(accel) {
+                self.initialise(t, gyro, accel);
+            }
             return;
         }
         let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
