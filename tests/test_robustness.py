@@ -179,3 +179,31 @@ def test_start_in_free_fall_waits_for_a_levellable_sample(name: str) -> None:
     rejected = (out["flags"] & _core.FLAGS["ACCEL_REJECTED"]) != 0
     assert rejected[1100:1200].all() and not (out["flags"] & _core.FLAGS["NOT_INITIALISED"]).any()
     assert np.max(angle_deg(out["quat"], q)[1000:]) < 8.0
+
+
+@pytest.mark.parametrize("name, field", [(n, "zero") for n in NAMES] + [("ekf", "along gravity")])
+def test_magnetometer_without_a_horizontal_part_is_not_used(name: str, field: str) -> None:
+    """A magnetometer reading all zeros (a dead sensor), or a field along gravity (no
+    horizontal part, the heading undefined) carries no heading: the Euler filters took
+    ``atan2(0, 0)`` = north as a measurement (149 deg error while the body turned). Such
+    samples (horizontal part below 2 % of the field at the estimated tilt) are left out, flagged
+    MAG_DISTURBED. A field along gravity is caught only while the tilt estimate is within about
+    1 deg (here the EKF's); a larger tilt error gives it a horizontal part of its own."""
+    from scipy.spatial.transform import Rotation
+
+    field_ned = np.array([0.0, 0.0, 48.0]) if field == "along gravity" else FIELD_NED
+    t, imu, mag, q, t_gps, gps = rotating_body(field_ned=field_ned, seed=1)
+    if field == "zero":
+        mag[:] = 0.0
+    else:
+        # Exactly along gravity: the noise-free body-frame field.
+        mag = np.ascontiguousarray(Rotation.from_quat(q[:, [1, 2, 3, 0]]).inv().apply(field_ned))
+    out = ESTIMATORS[name]().process(t, imu, t, mag, t_gps, gps)
+    assert all_finite(out)
+    disturbed = (out["flags"] & _core.FLAGS["MAG_DISTURBED"]) != 0
+    used = (out["flags"] & _core.FLAGS["MAG_USED"]) != 0
+    assert disturbed.all() and not used.any()
+    assert ((out["flags"] & _core.FLAGS["HEADING_UNINITIALISED"]) != 0).all()
+    # The same estimate as without a magnetometer: tilt from gravity, heading from the gyro.
+    no_mag = ESTIMATORS[name]().process(t, imu, t_gps=t_gps, gps=gps)
+    assert np.max(angle_deg(out["quat"], no_mag["quat"])) < 1e-3

@@ -39,7 +39,7 @@ use crate::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDe
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
-use crate::measurement::tilt_from_accel;
+use crate::measurement::{has_heading, tilt_from_accel};
 use crate::settings::NoiseSettings;
 use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
 
@@ -48,7 +48,8 @@ use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_
 pub mod es_flags {
     /// Rest detected: the gyro reading measured the bias.
     pub const REST: u32 = 1 << 14;
-    /// The magnetometer disagreed with the learned field (norm or dip) and was not used.
+    /// The magnetometer disagreed with the learned field (norm or dip), or had (next to) no
+    /// horizontal part ([`crate::measurement::MIN_HORIZONTAL_FIELD`]), and was not used.
     pub const MAG_DISTURBED: u32 = 1 << 15;
     /// A new magnetic field was accepted as the reference.
     pub const MAG_NEW_FIELD: u32 = 1 << 16;
@@ -314,8 +315,11 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         self.t = t;
         self.initialised = true;
         if let Some(m) = self.pending_mag.take() {
-            let nu = self.mag_heading_innovation(&m, &(self.c_bn * m));
-            self.set_heading(nu);
+            let m_n = self.c_bn * m;
+            if has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
+                let nu = self.mag_heading_innovation(&m, &m_n);
+                self.set_heading(nu);
+            }
         }
     }
 
@@ -548,6 +552,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         let dt = interval(t, self.t_mag, 0.01);
         self.t_mag = t;
         let m_n = self.c_bn * mag;
+        if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
+            self.flags |= es_flags::MAG_DISTURBED;
+            return;
+        }
         let verdict = self.mag_monitor.check(&self.s.disturbance, t, &m_n, self.rate.norm());
         let nu = self.mag_heading_innovation(mag, &m_n);
         if !self.heading_set {

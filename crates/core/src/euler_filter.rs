@@ -17,7 +17,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::sqrt;
 use crate::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::rotation::euler_from_quat_near;
-use crate::measurement::tilt_from_accel;
+use crate::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
 use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
 use crate::settings::NoiseSettings;
 
@@ -218,12 +218,6 @@ impl<C: Correction> EulerFilter<C> {
         &self.trig
     }
 
-    /// Calibrated heading (rad) of the field `m` at the current roll and pitch.
-    fn mag_heading(&mut self, m: &Vector3<f64>) -> f64 {
-        let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
-        self.aiding.heading_sin_cos(m, roll, pitch)
-    }
-
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
         let s = &self.s;
@@ -242,7 +236,10 @@ impl<C: Correction> EulerFilter<C> {
         self.t = t;
         self.initialised = true;
         if let Some(m) = self.pending_mag.take() {
-            self.set_heading(self.aiding.heading(&m, roll, pitch));
+            let (hx, hy) = horizontal_field(&m, roll, pitch);
+            if has_heading(hx, hy, m.norm_squared()) {
+                self.set_heading(self.aiding.heading(&m, roll, pitch));
+            }
         }
     }
 
@@ -374,7 +371,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         let dt_mag = self.intervals[HEADING].tick(t);
-        let yaw = self.mag_heading(mag);
+        let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
+        let (hx, hy) = horizontal_field_sin_cos(mag, roll, pitch);
+        if !has_heading(hx, hy, mag.norm_squared()) {
+            self.flags |= MagVerdict::Disturbed.flags().0;
+            return;
+        }
+        let yaw = self.aiding.heading_sin_cos(mag, roll, pitch);
         let verdict = if self.s.mag_gate.mag_rejection {
             let m_n = self.trig().dcm() * mag;
             self.mag_monitor.check(&self.s.mag_gate, t, &m_n, self.rate.norm())

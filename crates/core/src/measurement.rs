@@ -35,6 +35,18 @@ pub fn horizontal_field_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -
     (ct * m[0] + st * sf * m[1] + cf * st * m[2], cf * m[1] - sf * m[2])
 }
 
+/// Smallest horizontal part of the magnetic field, as a fraction of its norm, that carries a
+/// heading. Below it (a zero reading, a field along gravity, a dip beyond 88.9°) a tilt error of
+/// 1° alone moves the heading by 40° or more, and a zero field gives `atan2(0, 0)`: north.
+pub const MIN_HORIZONTAL_FIELD: f64 = 0.02;
+
+/// Whether a field with horizontal components `(hx, hy)` and squared norm `norm_sq` carries a
+/// heading ([`MIN_HORIZONTAL_FIELD`]).
+#[inline]
+pub fn has_heading(hx: f64, hy: f64, norm_sq: f64) -> bool {
+    hx * hx + hy * hy > MIN_HORIZONTAL_FIELD * MIN_HORIZONTAL_FIELD * norm_sq
+}
+
 /// Tilt-compensated magnetic heading (rad, [0, 2π)): `atan2(−M_h_y, M_h_x)` of (6)-(7).
 #[inline]
 pub fn magnetic_heading(m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
