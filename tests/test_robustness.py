@@ -207,3 +207,49 @@ def test_magnetometer_without_a_horizontal_part_is_not_used(name: str, field: st
     # The same estimate as without a magnetometer: tilt from gravity, heading from the gyro.
     no_mag = ESTIMATORS[name]().process(t, imu, t_gps=t_gps, gps=gps)
     assert np.max(angle_deg(out["quat"], no_mag["quat"])) < 1e-3
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_streaming_equals_batch_bit_for_bit_with_mixed_rates_and_degenerate_samples(name: str) -> None:
+    """One batch call equals the sample-by-sample feed in the driver's documented order, bit for
+    bit, with the magnetometer at a third of the IMU rate on its own clock, GPS at 1 Hz, a start
+    in free fall, an IMU outage and a run of zero magnetometer readings."""
+    t, imu, mag, q, t_gps, gps = rotating_body(n=2500)
+    imu[:50, 3:] = 0.0
+    t = t.copy()
+    t[1200:] += 5.0
+    t_gps = np.ascontiguousarray(np.where(t_gps >= 13.0, t_gps + 5.0, t_gps))
+    t_mag = np.ascontiguousarray(t[::3] + 0.0037)
+    mag = np.ascontiguousarray(mag[::3])
+    mag[500:520] = 0.0
+    batch = ESTIMATORS[name]().process(t, imu, t_mag, mag, t_gps, gps)
+    est = ESTIMATORS[name]()
+    im = ig = 0
+    rows = []
+
+    def feed(until: float, inclusive: bool) -> None:
+        nonlocal im, ig
+        due = (lambda x: x <= until) if inclusive else (lambda x: x < until)
+        while True:
+            m_ok = im < len(t_mag) and due(t_mag[im])
+            g_ok = ig < len(t_gps) and due(t_gps[ig])
+            if m_ok and (not g_ok or t_mag[im] <= t_gps[ig]):
+                est.update_mag(float(t_mag[im]), mag[im].tolist())
+                im += 1
+            elif g_ok:
+                est.update_gps(float(t_gps[ig]), gps[ig, :3].tolist(), gps[ig, 3:].tolist())
+                ig += 1
+            else:
+                return
+
+    for k, tk in enumerate(t.tolist()):
+        feed(tk, False)
+        est.update_imu(tk, imu[k, :3].tolist(), imu[k, 3:].tolist())
+        feed(tk, True)
+        rows.append(est.output())
+    for key in ("quat", "euler", "gyro_bias", "sigma"):
+        assert np.array_equal(np.array([r[key] for r in rows]).view(np.uint64), batch[key].view(np.uint64)), key
+    flags = np.array([r["flags"] for r in rows], dtype=np.uint32)
+    assert np.array_equal(flags, batch["flags"])
+    for flag in ("NOT_INITIALISED", "IMU_GAP", "MAG_DISTURBED", "MAG_USED"):
+        assert np.any(flags & _core.FLAGS[flag]), flag
