@@ -195,6 +195,31 @@ def test_gyro_far_too_large_is_not_called_deg_per_s():
     assert "looks like deg/s" not in message
 
 
+def test_gyro_in_deg_per_s_below_the_range_check_is_caught_by_the_magnetometer(tmp_path, capsys):
+    """A car's rates (below 1 rad/s) in deg/s stay below the 35 rad/s range check; the field's
+    rotation, 1/57.3 of the reported one, gives them away. The rad/s log passes."""
+    from mpo_ahrs.cli import main
+    from mpo_ahrs.io import write_log
+    from mpo_ahrs.sim import simulate
+
+    log = simulate("car", 2, duration_s=300.0)
+    assert np.max(np.abs(np.rad2deg(log["imu"].data[:, 0:3]))) < 35.0
+    validate_log(log, "run7.csv", locate)
+    # The scale estimate is independent of a hard-iron offset (the simulated car has one).
+    assert np.linalg.norm(log.meta["hard_iron_uT"]) > 5.0
+    degs = SensorLog(dict(log.streams), dict(log.meta))
+    degs.add("imu", log["imu"].t, np.hstack([np.rad2deg(log.gyro), log.accel]))
+    expect_error(degs, r"stream 'imu' sample \d+ \(line \d+\), column 'gyro_x..gyro_z'", r"scale 0\.017",
+                 "looks like deg/s", r"gyro_x \[deg/s\]")
+    # The command line names the file and line.
+    path = tmp_path / "degs.csv"
+    write_log(degs, path)
+    assert main(["estimate", str(path), "-q", "-o", str(tmp_path / "est.csv")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(r"degs\.csv: stream 'imu' sample \d+ \(line \d+\), column 'gyro_x..gyro_z'", err), err
+    assert "looks like deg/s" in err
+
+
 @pytest.mark.parametrize(
     "col,value,ok",
     [

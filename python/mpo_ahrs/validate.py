@@ -12,7 +12,9 @@ Checks (all vectorised, a few passes over each stream):
 * no gap larger than ``max(10 x median interval, 1 s)`` in a stream whose median interval is below
   1 s, unless ``max_gap_s`` says which gaps to accept (e.g. GPS outages);
 * magnitudes that betray wrong units: accelerometer (m/s^2, not g), gyroscope (rad/s, not deg/s),
-  magnetometer (uT, not gauss or nT), GPS latitude/longitude ranges and velocity, unit quaternions.
+  magnetometer (uT, not gauss or nT), GPS latitude/longitude ranges and velocity, unit quaternions;
+* the gyroscope's scale against the magnetometer's rotation (deg/s read as rad/s even where the
+  rates stay below a gyroscope's range, as in a car).
 
 ``validate_log`` checks one whole log; ``ChunkValidator`` checks a log delivered in consecutive
 time-ordered chunks (as ``mpo_ahrs.io.iter_chunks`` yields them) and carries the state that lets it
@@ -51,6 +53,17 @@ GYRO_MAX_RAD_S = 35.0
 MAG_NORM_RANGE_UT = (1.0, 1000.0)
 MAG_LOOKS_LIKE_GAUSS = (0.15, 0.7)
 MAG_LOOKS_LIKE_NT = (5e3, 1e5)
+# Gyroscope against magnetometer: over windows of about GYRO_MAG_WINDOW_S the body-frame field turns
+# by minus the rotation the gyroscope integrates; the least-squares scale of that rotation is 1 for
+# rad/s (within the sensors' scale errors) and 1/57.3 for deg/s read as rad/s. Windows count only if
+# the gyroscope reports a rotation well above its noise (GYRO_MAG_MIN_ROTATION, rad) and the field
+# turns little (GYRO_MAG_MAX_TURN, rad: the small-rotation model); the verdict needs
+# GYRO_MAG_MIN_WINDOWS of them and a scale outside GYRO_SCALE_RANGE by three standard errors.
+GYRO_MAG_WINDOW_S = 0.2
+GYRO_MAG_MIN_ROTATION = 0.02
+GYRO_MAG_MAX_TURN = 0.3
+GYRO_MAG_MIN_WINDOWS = 20
+GYRO_SCALE_RANGE = (0.1, 10.0)
 # GPS: ground vehicles and small aircraft stay far below 400 m/s.
 GPS_SPEED_MAX = 400.0
 QUAT_NORM_TOL = 1e-3
@@ -101,15 +114,19 @@ class ChunkValidator:
                     f"with columns {', '.join(n for n, _ in STREAMS[kind])}, unless read with "
                     f"required=() (e.g. an estimator's output)"
                 )
+        checks = {}
         for kind, stream in chunk.streams.items():
             state = self._state.setdefault(kind, _StreamState())
-            check = _Check(self, stream, state, locate)
+            checks[kind] = check = _Check(self, stream, state, locate)
             problems += check.run()
-            n = len(stream)
+        if not problems and "imu" in checks and "mag" in chunk:
+            problems += checks["imu"].gyro_against_mag(chunk["mag"])
+        for kind, check in checks.items():
+            n = len(check.s)
             if n:
-                state.last_t = float(stream.t[-1])
-                state.last_where = check.where(n - 1)
-            state.count += n
+                check.state.last_t = float(check.s.t[-1])
+                check.state.last_where = check.where(n - 1)
+            check.state.count += n
         _raise(self.source, problems)
         return chunk
 
@@ -306,6 +323,64 @@ class _Check:
                 f"rad/s (2000 deg/s, the largest common MEMS range); {hint}"
             )
         return problems
+
+    def gyro_against_mag(self, mag: Stream) -> list[str]:
+        """The gyroscope's scale against the rotation of the magnetometer's field (this stream
+        being the IMU): ``dm = -k (theta x m) + theta x c`` over each window, ``theta`` the
+        integrated gyro, ``c`` an unknown hard-iron offset (times ``k``), ``k`` 1 for rad/s."""
+        t, gyro = self.s.t, self.s.data[:, 0:3]
+        tm, m = mag.t, mag.data
+        if len(t) < 2 or len(tm) < 2:
+            return []
+        # Window ends: the magnetometer samples at a grid of GYRO_MAG_WINDOW_S, where both streams are.
+        grid = np.arange(max(t[0], tm[0]), min(t[-1], tm[-1]), GYRO_MAG_WINDOW_S)
+        ends = np.unique(np.searchsorted(tm, grid))
+        ends = ends[tm[ends] <= t[-1]]
+        # Integrated gyro (each reading the mean rate over the interval that ends at it), at the ends.
+        cum = np.vstack([np.zeros(3), np.cumsum(gyro[1:] * np.diff(t)[:, None], axis=0)])
+        at = np.column_stack([np.interp(tm[ends], t, cum[:, k]) for k in range(3)])
+        theta = at[1:] - at[:-1]
+        i0, i1 = ends[:-1], ends[1:]
+        m0, m1 = m[i0], m[i1]
+        cos_turn = np.einsum("ij,ij->i", m0, m1) / np.maximum(_row_norms(m0) * _row_norms(m1), 1e-300)
+        use = (_row_norms(theta) > GYRO_MAG_MIN_ROTATION) & (cos_turn > np.cos(GYRO_MAG_MAX_TURN))
+        if np.count_nonzero(use) < GYRO_MAG_MIN_WINDOWS:
+            return []
+        theta, m_mid, dm = theta[use], 0.5 * (m0[use] + m1[use]), (m1 - m0)[use]
+        # Rows of the least-squares system, three per window: [-(theta x m), [theta x]] (k, c).
+        a = np.zeros((len(theta), 3, 4))
+        a[:, :, 0] = -np.cross(theta, m_mid)
+        tx, ty, tz = theta.T
+        a[:, 0, 2], a[:, 0, 3] = -tz, ty
+        a[:, 1, 1], a[:, 1, 3] = tz, -tx
+        a[:, 2, 1], a[:, 2, 2] = -ty, tx
+        a, b = a.reshape(-1, 4), dm.reshape(-1)
+        x, *_ = np.linalg.lstsq(a, b, rcond=None)
+        dof = max(len(b) - 4, 1)
+        sigma2 = float(np.sum((b - a @ x) ** 2)) / dof
+        try:
+            se = float(np.sqrt(sigma2 * np.linalg.inv(a.T @ a)[0, 0]))
+        except np.linalg.LinAlgError:
+            return []
+        k = float(x[0])
+        lo, hi = GYRO_SCALE_RANGE
+        if k + 3.0 * se < lo:
+            hint = (f"this looks like deg/s (the field turns {k:.3g} times the reported rotation; deg/s read "
+                    f"as rad/s gives {RAD_PER_DEG:.3g}): convert to rad/s, e.g. write the CSV header as "
+                    f"'gyro_x [deg/s]' to have the reader convert")
+        elif k - 3.0 * se > hi:
+            hint = (f"the field turns {k:.3g} times the reported rotation: check the gyroscope's unit "
+                    f"(rad/s labelled deg/s gives {1.0 / RAD_PER_DEG:.3g}) and scale factor")
+        else:
+            return []
+        # Point at the window with the largest reported rotation.
+        w = int(np.argmax(_row_norms(theta)))
+        i = int(np.clip(np.searchsorted(t, 0.5 * (tm[i0[use][w]] + tm[i1[use][w]])), 0, len(t) - 1))
+        return [
+            f"{self.at(i, 'gyro_x..gyro_z')}: the gyroscope's rotation does not match the magnetometer's "
+            f"over {len(theta)} windows of {GYRO_MAG_WINDOW_S:g} s (scale {k:.4g} ± {se:.2g}, expected 1 "
+            f"for rad/s); {hint}"
+        ]
 
     def mag(self) -> list[str]:
         norm = _row_norms(self.s.data)
