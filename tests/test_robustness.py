@@ -253,3 +253,19 @@ def test_streaming_equals_batch_bit_for_bit_with_mixed_rates_and_degenerate_samp
     assert np.array_equal(flags, batch["flags"])
     for flag in ("NOT_INITIALISED", "IMU_GAP", "MAG_DISTURBED", "MAG_USED"):
         assert np.any(flags & _core.FLAGS[flag]), flag
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_column_major_arrays_are_refused_not_read_as_rows(name: str) -> None:
+    """A column-major (Fortran-order) ``imu``, ``mag`` or ``gps`` array (``df.to_numpy()``,
+    ``a.T``) was read as if its memory were the rows: every sample scrambled, errors of 179 deg."""
+    t, imu, mag, q, t_gps, gps = rotating_body(n=300)
+    est = ESTIMATORS[name]()
+    for key, kw in [("imu", dict(imu=np.asfortranarray(imu))), ("mag", dict(mag=np.asfortranarray(mag))),
+                    ("gps", dict(gps=np.asfortranarray(gps)))]:
+        args = {**dict(t_imu=t, imu=imu, t_mag=t, mag=mag, t_gps=t_gps, gps=gps), **kw}
+        with pytest.raises(ValueError, match=rf"{key} must be C-contiguous.*np\.ascontiguousarray"):
+            est.process(**args)
+    # Nothing was consumed by the refused calls: the estimator still takes the first sample.
+    out = est.process(t, imu, t, mag, t_gps, gps)
+    assert np.array_equal(out["quat"], ESTIMATORS[name]().process(t, imu, t, mag, t_gps, gps)["quat"])

@@ -138,7 +138,12 @@ fn slice2_or_empty<'a>(name: &str, a: &'a Option<PyReadonlyArray2<'_, f64>>, wid
             if x.shape()[1] != width {
                 return Err(PyValueError::new_err(format!("{name} must have {width} columns, got {}", x.shape()[1])));
             }
-            x.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous")))
+            // `as_slice` also takes a column-major (Fortran-order) array, whose memory is not
+            // the rows: refuse it rather than read the columns as rows.
+            let contiguous = if x.is_c_contiguous() { x.as_slice().ok() } else { None };
+            contiguous.ok_or_else(|| {
+                PyValueError::new_err(format!("{name} must be C-contiguous (row-major): pass np.ascontiguousarray({name})"))
+            })
         }
         None => Ok(&[]),
     }
