@@ -54,6 +54,28 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSe
             p[(i, i)] += qb;
         }
     }
+    cap_angle_variances(p);
+}
+
+/// Largest variance of an Euler angle, rad²: beyond π the angle is unknown either way.
+const MAX_ANGLE_VAR: f64 = core::f64::consts::PI * core::f64::consts::PI;
+
+/// Caps the angle variances at [`MAX_ANGLE_VAR`] by scaling the row and column of each one
+/// above it (a congruence with a diagonal matrix: `P` stays positive semi-definite). Without it,
+/// body rates of ~1000 rad/s (absurd but finite input) made the linearised transition grow the
+/// covariance until it overflowed to inf.
+fn cap_angle_variances(p: &mut Matrix6<f64>) {
+    for i in 0..3 {
+        let v = p[(i, i)];
+        if v > MAX_ANGLE_VAR {
+            let k = (MAX_ANGLE_VAR / v).sqrt();
+            for j in 0..6 {
+                p[(i, j)] *= k;
+                p[(j, i)] *= k;
+            }
+            p[(i, i)] = MAX_ANGLE_VAR;
+        }
+    }
 }
 
 /// The Kalman covariance and its updates.
