@@ -57,13 +57,15 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSe
     cap_angle_variances(p);
 }
 
-/// Largest variance of an Euler angle, rad²: beyond π the angle is unknown either way.
-const MAX_ANGLE_VAR: f64 = core::f64::consts::PI * core::f64::consts::PI;
+/// Largest variance of an Euler angle, rad²: an overflow guard, not a statement about the angle
+/// (anything beyond π² means "unknown"). No real run reaches it (the Euler MPO, diverged on
+/// BROAD's hand-held trial 18, reaches 4e11 rad²), and one step's growth from it cannot overflow.
+const MAX_ANGLE_VAR: f64 = 1e100;
 
 /// Caps the angle variances at [`MAX_ANGLE_VAR`] by scaling the row and column of each one
 /// above it (a congruence with a diagonal matrix: `P` stays positive semi-definite). Without it,
-/// body rates of ~1000 rad/s (absurd but finite input) made the linearised transition grow the
-/// covariance until it overflowed to inf.
+/// a diverged MPO, or body rates of 1e3-1e100 rad/s (absurd but finite input), let the
+/// linearised transition grow the covariance until it overflowed to inf and NaN.
 fn cap_angle_variances(p: &mut Matrix6<f64>) {
     for i in 0..3 {
         let v = p[(i, i)];
