@@ -80,18 +80,31 @@ impl Default for AidingSettings {
 }
 
 impl AidingSettings {
+    /// Whether the specific force `f` (m/s^2) can be levelled on: its norm within
+    /// `accel_reject` of gravity. Roll and pitch from a sample in free fall or a shock are
+    /// arbitrary (a zero reading gives roll 180°), so the estimators do not start from one.
+    pub fn can_level(&self, f: &Vector3<f64>) -> bool {
+        (f.norm() - self.gravity).abs() <= self.accel_reject
+    }
+
     /// Checks every value, naming the first invalid one.
     pub fn validate(&self) -> Result<(), &'static str> {
         let finite = [
-            self.gravity,
-            self.accel_reject,
-            self.accel_soft,
-            self.gps_timeout,
-            self.gps_min_speed,
-            self.declination,
+            (self.gravity, "gravity must be finite (m/s^2)"),
+            (self.accel_reject, "accel_reject must be finite (m/s^2)"),
+            (self.accel_soft, "accel_soft must be finite (m/s^2)"),
+            (self.gps_timeout, "gps_timeout must be finite (s)"),
+            (self.gps_min_speed, "gps_min_speed must be finite (m/s)"),
         ];
-        if finite.iter().chain(self.heading_correction.iter()).any(|v| !v.is_finite()) {
-            return Err("aiding settings must be finite");
+        if let Some(&(_, msg)) = finite.iter().find(|(v, _)| !v.is_finite()) {
+            return Err(msg);
+        }
+        if self.heading_correction.iter().any(|v| !v.is_finite()) {
+            return Err("heading_correction must be 5 finite numbers (rad)");
+        }
+        // A declination beyond ±π rad is not an angle east of north but one given in degrees.
+        if !(self.declination.abs() <= core::f64::consts::PI) {
+            return Err("declination must be within ±π rad (east positive; was it given in degrees?)");
         }
         if self.gravity <= 0.0 {
             return Err("gravity must be positive (m/s^2)");

@@ -54,6 +54,30 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSe
             p[(i, i)] += qb;
         }
     }
+    cap_angle_variances(p);
+}
+
+/// Largest variance of an Euler angle, rad²: an overflow guard, not a statement about the angle
+/// (anything beyond π² means "unknown"). No real run reaches it (the Euler MPO, diverged on
+/// BROAD's hand-held trial 18, reaches 4e11 rad²), and one step's growth from it cannot overflow.
+const MAX_ANGLE_VAR: f64 = 1e100;
+
+/// Caps the angle variances at [`MAX_ANGLE_VAR`] by scaling the row and column of each one
+/// above it (a congruence with a diagonal matrix: `P` stays positive semi-definite). Without it,
+/// a diverged MPO, or body rates of 1e3-1e100 rad/s (absurd but finite input), let the
+/// linearised transition grow the covariance until it overflowed to inf and NaN.
+fn cap_angle_variances(p: &mut Matrix6<f64>) {
+    for i in 0..3 {
+        let v = p[(i, i)];
+        if v > MAX_ANGLE_VAR {
+            let k = (MAX_ANGLE_VAR / v).sqrt();
+            for j in 0..6 {
+                p[(i, j)] *= k;
+                p[(j, i)] *= k;
+            }
+            p[(i, i)] = MAX_ANGLE_VAR;
+        }
+    }
 }
 
 /// The Kalman covariance and its updates.

@@ -39,7 +39,7 @@ use crate::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDe
 use crate::driver::{flags, Estimator, Output};
 use crate::fmath::{atan2, cos, sin, sqrt};
 use crate::kinematics::propagate_quat;
-use crate::measurement::tilt_from_accel;
+use crate::measurement::{has_heading, tilt_from_accel};
 use crate::settings::NoiseSettings;
 use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
 
@@ -48,7 +48,8 @@ use crate::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_
 pub mod es_flags {
     /// Rest detected: the gyro reading measured the bias.
     pub const REST: u32 = 1 << 14;
-    /// The magnetometer disagreed with the learned field (norm or dip) and was not used.
+    /// The magnetometer disagreed with the learned field (norm or dip), or had (next to) no
+    /// horizontal part ([`crate::measurement::MIN_HORIZONTAL_FIELD`]), and was not used.
     pub const MAG_DISTURBED: u32 = 1 << 15;
     /// A new magnetic field was accepted as the reference.
     pub const MAG_NEW_FIELD: u32 = 1 << 16;
@@ -75,6 +76,9 @@ pub struct EsSettings {
     /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
     /// to the reference system): causal, and the filter's own state is not changed.
     pub output_lead: f64,
+    /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
+    /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
+    pub max_imu_gap: f64,
 }
 
 impl Default for EsSettings {
@@ -87,6 +91,7 @@ impl Default for EsSettings {
             mag_vector: false,
             gate_timeout: 2.0,
             output_lead: 0.0,
+            max_imu_gap: 1.0,
         }
     }
 }
@@ -104,7 +109,7 @@ impl EsSettings {
         self.disturbance.validate()?;
         self.noise.validate()?;
         crate::settings::check_ranges(
-            &[],
+            &[(self.max_imu_gap, "max_imu_gap must be positive (s)")],
             &[
                 (self.accel_lp_tau, "accel_lp_tau must be non-negative (s)"),
                 (self.gate_timeout, "gate_timeout must be non-negative (s)"),
@@ -310,8 +315,11 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         self.t = t;
         self.initialised = true;
         if let Some(m) = self.pending_mag.take() {
-            let nu = self.mag_heading_innovation(&m, &(self.c_bn * m));
-            self.set_heading(nu);
+            let m_n = self.c_bn * m;
+            if has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
+                let nu = self.mag_heading_innovation(&m, &m_n);
+                self.set_heading(nu);
+            }
         }
     }
 
@@ -453,11 +461,21 @@ fn interval(t: f64, last: f64, fallback: f64) -> f64 {
 
 impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let dt = t - self.t;
+        if self.initialised && dt > self.s.max_imu_gap {
+            // The motion during the outage is unknown: start afresh as at the start, keeping
+            // the gyro bias (which `initialise` leaves as it is).
+            self.initialised = false;
+            self.heading_set = false;
+            self.corr.set_heading_observed(false);
+            self.flags |= flags::IMU_GAP;
+        }
         if !self.initialised {
-            self.initialise(t, gyro, accel);
+            if self.s.aiding.can_level(accel) {
+                self.initialise(t, gyro, accel);
+            }
             return;
         }
-        let dt = t - self.t;
         let w = gyro - self.bias;
         self.rate = w;
         if dt > 0.0 {
@@ -534,6 +552,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         let dt = interval(t, self.t_mag, 0.01);
         self.t_mag = t;
         let m_n = self.c_bn * mag;
+        if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
+            self.flags |= es_flags::MAG_DISTURBED;
+            return;
+        }
         let verdict = self.mag_monitor.check(&self.s.disturbance, t, &m_n, self.rate.norm());
         let nu = self.mag_heading_innovation(mag, &m_n);
         if !self.heading_set {

@@ -17,7 +17,7 @@ use crate::driver::{flags, Estimator, Output};
 use crate::fmath::sqrt;
 use crate::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::rotation::euler_from_quat_near;
-use crate::measurement::tilt_from_accel;
+use crate::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
 use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
 use crate::settings::NoiseSettings;
 
@@ -37,6 +37,9 @@ pub struct FilterSettings {
     /// vehicle turns, so the gate is for a field-calibrated magnetometer (`estimate` turns it on
     /// with an ellipsoid or vector calibration).
     pub mag_gate: DisturbanceSettings,
+    /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
+    /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
+    pub max_imu_gap: f64,
 }
 
 impl Default for FilterSettings {
@@ -46,6 +49,7 @@ impl Default for FilterSettings {
             noise: NoiseSettings::default(),
             gate_recover: 200,
             mag_gate: DisturbanceSettings { mag_rejection: false, ..Default::default() },
+            max_imu_gap: 1.0,
         }
     }
 }
@@ -55,7 +59,8 @@ impl FilterSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
-        self.noise.validate()
+        self.noise.validate()?;
+        crate::settings::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
     }
 }
 
@@ -213,12 +218,6 @@ impl<C: Correction> EulerFilter<C> {
         &self.trig
     }
 
-    /// Calibrated heading (rad) of the field `m` at the current roll and pitch.
-    fn mag_heading(&mut self, m: &Vector3<f64>) -> f64 {
-        let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
-        self.aiding.heading_sin_cos(m, roll, pitch)
-    }
-
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
         let s = &self.s;
@@ -228,14 +227,19 @@ impl<C: Correction> EulerFilter<C> {
         if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
             ti = ti.max(MOVING_START_TILT_SIGMA);
         }
-        self.x = Vector6::new(roll, pitch, 0.0, 0.0, 0.0, 0.0);
+        // The gyro bias (zero at the start) is kept by a restart after an IMU outage: a slow
+        // quantity that the outage does not change.
+        self.x = Vector6::new(roll, pitch, 0.0, self.x[3], self.x[4], self.x[5]);
         let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
         let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
         self.corr.init(&self.s, &p0);
         self.t = t;
         self.initialised = true;
         if let Some(m) = self.pending_mag.take() {
-            self.set_heading(self.aiding.heading(&m, roll, pitch));
+            let (hx, hy) = horizontal_field(&m, roll, pitch);
+            if has_heading(hx, hy, m.norm_squared()) {
+                self.set_heading(self.aiding.heading(&m, roll, pitch));
+            }
         }
     }
 
@@ -298,11 +302,19 @@ impl<C: Correction> EulerFilter<C> {
 
 impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let dt = t - self.t;
+        if self.initialised && dt > self.s.max_imu_gap {
+            // The motion during the outage is unknown: start afresh as at the start.
+            self.initialised = false;
+            self.heading_set = false;
+            self.flags |= flags::IMU_GAP;
+        }
         if !self.initialised {
-            self.initialise(t, gyro, accel);
+            if self.s.aiding.can_level(accel) {
+                self.initialise(t, gyro, accel);
+            }
             return;
         }
-        let dt = t - self.t;
         let w = gyro - Vector3::new(self.x[3], self.x[4], self.x[5]);
         self.rate = w;
         if dt > 0.0 {
@@ -366,7 +378,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         let dt_mag = self.intervals[HEADING].tick(t);
-        let yaw = self.mag_heading(mag);
+        let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
+        let (hx, hy) = horizontal_field_sin_cos(mag, roll, pitch);
+        if !has_heading(hx, hy, mag.norm_squared()) {
+            self.flags |= MagVerdict::Disturbed.flags().0;
+            return;
+        }
+        let yaw = self.aiding.heading_sin_cos(mag, roll, pitch);
         let verdict = if self.s.mag_gate.mag_rejection {
             let m_n = self.trig().dcm() * mag;
             self.mag_monitor.check(&self.s.mag_gate, t, &m_n, self.rate.norm())

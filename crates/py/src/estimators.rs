@@ -138,7 +138,12 @@ fn slice2_or_empty<'a>(name: &str, a: &'a Option<PyReadonlyArray2<'_, f64>>, wid
             if x.shape()[1] != width {
                 return Err(PyValueError::new_err(format!("{name} must have {width} columns, got {}", x.shape()[1])));
             }
-            x.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous")))
+            // `as_slice` also takes a column-major (Fortran-order) array, whose memory is not
+            // the rows: refuse it rather than read the columns as rows.
+            let contiguous = if x.is_c_contiguous() { x.as_slice().ok() } else { None };
+            contiguous.ok_or_else(|| {
+                PyValueError::new_err(format!("{name} must be C-contiguous (row-major): pass np.ascontiguousarray({name})"))
+            })
         }
         None => Ok(&[]),
     }
@@ -239,7 +244,18 @@ fn apply_settings<S>(
     if let Some(kw) = kwargs {
         for (k, v) in kw.iter() {
             let key: String = k.extract()?;
-            if !set(s, &key, &v)? {
+            // A value of the wrong type fails in the extraction with a TypeError or OverflowError
+            // that names neither the setting nor the value: say both, as a ValueError like every
+            // other invalid setting.
+            let known = set(s, &key, &v).map_err(|e| {
+                if e.is_instance_of::<PyValueError>(v.py()) {
+                    e
+                } else {
+                    let value = v.repr().map_or_else(|_| "?".to_string(), |r| r.to_string());
+                    PyValueError::new_err(format!("invalid {kind} setting {key} = {value}: {e}"))
+                }
+            })?;
+            if !known {
                 return Err(PyValueError::new_err(format!(
                     "unknown {kind} setting {key:?}; valid settings: {}",
                     names.join(", ")
@@ -330,7 +346,7 @@ settings_table!(
 
 settings_table!(
     EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
-    [gate_recover],
+    [gate_recover, max_imu_gap],
     |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_noise(&mut s.noise, k, v)? || set_mag_gate(&mut s.mag_gate, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
     },
@@ -540,6 +556,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         ("NOT_INITIALISED", f::NOT_INITIALISED),
         ("GPS_ACCEL_USED", f::GPS_ACCEL_USED),
         ("GPS_ACCEL_GATED", f::GPS_ACCEL_GATED),
+        ("IMU_GAP", f::IMU_GAP),
     ] {
         fl.set_item(name, bit)?;
     }
@@ -559,7 +576,7 @@ settings_table!(
 
 settings_table!(
     ES_NAMES, set_es, es_to_dict, EsSettings,
-    [accel_lp_tau, mag_vector, gate_timeout, output_lead],
+    [accel_lp_tau, mag_vector, gate_timeout, output_lead, max_imu_gap],
     |s: &mut EsSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_noise(&mut s.noise, k, v)? || set_disturbance(&mut s.disturbance, k, v)? {
             Ok(true)
