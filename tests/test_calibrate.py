@@ -443,3 +443,21 @@ def test_cli_calibrate(drives, tmp_path, capsys):
     assert main(["calibrate", "harmonic", str(path), "-o", str(out), "--reference", "gps",
                  "--min-speed", "1000"]) == 2
     assert "too few samples" in capsys.readouterr().err
+
+
+def test_mpo_weighs_a_harmonic_heading_less_on_an_aircraft(drives):
+    """Only the MPO, only on an aircraft and only with the heading-only (harmonic) calibration;
+    the field calibrations and the car keep the default heading weight."""
+    from mpo_ahrs.estimate import MPO_HARMONIC_FLIGHT_HEADING_NOISE, calibration_settings, make_estimator
+
+    cal_log, _ = drives[PAIRS[0]]
+    harmonic, vector = calibrate_harmonic(cal_log, "gps"), calibrate_vector(cal_log, "ref")
+    default = make_estimator("mpo", {}).settings()["heading_noise"]
+    flight, car = {**cal_log.meta, "vehicle": "flight"}, {**cal_log.meta, "vehicle": "car"}
+
+    def weight(est, cal, meta):
+        return make_estimator(est, meta, calibration_settings(cal, est, meta)).settings()["heading_noise"]
+
+    assert weight("mpo", harmonic, flight) == MPO_HARMONIC_FLIGHT_HEADING_NOISE != default
+    assert weight("mpo", harmonic, car) == weight("mpo", vector, flight) == weight("mpo", None, flight) == default
+    assert weight("ekf", harmonic, flight) == make_estimator("ekf", {}).settings()["heading_noise"]

@@ -23,15 +23,18 @@ __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "esti
 ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo, "eskf": _core.PyEskf, "esmpo": _core.PyEsmpo}
 
 
-#: The MPO's weights per vehicle, tuned on seeds 0-99: ``q_scale`` multiplies ``Q`` (bench/tune.py
-#: --estimator mpo, distortion off): a car's per-sample levelling prefers a smoother gain, an
-#: aircraft's 1 Hz GPS tilt a quicker one. In flight the quicker gain would follow a calibrated
-#: magnetometer's slow residual (degrees in banked turns) just as quickly, and no gain can both
-#: track the GPS tilt and ignore it, as the EKF's covariance does: the heading weight
-#: ``heading_noise`` (rad) is raised instead, chosen on 20 seeds by the sum of the mean roll, pitch and yaw errors
-#: with distortion on and harmonic calibration as in ``mpo-ahrs paper``, and with distortion off
-#: (README, "The MPO").
-MPO_VEHICLE = {"car": {"q_scale": 3.0}, "flight": {"q_scale": 100.0, "heading_noise": 3.5}}
+#: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's
+#: per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker one.
+MPO_Q_SCALE = {"car": 3.0, "flight": 100.0}
+
+#: The MPO's heading weight (rad) on an aircraft whose magnetometer is corrected by a harmonic
+#: (heading-only) calibration. Five terms cannot represent the vertical hard iron that banked
+#: turns expose (degrees of slow residual), and the quick gain that follows the GPS tilt follows
+#: that residual just as quickly: no fixed gain can do one without the other, as the EKF's
+#: covariance does. Chosen on seeds 0-95 step 5, distorted and calibrated as in ``mpo-ahrs
+#: paper`` (README, "The MPO"); with a field calibration or an undistorted magnetometer the
+#: default weight stays, since there it would cost accuracy.
+MPO_HARMONIC_FLIGHT_HEADING_NOISE = 5.0
 
 
 def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[str, Any]:
@@ -58,8 +61,8 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
         # A reader that found the magnetometer uncalibrated (UMN Thor): heading then comes from
         # GPS, as in the onboard GPS/INS, unless the user passes a calibration.
         s["use_mag"] = False
-    if estimator == "mpo":
-        s.update(MPO_VEHICLE.get(vehicle, {}))
+    if estimator == "mpo" and vehicle in MPO_Q_SCALE:
+        s["q_scale"] = MPO_Q_SCALE[vehicle]
     return s
 
 
@@ -74,9 +77,10 @@ FIELD_GATE: dict[str, Any] = {"mag_rejection": True, "mag_norm_tol": 0.005, "mag
                               "mag_lp_tau": 0.5, "mag_undisturbed_time": 5.0}
 
 
-def calibration_settings(cal: Any, estimator: str = "ekf") -> dict[str, Any]:
+def calibration_settings(cal: Any, estimator: str = "ekf", meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Estimator settings that apply a magnetometer calibration inside the core: the harmonic
-    (swinging) model corrects the heading (SYSTEM.md (15)); an ellipsoid calibration corrects
+    (swinging) model corrects the heading (SYSTEM.md (15)), and on an aircraft (``meta``) the
+    MPO weighs it less (``MPO_HARMONIC_FLIGHT_HEADING_NOISE``); an ellipsoid calibration corrects
     the field vector instead (see ``apply_calibration``) and turns on the field gate
     ``FIELD_GATE`` of the Euler filters ("ekf", "mpo"; their ``mag_gate``, off for a raw field,
     whose norm varies too much). The error-state filters keep their own disturbance settings."""
@@ -86,7 +90,10 @@ def calibration_settings(cal: Any, estimator: str = "ekf") -> dict[str, Any]:
         return {}
     # A calibrated magnetometer is used even where the log flags the raw one as uncalibrated.
     if isinstance(cal, HarmonicCalibration):
-        return {"use_mag": True, "heading_correction": [float(c) for c in cal.coefficients]}
+        out: dict[str, Any] = {"use_mag": True, "heading_correction": [float(c) for c in cal.coefficients]}
+        if estimator == "mpo" and (meta or {}).get("vehicle") == "flight":
+            out["heading_noise"] = MPO_HARMONIC_FLIGHT_HEADING_NOISE
+        return out
     return {"use_mag": True, **(FIELD_GATE if estimator in ("ekf", "mpo") else {})}
 
 
@@ -166,7 +173,7 @@ def estimate(
     """
     cal = _load_cal(mag_cal)
     log = apply_calibration(log, cal)
-    est = make_estimator(estimator, log.meta, {**calibration_settings(cal, estimator), **(settings or {})})
+    est = make_estimator(estimator, log.meta, {**calibration_settings(cal, estimator, log.meta), **(settings or {})})
     res = EstimateResult(log.t_imu, _feed(est, log))
     out = _result_log(log, res, estimator, est.settings())
     return out, res
@@ -213,7 +220,6 @@ def estimate_file(
     from .io import LogWriter, iter_log_chunks
 
     cal = _load_cal(mag_cal)
-    settings = {**calibration_settings(cal, estimator), **(settings or {})}
     chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples)
     counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
     writer = None
@@ -222,7 +228,8 @@ def estimate_file(
     try:
         for chunk in chunks:
             if est is None:
-                est = make_estimator(estimator, chunk.meta, settings)
+                est = make_estimator(estimator, chunk.meta, {**calibration_settings(cal, estimator, chunk.meta),
+                                                              **(settings or {})})
                 meta = _result_meta(chunk.meta, estimator, est.settings())
                 kinds = ["est"] + (["ref"] if "ref" in chunk else [])
                 writer = LogWriter(out_path, kinds, meta)
