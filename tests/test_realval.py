@@ -196,3 +196,14 @@ def test_mpo_agrees_with_the_thor_gps_ins(thor_mpo_comparison):
     keep = (a.errors.t >= t0) & (a.errors.t <= t1)
     assert np.sqrt(np.mean(a.errors.angle("roll")[keep] ** 2)) == pytest.approx(a.rms_deg["roll"], rel=1e-9)
     assert a.flag_counts["GPS_ACCEL_USED"] > 20 * a.flag_counts["GPS_ACCEL_GATED"]
+
+
+def test_error_state_filters_on_real_logs(sample_log):
+    """`compare --estimator eskf esmpo`: the all-attitude filters through the same rule; on the
+    PX4 sample within the bounds, on Thor (no magnetometer: heading from the GPS track) the ESKF
+    within them too."""
+    assert main(["compare", str(SAMPLE), "--estimator", "eskf", "esmpo", "--json"]) == 0
+    for name, a in compare_log(sample_log, ["eskf", "esmpo"]).agreements.items():
+        assert all(a.within_bounds().values()), (name, a.rms_deg)
+    thor = compare_log(read_log(FILES["umn_thor"]), ["eskf"]).agreements["eskf"]
+    assert all(thor.within_bounds().values()), thor.rms_deg
