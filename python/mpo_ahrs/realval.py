@@ -323,9 +323,9 @@ def _cmd_compare(a: argparse.Namespace) -> int:
 
 
 def register_cli(subparsers: Any) -> None:
-    """Add ``mpo-ahrs compare LOG [--estimator ekf mpo] [--plots DIR] [--json]``."""
+    """Add ``mpo-ahrs compare LOG [--estimator ekf mpo eskf esmpo] [--plots DIR] [--json]``."""
     c = subparsers.add_parser(
-        "compare", help="run EKF and MPO on a real log and compare with its onboard estimate or ground truth",
+        "compare", help="run the estimators (EKF and MPO by default) on a real log and compare with its onboard estimate or ground truth",
         description="Validation on a real recording: run the estimators with the same settings as for every log "
         "(the log's vehicle kind and declination; a magnetometer the reader flags as uncalibrated is not used, "
         "the GPS then gives the heading) and report the RMS roll/pitch/yaw difference (deg) from the log's "
