@@ -179,6 +179,24 @@ def test_cache_resumes_and_survives_torn_files(tmp_path: Path, broad_paths: list
     assert Job.make("vqf", True, {"tauAcc": 3.0}, paths[0]).key() != Job.make("vqf", False, {}, paths[0]).key()
 
 
+def test_cache_key_follows_the_core_and_the_python_sources(tmp_path: Path) -> None:
+    """Our runs' version (part of every cache key) changes with the compiled core and with any
+    Python source of the package (the settings it adds), not with other files."""
+    core, pkg = tmp_path / "core.so", tmp_path / "pkg"
+    (pkg / "sub").mkdir(parents=True)
+    core.write_bytes(b"core v1")
+    (pkg / "estimate.py").write_text("X = 1\n")
+    (pkg / "sub" / "a.py").write_text("Y = 2\n")
+    base = algorithms.code_digest(core, pkg)
+    (pkg / "notes.txt").write_text("not code")
+    assert algorithms.code_digest(core, pkg) == base
+    (pkg / "sub" / "a.py").write_text("Y = 3\n")
+    edited = algorithms.code_digest(core, pkg)
+    core.write_bytes(b"core v2")
+    assert len({base, edited, algorithms.code_digest(core, pkg)}) == 3
+    assert algorithms.version("ekf").startswith("core-") and algorithms.version("ekf") == algorithms.version("mpo")
+
+
 def test_tagp_on_dask_matches_in_process(tmp_path: Path, broad_paths: list[Path]) -> None:
     """The quick VQF grid on a local Dask cluster of one worker, and on an existing cluster given by
     its scheduler address: the same optimum as in this process, no worse than the defaults (which are

@@ -214,12 +214,27 @@ def canonical_params(name: str, nine_d: bool, params: Mapping[str, Any]) -> dict
 
 @functools.cache
 def version(name: str) -> str:
-    """The version of what computes ``name``: the peer's package version, or for ours the
-    package version and a digest of the compiled core (a rebuild invalidates cached results)."""
+    """The version of what computes ``name``: the peer's package version, or for ours a digest
+    of the compiled core and of the Python package's sources (the settings it adds, such as the
+    vehicle settings of ``estimate``): a rebuild or an edit invalidates cached results."""
     alg = ALGORITHMS[name]
     if alg.dist is not None:
         return importlib.metadata.version(alg.dist)
+    return f"core-{_ours_digest()}"
+
+
+@functools.lru_cache(maxsize=1)
+def _ours_digest() -> str:
     from .. import _core
 
-    digest = hashlib.sha256(Path(_core.__file__).read_bytes()).hexdigest()[:16]
-    return f"core-{digest}"
+    return code_digest(Path(_core.__file__), Path(__file__).resolve().parents[1])
+
+
+def code_digest(core: Path, package: Path) -> str:
+    """Digest of the compiled core ``core`` and of every ``.py`` file under ``package`` (with
+    their relative paths)."""
+    h = hashlib.sha256(core.read_bytes())
+    for source in sorted(package.rglob("*.py")):
+        h.update(str(source.relative_to(package)).encode())
+        h.update(source.read_bytes())
+    return h.hexdigest()[:16]
