@@ -114,10 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run an estimator over a log, streaming it in chunks so that memory stays "
                        "bounded; writes the estimate (body-to-NED quaternion, gyro bias) and the log's reference.")
     e.add_argument("log", help="input log (our .csv/.h5, or a supported foreign format)")
-    e.add_argument("--estimator", default="ekf", choices=["ekf", "mpo", "eskf", "esmpo"],
+    from . import _core
+    from .estimate import ESTIMATORS
+
+    e.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS),
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
                    "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
-    from . import _core
 
     mpo, esmpo = _core.PyMpo().settings(), _core.PyEsmpo().settings()
     e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s "

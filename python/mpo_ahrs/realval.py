@@ -333,7 +333,9 @@ def register_cli(subparsers: Any) -> None:
         "marks it. Bounds: roll and pitch 2°, yaw 5°. Also prints reference checks independent of our "
         "estimators (tilt at rest against the accelerometer, heading against the GPS track on straight runs).")
     c.add_argument("log", help="a log with a reference attitude (PX4 ULog, UMN Thor MAT, our .h5/.csv, ...)")
-    c.add_argument("--estimator", nargs="+", default=["ekf", "mpo"], choices=["ekf", "mpo", "eskf", "esmpo"],
+    from .estimate import ESTIMATORS
+
+    c.add_argument("--estimator", nargs="+", default=["ekf", "mpo"], choices=list(ESTIMATORS),
                    help="estimators to run (default: ekf mpo; eskf and esmpo are the all-attitude ones)")
     c.add_argument("--skip", type=float, default=SKIP_S, help=f"seconds ignored after the start (default {SKIP_S:g})")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -214,6 +214,13 @@ impl MpoCorrection {
         &self.l
     }
 
+    /// A direct measurement of state `i` arrived, every `dt` s: its kind is present.
+    fn measured(&mut self, i: usize, dt: f64) {
+        let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
+        self.seen_dt[k] = dt;
+        self.since[k] = 0.0;
+    }
+
     fn present(&self, kind: usize) -> bool {
         self.since[kind] <= ABSENT_AFTER.max(3.0 * self.seen_dt[kind])
     }
@@ -366,13 +373,11 @@ impl Correction for MpoCorrection {
 
     fn withheld(&mut self, i: usize, dt: f64) {
         // Measured, if not used: the kind stays in the design (not absent).
-        let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
-        self.seen_dt[k] = dt;
-        self.since[k] = 0.0;
+        self.measured(i, dt);
     }
 
     fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
-        self.withheld(i, dt);
+        self.measured(i, dt);
         let g = self.correct(i, 1.0, r, dt);
         let mut h = nalgebra::RowVector6::zeros();
         h[i] = 1.0;
