@@ -24,7 +24,7 @@ from mpo_ahrs.io import (
     read_log,
     write_log,
 )
-from mpo_ahrs.io import csvlog
+from mpo_ahrs.io import _table, csvlog
 from mpo_ahrs.log import STREAMS, LogError, SensorLog
 
 FORMATS = ["csv", "h5"]
@@ -263,8 +263,8 @@ ROW = "0.01,0.1,0.2,0.3,0,0,-9.8"
     "text,expected",
     [
         (
-            "time [s],gyro_x [rpm],gyro_y [rad/s]\n",
-            ["bad.csv line 1", "'gyro_x [rpm]'", "'rpm'", "rad/s, deg/s"],
+            "time [s],gyro_x [furlong/s],gyro_y [rad/s]\n",
+            ["bad.csv line 1", "'gyro_x [furlong/s]'", "'furlong/s'", "rad/s, deg/s"],
         ),
         ("time [s],temp [C]\n", ["bad.csv line 1", "unknown column 'temp [C]'"]),
         ("time [s],gyro_x\n", ["bad.csv line 1", "'gyro_x' has no unit", "gyro_x [rad/s]"]),
@@ -310,6 +310,10 @@ ROW = "0.01,0.1,0.2,0.3,0,0,-9.8"
         ),
         (f"#no colon\n{IMU_HEADER}\n{ROW}\n", ["bad.csv line 1", "'# key: value'"]),
         (f"{IMU_HEADER}\n", ["bad.csv", "header but no data rows"]),
+        (
+            "time [min],gyro_x [rad/s]\n0,1\n",
+            ["bad.csv line 1", "'time [min]'", "unknown time unit 'min'", "s, ms, us"],
+        ),
     ],
 )
 def test_malformed_csv_is_reported_with_line_and_column(tmp_path, text, expected):
@@ -321,7 +325,7 @@ def test_malformed_csv_is_reported_with_line_and_column(tmp_path, text, expected
 @pytest.mark.parametrize(
     "text,expected",
     [
-        ("time [ms],gyro_x [rad/s]\n0,1\n", ["h.csv line 1", "first column must be 'time [s]'"]),
+        ("tijd [s],gyro_x [rad/s]\n0,1\n", ["h.csv line 1", "first column must be the time"]),
         ("# meta: {}\n", ["h.csv", "no header line"]),
     ],
 )
@@ -588,7 +592,7 @@ def test_chunked_hdf5_memory_is_bounded_by_the_chunk(tmp_path):
 
 def test_chunked_csv_memory_is_bounded_by_the_chunk(tmp_path, monkeypatch):
     # Small parse blocks, so that the parser's constant buffer does not hide the chunk's share.
-    monkeypatch.setattr(csvlog, "BLOCK_ROWS", 500)
+    monkeypatch.setattr(_table, "BLOCK_BYTES", 40_000)  # about 500 rows
     log = multirate_log(seconds=100.0)  # 10 000 IMU rows, ~25 000 samples
     path = tmp_path / "long.csv"
     write_log(log, path)

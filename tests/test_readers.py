@@ -818,15 +818,15 @@ def test_mapped_csv_errors(tmp_path):
     p, _ = write_mapped(tmp_path)
     with pytest.raises(LogError, match=r"data.csv: line 1: no column 'nope'"):
         read_mapped_csv(p, mapping={"time": "nope", "imu": {"gyro": ["gx", "gy", "gz"], "accel": ["ax", "ay", "az"]}})
-    with pytest.raises(LogError, match="gyro_unit = 'rpm'"):
-        read_mapped_csv(p, mapping={"time": "t_ms", "imu": {"gyro": ["gx", "gy", "gz"], "gyro_unit": "rpm",
+    with pytest.raises(LogError, match="gyro_unit = 'furlong/s': one of rad/s, deg/s"):
+        read_mapped_csv(p, mapping={"time": "t_ms", "imu": {"gyro": ["gx", "gy", "gz"], "gyro_unit": "furlong/s",
                                                             "accel": ["ax", "ay", "az"]}})
     lines = p.read_text().splitlines()
     cells = lines[4].split(",")  # file line 5: data row 3, a magnetometer row
     cells[8] = ""
     lines[4] = ",".join(cells)
     p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(LogError, match=r"data.csv: line 5: stream 'mag' has some of its columns empty"):
+    with pytest.raises(LogError, match=r"data.csv: line 5, column 'my': stream 'mag' is incomplete"):
         read_foreign(p)
     bare = tmp_path / "bare.csv"
     bare.write_text("a,b\n1,2\n")

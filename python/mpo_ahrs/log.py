@@ -14,12 +14,35 @@ frames or units.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-__all__ = ["STREAMS", "Stream", "SensorLog", "LogError"]
+__all__ = ["STREAMS", "UNITS", "G0", "VEHICLES", "Stream", "SensorLog", "LogError"]
+
+#: Standard gravity, m/s^2 per g.
+G0 = 9.80665
+
+#: For each unit used inside a log (those of ``STREAMS``, seconds, radians), the unit names that
+#: files may use and their factor to it: the one table behind every header and mapping unit.
+UNITS: dict[str, dict[str, float]] = {
+    "s": {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "ns": 1e-9},
+    "rad/s": {"rad/s": 1.0, "deg/s": math.pi / 180.0, "rpm": 2.0 * math.pi / 60.0, "mrad/s": 1e-3},
+    "m/s^2": {"m/s^2": 1.0, "m/s2": 1.0, "g": G0, "mg": 1e-3 * G0},
+    "uT": {"uT": 1.0, "µT": 1.0, "T": 1e6, "mT": 1e3, "nT": 1e-3, "G": 100.0, "gauss": 100.0,
+           "mG": 0.1},
+    "deg": {"deg": 1.0, "rad": 180.0 / math.pi, "1e-7deg": 1e-7},
+    "rad": {"rad": 1.0, "deg": math.pi / 180.0},
+    "m": {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "ft": 0.3048},
+    "m/s": {"m/s": 1.0, "cm/s": 1e-2, "mm/s": 1e-3, "km/h": 1.0 / 3.6, "knot": 1852.0 / 3600.0,
+            "kn": 1852.0 / 3600.0, "mph": 0.44704},
+    "1": {"1": 1.0},
+}
+
+#: Vehicle kinds a log may declare (``meta["vehicle"]``).
+VEHICLES = ("car", "flight", "unknown")
 
 
 class LogError(ValueError):

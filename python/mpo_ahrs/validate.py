@@ -9,6 +9,10 @@ Checks (all vectorised, a few passes over each stream):
 * required streams present and non-empty (``imu`` by default);
 * timestamps and data finite (no NaN/inf);
 * timestamps strictly increasing per stream (within a log and across chunk boundaries);
+* a clock in the unit it claims: an IMU or magnetometer stream whose median interval makes a rate
+  no such sensor has (below ``SENSOR_RATE_HZ[0]`` or above ``[1]``) is a clock in another unit
+  (milliseconds read as seconds, or the reverse), and every stream must overlap the IMU's time span
+  (streams on different clocks need a declared offset);
 * no gap larger than ``max(10 x median interval, 1 s)`` in a stream whose median interval is below
   1 s, unless ``max_gap_s`` says which gaps to accept (e.g. GPS outages);
 * magnitudes that betray wrong units: accelerometer (m/s^2, not g), gyroscope (rad/s, not deg/s),
@@ -28,15 +32,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .log import STREAMS, LogError, SensorLog, Stream
+from .log import G0, STREAMS, LogError, SensorLog, Stream
 
 __all__ = ["validate_log", "ChunkValidator", "Locate", "G0", "RAD_PER_DEG"]
 
 #: ``locate(stream_kind, sample_index) -> "line 1234"``: where a sample sits in its file.
 Locate = Callable[[str, int], str]
 
-#: Standard gravity, m/s^2 per g (the factor between the two accelerometer units).
-G0 = 9.80665
 RAD_PER_DEG = np.pi / 180.0
 
 # Gap rule: a gap is an error above max(GAP_FACTOR x median interval, GAP_FLOOR_S), and only checked
@@ -64,6 +66,10 @@ GYRO_MAG_MIN_ROTATION = 0.02
 GYRO_MAG_MAX_TURN = 0.3
 GYRO_MAG_MIN_WINDOWS = 20
 GYRO_SCALE_RANGE = (0.1, 10.0)
+# Sample rates of real IMUs and magnetometers: a median interval outside 1/SENSOR_RATE_HZ is a clock
+# in another unit (ms read as s makes a 100 Hz IMU 0.1 Hz).
+SENSOR_RATE_HZ = (2.0, 100_000.0)
+CLOCK_UNITS = {"ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 # GPS: ground vehicles and small aircraft stay far below 400 m/s.
 GPS_SPEED_MAX = 400.0
 QUAT_NORM_TOL = 1e-3
@@ -74,6 +80,7 @@ class _StreamState:
     """What a validator remembers about a stream between chunks."""
 
     count: int = 0  # samples seen so far: the global index of the next chunk's first sample
+    first_t: float = np.nan
     last_t: float = np.nan
     last_where: str = ""
     ref_intervals: int = 0  # number of intervals behind ``median_dt`` (the largest chunk so far)
@@ -102,10 +109,13 @@ class ChunkValidator:
         self.max_gap_s = max_gap_s
         self.required = tuple(required)
         self._state: dict[str, _StreamState] = {}
+        # Where each stream's time column is, as the reader names it (meta "time_columns").
+        self.time_columns: dict[str, str] = {}
 
     def check(self, chunk: SensorLog, locate: Locate | None = None) -> SensorLog:
         """Validate ``chunk``; return it unchanged or raise ``LogError`` listing every problem."""
         problems: list[str] = []
+        self.time_columns.update(chunk.meta.get("time_columns", {}))
         for kind in self.required:
             if kind not in chunk:
                 problems.append(
@@ -123,6 +133,8 @@ class ChunkValidator:
             problems += checks["imu"].gyro_against_mag(chunk["mag"])
         for kind, check in checks.items():
             n = len(check.s)
+            if n and check.state.count == 0:
+                check.state.first_t = float(check.s.t[0])
             if n:
                 check.state.last_t = float(check.s.t[-1])
                 check.state.last_where = check.where(n - 1)
@@ -131,14 +143,31 @@ class ChunkValidator:
         return chunk
 
     def finish(self) -> None:
-        """Raise if a required stream had no sample at all."""
+        """Raise if a required stream had no sample at all, or a stream is on another clock."""
         problems = [
             f"{self.source}: required stream {kind!r} has no samples; a log needs at least one "
             f"{kind!r} sample, unless read with required=()"
             for kind in self.required
             if kind in self._state and self._state[kind].count == 0
         ]
+        imu = self._state.get("imu")
+        if imu is not None and imu.count:
+            for kind, state in self._state.items():
+                if kind in ("imu", "est") or not state.count:
+                    continue
+                if state.first_t > imu.last_t or state.last_t < imu.first_t:
+                    problems.append(
+                        f"{self.source}: stream {kind!r} (column {self.time_column(kind)!r}) spans "
+                        f"t = {state.first_t:.9g} to {state.last_t:.9g} s and the IMU "
+                        f"(column {self.time_column('imu')!r}) {imu.first_t:.9g} to "
+                        f"{imu.last_t:.9g} s: they do not overlap, so the two are on different "
+                        f"clocks or in different units; declare the unit of each time column "
+                        f"and the offset between the clocks (a mapping's time_unit, time_offset)"
+                    )
         _raise(self.source, problems)
+
+    def time_column(self, kind: str) -> str:
+        return self.time_columns.get(kind, "time")
 
 
 def validate_log(
@@ -196,6 +225,8 @@ class _Check:
         return f"sample {g} ({self.locate(self.s.kind, g)})" if self.locate else f"sample {g}"
 
     def at(self, i: int, column: str) -> str:
+        if column == "time":
+            column = self.owner.time_column(self.s.kind)
         return f"{self.owner.source}: stream {self.s.kind!r} {self.where(i)}, column {column!r}"
 
     def run(self) -> list[str]:
@@ -204,7 +235,7 @@ class _Check:
         problems = self.finite()
         if not np.isfinite(self.s.t).all():
             return problems  # time checks are meaningless on NaN timestamps
-        problems += self.increasing() + self.gaps()
+        problems += self.increasing() + self.gaps() + self.clock()
         if problems:
             return problems  # magnitude checks on broken data would only add noise
         magnitude = {
@@ -285,6 +316,34 @@ class _Check:
             f"({_count(len(big), 'such gap')} in this stream) exceeds {rule}; if the gaps are "
             f"genuine (e.g. a GPS outage), pass max_gap_s=<largest gap to accept, in s> "
             f"(math.inf accepts any gap)"
+        ]
+
+    def clock(self) -> list[str]:
+        """A sensor's rate far outside any real one's: the clock is in another unit."""
+        median = self.state.median_dt
+        if self.s.kind not in ("imu", "mag") or self.state.ref_intervals < 2:
+            return []
+        lo, hi = SENSOR_RATE_HZ
+        if 1.0 / hi <= median <= 1.0 / lo:
+            return []
+        if median > 1.0 / lo:
+            fits = [u for u, f in CLOCK_UNITS.items() if 1.0 / hi <= median * f <= 1.0 / lo]
+            hint = (
+                f"the clock looks like {fits[0]} read as seconds ({1.0 / (median * CLOCK_UNITS[fits[0]]):.4g} "
+                f"Hz if so): declare its unit (a CSV header 'time [{fits[0]}]', a mapping's "
+                f'time_unit = "{fits[0]}")'
+                if fits
+                else "check the time column's unit"
+            )
+        else:
+            hint = (
+                "the clock looks like seconds declared as a smaller unit: check the time "
+                "column's unit"
+            )
+        return [
+            f"{self.at(0, 'time')}: median interval {median:.6g} s ({1.0 / median:.4g} Hz) over "
+            f"{self.state.ref_intervals} intervals, no {self.s.kind} runs at that rate (expected "
+            f"{lo:g} Hz to {hi:g} Hz); {hint}"
         ]
 
     def imu(self) -> list[str]:

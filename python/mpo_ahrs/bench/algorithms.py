@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..readers._common import G0
+from ..log import G0
 from .conventions import from_enu, from_ned, from_nwu
 from .trials import Trial
 

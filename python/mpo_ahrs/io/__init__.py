@@ -4,7 +4,8 @@
   extension (writing: ``.csv``, ``.h5``/``.hdf5``);
 * ``iter_chunks(path, max_samples)``: one of our files in consecutive time windows, with memory
   bounded by the chunk size; ``iter_log_chunks`` also accepts foreign formats (read whole, sliced);
-* ``LogWriter(path, kinds, meta)``: append chunks to a new file.
+* ``LogWriter(path, kinds, meta)``: append chunks to a new file;
+* ``mapping=``: users' own CSV files, read through a mapping (``mpo_ahrs.readers.csvmap``).
 
 Every read is validated by default (``mpo_ahrs.validate``); problems raise ``LogError`` naming the
 file, stream, sample, line and column.
@@ -20,7 +21,7 @@ from typing import Any, Literal
 import h5py
 
 from ..log import LogError, SensorLog
-from ..validate import validate_log
+from ..validate import Locate, validate_log
 from ._shared import window_chunks
 from .csvlog import CsvWriter, iter_csv_chunks, looks_like_ours, read_csv
 from .h5log import H5Writer, is_ours, iter_h5_chunks, read_h5
@@ -63,25 +64,33 @@ def detect_format(path: str | Path) -> Literal["csv", "h5", "foreign"]:
 
 
 def read_log(
-    path: str | Path,
+    path: str | Path | None,
     *,
     validate: bool = True,
     max_gap_s: float | None = None,
     required: Sequence[str] = ("imu",),
+    mapping: str | Path | dict[str, Any] | None = None,
 ) -> SensorLog:
     """Read a whole log of any supported format (``SUPPORTED_FORMATS``), validated by default.
 
     ``max_gap_s``: the largest gap between timestamps to accept (default: the rule of
     ``mpo_ahrs.validate``); pass it for logs with genuine outages. ``required``: the stream kinds
     that must be present and non-empty (``()`` for, e.g., an estimator's output without IMU).
+    ``mapping``: read users' CSV files as this mapping (file or dict) describes; ``path`` is then
+    the data file of the streams whose table names none (``None`` if all do).
     """
-    fmt = detect_format(path)
-    if fmt == "csv":
-        return read_csv(path, validate=validate, max_gap_s=max_gap_s, required=required)
-    if fmt == "h5":
-        return read_h5(path, validate=validate, max_gap_s=max_gap_s, required=required)
-    log = _read_foreign(path)
-    return validate_log(log, str(path), max_gap_s=max_gap_s, required=required) if validate else log
+    if mapping is None:
+        if path is None:
+            raise LogError("no log given: pass a file (or a mapping that names the files)")
+        fmt = detect_format(path)
+        if fmt == "csv":
+            return read_csv(path, validate=validate, max_gap_s=max_gap_s, required=required)
+        if fmt == "h5":
+            return read_h5(path, validate=validate, max_gap_s=max_gap_s, required=required)
+    log, locate, source = _read_foreign(path, mapping)
+    if not validate:
+        return log
+    return validate_log(log, source, locate, max_gap_s=max_gap_s, required=required)
 
 
 def write_log(log: SensorLog, path: str | Path) -> None:
@@ -117,19 +126,21 @@ def iter_chunks(
 
 
 def iter_log_chunks(
-    path: str | Path,
+    path: str | Path | None,
     max_samples: int = 1_000_000,
     *,
     validate: bool = True,
     max_gap_s: float | None = None,
     required: Sequence[str] = ("imu",),
+    mapping: str | Path | dict[str, Any] | None = None,
 ) -> Iterator[SensorLog]:
-    """Like ``iter_chunks``, for every supported format: foreign logs are read whole and sliced."""
-    if detect_format(path) != "foreign":
+    """Like ``iter_chunks``, for every supported format: foreign logs (and files read through a
+    ``mapping``, see ``read_log``) are read whole and sliced."""
+    if mapping is None and path is not None and detect_format(path) != "foreign":
         return iter_chunks(
             path, max_samples, validate=validate, max_gap_s=max_gap_s, required=required
         )
-    log = read_log(path, validate=validate, max_gap_s=max_gap_s, required=required)
+    log = read_log(path, validate=validate, max_gap_s=max_gap_s, required=required, mapping=mapping)
     return window_chunks({k: (s.t, s.data) for k, s in log.streams.items()}, log.meta, max_samples)
 
 
@@ -172,8 +183,18 @@ class LogWriter:
         self.close()
 
 
-def _read_foreign(path: str | Path) -> SensorLog:
-    """Delegate to ``mpo_ahrs.readers.read_foreign``, imported lazily (heavy dependencies)."""
+def _read_foreign(
+    path: str | Path | None, mapping: str | Path | dict[str, Any] | None
+) -> tuple[SensorLog, Locate | None, str]:
+    """The log, where its samples are in its files (or ``None``), and its name for messages:
+    users' CSV files through a mapping, else ``mpo_ahrs.readers.read_foreign`` (imported lazily:
+    heavy dependencies)."""
+    from ..readers._common import parser_guard
+    from ..readers.csvmap import mapping_for, read_mapped
+
+    if mapping is not None or mapping_for(path) is not None:
+        with parser_guard(path if mapping is None or isinstance(mapping, dict) else mapping, "mapped CSV"):
+            return read_mapped(path, mapping)
     try:
         from ..readers import read_foreign
     except ImportError as err:
@@ -182,7 +203,7 @@ def _read_foreign(path: str | Path) -> SensorLog:
             f"available ({err}). Supported formats: {SUPPORTED_FORMATS}"
         ) from err
     try:
-        return read_foreign(path)
+        return read_foreign(path), None, str(path)
     except LogError as err:
         raise LogError(
             f"{path}: format not recognised: not an mpo-ahrs log, and the foreign-format reader "

@@ -9,13 +9,15 @@
 
 * optional leading comment lines ``# key: value``; ``# meta: {...}`` holds the whole ``meta`` as a
   JSON object, any other key adds one entry (its value parsed as JSON, else kept as a string);
-* the header: ``time [s]``, then the columns of each stream present, named as in
-  ``mpo_ahrs.log.STREAMS`` with the unit in brackets (any order; every column of a stream present);
+* the header: ``time [s]`` (or ``[ms]``, ``[us]``, ``[ns]``), then the columns of each stream
+  present, named as in ``mpo_ahrs.log.STREAMS`` with the unit in brackets (any order; every column
+  of a stream present); fields may be quoted;
 * a row holds the samples of every stream that has a sample at that time; the cells of the other
   streams are empty. A stream's part of a row is complete (all its columns) or empty.
 
 The writer writes SI units and shortest round-trip floats (``repr``), so a log read back is
-bit-identical. The reader also converts the non-SI units of ``UNIT_CONVERSIONS``.
+bit-identical. The reader also converts the other units of ``mpo_ahrs.log.UNITS``; it parses with
+pyarrow (``mpo_ahrs.io._table``).
 """
 
 from __future__ import annotations
@@ -26,19 +28,19 @@ import re
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from itertools import islice, pairwise
+from itertools import pairwise
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, BinaryIO, TextIO
 
 import numpy as np
 
-from ..log import STREAMS, LogError, SensorLog, Stream
-from ..validate import G0, ChunkValidator
+from ..log import STREAMS, UNITS, LogError, SensorLog, Stream
+from ..validate import ChunkValidator
 from ._shared import meta_json
+from ._table import Block, header_fields, iter_blocks
 
 __all__ = [
     "TIME_HEADER",
-    "UNIT_CONVERSIONS",
     "looks_like_ours",
     "read_csv",
     "iter_csv_chunks",
@@ -47,33 +49,23 @@ __all__ = [
 
 TIME_HEADER = "time [s]"
 
-#: For each SI unit of ``STREAMS``, the header units the reader accepts and their factor to SI.
-UNIT_CONVERSIONS: dict[str, dict[str, float]] = {
-    "rad/s": {"rad/s": 1.0, "deg/s": math.pi / 180.0},
-    "m/s^2": {"m/s^2": 1.0, "g": G0},
-    "uT": {"uT": 1.0, "µT": 1.0, "gauss": 100.0, "G": 100.0, "mG": 0.1, "nT": 1e-3},
-    "deg": {"deg": 1.0, "rad": 180.0 / math.pi},
-    "m": {"m": 1.0},
-    "m/s": {"m/s": 1.0},
-    "1": {"1": 1.0},
-}
-
-# Lines parsed at once: bounds the parser's memory (~10 MB of strings) whatever the file size.
-BLOCK_ROWS = 8192
 _COLUMN = re.compile(r"^(?P<name>[^\[\]]*?)\s*\[(?P<unit>[^\[\]]*)\]$")
+_TIME_UNITS = UNITS["s"]
 _COLUMN_KIND = {
     name: (kind, i) for kind, cols in STREAMS.items() for i, (name, _) in enumerate(cols)
 }
 
 
 def looks_like_ours(path: str | Path) -> bool:
-    """Whether the file's first non-comment line starts with ``time [s]`` (our CSV header)."""
+    """Whether the file's first non-comment line starts with ``time [UNIT],`` (our CSV header)."""
     with open(path, encoding="utf-8", errors="replace") as f:
         in_comment = False
         # Bounded reads: a binary foreign file may have no newline for megabytes.
         while piece := f.readline(4096):
             if not in_comment and not piece.lstrip("\ufeff").startswith("#"):
-                return piece.lstrip("\ufeff").startswith(TIME_HEADER)
+                first = piece.lstrip("\ufeff").split(",", 1)[0].strip().strip('"')
+                match = _COLUMN.match(first)
+                return bool(match) and match["name"] == "time"
             in_comment = not piece.endswith("\n")  # a long comment line continues
     return False
 
@@ -108,7 +100,7 @@ def iter_csv_chunks(
     if max_samples is not None and max_samples < 1:
         raise ValueError(f"max_samples must be at least 1, got {max_samples}")
     try:
-        f = open(path, encoding="utf-8", newline="")
+        f = open(path, "rb")
     except OSError as err:
         raise LogError(f"{path}: cannot open the file: {err}") from err
     with f, _text_errors(path):
@@ -208,18 +200,22 @@ class _Header:
     fields: dict[str, list[int]]
     factors: dict[str, np.ndarray]
     names: list[str]  # the header's column names as written, by field index
+    time_factor: float  # the time column's unit in seconds
 
     @property
     def kinds(self) -> list[str]:
         return list(self.fields)
 
 
-def _read_header(f: TextIO, path: str | Path) -> _Header:
+def _read_header(f: BinaryIO, path: str | Path) -> _Header:
     meta: dict[str, Any] = {}
     explicit_keys: set[str] = set()
     line_no = 0
-    for line_no, raw in enumerate(f, 1):
-        line = raw.rstrip("\r\n").lstrip("\ufeff") if line_no == 1 else raw.rstrip("\r\n")
+    while raw := f.readline():
+        line_no += 1
+        line = raw.decode("utf-8").rstrip("\r\n")
+        if line_no == 1:
+            line = line.lstrip("\ufeff")
         if line.startswith("#"):
             _comment(line, line_no, path, meta, explicit_keys)
             continue
@@ -262,11 +258,19 @@ def _comment(line: str, line_no: int, path: str | Path, meta: dict, keys: set[st
 
 
 def _columns(line: str, line_no: int, path: str | Path, meta: dict[str, Any]) -> _Header:
-    names = [c.strip() for c in line.split(",")]
-    if names[0] != TIME_HEADER:
+    names = header_fields(line, ",")
+    first = _COLUMN.match(names[0])
+    if not first or first["name"] != "time":
         raise LogError(
-            f"{path} line {line_no}: the first column must be {TIME_HEADER!r}, got {names[0]!r}"
+            f"{path} line {line_no}: the first column must be the time with its unit, e.g. "
+            f"{TIME_HEADER!r}, got {names[0]!r}"
         )
+    if first["unit"].strip() not in _TIME_UNITS:
+        raise LogError(
+            f"{path} line {line_no}: column {names[0]!r}: unknown time unit "
+            f"{first['unit'].strip()!r}; accepted: {', '.join(_TIME_UNITS)}"
+        )
+    time_factor = _TIME_UNITS[first["unit"].strip()]
     where: dict[str, dict[int, int]] = {}
     factor: dict[str, dict[int, float]] = {}
     for field, column in enumerate(names[1:], 1):
@@ -285,7 +289,7 @@ def _columns(line: str, line_no: int, path: str | Path, meta: dict[str, Any]) ->
         kind, i = _COLUMN_KIND[name]
         if i in where.get(kind, {}):
             raise LogError(f"{path} line {line_no}: column {name!r} appears twice")
-        accepted = UNIT_CONVERSIONS[STREAMS[kind][i][1]]
+        accepted = UNITS[STREAMS[kind][i][1]]
         if unit not in accepted:
             raise LogError(
                 f"{path} line {line_no}: column {column!r}: unknown unit {unit!r}; accepted for "
@@ -303,7 +307,7 @@ def _columns(line: str, line_no: int, path: str | Path, meta: dict[str, Any]) ->
             )
         fields[kind] = [where[kind][i] for i in range(len(STREAMS[kind]))]
         factors[kind] = np.array([factor[kind][i] for i in range(len(STREAMS[kind]))])
-    return _Header(meta, len(names), line_no + 1, fields, factors, names)
+    return _Header(meta, len(names), line_no + 1, fields, factors, names, time_factor)
 
 
 @dataclass
@@ -422,55 +426,38 @@ def _cut_points(rows: _Rows, max_samples: int | None, final: bool) -> list[int]:
     return cuts
 
 
-def _blocks(f: TextIO, header: _Header, path: str | Path) -> Iterator[_Rows]:
-    """Parse the data lines ``BLOCK_ROWS`` at a time."""
-    line_no = header.first_data_line
-    while lines := list(islice(f, BLOCK_ROWS)):
-        yield _parse(lines, line_no, header, path)
-        line_no += len(lines)
+def _blocks(f: BinaryIO, header: _Header, path: str | Path) -> Iterator[_Rows]:
+    """Parse the data lines a block at a time."""
+    for block in iter_blocks(path, f.tell(), header.first_data_line, header.names, header.names):
+        yield _rows(block, header, path)
 
 
-def _parse(lines: list[str], first_line: int, header: _Header, path: str | Path) -> _Rows:
-    """Parse data lines (the first is file line ``first_line``) into rows and samples (SI units)."""
-    fields = [line.rstrip("\r\n").split(",") for line in lines]
-    n_fields = np.fromiter(map(len, fields), dtype=np.int64, count=len(fields))
-    bad = np.flatnonzero(n_fields != header.n_fields)
-    if len(bad):
-        i = int(bad[0])
-        text = lines[i].rstrip("\r\n")
-        where = f"{path} line {first_line + i}"
-        if text.startswith("#"):
-            raise LogError(f"{where}: comment lines are only allowed before the header")
-        if not text.strip():
-            raise LogError(f"{where}: the line is empty (remove empty lines)")
-        raise LogError(
-            f"{where}: {n_fields[i]} fields, expected {header.n_fields} (one per header column; "
-            f"leave the cells of streams without a sample empty)"
-        )
-    cells = np.array(fields, dtype=object)
-    line = np.arange(first_line, first_line + len(lines))
-    empty_time = np.flatnonzero(cells[:, 0] == "")
+def _rows(block: Block, header: _Header, path: str | Path) -> _Rows:
+    """Split a parsed block into rows and per-stream samples (SI units)."""
+    line = np.arange(block.first_line, block.first_line + len(block))
+    time_name = header.names[0]
+    empty_time = np.flatnonzero(~block.filled[time_name])
     if len(empty_time):
-        raise LogError(
-            f"{path} line {line[empty_time[0]]}, column {TIME_HEADER!r}: empty time cell"
-        )
-    time = _floats(cells[:, :1], line, [0], header, path)[:, 0]
+        raise LogError(f"{path} line {line[empty_time[0]]}, column {time_name!r}: empty time cell")
+    time = block.values[time_name]
+    if header.time_factor != 1.0:
+        time = time * header.time_factor
     samples = {}
-    n_samples = np.zeros(len(lines), dtype=np.int64)
+    n_samples = np.zeros(len(block), dtype=np.int64)
     for kind, cols in header.fields.items():
-        sub = cells[:, cols]
-        filled = sub != ""
+        names = [header.names[c] for c in cols]
+        filled = np.column_stack([block.filled[n] for n in names])
         some, full = filled.any(axis=1), filled.all(axis=1)
         partial = np.flatnonzero(some & ~full)
         if len(partial):
             r = int(partial[0])
-            missing = [header.names[c] for c, ok in zip(cols, filled[r]) if not ok]
+            missing = [n for n, ok in zip(names, filled[r]) if not ok]
             raise LogError(
                 f"{path} line {line[r]}, column {missing[0]!r}: stream {kind!r} is incomplete "
                 f"(empty: {', '.join(missing)}); fill every column of a stream's sample or none"
             )
         rows = np.flatnonzero(some)
-        values = _floats(sub[rows], line[rows], cols, header, path)
+        values = np.column_stack([block.values[n][rows] for n in names])
         if (header.factors[kind] != 1.0).any():
             values *= header.factors[kind]
         samples[kind] = (rows, values)
@@ -482,24 +469,3 @@ def _parse(lines: list[str], first_line: int, header: _Header, path: str | Path)
             f"cells empty); remove the line"
         )
     return _Rows(time, line, samples)
-
-
-def _floats(
-    cells: np.ndarray, line: np.ndarray, cols: list[int], header: _Header, path: str | Path
-) -> np.ndarray:
-    """``cells`` (m, k) of strings as float64; a bad cell is reported with its line and column."""
-    try:
-        return cells.astype(np.float64)
-    except ValueError:
-        pass
-    for r, row in enumerate(cells):
-        for c, cell in zip(cols, row):
-            try:
-                float(cell)
-            except ValueError:
-                raise LogError(
-                    f"{path} line {line[r]}, column {header.names[c]!r}: cannot read {cell!r} as "
-                    f"a number"
-                ) from None
-    # Not reached (astype and float() share the parser); a LogError rather than a raw traceback.
-    raise LogError(f"{path} lines {line[0]}-{line[-1]}: cannot read the numbers")

@@ -11,14 +11,12 @@ from collections.abc import Callable, Iterator
 
 import numpy as np
 
-from ..log import STREAMS, LogError, SensorLog
+from ..log import STREAMS, UNITS, LogError, SensorLog
 
 F = TypeVar("F", bound=Callable)
 
-#: Standard gravity (m/s^2), for accelerometers that report in g.
-G0 = 9.80665
 #: 1 gauss = 100 microtesla.
-UT_PER_GAUSS = 100.0
+UT_PER_GAUSS = UNITS["uT"]["G"]
 
 
 def fail(path: str | Path, message: str) -> LogError:
@@ -94,12 +92,19 @@ def axis_map(code: str) -> np.ndarray:
 
 def remap_axes(log: SensorLog, axes: str) -> SensorLog:
     """The log re-expressed in the FRD body frame, for sensor axes pointing as ``axes`` says
-    (see ``axis_map``): vectors ``v_b = M v_s``; attitudes ``q_b^n = q_s^n ⊗ q(C_b^s)``,
-    ``C_b^s = M^T``. Streams without a sensor frame (GPS) are unchanged."""
+    (see ``axis_map``); see ``rotate_to_body``."""
+    return rotate_to_body(log, axis_map(axes), f"sensor {axes.upper()} mapped to FRD")
+
+
+def rotate_to_body(log: SensorLog, mount: np.ndarray, description: str) -> SensorLog:
+    """The log re-expressed in the body frame of a sensor mounted with rotation ``mount``
+    (``v_b = mount v_s``, a proper rotation matrix): vectors ``v_b = M v_s``; attitudes
+    ``q_b^n = q_s^n ⊗ q(C_b^s)``, ``C_b^s = M^T``. Streams without a sensor frame (GPS) are
+    unchanged; ``meta["axes"]`` records ``description``."""
     from ..rotations import dcm_to_quat, quat_multiply, quat_normalize
 
-    m = axis_map(axes)
-    out = SensorLog(meta={**log.meta, "axes": f"sensor {axes.upper()} mapped to FRD"})
+    m = np.asarray(mount, dtype=float)
+    out = SensorLog(meta={**log.meta, "axes": description})
     q_sb = dcm_to_quat(m.T)
     for kind, s in log.streams.items():
         d = s.data.copy()
@@ -113,6 +118,14 @@ def remap_axes(log: SensorLog, axes: str) -> SensorLog:
                 d[:, 4:] = d[:, 4:] @ m.T
         out.add(kind, s.t, d)
     return out
+
+
+def course_velocity(speed: np.ndarray, course_rad: np.ndarray, vel_d: np.ndarray | float = 0.0) -> np.ndarray:
+    """GPS ``vel_n, vel_e, vel_d`` (n, 3) from the speed and course over ground (rad from north,
+    clockwise) a receiver reports, and the down velocity where it gives one."""
+    speed = np.asarray(speed, dtype=float)
+    return np.column_stack([speed * np.cos(course_rad), speed * np.sin(course_rad),
+                            np.broadcast_to(vel_d, speed.shape)])
 
 
 def changed_rows(values: np.ndarray) -> np.ndarray:

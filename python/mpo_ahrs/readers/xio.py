@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..log import SensorLog
-from ._common import G0, add_stream, changed_rows, check_file, fail, guarded, remap_axes
+from ..log import G0, SensorLog
+from ._common import add_stream, changed_rows, check_file, fail, guarded, remap_axes
 
 __all__ = ["read_xio_csv", "XIO_HEADER"]
 
