@@ -836,41 +836,96 @@ def test_mapped_csv_errors(tmp_path):
 
 # ------------------------------------------------------------------------- ArduPilot DataFlash
 
-def write_dataflash(path: Path, *, with_imu: bool = True) -> None:
-    """A DataFlash log packed with pymavlink's own format table (FMT messages first)."""
+#: DataFlash layouts of each firmware generation: message -> (format, columns). Old PARM and MSG
+#: have no time field; instances are separate types (IMU2...) before the ``I`` field of 4.1.
+DATAFLASH_LAYOUTS = {
+    "3.2": {"PARM": ("Nf", "Name,Value"), "MSG": ("Z", "Message"),
+            "IMU": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+            "IMU2": ("Iffffff", "TimeMS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+            "MAG": ("Ihhhhhh", "TimeMS,MagX,MagY,MagZ,OfsX,OfsY,OfsZ"),
+            "GPS": ("BIHBcLLeeEefI", "Status,TimeMS,Week,NSats,HDop,Lat,Lng,RelAlt,Alt,Spd,GCrs,VZ,T"),
+            "ATT": ("IccccCC", "TimeMS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw")},
+    "3.3": {"PARM": ("QNf", "TimeUS,Name,Value"), "MSG": ("QZ", "TimeUS,Message"),
+            "IMU": ("Qffffff", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+            "IMU2": ("Qffffff", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+            "MAG": ("Qhhh", "TimeUS,MagX,MagY,MagZ"),
+            "GPS": ("QBIHBcLLeeEefB", "TimeUS,Status,GMS,GWk,NSats,HDop,Lat,Lng,RAlt,Alt,Spd,GCrs,VZ,U"),
+            "ATT": ("QccccCC", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw")},
+    "3.5": {"PARM": ("QNf", "TimeUS,Name,Value"), "MSG": ("QZ", "TimeUS,Message"),
+            "IMU": ("QffffffIIf", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,ErrG,ErrA,Temp"),
+            "IMU2": ("QffffffIIf", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,ErrG,ErrA,Temp"),
+            "MAG": ("Qhhhhhh", "TimeUS,MagX,MagY,MagZ,OfsX,OfsY,OfsZ"),
+            "GPS": ("QBIHBcLLeEefB", "TimeUS,Status,GMS,GWk,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ,U"),
+            "ATT": ("QccccCCCC", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,ErrRP,ErrYaw")},
+    "4.0": {"PARM": ("QNf", "TimeUS,Name,Value"), "MSG": ("QZ", "TimeUS,Message"),
+            "IMU": ("QffffffIIfBBHH", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz"),
+            "IMU2": ("QffffffIIfBBHH", "TimeUS,GyrX,GyrY,GyrZ,AccX,AccY,AccZ,EG,EA,T,GH,AH,GHz,AHz"),
+            "MAG": ("QhhhhhhhhhBI", "TimeUS,MagX,MagY,MagZ,OfsX,OfsY,OfsZ,MOX,MOY,MOZ,Health,S"),
+            "GPS": ("QBIHBcLLeffffB", "TimeUS,Status,GMS,GWk,NSats,HDp,Lat,Lng,Alt,Spd,GCrs,VZ,Yaw,U"),
+            "ATT": ("QccccCCCCB", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw,ErrRP,ErrYaw,AEKF")},
+    "4.1": {"PARM": ("QNf", "TimeUS,Name,Value"), "MSG": ("QZ", "TimeUS,Message"),
+            "IMU": ("QBffffff", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
+            "MAG": ("QBhhh", "TimeUS,I,MagX,MagY,MagZ"),
+            "GPS": ("QBBIBcLLefff", "TimeUS,I,Status,GMS,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ"),
+            "ATT": ("QccccCC", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw")},
+}
+
+
+def write_dataflash(path: Path, *, with_imu: bool = True, layout: str = "4.1", zero_mag: int = 0) -> None:
+    """A DataFlash log in a firmware generation's ``layout``, packed with pymavlink's own format
+    table (struct codes and scale factors; FMT messages first). 200 Hz, two IMUs, a 50 Hz
+    magnetometer, ATT at 25 Hz, a 5 Hz GPS logged at 10 Hz (every fix twice). ``zero_mag``: every
+    n-th magnetometer sample is (0, 0, 0) (1: all)."""
     import struct
 
     from pymavlink.DFReader import FORMAT_TO_STRUCT
 
-    fmts = {"PARM": (10, "QNf", "TimeUS,Name,Value"), "MSG": (11, "QZ", "TimeUS,Message"),
-            "IMU": (12, "QBffffff", "TimeUS,I,GyrX,GyrY,GyrZ,AccX,AccY,AccZ"),
-            "MAG": (13, "QBhhh", "TimeUS,I,MagX,MagY,MagZ"),
-            "GPS": (14, "QBBIBcLLefff", "TimeUS,I,Status,GMS,NSats,HDop,Lat,Lng,Alt,Spd,GCrs,VZ"),
-            "ATT": (15, "QccccCC", "TimeUS,DesRoll,Roll,DesPitch,Pitch,DesYaw,Yaw")}
-    packers = {k: struct.Struct("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in f)) for k, (_, f, _) in fmts.items()}
+    fmts = DATAFLASH_LAYOUTS[layout]
+    ids = {name: 10 + i for i, name in enumerate(fmts)}
+    packers = {k: struct.Struct("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in f)) for k, (f, _) in fmts.items()}
     out = bytearray()
 
-    def msg(type_id: int, packer: struct.Struct, *values) -> None:
-        out.extend(b"\xa3\x95" + bytes([type_id]) + packer.pack(*values))
+    def raw(code: str, value):
+        scale = FORMAT_TO_STRUCT[code][1]
+        if isinstance(value, bytes):
+            return value
+        return int(round(value / scale)) if scale else (value if code in "fdg" else int(round(value)))
+
+    def msg(name: str, t: float = 0.0, **values) -> None:
+        if name not in fmts:
+            return
+        f, cols = fmts[name]
+        values = {"TimeUS": t * 1e6, "TimeMS": t * 1e3, "T": t * 1e3, **values}
+        row = [raw(c, values.get(col, 0)) for c, col in zip(f, cols.split(","), strict=True)]
+        out.extend(b"\xa3\x95" + bytes([ids[name]]) + packers[name].pack(*row))
 
     fmt_packer = struct.Struct("<BB4s16s64s")
-    msg(128, fmt_packer, 128, 3 + fmt_packer.size, b"FMT", b"BBnNZ", b"Type,Length,Name,Format,Columns")
-    for name, (tid, f, cols) in fmts.items():
-        msg(128, fmt_packer, tid, 3 + packers[name].size, name.encode(), f.encode(), cols.encode())
-    msg(10, packers["PARM"], 0, b"COMPASS_DEC", 0.05)
-    msg(11, packers["MSG"], 0, b"ArduPlane V4.5.0 (abcdef12)")
-    for k in range(400):  # 400 Hz, two IMUs
-        t = 1_000_000 + 2500 * k
+    out.extend(b"\xa3\x95\x80" + fmt_packer.pack(128, 3 + fmt_packer.size, b"FMT", b"BBnNZ",
+                                               b"Type,Length,Name,Format,Columns"))
+    for name, (f, cols) in fmts.items():
+        out.extend(b"\xa3\x95\x80" + fmt_packer.pack(ids[name], 3 + packers[name].size, name.encode(),
+                                                   f.encode(), cols.encode()))
+    msg("PARM", Name=b"COMPASS_DEC", Value=0.05)
+    msg("MSG", Message=b"ArduPlane V4.5.0 (abcdef12)")
+    for k in range(400):
+        t = 1.0 + 0.005 * k
         if with_imu:
             for inst in (0, 1):
-                msg(12, packers["IMU"], t, inst, 0.01 * inst, 0.02, 0.03 + 1e-4 * k, 0.1, -0.2, -9.8)
+                imu = dict(GyrX=0.01 * inst, GyrY=0.02, GyrZ=0.03 + 1e-4 * k, AccX=0.1, AccY=-0.2, AccZ=-9.8)
+                if "I" in fmts["IMU"][1]:
+                    msg("IMU", t, I=inst, **imu)
+                else:
+                    msg("IMU2" if inst else "IMU", t, **imu)
         if k % 4 == 0:
-            msg(13, packers["MAG"], t + 1, 0, 200, -50, 430)
+            field = (0, 0, 0) if zero_mag and (k // 4) % zero_mag == 0 else (200, -50, 430)
+            msg("MAG", t + 0.001, I=0, MagX=field[0], MagY=field[1], MagZ=field[2])
         if k % 8 == 0:
-            msg(15, packers["ATT"], t + 2, 0, 1000, 0, -500, 0, 35000)
-        if k % 40 == 0:  # 10 Hz logging of a 5 Hz receiver: every fix logged twice
-            msg(14, packers["GPS"], t + 3, 0, 3, 200 * (k // 80), 9, 90, 525000000 + k, 133000000, 4000,
-                10.0, 30.0, -0.5)
+            msg("ATT", t + 0.002, Roll=10.0, Pitch=-5.0, Yaw=350.0)
+        if k % 20 == 0:  # 10 Hz logging of a 5 Hz receiver: every fix logged twice
+            tow = 200 * (k // 40)
+            msg("GPS", t + 0.003, I=0, Status=3, GMS=tow, TimeMS=tow, Week=2000, GWk=2000, NSats=9, HDop=0.9,
+                HDp=0.9, Lat=52.5 + 1e-7 * k, Lng=13.3, Alt=40.0, RelAlt=40.0, RAlt=40.0, Spd=10.0, GCrs=30.0,
+                VZ=-0.5)
     path.write_bytes(bytes(out))
 
 
@@ -881,12 +936,12 @@ def test_dataflash_synthetic(tmp_path):
     log = read_foreign(p)
     imu = log["imu"]
     assert len(imu) == 400 and log.meta["instances"]["IMU"] == 0
-    np.testing.assert_allclose(imu.t, 1.0 + 0.0025 * np.arange(400))
+    np.testing.assert_allclose(imu.t, 1.0 + 0.005 * np.arange(400))
     np.testing.assert_allclose(imu.data[:, 2], 0.03 + 1e-4 * np.arange(400), rtol=1e-6)
     np.testing.assert_allclose(imu.data[0, 3:], [0.1, -0.2, -9.8], rtol=1e-6)
     np.testing.assert_allclose(log["mag"].data[0], [20.0, -5.0, 43.0])  # milligauss -> uT
     gps = log["gps"]
-    assert len(gps) == 5  # ten GPS messages, five fixes
+    assert len(gps) == 10  # twenty GPS messages, ten fixes
     np.testing.assert_allclose(gps.column("lat")[0], 52.5)
     np.testing.assert_allclose(gps.column("alt"), 40.0)
     np.testing.assert_allclose(gps.column("vel_n"), 10 * np.cos(np.radians(30)), rtol=1e-6)
@@ -901,6 +956,36 @@ def test_dataflash_synthetic(tmp_path):
     write_dataflash(noimu, with_imu=False)
     with pytest.raises(LogError, match="noimu.bin: no IMU messages; the log has ATT, GPS, MAG, MSG"):
         read_dataflash(noimu)
+
+
+@pytest.mark.parametrize("layout", [k for k in DATAFLASH_LAYOUTS if k != "4.1"])
+def test_dataflash_every_generation_reads_the_same(tmp_path, layout):
+    """TimeMS (3.2), TimeUS with RAlt (3.3), 3.5, 4.0 (HDp, Yaw) and separate IMU2/GPS types give
+    the log that the 4.1 layout (instance field I) gives."""
+    newest, old = tmp_path / "new.bin", tmp_path / f"{layout}.bin"
+    write_dataflash(newest)
+    write_dataflash(old, layout=layout)
+    a, b = read_dataflash(newest), read_dataflash(old)
+    assert set(b.streams) == {"imu", "mag", "gps", "ref"}
+    for kind in a.streams:
+        np.testing.assert_allclose(b[kind].t, a[kind].t, rtol=0, atol=1e-9, err_msg=kind)
+        np.testing.assert_allclose(b[kind].data, a[kind].data, rtol=1e-6, atol=1e-9, err_msg=kind)
+    second = read_dataflash(old, instances={"IMU": 1})["imu"].data[:, 0]
+    np.testing.assert_allclose(second, 0.01, rtol=1e-6)  # IMU2 is instance 1
+    assert b.meta["declination_deg"] == pytest.approx(np.degrees(0.05))
+
+
+def test_dataflash_zero_magnetometer_is_flagged_not_used(tmp_path):
+    some = tmp_path / "some.bin"
+    write_dataflash(some, zero_mag=2)
+    log = read_dataflash(some)
+    assert len(log["mag"]) == 50 and log.meta["mag_zero_samples"] == 50  # every other sample zero
+    assert np.all(np.linalg.norm(log["mag"].data, axis=1) > 40)
+    none = tmp_path / "none.bin"
+    write_dataflash(none, zero_mag=1)
+    log = read_dataflash(none)
+    assert "mag" not in log and log.meta["mag_zero_samples"] == 100
+    assert "100 of 100 MAG samples are (0, 0, 0)" in log.meta["mag_unused"]
 
 
 def test_dataflash_truncated_and_corrupted(tmp_path):

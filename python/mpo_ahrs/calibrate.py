@@ -565,10 +565,10 @@ def plot_field(m: np.ndarray, cal: EllipsoidCalibration, out_dir: str | Path, ma
 # ---------------------------------------------------------------------------------------- CLI
 
 
-def _read(path: str):
+def _read(a: argparse.Namespace):
     from .io import read_log
 
-    return read_log(path, required=("mag",))
+    return read_log(a.log, required=("mag",), mapping=a.mapping)
 
 
 def _print_span(cal: Any) -> None:
@@ -579,7 +579,7 @@ def _print_span(cal: Any) -> None:
 
 
 def _cmd_harmonic(a: argparse.Namespace) -> int:
-    log = _read(a.log)
+    log = _read(a)
     cal = calibrate_harmonic(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg, centre=a.centre)
     cal.to_json(a.output)
     coef = ", ".join(f"{n} {math.degrees(c):+.3f}" for n, c in zip("ABCDE", cal.coefficients))
@@ -607,7 +607,7 @@ def _print_field_cal(cal: EllipsoidCalibration, output: str) -> None:
 
 
 def _cmd_ellipsoid(a: argparse.Namespace) -> int:
-    log = _read(a.log)
+    log = _read(a)
     cal = calibrate_ellipsoid(log, a.model, not a.no_robust, a.strength, a.field_ned, a.date)
     cal.to_json(a.output)
     _print_field_cal(cal, a.output)
@@ -623,7 +623,7 @@ def _cmd_ellipsoid(a: argparse.Namespace) -> int:
 
 
 def _cmd_vector(a: argparse.Namespace) -> int:
-    log = _read(a.log)
+    log = _read(a)
     cal = calibrate_vector(log, a.attitude, a.min_speed, a.field_ned, a.date, model=a.model)
     cal.to_json(a.output)
     _print_field_cal(cal, a.output)
@@ -658,7 +658,9 @@ def register_cli(subparsers: Any) -> None:
     sub = c.add_subparsers(dest="calibration", required=True)
 
     def common(p: argparse.ArgumentParser) -> None:
-        p.add_argument("log", help="input log (our .csv/.h5 or a supported foreign format)")
+        from .cli import add_log_arguments
+
+        add_log_arguments(p, "input log (our .csv/.h5 or a supported foreign format)")
         p.add_argument("-o", "--output", required=True, help="calibration artefact to write (.json)")
         p.add_argument("--plots", metavar="DIR", default=None, help="write the diagnostic plots (PNG) into DIR")
 

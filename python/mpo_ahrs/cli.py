@@ -15,10 +15,20 @@ from typing import Any, Sequence
 
 from .log import LogError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "add_log_arguments"]
 
 #: Modules that contribute subcommands through a ``register_cli(subparsers)`` function.
 PLUGIN_MODULES = (".calibrate", ".realval", ".paper", ".bench")
+
+def add_log_arguments(p: argparse.ArgumentParser, help: str) -> None:
+    """The input log of a subcommand: a file, or users' CSV files read through ``--mapping``
+    (``a.log``, ``a.mapping``: pass both to ``mpo_ahrs.io.read_log``)."""
+    p.add_argument("log", nargs="?", default=None,
+                   help=f"{help}; with --mapping, the CSV file of the streams the mapping names no file for")
+    p.add_argument("--mapping", metavar="FILE", default=None,
+                   help="read CSV files of your own as this mapping (TOML or JSON) describes: columns, units, "
+                   "clocks, several files, the sensor's mount (see docs/your-data.md)")
+
 
 def _parse_settings(items: Sequence[str]) -> dict[str, Any]:
     """``key=value`` pairs; values parsed as JSON when they can be (numbers, true/false, lists)."""
@@ -63,7 +73,7 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
     counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet,
-                           mag_cal=a.mag_cal)
+                           mag_cal=a.mag_cal, mapping=a.mapping)
     used = {k: v for k, v in counts.items() if v}
     print(f"wrote {a.output} ({a.estimator}); status counts: {used}")
     return 0
@@ -113,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("estimate", help="estimate roll/pitch/yaw from a log",
                        description="Run an estimator over a log, streaming it in chunks so that memory stays "
                        "bounded; writes the estimate (body-to-NED quaternion, gyro bias) and the log's reference.")
-    e.add_argument("log", help="input log (our .csv/.h5, or a supported foreign format)")
+    add_log_arguments(e, "input log (our .csv/.h5, or a supported foreign format)")
     from . import _core
     from .estimate import ESTIMATORS
 

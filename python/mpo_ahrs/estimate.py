@@ -203,24 +203,27 @@ def _result_log(log: SensorLog, res: EstimateResult, estimator: str, settings: M
 
 
 def estimate_file(
-    in_path: str | Path,
+    in_path: str | Path | None,
     out_path: str | Path,
     estimator: str = "ekf",
     settings: Mapping[str, Any] | None = None,
     chunk_samples: int = 1_000_000,
     progress: bool = False,
     mag_cal: Any = None,
+    mapping: str | Path | None = None,
 ) -> dict[str, int]:
     """Stream a log file through an estimator chunk by chunk and write the estimate.
 
     Memory stays bounded by ``chunk_samples`` whatever the log's length; the result is identical
     to the in-memory ``estimate`` (the core processes samples in the same order). ``mag_cal`` as
-    in ``estimate``. Returns the counts of each status flag over the run.
+    in ``estimate``; ``mapping`` as in ``mpo_ahrs.io.read_log``. Returns the counts of each status
+    flag over the run.
     """
     from .io import LogWriter, iter_log_chunks
 
     cal = _load_cal(mag_cal)
-    chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples)
+    chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples, mapping=mapping)
+    name = Path(in_path if in_path is not None else mapping or "").name
     counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
     writer = None
     est = None
@@ -236,7 +239,7 @@ def estimate_file(
                 if progress:
                     from tqdm import tqdm
 
-                    bar = tqdm(desc=f"estimate {Path(in_path).name}", unit=" samples", unit_scale=True)
+                    bar = tqdm(desc=f"estimate {name}", unit=" samples", unit_scale=True)
             chunk = apply_calibration(chunk, cal)
             if "imu" not in chunk:
                 # A window without IMU samples still carries magnetometer/GPS data in order.
@@ -258,5 +261,5 @@ def estimate_file(
         if bar is not None:
             bar.close()
     if est is None:
-        raise LogError(f"{in_path}: the log holds no samples")
+        raise LogError(f"{name}: the log holds no samples")
     return counts

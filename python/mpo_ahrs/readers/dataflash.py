@@ -1,13 +1,20 @@
-"""ArduPilot DataFlash ``.bin`` reader (pymavlink's DFReader).
+"""ArduPilot DataFlash ``.bin`` reader (pymavlink's DFReader), for the layouts of every firmware
+generation pymavlink reads.
 
 ArduPilot logs in the project's frames already: body FRD, NED, accelerometer specific force
 (about (0, 0, −9.8) m/s^2 level at rest). pymavlink applies the format's scale factors
 (centidegrees -> degrees, 1e-7 degree integers -> degrees, centimetres -> metres). Conversions
-here: ``TimeUS`` µs -> s (the autopilot's boot clock, shared by all messages); ``MAG`` milligauss
--> µT; GPS speed and course over ground -> ``vel_n``, ``vel_e``, with ``VZ`` (down positive) as
-``vel_d``; the onboard ``ATT`` Euler angles (degrees, Z-Y-X) -> body-to-NED quaternion. Several
-IMUs, magnetometers or GPS share one message type, told apart by the instance field ``I``.
-``COMPASS_DEC`` (radians) gives ``meta["declination_deg"]``.
+here: the boot clock -> s; ``MAG`` milligauss -> µT; GPS speed and course over ground ->
+``vel_n``, ``vel_e``, with ``VZ`` (down positive) as ``vel_d``; the onboard ``ATT`` Euler angles
+(degrees, Z-Y-X) -> body-to-NED quaternion. ``COMPASS_DEC`` (radians) gives
+``meta["declination_deg"]``.
+
+Generations: until 2015 (ArduCopter 3.2, Plane 3.2) messages are stamped ``TimeMS`` (ms since
+boot), except GPS, whose ``TimeMS`` is the receiver's time of week and ``T`` the boot time; since,
+``TimeUS`` (µs since boot) and the GPS time of week ``GMS``. Several IMUs, magnetometers or GPS
+are told apart by the instance field ``I`` (since 2021, ArduPilot 4.1) or by separate message
+types (``IMU2``, ``MAG2``, ``GPS2``... before). A magnetometer sample of exactly (0, 0, 0) is no
+measurement (no compass, or one that failed): such samples are not used and ``meta`` counts them.
 """
 
 from __future__ import annotations
@@ -20,7 +27,7 @@ import numpy as np
 
 from ..log import SensorLog
 from ..rotations import euler_to_quat
-from ._common import add_stream, changed_rows, check_file, fail, guarded
+from ._common import add_stream, changed_rows, check_file, course_velocity, fail, guarded
 
 __all__ = ["read_dataflash", "DATAFLASH_MAGIC"]
 
@@ -32,6 +39,10 @@ _FIELDS = {
     "GPS": ("Status", "GMS", "Lat", "Lng", "Alt", "Spd", "GCrs", "VZ"),
     "ATT": ("Roll", "Pitch", "Yaw"),
 }
+#: Message types of the instances before the ``I`` field: type -> (kind, instance).
+_TYPES = {"IMU": ("IMU", None), "IMU2": ("IMU", 1), "IMU3": ("IMU", 2), "MAG": ("MAG", None),
+          "MAG2": ("MAG", 1), "MAG3": ("MAG", 2), "GPS": ("GPS", None), "GPS2": ("GPS", 1),
+          "ATT": ("ATT", None)}
 _PARAMS = ("COMPASS_DEC", "COMPASS_AUTODEC", "COMPASS_USE", "COMPASS_ORIENT", "AHRS_EKF_TYPE",
            "AHRS_ORIENTATION", "EK2_MAG_CAL", "EK3_MAG_CAL", "EK3_SRC1_YAW", "GPS_TYPE")
 _VEHICLES = {"ArduCopter": "flight", "ArduPlane": "flight", "ArduRover": "car", "Rover": "car",
@@ -62,21 +73,26 @@ def read_dataflash(
         raise fail(p, f"reference must be 'auto', 'onboard' or 'none', not {reference!r}")
     rows: dict[str, dict[int, list[tuple]]] = {k: {} for k in _FIELDS}
     seen: set[str] = set()
+    layouts: dict[str, tuple[str, int | None, str, float, tuple[str, ...]]] = {}
     firmware = ""
     # pymavlink reports the damaged bytes it skips on stderr only: capture them.
     notes = io.StringIO()
     with contextlib.redirect_stderr(notes):
         df = DFReader.DFReader_binary(str(p), zero_time_base=False)
-        while (m := df.recv_match(type=list(_FIELDS) + ["MSG"])) is not None:
-            kind = m.get_type()
-            seen.add(kind)
-            if kind == "MSG":
+        while (m := df.recv_match(type=list(_TYPES) + ["MSG"])) is not None:
+            name = m.get_type()
+            seen.add(name)
+            if name == "MSG":
                 text = str(m.Message)
                 if not firmware and text.startswith(tuple(_VEHICLES)):
                     firmware = text
                 continue
-            inst = int(getattr(m, "I", 0) or 0)
-            rows[kind].setdefault(inst, []).append((m.TimeUS,) + tuple(getattr(m, c) for c in _FIELDS[kind]))
+            if name not in layouts:
+                layouts[name] = _layout(p, name, m.get_fieldnames())
+            kind, inst, clock, scale, fields = layouts[name]
+            if inst is None:
+                inst = int(getattr(m, "I", 0) or 0)
+            rows[kind].setdefault(inst, []).append((getattr(m, clock) * scale,) + tuple(getattr(m, c) for c in fields))
     problems = []
     if "Skipped" in notes.getvalue() or "Failed to parse" in notes.getvalue():
         problems.append("corrupted: pymavlink skipped damaged bytes")
@@ -112,23 +128,45 @@ def read_dataflash(
     imu = pick("IMU")
     if imu is None:
         raise fail(p, f"no IMU messages; the log has {', '.join(sorted(seen)) or 'none of IMU, MAG, GPS, ATT, MSG'}")
-    add_stream(log, "imu", imu[:, 0] * 1e-6, imu[:, 1:], p, "IMU")
+    add_stream(log, "imu", imu[:, 0], imu[:, 1:], p, "IMU")
     mag = pick("MAG")
     if mag is not None:
-        add_stream(log, "mag", mag[:, 0] * 1e-6, mag[:, 1:] * UT_PER_MILLIGAUSS, p, "MAG")
+        zero = np.all(mag[:, 1:] == 0.0, axis=1)
+        if zero.any():
+            log.meta["mag_zero_samples"] = int(zero.sum())
+            log.meta["mag_unused"] = (f"{int(zero.sum())} of {len(mag)} MAG samples are (0, 0, 0), no "
+                                      f"measurement (no compass or a failed one): not used")
+        if not zero.all():
+            add_stream(log, "mag", mag[~zero, 0], mag[~zero, 1:] * UT_PER_MILLIGAUSS, p, "MAG")
     gps = pick("GPS")
     if gps is not None:
         # A fix is new when the receiver's time of week (GMS, ms) changes.
         ok = (gps[:, 1] >= min_fix_type) & changed_rows(gps[:, 2])
         if ok.any():
             g = gps[ok]
-            course = np.radians(g[:, 7])
-            data = np.column_stack([g[:, 3], g[:, 4], g[:, 5], g[:, 6] * np.cos(course),
-                                    g[:, 6] * np.sin(course), g[:, 8]])
-            add_stream(log, "gps", g[:, 0] * 1e-6, data, p, "GPS")
+            data = np.column_stack([g[:, 3:6], course_velocity(g[:, 6], np.radians(g[:, 7]), g[:, 8])])
+            add_stream(log, "gps", g[:, 0], data, p, "GPS")
     att = pick("ATT") if reference != "none" else None
     if att is not None:
         roll, pitch, yaw = np.radians(att[:, 1:4]).T
-        add_stream(log, "ref", att[:, 0] * 1e-6, euler_to_quat(roll, pitch, yaw), p, "ATT")
+        add_stream(log, "ref", att[:, 0], euler_to_quat(roll, pitch, yaw), p, "ATT")
         log.meta["reference"] = "onboard"
     return log
+
+
+def _layout(p: Path, name: str, fields: list[str]) -> tuple[str, int | None, str, float, tuple[str, ...]]:
+    """How to read a message type of this log: its kind, instance (``None``: from the ``I``
+    field), boot-clock field and its unit in s, and the data fields in ``_FIELDS`` order."""
+    kind, inst = _TYPES[name]
+    if kind == "GPS" and "TimeUS" not in fields:
+        clock, scale, renamed = "T", 1e-3, {"GMS": "TimeMS"}  # TimeMS: the receiver's time of week
+    elif "TimeUS" in fields:
+        clock, scale, renamed = "TimeUS", 1e-6, {}
+    else:
+        clock, scale, renamed = "TimeMS", 1e-3, {}
+    wanted = (clock,) + tuple(renamed.get(c, c) for c in _FIELDS[kind])
+    missing = [c for c in wanted if c not in fields]
+    if missing:
+        raise fail(p, f"{name} messages lack the field(s) {', '.join(missing)} (they have "
+                      f"{', '.join(fields)}): a layout this reader does not know")
+    return kind, inst, clock, scale, wanted[1:]
