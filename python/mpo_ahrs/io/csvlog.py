@@ -106,6 +106,7 @@ def iter_csv_chunks(
     with f, _text_errors(path):
         header = _read_header(f, path)
         validator = ChunkValidator(str(path), max_gap_s=max_gap_s, required=required)
+        validator.time_columns = dict.fromkeys(STREAMS, header.names[0])
         offsets = dict.fromkeys(header.kinds, 0)
         count = 0
         for rows in _cut(_blocks(f, header, path), max_samples):

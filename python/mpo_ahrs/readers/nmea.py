@@ -5,7 +5,9 @@ together). Times come from the sentences: UTC time of day from RMC/GGA, the date
 RMC; with a date, ``t`` is seconds since 1970-01-01 UTC, without one seconds of the day (a
 wrap at midnight adds a day). Position from RMC or GGA (degrees), altitude above mean sea level
 from GGA (m), velocity from the speed and course over ground of RMC or VTG: ``vel_n = v cos(cog)``,
-``vel_e = v sin(cog)``. NMEA carries no vertical velocity: ``vel_d`` is 0 (``meta`` says so).
+``vel_e = v sin(cog)``; NMEA carries no vertical velocity: ``vel_d`` is then 0 (``meta`` says so).
+A fix without speed and course (a receiver sending GGA only) takes its velocity from the
+positions (``mpo_ahrs.sim.geodesy.velocity_from_positions``, central differences).
 Invalid fixes (RMC status V, GGA quality 0, empty fields) are skipped; sentences failing their
 checksum are counted, and more than ``max_bad_fraction`` of them is a ``LogError``.
 """
@@ -19,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from ..log import SensorLog
-from ._common import add_stream, check_file, fail, guarded
+from ..sim.geodesy import velocity_from_positions
+from ._common import add_stream, check_file, course_velocity, fail, guarded
 
 __all__ = ["read_nmea", "looks_like_nmea"]
 
@@ -47,10 +50,13 @@ class _Epoch:
         self.lat = self.lon = self.alt = self.speed = self.course = None
 
     def row(self, need_alt: bool) -> list[float] | None:
-        if self.lat is None or self.speed is None or (need_alt and self.alt is None):
+        """Position, speed and course (rad; NaN without speed: velocity from the positions)."""
+        if self.lat is None or (need_alt and self.alt is None):
             return None
-        c = np.radians(self.course or 0.0)  # receivers leave the course empty when stationary
-        return [self.lat, self.lon, self.alt or 0.0, self.speed * np.cos(c), self.speed * np.sin(c), 0.0]
+        if self.speed is None:
+            return [self.lat, self.lon, self.alt or 0.0, np.nan, np.nan]
+        # Receivers leave the course empty when stationary.
+        return [self.lat, self.lon, self.alt or 0.0, self.speed, np.radians(self.course or 0.0)]
 
 
 @guarded("NMEA 0183")
@@ -121,7 +127,7 @@ def read_nmea(path: str | Path, *, max_bad_fraction: float = 0.01) -> SensorLog:
             times.append(day_offset + e.tod)
         rows.append(r)
     if not rows:
-        raise fail(p, "no valid fix (position and speed) in the RMC/GGA/VTG sentences")
+        raise fail(p, "no valid fix (a position) in the RMC/GGA/VTG sentences")
     log = SensorLog(meta={
         "source": str(p), "format": "nmea", "vehicle": "unknown", "gps_course_is_heading": False,
         "time_base": "UTC seconds since 1970" if dated else "UTC seconds of day",
@@ -129,5 +135,15 @@ def read_nmea(path: str | Path, *, max_bad_fraction: float = 0.01) -> SensorLog:
     })
     if not has_gga:
         log.meta["alt"] = "no GGA sentences: altitude set to 0"
-    add_stream(log, "gps", np.array(times), np.array(rows), p, "RMC/GGA/VTG fixes")
+    t, fix = np.array(times), np.array(rows)
+    given = np.isfinite(fix[:, 3])
+    vel = np.zeros((len(fix), 3))
+    vel[given] = course_velocity(fix[given, 3], fix[given, 4])
+    if not given.all():
+        vel[~given] = velocity_from_positions(t, fix[:, :3])[~given]
+        log.meta["gps_velocity"] = (f"{int((~given).sum())} of {len(fix)} fixes without speed and course: "
+                                    f"velocity derived from the positions (central differences)")
+        if not given.any():
+            log.meta["vel_d"] = "derived from the GGA altitudes"
+    add_stream(log, "gps", t, np.hstack([fix[:, :3], vel]), p, "RMC/GGA/VTG fixes")
     return log
