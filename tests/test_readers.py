@@ -706,6 +706,23 @@ def test_nmea_fixes_units_and_times_across_midnight(tmp_path):
     assert log.meta["time_base"] == "UTC seconds of day"
 
 
+def test_nmea_position_only_receiver_gets_velocity_from_positions(tmp_path):
+    """GGA only (a USB puck without RMC/VTG): every fix kept, velocity from the positions."""
+    from mpo_ahrs.sim.geodesy import lla_to_ned
+
+    start = dt.datetime(2022, 5, 1, 12, 0, 0, tzinfo=dt.UTC)
+    p = tmp_path / "gga.nmea"
+    p.write_text("\n".join(nmea_fixes(start, 8, rmc=False, vtg=False)) + "\n")
+    log = read_nmea(p)
+    gps = log["gps"]
+    assert len(gps) == 8 and "8 of 8 fixes without speed and course" in log.meta["gps_velocity"]
+    lla = gps.data[:, :3]
+    for k in range(1, 7):  # the chord through the neighbours on the tangent plane at fix k
+        expected = (lla_to_ned(lla[k + 1: k + 2], tuple(lla[k])) - lla_to_ned(lla[k - 1: k], tuple(lla[k]))) / 2.0
+        np.testing.assert_allclose(gps.data[k, 3:], expected[0], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(gps.column("vel_d"), -1.0, atol=1e-9)  # the GGA altitude climbs 1 m/s
+
+
 def test_nmea_invalid_fixes_checksums_and_no_fix(tmp_path):
     start = dt.datetime(2022, 5, 1, 12, 0, 0, tzinfo=dt.UTC)
     lines = nmea_fixes(start, 10, vtg=False)
