@@ -158,9 +158,9 @@ class ChunkValidator:
                 if state.first_t > imu.last_t or state.last_t < imu.first_t:
                     problems.append(
                         f"{self.source}: stream {kind!r} (column {self.time_column(kind)!r}) spans "
-                        f"t = {state.first_t:.9g} to {state.last_t:.9g} s and the IMU "
-                        f"(column {self.time_column('imu')!r}) {imu.first_t:.9g} to "
-                        f"{imu.last_t:.9g} s: they do not overlap, so the two are on different "
+                        f"t = {state.first_t:.3f} to {state.last_t:.3f} s and the IMU "
+                        f"(column {self.time_column('imu')!r}) {imu.first_t:.3f} to "
+                        f"{imu.last_t:.3f} s: they do not overlap, so the two are on different "
                         f"clocks or in different units; declare the unit of each time column "
                         f"and the offset between the clocks (a mapping's time_unit, time_offset)"
                     )
