@@ -87,38 +87,37 @@ def test_seconds_declared_as_milliseconds_are_refused(tmp_path):
 
 # ------------------------------------------------------------------------- native CSV cells
 
+def edited_csv(path: Path, edit) -> Path:
+    """Our CSV of a 100-sample IMU log, its lines (a list) changed in place by ``edit``."""
+    write_log(imu_log(100, mag=False), path)
+    lines = path.read_text().splitlines()
+    edit(lines)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def set_cell(lines: list[str], i: int, j: int, text: str) -> None:
+    cells = lines[i].split(",")
+    cells[j] = text
+    lines[i] = ",".join(cells)
+
+
 def test_nan_cell_names_its_column_and_line(tmp_path):
-    p = tmp_path / "nan.csv"
-    write_log(imu_log(100, mag=False), p)
-    lines = p.read_text().splitlines()
-    cells = lines[5].split(",")
-    cells[2] = "nan"
-    lines[5] = ",".join(cells)
-    p.write_text("\n".join(lines) + "\n")
+    p = edited_csv(tmp_path / "nan.csv", lambda lines: set_cell(lines, 5, 2, "nan"))
     with pytest.raises(LogError, match=r"nan.csv: stream 'imu' sample 3 \(line 6\), column 'gyro_y'"):
         read_log(p)
 
 
 def test_quoted_cells_are_read_and_an_unquoted_delimiter_is_named(tmp_path):
-    p = tmp_path / "q.csv"
-    write_log(imu_log(100, mag=False), p)
-    lines = p.read_text().splitlines()
-    cells = lines[3].split(",")
-    lines[3] = ",".join([f'"{cells[0]}"'] + cells[1:])  # a quoted time cell
-    p.write_text("\n".join(lines) + "\n")
-    np.testing.assert_array_equal(read_log(p).t_imu, imu_log(100, mag=False).t_imu)
-    lines[4] = lines[4].replace(",", ",1,", 1)  # one field too many
-    p.write_text("\n".join(lines) + "\n")
+    quoted = edited_csv(tmp_path / "q.csv", lambda lines: set_cell(lines, 3, 0, f'"{lines[3].split(",")[0]}"'))
+    np.testing.assert_array_equal(read_log(quoted).t_imu, imu_log(100, mag=False).t_imu)
+    p = edited_csv(tmp_path / "q.csv", lambda lines: set_cell(lines, 4, 0, lines[4].split(",")[0] + ",1"))
     with pytest.raises(LogError, match=r"q.csv line 5: 8 fields, expected 7.*must be quoted"):
         read_log(p)
 
 
 def test_duplicate_rows_are_refused_not_dropped(tmp_path):
-    p = tmp_path / "dup.csv"
-    write_log(imu_log(100, mag=False), p)
-    lines = p.read_text().splitlines()
-    lines.insert(11, lines[10])
-    p.write_text("\n".join(lines) + "\n")
+    p = edited_csv(tmp_path / "dup.csv", lambda lines: lines.insert(11, lines[10]))
     with pytest.raises(LogError, match=r"sample 9 \(line 12\), column 'time \[s\]'.*duplicates sample 8 \(line 11\)"):
         read_log(p)
 

@@ -843,7 +843,7 @@ def test_mapped_csv_errors(tmp_path):
     cells[8] = ""
     lines[4] = ",".join(cells)
     p.write_text("\n".join(lines) + "\n")
-    with pytest.raises(LogError, match=r"data.csv: line 5, column 'my': stream 'mag' is incomplete"):
+    with pytest.raises(LogError, match=r"data.csv line 5, column 'my': stream 'mag' is incomplete"):
         read_foreign(p)
     bare = tmp_path / "bare.csv"
     bare.write_text("a,b\n1,2\n")

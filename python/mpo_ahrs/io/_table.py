@@ -38,6 +38,24 @@ class Block:
         return len(next(iter(self.values.values()))) if self.values else 0
 
 
+def sample_rows(
+    filled: dict[str, np.ndarray], names: list[str], line: np.ndarray, path: str | Path, kind: str
+) -> np.ndarray:
+    """Indices of the rows where the stream ``kind`` (columns ``names``) has a sample: all its
+    cells filled. A row with only some filled is an error naming its line and first empty column."""
+    mask = np.column_stack([filled[n] for n in names])
+    full = mask.all(axis=1)
+    partial = np.flatnonzero(mask.any(axis=1) & ~full)
+    if len(partial):
+        r = int(partial[0])
+        missing = [n for n, ok in zip(names, mask[r]) if not ok]
+        raise LogError(
+            f"{path} line {line[r]}, column {missing[0]!r}: stream {kind!r} is incomplete "
+            f"(empty: {', '.join(missing)}); fill every column of a stream's sample or none"
+        )
+    return np.flatnonzero(full)
+
+
 def header_fields(line: str, delimiter: str) -> list[str]:
     """A header line split into field names (quotes honoured, spaces around names stripped)."""
     return [name.strip() for name in next(csv.reader([line], delimiter=delimiter))]

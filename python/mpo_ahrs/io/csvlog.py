@@ -37,7 +37,7 @@ import numpy as np
 from ..log import STREAMS, UNITS, LogError, SensorLog, Stream
 from ..validate import ChunkValidator
 from ._shared import meta_json
-from ._table import Block, header_fields, iter_blocks
+from ._table import Block, header_fields, iter_blocks, sample_rows
 
 __all__ = [
     "TIME_HEADER",
@@ -447,17 +447,7 @@ def _rows(block: Block, header: _Header, path: str | Path) -> _Rows:
     n_samples = np.zeros(len(block), dtype=np.int64)
     for kind, cols in header.fields.items():
         names = [header.names[c] for c in cols]
-        filled = np.column_stack([block.filled[n] for n in names])
-        some, full = filled.any(axis=1), filled.all(axis=1)
-        partial = np.flatnonzero(some & ~full)
-        if len(partial):
-            r = int(partial[0])
-            missing = [n for n, ok in zip(names, filled[r]) if not ok]
-            raise LogError(
-                f"{path} line {line[r]}, column {missing[0]!r}: stream {kind!r} is incomplete "
-                f"(empty: {', '.join(missing)}); fill every column of a stream's sample or none"
-            )
-        rows = np.flatnonzero(some)
+        rows = sample_rows(block.filled, names, line, path, kind)
         values = np.column_stack([block.values[n][rows] for n in names])
         if (header.factors[kind] != 1.0).any():
             values *= header.factors[kind]

@@ -229,16 +229,10 @@ class _Plan:
 
     def samples(self, table: _Table) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times (s), the data columns (m, k) and the file lines of the rows holding a sample."""
+        from ..io._table import sample_rows
+
         names = self.data_names
-        filled = np.column_stack([table.filled[c] for c in names])
-        some, full = filled.any(axis=1), filled.all(axis=1)
-        partial = np.flatnonzero(some & ~full)
-        if len(partial):
-            r = int(partial[0])
-            empty = [c for c, ok in zip(names, filled[r]) if not ok]
-            raise fail(self.file, f"line {table.line[r]}, column {empty[0]!r}: stream {self.kind!r} is incomplete "
-                                  f"(empty: {', '.join(empty)}); fill every column of a sample or none")
-        rows = np.flatnonzero(full)
+        rows = sample_rows(table.filled, names, table.line, self.file, self.kind)
         if not len(rows):
             raise fail(self.file, f"no row holds a {self.kind} sample (columns {', '.join(names)})")
         no_time = rows[~table.filled[self.time][rows]]
