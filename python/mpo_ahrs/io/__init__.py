@@ -191,10 +191,10 @@ def _read_foreign(
     """The log, where its samples are in its files (or ``None``), and its name for messages:
     users' CSV files through a mapping, else ``mpo_ahrs.readers.read_foreign`` (imported lazily:
     heavy dependencies)."""
-    from ..readers._common import parser_guard
-    from ..readers.csvmap import read_mapped
-
     if mapping is not None or mapping_for(path) is not None:
+        from ..readers._common import parser_guard
+        from ..readers.csvmap import read_mapped
+
         with parser_guard(path if mapping is None or isinstance(mapping, dict) else mapping, "mapped CSV"):
             return read_mapped(path, mapping)
     try:
