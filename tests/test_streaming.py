@@ -47,8 +47,8 @@ def test_streamed_estimate_equals_in_memory(car_log: SensorLog, tmp_path: Path, 
     _, res_original = estimate(car_log, "ekf")
     assert same_bits(res.quat, res_original.quat)
 
-    assert set(streamed.streams) == {"est", "ref"}
-    for kind in ("est", "ref"):
+    assert set(streamed.streams) == {"est", "att", "ref"}
+    for kind in ("est", "att", "ref"):
         assert same_bits(streamed[kind].t, memory[kind].t), kind
         assert same_bits(streamed[kind].data, memory[kind].data), kind
     assert same_bits(streamed["est"].t, car_log["imu"].t)  # one row per IMU sample, none dropped

@@ -1,0 +1,66 @@
+"""mpo-ahrs: GPS-aided attitude and heading estimation (EKF, Kautz-basis MPO and their
+all-attitude error-state forms) with a Rust core.
+
+The public API, importable from here:
+
+* estimators: :class:`Ekf`, :class:`Mpo`, :class:`Eskf`, :class:`Esmpo` (batch ``process`` and
+  streaming ``update_*``/``output``), :data:`FLAGS`, :func:`stream_order`;
+* logs: :func:`read_log`, :func:`write_log`, :class:`SensorLog`, :class:`LogError`,
+  :func:`simulate`;
+* whole logs: :func:`estimate`, :func:`estimate_file`, :func:`evaluate_log`;
+* magnetometer calibration: :func:`calibrate_harmonic`, :func:`calibrate_ellipsoid`,
+  :func:`calibrate_vector`, :func:`load_calibration`.
+
+Conventions: SI units, NED navigation frame, FRD body frame, Hamilton scalar-first quaternions
+body-to-NED, Z-Y-X Euler angles in rad with roll and yaw in (−π, π].
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING, Any
+
+try:
+    __version__: str = version("mpo-ahrs")
+except PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
+    __version__ = "0+unknown"
+
+#: Public name -> module that defines it (imported on first use, so that ``import mpo_ahrs`` stays
+#: quick and the optional readers load only when needed).
+_EXPORTS: dict[str, str] = {
+    "Ekf": ".estimators", "Mpo": ".estimators", "Eskf": ".estimators", "Esmpo": ".estimators",
+    "Estimator": ".estimators", "FLAGS": ".estimators", "stream_order": ".estimators",
+    "read_log": ".io", "write_log": ".io", "SensorLog": ".log", "LogError": ".log",
+    "simulate": ".sim",
+    "estimate": ".estimate", "estimate_file": ".estimate", "EstimateResult": ".estimate",
+    "evaluate_log": ".evaluate",
+    "calibrate_harmonic": ".calibrate", "calibrate_ellipsoid": ".calibrate", "calibrate_vector": ".calibrate",
+    "load_calibration": ".magcal",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+if TYPE_CHECKING:
+    from .calibrate import calibrate_ellipsoid, calibrate_harmonic, calibrate_vector
+    from .estimate import EstimateResult, estimate, estimate_file
+    from .estimators import FLAGS, Ekf, Eskf, Esmpo, Estimator, Mpo, stream_order
+    from .evaluate import evaluate_log
+    from .io import read_log, write_log
+    from .log import LogError, SensorLog
+    from .magcal import load_calibration
+    from .sim import simulate
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _EXPORTS[name]
+    except KeyError:
+        raise AttributeError(f"module 'mpo_ahrs' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

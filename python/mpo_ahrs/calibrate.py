@@ -1,6 +1,6 @@
 """Magnetometer calibration workflow from a sensor log: reference headings, fits, plots, CLI.
 
-Three calibrations (SYSTEM.md section 5; the fits themselves are in :mod:`mpo_ahrs.magcal`):
+Three calibrations (the fits themselves are in :mod:`mpo_ahrs.magcal`):
 
 * :func:`calibrate_harmonic` -- the paper's swinging method: the tilt-compensated magnetic heading
   (6)-(7) against a reference *magnetic* heading (reference true heading minus the declination,
@@ -662,7 +662,7 @@ def register_cli(subparsers: Any) -> None:
         p.add_argument("-o", "--output", required=True, help="calibration artefact to write (.json)")
         p.add_argument("--plots", metavar="DIR", default=None, help="write the diagnostic plots (PNG) into DIR")
 
-    h = sub.add_parser("harmonic", help="swinging / harmonic heading calibration (SYSTEM.md (8)-(15))")
+    h = sub.add_parser("harmonic", help="swinging / harmonic heading calibration (the paper's five-term heading correction)")
     common(h)
     h.add_argument("--reference", choices=["gps", "ref"], default="gps",
                    help="reference heading: gps = GPS course (a car; no side slip), ref = the log's reference "

@@ -90,10 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="GPS-aided attitude and heading estimation (EKF and Kautz-basis MPO): simulate the "
         "paper's car and flight tests, estimate roll/pitch/yaw from logs, and score estimates.",
     )
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="simulate a car or flight test and write the sensor log",
-                       description="Simulate the scenarios of SCENARIOS.md with ADIS16407-class sensors and a "
+                       description="Simulate the paper's car and flight tests with ADIS16407-class sensors and a "
                        "1 Hz GPS; deterministic per seed. Writes CSV (.csv) or HDF5 (.h5).")
     s.add_argument("scenario", choices=["car", "flight"])
     s.add_argument("--seed", type=int, default=0, help="trajectory and noise seed (default 0)")
@@ -112,16 +115,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("estimate", help="estimate roll/pitch/yaw from a log",
                        description="Run an estimator over a log, streaming it in chunks so that memory stays "
-                       "bounded; writes the estimate (body-to-NED quaternion, gyro bias) and the log's reference.")
+                       "bounded; writes the estimate (body-to-NED quaternion and gyro bias in stream 'est'; Euler angles, their "
+                       "one-sigma and the status flags in stream 'att') and the log's reference.")
     e.add_argument("log", help="input log (our .csv/.h5, or a supported foreign format)")
-    from . import _core
     from .estimate import ESTIMATORS
 
     e.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS),
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
                    "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
 
-    mpo, esmpo = _core.PyMpo().settings(), _core.PyEsmpo().settings()
+    mpo, esmpo = ESTIMATORS["mpo"](check_units=False).settings(), ESTIMATORS["esmpo"](check_units=False).settings()
     e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s "
                    f"(default {mpo['horizon']:g} for mpo, {esmpo['horizon']:g} for esmpo)")
     e.add_argument("--terms", type=int, default=None, help="MPO Kautz functions per dual input N "

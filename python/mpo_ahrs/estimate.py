@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from .estimators import Ekf, Eskf, Esmpo, Estimator, Mpo
 from .log import LogError, SensorLog
 
 __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "estimate_file", "EstimateResult"]
 
-#: Estimator names and their classes in the core. Each takes keyword settings (SI units).
-ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo, "eskf": _core.PyEskf, "esmpo": _core.PyEsmpo}
+#: Estimator names and their classes (:mod:`mpo_ahrs.estimators`). Each takes keyword settings (SI units).
+ESTIMATORS: dict[str, type[Estimator]] = {c.name: c for c in (Ekf, Mpo, Eskf, Esmpo)}
 
 
 #: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's
@@ -79,7 +80,7 @@ FIELD_GATE: dict[str, Any] = {"mag_rejection": True, "mag_norm_tol": 0.005, "mag
 
 def calibration_settings(cal: Any, estimator: str = "ekf", meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Estimator settings that apply a magnetometer calibration inside the core: the harmonic
-    (swinging) model corrects the heading (SYSTEM.md (15)), and on an aircraft (``meta``) the
+    (swinging) model corrects the heading, and on an aircraft (``meta``) the
     MPO weighs it less (``MPO_HARMONIC_FLIGHT_HEADING_NOISE``); an ellipsoid calibration corrects
     the field vector instead (see ``apply_calibration``) and turns on the field gate
     ``FIELD_GATE`` of the Euler filters ("ekf", "mpo"; their ``mag_gate``, off for a raw field,
@@ -115,9 +116,11 @@ def apply_calibration(log: SensorLog, cal: Any) -> SensorLog:
     return out
 
 
-def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: Mapping[str, Any] | None = None):
-    """An estimator object ready for ``process`` chunks; explicit ``settings`` override the
-    vehicle-derived ones."""
+def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: Mapping[str, Any] | None = None,
+                   *, check_units: bool = True) -> Estimator:
+    """An estimator (``Ekf``, ``Mpo``, ``Eskf`` or ``Esmpo``) ready for ``process`` chunks or
+    streaming, with the settings of ``vehicle_settings(meta)``; explicit ``settings`` override
+    them. ``check_units`` as in :class:`mpo_ahrs.estimators.Estimator`."""
     try:
         cls = ESTIMATORS[name]
     except KeyError:
@@ -125,7 +128,7 @@ def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: M
     s = vehicle_settings(meta or {}, name)
     s.update(settings or {})
     try:
-        return cls(**s)
+        return cls(check_units=check_units, **s)
     except ValueError as e:
         raise LogError(f"invalid settings for {name}: {e}") from None
 
@@ -175,7 +178,7 @@ def estimate(
     log = apply_calibration(log, cal)
     est = make_estimator(estimator, log.meta, {**calibration_settings(cal, estimator, log.meta), **(settings or {})})
     res = EstimateResult(log.t_imu, _feed(est, log))
-    out = _result_log(log, res, estimator, est.settings())
+    out = _result_log(log, res, _result_meta(log.meta, estimator, est.settings()))
     return out, res
 
 
@@ -194,9 +197,12 @@ def _result_meta(meta: Mapping[str, Any], estimator: str, settings: Mapping[str,
     return out
 
 
-def _result_log(log: SensorLog, res: EstimateResult, estimator: str, settings: Mapping[str, Any]) -> SensorLog:
-    out = SensorLog(meta=_result_meta(log.meta, estimator, settings))
+def _result_log(log: SensorLog, res: EstimateResult, meta: Mapping[str, Any]) -> SensorLog:
+    """The estimate as streams: ``est`` (quaternion, gyro bias), ``att`` (Euler angles, sigma,
+    flags) and the input's ``ref`` if it has one."""
+    out = SensorLog(meta=dict(meta))
     out.add("est", res.t, np.hstack([res.quat, res.gyro_bias]))
+    out.add("att", res.t, np.hstack([res.euler, res.sigma, res.flags[:, None]]))
     if "ref" in log:
         out.streams["ref"] = log["ref"]
     return out
@@ -228,10 +234,11 @@ def estimate_file(
     try:
         for chunk in chunks:
             if est is None:
+                # The reader has validated the chunks already.
                 est = make_estimator(estimator, chunk.meta, {**calibration_settings(cal, estimator, chunk.meta),
-                                                              **(settings or {})})
+                                                              **(settings or {})}, check_units=False)
                 meta = _result_meta(chunk.meta, estimator, est.settings())
-                kinds = ["est"] + (["ref"] if "ref" in chunk else [])
+                kinds = ["est", "att"] + (["ref"] if "ref" in chunk else [])
                 writer = LogWriter(out_path, kinds, meta)
                 if progress:
                     from tqdm import tqdm
@@ -245,11 +252,7 @@ def estimate_file(
             res = EstimateResult(chunk["imu"].t, _feed(est, chunk))
             for name, n in res.flag_counts().items():
                 counts[name] += n
-            piece = SensorLog()
-            piece.add("est", res.t, np.hstack([res.quat, res.gyro_bias]))
-            if "ref" in chunk:
-                piece.streams["ref"] = chunk["ref"]
-            writer.append(piece)
+            writer.append(_result_log(chunk, res, {}))
             if bar is not None:
                 bar.update(len(res.t))
     finally:

@@ -1,7 +1,7 @@
 """The in-memory sensor log: time-stamped, multi-rate streams in the project's conventions.
 
 Every stream holds its own timestamps, so a log keeps each sensor at its native rate. Inside a
-``SensorLog`` everything is in the project's frames and SI units (SYSTEM.md section 2):
+``SensorLog`` everything is in the project's frames and SI units:
 
 * body frame Forward-Right-Down (FRD), navigation frame North-East-Down (NED);
 * quaternions Hamilton, scalar first, body-to-navigation;
@@ -43,6 +43,13 @@ STREAMS: dict[str, tuple[tuple[str, str], ...]] = {
     "est": (
         ("est_qw", "1"), ("est_qx", "1"), ("est_qy", "1"), ("est_qz", "1"),
         ("est_bgx", "rad/s"), ("est_bgy", "rad/s"), ("est_bgz", "rad/s"),
+    ),
+    # The same estimate's Euler angles (Z-Y-X; roll and yaw in (−π, π]), their one-sigma and the
+    # status flags (bits of ``mpo_ahrs.FLAGS``, exact as float64).
+    "att": (
+        ("est_roll", "rad"), ("est_pitch", "rad"), ("est_yaw", "rad"),
+        ("est_sigma_roll", "rad"), ("est_sigma_pitch", "rad"), ("est_sigma_yaw", "rad"),
+        ("est_flags", "1"),
     ),
 }
 

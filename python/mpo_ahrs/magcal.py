@@ -1,4 +1,4 @@
-"""Magnetometer calibration artefacts: fit, save, load and apply (SYSTEM.md section 5).
+"""Magnetometer calibration artefacts: fit, save, load and apply.
 
 Two kinds, both computed by the Rust core (``mpo_ahrs._core``):
 

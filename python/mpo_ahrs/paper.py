@@ -50,7 +50,7 @@ CAL_LIMITS = {"min_sector_weight": 1.0}
 #: The ellipsoid model of a vehicle whose harmonic fits were all refused: a car hardly tilts.
 FALLBACK_MODEL = {"car": "level", "flight": "auto"}
 
-#: SYSTEM.md section 9 (degrees): (mean, std) of |error| for roll, pitch, yaw.
+#: The paper's tables (degrees): (mean, std) of |error| for roll, pitch, yaw.
 PAPER = {
     "flight": {
         "MPO Tp=2 N=5": ((2.1206, 1.1052, 0.1101), (6.0782, 3.4592, 0.1267)),

@@ -1,6 +1,6 @@
 """Attitude conversions in the project's conventions, vectorised over leading axes (numpy).
 
-Conventions (SYSTEM.md section 2): navigation frame NED, body frame FRD; Z-Y-X Euler angles
+Conventions: navigation frame NED, body frame FRD; Z-Y-X Euler angles
 (yaw ``psi`` about z, pitch ``theta`` about the new y, roll ``phi`` about the new x), so that
 ``C_b^n = Rz(psi) Ry(theta) Rx(phi)`` maps body vectors to navigation vectors; quaternions are
 Hamilton, scalar first ``(w, x, y, z)``, body-to-navigation: ``v_n = q ⊗ v_b ⊗ q*``.
@@ -88,7 +88,7 @@ def quat_to_euler(q: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def euler_to_dcm(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> np.ndarray:
-    """``C_b^n = Rz(yaw) Ry(pitch) Rx(roll)`` (SYSTEM.md (3))."""
+    """``C_b^n = Rz(yaw) Ry(pitch) Rx(roll)``, body to NED."""
     sf, cf = np.sin(roll), np.cos(roll)
     st, ct = np.sin(pitch), np.cos(pitch)
     sp, cp = np.sin(yaw), np.cos(yaw)

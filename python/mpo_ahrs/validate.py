@@ -213,6 +213,7 @@ class _Check:
             "gps": self.gps,
             "ref": self.quat,
             "est": self.quat,
+            "att": lambda: [],  # angles, sigmas and flags: any finite value
         }[self.s.kind]
         return magnitude()
 
@@ -335,6 +336,8 @@ class _Check:
         # Window ends: the magnetometer samples at a grid of GYRO_MAG_WINDOW_S, where both streams are.
         grid = np.arange(max(t[0], tm[0]), min(t[-1], tm[-1]), GYRO_MAG_WINDOW_S)
         ends = np.unique(np.searchsorted(tm, grid))
+        # np.arange may overshoot its end by a rounding error, past the last magnetometer sample.
+        ends = ends[ends < len(tm)]
         ends = ends[tm[ends] <= t[-1]]
         # Integrated gyro (each reading the mean rate over the interval that ends at it), at the ends.
         cum = np.vstack([np.zeros(3), np.cumsum(gyro[1:] * np.diff(t)[:, None], axis=0)])

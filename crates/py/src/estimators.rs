@@ -472,7 +472,7 @@ fn mpo_stats<'py>(py: Python<'py>, e: &Mpo) -> PyResult<Bound<'py, PyDict>> {
 }
 
 estimator_class!(
-    /// Euler-angle Extended Kalman Filter (SYSTEM.md section 6). Keyword settings (SI units:
+    /// Euler-angle Extended Kalman Filter. Keyword settings (SI units:
     /// rad, rad/s, m/s^2, m/s, s) are listed by `setting_names()`.
     PyEkf, "EKF", Ekf, EkfSettings, Ekf::new, set_ekf, ekf_to_dict,
     ekf_names(), no_stats
@@ -528,7 +528,7 @@ settings_table!(
 );
 
 estimator_class!(
-    /// Kautz-basis Model Predictive Observer (SYSTEM.md section 7) on the same state and
+    /// Kautz-basis Model Predictive Observer on the same state and
     /// measurements as the EKF: `horizon` T_p (s), `terms` N, `alpha` (1/s), `gain_policy`
     /// and `gain_param`, plus every EKF setting (used as the weights Q, R).
     PyMpo, "MPO", Mpo, MpoSettings, Mpo::new, set_mpo, mpo_to_dict,

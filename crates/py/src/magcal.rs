@@ -92,7 +92,7 @@ fn excitation_dict<'py>(py: Python<'py>, e: &Excitation) -> PyResult<Bound<'py, 
     Ok(d)
 }
 
-/// Harmonic (swinging) calibration by batch least squares, SYSTEM.md (8)-(15).
+/// Harmonic (swinging) calibration by batch least squares: the paper's five-term heading correction.
 ///
 /// psi_hat: tilt-compensated magnetic heading (rad), psi_ref: reference heading (rad), same length.
 /// Keyword limits of the excitation test default to the core's (8 of 12 sectors, 90 deg largest

@@ -1,4 +1,4 @@
-//! Python bindings of the Model Predictive Observer theory (SYSTEM.md 7): Kautz networks, the
+//! Python bindings of the Model Predictive Observer theory: Kautz networks, the
 //! CARE, the Kautz-basis MPC gain and the observer gain by duality. All matrices are 2-D float64
 //! numpy arrays; all times in seconds.
 

@@ -41,7 +41,7 @@ def synthetic(n: int, rate: float = 100.0, seed: int = 0) -> dict[str, np.ndarra
     roll, pitch, yaw = 0.2 * np.sin(wr * t), 0.1 * np.sin(wp * t), wy * t
     droll, dpitch = 0.2 * wr * np.cos(wr * t), 0.1 * wp * np.cos(wp * t)
     sf, cf, st, ct = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
-    # Body rates from Euler rates (inverse of SYSTEM.md (4)).
+    # Body rates from Euler rates (the inverse of the Z-Y-X Euler kinematics).
     gyr = np.column_stack([droll - wy * st, dpitch * cf + wy * sf * ct, -dpitch * sf + wy * cf * ct])
     c_bn = euler_to_dcm(roll, pitch, yaw)  # (n, 3, 3) body-to-NED
     acc = -np.einsum("kji,j->ki", c_bn, [0.0, 0.0, 9.80665])  # C_n^b (−g_n)

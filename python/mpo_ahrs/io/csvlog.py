@@ -53,6 +53,7 @@ UNIT_CONVERSIONS: dict[str, dict[str, float]] = {
     "m/s^2": {"m/s^2": 1.0, "g": G0},
     "uT": {"uT": 1.0, "µT": 1.0, "gauss": 100.0, "G": 100.0, "mG": 0.1, "nT": 1e-3},
     "deg": {"deg": 1.0, "rad": 180.0 / math.pi},
+    "rad": {"rad": 1.0, "deg": math.pi / 180.0},
     "m": {"m": 1.0},
     "m/s": {"m/s": 1.0},
     "1": {"1": 1.0},

@@ -1,4 +1,4 @@
-"""Simulator of the car and flight scenarios of SCENARIOS.md: exact truth plus ADIS16407-class
+"""Simulator of the car and flight tests of the paper: exact truth plus ADIS16407-class
 IMU, magnetometer with vehicle distortion, Garmin GPS 35-class receiver and an optional
 Vitans-like reference INS. Frames NED / body FRD, quaternions body->NED, SI units, field in uT.
 

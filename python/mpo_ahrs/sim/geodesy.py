@@ -1,7 +1,7 @@
 """Local NED position <-> latitude/longitude/altitude about the site, as the simulator defines it.
 
 The simulated navigation frame is a flat local-level NED frame at the site (earth rate and transport
-rate neglected, as in SYSTEM.md section 3). GPS coordinates are defined from it by the tangent-plane
+rate neglected, as in the estimators' model). GPS coordinates are defined from it by the tangent-plane
 linearisation with the WGS-84 radii of curvature at the site: lat = lat0 + n / (M0 + h0),
 lon = lon0 + e / ((N0 + h0) cos lat0), alt = h0 - d. These two functions are exact inverses.
 """

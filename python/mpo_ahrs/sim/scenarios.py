@@ -28,7 +28,7 @@ _TRAJECTORY, _GYRO, _ACCEL, _MAG, _GPS, _REF, _DISTURBANCE, _VIBRATION, _VEHICLE
 
 @dataclass(frozen=True)
 class ScenarioSpec:
-    """A scenario family of SCENARIOS.md."""
+    """A scenario family: the paper's car or flight test."""
 
     name: str
     code: int  #: part of every random stream's seed, so car and flight seeds are unrelated
@@ -221,7 +221,7 @@ def simulate(
     gps_outages: list[tuple[float, float]] | None = None,
     gps_latency_s: float = 0.0,
 ) -> SensorLog:
-    """Simulate one deterministic run of a SCENARIOS.md scenario and return its ``SensorLog``.
+    """Simulate one deterministic run of a scenario (the paper's car or flight test) and return its ``SensorLog``.
 
     scenario: "car" or "flight". seed: trajectory and noise draws. vehicle_seed: vehicle constants
     (hard/soft iron, turn-on biases, scale factors, misalignment, electrical load), default = seed.

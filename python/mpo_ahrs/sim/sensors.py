@@ -1,5 +1,5 @@
 """Sensor error models: ADIS16405/16407-class IMU and magnetometer, vehicle magnetic distortion,
-Garmin GPS 35-class receiver, and a Vitans-like reference INS (SCENARIOS.md, "Common").
+Garmin GPS 35-class receiver, and a Vitans-like reference INS, as in the paper's tests.
 
 Every function is deterministic given its ``numpy.random.Generator``; the caller gives each sensor
 its own sub-stream so that switching one error source on or off leaves the others unchanged.
@@ -30,7 +30,7 @@ GYRO_MISALIGN_SIGMA = 0.05 * DEG  #: rad, per off-diagonal element
 GYRO_RANGE = 300.0 * DEG
 GYRO_LSB = 0.05 * DEG
 # Accelerometer (m/s^2 unless noted). Scale factor and misalignment as for the gyroscope; the LSB
-# is the family's datasheet figure (3.33 mg), which SCENARIOS.md does not list.
+# is the family's datasheet figure (3.33 mg), which the paper does not list.
 ACCEL_VRW = 0.2 / 60.0  #: velocity random walk, m/s/sqrt(s) (0.2 m/s/sqrt(h))
 ACCEL_BIAS_INSTABILITY = 0.2 * MG
 ACCEL_BIAS_TAU_S = 100.0

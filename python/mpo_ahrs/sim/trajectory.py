@@ -1,4 +1,4 @@
-"""Truth trajectories of the car and flight scenarios (SCENARIOS.md), NED navigation frame.
+"""Truth trajectories of the car and flight scenarios, NED navigation frame.
 
 Both builders return a ``Kinematics``: attitude sampled at the IMU instants, and a continuous-time
 velocity (a quintic interpolating spline through smooth velocity samples) whose derivative is the
