@@ -320,7 +320,7 @@ def test_field_calibrations_turn_on_the_field_gate(drives):
     vector = calibrate_vector(cal_log, "ref")
     harmonic = calibrate_harmonic(cal_log, "gps")
     for est in ("ekf", "mpo"):
-        s = make_estimator(est, cal_log.meta, calibration_settings(vector, est)).settings()
+        s = make_estimator(est, cal_log.meta, calibration_settings(vector, est, gps=True)).settings()
         assert all(s[k] == v for k, v in FIELD_GATE.items()), est
         assert make_estimator(est, cal_log.meta, calibration_settings(harmonic, est)).settings()["mag_rejection"] is False
     assert make_estimator("ekf", {}).settings()["mag_rejection"] is False

@@ -180,7 +180,7 @@ def test_artefact_round_trip_and_estimate_applies_it(tmp_path):
     log = SensorLog()
     log.add("mag", np.arange(10.0), m[:10])
     np.testing.assert_allclose(apply_calibration(log, back)["mag"].data, (m[:10] - back.offset) @ back.correction.T)
-    assert all(calibration_settings(back, "ekf")[k] == v for k, v in FIELD_GATE.items())
+    assert all(calibration_settings(back, "ekf", gps=True)[k] == v for k, v in FIELD_GATE.items())
     del doc["model"]["down_uT"]
     path.write_text(json.dumps(doc))
     with pytest.raises(magcal.CalibrationError, match="missing field 'down_uT'"):

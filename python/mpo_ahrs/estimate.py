@@ -8,6 +8,7 @@ the log's metadata (vehicle kind, declination), feeds the streams and returns th
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,8 @@ from . import _core
 from .estimators import Ekf, Eskf, Esmpo, Estimator, Mpo
 from .log import LogError, SensorLog
 
-__all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "estimate_file", "EstimateResult"]
+__all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "calibration_settings", "run_settings", "site_declination",
+           "DeclinationWarning", "estimate", "estimate_file", "EstimateResult"]
 
 #: Estimator names and their classes (:mod:`mpo_ahrs.estimators`). Each takes keyword settings (SI units).
 ESTIMATORS: dict[str, type[Estimator]] = {c.name: c for c in (Ekf, Mpo, Eskf, Esmpo)}
@@ -78,13 +80,20 @@ FIELD_GATE: dict[str, Any] = {"mag_rejection": True, "mag_norm_tol": 0.005, "mag
                               "mag_lp_tau": 0.5, "mag_undisturbed_time": 5.0}
 
 
-def calibration_settings(cal: Any, estimator: str = "ekf", meta: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def calibration_settings(cal: Any, estimator: str = "ekf", meta: Mapping[str, Any] | None = None, *,
+                         gps: bool = False) -> dict[str, Any]:
     """Estimator settings that apply a magnetometer calibration inside the core: the harmonic
-    (swinging) model corrects the heading, and on an aircraft (``meta``) the
-    MPO weighs it less (``MPO_HARMONIC_FLIGHT_HEADING_NOISE``); an ellipsoid calibration corrects
-    the field vector instead (see ``apply_calibration``) and turns on the field gate
-    ``FIELD_GATE`` of the Euler filters ("ekf", "mpo"; their ``mag_gate``, off for a raw field,
-    whose norm varies too much). The error-state filters keep their own disturbance settings."""
+    (swinging) model corrects the heading, and on an aircraft (``meta``) the MPO weighs it less
+    (``MPO_HARMONIC_FLIGHT_HEADING_NOISE``); an ellipsoid calibration corrects the field vector
+    instead (see ``apply_calibration``).
+
+    With a field calibration the Euler filters ("ekf", "mpo") also gate the field (``FIELD_GATE``),
+    but only when the log has GPS (``gps``): the gate judges the field's norm and dip in the
+    estimated NED frame, and the dip is only as good as the estimated vertical, which GPS-aided
+    levelling keeps within a fraction of a degree; without GPS a vehicle's accelerations tilt it
+    by more than the gate's tolerance, and the gate would reject the calibrated field it is
+    there to protect (it rejected 84 % of a GPS-less car drive's samples). The error-state
+    filters keep their own disturbance settings."""
     from .magcal import HarmonicCalibration
 
     if cal is None:
@@ -95,7 +104,7 @@ def calibration_settings(cal: Any, estimator: str = "ekf", meta: Mapping[str, An
         if estimator == "mpo" and (meta or {}).get("vehicle") == "flight":
             out["heading_noise"] = MPO_HARMONIC_FLIGHT_HEADING_NOISE
         return out
-    return {"use_mag": True, **(FIELD_GATE if estimator in ("ekf", "mpo") else {})}
+    return {"use_mag": True, **(FIELD_GATE if gps and estimator in ("ekf", "mpo") else {})}
 
 
 def apply_calibration(log: SensorLog, cal: Any) -> SensorLog:
@@ -176,10 +185,60 @@ def estimate(
     """
     cal = _load_cal(mag_cal)
     log = apply_calibration(log, cal)
-    est = make_estimator(estimator, log.meta, {**calibration_settings(cal, estimator, log.meta), **(settings or {})})
+    extra, meta = run_settings(log, estimator, settings, cal)
+    est = make_estimator(estimator, meta, extra)
     res = EstimateResult(log.t_imu, _feed(est, log))
-    out = _result_log(log, res, _result_meta(log.meta, estimator, est.settings()))
+    out = _result_log(log, res, _result_meta(meta, estimator, est.settings()))
     return out, res
+
+
+class DeclinationWarning(UserWarning):
+    """The declination is unknown where the heading comes from the magnetometer: headings are
+    then magnetic, not true."""
+
+
+def site_declination(log: SensorLog, date: Any = None) -> tuple[float | None, str]:
+    """The declination (degrees east) for a log and where it comes from: the log's
+    ``meta["declination_deg"]``; else the world magnetic model at the log's median GPS position
+    on ``date`` (else ``meta["date"]``, else today: the declination changes by a few tenths of a
+    degree per year); else ``None`` (no GPS)."""
+    import datetime
+
+    from .geomag import decimal_year, earth_field
+
+    if log.meta.get("declination_deg") is not None:
+        return float(log.meta["declination_deg"]), str(log.meta.get("declination_source", "the log's metadata"))
+    if "gps" not in log or len(log["gps"]) == 0:
+        return None, "unknown (no GPS position and no declination in the log)"
+    when = date if date is not None else log.meta.get("date")
+    year = decimal_year(when if when is not None else datetime.date.today())
+    lat, lon, alt = np.median(log["gps"].data[:, :3], axis=0)
+    field = earth_field(float(lat), float(lon), float(alt), year, allow_extrapolation=True)
+    dated = "" if when is not None else " (the log has no date: today's)"
+    return field.declination_deg, (f"world magnetic model at the median GPS position {lat:.4f}, {lon:.4f} deg, "
+                                   f"{year:.1f}{dated}")
+
+
+def run_settings(log: SensorLog, estimator: str, settings: Mapping[str, Any] | None, cal: Any
+                 ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The settings that ``estimate`` adds to the vehicle's for this log (the calibration's, the
+    declination, then the caller's ``settings``) and the log's metadata with the declination and
+    its source. The field gate of a calibration only with GPS fixes (``calibration_settings``).
+    Warns (``DeclinationWarning``) when the magnetometer gives the heading and the declination
+    is unknown."""
+    has_gps = "gps" in log and len(log["gps"]) > 0
+    extra = {**calibration_settings(cal, estimator, log.meta, gps=has_gps), **(settings or {})}
+    meta = dict(log.meta)
+    uses_mag = "mag" in log and {**vehicle_settings(meta, estimator), **extra}.get("use_mag", True)
+    if uses_mag and "declination" not in extra:
+        dec, source = site_declination(log)
+        if dec is None:
+            warnings.warn(f"{meta.get('source', 'the log')}: the magnetic declination is {source}; headings are "
+                          "magnetic (declination 0): give the log a declination (e.g. --set declination=RAD) for "
+                          "true headings", DeclinationWarning, stacklevel=3)
+        else:
+            meta["declination_deg"], meta["declination_source"] = dec, source
+    return extra, meta
 
 
 def _load_cal(mag_cal: Any) -> Any:
@@ -234,10 +293,10 @@ def estimate_file(
     try:
         for chunk in chunks:
             if est is None:
+                extra, meta = run_settings(chunk, estimator, settings, cal)
                 # The reader has validated the chunks already.
-                est = make_estimator(estimator, chunk.meta, {**calibration_settings(cal, estimator, chunk.meta),
-                                                              **(settings or {})}, check_units=False)
-                meta = _result_meta(chunk.meta, estimator, est.settings())
+                est = make_estimator(estimator, meta, extra, check_units=False)
+                meta = _result_meta(meta, estimator, est.settings())
                 kinds = ["est", "att"] + (["ref"] if "ref" in chunk else [])
                 writer = LogWriter(out_path, kinds, meta)
                 if progress:

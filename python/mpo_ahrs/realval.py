@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -35,7 +36,7 @@ from .rotations import quat_to_euler, tilt_from_accel, wrap_pi
 
 __all__ = [
     "BOUNDS_DEG", "SKIP_S", "Agreement", "Comparison", "magnetometer_rule", "scoring_window",
-    "compare_log", "reference_checks", "plot_comparison", "format_agreement", "register_cli",
+    "compare_log", "reference_checks", "plot_comparison", "format_agreement", "file_stem", "register_cli",
 ]
 
 #: Issue 6 acceptance: RMS difference bounds per angle, degrees.
@@ -86,12 +87,19 @@ class Comparison:
     agreements: dict[str, Agreement] = field(default_factory=dict)
     t_ref: np.ndarray = field(default_factory=lambda: np.empty(0))
     euler_ref: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
+    #: Log time of the first IMU sample, s: reports and plots count seconds from it.
+    start_s: float = 0.0
+
+    def window_from_start(self) -> tuple[float, float]:
+        """The scoring window in seconds from the start of the log."""
+        return self.window_s[0] - self.start_s, self.window_s[1] - self.start_s
 
     def summary(self) -> dict[str, Any]:
         return {
             "source": self.source,
             "reference": self.reference,
-            "window_s": list(self.window_s),
+            "window_s": list(self.window_from_start()),
+            "log_start_s": self.start_s,
             "magnetometer": self.magnetometer,
             "settings": self.settings,
             "bounds_deg": BOUNDS_DEG,
@@ -99,16 +107,30 @@ class Comparison:
         }
 
 
-def magnetometer_rule(log: SensorLog) -> tuple[Any, dict[str, Any], str]:
+def magnetometer_rule(log: SensorLog, mag_cal: Any = None) -> tuple[Any, dict[str, Any], str]:
     """The magnetometer handling for a log, the same rule for every log: ``(mag_cal, settings,
-    description)``. A magnetometer the reader flags as uncalibrated is not used, as an onboard
-    GPS/INS does not use it (``mpo_ahrs.estimate.vehicle_settings`` applies the same rule): the
-    heading then starts from the GPS course and the GPS acceleration refines it."""
+    description)``. A calibration given (``mag_cal``: a calibration object or the path of its
+    JSON artefact) is applied. Otherwise a magnetometer the reader flags as uncalibrated is not
+    used, as an onboard GPS/INS does not use it (``mpo_ahrs.estimate.vehicle_settings`` applies
+    the same rule): the heading then starts from the GPS course and the GPS acceleration refines
+    it; any other is used as logged, and the description says what is known of it."""
     if "mag" not in log or len(log["mag"]) == 0:
         return None, {}, "none in the log"
-    if log.meta.get("mag_calibrated", True) is not False:
-        return None, {}, "as logged (calibrated by the logger)"
-    return None, {"use_mag": False}, "flagged uncalibrated by the reader: not used (GPS/INS heading)"
+    if mag_cal is not None:
+        from .magcal import load_calibration
+
+        name = Path(mag_cal).name if isinstance(mag_cal, (str, Path)) else "the calibration given"
+        cal = load_calibration(mag_cal) if isinstance(mag_cal, (str, Path)) else mag_cal
+        return cal, {}, f"calibrated here: {cal.kind} calibration from {name}"
+    meta = log.meta
+    if meta.get("mag_calibrated") is False:
+        return None, {"use_mag": False}, "flagged uncalibrated by the reader: not used (GPS/INS heading)"
+    if meta.get("mag_calibrated") is True:
+        return None, {}, "as logged, calibrated by the logger (the reader says so)"
+    if "distortion" in meta and str(meta.get("source", "")).startswith("sim:"):
+        what = "with hard- and soft-iron distortion" if meta["distortion"] else "without distortion"
+        return None, {}, f"as logged: simulated {what}, no calibration applied"
+    return None, {}, "as logged, no calibration applied (the log does not say whether the logger calibrated it)"
 
 
 def scoring_window(log: SensorLog, skip_s: float = SKIP_S) -> tuple[float, float]:
@@ -128,23 +150,27 @@ def compare_log(
     estimators: Sequence[str] = ("ekf", "mpo"),
     settings: Mapping[str, Any] | None = None,
     skip_s: float = SKIP_S,
+    mag_cal: Any = None,
+    source: str | None = None,
 ) -> Comparison:
     """Run each estimator over the log and score it against the log's reference over
     ``scoring_window``. ``settings`` (SI units) are added to every estimator's, for
-    experiments; the validation itself passes none."""
+    experiments; the validation itself passes none. ``mag_cal``: a magnetometer calibration to
+    apply (see ``magnetometer_rule``). ``source``: the log's file, for the report (default the
+    log's ``meta["source"]``)."""
     from .estimate import estimate
 
-    src = str(log.meta.get("source", "<memory>"))
+    src = source or str(log.meta.get("source", "<memory>"))
     if "ref" not in log or len(log["ref"]) == 0:
         raise LogError(f"{src}: no reference attitude (onboard estimate or ground truth) to compare with")
     t0, t1 = scoring_window(log, skip_s)
     if t1 <= t0:
         raise LogError(f"{src}: the log ends before the scoring window starts ({skip_s} s after its start)")
-    cal, mag_settings, mag_note = magnetometer_rule(log)
+    cal, mag_settings, mag_note = magnetometer_rule(log, mag_cal)
     extra = {**mag_settings, **(settings or {})}
     ref = log["ref"]
     comp = Comparison(src, str(log.meta.get("reference", "unknown")), (t0, t1), mag_note, extra,
-                      t_ref=ref.t, euler_ref=np.column_stack(quat_to_euler(ref.data)))
+                      t_ref=ref.t, euler_ref=np.column_stack(quat_to_euler(ref.data)), start_s=float(log.t_imu[0]))
     for name in estimators:
         _, res = estimate(log, name, extra, mag_cal=cal)
         err = attitude_errors(res.t, res.quat, ref.t, ref.data)
@@ -252,14 +278,17 @@ def format_agreement(comps: Sequence[Comparison]) -> str:
         for name, a in c.agreements.items():
             ok = a.within_bounds()
             cells = " | ".join(f"{a.rms_deg[x]:.2f}" + ("" if ok[x] else " ✗") for x in ANGLES)
-            lines.append(f"| {Path(c.source).name} | {c.reference} | {c.window_s[0]:.1f}-{c.window_s[1]:.1f} | "
+            w0, w1 = c.window_from_start()
+            lines.append(f"| {Path(c.source).name} | {c.reference} | {w0:.1f}-{w1:.1f} | "
                          f"{name.upper()} | {cells} |")
     return "\n".join(lines)
 
 
 def plot_comparison(comp: Comparison, out_dir: str | Path, stem: str | None = None) -> list[Path]:
     """Two PNGs in ``out_dir``: ``STEM_angles.png`` (reference and every estimate, roll/pitch/yaw
-    over time) and ``STEM_diff.png`` (estimate minus reference), the scoring window shaded."""
+    over time) and ``STEM_diff.png`` (estimate minus reference), the scoring window shaded; time in
+    seconds from the start of the log. ``stem`` defaults to the log's file name without its
+    suffix, characters other than letters, digits, ``.``, ``-`` and ``_`` replaced by ``_``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -267,35 +296,42 @@ def plot_comparison(comp: Comparison, out_dir: str | Path, stem: str | None = No
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stem = stem or Path(comp.source).stem
-    t0, t1 = comp.window_s
+    stem = file_stem(stem or Path(comp.source).stem)
+    t0, t1 = comp.window_from_start()
+    z = comp.start_s
     paths = []
 
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     for i, (ax, name) in enumerate(zip(axes, ANGLES)):
-        ax.plot(comp.t_ref, np.degrees(comp.euler_ref[:, i]), "k", lw=1.2, label=f"reference ({comp.reference})")
+        ax.plot(comp.t_ref - z, np.degrees(comp.euler_ref[:, i]), "k", lw=1.2, label=f"reference ({comp.reference})")
         for est, a in comp.agreements.items():
-            ax.plot(a.t_est, np.degrees(a.euler_est[:, i]), lw=0.8, label=est.upper())
+            ax.plot(a.t_est - z, np.degrees(a.euler_est[:, i]), lw=0.8, label=est.upper())
         ax.axvspan(t0, t1, color="0.9", zorder=0)
         ax.set_ylabel(f"{name} (deg)")
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(f"{Path(comp.source).name}: attitude (scoring window shaded)")
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel("time from the start of the log (s)")
     paths.append(save_figure(fig, out / f"{stem}_angles.png"))
 
     fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
     for ax, name in zip(axes, ANGLES):
         for est, a in comp.agreements.items():
-            ax.plot(a.errors.t, a.errors.angle(name), lw=0.8, label=f"{est.upper()} (RMS {a.rms_deg[name]:.2f}°)")
+            ax.plot(a.errors.t - z, a.errors.angle(name), lw=0.8, label=f"{est.upper()} (RMS {a.rms_deg[name]:.2f}°)")
         ax.axvspan(t0, t1, color="0.9", zorder=0)
         for b in (-BOUNDS_DEG[name], BOUNDS_DEG[name]):
             ax.axhline(b, color="r", ls=":", lw=0.8)
         ax.set_ylabel(f"Δ{name} (deg)")
         ax.legend(loc="upper right", fontsize=8)
     axes[0].set_title(f"{Path(comp.source).name}: estimate minus reference (bounds dotted)")
-    axes[-1].set_xlabel("time (s)")
+    axes[-1].set_xlabel("time from the start of the log (s)")
     paths.append(save_figure(fig, out / f"{stem}_diff.png"))
     return paths
+
+
+def file_stem(text: str) -> str:
+    """``text`` usable as a file name on every system: characters other than letters, digits,
+    ``.``, ``-`` and ``_`` become ``_``."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", text)
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
@@ -303,13 +339,14 @@ def _cmd_compare(a: argparse.Namespace) -> int:
     from .io import read_log
 
     log = read_log(a.log)
-    comp = compare_log(log, a.estimator, _parse_settings(a.set), skip_s=a.skip)
+    comp = compare_log(log, a.estimator, _parse_settings(a.set), skip_s=a.skip, mag_cal=a.mag_cal, source=a.log)
     checks = reference_checks(log)
     plots = [str(p) for p in plot_comparison(comp, a.plots)] if a.plots else []
     if a.json:
         print(json.dumps({**comp.summary(), "reference_checks": checks, "plots": plots}, indent=2))
     else:
-        print(f"{comp.source}: reference {comp.reference}, scored {comp.window_s[0]:.1f}-{comp.window_s[1]:.1f} s; "
+        w0, w1 = comp.window_from_start()
+        print(f"{comp.source}: reference {comp.reference}, scored {w0:.1f}-{w1:.1f} s from the start; "
               f"magnetometer {comp.magnetometer}")
         print(format_agreement([comp]))
         print("RMS difference in degrees; ✗ beyond the bounds "
@@ -342,5 +379,8 @@ def register_cli(subparsers: Any) -> None:
                    help="extra estimator setting in SI units for experiments (the validation uses none)")
     c.add_argument("--plots", metavar="DIR", default=None,
                    help="write LOG_angles.png (estimates and reference) and LOG_diff.png (differences) into DIR")
+    c.add_argument("--mag-cal", metavar="FILE", default=None,
+                   help="magnetometer calibration JSON from `mpo-ahrs calibrate` to apply (harmonic: corrects the "
+                   "heading; ellipsoid or vector: corrects the field)")
     c.add_argument("--json", action="store_true", help="print JSON instead of the table")
     c.set_defaults(func=_cmd_compare)

@@ -67,7 +67,8 @@ def _ours(name: str) -> Callable[[Trial, bool, Mapping[str, Any]], Output]:
     def run_ours(tr: Trial, nine_d: bool, params: Mapping[str, Any]) -> Output:
         from ..estimate import make_estimator
 
-        est = make_estimator(name, BROAD_META, params)
+        # The trials are the benchmark's own data, read by its reader: the core alone is measured.
+        est = make_estimator(name, BROAD_META, params, check_units=False)
         out = est.process(tr.t, tr.imu, tr.t, tr.mag) if nine_d else est.process(tr.t, tr.imu)
         extra: dict[str, float] = {}
         if hasattr(est, "stats"):  # the MPOs count their gain recomputations
@@ -81,7 +82,7 @@ def _ours(name: str) -> Callable[[Trial, bool, Mapping[str, Any]], Output]:
 def _ours_defaults(name: str) -> dict[str, Any]:
     from ..estimate import make_estimator
 
-    return dict(make_estimator(name, BROAD_META).settings())
+    return dict(make_estimator(name, BROAD_META, check_units=False).settings())
 
 
 def _vqf(tr: Trial, nine_d: bool, params: Mapping[str, Any]) -> Output:
