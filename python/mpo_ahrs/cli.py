@@ -160,7 +160,21 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         module.register_cli(sub)
+    _enable_batches(sub)
     return p
+
+
+def _enable_batches(sub: Any) -> None:
+    """estimate, compare and every calibrate method also run over many logs (``mpo_ahrs.batch``)."""
+    from .batch import enable_batch
+
+    for name, parser in sub.choices.items():
+        if name in ("estimate", "compare"):
+            enable_batch(parser, name)
+        elif name == "calibrate":
+            for action in parser._subparsers._group_actions:
+                for method in action.choices.values():
+                    enable_batch(method, "calibrate")
 
 
 def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
@@ -169,7 +183,9 @@ def _show_warning(message: Warning | str, category: type[Warning], filename: str
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv  # a batch over many logs runs the same command line for each
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:

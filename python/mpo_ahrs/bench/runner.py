@@ -18,7 +18,7 @@ import logging
 import math
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -58,6 +58,16 @@ class Job:
     @property
     def dim(self) -> str:
         return "9D" if self.nine_d else "6D"
+
+    @property
+    def group(self) -> str:
+        """The cache folder of the job's results."""
+        return self.algorithm
+
+    @property
+    def cost(self) -> float:
+        """Rough relative cost (the order of submission only)."""
+        return _RELATIVE_COST.get(self.algorithm, 1)
 
     def param_dict(self) -> dict[str, Any]:
         return dict(self.params)
@@ -152,7 +162,7 @@ class Executor:
         return "this process (no Dask)"
 
     def _path(self, job: Job) -> Path | None:
-        return None if self.cache_dir is None else Path(self.cache_dir) / job.algorithm / f"{job.key()}.json"
+        return None if self.cache_dir is None else Path(self.cache_dir) / job.group / f"{job.key()}.json"
 
     def _load(self, job: Job) -> dict[str, Any] | None:
         p = self._path(job)
@@ -172,8 +182,11 @@ class Executor:
         tmp.write_text(json.dumps(result))
         tmp.replace(p)  # atomic: a reader never sees half a file
 
-    def run(self, jobs: Sequence[Job], desc: str = "jobs") -> list[dict[str, Any]]:
-        """The results of ``jobs`` in their order (cached ones read, the others computed)."""
+    def run(self, jobs: Sequence[Any], desc: str = "jobs", compute: Callable[[Any], dict[str, Any]] = compute_job
+            ) -> list[dict[str, Any]]:
+        """The results of ``jobs`` in their order (cached ones read, the others computed by
+        ``compute``, a module-level function that Dask workers can import). A job is hashable and
+        has ``key()``, ``group`` and ``cost`` as :class:`Job` has."""
         unique = list(dict.fromkeys(jobs))
         results: dict[Job, dict[str, Any]] = {}
         todo = []
@@ -186,7 +199,7 @@ class Executor:
         self.cached += len(unique) - len(todo)
         bar = _bar(len(unique), len(unique) - len(todo), desc, self.progress and bool(todo))
         try:
-            for j, r in self._compute(todo):
+            for j, r in self._compute(todo, compute):
                 self._store(j, r)
                 results[j] = r
                 self.computed += 1
@@ -197,20 +210,20 @@ class Executor:
                 bar.close()
         return [results[j] for j in jobs]
 
-    def _compute(self, jobs: list[Job]) -> Iterator[tuple[Job, dict[str, Any]]]:
+    def _compute(self, jobs: list[Any], compute: Callable[[Any], dict[str, Any]]) -> Iterator[tuple[Any, dict[str, Any]]]:
         if not jobs:
             return
         client = self.client()
         if client is None:
             for j in jobs:
-                yield j, compute_job(j)
+                yield j, compute(j)
             return
         from dask.distributed import as_completed
 
         # Longest first, so that the cheap runs fill the gaps at the end: the pure-Python peers cost
         # up to a thousand times more per sample than the compiled ones.
-        order = sorted(jobs, key=lambda j: -_RELATIVE_COST.get(j.algorithm, 1))
-        futures = {client.submit(compute_job, j, pure=False): j for j in order}
+        order = sorted(jobs, key=lambda j: -j.cost)
+        futures = {client.submit(compute, j, pure=False): j for j in order}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
 
