@@ -83,7 +83,6 @@ def test_compare_and_calibrate_over_a_glob(fleet, tmp_path, capsys) -> None:
 
 
 def test_on_a_local_dask_cluster(fleet, tmp_path, capsys) -> None:
-    pytest.importorskip("distributed")
     out = tmp_path / "out"
     assert main(["estimate", str(fleet / "drive1.h5"), str(fleet / "drive2.h5"), "-o", str(out), "--workers", "1",
                  "--no-cache"]) == 0

@@ -26,28 +26,29 @@ try:
 except PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
     __version__ = "0+unknown"
 
-#: Public name -> module that defines it (imported on first use, so that ``import mpo_ahrs`` stays
-#: quick and the optional readers load only when needed).
+# Imported here, not on first use: the function ``estimate`` must win over the module of the same
+# name, which an import of ``mpo_ahrs.estimate`` would otherwise leave as the package's attribute.
+from .estimate import EstimateResult, estimate, estimate_file
+from .estimators import FLAGS, Ekf, Eskf, Esmpo, Estimator, Mpo, stream_order
+from .log import LogError, SensorLog
+
+#: Public name -> module that defines it, imported on first use (so that ``import mpo_ahrs`` does
+#: not load the readers, the simulator or the plotting until they are needed).
 _EXPORTS: dict[str, str] = {
-    "Ekf": ".estimators", "Mpo": ".estimators", "Eskf": ".estimators", "Esmpo": ".estimators",
-    "Estimator": ".estimators", "FLAGS": ".estimators", "stream_order": ".estimators",
-    "read_log": ".io", "write_log": ".io", "SensorLog": ".log", "LogError": ".log",
+    "read_log": ".io", "write_log": ".io",
     "simulate": ".sim",
-    "estimate": ".estimate", "estimate_file": ".estimate", "EstimateResult": ".estimate",
     "evaluate_log": ".evaluate",
     "calibrate_harmonic": ".calibrate", "calibrate_ellipsoid": ".calibrate", "calibrate_vector": ".calibrate",
     "load_calibration": ".magcal",
 }
 
-__all__ = ["__version__", *_EXPORTS]
+__all__ = ["__version__", "Ekf", "Mpo", "Eskf", "Esmpo", "Estimator", "FLAGS", "stream_order", "estimate",
+           "estimate_file", "EstimateResult", "SensorLog", "LogError", *_EXPORTS]
 
 if TYPE_CHECKING:
     from .calibrate import calibrate_ellipsoid, calibrate_harmonic, calibrate_vector
-    from .estimate import EstimateResult, estimate, estimate_file
-    from .estimators import FLAGS, Ekf, Eskf, Esmpo, Estimator, Mpo, stream_order
     from .evaluate import evaluate_log
     from .io import read_log, write_log
-    from .log import LogError, SensorLog
     from .magcal import load_calibration
     from .sim import simulate
 
