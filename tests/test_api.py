@@ -48,8 +48,7 @@ def test_public_names_at_top_level() -> None:
         mpo_ahrs.PyEkf  # noqa: B018 - the core's classes are not public
     assert (Path(mpo_ahrs.__file__).parent / "py.typed").is_file()
     # The function, not the module of the same name, even after that module's import.
-    import mpo_ahrs.estimate  # noqa: F401
-
+    importlib.import_module("mpo_ahrs.estimate")
     assert callable(mpo_ahrs.estimate) and mpo_ahrs.estimate.__module__ == "mpo_ahrs.estimate"
 
 
