@@ -40,7 +40,7 @@ def test_settings_are_named_and_checked(cls) -> None:
 
 
 def test_registered_for_estimate() -> None:
-    assert ESTIMATORS["eskf"] is _core.PyEskf and ESTIMATORS["esmpo"] is _core.PyEsmpo
+    assert ESTIMATORS["eskf"]._CORE is _core.PyEskf and ESTIMATORS["esmpo"]._CORE is _core.PyEsmpo
     for flag in ("REST", "MAG_DISTURBED", "MAG_NEW_FIELD"):
         assert flag in _core.FLAGS
 
