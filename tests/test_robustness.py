@@ -198,14 +198,16 @@ def test_magnetometer_without_a_horizontal_part_is_not_used(name: str, field: st
     else:
         # Exactly along gravity: the noise-free body-frame field.
         mag = np.ascontiguousarray(Rotation.from_quat(q[:, [1, 2, 3, 0]]).inv().apply(field_ned))
-    out = ESTIMATORS[name]().process(t, imu, t, mag, t_gps, gps)
+    # A dead (zero) magnetometer fails the unit checks of the public classes; the core's own
+    # handling is what is tested here.
+    out = ESTIMATORS[name](check_units=False).process(t, imu, t, mag, t_gps, gps)
     assert all_finite(out)
     disturbed = (out["flags"] & _core.FLAGS["MAG_DISTURBED"]) != 0
     used = (out["flags"] & _core.FLAGS["MAG_USED"]) != 0
     assert disturbed.all() and not used.any()
     assert ((out["flags"] & _core.FLAGS["HEADING_UNINITIALISED"]) != 0).all()
     # The same estimate as without a magnetometer: tilt from gravity, heading from the gyro.
-    no_mag = ESTIMATORS[name]().process(t, imu, t_gps=t_gps, gps=gps)
+    no_mag = ESTIMATORS[name](check_units=False).process(t, imu, t_gps=t_gps, gps=gps)
     assert np.max(angle_deg(out["quat"], no_mag["quat"])) < 1e-3
 
 
@@ -258,9 +260,10 @@ def test_streaming_equals_batch_bit_for_bit_with_mixed_rates_and_degenerate_samp
 @pytest.mark.parametrize("name", NAMES)
 def test_column_major_arrays_are_refused_not_read_as_rows(name: str) -> None:
     """A column-major (Fortran-order) ``imu``, ``mag`` or ``gps`` array (``df.to_numpy()``,
-    ``a.T``) was read as if its memory were the rows: every sample scrambled, errors of 179 deg."""
+    ``a.T``) was read as if its memory were the rows: every sample scrambled, errors of 179 deg.
+    The core refuses one; the public classes convert it (``tests/test_api.py``)."""
     t, imu, mag, q, t_gps, gps = rotating_body(n=300)
-    est = ESTIMATORS[name]()
+    est = ESTIMATORS[name]._CORE()
     for key, kw in [("imu", dict(imu=np.asfortranarray(imu))), ("mag", dict(mag=np.asfortranarray(mag))),
                     ("gps", dict(gps=np.asfortranarray(gps)))]:
         args = {**dict(t_imu=t, imu=imu, t_mag=t, mag=mag, t_gps=t_gps, gps=gps), **kw}
@@ -283,5 +286,7 @@ def test_absurd_but_finite_rates_give_finite_output(name: str, rate: float) -> N
     t = 1.0 + 0.01 * np.arange(n)
     imu = np.ascontiguousarray(np.hstack([rng.normal(0.0, rate, (n, 3)), np.tile([0.0, 0.0, -9.8], (n, 1))]))
     mag = np.ascontiguousarray(np.tile(FIELD_NED, (n, 1)))
-    out = ESTIMATORS[name]().process(t, imu, t, mag)
+    with pytest.raises(LogError, match="rad/s"):  # the public classes refuse such rates...
+        ESTIMATORS[name]().process(t, imu, t, mag)
+    out = ESTIMATORS[name](check_units=False).process(t, imu, t, mag)  # ...and the core survives them
     assert all_finite(out)

@@ -34,10 +34,13 @@ __all__ = ["Ekf", "Mpo", "Eskf", "Esmpo", "Estimator", "FLAGS", "stream_order"]
 #: Status flag bits of the ``flags`` output, by name.
 FLAGS: dict[str, int] = dict(_core.FLAGS)
 
-#: Streamed samples are checked in windows of this many samples of a stream (and the first sample
-#: of each stream at once): enough intervals for the checks that judge a stream's rate and the
-#: gyroscope against the magnetometer, at a negligible cost per sample.
+#: Streamed samples are checked in windows of this many samples of a stream: enough intervals for
+#: the checks that judge a stream's rate and the gyroscope against the magnetometer, at a
+#: negligible cost per sample. The first window is shorter (``CHECK_FIRST``), so that a wrong unit
+#: is caught within the first seconds, yet long enough that the median magnitudes the checks judge
+#: are not those of a few odd samples (a start in free fall, a sensor's first zero readings).
 CHECK_WINDOW = 1000
+CHECK_FIRST = 200
 
 _WIDTHS = {"imu": 6, "mag": 3, "gps": 6}
 
@@ -81,7 +84,7 @@ class Estimator:
         self._validator = ChunkValidator(f"{type(self).__name__} input", max_gap_s=math.inf, required=()) \
             if check_units else None
         self._pending: dict[str, tuple[list[float], list[tuple[float, ...]]]] = {k: ([], []) for k in _WIDTHS}
-        self._seen: set[str] = set()  # streams whose first sample has been checked
+        self._checked: set[str] = set()  # streams whose first window has been checked
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({', '.join(f'{k}={v!r}' for k, v in self.settings().items())})"
@@ -172,15 +175,15 @@ class Estimator:
         return out
 
     def _queue(self, kind: str, t: float, row: tuple[float, ...]) -> None:
-        """Keep a streamed sample for the unit checks: the first of a stream is checked at once,
-        the others in windows of ``CHECK_WINDOW``."""
+        """Keep a streamed sample for the unit checks, made on the first ``CHECK_FIRST`` samples of
+        a stream and then on windows of ``CHECK_WINDOW``."""
         if self._validator is None:
             return
         times, rows = self._pending[kind]
         times.append(float(t))
         rows.append(row)
-        if kind not in self._seen or len(times) >= CHECK_WINDOW:
-            self._seen.add(kind)
+        if len(times) >= (CHECK_WINDOW if kind in self._checked else CHECK_FIRST):
+            self._checked.add(kind)
             self._check_pending()
 
     def _check_pending(self) -> None:
