@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -100,10 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="GPS-aided attitude and heading estimation (EKF and Kautz-basis MPO): simulate the "
         "paper's car and flight tests, estimate roll/pitch/yaw from logs, and score estimates.",
     )
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="simulate a car or flight test and write the sensor log",
-                       description="Simulate the scenarios of SCENARIOS.md with ADIS16407-class sensors and a "
+                       description="Simulate the paper's car and flight tests with ADIS16407-class sensors and a "
                        "1 Hz GPS; deterministic per seed. Writes CSV (.csv) or HDF5 (.h5).")
     s.add_argument("scenario", choices=["car", "flight"])
     s.add_argument("--seed", type=int, default=0, help="trajectory and noise seed (default 0)")
@@ -122,16 +126,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("estimate", help="estimate roll/pitch/yaw from a log",
                        description="Run an estimator over a log, streaming it in chunks so that memory stays "
-                       "bounded; writes the estimate (body-to-NED quaternion, gyro bias) and the log's reference.")
+                       "bounded; writes the estimate (body-to-NED quaternion and gyro bias in stream 'est'; Euler angles, their "
+                       "one-sigma and the status flags in stream 'att') and the log's reference.")
     add_log_arguments(e, "input log (our .csv/.h5, or a supported foreign format)")
-    from . import _core
     from .estimate import ESTIMATORS
 
     e.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS),
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
                    "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
 
-    mpo, esmpo = _core.PyMpo().settings(), _core.PyEsmpo().settings()
+    mpo, esmpo = ESTIMATORS["mpo"](check_units=False).settings(), ESTIMATORS["esmpo"](check_units=False).settings()
     e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s "
                    f"(default {mpo['horizon']:g} for mpo, {esmpo['horizon']:g} for esmpo)")
     e.add_argument("--terms", type=int, default=None, help="MPO Kautz functions per dual input N "
@@ -166,16 +170,39 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue
         module.register_cli(sub)
+    _enable_batches(sub)
     return p
 
 
+def _enable_batches(sub: Any) -> None:
+    """estimate, compare and every calibrate method also run over many logs (``mpo_ahrs.batch``)."""
+    from .batch import enable_batch
+
+    for name, parser in sub.choices.items():
+        if name in ("estimate", "compare"):
+            enable_batch(parser, name)
+        elif name == "calibrate":
+            for action in parser._subparsers._group_actions:
+                for method in action.choices.values():
+                    enable_batch(method, "calibrate")
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    print(f"mpo-ahrs: warning: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except LogError as e:
-        print(f"mpo-ahrs: error: {e}", file=sys.stderr)
-        return 2
+    args.argv = argv  # a batch over many logs runs the same command line for each
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        try:
+            return args.func(args)
+        except LogError as e:
+            print(f"mpo-ahrs: error: {e}", file=sys.stderr)
+            return 2
 
 
 if __name__ == "__main__":
