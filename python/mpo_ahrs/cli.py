@@ -47,6 +47,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         distortion=not a.no_distortion,
         ideal=a.ideal,
         reference=a.reference,
+        impairments=a.impairments,
     )
     write_log(log, a.output)
     print(f"wrote {a.output}: {a.scenario} seed {a.seed}, {log.duration():.0f} s, "
@@ -107,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ideal", action="store_true", help="perfect sensors (no noise, bias or distortion)")
     s.add_argument("--reference", choices=["truth", "ins"], default="truth",
                    help="reference attitude: the exact truth, or a reference INS with 0.05-0.1 deg errors")
+    from .sim import IMPAIRMENTS
+
+    s.add_argument("--impairments", choices=list(IMPAIRMENTS), default="none",
+                   help="road: a hard iron up to twice the horizontal field, field anomalies along the path, "
+                   "position-only GPS (velocity derived from positions) with speed glitches, position jumps and "
+                   "0.3 s latency, logging gaps in the IMU stream; see docs/simulator.md (default none)")
     s.add_argument("-o", "--output", required=True, help="output log (.csv or .h5)")
     s.set_defaults(func=_cmd_simulate)
 

@@ -87,7 +87,7 @@ class RunResult:
     settings: dict[str, dict[str, Any]]
 
 
-def _calibrate(scenario: str, seed: int, duration: float | None):
+def _calibrate(scenario: str, seed: int, duration: float | None, impairments: str = "none"):
     """The harmonic fit on a calibration drive of the vehicle. A drive whose headings do not
     determine the five coefficients is refused by the fit; as a user would, drive again (up to
     ``CAL_ATTEMPTS`` drives). When every drive is refused, the vehicle is calibrated as a user of
@@ -106,7 +106,7 @@ def _calibrate(scenario: str, seed: int, duration: float | None):
     for attempt in range(CAL_ATTEMPTS):
         cal_seed = seed + CAL_SEED_OFFSET * (attempt + 1)
         cal_log = simulate(scenario, cal_seed, vehicle_seed=seed, duration_s=duration,
-                           reference="truth" if scenario == "car" else "ins")
+                           reference="truth" if scenario == "car" else "ins", impairments=impairments)
         try:
             cal = calibrate_harmonic(cal_log, reference=reference, roll_pitch=roll_pitch, **CAL_LIMITS)
         except (CalibrationError, LogError) as e:
@@ -122,16 +122,16 @@ def _calibrate(scenario: str, seed: int, duration: float | None):
     return None, None, None, refusals
 
 
-def _one(job: tuple[str, int, float | None, bool, str]) -> RunResult:
+def _one(job: tuple[str, int, float | None, bool, str, str]) -> RunResult:
     """Calibrate, estimate and score one (scenario, seed); runs in a worker process."""
-    scenario, seed, duration, keep_series, plot_dir = job
+    scenario, seed, duration, keep_series, plot_dir, impairments = job
     from .calibrate import heading_errors, plot_field, plot_harmonic
     from .estimate import estimate
     from .evaluate import evaluate_log
     from .sim import simulate
 
-    cal, data, cal_log, refusals = _calibrate(scenario, seed, duration)
-    log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration)
+    cal, data, cal_log, refusals = _calibrate(scenario, seed, duration, impairments)
+    log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration, impairments=impairments)
     _, raw_err = heading_errors(log)
     calibration = {
         "reference": "GPS course" if scenario == "car" else "simulated reference INS",
@@ -257,8 +257,10 @@ def _table_rows(scenario: str, tab: dict[str, Any]):
                    paper[j] if paper else None)
 
 
-def _format(tables: dict[str, Any]) -> str:
-    lines = []
+def _format(tables: dict[str, Any], impairments: str = "none") -> str:
+    lines = [] if impairments == "none" else [
+        f"simulator impairments: {impairments} ({_describe_impairments(impairments)}), on the calibration and "
+        "evaluation drives"]
     names = {"flight": "Table 2 / Table 4 (flight)", "car": "Table 3 (car)"}
     for scenario, tab in tables.items():
         seeds = tab["seeds"]
@@ -281,6 +283,12 @@ def _format(tables: dict[str, Any]) -> str:
             lines.append(f"vehicles whose calibration drives were all refused, harmonic and ellipsoid (run "
                          f"uncalibrated): {tab['uncalibrated_vehicles']}")
     return "\n".join(lines)
+
+
+def _describe_impairments(name: str) -> str:
+    from .sim import IMPAIRMENTS
+
+    return ", ".join(f"{k} {v}" for k, v in IMPAIRMENTS[name].to_meta().items())
 
 
 def _versions() -> dict[str, str]:
@@ -332,25 +340,30 @@ def _html(tables: dict[str, Any], figures: list[Path], settings: dict[str, Any],
 
 
 def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: float | None = None,
-              progress: bool = True) -> dict[str, Any]:
-    """Run the reproduction and write tables, figures and the report into ``out``."""
+              progress: bool = True, impairments: str = "none") -> dict[str, Any]:
+    """Run the reproduction and write tables, figures and the report into ``out``. ``impairments``
+    names a set of ``mpo_ahrs.sim.IMPAIRMENTS`` the simulated drives get (default none)."""
+    from .sim import IMPAIRMENTS
+
     from tqdm import tqdm
 
     if not seeds:
         raise LogError("paper: give at least one seed")
+    if impairments not in IMPAIRMENTS:
+        raise LogError(f"paper: unknown impairment set {impairments!r}; known: {', '.join(IMPAIRMENTS)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    work = [(sc, s, duration_s, s == seeds[0], str(out)) for sc in ("car", "flight") for s in seeds]
+    work = [(sc, s, duration_s, s == seeds[0], str(out), impairments) for sc in ("car", "flight") for s in seeds]
     results: list[RunResult] = []
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         for r in tqdm(pool.map(_one, work), total=len(work), desc="paper", disable=not progress):
             results.append(r)
     tables = _tables(results)
-    text = _format(tables)
+    text = _format(tables, impairments)
     figures = sorted(out.glob("*_calibration/*.png")) + _figures(results, out)
     settings = {f"{r.scenario} {k}": v for r in results if r.series is not None for k, v in r.settings.items()}
     report = {"tables": tables, "calibration": {f"{r.scenario} {r.seed}": r.calibration for r in results},
-              "paper": PAPER, "versions": _versions()}
+              "paper": PAPER, "impairments": impairments, "versions": _versions()}
     (out / "paper.json").write_text(json.dumps(report, indent=1, default=float))
     (out / "report.html").write_text(_html(tables, figures, settings, report["versions"], text))
     print(text)
@@ -361,7 +374,7 @@ def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: floa
 def _cmd(a: argparse.Namespace) -> int:
     lo, _, hi = a.seeds.partition(":")
     seeds = list(range(int(lo), int(hi))) if hi else [int(lo)]
-    run_paper(seeds, a.out, jobs=a.jobs, duration_s=a.duration, progress=not a.quiet)
+    run_paper(seeds, a.out, jobs=a.jobs, duration_s=a.duration, progress=not a.quiet, impairments=a.impairments)
     return 0
 
 
@@ -373,5 +386,11 @@ def register_cli(subparsers: Any) -> None:
     p.add_argument("--out", default="out/paper", help="output folder (default out/paper)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--duration", type=float, default=None, help="shorten every run to this many seconds (tests)")
+    from .sim import IMPAIRMENTS
+
+    p.add_argument("--impairments", choices=list(IMPAIRMENTS), default="none",
+                   help="simulator impairments of every drive (road: hard iron up to twice the horizontal field, "
+                   "field anomalies along the road, position-only GPS with glitches and jumps, latency, IMU "
+                   "logging gaps; docs/simulator.md) (default none: the paper's scenarios as they are)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd)

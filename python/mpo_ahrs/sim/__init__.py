@@ -36,11 +36,17 @@ bank <= 3 deg, 8-30 m/s, |a_long| <= 3, |a_lat| <= 6 m/s^2, body roll -0.4 deg a
 coordinated turns at 15-40 deg bank both ways held 10-60 s, climbs and descents (|pitch| <= 12
 deg), cruise 40-52 m/s, wind 5-10 m/s with gusts (GPS course = heading + crab), light turbulence
 (roll/pitch rate noise 3/2 deg/s, 1 Hz). Shorter ``duration_s`` keep the rules that fit.
+
+Impairments (``impairments=``, ``mpo_ahrs.sim.impairments``; all off by default, ``"road"`` all
+on): a hard iron up to twice the horizontal field, spatial field anomalies along the path, a
+position-only GPS (velocity derived from positions), GPS speed glitches and position jumps, GPS
+latency, logging gaps in the IMU stream and the magnetometer at its own rate.
 """
 
 from .geodesy import lla_to_ned, ned_to_lla
+from .impairments import IMPAIRMENTS, Impairments
 from .scenarios import SCENARIOS, ScenarioSpec, Truth, simulate, simulate_with_truth
 from .sensors import VehicleConstants
 
-__all__ = ["SCENARIOS", "ScenarioSpec", "Truth", "VehicleConstants", "simulate",
+__all__ = ["IMPAIRMENTS", "Impairments", "SCENARIOS", "ScenarioSpec", "Truth", "VehicleConstants", "simulate",
            "simulate_with_truth", "ned_to_lla", "lla_to_ned"]

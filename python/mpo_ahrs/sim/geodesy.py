@@ -15,8 +15,9 @@ WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 
 
-def _radii(lat_deg: float, alt_m: float) -> tuple[float, float]:
-    """(M + h, (N + h) cos lat) in metres per radian of latitude / longitude at the site."""
+def metres_per_radian(lat_deg: float | np.ndarray, alt_m: float | np.ndarray) -> tuple[float, float]:
+    """(M + h, (N + h) cos lat) in metres per radian of latitude / longitude at a latitude (deg)
+    and altitude (m), elementwise for arrays."""
     s2 = np.sin(np.radians(lat_deg)) ** 2
     m = WGS84_A * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s2) ** 1.5
     n = WGS84_A / np.sqrt(1.0 - WGS84_E2 * s2)
@@ -26,7 +27,7 @@ def _radii(lat_deg: float, alt_m: float) -> tuple[float, float]:
 def ned_to_lla(pos_ned: np.ndarray, site: tuple[float, float, float]) -> np.ndarray:
     """(n, 3) NED metres from the site -> (n, 3) latitude deg, longitude deg, altitude m."""
     lat0, lon0, h0 = site
-    r_lat, r_lon = _radii(lat0, h0)
+    r_lat, r_lon = metres_per_radian(lat0, h0)
     pos_ned = np.asarray(pos_ned, dtype=float)
     return np.column_stack((
         lat0 + np.degrees(pos_ned[:, 0] / r_lat),
@@ -38,7 +39,7 @@ def ned_to_lla(pos_ned: np.ndarray, site: tuple[float, float, float]) -> np.ndar
 def lla_to_ned(lla: np.ndarray, site: tuple[float, float, float]) -> np.ndarray:
     """(n, 3) latitude deg, longitude deg, altitude m -> (n, 3) NED metres from the site."""
     lat0, lon0, h0 = site
-    r_lat, r_lon = _radii(lat0, h0)
+    r_lat, r_lon = metres_per_radian(lat0, h0)
     lla = np.asarray(lla, dtype=float)
     return np.column_stack((
         np.radians(lla[:, 0] - lat0) * r_lat,

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..evaluate import interpolate_quat
 from ..log import SensorLog
 from ..rotations import wrap_pi
 from ._quat import body_rates, nav_to_body
 from .geodesy import ned_to_lla
+from .impairments import (
+    Impairments, field_anomaly_ned, gps_glitches, imu_gap_mask, resolve_impairments, scaled_hard_iron,
+)
 from .sensors import (
     G0, VehicleConstants, accel_measurements, draw_vehicle, engine_vibration, gps_errors,
     gyro_measurements, load_disturbances, mag_measurements, reference_ins, road_disturbances,
@@ -24,6 +28,7 @@ GRAVITY_NED = np.array([0.0, 0.0, G0])
 
 # Sub-stream ids of numpy.random.default_rng([seed, scenario code, stream]).
 _TRAJECTORY, _GYRO, _ACCEL, _MAG, _GPS, _REF, _DISTURBANCE, _VIBRATION, _VEHICLE = range(1, 10)
+_HARD_IRON, _ANOMALY, _GPS_GLITCH, _IMU_GAP = range(10, 14)
 
 
 @dataclass(frozen=True)
@@ -63,8 +68,9 @@ class Truth:
     ``pos_ned`` m from the site (the start); ``vel_ned`` m/s, ``acc_ned`` m/s^2; ``omega_body``
     rad/s, the ideal gyro (sample k rotates quat[k-1] into quat[k]: the interval ending at t[k]);
     ``wind_ned`` m/s (air mass velocity; zero for the car); ``airspeed`` m/s (car: speed);
-    ``mag_disturbance_body`` uT, the transient/electrical-load field added to the magnetometer;
-    ``disturbance_intervals`` (start s, end s) of those disturbances.
+    ``mag_disturbance_body`` uT, the field added to the Earth field at the magnetometer (transient
+    road anomalies, electrical load, spatial field anomalies); ``disturbance_intervals`` (start s,
+    end s) of the transient and electrical-load disturbances.
     """
 
     t: np.ndarray
@@ -81,7 +87,7 @@ class Truth:
 
 
 def _check_args(seed: int, vehicle_seed: int, rate_hz: float, gps_rate_hz: float,
-                duration_s: float, reference: str, gps_latency_s: float) -> None:
+                duration_s: float, reference: str) -> None:
     for name, value in (("seed", seed), ("vehicle_seed", vehicle_seed)):
         if not isinstance(value, (int, np.integer)) or value < 0:
             raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
@@ -91,8 +97,6 @@ def _check_args(seed: int, vehicle_seed: int, rate_hz: float, gps_rate_hz: float
         raise ValueError(f"duration_s={duration_s} gives fewer than 8 IMU samples at {rate_hz} Hz")
     if reference not in ("truth", "ins"):
         raise ValueError(f"reference must be 'truth' or 'ins', got {reference!r}")
-    if not gps_latency_s >= 0:
-        raise ValueError(f"gps_latency_s must be >= 0, got {gps_latency_s}")
 
 
 def simulate_with_truth(
@@ -107,7 +111,8 @@ def simulate_with_truth(
     ideal: bool = False,
     reference: str = "truth",
     gps_outages: list[tuple[float, float]] | None = None,
-    gps_latency_s: float = 0.0,
+    gps_latency_s: float | None = None,
+    impairments: Impairments | str | None = None,
 ) -> tuple[SensorLog, Truth]:
     """Simulate one run of ``scenario`` ("car" or "flight"); see ``simulate`` for the arguments.
 
@@ -118,7 +123,10 @@ def simulate_with_truth(
     if spec is None:
         raise ValueError(f"unknown scenario {scenario!r}; known: {', '.join(SCENARIOS)}")
     duration = spec.default_duration_s if duration_s is None else float(duration_s)
-    _check_args(seed, vehicle_seed, rate_hz, gps_rate_hz, duration, reference, gps_latency_s)
+    _check_args(seed, vehicle_seed, rate_hz, gps_rate_hz, duration, reference)
+    imp = resolve_impairments(impairments)
+    if gps_latency_s is not None:
+        imp = replace(imp, gps_latency_s=gps_latency_s)  # validated there
 
     def rng(stream: int) -> np.random.Generator:
         return np.random.default_rng([int(seed), spec.code, stream])
@@ -135,40 +143,78 @@ def simulate_with_truth(
     t, q = t_all[1:], kin.quat[1:]
     omega = body_rates(kin.quat, dt)
     f_b = nav_to_body(q, kin.acc[1:] - GRAVITY_NED)
-    m_b = nav_to_body(q, EARTH_FIELD_NED_UT)
+    # The magnetometer at its own rate samples the attitude between IMU instants.
+    if imp.mag_rate_hz is None:
+        t_mag, q_mag = t, q
+    else:
+        t_mag = np.arange(int(math.ceil(t[0] * imp.mag_rate_hz - 1e-9)),
+                          int(math.floor(t[-1] * imp.mag_rate_hz + 1e-9)) + 1) / imp.mag_rate_hz
+        q_mag = interpolate_quat(t, q, t_mag)
 
     drawn = draw_vehicle(np.random.default_rng([int(vehicle_seed), spec.code, _VEHICLE]),
                          spec.hard_iron_range_uT, spec.electrical_load_range_uT)
-    disturbance, intervals = np.zeros((n, 3)), []
+    disturbed = distortion and not ideal
+    if disturbed and imp.hard_iron_ratio is not None:
+        drawn = scaled_hard_iron(np.random.default_rng([int(vehicle_seed), spec.code, _HARD_IRON]), drawn,
+                                 imp.hard_iron_ratio, float(np.hypot(*EARTH_FIELD_NED_UT[:2])))
+    vehicle = VehicleConstants.ideal() if ideal else drawn if distortion else drawn.without_distortion()
+
+    def disturbance_at(tt: np.ndarray, qq: np.ndarray) -> tuple[np.ndarray, list[tuple[float, float]]]:
+        """The field (body, uT) added to the Earth field at the instants tt, attitudes qq."""
+        if not disturbed:
+            return np.zeros((len(tt), 3)), []
+        if spec.name == "car":
+            field, intervals = road_disturbances(
+                rng(_DISTURBANCE), tt, lambda v: nav_to_body(qq, v), duration, CAR_REST_START_S + 5.0)
+        else:
+            # Switched on only once airborne (take-off and climb-out take about 100 s).
+            field, intervals = load_disturbances(rng(_DISTURBANCE), tt, vehicle.electrical_load_uT, duration, 120.0)
+        if imp.field_anomaly > 0.0:
+            pos = kin.pos_spline(tt)
+            height = np.zeros(len(tt)) if spec.name == "car" else -pos[:, 2]
+            field = field + nav_to_body(qq, field_anomaly_ned(
+                rng(_ANOMALY), pos, height, imp.field_anomaly * float(np.linalg.norm(EARTH_FIELD_NED_UT)),
+                imp.field_anomaly_length_m))
+        return field, intervals
+
+    disturbance, intervals = disturbance_at(t, q)
+    mag_disturbance = disturbance if t_mag is t else disturbance_at(t_mag, q_mag)[0]
+    m_b = nav_to_body(q_mag, EARTH_FIELD_NED_UT)
     if ideal:
-        vehicle = VehicleConstants.ideal()
         gyro, accel, mag = omega, f_b, m_b
     else:
-        vehicle = drawn if distortion else drawn.without_distortion()
-        if distortion and spec.name == "car":
-            disturbance, intervals = road_disturbances(
-                rng(_DISTURBANCE), t, lambda v: nav_to_body(q, v), duration, CAR_REST_START_S + 5.0)
-        elif distortion:
-            # Switched on only once airborne (take-off and climb-out take about 100 s).
-            disturbance, intervals = load_disturbances(
-                rng(_DISTURBANCE), t, vehicle.electrical_load_uT, duration, 120.0)
         sensed = f_b + (engine_vibration(rng(_VIBRATION), t, kin.speed[1:]) if spec.engine_vibration else 0.0)
         gyro = gyro_measurements(rng(_GYRO), omega, dt, vehicle)
         accel = accel_measurements(rng(_ACCEL), sensed, dt, vehicle)
-        mag = mag_measurements(rng(_MAG), m_b, disturbance, vehicle)
+        mag = mag_measurements(rng(_MAG), m_b, mag_disturbance, vehicle)
 
     # GPS: fixes at multiples of 1/gps_rate_hz within the IMU span, of the state latency earlier.
     t_gps = np.arange(int(math.ceil(t[0] * gps_rate_hz - 1e-9)),
                       int(math.floor(t[-1] * gps_rate_hz + 1e-9)) + 1) / gps_rate_hz
-    t_fix = np.clip(t_gps - gps_latency_s, 0.0, None)
+    t_fix = np.clip(t_gps - imp.gps_latency_s, 0.0, None)
     pos_gps, vel_gps = kin.pos_spline(t_fix), kin.vel_spline(t_fix)
+    gps_events: list[dict] = []
     if not ideal:
         e_pos, e_vel = gps_errors(rng(_GPS), len(t_gps), 1.0 / gps_rate_hz)
-        pos_gps, vel_gps = pos_gps + e_pos, vel_gps + e_vel
+        g_pos, g_vel, gps_events = gps_glitches(rng(_GPS_GLITCH), t_fix, imp, duration)
+        pos_gps, vel_gps = pos_gps + e_pos + g_pos, vel_gps + e_vel + g_vel
     keep = np.ones(len(t_gps), dtype=bool)
     for start, length in gps_outages or []:
         keep &= ~((t_gps >= start) & (t_gps < start + length))
     gps = np.hstack((ned_to_lla(pos_gps, SITE), vel_gps))[keep]
+    t_gps = t_gps[keep]
+    gps_velocity: dict = {"source": "receiver"}
+    if not imp.gps_velocity:
+        # A position-only receiver: the velocity the library derives, as for a real GGA log.
+        from ..gps import velocity_from_positions  # here: mpo_ahrs.gps imports this package's geodesy
+
+        vel, has = velocity_from_positions(t_gps, gps[:, :3])
+        gps = np.hstack((gps[has, :3], vel[has]))
+        t_gps = t_gps[has]
+        gps_velocity = {"source": "derived from positions (central differences)",
+                        "isolated_fixes_left_out": int(np.count_nonzero(~has))}
+    keep_imu, imu_gaps = imu_gap_mask(rng(_IMU_GAP), t, imp, duration)
+    keep_mag = imu_gap_mask(rng(_IMU_GAP), t_mag, imp, duration)[0]
 
     ref = q if reference == "truth" else reference_ins(rng(_REF), q, dt)
     log = SensorLog(meta={
@@ -184,18 +230,23 @@ def simulate_with_truth(
         "vehicle_seed": int(vehicle_seed),
         "rate_hz": float(rate_hz),
         "gps_rate_hz": float(gps_rate_hz),
-        "gps_latency_s": float(gps_latency_s),
+        "gps_latency_s": float(imp.gps_latency_s),
+        "gps_velocity": gps_velocity,
         "gps_outages": [[float(a), float(b)] for a, b in gps_outages or []],
         "duration_s": duration,
         "distortion": bool(distortion and not ideal),
         "ideal": bool(ideal),
         "reference": reference,
         "mag_disturbance_intervals_s": [list(iv) for iv in intervals],
+        "mag_rate_hz": float(imp.mag_rate_hz or rate_hz),
+        "impairments": imp.to_meta(),
+        "gps_events": gps_events,
+        "imu_gaps_s": [list(g) for g in imu_gaps],
         **vehicle.to_meta(),
     })
-    log.add("imu", t, np.hstack((gyro, accel)))
-    log.add("mag", t, mag)
-    log.add("gps", t_gps[keep], gps)
+    log.add("imu", t[keep_imu], np.hstack((gyro, accel))[keep_imu])
+    log.add("mag", t_mag[keep_mag], mag[keep_mag])
+    log.add("gps", t_gps, gps)
     log.add("ref", t, ref)
     euler = kin.euler[1:].copy()
     euler[:, 2] = wrap_pi(euler[:, 2])
@@ -219,7 +270,8 @@ def simulate(
     ideal: bool = False,
     reference: str = "truth",
     gps_outages: list[tuple[float, float]] | None = None,
-    gps_latency_s: float = 0.0,
+    gps_latency_s: float | None = None,
+    impairments: Impairments | str | None = None,
 ) -> SensorLog:
     """Simulate one deterministic run of a SCENARIOS.md scenario and return its ``SensorLog``.
 
@@ -230,10 +282,15 @@ def simulate(
     distortion and disturbances on/off. ideal: no sensor errors at all (IMU, magnetometer, GPS,
     vibration, distortion). reference: "truth" (exact) or "ins" (Vitans-like, ~0.075 deg per axis,
     slowly varying). gps_outages: (start s, length s) intervals without GPS. gps_latency_s: each
-    fix stamped this much after the instant it describes.
+    fix stamped this much after the instant it describes (None: the impairments', default 0).
+    impairments: an ``Impairments``, or a name of ``IMPAIRMENTS`` ("none", "road"): hard iron,
+    field anomalies, position-only GPS, GPS glitches and jumps, latency, IMU logging gaps, the
+    magnetometer's own rate (see ``mpo_ahrs.sim.impairments``). ``ideal`` switches off the sensor
+    errors among them (hard iron, anomalies, glitches, jumps), not the receiver's and logger's
+    properties (position-only fixes, latency, gaps, rate).
     """
     return simulate_with_truth(
         scenario, seed, vehicle_seed=vehicle_seed, rate_hz=rate_hz, gps_rate_hz=gps_rate_hz,
         duration_s=duration_s, distortion=distortion, ideal=ideal, reference=reference,
-        gps_outages=gps_outages, gps_latency_s=gps_latency_s,
+        gps_outages=gps_outages, gps_latency_s=gps_latency_s, impairments=impairments,
     )[0]

@@ -206,14 +206,16 @@ def engine_vibration(rng: np.random.Generator, t: np.ndarray, speed: np.ndarray)
 
 
 def _event_intervals(rng: np.random.Generator, count: int, lo: float, hi: float,
-                     length_s: tuple[float, float]) -> list[tuple[float, float]]:
-    """``count`` non-overlapping intervals in [lo, hi], one placed at random in each equal slot."""
+                     length_s: tuple[float, float] | list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """``count`` non-overlapping intervals in [lo, hi], one placed at random in each equal slot;
+    ``length_s`` the range of their lengths (s), or one range per interval."""
     if count <= 0 or hi <= lo:
         return []
+    ranges = length_s if isinstance(length_s, list) else [length_s] * count
     slot = (hi - lo) / count
     out = []
     for k in range(count):
-        length = min(rng.uniform(*length_s), 0.8 * slot)
+        length = min(rng.uniform(*ranges[k]), 0.8 * slot)
         start = lo + k * slot + rng.uniform(0.0, slot - length)
         out.append((float(start), float(start + length)))
     return out
