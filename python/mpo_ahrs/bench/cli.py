@@ -214,10 +214,13 @@ def _cmd_speed(a: argparse.Namespace) -> int:
 
 
 def register_cli(subparsers: Any) -> None:
-    """Add ``mpo-ahrs bench broad FOLDER ...`` and ``mpo-ahrs bench speed ...``."""
+    """Add ``mpo-ahrs bench broad FOLDER ...``, ``mpo-ahrs bench speed ...`` and ``mpo-ahrs bench road``."""
     b = subparsers.add_parser("bench", help="benchmarks: BROAD accuracy against the peer libraries, and speed",
                               description="Benchmarks against the AHRS libraries users would otherwise pick.")
     sub = b.add_subparsers(dest="bench_command", required=True)
+    from .road import register_road
+
+    register_road(sub)
     all_algs = list(algorithms.ALGORITHMS)
     alg_help = ("algorithms to run (default: all). Ours: " + ", ".join(algorithms.OURS) + " (Euler-angle EKF/MPO, "
                 "error-state ESKF/ESMPO); peers, skipped with a message when their package is missing: vqf (VQF "

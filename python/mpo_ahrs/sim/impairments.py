@@ -41,6 +41,9 @@ class Impairments:
     * ``gps_velocity``: False for a position-only receiver (GGA only): the log's GPS velocity is
       then derived from the positions by ``mpo_ahrs.gps.velocity_from_positions``, as the
       readers do for such receivers.
+    * ``gps_position_white_m``: the white part of the horizontal position error (m; vertical
+      twice), None: the nominal receiver's 3 m. A receiver that filters its fixes (a USB puck
+      giving GGA) jitters less from fix to fix, which is what a velocity from positions sees.
     * ``gps_speed_glitches``: count per run of receiver glitches in which the reported velocity
       is off by ``gps_glitch_speed`` (m/s, a horizontal vector, magnitude drawn in the range) for
       ``gps_glitch_s`` (s), the position running away with it and snapping back at the end.
@@ -58,6 +61,7 @@ class Impairments:
     field_anomaly: float = 0.0
     field_anomaly_length_m: float = 20.0
     gps_velocity: bool = True
+    gps_position_white_m: float | None = None
     gps_speed_glitches: int = 0
     gps_glitch_speed: tuple[float, float] = (40.0, 70.0)
     gps_glitch_s: tuple[float, float] = (1.0, 3.0)
@@ -91,6 +95,8 @@ class Impairments:
             raise ValueError(f"impairment field_anomaly_length_m must be positive, got {self.field_anomaly_length_m!r}")
         if not self.gps_latency_s >= 0:
             raise ValueError(f"impairment gps_latency_s must be >= 0, got {self.gps_latency_s!r}")
+        if self.gps_position_white_m is not None and not self.gps_position_white_m >= 0:
+            raise ValueError(f"impairment gps_position_white_m must be >= 0, got {self.gps_position_white_m!r}")
         if self.mag_rate_hz is not None and not self.mag_rate_hz > 0:
             raise ValueError(f"impairment mag_rate_hz must be positive, got {self.mag_rate_hz!r}")
 
@@ -103,11 +109,11 @@ class Impairments:
 
 #: Named impairment sets. "road": everything a real car drive with a low-cost magnetometer and a
 #: USB GPS puck showed (a 36 uT hard iron against a 20.6 uT horizontal field, the norm between 10
-#: and 75 uT along the road, GGA-only fixes, a 72 m/s speed glitch).
+#: and 75 uT along the road, GGA-only fixes of a receiver that filters them, a 72 m/s speed glitch).
 IMPAIRMENTS: dict[str, Impairments] = {
     "none": Impairments(),
     "road": Impairments(hard_iron_ratio=(1.0, 2.0), field_anomaly=0.25, field_anomaly_length_m=20.0,
-                        gps_velocity=False, gps_speed_glitches=2, gps_position_jumps=3, gps_latency_s=0.3,
+                        gps_velocity=False, gps_position_white_m=1.0, gps_speed_glitches=2, gps_position_jumps=3, gps_latency_s=0.3,
                         imu_gaps=6),
 }
 

@@ -16,7 +16,7 @@ from .impairments import (
     Impairments, field_anomaly_ned, gps_glitches, imu_gap_mask, resolve_impairments, scaled_hard_iron,
 )
 from .sensors import (
-    G0, VehicleConstants, accel_measurements, draw_vehicle, engine_vibration, gps_errors,
+    G0, GPS_H_WHITE, VehicleConstants, accel_measurements, draw_vehicle, engine_vibration, gps_errors,
     gyro_measurements, load_disturbances, mag_measurements, reference_ins, road_disturbances,
 )
 from .trajectory import CAR_REST_START_S, car_kinematics, flight_kinematics
@@ -195,7 +195,8 @@ def simulate_with_truth(
     pos_gps, vel_gps = kin.pos_spline(t_fix), kin.vel_spline(t_fix)
     gps_events: list[dict] = []
     if not ideal:
-        e_pos, e_vel = gps_errors(rng(_GPS), len(t_gps), 1.0 / gps_rate_hz)
+        e_pos, e_vel = gps_errors(rng(_GPS), len(t_gps), 1.0 / gps_rate_hz,
+                                  GPS_H_WHITE if imp.gps_position_white_m is None else imp.gps_position_white_m)
         g_pos, g_vel, gps_events = gps_glitches(rng(_GPS_GLITCH), t_fix, imp, duration)
         pos_gps, vel_gps = pos_gps + e_pos + g_pos, vel_gps + e_vel + g_vel
     keep = np.ones(len(t_gps), dtype=bool)

@@ -163,12 +163,13 @@ def mag_measurements(rng: np.random.Generator, m_b: np.ndarray, disturbance_b: n
     return _quantise(m, MAG_LSB)
 
 
-def gps_errors(rng: np.random.Generator, n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """GPS position error NED (n, 3) m (Gauss-Markov bias + white, vertical twice the horizontal)
-    and velocity error NED (n, 3) m/s (white)."""
+def gps_errors(rng: np.random.Generator, n: int, dt: float,
+               white_m: float = GPS_H_WHITE) -> tuple[np.ndarray, np.ndarray]:
+    """GPS position error NED (n, 3) m (Gauss-Markov bias + white of ``white_m`` horizontal,
+    vertical twice the horizontal) and velocity error NED (n, 3) m/s (white)."""
     scale = np.array([1.0, 1.0, 2.0])
     pos = gauss_markov(rng, n, GPS_H_BIAS_SIGMA * scale, GPS_H_BIAS_TAU_S, dt)
-    pos += rng.normal(0.0, 1.0, (n, 3)) * (GPS_H_WHITE * scale)
+    pos += rng.normal(0.0, 1.0, (n, 3)) * (white_m * scale)
     vel = rng.normal(0.0, GPS_VEL_WHITE, (n, 3))
     return pos, vel
 
