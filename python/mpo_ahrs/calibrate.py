@@ -173,6 +173,10 @@ def _levelled_tilt(log: SensorLog, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _roll_pitch(log: SensorLog, t: np.ndarray, source: str) -> tuple[np.ndarray, np.ndarray]:
     if source == "ref":
+        if "ref" not in log or len(log["ref"]) == 0:
+            raise LogError(f"{log.meta.get('source', '<memory>')}: roll and pitch from the reference attitude need a "
+                           "'ref' stream, which the log lacks: level with the accelerometer instead, roll_pitch='accel' "
+                           "(command line: --roll-pitch accel)")
         _require(log, "ref")
         roll, pitch, _ = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
         return roll, pitch
@@ -182,13 +186,25 @@ def _roll_pitch(log: SensorLog, t: np.ndarray, source: str) -> tuple[np.ndarray,
     raise LogError(f"roll_pitch must be 'ref' or 'accel', got {source!r}")
 
 
+#: Fewest GPS fixes above the speed threshold worth fitting: the harmonic model's five terms.
+MIN_COURSE_FIXES = 5
+
+
 def _gps_course(log: SensorLog, min_speed: float) -> tuple[np.ndarray, np.ndarray]:
     """GPS fix times (s, corrected for ``meta["gps_latency_s"]``) and course (rad) above
-    ``min_speed`` (m/s)."""
+    ``min_speed`` (m/s). Raises ``LogError`` naming the threshold when fewer than
+    ``MIN_COURSE_FIXES`` fixes reach it."""
     _require(log, "gps")
     g = log["gps"]
     vn, ve = g.data[:, 3], g.data[:, 4]
-    ok = np.hypot(vn, ve) >= min_speed
+    speed = np.hypot(vn, ve)
+    ok = speed >= min_speed
+    if np.count_nonzero(ok) < MIN_COURSE_FIXES:
+        raise LogError(
+            f"{log.meta.get('source', '<memory>')}: only {np.count_nonzero(ok)} of {len(g)} GPS fixes reach the course "
+            f"speed threshold min_speed = {min_speed:g} m/s (command line: --min-speed), at least {MIN_COURSE_FIXES} "
+            f"needed; the GPS speed is {np.median(speed):.1f} m/s median, {speed.max():.1f} m/s at most: lower "
+            f"--min-speed towards the drive's speed (the course is unreliable below 2-3 m/s) or drive faster")
     t = g.t[ok] - float(log.meta.get("gps_latency_s", 0.0) or 0.0)
     return t, np.mod(np.arctan2(ve[ok], vn[ok]), 2.0 * math.pi)
 
@@ -255,27 +271,34 @@ def harmonic_data(log: SensorLog, reference: str = "gps", min_speed: float = 5.0
 
 def calibrate_harmonic(log: SensorLog, reference: str = "gps", min_speed: float = 5.0, roll_pitch: str = "ref",
                        declination: float | None = None, date: Any = None, centre: str | None = None,
-                       **limits: float) -> HarmonicCalibration:
+                       field_ned: Sequence[float] | None = None, **limits: float) -> HarmonicCalibration:
     """Harmonic (swinging) calibration (8)-(15) of a log against ``reference`` ("gps": course above
     ``min_speed`` m/s; "ref": the reference attitude), roll/pitch from ``roll_pitch`` ("ref" or
     "accel"). The artefact's ``span.source`` records the log and the sources used. ``limits``
     override the excitation test (see ``magcal.fit_harmonic``). Raises ``LogError`` explaining a
     refusal.
 
-    ``centre`` (None: the paper's method) names an attitude of :func:`vector_data` ("gps",
-    "ekf", "ref") for the centred method: the offset of the "level" vector model (horizontal hard
+    ``centre`` (None: the paper's method) selects the centred method: an offset (horizontal hard
     iron and the effective vertical offset, which with the pitch turns into the tilt term) is
     fitted first and removed from the field, and the five terms then model only what remains
-    (soft iron: small, first and second harmonics). Without it the five terms must represent the
+    (soft iron: small, first and second harmonics). "level": the attitude-independent level
+    ellipsoid (``magcal.fit_ellipsoid_level``: a drive in circles suffices, whatever the speed);
+    "gps", "ekf", "ref": the "level" vector model with that attitude of :func:`vector_data`. Both
+    need the Earth field: ``field_ned`` (uT NED), else the log's metadata, else the world model
+    at the log's GPS position on ``date``; ``date`` also gives the declination when the log's
+    metadata has none. Without it the five terms must represent the
     whole hard iron: a level error ``asin(r sin(...))`` with r = |b_h| / H up to 1, whose third
     and higher harmonics it cannot, and for r >= 1 the measured heading does not go round."""
     offset = None
-    if centre is not None:
-        offset = calibrate_vector(log, centre, min_speed, date=date, model="level").offset
+    if centre == "level":
+        offset = calibrate_ellipsoid(log, model="level", field_ned=field_ned, date=date).offset
+        what = "of the level ellipsoid (attitude independent)"
+    elif centre is not None:
+        offset = calibrate_vector(log, centre, min_speed, field_ned=field_ned, date=date, model="level").offset
+        what = f"of the level vector model (attitude {centre})"
     d = harmonic_data(log, reference, min_speed, roll_pitch, declination, date, offset)
     if offset is not None:
-        d.describe += (f"; centred: offset {np.round(offset, 2).tolist()} uT of the level vector model "
-                       f"(attitude {centre}) removed first")
+        d.describe += f"; centred: offset {np.round(offset, 2).tolist()} uT {what} removed first"
     return _fit(log, d, offset, **limits)
 
 
@@ -284,7 +307,30 @@ def _fit(log: SensorLog, d: HarmonicData, offset: np.ndarray | None = None, **li
     try:
         return fit_harmonic(d.psi_hat, d.psi_ref, t=d.t, source=f"{src} [{d.describe}]", offset=offset, **limits)
     except ValueError as e:
-        raise LogError(f"{src}: {e}") from None
+        raise LogError(f"{src}: {e}{_excitation_hint(d, offset, limits) if 'excitation' in str(e) else ''}") from None
+
+
+def _excitation_hint(d: HarmonicData, offset: np.ndarray | None, limits: dict[str, float]) -> str:
+    """What to change when the headings do not determine the fit: the reference heading's
+    coverage tells a drive without enough turns from a magnetometer whose heading cannot go round."""
+    from . import _core
+
+    weight = float(limits.get("min_sector_weight", 3.0))
+    need = int(limits.get("min_sectors", 8))
+    ref_sectors, _ = _core.heading_coverage(np.asarray(d.psi_ref, float), weight)
+    if ref_sectors >= need:
+        if offset is None:
+            return (f". The reference heading went round ({ref_sectors} of 12 sectors) but the magnetometer's did not: "
+                    "its hard iron is comparable to or larger than the horizontal field, so the heading it measures "
+                    "cannot go round. Remove the offset first: centre='level' (command line: --centre level, which "
+                    "needs the Earth field: --field-ned N,E,D, --date for the world model, or the log's metadata)")
+        return (f". The reference heading went round ({ref_sectors} of 12 sectors) but the centred magnetometer "
+                "heading still did not: the offset removed does not fit this drive (check --field-ned / --date, or "
+                "try another --centre)")
+    return (f". The reference heading itself covers only {ref_sectors} of 12 sectors with at least {weight:g} "
+            f"samples each: drive full circles (and more of them), lower min_sector_weight (command line: "
+            f"--min-sector-weight, default 3) when a 1 Hz course crosses each sector with only one or two fixes, or "
+            f"lower --min-speed if slow parts of the turns were left out")
 
 
 # ---------------------------------------------------------------------------------- ellipsoid
@@ -580,18 +626,21 @@ def _print_span(cal: Any) -> None:
 
 def _cmd_harmonic(a: argparse.Namespace) -> int:
     log = _read(a.log)
-    cal = calibrate_harmonic(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg, centre=a.centre)
+    limits = {} if a.min_sector_weight is None else {"min_sector_weight": a.min_sector_weight}
+    roll_pitch = a.roll_pitch or ("ref" if "ref" in log and len(log["ref"]) else "accel")
+    cal = calibrate_harmonic(log, a.reference, a.min_speed, roll_pitch, a.declination_deg, a.date, a.centre,
+                             a.field_ned, **limits)
     cal.to_json(a.output)
     coef = ", ".join(f"{n} {math.degrees(c):+.3f}" for n, c in zip("ABCDE", cal.coefficients))
     print(f"wrote {a.output}: harmonic calibration, coefficients (deg): {coef}")
     if a.centre:
-        print(f"  centred: field offset {np.round(cal.offset, 3).tolist()} uT removed first (level vector model, "
-              f"attitude {a.centre})")
+        how = "level ellipsoid" if a.centre == "level" else f"level vector model, attitude {a.centre}"
+        print(f"  centred: field offset {np.round(cal.offset, 3).tolist()} uT removed first ({how})")
     print(f"  RMS heading error on the fitted data: {math.degrees(cal.rms_before):.2f} deg before, "
           f"{math.degrees(cal.rms_residual):.2f} deg after")
     _print_span(cal)
     if a.plots:
-        data = harmonic_data(log, a.reference, a.min_speed, a.roll_pitch, a.declination_deg, offset=cal.offset)
+        data = harmonic_data(log, a.reference, a.min_speed, roll_pitch, a.declination_deg, a.date, cal.offset)
         for p in plot_harmonic(data, cal, a.plots):
             print(f"  plot: {p}")
     return 0
@@ -646,6 +695,20 @@ def _field(text: str) -> list[float]:
     return v
 
 
+def _date(text: str) -> Any:
+    """A decimal year (2024.5) or an ISO date (2024-06-30)."""
+    import datetime
+
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    try:
+        return datetime.date.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a decimal year (2024.5) or a date YYYY-MM-DD, got {text!r}") from None
+
+
 def register_cli(subparsers: Any) -> None:
     """Add ``mpo-ahrs calibrate {harmonic,ellipsoid,vector} LOG -o cal.json``."""
     c = subparsers.add_parser(
@@ -667,16 +730,31 @@ def register_cli(subparsers: Any) -> None:
     h.add_argument("--reference", choices=["gps", "ref"], default="gps",
                    help="reference heading: gps = GPS course (a car; no side slip), ref = the log's reference "
                    "attitude (a reference INS; use it for aircraft, whose course is the track) (default gps)")
-    h.add_argument("--min-speed", type=float, default=5.0, help="GPS course used above this speed, m/s (default 5)")
-    h.add_argument("--roll-pitch", choices=["ref", "accel"], default="ref",
+    h.add_argument("--min-speed", type=float, default=5.0,
+                   help="with --reference gps: the GPS course is used at fixes at or above this speed, m/s; lower it for "
+                   "a slow calibration drive (the course is unreliable below 2-3 m/s) (default 5)")
+    h.add_argument("--roll-pitch", choices=["ref", "accel"], default=None,
                    help="roll/pitch for the tilt compensation: the reference attitude or the levelled "
-                   "accelerometer (default ref)")
+                   "accelerometer (default: ref if the log has a reference attitude, else accel)")
     h.add_argument("--declination-deg", type=float, default=None,
-                   help="magnetic declination, deg east (default: from the log's metadata)")
-    h.add_argument("--centre", choices=["gps", "ekf", "ref"], default=None,
-                   help="centred method: first fit and remove the hard iron (level vector model with this "
-                   "attitude: gps = course + levelled tilt, ekf = our EKF without magnetometer, ref = the reference); "
-                   "the five terms then model only the soft iron (default: the paper's method, no centring)")
+                   help="magnetic declination, deg east (default: from the log's metadata, else the world magnetic "
+                   "model at the log's GPS position with --date)")
+    h.add_argument("--centre", choices=["level", "gps", "ekf", "ref"], default=None,
+                   help="centred method: first fit and remove the hard iron, then the five terms model only the soft "
+                   "iron; needed when the hard iron is near or above the horizontal field (the measured heading then "
+                   "does not go round). level = the attitude-independent level ellipsoid (a drive in circles); gps, "
+                   "ekf, ref = the level vector model with that attitude (course + levelled tilt, our EKF without "
+                   "magnetometer, the reference). Needs the Earth field (--field-ned, --date or the log's metadata) "
+                   "(default: the paper's method, no centring)")
+    h.add_argument("--field-ned", type=_field, default=None, metavar="N,E,D",
+                   help="with --centre: expected Earth field, uT NED (default: the log's metadata, else the world "
+                   "magnetic model at the log's GPS position with --date)")
+    h.add_argument("--date", type=_date, default=None,
+                   help="date of the drive for the world magnetic model (decimal year 2024.5 or YYYY-MM-DD): the field "
+                   "for --centre and the declination, where the log's metadata has neither")
+    h.add_argument("--min-sector-weight", type=float, default=None,
+                   help="a 30-degree heading sector counts as covered with at least this many samples (default 3); a 1 Hz "
+                   "course crosses a sector of a quick turn with one or two fixes")
     h.set_defaults(func=_cmd_harmonic)
 
     e = sub.add_parser("ellipsoid", help="attitude-independent hard/soft-iron ellipsoid fit")

@@ -55,16 +55,33 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
+def add_gap_options(p: argparse.ArgumentParser) -> None:
+    """``--max-gap`` (the reader's) and ``--max-imu-gap`` (the estimators'), for estimate and compare."""
+    p.add_argument("--max-gap", type=float, default=None, metavar="S",
+                   help="accept gaps between timestamps up to S seconds in every stream when reading (logging gaps, "
+                   "GPS outages; inf accepts any) (default: a gap above max(10 x the median interval, 1 s) in a "
+                   "stream faster than 1 Hz is refused)")
+    p.add_argument("--max-imu-gap", type=float, default=None, metavar="S",
+                   help="an IMU interval above S seconds restarts the attitude (levelled again, heading from the next "
+                   "magnetometer or course sample), since the motion during it is unknown; below it the gyro rate is "
+                   "integrated across the gap (the estimators' max_imu_gap, default 1 s)")
+
+
+def gap_settings(a: argparse.Namespace) -> dict[str, Any]:
+    """The estimator settings of ``add_gap_options``."""
+    return {} if a.max_imu_gap is None else {"max_imu_gap": a.max_imu_gap}
+
+
 def _cmd_estimate(a: argparse.Namespace) -> int:
     from .estimate import estimate_file
 
-    settings = _parse_settings(a.set)
+    settings = {**gap_settings(a), **_parse_settings(a.set)}
     if a.estimator in ("mpo", "esmpo"):
         settings.update({k: v for k, v in (("horizon", a.horizon), ("terms", a.terms)) if v is not None})
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
     counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet,
-                           mag_cal=a.mag_cal)
+                           mag_cal=a.mag_cal, max_gap_s=a.max_gap)
     used = {k: v for k, v in counts.items() if v}
     print(f"wrote {a.output} ({a.estimator}); status counts: {used}")
     return 0
@@ -96,7 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate a car or flight test and write the sensor log",
                        description="Simulate the scenarios of SCENARIOS.md with ADIS16407-class sensors and a "
                        "1 Hz GPS; deterministic per seed. Writes CSV (.csv) or HDF5 (.h5).")
-    s.add_argument("scenario", choices=["car", "flight"])
+    from .sim import IMPAIRMENTS, SCENARIOS
+
+    s.add_argument("scenario", choices=list(SCENARIOS), help="car: the paper's road test; flight: its flight test; "
+                   "circles: a car's calibration drive (four circles at 3-5 m/s)")
     s.add_argument("--seed", type=int, default=0, help="trajectory and noise seed (default 0)")
     s.add_argument("--vehicle-seed", type=int, default=None,
                    help="seed of the vehicle's constant errors (magnetic distortion, turn-on biases, scale "
@@ -108,8 +128,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--ideal", action="store_true", help="perfect sensors (no noise, bias or distortion)")
     s.add_argument("--reference", choices=["truth", "ins"], default="truth",
                    help="reference attitude: the exact truth, or a reference INS with 0.05-0.1 deg errors")
-    from .sim import IMPAIRMENTS
-
     s.add_argument("--impairments", choices=list(IMPAIRMENTS), default="none",
                    help="road: a hard iron up to twice the horizontal field, field anomalies along the path, "
                    "position-only GPS (velocity derived from positions) with speed glitches, position jumps and "
@@ -139,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--mag-cal", metavar="FILE", default=None,
                    help="magnetometer calibration JSON from `mpo-ahrs calibrate` (harmonic: corrects the heading; "
                    "ellipsoid or vector: corrects the field)")
+    add_gap_options(e)
     e.add_argument("--chunk", type=int, default=1_000_000, help="samples per chunk (default 1e6)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     e.add_argument("-o", "--output", required=True, help="output estimate (.csv or .h5)")

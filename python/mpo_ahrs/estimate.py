@@ -210,17 +210,19 @@ def estimate_file(
     chunk_samples: int = 1_000_000,
     progress: bool = False,
     mag_cal: Any = None,
+    max_gap_s: float | None = None,
 ) -> dict[str, int]:
     """Stream a log file through an estimator chunk by chunk and write the estimate.
 
     Memory stays bounded by ``chunk_samples`` whatever the log's length; the result is identical
     to the in-memory ``estimate`` (the core processes samples in the same order). ``mag_cal`` as
-    in ``estimate``. Returns the counts of each status flag over the run.
+    in ``estimate``; ``max_gap_s`` the largest gap between timestamps the reader accepts (see
+    ``mpo_ahrs.validate``; default its rule). Returns the counts of each status flag over the run.
     """
     from .io import LogWriter, iter_log_chunks
 
     cal = _load_cal(mag_cal)
-    chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples)
+    chunks: Iterable[SensorLog] = iter_log_chunks(in_path, max_samples=chunk_samples, max_gap_s=max_gap_s)
     counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
     writer = None
     est = None

@@ -299,11 +299,11 @@ def plot_comparison(comp: Comparison, out_dir: str | Path, stem: str | None = No
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
-    from .cli import _parse_settings
+    from .cli import _parse_settings, gap_settings
     from .io import read_log
 
-    log = read_log(a.log)
-    comp = compare_log(log, a.estimator, _parse_settings(a.set), skip_s=a.skip)
+    log = read_log(a.log, max_gap_s=a.max_gap)
+    comp = compare_log(log, a.estimator, {**gap_settings(a), **_parse_settings(a.set)}, skip_s=a.skip)
     checks = reference_checks(log)
     plots = [str(p) for p in plot_comparison(comp, a.plots)] if a.plots else []
     if a.json:
@@ -340,6 +340,9 @@ def register_cli(subparsers: Any) -> None:
     c.add_argument("--skip", type=float, default=SKIP_S, help=f"seconds ignored after the start (default {SKIP_S:g})")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="extra estimator setting in SI units for experiments (the validation uses none)")
+    from .cli import add_gap_options
+
+    add_gap_options(c)
     c.add_argument("--plots", metavar="DIR", default=None,
                    help="write LOG_angles.png (estimates and reference) and LOG_diff.png (differences) into DIR")
     c.add_argument("--json", action="store_true", help="print JSON instead of the table")

@@ -111,8 +111,8 @@ class ChunkValidator:
                 problems.append(
                     f"{self.source}: required stream {kind!r} is missing (streams present: "
                     f"{', '.join(chunk.streams) or 'none'}); a log needs an {kind!r} stream "
-                    f"with columns {', '.join(n for n, _ in STREAMS[kind])}, unless read with "
-                    f"required=() (e.g. an estimator's output)"
+                    f"with columns {', '.join(n for n, _ in STREAMS[kind])} (a file without one, e.g. "
+                    f"an estimator's output, is read in Python with read_log(path, required=()))"
                 )
         checks = {}
         for kind, stream in chunk.streams.items():
@@ -134,7 +134,7 @@ class ChunkValidator:
         """Raise if a required stream had no sample at all."""
         problems = [
             f"{self.source}: required stream {kind!r} has no samples; a log needs at least one "
-            f"{kind!r} sample, unless read with required=()"
+            f"{kind!r} sample (a file without one is read in Python with read_log(path, required=()))"
             for kind in self.required
             if kind in self._state and self._state[kind].count == 0
         ]
@@ -283,8 +283,10 @@ class _Check:
         return [
             f"{self.at(i, 'time')}: gap of {dt[big[0]]:.6g} s after {prev_where} "
             f"({_count(len(big), 'such gap')} in this stream) exceeds {rule}; if the gaps are "
-            f"genuine (e.g. a GPS outage), pass max_gap_s=<largest gap to accept, in s> "
-            f"(math.inf accepts any gap)"
+            f"genuine (e.g. a GPS outage or a logging gap), accept them: max_gap_s=<largest gap, in s> "
+            f"(math.inf accepts any gap; command line: --max-gap S of estimate and compare); an estimator "
+            f"restarts its attitude after an IMU gap above max_imu_gap (default 1 s; command line: "
+            f"--max-imu-gap S)"
         ]
 
     def imu(self) -> list[str]:

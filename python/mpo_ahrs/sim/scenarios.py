@@ -19,7 +19,7 @@ from .sensors import (
     G0, GPS_H_WHITE, VehicleConstants, accel_measurements, draw_vehicle, engine_vibration, gps_errors,
     gyro_measurements, load_disturbances, mag_measurements, reference_ins, road_disturbances,
 )
-from .trajectory import CAR_REST_START_S, car_kinematics, flight_kinematics
+from .trajectory import CAR_REST_START_S, CIRCLES_REST_S, car_kinematics, circles_kinematics, flight_kinematics
 
 SITE = (38.08, 46.29, 1350.0)  #: latitude deg, longitude deg, altitude m (near Tabriz)
 EARTH_FIELD_NED_UT = np.array([26.4, 2.7, 39.9])
@@ -56,6 +56,11 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         "flight", 2, "flight", 900.0, False, (2.0, 8.0), (3.0, 8.0), False,
         "light aircraft: take-off roll, climb, coordinated turns 15-40 deg both ways, climbs and "
         "descents, 35-55 m/s, wind 5-10 m/s with gusts (crab), turbulence, electrical-load field",
+    ),
+    "circles": ScenarioSpec(
+        "circles", 3, "car", 95.0, True, (5.0, 20.0), (0.0, 0.0), True,
+        "a car's calibration drive: 10 s at rest, then four full circles one way at 3-5 m/s, stopping at "
+        "the end; level ground, engine vibration, transient magnetic anomalies",
     ),
 }
 
@@ -114,7 +119,7 @@ def simulate_with_truth(
     gps_latency_s: float | None = None,
     impairments: Impairments | str | None = None,
 ) -> tuple[SensorLog, Truth]:
-    """Simulate one run of ``scenario`` ("car" or "flight"); see ``simulate`` for the arguments.
+    """Simulate one run of ``scenario`` (a name of ``SCENARIOS``); see ``simulate`` for the arguments.
 
     Returns the sensor log and the exact truth at the IMU timestamps.
     """
@@ -136,6 +141,8 @@ def simulate_with_truth(
     t_all = np.arange(n + 1) * dt
     if spec.name == "car":
         kin = car_kinematics(rng(_TRAJECTORY), t_all, duration, spec.default_duration_s)
+    elif spec.name == "circles":
+        kin = circles_kinematics(rng(_TRAJECTORY), t_all, duration)
     else:
         kin = flight_kinematics(rng(_TRAJECTORY), t_all, duration)
     # Output samples 1..n: gyro sample k is the rate over the interval that ends at t[k], the
@@ -151,11 +158,14 @@ def simulate_with_truth(
                           int(math.floor(t[-1] * imp.mag_rate_hz + 1e-9)) + 1) / imp.mag_rate_hz
         q_mag = interpolate_quat(t, q, t_mag)
 
-    drawn = draw_vehicle(np.random.default_rng([int(vehicle_seed), spec.code, _VEHICLE]),
+    # The vehicle's constants follow its kind: a car's calibration drive (circles) and its road
+    # drive with the same vehicle_seed are the same car.
+    vehicle_code = SCENARIOS[spec.vehicle].code
+    drawn = draw_vehicle(np.random.default_rng([int(vehicle_seed), vehicle_code, _VEHICLE]),
                          spec.hard_iron_range_uT, spec.electrical_load_range_uT)
     disturbed = distortion and not ideal
     if disturbed and imp.hard_iron_ratio is not None:
-        drawn = scaled_hard_iron(np.random.default_rng([int(vehicle_seed), spec.code, _HARD_IRON]), drawn,
+        drawn = scaled_hard_iron(np.random.default_rng([int(vehicle_seed), vehicle_code, _HARD_IRON]), drawn,
                                  imp.hard_iron_ratio, float(np.hypot(*EARTH_FIELD_NED_UT[:2])))
     vehicle = VehicleConstants.ideal() if ideal else drawn if distortion else drawn.without_distortion()
 
@@ -163,15 +173,15 @@ def simulate_with_truth(
         """The field (body, uT) added to the Earth field at the instants tt, attitudes qq."""
         if not disturbed:
             return np.zeros((len(tt), 3)), []
-        if spec.name == "car":
-            field, intervals = road_disturbances(
-                rng(_DISTURBANCE), tt, lambda v: nav_to_body(qq, v), duration, CAR_REST_START_S + 5.0)
+        if spec.vehicle == "car":
+            first = (CAR_REST_START_S if spec.name == "car" else CIRCLES_REST_S) + 5.0
+            field, intervals = road_disturbances(rng(_DISTURBANCE), tt, lambda v: nav_to_body(qq, v), duration, first)
         else:
             # Switched on only once airborne (take-off and climb-out take about 100 s).
             field, intervals = load_disturbances(rng(_DISTURBANCE), tt, vehicle.electrical_load_uT, duration, 120.0)
         if imp.field_anomaly > 0.0:
             pos = kin.pos_spline(tt)
-            height = np.zeros(len(tt)) if spec.name == "car" else -pos[:, 2]
+            height = np.zeros(len(tt)) if spec.vehicle == "car" else -pos[:, 2]
             field = field + nav_to_body(qq, field_anomaly_ned(
                 rng(_ANOMALY), pos, height, imp.field_anomaly * float(np.linalg.norm(EARTH_FIELD_NED_UT)),
                 imp.field_anomaly_length_m))
@@ -276,7 +286,7 @@ def simulate(
 ) -> SensorLog:
     """Simulate one deterministic run of a SCENARIOS.md scenario and return its ``SensorLog``.
 
-    scenario: "car" or "flight". seed: trajectory and noise draws. vehicle_seed: vehicle constants
+    scenario: "car", "flight" or "circles" (a car's calibration drive). seed: trajectory and noise draws. vehicle_seed: vehicle constants
     (hard/soft iron, turn-on biases, scale factors, misalignment, electrical load), default = seed.
     rate_hz: IMU and magnetometer rate; gps_rate_hz: GPS rate. duration_s: None = the scenario's
     (car 1200 s, flight 900 s); shorter runs keep the rules that fit. distortion: vehicle magnetic

@@ -268,6 +268,33 @@ def car_kinematics(rng: np.random.Generator, t: np.ndarray, duration_s: float,
     return _finish(t, euler, make_interp_spline(t, vel, k=5), np.zeros_like(vel), v)
 
 
+# ----------------------------------------------------------------------------- circles
+
+CIRCLES_REST_S = 10.0  #: at rest before driving off
+CIRCLES_SPEED = (3.0, 5.0)  #: m/s: a slow calibration drive, below the usual course threshold
+CIRCLES_TURNS = 4.0  #: full circles driven in the run
+CIRCLES_RAMP_S = 4.0  #: speed ramps up (and down at the end) over this time
+
+
+def circles_kinematics(rng: np.random.Generator, t: np.ndarray, duration_s: float) -> Kinematics:
+    """A calibration drive: at rest, then ``CIRCLES_TURNS`` full circles at a steady low speed in
+    one direction (drawn), slowing to a stop at the end; level ground, the body rolling out of the
+    turn and pitching with the longitudinal acceleration as the car does."""
+    rest = min(CIRCLES_REST_S, 0.25 * duration_s)
+    speed = rng.uniform(*CIRCLES_SPEED)
+    sign = rng.choice([-1.0, 1.0])
+    dt = t[1] - t[0]
+    ramp = min(CIRCLES_RAMP_S, 0.2 * (duration_s - rest))
+    v = speed * (_smootherstep((t - rest) / ramp) - _smootherstep((t - (duration_s - ramp)) / ramp))
+    s = _cumtrapz(v, dt)
+    radius = s[-1] / (2.0 * np.pi * CIRCLES_TURNS)
+    heading = rng.uniform(0.0, 2.0 * np.pi) + sign * s / radius
+    a_long, a_lat = np.gradient(v, dt), sign * v * v / radius
+    euler = np.column_stack((CAR_ROLL_PER_ALAT * a_lat, CAR_PITCH_PER_ALONG * a_long, heading))
+    vel = v[:, None] * np.column_stack((np.cos(heading), np.sin(heading), np.zeros_like(v)))
+    return _finish(t, euler, make_interp_spline(t, vel, k=5), np.zeros_like(vel), v)
+
+
 # ----------------------------------------------------------------------------- flight
 
 FLIGHT_REST_S = 30.0
