@@ -47,3 +47,37 @@ def test_compare_help_states_the_magnetometer_rule_applied(capsys):
     text = _help_text(capsys, "compare")
     assert "flags as uncalibrated is not used" in text and "sphere fit" not in text
     assert vehicle_settings({"vehicle": "flight", "mag_calibrated": False})["use_mag"] is False
+
+
+def test_estimate_and_compare_take_the_gap_options(tmp_path, capsys):
+    from mpo_ahrs.io import write_log
+    from mpo_ahrs.sim import Impairments, simulate
+
+    run, est = tmp_path / "gaps.csv", tmp_path / "est.csv"
+    write_log(simulate("car", 3, duration_s=120.0, impairments=Impairments(imu_gaps=2, imu_gap_s=(2.0, 3.0))), run)
+    # The reader's refusal names the command-line options that accept the gaps.
+    assert main(["estimate", str(run), "-q", "-o", str(est)]) == 2
+    err = capsys.readouterr().err
+    assert "--max-gap S" in err and "--max-imu-gap S" in err
+    assert main(["estimate", str(run), "-q", "--max-gap", "5", "-o", str(est)]) == 0
+    assert "IMU_GAP': 2" in capsys.readouterr().out  # restarted at both gaps (default max_imu_gap 1 s)
+    assert main(["estimate", str(run), "-q", "--max-gap", "5", "--max-imu-gap", "4", "-o", str(est)]) == 0
+    assert "IMU_GAP" not in capsys.readouterr().out
+    assert read_log(est, required=(), max_gap_s=5.0).meta["estimator_settings"]["max_imu_gap"] == 4.0
+    assert main(["evaluate", str(est), "--max-gap", "5"]) == 0
+    assert main(["compare", str(run), "--estimator", "ekf", "--max-gap", "5", "--max-imu-gap", "4", "--json"]) == 0
+    assert main(["compare", str(run), "--estimator", "ekf"]) == 2
+
+
+def test_validation_messages_name_settings_the_command_line_has(capsys):
+    """Every command-line option a validation message names exists on estimate and compare."""
+    import inspect
+
+    from mpo_ahrs import validate
+
+    named = set(re.findall(r"--[a-z][a-z-]+", inspect.getsource(validate)))
+    assert named, "the validator names no option"
+    for command in ("estimate", "compare", "evaluate"):
+        text = _help_text(capsys, command)
+        for option in named - ({"--max-imu-gap"} if command == "evaluate" else set()):
+            assert option in text, (command, option)

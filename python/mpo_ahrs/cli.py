@@ -55,12 +55,14 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
-def add_gap_options(p: argparse.ArgumentParser) -> None:
-    """``--max-gap`` (the reader's) and ``--max-imu-gap`` (the estimators'), for estimate and compare."""
+def add_gap_options(p: argparse.ArgumentParser, estimator: bool = True) -> None:
+    """``--max-gap`` (the reader's) and, with ``estimator``, ``--max-imu-gap`` (the estimators')."""
     p.add_argument("--max-gap", type=float, default=None, metavar="S",
                    help="accept gaps between timestamps up to S seconds in every stream when reading (logging gaps, "
                    "GPS outages; inf accepts any) (default: a gap above max(10 x the median interval, 1 s) in a "
                    "stream faster than 1 Hz is refused)")
+    if not estimator:
+        return
     p.add_argument("--max-imu-gap", type=float, default=None, metavar="S",
                    help="an IMU interval above S seconds restarts the attitude (levelled again, heading from the next "
                    "magnetometer or course sample), since the motion during it is unknown; below it the gyro rate is "
@@ -91,7 +93,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate_log, format_table
     from .io import read_log
 
-    log = read_log(a.estimate, required=())
+    log = read_log(a.estimate, required=(), max_gap_s=a.max_gap)
     summary, _ = evaluate_log(log, skip_s=a.skip)
     if a.json:
         print(json.dumps(summary, indent=2))
@@ -169,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("estimate", help="output of `mpo-ahrs estimate`")
     v.add_argument("--skip", type=float, default=0.0, help="ignore the first SKIP seconds (default 0)")
     v.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    add_gap_options(v, estimator=False)
     v.set_defaults(func=_cmd_evaluate)
 
     # Subcommands that live with their feature: each module adds its own parser.

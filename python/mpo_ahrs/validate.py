@@ -284,7 +284,7 @@ class _Check:
             f"{self.at(i, 'time')}: gap of {dt[big[0]]:.6g} s after {prev_where} "
             f"({_count(len(big), 'such gap')} in this stream) exceeds {rule}; if the gaps are "
             f"genuine (e.g. a GPS outage or a logging gap), accept them: max_gap_s=<largest gap, in s> "
-            f"(math.inf accepts any gap; command line: --max-gap S of estimate and compare); an estimator "
+            f"(math.inf accepts any gap; command line: --max-gap S of estimate, compare and evaluate); an estimator "
             f"restarts its attitude after an IMU gap above max_imu_gap (default 1 s; command line: "
             f"--max-imu-gap S)"
         ]
