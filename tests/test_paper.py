@@ -78,3 +78,14 @@ def test_vehicle_refused_by_every_harmonic_drive_falls_back_to_the_ellipsoid(mon
     ev = simulate("car", 1000, vehicle_seed=1000, duration_s=600.0)
     rms = lambda c: float(np.degrees(np.sqrt(np.mean(heading_errors(ev, c)[1] ** 2))))  # noqa: E731
     assert rms(cal) < 1.5 < 10.0 < rms(None)
+
+
+def test_paper_runs_on_the_road_impairments_and_says_so(tmp_path: Path, capsys) -> None:
+    import json
+
+    assert main(["paper", "--seeds", "1000", "--duration", "120", "--out", str(tmp_path), "--jobs", "1", "-q",
+                 "--impairments", "road"]) == 0
+    printed = capsys.readouterr().out
+    assert "simulator impairments: road (hard_iron_ratio [1.0, 2.0]" in printed
+    assert json.loads((tmp_path / "paper.json").read_text())["impairments"] == "road"
+    assert "simulator impairments: road" in (tmp_path / "report.html").read_text()

@@ -166,7 +166,8 @@ def _one(job: tuple[str, int, float | None, bool, str, str]) -> RunResult:
         settings[label] = est_log.meta.get("estimator_settings", {})
         if keep_series and label in ("EKF", "MPO Tp=2 N=5"):
             series = series or {"t": err.t[::10].tolist(), "ref": np.degrees(_euler(log["ref"].data[::10])).tolist()}
-            series[label] = {"est": np.degrees(res.euler[::10]).tolist(),
+            # The estimate at its own (IMU) times: a log with logging gaps has fewer than the reference.
+            series[label] = {"t": res.t[::10].tolist(), "est": np.degrees(res.euler[::10]).tolist(),
                              "err": np.column_stack([err.roll, err.pitch, err.yaw])[::10].tolist()}
     return RunResult(scenario, seed, calibration, errors, cost, series, settings)
 
@@ -184,11 +185,11 @@ def _figures(results: list[RunResult], out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    def three_panels(t, curves, ylabel: str, title: str, path: Path) -> Path:
-        """One figure of roll, pitch and yaw panels; ``curves[i]`` lists (y, style, label)."""
+    def three_panels(curves, ylabel: str, title: str, path: Path) -> Path:
+        """One figure of roll, pitch and yaw panels; ``curves[i]`` lists (t, y, style, label)."""
         fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
         for i, ax in enumerate(axes):
-            for y, style, label in curves[i]:
+            for t, y, style, label in curves[i]:
                 ax.plot(t, y, style, lw=1.2 if style == "k" else 0.8, label=label)
             ax.set_ylabel(ylabel.format(ANGLES[i]))
             ax.grid(alpha=0.3)
@@ -211,12 +212,14 @@ def _figures(results: list[RunResult], out: Path) -> list[Path]:
         for e in est.values():
             e[:, 2] = np.mod(e[:, 2], 360.0)
         f_est, f_err = numbers[r.scenario]
+        t_est = {label: np.array(s[label]["t"]) for label, _ in styles}
         paths.append(three_panels(
-            t, [[(ref[:, i], "k", "reference (truth)")] + [(est[lb][:, i], st, lb) for lb, st in styles] for i in range(3)],
+            [[(t, ref[:, i], "k", "reference (truth)")] + [(t_est[lb], est[lb][:, i], st, lb) for lb, st in styles]
+             for i in range(3)],
             "{} (deg)", f"Figure {f_est}: {r.scenario} seed {r.seed}, estimated attitude",
             out / f"fig{f_est}_{r.scenario}_attitude.png"))
         paths.append(three_panels(
-            t, [[(np.array(s[lb]["err"])[:, i], st.rstrip("-") + "-", lb) for lb, st in styles] for i in range(3)],
+            [[(t, np.array(s[lb]["err"])[:, i], st.rstrip("-") + "-", lb) for lb, st in styles] for i in range(3)],
             "{} error (deg)", f"Figure {f_err}: {r.scenario} seed {r.seed}, attitude errors (yaw wrapped)",
             out / f"fig{f_err}_{r.scenario}_errors.png"))
     return paths

@@ -82,6 +82,8 @@ def _outage_job(scenario: str, seed: int, duration: float | None) -> dict[str, A
     from ..sim import SCENARIOS, simulate
 
     spans = outage_spans(duration or SCENARIOS[scenario].default_duration_s)
+    if not spans:
+        raise ValueError(f"a {duration} s run is too short for GPS outages from {OUTAGE_FIRST_S:g} s on")
     log = simulate(scenario, seed, duration_s=duration, impairments="road", gps_outages=spans)
     out: dict[str, Any] = {"job": "outage", "scenario": scenario, "seed": seed, "yaw": {}}
     for name in ESTIMATORS:
