@@ -10,7 +10,7 @@ from mpo_ahrs.bench.road import ESTIMATORS, format_summary, outage_spans, run_ro
 
 
 def _fake(job, scenario, seed, **kw):
-    return {"job": job, "scenario": scenario, "seed": seed, "cpu_s": 0.0, **kw}
+    return {"job": job, "scenario": scenario, "seed": seed, "wall_s": 0.0, **kw}
 
 
 def test_summary_means_worst_seeds_and_ratios():
@@ -26,14 +26,14 @@ def test_summary_means_worst_seeds_and_ratios():
     assert s["seeds"] == [1, 2]
     np.testing.assert_allclose(s["road"]["car"]["ekf"]["mean"], [0.2, 0.4, 2.0])
     assert s["road"]["car"]["eskf"]["worst_yaw"] == 3.0
-    assert s["glitch"]["car"]["mpo"] == 1.5
+    assert s["glitch"]["car"]["mpo"] == {"worst": 1.5, "median": 1.0}
     assert s["outage_yaw"]["car"]["esmpo"] == {"mean": 4.0, "worst": 6.0}
     np.testing.assert_allclose(s["mpo_over_ekf"]["car"], [1.0, 1.0, 2.0])
     np.testing.assert_allclose(s["rate"]["car"]["ekf"]["1000"], [3.0, 3.0, 3.0])
     text = format_summary(s)
     # Yaw 2.0 > 1.5 misses, the glitch 1.5 <= 2 passes, the outage 4 > 3 misses, the MPO ratio 2 misses,
     # 1.5x the 100 Hz figure misses the rate target.
-    assert "| car | ekf | 0.20 | 0.40 | 2.00 | 3.00 | 1.5 MISS | 1.50 ok | 2 |" in text
+    assert "| car | ekf | 0.20 | 0.40 | 2.00 | 3.00 | 1.5 MISS | 1.00 | 1.50 ok | 2 |" in text
     assert "| car | esmpo | 4.00 | 6.00 | 3 MISS |" in text
     assert "| car | 1.00 | 1.00 | 2.00 | 1.5 MISS |" in text
     assert "| ekf | 2.00 / 2.00 / 2.00 | 3.00 / 3.00 / 3.00 | MISS |" in text
@@ -51,7 +51,7 @@ def test_short_run_end_to_end(tmp_path):
     for sc in ("car", "flight"):
         for n in ESTIMATORS:
             assert np.all(np.isfinite(s["road"][sc][n]["mean"]))
-            assert s["glitch"][sc][n] is None or s["glitch"][sc][n] >= 0.0
+            assert s["glitch"][sc][n] is None or s["glitch"][sc][n]["worst"] >= s["glitch"][sc][n]["median"] >= 0.0
         assert len(s["mpo_over_ekf"][sc]) == 3
     assert np.isfinite(s["outage_yaw"]["car"]["ekf"]["mean"])
     assert "## Road impairments" in (tmp_path / "road.md").read_text()

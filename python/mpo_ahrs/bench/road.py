@@ -105,7 +105,7 @@ def _run(job: tuple) -> dict[str, Any]:
     kind, *args = job
     t0 = time.perf_counter()
     out = {"road": _road_job, "outage": _outage_job, "rate": _rate_job}[kind](*args)
-    out["cpu_s"] = time.perf_counter() - t0
+    out["wall_s"] = time.perf_counter() - t0
     return out
 
 
@@ -121,8 +121,11 @@ def summarise(results: list[dict[str, Any]]) -> dict[str, Any]:
         if road:
             s["road"][sc] = {n: {"mean": _seed_mean(road, "mean", n).tolist(),
                                  "worst_yaw": max(r["mean"][n][2] for r in road)} for n in ESTIMATORS}
-            s["glitch"][sc] = {n: max((r["glitch"][n] for r in road if r["glitch"][n] is not None), default=None)
-                               for n in ESTIMATORS}
+            s["glitch"][sc] = {}
+            for n in ESTIMATORS:
+                per_seed = [r["glitch"][n] for r in road if r["glitch"][n] is not None]
+                s["glitch"][sc][n] = ({"worst": max(per_seed), "median": float(np.median(per_seed))}
+                                      if per_seed else None)
         outage = [r for r in results if r["job"] == "outage" and r["scenario"] == sc]
         if outage:
             s["outage_yaw"][sc] = {n: {"mean": float(np.mean([r["yaw"][n] for r in outage])),
@@ -150,14 +153,16 @@ def format_summary(s: dict[str, Any]) -> str:
     lines = [f"Seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}), no prior calibration; mean over seeds of each run's "
              f"mean absolute error (deg) after the first {SKIP_S:g} s."]
     if s["road"]:
-        lines += ["", "## Road impairments: mean abs error (deg), worst seed's yaw, glitch excursion", "",
-                  "| scenario | estimator | roll | pitch | yaw | worst yaw | yaw target | glitch max roll/pitch | "
-                  "glitch target |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += ["", "## Road impairments: mean abs error (deg), worst seed's yaw; glitch excursion: the largest "
+                  f"roll or pitch error from a GPS glitch or jump to {GLITCH_WINDOW_S:g} s after it (deg), median "
+                  "seed and worst seed", "",
+                  "| scenario | estimator | roll | pitch | yaw | worst yaw | yaw target | glitch median | "
+                  "glitch worst | glitch target |", "|---|---|---|---|---|---|---|---|---|---|"]
         for sc, rows in s["road"].items():
             target = TARGETS["road_yaw"][sc]
             for n, r in rows.items():
                 g = s["glitch"][sc][n]
-                gtxt = "n/a" if g is None else f"{g:.2f} {_ok(g <= TARGETS['glitch'])}"
+                gtxt = "n/a | n/a" if g is None else f"{g['median']:.2f} | {g['worst']:.2f} {_ok(g['worst'] <= TARGETS['glitch'])}"
                 lines.append(f"| {sc} | {n} | {r['mean'][0]:.2f} | {r['mean'][1]:.2f} | {r['mean'][2]:.2f} | "
                              f"{r['worst_yaw']:.2f} | {target:g} {_ok(r['mean'][2] <= target)} | {gtxt} | "
                              f"{TARGETS['glitch']:g} |")
@@ -214,8 +219,13 @@ def run_road(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: float
     work.sort(key=lambda j: -(j[4] if j[0] == "rate" else 150.0))
     with ProcessPoolExecutor(max_workers=max(1, jobs)) as pool:
         results = list(tqdm(pool.map(_run, work), total=len(work), desc="bench road", disable=not progress))
+    return write_summary(results, out, duration_s)
+
+
+def write_summary(results: list[dict[str, Any]], out: str | Path, duration_s: float | None = None) -> dict[str, Any]:
+    """Summarise runs (of one or several invocations), write ``road.json`` and ``road.md``."""
     summary = summarise(results)
-    summary["cpu_s"] = float(sum(r["cpu_s"] for r in results))
+    summary["wall_s"] = float(sum(r["wall_s"] for r in results))
     summary["duration_s"] = duration_s
     text = format_summary(summary)
     out = Path(out)
@@ -223,11 +233,15 @@ def run_road(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: float
     (out / "road.json").write_text(json.dumps({"summary": summary, "runs": results}, indent=1))
     (out / "road.md").write_text(text + "\n")
     print(text)
-    print(f"\nwrote {out}/road.md and road.json ({summary['cpu_s']:.0f} s of CPU)")
+    print(f"\nwrote {out}/road.md and road.json ({summary['wall_s']:.0f} s of worker time)")
     return summary
 
 
 def _cmd(a: argparse.Namespace) -> int:
+    if a.merge:
+        runs = [r for path in a.merge for r in json.loads(Path(path).read_text())["runs"]]
+        write_summary(runs, a.out)
+        return 0
     lo, _, hi = a.seeds.partition(":")
     seeds = list(range(int(lo), int(hi))) if hi else [int(lo)]
     if a.quick:
@@ -251,6 +265,9 @@ def register_road(sub: Any) -> None:
     r.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS),
                    help="road: road impairments (and glitch excursions); outage: car with GPS withheld; rate: 100, "
                    "250, 1000 Hz without impairments, with the MPO/EKF ratio (default all)")
+    r.add_argument("--merge", nargs="+", metavar="JSON", default=None,
+                   help="run nothing: summarise the runs of these road.json files together (e.g. parts or seed "
+                   "ranges run apart) into --out")
     r.add_argument("--out", default="out/bench-road", help="output folder (default out/bench-road)")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd)
