@@ -4,9 +4,9 @@ speed glitches and position jumps, GPS latency, logging gaps in the IMU stream a
 magnetometer at its own rate.
 
 ``Impairments()`` (all off) leaves a run exactly as without it; ``IMPAIRMENTS["road"]`` switches
-every one on at the strengths seen on real car drives (docs/simulator.md lists them). Each
-impairment draws from its own random sub-stream, so switching one on leaves the others, and the
-rest of the run, unchanged.
+every one on at the strengths seen on real car drives (docs/simulator.md lists them). The
+impairments draw from random sub-streams of their own, so switching them on leaves the nominal
+part of the run (trajectory, sensor noise) unchanged.
 """
 
 from __future__ import annotations
