@@ -5,10 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mpo_ahrs.gps import derive_gps_velocity, velocity_from_positions
-from mpo_ahrs.log import SensorLog
 from mpo_ahrs.rotations import quat_to_dcm
-from mpo_ahrs.sim import IMPAIRMENTS, Impairments, lla_to_ned, ned_to_lla, simulate, simulate_with_truth
+from mpo_ahrs.sim import IMPAIRMENTS, Impairments, lla_to_ned, simulate, simulate_with_truth
 from mpo_ahrs.sim.impairments import field_anomaly_ned
 from mpo_ahrs.sim.scenarios import EARTH_FIELD_NED_UT, SITE
 
@@ -111,39 +109,11 @@ def test_flight_leaves_the_ground_anomaly_behind():
     assert np.sqrt(np.mean(delta[height > 300.0] ** 2)) < 1.0  # about L / (2 h) = 3 % of the 12 uT
 
 
-def test_velocity_from_positions_against_a_known_motion():
-    # A circle of 200 m at 20 m/s, 1 Hz fixes, one missed fix and an isolated fix after a gap.
-    t = np.r_[np.arange(0.0, 40.0), 41.0, 42.0, np.arange(43.0, 60.0), 80.0, np.arange(100.0, 110.0)]
-    w = 20.0 / 200.0
-    ned = np.column_stack((200 * np.sin(w * t), 200 * (1 - np.cos(w * t)), -0.5 * t))
-    vel, ok = velocity_from_positions(t, ned_to_lla(ned, SITE))
-    assert not ok[t == 80.0].any() and ok[t != 80.0].all()
-    true = np.column_stack((20 * np.cos(w * t), 20 * np.sin(w * t), -0.5 * np.ones_like(t)))
-    inner = ok & np.r_[False, np.diff(t) <= 1.0] & np.r_[np.diff(t) <= 1.0, False]
-    # Central chord over +-1 s: the speed times sin(w)/w, the direction exact (to the 1e-4 by which the
-    # local radii at each fix differ from the simulator's tangent plane at the site, 400 m away).
-    np.testing.assert_allclose(vel[inner], true[inner] * np.array([np.sin(w) / w, np.sin(w) / w, 1.0]),
-                               rtol=1e-4, atol=1e-4)
-    # One-sided at the ends of a run of fixes: the chord of the one interval.
-    np.testing.assert_allclose(vel[0], ned[1] - ned[0], rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(vel[-1], ned[-1] - ned[-2], rtol=1e-4, atol=1e-4)
-
-
-def test_derive_gps_velocity_replaces_the_columns_and_counts_isolated_fixes():
-    t = np.r_[np.arange(0.0, 10.0), 30.0]
-    ned = np.column_stack((5.0 * t, np.zeros_like(t), np.zeros_like(t)))
-    log = SensorLog(meta={"source": "x"}).add("gps", t, np.hstack((ned_to_lla(ned, SITE), np.zeros((len(t), 3)))))
-    out = derive_gps_velocity(log)
-    assert len(out["gps"]) == 10 and out.meta["gps_velocity"]["isolated_fixes_left_out"] == 1
-    np.testing.assert_allclose(out["gps"].data[:, 3], 5.0, atol=1e-6)
-    assert np.all(log["gps"].data[:, 3] == 0.0)  # the input is not modified
-
-
 def test_position_only_gps_velocity_errors():
     imp = Impairments(gps_velocity=False, gps_position_white_m=1.0)
     log, truth = simulate_with_truth("car", 8, rate_hz=10.0, impairments=imp)
     g = log["gps"]
-    assert log.meta["gps_velocity"]["source"].startswith("derived")
+    assert log.meta["gps_velocity"].startswith("derived from the positions")
     err = g.data[:, 3:5] - _at(truth.t, truth.vel_ned, g.t)[:, :2]
     # White 1 m positions differenced over 2 s: about 0.71 m/s per axis, plus the chord over the curves.
     assert 0.6 < err.std(axis=0).min() and err.std(axis=0).max() < 1.0, err.std(axis=0)

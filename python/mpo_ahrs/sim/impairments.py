@@ -39,8 +39,8 @@ class Impairments:
       feature: it decays with height above the start as ``exp(-|k| h)`` for each wavenumber k,
       as a potential field does (a car stays at h = 0, an aircraft leaves it behind).
     * ``gps_velocity``: False for a position-only receiver (GGA only): the log's GPS velocity is
-      then derived from the positions by ``mpo_ahrs.gps.velocity_from_positions``, as the
-      readers do for such receivers.
+      then derived from the positions by ``mpo_ahrs.sim.geodesy.velocity_from_positions``, as
+      the readers do for such receivers.
     * ``gps_position_white_m``: the white part of the horizontal position error (m; vertical
       twice), None: the nominal receiver's 3 m. A receiver that filters its fixes (a USB puck
       giving GGA) jitters less from fix to fix, which is what a velocity from positions sees.

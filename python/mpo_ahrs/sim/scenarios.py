@@ -11,7 +11,7 @@ from ..evaluate import interpolate_quat
 from ..log import SensorLog
 from ..rotations import wrap_pi
 from ._quat import body_rates, nav_to_body
-from .geodesy import ned_to_lla
+from .geodesy import ned_to_lla, velocity_from_positions
 from .impairments import (
     Impairments, field_anomaly_ned, gps_glitches, imu_gap_mask, resolve_impairments, scaled_hard_iron,
 )
@@ -214,16 +214,9 @@ def simulate_with_truth(
         keep &= ~((t_gps >= start) & (t_gps < start + length))
     gps = np.hstack((ned_to_lla(pos_gps, SITE), vel_gps))[keep]
     t_gps = t_gps[keep]
-    gps_velocity: dict = {"source": "receiver"}
     if not imp.gps_velocity:
-        # A position-only receiver: the velocity the library derives, as for a real GGA log.
-        from ..gps import velocity_from_positions  # here: mpo_ahrs.gps imports this package's geodesy
-
-        vel, has = velocity_from_positions(t_gps, gps[:, :3])
-        gps = np.hstack((gps[has, :3], vel[has]))
-        t_gps = t_gps[has]
-        gps_velocity = {"source": "derived from positions (central differences)",
-                        "isolated_fixes_left_out": int(np.count_nonzero(~has))}
+        # A position-only receiver: the velocity the readers derive for a real GGA log.
+        gps[:, 3:] = velocity_from_positions(t_gps, gps[:, :3])
     keep_imu, imu_gaps = imu_gap_mask(rng(_IMU_GAP), t, imp, duration)
     keep_mag = imu_gap_mask(rng(_IMU_GAP), t_mag, imp, duration)[0]
 
@@ -242,7 +235,7 @@ def simulate_with_truth(
         "rate_hz": float(rate_hz),
         "gps_rate_hz": float(gps_rate_hz),
         "gps_latency_s": float(imp.gps_latency_s),
-        "gps_velocity": gps_velocity,
+        **({} if imp.gps_velocity else {"gps_velocity": "derived from the positions (central differences)"}),
         "gps_outages": [[float(a), float(b)] for a, b in gps_outages or []],
         "duration_s": duration,
         "distortion": bool(distortion and not ideal),
