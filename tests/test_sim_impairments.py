@@ -204,3 +204,16 @@ def test_circles_drive_is_the_same_car_turning_four_times():
     assert abs(turned[-1] - turned[0]) == pytest.approx(4 * 2 * np.pi, rel=1e-3)
     speed = np.linalg.norm(truth.vel_ned, axis=1)
     assert 3.0 <= speed.max() <= 5.0 and speed[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_cli_simulate_takes_the_impairments_and_the_magnetometer_rate(tmp_path):
+    from mpo_ahrs.cli import main
+    from mpo_ahrs.io import read_log
+
+    out = tmp_path / "run.h5"
+    assert main(["simulate", "car", "--seed", "2", "--duration", "150", "--rate", "50", "--mag-rate", "20",
+                 "--impairments", "road", "-o", str(out)]) == 0
+    log = read_log(out, max_gap_s=1.0)
+    assert log.meta["impairments"] == {**IMPAIRMENTS["road"].to_meta(), "mag_rate_hz": 20.0}
+    assert np.median(np.diff(log["mag"].t)) == pytest.approx(0.05)
+    assert log.meta["gps_velocity"].startswith("derived")

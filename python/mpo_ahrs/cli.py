@@ -35,9 +35,14 @@ def _parse_settings(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
-    from .io import write_log
-    from .sim import simulate
+    from dataclasses import replace
 
+    from .io import write_log
+    from .sim import IMPAIRMENTS, simulate
+
+    impairments = IMPAIRMENTS[a.impairments]
+    if a.mag_rate is not None:
+        impairments = replace(impairments, mag_rate_hz=a.mag_rate)
     log = simulate(
         a.scenario,
         a.seed,
@@ -47,7 +52,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         distortion=not a.no_distortion,
         ideal=a.ideal,
         reference=a.reference,
-        impairments=a.impairments,
+        impairments=impairments,
     )
     write_log(log, a.output)
     print(f"wrote {a.output}: {a.scenario} seed {a.seed}, {log.duration():.0f} s, "
@@ -124,6 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seed of the vehicle's constant errors (magnetic distortion, turn-on biases, scale "
                    "factors, misalignment); default: the same as --seed")
     s.add_argument("--rate", type=float, default=100.0, help="IMU and magnetometer rate, Hz (default 100)")
+    s.add_argument("--mag-rate", type=float, default=None, help="the magnetometer's own rate, Hz (default: --rate)")
     s.add_argument("--duration", type=float, default=None,
                    help="run length, s (default: the scenario's, car 1200 s, flight 900 s)")
     s.add_argument("--no-distortion", action="store_true", help="switch the vehicle's magnetic distortion off")
