@@ -46,9 +46,14 @@ def _parse_settings(items: Sequence[str]) -> dict[str, Any]:
 
 
 def _cmd_simulate(a: argparse.Namespace) -> int:
-    from .io import write_log
-    from .sim import simulate
+    from dataclasses import replace
 
+    from .io import write_log
+    from .sim import IMPAIRMENTS, simulate
+
+    impairments = IMPAIRMENTS[a.impairments]
+    if a.mag_rate is not None:
+        impairments = replace(impairments, mag_rate_hz=a.mag_rate)
     log = simulate(
         a.scenario,
         a.seed,
@@ -58,6 +63,7 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
         distortion=not a.no_distortion,
         ideal=a.ideal,
         reference=a.reference,
+        impairments=impairments,
     )
     write_log(log, a.output)
     print(f"wrote {a.output}: {a.scenario} seed {a.seed}, {log.duration():.0f} s, "
@@ -65,16 +71,35 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
     return 0
 
 
+def add_gap_options(p: argparse.ArgumentParser, estimator: bool = True) -> None:
+    """``--max-gap`` (the reader's) and, with ``estimator``, ``--max-imu-gap`` (the estimators')."""
+    p.add_argument("--max-gap", type=float, default=None, metavar="S",
+                   help="accept gaps between timestamps up to S seconds in every stream when reading (logging gaps, "
+                   "GPS outages; inf accepts any) (default: a gap above max(10 x the median interval, 1 s) in a "
+                   "stream faster than 1 Hz is refused)")
+    if not estimator:
+        return
+    p.add_argument("--max-imu-gap", type=float, default=None, metavar="S",
+                   help="an IMU interval above S seconds restarts the attitude (levelled again, heading from the next "
+                   "magnetometer or course sample), since the motion during it is unknown; below it the gyro rate is "
+                   "integrated across the gap (the estimators' max_imu_gap, default 1 s)")
+
+
+def gap_settings(a: argparse.Namespace) -> dict[str, Any]:
+    """The estimator settings of ``add_gap_options``."""
+    return {} if a.max_imu_gap is None else {"max_imu_gap": a.max_imu_gap}
+
+
 def _cmd_estimate(a: argparse.Namespace) -> int:
     from .estimate import estimate_file
 
-    settings = _parse_settings(a.set)
+    settings = {**gap_settings(a), **_parse_settings(a.set)}
     if a.estimator in ("mpo", "esmpo"):
         settings.update({k: v for k, v in (("horizon", a.horizon), ("terms", a.terms)) if v is not None})
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
     counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet,
-                           mag_cal=a.mag_cal, mapping=a.mapping)
+                           mag_cal=a.mag_cal, mapping=a.mapping, max_gap_s=a.max_gap)
     used = {k: v for k, v in counts.items() if v}
     print(f"wrote {a.output} ({a.estimator}); status counts: {used}")
     return 0
@@ -84,7 +109,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate_log, format_table
     from .io import read_log
 
-    log = read_log(a.estimate, required=())
+    log = read_log(a.estimate, required=(), max_gap_s=a.max_gap)
     summary, _ = evaluate_log(log, skip_s=a.skip)
     if a.json:
         print(json.dumps(summary, indent=2))
@@ -109,18 +134,26 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate a car or flight test and write the sensor log",
                        description="Simulate the paper's car and flight tests with ADIS16407-class sensors and a "
                        "1 Hz GPS; deterministic per seed. Writes CSV (.csv) or HDF5 (.h5).")
-    s.add_argument("scenario", choices=["car", "flight"])
+    from .sim import IMPAIRMENTS, SCENARIOS
+
+    s.add_argument("scenario", choices=list(SCENARIOS), help="car: the paper's road test; flight: its flight test; "
+                   "circles: a car's calibration drive (four circles at 3-5 m/s)")
     s.add_argument("--seed", type=int, default=0, help="trajectory and noise seed (default 0)")
     s.add_argument("--vehicle-seed", type=int, default=None,
                    help="seed of the vehicle's constant errors (magnetic distortion, turn-on biases, scale "
                    "factors, misalignment); default: the same as --seed")
     s.add_argument("--rate", type=float, default=100.0, help="IMU and magnetometer rate, Hz (default 100)")
+    s.add_argument("--mag-rate", type=float, default=None, help="the magnetometer's own rate, Hz (default: --rate)")
     s.add_argument("--duration", type=float, default=None,
                    help="run length, s (default: the scenario's, car 1200 s, flight 900 s)")
     s.add_argument("--no-distortion", action="store_true", help="switch the vehicle's magnetic distortion off")
     s.add_argument("--ideal", action="store_true", help="perfect sensors (no noise, bias or distortion)")
     s.add_argument("--reference", choices=["truth", "ins"], default="truth",
                    help="reference attitude: the exact truth, or a reference INS with 0.05-0.1 deg errors")
+    s.add_argument("--impairments", choices=list(IMPAIRMENTS), default="none",
+                   help="road: a hard iron up to twice the horizontal field, field anomalies along the path, "
+                   "position-only GPS (velocity derived from positions) with speed glitches, position jumps and "
+                   "0.3 s latency, logging gaps in the IMU stream; see docs/simulator.md (default none)")
     s.add_argument("-o", "--output", required=True, help="output log (.csv or .h5)")
     s.set_defaults(func=_cmd_simulate)
 
@@ -146,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--mag-cal", metavar="FILE", default=None,
                    help="magnetometer calibration JSON from `mpo-ahrs calibrate` (harmonic: corrects the heading; "
                    "ellipsoid or vector: corrects the field)")
+    add_gap_options(e)
     e.add_argument("--chunk", type=int, default=1_000_000, help="samples per chunk (default 1e6)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     e.add_argument("-o", "--output", required=True, help="output estimate (.csv or .h5)")
@@ -157,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("estimate", help="output of `mpo-ahrs estimate`")
     v.add_argument("--skip", type=float, default=0.0, help="ignore the first SKIP seconds (default 0)")
     v.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    add_gap_options(v, estimator=False)
     v.set_defaults(func=_cmd_evaluate)
 
     # Subcommands that live with their feature: each module adds its own parser.

@@ -335,11 +335,12 @@ def file_stem(text: str) -> str:
 
 
 def _cmd_compare(a: argparse.Namespace) -> int:
-    from .cli import _parse_settings
+    from .cli import _parse_settings, gap_settings
     from .io import read_log
 
-    log = read_log(a.log)
-    comp = compare_log(log, a.estimator, _parse_settings(a.set), skip_s=a.skip, mag_cal=a.mag_cal, source=a.log)
+    log = read_log(a.log, max_gap_s=a.max_gap)
+    comp = compare_log(log, a.estimator, {**gap_settings(a), **_parse_settings(a.set)}, skip_s=a.skip,
+                       mag_cal=a.mag_cal, source=a.log)
     checks = reference_checks(log)
     plots = [str(p) for p in plot_comparison(comp, a.plots)] if a.plots else []
     if a.json:
@@ -377,6 +378,9 @@ def register_cli(subparsers: Any) -> None:
     c.add_argument("--skip", type=float, default=SKIP_S, help=f"seconds ignored after the start (default {SKIP_S:g})")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="extra estimator setting in SI units for experiments (the validation uses none)")
+    from .cli import add_gap_options
+
+    add_gap_options(c)
     c.add_argument("--plots", metavar="DIR", default=None,
                    help="write LOG_angles.png (estimates and reference) and LOG_diff.png (differences) into DIR")
     c.add_argument("--mag-cal", metavar="FILE", default=None,

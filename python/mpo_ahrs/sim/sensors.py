@@ -163,12 +163,13 @@ def mag_measurements(rng: np.random.Generator, m_b: np.ndarray, disturbance_b: n
     return _quantise(m, MAG_LSB)
 
 
-def gps_errors(rng: np.random.Generator, n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """GPS position error NED (n, 3) m (Gauss-Markov bias + white, vertical twice the horizontal)
-    and velocity error NED (n, 3) m/s (white)."""
+def gps_errors(rng: np.random.Generator, n: int, dt: float,
+               white_m: float = GPS_H_WHITE) -> tuple[np.ndarray, np.ndarray]:
+    """GPS position error NED (n, 3) m (Gauss-Markov bias + white of ``white_m`` horizontal,
+    vertical twice the horizontal) and velocity error NED (n, 3) m/s (white)."""
     scale = np.array([1.0, 1.0, 2.0])
     pos = gauss_markov(rng, n, GPS_H_BIAS_SIGMA * scale, GPS_H_BIAS_TAU_S, dt)
-    pos += rng.normal(0.0, 1.0, (n, 3)) * (GPS_H_WHITE * scale)
+    pos += rng.normal(0.0, 1.0, (n, 3)) * (white_m * scale)
     vel = rng.normal(0.0, GPS_VEL_WHITE, (n, 3))
     return pos, vel
 
@@ -206,14 +207,16 @@ def engine_vibration(rng: np.random.Generator, t: np.ndarray, speed: np.ndarray)
 
 
 def _event_intervals(rng: np.random.Generator, count: int, lo: float, hi: float,
-                     length_s: tuple[float, float]) -> list[tuple[float, float]]:
-    """``count`` non-overlapping intervals in [lo, hi], one placed at random in each equal slot."""
+                     length_s: tuple[float, float] | list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """``count`` non-overlapping intervals in [lo, hi], one placed at random in each equal slot;
+    ``length_s`` the range of their lengths (s), or one range per interval."""
     if count <= 0 or hi <= lo:
         return []
+    ranges = length_s if isinstance(length_s, list) else [length_s] * count
     slot = (hi - lo) / count
     out = []
     for k in range(count):
-        length = min(rng.uniform(*length_s), 0.8 * slot)
+        length = min(rng.uniform(*ranges[k]), 0.8 * slot)
         start = lo + k * slot + rng.uniform(0.0, slot - length)
         out.append((float(start), float(start + length)))
     return out
