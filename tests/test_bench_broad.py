@@ -181,7 +181,8 @@ def test_cache_resumes_and_survives_torn_files(tmp_path: Path, broad_paths: list
 
 def test_cache_key_follows_the_core_and_the_python_sources(tmp_path: Path) -> None:
     """Our runs' version (part of every cache key) changes with the compiled core and with any
-    Python source of the package (the settings it adds), not with other files."""
+    Python source of the package (the settings it adds) but the benchmark's reporting, not with
+    other files."""
     core, pkg = tmp_path / "core.so", tmp_path / "pkg"
     (pkg / "sub").mkdir(parents=True)
     core.write_bytes(b"core v1")
@@ -192,6 +193,10 @@ def test_cache_key_follows_the_core_and_the_python_sources(tmp_path: Path) -> No
     assert algorithms.code_digest(core, pkg) == base
     (pkg / "sub" / "a.py").write_text("Y = 3\n")
     edited = algorithms.code_digest(core, pkg)
+    # The benchmark's scheduling and reporting modules are left out: editing them keeps the cache.
+    (pkg / "sub" / "report.py").write_text("Z = 1\n")
+    assert algorithms.code_digest(core, pkg, ("sub/report.py",)) == edited != algorithms.code_digest(core, pkg)
+    assert "bench/report.py" in algorithms.NOT_IN_RESULTS and "bench/runner.py" not in algorithms.NOT_IN_RESULTS
     core.write_bytes(b"core v2")
     assert len({base, edited, algorithms.code_digest(core, pkg)}) == 3
     assert algorithms.version("ekf").startswith("core-") and algorithms.version("ekf") == algorithms.version("mpo")
@@ -253,7 +258,7 @@ def test_cli_json_on_two_trials(tmp_path: Path, capsys: pytest.CaptureFixture[st
     assert (tmp_path / "p" / "broad_groups.png").stat().st_size > 10_000
     assert (tmp_path / "p" / "broad_trial_27.png").stat().st_size > 10_000
     md = (tmp_path / "r.md").read_text()
-    assert "| ours ESKF TAGP |" in md and "| VQF default |" in md and "vibration (1)" in md
+    assert "| ours ESKF TAGP in-sample |" in md and "| VQF default |" in md and "vibration (1)" in md
     rows = csv_path.read_text().splitlines()
     assert rows[0].startswith("algorithm,label,config,causal,dim,scope,name") and len(rows) > 20
 

@@ -223,18 +223,26 @@ def version(name: str) -> str:
     return f"core-{_ours_digest()}"
 
 
+#: The benchmark's modules that schedule, search and report but never change a run's result:
+#: left out of our version, so that editing them keeps the cached runs.
+NOT_IN_RESULTS = ("bench/cli.py", "bench/cv.py", "bench/report.py", "bench/speed.py", "bench/tagp.py")
+
+
 @functools.lru_cache(maxsize=1)
 def _ours_digest() -> str:
     from .. import _core
 
-    return code_digest(Path(_core.__file__), Path(__file__).resolve().parents[1])
+    return code_digest(Path(_core.__file__), Path(__file__).resolve().parents[1], NOT_IN_RESULTS)
 
 
-def code_digest(core: Path, package: Path) -> str:
+def code_digest(core: Path, package: Path, exclude: tuple[str, ...] = ()) -> str:
     """Digest of the compiled core ``core`` and of every ``.py`` file under ``package`` (with
-    their relative paths)."""
+    their relative paths) but those in ``exclude`` (relative paths, ``/``-separated)."""
     h = hashlib.sha256(core.read_bytes())
     for source in sorted(package.rglob("*.py")):
-        h.update(str(source.relative_to(package)).encode())
+        rel = source.relative_to(package).as_posix()
+        if rel in exclude:
+            continue
+        h.update(rel.encode())
         h.update(source.read_bytes())
     return h.hexdigest()[:16]

@@ -18,7 +18,8 @@ from .report import (format_groups, format_markdown, format_speed, format_speed_
                      format_tagp, plot_groups, plot_trial_errors, run_name, write_csv, write_json, write_speed_csv)
 from .runner import Executor, Job, default_cache_dir
 from .speed import machine_info, measure, speed_table
-from .tagp import search, sweep_for
+from .cv import cross_validate, make_folds, parse_folds
+from .tagp import Evaluator, Sweep, search, sweep_for
 from .trials import describe_trials, find_trials, load_trial, select_trials, trial_groups
 
 __all__ = ["register_cli", "run_broad", "make_run"]
@@ -44,6 +45,30 @@ def make_run(ex: Executor, alg: str, nine_d: bool, params: Mapping[str, Any], pa
             "config": config, "params": dict(params), "per_trial": per, "groups": group_table(per, groups, kinds),
             "errors": {r["trial"]: r["error"] for r in results if r["error"]}, "extra": extra,
             "cpu_s": float(sum(r["cpu_s"] for r in results)), "samples": int(sum(r["samples"] for r in results))}
+
+
+def _rows(evaluate: Evaluator, params: Mapping[str, Any], paths: Sequence[Path]) -> list[dict[str, Any]]:
+    """The job results of ``params`` on ``paths`` from the evaluator's table."""
+    per = evaluate([dict(params)])[0]
+    return [per[p.stem] for p in paths]
+
+
+def _cv_run(ex: Executor, evaluate: Evaluator, sweep: Sweep, folds: Sequence[Sequence[str]], paths: Sequence[Path],
+            groups: Mapping[str, Sequence[str]], log: Callable[[str], None]) -> dict[str, Any]:
+    """The cross-validated run of ``evaluate``'s algorithm: each trial scored under the set its
+    fold's training trials chose (``cv.cross_validate``), with the folds' choices."""
+    alg, nine_d = evaluate.algorithm, evaluate.nine_d
+    dim = "9D" if nine_d else "6D"
+    res = cross_validate(evaluate, sweep, folds, nine_d, f"{alg} {dim}", log=lambda s: None)
+    run = make_run(ex, alg, nine_d, {}, paths, groups, "cv", [res.held_out[p.stem] for p in paths])
+    run["params"] = {}  # one set per fold: see "folds"
+    run.update(objective=res.value, loo=all(len(f) == 1 for f in folds),
+               folds=[{"held_out": f.held_out, "params": algorithms.canonical_params(alg, nine_d, f.params),
+                       "train_objective": f.train_objective} for f in res.folds])
+    for i, f in enumerate(run["folds"]):
+        log(f"  {alg} {dim} fold {i + 1}/{len(folds)} (held out {' '.join(t.split('_', 1)[0] for t in f['held_out'])}):"
+            f" {f['train_objective']:.3f}° on the others with {f['params'] or 'the defaults'}")
+    return run
 
 
 def _overrides(items: Sequence[str], names: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -86,6 +111,7 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
     if not names:
         raise LogError("none of the selected algorithms can run (their packages are missing)")
     overrides = _overrides(a.set, names)
+    folds = make_folds(groups, parse_folds(a.cv, len(paths))) if a.cv else None
     dims = [_DIMS[d] for d in a.dims]
     cache = None if a.no_cache else Path(a.cache)
     runs: list[dict[str, Any]] = []
@@ -99,20 +125,25 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
         for n, params in overrides.items():
             for d in dims:
                 runs.append(make_run(ex, n, d, params, paths, groups, "set"))
-        if a.tagp:
+        if a.tagp or folds:
+            log = (lambda s: None) if a.quiet else print
             for n in names:
                 for d in dims:
-                    sr = search(ex, n, d, paths, sweep_for(n, d, a.quick), log=(lambda s: None) if a.quiet else print)
-                    run = make_run(ex, n, d, sr.params, paths, groups, "tagp")
+                    sweep = sweep_for(n, d, a.quick, from_defaults=bool(folds))
+                    evaluate = Evaluator(ex, n, d, paths)
+                    sr = search(evaluate, n, d, paths, sweep, log=log)
+                    run = make_run(ex, n, d, sr.params, paths, groups, "tagp", _rows(evaluate, sr.params, paths))
                     run.update(objective=sr.value, evaluated=len(sr.history),
                                history=[{"params": p, "objective": v} for p, v in sr.history])
                     runs.append(run)
+                    if folds:
+                        runs.append(_cv_run(ex, evaluate, sweep, folds, paths, groups, log))
         computed, cached = ex.computed, ex.cached
         executor = ex.describe()
     report = {"folder": str(a.folder),
               "trials": [{"name": t.name, "groups": list(t.groups), "samples": len(t.t), "rate_hz": t.rate,
                           "scored": int(t.scored.sum()), "file": t.path} for t in trials],
-              "groups": groups, "runs": runs, "skipped": skipped, "executor": executor,
+              "groups": groups, "folds": folds, "runs": runs, "skipped": skipped, "executor": executor,
               "jobs": {"computed": computed, "cached": cached}, "wall_s": time.perf_counter() - t0,
               "versions": {n: algorithms.version(n) for n in names},
               "metric": "mean over trials of the per-trial RMSE over movement samples with a valid reference (deg)"}
@@ -245,8 +276,16 @@ def register_cli(subparsers: Any) -> None:
     r.add_argument("--tagp", action="store_true",
                    help="also run the TAGP parameter sweep of every selected algorithm (peers: every point of a "
                    "small grid; ours: a coordinate search from the stored optimum); about 20 min on 2 cores for all")
+    r.add_argument("--cv", metavar="K", default=None,
+                   help="cross-validate the TAGP choice: K folds by trial (stratified by the trials.json groups), "
+                   "or 'loo' (leave one trial out; also K = the number of trials). Per fold the sweep chooses one "
+                   "parameter set on the other folds' trials and is scored on the fold's own; reported as 'CV', "
+                   "next to the defaults and the in-sample TAGP of the same sweep (ours: a coordinate search from "
+                   "the defaults, two rounds, since the stored optimum was fitted on the shared trials). Implies "
+                   "--tagp; the folds reuse its runs")
     r.add_argument("--quick", action="store_true",
-                   help="with --tagp: reduced grids (ours: the stored TAGP settings only), a few minutes")
+                   help="with --tagp: reduced grids (ours: the stored TAGP settings only), a few minutes; with --cv: "
+                   "reduced grids, ours one round over the noise levels and the accelerometer gate")
     r.add_argument("--workers", type=int, default=2,
                    help="local Dask worker processes, one thread each (default 2; 0: run in this process, no Dask)")
     r.add_argument("--scheduler", metavar="ADDRESS", default=None,

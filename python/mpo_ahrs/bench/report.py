@@ -20,7 +20,7 @@ from ..figures import save_figure
 from .metric import KINDS
 
 __all__ = ["format_summary", "format_groups", "format_speed", "format_markdown", "format_speed_markdown",
-           "format_tagp", "write_json", "write_csv", "write_speed_csv",
+           "format_tagp", "cv_choices", "write_json", "write_csv", "write_speed_csv",
            "plot_groups", "plot_trial_errors", "run_name"]
 
 #: Short column names of the groups (trials.json's names).
@@ -31,11 +31,18 @@ _SHORT = {"all_trials": "all", "undisturbed": "undist", "rotation": "rot", "tran
 
 
 def run_name(run: Mapping[str, Any]) -> str:
-    """``VQF default`` / ``ours ESKF TAGP``."""
-    return f"{run['label']} {'TAGP' if run['config'] == 'tagp' else run['config']}"
+    """``VQF default`` / ``ours ESKF CV LOO`` / ``ours ESKF TAGP in-sample``: a TAGP set is always
+    fitted on the trials it is scored on, a cross-validated one never."""
+    cfg = run["config"]
+    if cfg == "tagp":
+        return f"{run['label']} TAGP in-sample"
+    if cfg == "cv":
+        return f"{run['label']} CV {'LOO' if run.get('loo') else str(len(run['folds'])) + '-fold'}"
+    return f"{run['label']} {cfg}"
 
 
-_CONFIG_ORDER = {"default": 0, "set": 1, "tagp": 2}
+#: The defaults first, then the cross-validated figure, then the in-sample one it is to be read against.
+_CONFIG_ORDER = {"default": 0, "cv": 1, "tagp": 2, "set": 3}
 
 
 def _ordered(runs: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
@@ -98,15 +105,32 @@ def format_groups(runs: Sequence[Mapping[str, Any]], dim: str, kind: str) -> str
 
 
 def format_tagp(runs: Sequence[Mapping[str, Any]]) -> str:
-    """The parameter sets of the TAGP runs (with the number of points evaluated) and of --set runs."""
+    """The parameter sets of the TAGP runs (with the number of points evaluated), of the
+    cross-validated runs (per distinct choice, the folds that made it) and of --set runs."""
     lines = []
     for r in _ordered(runs):
         if r["config"] == "set":
             lines.append(f"{r['label']} {r['dim']} set: {_short_params(r['params'])}")
         if r["config"] == "tagp":
-            lines.append(f"{r['label']} {r['dim']} TAGP ({r.get('evaluated', '?')} points, objective "
+            lines.append(f"{r['label']} {r['dim']} TAGP in-sample ({r.get('evaluated', '?')} points, objective "
                          f"{_f(r.get('objective'), 0, 3).strip()}°): {_short_params(r['params'])}")
+        if r["config"] == "cv":
+            lines.append(f"{r['label']} {r['dim']} {run_name(r)[len(r['label']) + 1:]} (held-out objective "
+                         f"{_f(r.get('objective'), 0, 3).strip()}°), sets chosen on the training folds:")
+            for params, fold_list in cv_choices(r).items():
+                held = " ".join(t.split("_", 1)[0] for f in fold_list for t in f["held_out"])
+                train = [f["train_objective"] for f in fold_list]
+                lines.append(f"  {len(fold_list)} fold(s), held out {held}: {params} "
+                             f"(training objective {min(train):.3f}-{max(train):.3f}°)")
     return "\n".join(lines)
+
+
+def cv_choices(run: Mapping[str, Any]) -> dict[str, list[Mapping[str, Any]]]:
+    """A cross-validated run's folds grouped by the parameter set they chose (most folds first)."""
+    out: dict[str, list[Mapping[str, Any]]] = {}
+    for f in run["folds"]:
+        out.setdefault(_short_params(f["params"]), []).append(f)
+    return dict(sorted(out.items(), key=lambda kv: -len(kv[1])))
 
 
 def format_speed(table: Mapping[str, Mapping[str, Any]]) -> str:
@@ -136,7 +160,9 @@ def format_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
         a = dims.get("9D", {}).get("groups", {}).get("all_trials")
         b = dims.get("6D", {}).get("groups", {}).get("all_trials")
         params = "; ".join(f"{d}: {_short_params(x['params'])}" for d, x in dims.items()
-                           if x["config"] != "default")
+                           if x["config"] not in ("default", "cv"))
+        if r["config"] == "cv":
+            params = "chosen per fold on the other folds (see below)"
         worst = f"{a['worst_trial'].split('_', 1)[0]}: {_md(a['worst'])}" if a else "-"
         out.append(f"| {run_name(r)} | {_md(a and a['total'], 3)} | {_md(a and a['heading'], 3)} | "
                    f"{_md(a and a['inclination'], 3)} | {worst} | {_md(b and b['inclination'], 3)} | "
@@ -151,6 +177,13 @@ def format_markdown(runs: Sequence[Mapping[str, Any]]) -> str:
                 "|---|" + "---|" * len(groups)]
         for r in sel:
             out.append(f"| {run_name(r)} | " + " | ".join(_md(r["groups"][g][kind]) for g in groups) + " |")
+    cv = [r for r in _ordered(runs) if r["config"] == "cv"]
+    if cv:
+        out += ["", "Sets chosen per fold, each on the other folds' trials (held-out trials by number):", ""]
+        for r in cv:
+            out.append(f"- {run_name(r)} {r['dim']}: " + "; ".join(
+                f"{len(fs)} fold(s) ({' '.join(t.split('_', 1)[0] for f in fs for t in f['held_out'])}): {params}"
+                for params, fs in cv_choices(r).items()))
     return "\n".join(out)
 
 
@@ -219,7 +252,7 @@ def plot_groups(path: str | Path, runs: Sequence[Mapping[str, Any]]) -> Path:
     panels = [(d, k) for d, k in (("9D", "total"), ("6D", "inclination")) if any(r["dim"] == d for r in runs)]
     fig, axes = plt.subplots(len(panels), 1, figsize=(14, 4.2 * len(panels)), squeeze=False)
     for ax, (dim, kind) in zip(axes[:, 0], panels):
-        # One colour per algorithm, its default and TAGP bars side by side (TAGP hatched).
+        # One colour per algorithm, its default, CV and TAGP bars side by side (CV dotted, TAGP hatched).
         algs = list(dict.fromkeys(r["algorithm"] for r in _ordered(runs)))
         sel = [r for r in _ordered(runs) if r["dim"] == dim]
         groups = list(sel[0]["groups"])
@@ -230,7 +263,7 @@ def plot_groups(path: str | Path, runs: Sequence[Mapping[str, Any]]) -> Path:
             v = [r["groups"][g][kind] for g in groups]
             ax.bar(x + (i - (len(sel) - 1) / 2) * width, v, width, label=run_name(r),
                    color=cmap(algs.index(r["algorithm"]) % 10),
-                   hatch="//" if r["config"] == "tagp" else None, edgecolor="white", linewidth=0.3)
+                   hatch={"tagp": "//", "cv": ".."}.get(r["config"]), edgecolor="white", linewidth=0.3)
         ax.set_xticks(x, [f"{_SHORT.get(g, g)}\n({sel[0]['groups'][g]['trials']})" for g in groups])
         ax.set_ylabel(f"{kind} RMSE (deg)")
         ax.set_yscale("log")

@@ -21,7 +21,8 @@ from typing import Any
 from .metric import objective
 from .runner import Executor, Job
 
-__all__ = ["Sweep", "sweep_for", "search", "SearchResult", "TAGP_START"]
+__all__ = ["Sweep", "sweep_for", "search", "SearchResult", "TAGP_START", "Evaluator", "scorer", "run_sweep",
+           "best_point"]
 
 #: Start points of our error-state estimators: their TAGP optimum on the 22 shared BROAD trials
 #: (coordinate search, issue 7). SI units.
@@ -53,6 +54,8 @@ _ES_AXES: dict[str, list[Any]] = {
     "accel_lp_tau": [0.5, 1.5, 3.0],
     "mag_undisturbed_time": [0.5, 1.5],
 }
+#: The axes of the quick search from the defaults: the noise levels and the accelerometer gate.
+_ES_QUICK = ("gyro_noise", "tilt_noise", "heading_noise", "accel_reject")
 _ESMPO_AXES = {"horizon": [5.0, 20.0, 60.0], "q_scale": [0.3, 1.0, 3.0], "rest_tau": [2.0, 8.0]}
 #: The Euler-angle EKF and MPO (the paper's formulation; no disturbance handling of their own).
 _EULER_AXES: dict[str, list[Any]] = {
@@ -103,11 +106,20 @@ def _no_mag(axes: Mapping[str, Sequence[Any]]) -> dict[str, Sequence[Any]]:
     return {k: v for k, v in axes.items() if k not in MAG_ONLY}
 
 
-def sweep_for(algorithm: str, nine_d: bool, quick: bool = False) -> Sweep:
-    """The default (or ``quick``) sweep of an algorithm in 9D or 6D."""
+def sweep_for(algorithm: str, nine_d: bool, quick: bool = False, from_defaults: bool = False) -> Sweep:
+    """The default (or ``quick``) sweep of an algorithm in 9D or 6D.
+
+    ``from_defaults``: a sweep that nothing fitted to the BROAD trials steers, for cross-validation:
+    our error-state estimators' searches start at their defaults instead of the stored optimum
+    (which every held-out trial helped choose), two rounds (``quick``: one, over ``_ES_QUICK``).
+    The other sweeps already are such sweeps."""
     dim = "9D" if nine_d else "6D"
     if algorithm in ("eskf", "esmpo"):
         axes = {**_ES_AXES, **(_ESMPO_AXES if algorithm == "esmpo" else {})}
+        if from_defaults:
+            if quick:
+                axes = {k: axes[k] for k in _ES_QUICK}
+            return Sweep("coordinate", axes if nine_d else _no_mag(axes), {}, rounds=1 if quick else 2)
         return Sweep("coordinate", axes if nine_d else _no_mag(axes), TAGP_START[(algorithm, dim)],
                      rounds=0 if quick else 1)
     if algorithm in ("ekf", "mpo"):
@@ -138,6 +150,80 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False) -> Sweep:
     raise KeyError(algorithm)
 
 
+class Evaluator:
+    """Per-trial results of an algorithm's parameter sets over ``paths``: the table a sweep reads.
+
+    Calling it with candidate parameter sets returns, for each, trial name -> the job's result
+    (``runner.compute_job``); the sets it has not seen are run on ``ex`` in one batch (through its
+    on-disk cache), the others come from memory. A cross-validation's folds and the in-sample search
+    share one evaluator, so a point two of them try is run once.
+    """
+
+    def __init__(self, ex: Executor, algorithm: str, nine_d: bool, paths: Sequence[Path | str]):
+        self.ex, self.algorithm, self.nine_d, self.paths = ex, algorithm, nine_d, list(paths)
+        self.table: dict[tuple[tuple[str, Any], ...], dict[str, dict[str, Any]]] = {}
+
+    def key(self, params: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+        return Job.make(self.algorithm, self.nine_d, params, self.paths[0]).params
+
+    def __call__(self, cands: Sequence[Mapping[str, Any]], what: str = "") -> list[dict[str, dict[str, Any]]]:
+        missing = list(dict.fromkeys(k for k in map(self.key, cands) if k not in self.table))
+        if missing:
+            jobs = [Job.make(self.algorithm, self.nine_d, dict(k), p) for k in missing for p in self.paths]
+            res = iter(self.ex.run(jobs, desc=f"{self.algorithm} {'9D' if self.nine_d else '6D'} {what}"))
+            for k in missing:
+                self.table[k] = {r["trial"]: r for r in (next(res) for _ in self.paths)}
+        return [self.table[self.key(c)] for c in cands]
+
+
+#: How a sweep scores candidates: their objectives (lower is better), with a label for progress.
+Score = Callable[[list[dict[str, Any]], str], list[float]]
+
+
+def scorer(evaluate: Callable[[list[dict[str, Any]], str], list[Mapping[str, Mapping[str, Any]]]],
+           trials: Sequence[str], nine_d: bool) -> Score:
+    """The TAGP criterion (``metric.objective``) over ``trials`` only, of ``evaluate``'s results:
+    a trial not in ``trials`` is never read."""
+    def score(cands: list[dict[str, Any]], what: str) -> list[float]:
+        return [objective({t: per[t]["rmse"] for t in trials}, nine_d) for per in evaluate(cands, what)]
+
+    return score
+
+
+def run_sweep(sweep: Sweep, score: Score, label: str = "", log: Callable[[str], None] = print
+              ) -> list[tuple[dict[str, Any], float]]:
+    """Every point ``sweep`` scores, as (params, objective) in order; the first minimum is its choice."""
+    scored: list[tuple[dict[str, Any], float]] = []
+
+    def run(cands: list[dict[str, Any]], what: str) -> list[float]:
+        values = score(cands, what)
+        scored.extend(zip(cands, values))
+        return values
+
+    if sweep.mode == "grid":
+        pts = sweep.points()
+        run(pts, f"{len(pts)} points")
+    else:
+        best = dict(sweep.start)
+        best_v = run([best], "start")[0]
+        for r in range(sweep.rounds):
+            changed = False
+            for k, values in sweep.axes.items():
+                cands = [_merge(best, {k: v}) for v in values]
+                for c, v in zip(cands, run(cands, f"round {r + 1} {k}")):
+                    if v < best_v - 1e-6:
+                        best, best_v, changed = c, v, True
+                log(f"  {label} round {r + 1}: {k} = {best.get(k, 'default')} -> {best_v:.3f}°")
+            if not changed:
+                break
+    return scored
+
+
+def best_point(scored: Sequence[tuple[dict[str, Any], float]]) -> tuple[dict[str, Any], float]:
+    """The first point of least objective."""
+    return min(scored, key=lambda e: e[1])
+
+
 @dataclass
 class SearchResult:
     """The best parameters found, their objective (deg), their per-trial results, and every
@@ -149,41 +235,18 @@ class SearchResult:
     history: list[tuple[dict[str, Any], float]]
 
 
-def search(ex: Executor, algorithm: str, nine_d: bool, paths: Sequence[Path | str], sweep: Sweep,
+def search(ex: Executor | Evaluator, algorithm: str, nine_d: bool, paths: Sequence[Path | str], sweep: Sweep,
            log: Callable[[str], None] = print) -> SearchResult:
-    """Run ``sweep`` over the trials ``paths`` on ``ex`` and return the best point."""
+    """Run ``sweep`` over the trials ``paths`` on ``ex`` (or through an existing evaluator's
+    table) and return the best point."""
     dim = "9D" if nine_d else "6D"
-    seen: dict[str, tuple[dict[str, Any], float, dict[str, dict[str, float]]]] = {}
-
-    def score_all(cands: list[dict[str, Any]], what: str) -> list[float]:
-        jobs = {i: [Job.make(algorithm, nine_d, c, p) for p in paths] for i, c in enumerate(cands)}
-        flat = [j for js in jobs.values() for j in js]
-        res = iter(ex.run(flat, desc=f"TAGP {algorithm} {dim} {what}"))
-        out = []
-        for i, c in enumerate(cands):
-            per = {r["trial"]: r["rmse"] for r in (next(res) for _ in jobs[i])}
-            v = objective(per, nine_d)
-            seen[repr(jobs[i][0].params)] = (c, v, per)
-            out.append(v)
-        return out
-
-    if sweep.mode == "grid":
-        pts = sweep.points()
-        score_all(pts, f"{len(pts)} points")
-    else:
-        best = dict(sweep.start)
-        best_v = score_all([best], "start")[0]
-        for r in range(sweep.rounds):
-            changed = False
-            for k, values in sweep.axes.items():
-                cands = [_merge(best, {k: v}) for v in values]
-                for c, v in zip(cands, score_all(cands, f"round {r + 1} {k}")):
-                    if v < best_v - 1e-6:
-                        best, best_v, changed = c, v, True
-                log(f"  {algorithm} {dim} round {r + 1}: {k} = {best.get(k, 'default')} -> {best_v:.3f}°")
-            if not changed:
-                break
-    params, value, per = min(seen.values(), key=lambda e: e[1])
+    evaluate = ex if isinstance(ex, Evaluator) else Evaluator(ex, algorithm, nine_d, paths)
+    names = [Path(p).stem for p in paths]
+    scored = run_sweep(sweep, scorer(evaluate, names, nine_d), f"{algorithm} {dim}", log)
+    # One entry per distinct point (a coordinate search tries its current best again).
+    history = list({repr(evaluate.key(c)): (c, v) for c, v in scored}.values())
+    params, value = best_point(history)
     if not math.isfinite(value):
         log(f"  {algorithm} {dim}: every point of the sweep failed on some trial")
-    return SearchResult(params, value, per, [(c, v) for c, v, _ in seen.values()])
+    per = {t: r["rmse"] for t, r in evaluate([params])[0].items() if t in names}
+    return SearchResult(params, value, per, history)
