@@ -55,17 +55,31 @@ def _cmd_simulate(a: argparse.Namespace) -> int:
 
 
 def _cmd_estimate(a: argparse.Namespace) -> int:
+    from .domain import advice, check_file
     from .estimate import estimate_file
 
     settings = _parse_settings(a.set)
-    if a.estimator in ("mpo", "esmpo"):
+    estimator = a.estimator or "ekf"
+    if estimator in ("mpo", "esmpo"):
         settings.update({k: v for k, v in (("horizon", a.horizon), ("terms", a.terms)) if v is not None})
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
-    counts = estimate_file(a.log, a.output, a.estimator, settings, chunk_samples=a.chunk, progress=not a.quiet,
-                           mag_cal=a.mag_cal)
+
+    def run(name: str) -> dict[str, int]:
+        return estimate_file(a.log, a.output, name, settings, chunk_samples=a.chunk, progress=not a.quiet,
+                             mag_cal=a.mag_cal)
+
+    counts = run(estimator)
+    if estimator in ("ekf", "mpo"):
+        check, meta = check_file(estimator, a.output, counts.get("PITCH_SATURATED", 0), a.chunk)
+        switch, message = advice(check, meta, chosen=a.estimator is not None)
+        if message:
+            print(message)
+        if switch:
+            estimator = switch
+            counts = run(estimator)
     used = {k: v for k, v in counts.items() if v}
-    print(f"wrote {a.output} ({a.estimator}); status counts: {used}")
+    print(f"wrote {a.output} ({estimator}); status counts: {used}")
     return 0
 
 
@@ -117,9 +131,11 @@ def build_parser() -> argparse.ArgumentParser:
     from . import _core
     from .estimate import ESTIMATORS
 
-    e.add_argument("--estimator", default="ekf", choices=list(ESTIMATORS),
+    e.add_argument("--estimator", default=None, choices=list(ESTIMATORS),
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
-                   "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf)")
+                   "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf; "
+                   "eskf when the log names no vehicle and the EKF's pitch goes beyond ±80°, said in the output). "
+                   "An Euler-angle filter chosen here is kept, with a recommendation when the pitch goes beyond")
 
     mpo, esmpo = _core.PyMpo().settings(), _core.PyEsmpo().settings()
     e.add_argument("--horizon", type=float, default=None, help="MPO prediction horizon T_p, s "

@@ -298,17 +298,38 @@ def plot_comparison(comp: Comparison, out_dir: str | Path, stem: str | None = No
     return paths
 
 
+def _domain_notes(comp: Comparison, log: SensorLog, settings: Mapping[str, Any], skip_s: float,
+                  chosen: bool) -> list[str]:
+    """The Euler filters that left their pitch domain (``domain.advice``): each one's message, and
+    its all-attitude counterpart's agreement added to ``comp`` where the advice runs it."""
+    from .domain import advice, check_pitch
+
+    notes = []
+    for name, ag in list(comp.agreements.items()):
+        check = check_pitch(name, ag.t_est, ag.euler_est[:, 1], ag.flag_counts.get("PITCH_SATURATED", 0))
+        use, message = advice(check, log.meta, chosen, beside=True)
+        if message:
+            notes.append(message)
+        if use and use not in comp.agreements:
+            comp.agreements[use] = compare_log(log, [use], settings, skip_s).agreements[use]
+    return notes
+
+
 def _cmd_compare(a: argparse.Namespace) -> int:
     from .cli import _parse_settings
     from .io import read_log
 
     log = read_log(a.log)
-    comp = compare_log(log, a.estimator, _parse_settings(a.set), skip_s=a.skip)
+    settings = _parse_settings(a.set)
+    comp = compare_log(log, a.estimator or ("ekf", "mpo"), settings, skip_s=a.skip)
+    notes = _domain_notes(comp, log, settings, a.skip, chosen=a.estimator is not None)
     checks = reference_checks(log)
     plots = [str(p) for p in plot_comparison(comp, a.plots)] if a.plots else []
     if a.json:
-        print(json.dumps({**comp.summary(), "reference_checks": checks, "plots": plots}, indent=2))
+        print(json.dumps({**comp.summary(), "notes": notes, "reference_checks": checks, "plots": plots}, indent=2))
     else:
+        for n in notes:
+            print(n)
         print(f"{comp.source}: reference {comp.reference}, scored {comp.window_s[0]:.1f}-{comp.window_s[1]:.1f} s; "
               f"magnetometer {comp.magnetometer}")
         print(format_agreement([comp]))
@@ -335,8 +356,10 @@ def register_cli(subparsers: Any) -> None:
     c.add_argument("log", help="a log with a reference attitude (PX4 ULog, UMN Thor MAT, our .h5/.csv, ...)")
     from .estimate import ESTIMATORS
 
-    c.add_argument("--estimator", nargs="+", default=["ekf", "mpo"], choices=list(ESTIMATORS),
-                   help="estimators to run (default: ekf mpo; eskf and esmpo are the all-attitude ones)")
+    c.add_argument("--estimator", nargs="+", default=None, choices=list(ESTIMATORS),
+                   help="estimators to run (default: ekf mpo, and beside each its all-attitude counterpart eskf or "
+                   "esmpo when the log names no vehicle and its pitch goes beyond ±80°, said in the output; "
+                   "estimators chosen here are run as they are, with a recommendation)")
     c.add_argument("--skip", type=float, default=SKIP_S, help=f"seconds ignored after the start (default {SKIP_S:g})")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="extra estimator setting in SI units for experiments (the validation uses none)")
