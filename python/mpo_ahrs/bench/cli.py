@@ -281,11 +281,11 @@ def register_cli(subparsers: Any) -> None:
                    "or 'loo' (leave one trial out; also K = the number of trials). Per fold the sweep chooses one "
                    "parameter set on the other folds' trials and is scored on the fold's own; reported as 'CV', "
                    "next to the defaults and the in-sample TAGP of the same sweep (ours: a coordinate search from "
-                   "the defaults, two rounds, since the stored optimum was fitted on the shared trials). Implies "
+                   "the defaults, since the stored optimum was fitted on the shared trials). Implies "
                    "--tagp; the folds reuse its runs")
     r.add_argument("--quick", action="store_true",
                    help="with --tagp: reduced grids (ours: the stored TAGP settings only), a few minutes; with --cv: "
-                   "reduced grids, ours one round over the noise levels and the accelerometer gate")
+                   "reduced grids, ours over the noise levels and the accelerometer gate only")
     r.add_argument("--workers", type=int, default=2,
                    help="local Dask worker processes, one thread each (default 2; 0: run in this process, no Dask)")
     r.add_argument("--scheduler", metavar="ADDRESS", default=None,

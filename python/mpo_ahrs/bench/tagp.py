@@ -111,7 +111,7 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False, from_defaults: 
 
     ``from_defaults``: a sweep that nothing fitted to the BROAD trials steers, for cross-validation:
     our error-state estimators' searches start at their defaults instead of the stored optimum
-    (which every held-out trial helped choose), two rounds (``quick``: one, over ``_ES_QUICK``).
+    (which every held-out trial helped choose), one round (``quick``: over ``_ES_QUICK`` only).
     The other sweeps already are such sweeps."""
     dim = "9D" if nine_d else "6D"
     if algorithm in ("eskf", "esmpo"):
@@ -119,7 +119,7 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False, from_defaults: 
         if from_defaults:
             if quick:
                 axes = {k: axes[k] for k in _ES_QUICK}
-            return Sweep("coordinate", axes if nine_d else _no_mag(axes), {}, rounds=1 if quick else 2)
+            return Sweep("coordinate", axes if nine_d else _no_mag(axes), {}, rounds=1)
         return Sweep("coordinate", axes if nine_d else _no_mag(axes), TAGP_START[(algorithm, dim)],
                      rounds=0 if quick else 1)
     if algorithm in ("ekf", "mpo"):
