@@ -4,6 +4,12 @@ A page writes ``<!-- settings: ekf -->`` (or mpo, eskf, esmpo) or ``<!-- flags -
 there a table whose names and defaults come from the compiled core (``setting_names()``,
 ``settings()``, ``FLAGS``) and whose meanings are the doc comments of the Rust fields and constants
 that define them, so the documentation cannot drift from what the code does.
+
+A setting's meaning is looked up in the estimator's settings struct first, then in the structs it
+nests (``pub aiding: AidingSettings``), so that a name two structs share (``alpha``, ``q_scale``)
+gets the text of the estimator that uses it, and a setting is never described by an unrelated field
+of the same name elsewhere (``Output::gyro_bias``). Every undocumented setting or flag is listed in
+one error, so that one build shows everything that is missing.
 """
 
 from __future__ import annotations
@@ -15,17 +21,85 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 CORE_SRC = ROOT / "crates" / "core" / "src"
 MARKER = re.compile(r"<!--\s*(settings:\s*(\w+)|flags)\s*-->")
-# A run of `///` lines followed by a field `pub name:` or a constant `pub const NAME: u32`.
-DOC_ITEM = re.compile(r"((?:^[ \t]*///[^\n]*\n)+)(?:^[ \t]*#\[[^\n]*\n)*^[ \t]*pub (?:const )?(\w+)\s*:", re.M)
+#: The settings struct of each estimator in the core (type aliases resolved).
+TOP_STRUCT = {"ekf": "FilterSettings", "mpo": "MpoSettings", "eskf": "EsSettings", "esmpo": "EsmpoSettings"}
+#: Settings the Python binding splits out of one core field: ``gain_policy`` and ``gain_param``
+#: are the variant and the parameter of ``policy: GainPolicy``, documented together there.
+BINDING_FIELD = {"gain_policy": "policy", "gain_param": "policy"}
+#: Doc text that must not reach users: files that are not in the repository.
+FOREIGN_REFERENCE = re.compile(r"SYSTEM\.md|SCENARIOS\.md")
+
+DOC = r"((?:^[ \t]*///[^\n]*\n)*)(?:^[ \t]*#\[[^\n]*\n)*"
+STRUCT = re.compile(r"^[ \t]*pub struct (\w+)\s*\{(.*?)^\}", re.M | re.S)
+FIELD = re.compile(DOC + r"^[ \t]*pub (\w+)\s*:\s*([^,\n]+)", re.M)
+FLAG = re.compile(DOC + r"^[ \t]*pub const (\w+)\s*:\s*u32\b", re.M)
 
 
-def _rust_docs() -> dict[str, str]:
-    docs: dict[str, str] = {}
-    for path in sorted(CORE_SRC.rglob("*.rs")):
-        for m in DOC_ITEM.finditer(path.read_text(encoding="utf-8")):
-            text = " ".join(line.strip()[3:].strip() for line in m.group(1).splitlines())
-            docs.setdefault(m.group(2), text)
-    return docs
+def _text(doc: str) -> str:
+    return " ".join(line.strip()[3:].strip() for line in doc.splitlines())
+
+
+class RustDocs:
+    """The doc comments of the core's settings structs and status-flag constants."""
+
+    def __init__(self, src: Path = CORE_SRC) -> None:
+        #: struct name -> [(field, type, doc text or "")]
+        self.structs: dict[str, list[tuple[str, str, str]]] = {}
+        #: flag name -> doc text or ""
+        self.flags: dict[str, str] = {}
+        for path in sorted(src.rglob("*.rs")):
+            source = path.read_text(encoding="utf-8")
+            for s in STRUCT.finditer(source):
+                body = s.group(2) + "\n"
+                self.structs[s.group(1)] = [(f.group(2), f.group(3).strip().split("::")[-1], _text(f.group(1)))
+                                            for f in FIELD.finditer(body)]
+            for f in FLAG.finditer(source):
+                self.flags.setdefault(f.group(2), _text(f.group(1)))
+
+    def setting(self, estimator: str, name: str) -> str:
+        """The doc text of setting ``name`` of ``estimator`` ("" when undocumented)."""
+        field = BINDING_FIELD.get(name, name)
+        queue, seen = [TOP_STRUCT[estimator]], set()
+        while queue:  # breadth first: the estimator's own fields before those of nested structs
+            struct = queue.pop(0)
+            if struct in seen or struct not in self.structs:
+                continue
+            seen.add(struct)
+            for fname, ftype, doc in self.structs[struct]:
+                if fname == field and ftype not in self.structs:
+                    return doc
+            queue.extend(ftype for _, ftype, _ in self.structs[struct] if ftype in self.structs)
+        return ""
+
+
+def _estimators() -> dict:
+    from mpo_ahrs.estimate import ESTIMATORS
+
+    return ESTIMATORS
+
+
+def problems(docs: RustDocs) -> list[str]:
+    """Every setting (with the estimators that have it) and every flag without a usable doc comment."""
+    from mpo_ahrs import _core
+
+    found: dict[str, list[str]] = {}  # problem -> estimators
+    for estimator, cls in _estimators().items():
+        for name in cls.setting_names():
+            text = docs.setting(estimator, name)
+            if not text:
+                core = f" (core field `{BINDING_FIELD[name]}`)" if name in BINDING_FIELD else ""
+                found.setdefault(f"setting {name}{core}: no doc comment", []).append(estimator)
+            elif FOREIGN_REFERENCE.search(text):
+                found.setdefault(f"setting {name}: its doc comment cites a file users do not have: {text!r}",
+                                 []).append(estimator)
+    out = [f"{p} ({', '.join(e)})" for p, e in found.items()]
+    for name in _core.FLAGS:
+        text = docs.flags.get(name, "")
+        if not text:
+            out.append(f"flag {name}: no doc comment")
+        elif FOREIGN_REFERENCE.search(text):
+            out.append(f"flag {name}: its doc comment cites a file users do not have: {text!r}")
+    return out
 
 
 def _cell(text: str) -> str:
@@ -40,38 +114,39 @@ def _default(value: object) -> str:
     return str(value)
 
 
-def _settings_table(estimator: str, docs: dict[str, str]) -> str:
-    from mpo_ahrs.estimate import ESTIMATORS
-
-    cls = ESTIMATORS[estimator]
+def settings_table(estimator: str, docs: RustDocs) -> str:
+    cls = _estimators()[estimator]
     defaults = cls().settings()
     rows = ["| setting | default | meaning |", "|---|---|---|"]
     for name in cls.setting_names():
-        meaning = docs.get(name)
-        if meaning is None:
-            raise KeyError(f"setting {estimator}.{name} has no doc comment in crates/core/src")
-        rows.append(f"| `{name}` | `{_default(defaults[name])}` | {_cell(meaning)} |")
+        rows.append(f"| `{name}` | `{_default(defaults[name])}` | {_cell(docs.setting(estimator, name))} |")
     return "\n".join(rows)
 
 
-def _flags_table(docs: dict[str, str]) -> str:
+def flags_table(docs: RustDocs) -> str:
     from mpo_ahrs import _core
 
     rows = ["| flag | bit | meaning |", "|---|---|---|"]
     for name, bit in sorted(_core.FLAGS.items(), key=lambda kv: kv[1]):
-        meaning = docs.get(name)
-        if meaning is None:
-            raise KeyError(f"flag {name} has no doc comment in crates/core/src")
-        rows.append(f"| `{name}` | {int(bit).bit_length() - 1} | {_cell(meaning)} |")
+        rows.append(f"| `{name}` | {int(bit).bit_length() - 1} | {_cell(docs.flags[name])} |")
     return "\n".join(rows)
 
 
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 (MkDocs hook signature)
     if not MARKER.search(markdown):
         return markdown
-    docs = _rust_docs()
+    from mkdocs.exceptions import PluginError
+
+    docs = RustDocs()
+    missing = problems(docs)
+    if missing:
+        raise PluginError(f"{page.file.src_path}: the settings and flags tables need a doc comment (///) in "
+                          f"crates/core/src for each of these {len(missing)}:\n  " + "\n  ".join(missing))
+    unknown = sorted({m.group(2) for m in MARKER.finditer(markdown) if m.group(2) and m.group(2) not in TOP_STRUCT})
+    if unknown:
+        raise PluginError(f"{page.file.src_path}: unknown estimator in a settings marker: {', '.join(unknown)}")
 
     def table(m: re.Match[str]) -> str:
-        return _flags_table(docs) if m.group(1) == "flags" else _settings_table(m.group(2), docs)
+        return flags_table(docs) if m.group(1) == "flags" else settings_table(m.group(2), docs)
 
     return MARKER.sub(table, markdown)
