@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= out
 
-.PHONY: paper test build bench chromium
+.PHONY: paper test build bench chromium docs
 
 $(BIN)/activate: requirements.lock
 	$(PY) -m venv $(VENV)
@@ -28,6 +28,10 @@ chromium:
 test: build chromium
 	cargo test --release -p mpo-ahrs-core
 	$(BIN)/python -m pytest -q
+
+# The documentation site (docs/, mkdocs.yml) into out/site, every warning an error.
+docs: build
+	$(BIN)/mkdocs build --strict --site-dir $(OUT)/site
 
 bench: build
 	cargo bench -p mpo-ahrs-core

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mpo_ahrs.cli import main
-from mpo_ahrs.paper import PAPER, RUNS
+from mpo_ahrs.paper import CLAIMS, PAPER, RUNS, caption
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +39,52 @@ def test_tables_and_figures_written(paper_out: Path) -> None:
     assert any("calibration" in str(p.parent) for p in paper_out.rglob("*.png"))
 
 
+def test_verdicts_follow_from_the_tables(paper_out: Path) -> None:
+    """Each verdict recomputed from the tables in paper.json by its stated rule."""
+    import json
+
+    report = json.loads((paper_out / "paper.json").read_text())
+    verdicts = {v["claim"]: v for v in report["verdicts"]}
+    assert list(verdicts) == [c[1] for c in CLAIMS]
+    tab = report["tables"]
+    mean = lambda sc, lb: np.array(tab[sc]["rows"][lb]["mean"][0])  # noqa: E731
+    lower = all(np.all(mean(sc, "MPO Tp=2 N=5") < mean(sc, "EKF")) for sc in ("car", "flight"))
+    assert verdicts[CLAIMS[0][1]]["verdict"] == ("held" if lower else "not held")
+    base = mean("flight", "MPO Tp=2 N=5").sum()
+    better = all(mean("flight", lb).sum() <= 0.95 * base for lb in ("MPO Tp=2 N=10", "MPO Tp=4 N=5"))
+    assert verdicts[CLAIMS[1][1]]["verdict"] == ("held" if better else "not held")
+    heading = [tab[sc]["heading_rms_eval_deg"] for sc in ("car", "flight")]
+    halved = all(h["harmonic"] <= 0.5 * h["uncalibrated"] for h in heading)
+    assert verdicts[CLAIMS[3][1]]["verdict"] == ("held" if halved else "not held")
+    assert verdicts[CLAIMS[4][1]]["verdict"] == "not testable"
+    assert set(report["settings"]) >= {"car EKF", "flight MPO Tp=2 N=5"}
+
+
+def test_verdict_rules_on_made_up_tables() -> None:
+    """Tables where the paper's claims hold give "held", tables where they fail "not held"."""
+    from mpo_ahrs.paper import _verdicts
+
+    def tables(mpo: float, ekf: float, n10: float, us10: float, cal: float):
+        row = lambda m, us=5.0: {"mean": [[m] * 3, [m] * 3], "spread": [[0.0] * 3] * 2, "us_per_sample": us}  # noqa: E731
+        heading = {"uncalibrated": 20.0, "harmonic": cal}
+        return {"car": {"rows": {"EKF": row(ekf), "MPO Tp=2 N=5": row(mpo)}, "heading_rms_eval_deg": heading},
+                "flight": {"rows": {"EKF": row(ekf), "MPO Tp=2 N=5": row(mpo), "MPO Tp=2 N=10": row(n10, us10),
+                                    "MPO Tp=4 N=5": row(n10, us10)}, "heading_rms_eval_deg": heading}}
+
+    held = [v["verdict"] for v in _verdicts(tables(mpo=1.0, ekf=1.2, n10=0.9, us10=9.0, cal=5.0))]
+    assert held == ["held", "held", "held", "held", "not testable"]
+    failed = [v["verdict"] for v in _verdicts(tables(mpo=1.0, ekf=0.9, n10=0.99, us10=4.0, cal=15.0))]
+    assert failed == ["not held", "not held", "not held", "not held", "not testable"]
+
+
+def test_every_figure_has_a_caption(tmp_path: Path) -> None:
+    assert "Figure 4, car (vehicle 1000)" in caption(tmp_path / "car_calibration" / "harmonic_error_vs_heading.png", 1000)
+    assert "ellipsoid" in caption(tmp_path / "car_calibration" / "ellipsoid-level_field_clouds.png", 1000)
+    assert caption(tmp_path / "fig9_car_errors.png", 1001).startswith("Figure 9, car (seed 1001)")
+    with pytest.raises(KeyError, match="no caption for figure new_plot.png"):
+        caption(tmp_path / "new_plot.png", 1000)
+
+
 def test_report_renders_in_chromium(paper_out: Path, tmp_path: Path) -> None:
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     assert chromium, "headless Chromium is part of the test set-up (make chromium)"
@@ -51,6 +97,14 @@ def test_report_renders_in_chromium(paper_out: Path, tmp_path: Path) -> None:
         assert f"id=\"table-{scenario}\"" in dom
     assert f"{PAPER['car']['EKF'][0][2]:.4f}" in dom
     assert len(re.findall(r"<img[^>]+src=\"data:image/png;base64,", dom)) >= 6
+    # A verdict per claim, a real caption per figure (no file names), and no JSON dump: a link to it.
+    verdicts = re.search(r"<table id=\"verdicts\">(.*?)</table>", dom, re.S)
+    assert verdicts and len(re.findall(r"<tr>", verdicts.group(1))) == 1 + len(CLAIMS)
+    assert set(re.findall(r"<td class=\"([\w-]+)\">", verdicts.group(1))) <= {"held", "not-held", "not-testable"}
+    captions = re.findall(r"<figcaption>(.*?)</figcaption>", dom, re.S)
+    stems = {p.stem for p in paper_out.rglob("*.png")}
+    assert len(captions) >= 6 and all(len(c) > 60 and not any(st in c for st in stems) for c in captions), captions
+    assert 'href="paper.json"' in dom and "<pre>" not in dom
     shot = tmp_path / "report.png"
     subprocess.run([chromium, *flags, "--window-size=1200,2600", f"--screenshot={shot}", report.as_uri()],
                    capture_output=True, timeout=120, check=True)

@@ -15,8 +15,9 @@ For each scenario and seed ``s`` (a vehicle of its own, ``vehicle_seed = s``):
    calibration, and are scored against the simulated truth as in Tables 2-4: mean and standard
    deviation of the absolute roll, pitch and yaw errors, yaw wrapped.
 
-Outputs (``--out``): the tables in the terminal and in ``paper.json``, Figures 4-9 as PNG, and
-a self-contained ``report.html``.
+Outputs (``--out``): the tables and a verdict on each of the paper's claims (held, not held, not
+testable, by the rule ``CLAIMS`` states) in the terminal and in ``paper.json``, Figures 4-9 as PNG,
+and a self-contained ``report.html`` with the verdicts, tables and captioned figures.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ CAL_LIMITS = {"min_sector_weight": 1.0}
 #: The ellipsoid model of a vehicle whose harmonic fits were all refused: a car hardly tilts.
 FALLBACK_MODEL = {"car": "level", "flight": "auto"}
 
-#: SYSTEM.md section 9 (degrees): (mean, std) of |error| for roll, pitch, yaw.
+#: The paper's Tables 2-4 (degrees): (mean, std) of |error| for roll, pitch, yaw.
 PAPER = {
     "flight": {
         "MPO Tp=2 N=5": ((2.1206, 1.1052, 0.1101), (6.0782, 3.4592, 0.1267)),
@@ -283,6 +284,114 @@ def _format(tables: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: The paper's claims the report judges: the rule that decides each, and where to see it.
+CLAIMS = (
+    ("mpo_beats_ekf", "The MPO is more accurate than the EKF (Tables 2 and 3).",
+     "held if the MPO (T_p = 2 s, N = 5) has a smaller mean |error| than the EKF in every angle of both tests",
+     "Tables 2-3; Figures 7 and 9"),
+    ("more_terms_more_accurate", "More Kautz terms and a longer horizon make the MPO more accurate (Table 4).",
+     "held if N = 10 and T_p = 4 s each lower the flight MPO's summed mean |error| by at least "
+     "5 % against T_p = 2 s, N = 5",
+     "Table 2/4 (flight)"),
+    ("more_terms_cost_more", "More Kautz terms and a longer horizon cost more computation (Table 4).",
+     "held if N = 10 and T_p = 4 s each take more µs per sample than T_p = 2 s, N = 5",
+     "Table 2/4 (flight), µs/sample"),
+    ("harmonic_calibration_helps", "The swinging (harmonic) calibration removes most of the magnetic heading error.",
+     "held if the calibration at least halves the magnetic heading RMS on the evaluation drives of both tests",
+     "Figures 4-5; the heading RMS under each table"),
+    ("absolute_figures", "The absolute errors of Tables 2-4, measured on real drives and flights against a "
+     "Vitans INS.", "the paper's recordings are not public, so its figures cannot be recomputed", "—"),
+)
+#: Relative reduction of the summed mean |error| that counts as "more accurate" for Table 4's claim.
+TABLE4_MIN_GAIN = 0.05
+
+
+def _verdicts(tables: dict[str, Any]) -> list[dict[str, str]]:
+    """One verdict per entry of ``CLAIMS`` (held, not held, not testable), decided by its rule on this
+    run's tables, with the figures that decided it."""
+    def means(scenario: str, label: str) -> list[float]:
+        return tables[scenario]["rows"][label]["mean"][0]
+
+    def angles(v: list[float]) -> str:
+        return " / ".join(f"{x:.3f}" for x in v)
+
+    found: dict[str, tuple[str, str]] = {}
+    scenarios = [sc for sc in ("car", "flight") if sc in tables]
+    if scenarios:
+        lower = all(m < e for sc in scenarios for m, e in zip(means(sc, "MPO Tp=2 N=5"), means(sc, "EKF")))
+        found["mpo_beats_ekf"] = ("held" if lower else "not held", "; ".join(
+            f"{sc}: MPO {angles(means(sc, 'MPO Tp=2 N=5'))}°, EKF {angles(means(sc, 'EKF'))}° (roll / pitch / yaw)"
+            for sc in scenarios))
+        heading = [tables[sc]["heading_rms_eval_deg"] for sc in scenarios]
+        if all(h["harmonic"] is not None for h in heading):
+            halved = all(h["harmonic"] <= 0.5 * h["uncalibrated"] for h in heading)
+            found["harmonic_calibration_helps"] = ("held" if halved else "not held", "; ".join(
+                f"{sc}: {h['uncalibrated']:.1f}° uncalibrated, {h['harmonic']:.1f}° calibrated"
+                for sc, h in zip(scenarios, heading)))
+    if "flight" in tables:
+        rows = tables["flight"]["rows"]
+        base = sum(means("flight", "MPO Tp=2 N=5"))
+        others = ("MPO Tp=2 N=10", "MPO Tp=4 N=5")
+        gain = {lb: 1.0 - sum(means("flight", lb)) / base for lb in others}
+        found["more_terms_more_accurate"] = (
+            "held" if all(g >= TABLE4_MIN_GAIN for g in gain.values()) else "not held",
+            f"summed mean |error| {base:.3f}° at T_p = 2 s, N = 5; "
+            + ", ".join(f"{lb[4:]}: {sum(means('flight', lb)):.3f}° ({-100 * g:+.1f} %)" for lb, g in gain.items()))
+        cost = {lb: rows[lb]["us_per_sample"] for lb in ("MPO Tp=2 N=5", *others)}
+        found["more_terms_cost_more"] = (
+            "held" if all(cost[lb] > cost["MPO Tp=2 N=5"] for lb in others) else "not held",
+            ", ".join(f"{lb[4:]}: {us:.1f} µs/sample" for lb, us in cost.items()))
+    verdicts = []
+    for key, claim, rule, figures in CLAIMS:
+        verdict, evidence = found.get(key, ("not testable", "this run does not include the test it needs"))
+        if key == "absolute_figures":
+            verdict, evidence = "not testable", "simulated runs stand in for the paper's tests"
+        verdicts.append({"claim": claim, "verdict": verdict, "rule": rule, "evidence": evidence, "decided_by": figures})
+    return verdicts
+
+
+def _format_verdicts(verdicts: list[dict[str, str]]) -> str:
+    lines = ["The paper's claims:"]
+    for v in verdicts:
+        lines.append(f"  [{v['verdict']}] {v['claim']} ({v['evidence']})")
+    return "\n".join(lines)
+
+
+#: Captions of the report's figures by file name: what the figure shows and which of the paper's
+#: figures it reproduces. ``{scenario}`` and ``{seed}`` are filled in.
+CAPTIONS = {
+    "harmonic_error_vs_heading": "Figure 4, {scenario} (vehicle {seed}): magnetic heading error against the "
+                                 "measured heading on the calibration drive, before and after the harmonic "
+                                 "(swinging) calibration, with the fitted five-term model (8).",
+    "harmonic_error_vs_time": "Figure 5, {scenario} (vehicle {seed}): magnetic heading error over the calibration "
+                              "drive, before and after the calibration.",
+    "harmonic_residual_vs_pitch": "Figure 5, {scenario} (vehicle {seed}): heading error left by the calibration "
+                                  "against pitch, the tilt dependence a heading-only model cannot represent.",
+    "field_clouds": "{scenario} (vehicle {seed}): every harmonic calibration drive was refused, so the field is "
+                    "calibrated by the attitude-free ellipsoid fit; raw and calibrated field against the "
+                    "sphere of the Earth field's strength.",
+    "fig6_flight_attitude": "Figure 6, flight (seed {seed}): roll, pitch and yaw of the EKF and the MPO "
+                            "(T_p = 2 s, N = 5) against the simulated truth; yaw in [0°, 360°).",
+    "fig7_flight_errors": "Figure 7, flight (seed {seed}): attitude errors of the EKF and the MPO against the "
+                          "truth, yaw wrapped to (−180°, 180°].",
+    "fig8_car_attitude": "Figure 8, car (seed {seed}): roll, pitch and yaw of the EKF and the MPO "
+                         "(T_p = 2 s, N = 5) against the simulated truth; yaw in [0°, 360°).",
+    "fig9_car_errors": "Figure 9, car (seed {seed}): attitude errors of the EKF and the MPO against the truth, "
+                       "yaw wrapped to (−180°, 180°].",
+}
+
+
+def caption(path: Path, seed: int) -> str:
+    """The caption of one of the report's figures; a figure without one is an error, so that no raw file
+    name reaches the report."""
+    stem = path.stem
+    key = "field_clouds" if stem.endswith("_field_clouds") else stem
+    if key not in CAPTIONS:
+        raise KeyError(f"paper report: no caption for figure {path.name}")
+    scenario = path.parent.name.removesuffix("_calibration") if path.parent.name.endswith("_calibration") else ""
+    return CAPTIONS[key].format(scenario=scenario, seed=seed)
+
+
 def _versions() -> dict[str, str]:
     import numpy
     import scipy
@@ -299,19 +408,28 @@ def _versions() -> dict[str, str]:
     return v
 
 
-def _html(tables: dict[str, Any], figures: list[Path], settings: dict[str, Any], versions: dict[str, str],
-          text_tables: str) -> str:
+def _html(tables: dict[str, Any], figures: list[Path], verdicts: list[dict[str, str]], versions: dict[str, str],
+          seed: int) -> str:
     def img(p: Path) -> str:
         data = base64.b64encode(p.read_bytes()).decode()
-        return f'<figure><img alt="{html.escape(p.stem)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(p.stem)}</figcaption></figure>'
+        text = html.escape(caption(p, seed))
+        return f'<figure><img alt="{text}" src="data:image/png;base64,{data}"><figcaption>{text}</figcaption></figure>'
 
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>mpo-ahrs: paper reproduction</title>",
              "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;margin:1em 0}"
              "td,th{border:1px solid #999;padding:3px 8px;text-align:right}th{background:#eee}img{max-width:100%}"
-             "pre{background:#f6f6f6;padding:8px;overflow-x:auto}</style></head><body>",
+             "#verdicts td{text-align:left}.held{background:#dfd}.not-held{background:#fdd}.not-testable{background:#eee}"
+             "figcaption{font-size:90%;margin-bottom:1.5em}</style></head><body>",
              "<h1>Reproduction of Vosoughi, Keighobadi, Faraji (2017) on simulated runs</h1>",
              "<p>Ours: mean over seeds (± spread over seeds) of each run's mean and standard deviation of the absolute "
-             "errors against the simulated truth. Paper: real car and flight tests against a Vitans INS.</p>"]
+             "errors against the simulated truth. Paper: real car and flight tests against a Vitans INS.</p>",
+             "<h2>The paper's claims</h2><table id='verdicts'><tr><th>claim</th><th>verdict</th><th>rule</th>"
+             "<th>this run</th><th>decided by</th></tr>"]
+    for v in verdicts:
+        parts.append(f"<tr><td>{html.escape(v['claim'])}</td><td class='{v['verdict'].replace(' ', '-')}'>"
+                     f"{html.escape(v['verdict'])}</td><td>{html.escape(v['rule'])}</td>"
+                     f"<td>{html.escape(v['evidence'])}</td><td>{html.escape(v['decided_by'])}</td></tr>")
+    parts.append("</table>")
     for scenario, tab in tables.items():
         title = "Tables 2 and 4: flight test" if scenario == "flight" else "Table 3: car test"
         parts.append(f"<h2>{title}</h2><table class='results' id='table-{scenario}'><tr><th>estimator</th><th>statistic</th>"
@@ -323,11 +441,21 @@ def _html(tables: dict[str, Any], figures: list[Path], settings: dict[str, Any],
                 parts.append(f"<tr><td>paper {html.escape(label)}</td><td>{stat} |error|</td>"
                              + "".join(f"<td>{v:.4f}</td>" for v in paper) + "<td></td></tr>")
         parts.append("</table>")
+        h = tab["heading_rms_eval_deg"]
+        fitted = "n/a" if h["harmonic"] is None else f"{h['harmonic']:.2f}°"
+        notes = [f"Magnetic heading RMS on the evaluation drives: uncalibrated {h['uncalibrated']:.2f}°, with the "
+                 f"harmonic calibration {fitted} (companion paper, car: 19.96° → 7.14°)."]
+        notes += [f"Vehicle {sd}: every harmonic calibration drive was refused; calibrated by the {kind} fit "
+                  f"(magnetic heading RMS {rms:.2f}° on the evaluation drive)." for sd, (kind, rms) in tab["ellipsoid_vehicles"].items()]
+        if tab["uncalibrated_vehicles"]:
+            notes.append(f"Vehicles run uncalibrated (every calibration refused): {tab['uncalibrated_vehicles']}.")
+        parts.extend(f"<p>{html.escape(n)}</p>" for n in notes)
     parts.append("<h2>Figures</h2>")
     parts.extend(img(p) for p in figures)
-    parts.append("<h2>Tables as printed</h2><pre>" + html.escape(text_tables) + "</pre>")
-    parts.append("<h2>Settings</h2><pre>" + html.escape(json.dumps(settings, indent=1)) + "</pre>")
-    parts.append("<h2>Versions</h2><pre>" + html.escape(json.dumps(versions, indent=1)) + "</pre></body></html>")
+    parts.append("<h2>Settings and versions</h2><p>Every estimator's settings, each vehicle's calibration and the "
+                 "figures above as numbers are in <a href='paper.json'>paper.json</a> beside this report.</p>"
+                 "<table id='versions'>" + "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>"
+                                                    for k, v in versions.items()) + "</table></body></html>")
     return "\n".join(parts)
 
 
@@ -346,13 +474,15 @@ def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: floa
         for r in tqdm(pool.map(_one, work), total=len(work), desc="paper", disable=not progress):
             results.append(r)
     tables = _tables(results)
-    text = _format(tables)
+    verdicts = _verdicts(tables)
+    text = _format(tables) + "\n" + _format_verdicts(verdicts)
     figures = sorted(out.glob("*_calibration/*.png")) + _figures(results, out)
     settings = {f"{r.scenario} {k}": v for r in results if r.series is not None for k, v in r.settings.items()}
-    report = {"tables": tables, "calibration": {f"{r.scenario} {r.seed}": r.calibration for r in results},
-              "paper": PAPER, "versions": _versions()}
+    report = {"verdicts": verdicts, "tables": tables,
+              "calibration": {f"{r.scenario} {r.seed}": r.calibration for r in results},
+              "settings": settings, "paper": PAPER, "versions": _versions()}
     (out / "paper.json").write_text(json.dumps(report, indent=1, default=float))
-    (out / "report.html").write_text(_html(tables, figures, settings, report["versions"], text))
+    (out / "report.html").write_text(_html(tables, figures, verdicts, report["versions"], seeds[0]))
     print(text)
     print(f"\nwrote {out}/report.html, paper.json and {len(figures)} figures")
     return report
