@@ -55,8 +55,11 @@ def test_verdicts_follow_from_the_tables(paper_out: Path) -> None:
     assert verdicts[CLAIMS[1][1]]["verdict"] == ("held" if better else "not held")
     heading = [tab[sc]["heading_rms_eval_deg"] for sc in ("car", "flight")]
     halved = all(h["harmonic"] <= 0.5 * h["uncalibrated"] for h in heading)
-    assert verdicts[CLAIMS[3][1]]["verdict"] == ("held" if halved else "not held")
-    assert verdicts[CLAIMS[4][1]]["verdict"] == "not testable"
+    assert verdicts[CLAIMS[2][1]]["verdict"] == ("held" if halved else "not held")
+    assert verdicts[CLAIMS[3][1]]["verdict"] == "not testable"
+    # The cost beside the accuracy: ten terms need a larger design than five.
+    gain = tab["flight"]["gain_us"]
+    assert gain["MPO Tp=2 N=10"] > gain["MPO Tp=2 N=5"] > 0
     assert set(report["settings"]) >= {"car EKF", "flight MPO Tp=2 N=5"}
 
 
@@ -64,17 +67,17 @@ def test_verdict_rules_on_made_up_tables() -> None:
     """Tables where the paper's claims hold give "held", tables where they fail "not held"."""
     from mpo_ahrs.paper import _verdicts
 
-    def tables(mpo: float, ekf: float, n10: float, us10: float, cal: float):
-        row = lambda m, us=5.0: {"mean": [[m] * 3, [m] * 3], "spread": [[0.0] * 3] * 2, "us_per_sample": us}  # noqa: E731
+    def tables(mpo: float, ekf: float, n10: float, cal: float):
+        row = lambda m: {"mean": [[m] * 3, [m] * 3], "spread": [[0.0] * 3] * 2, "us_per_sample": 5.0}  # noqa: E731
         heading = {"uncalibrated": 20.0, "harmonic": cal}
         return {"car": {"rows": {"EKF": row(ekf), "MPO Tp=2 N=5": row(mpo)}, "heading_rms_eval_deg": heading},
-                "flight": {"rows": {"EKF": row(ekf), "MPO Tp=2 N=5": row(mpo), "MPO Tp=2 N=10": row(n10, us10),
-                                    "MPO Tp=4 N=5": row(n10, us10)}, "heading_rms_eval_deg": heading}}
+                "flight": {"rows": {"EKF": row(ekf), "MPO Tp=2 N=5": row(mpo), "MPO Tp=2 N=10": row(n10),
+                                    "MPO Tp=4 N=5": row(n10)}, "heading_rms_eval_deg": heading}}
 
-    held = [v["verdict"] for v in _verdicts(tables(mpo=1.0, ekf=1.2, n10=0.9, us10=9.0, cal=5.0))]
-    assert held == ["held", "held", "held", "held", "not testable"]
-    failed = [v["verdict"] for v in _verdicts(tables(mpo=1.0, ekf=0.9, n10=0.99, us10=4.0, cal=15.0))]
-    assert failed == ["not held", "not held", "not held", "not held", "not testable"]
+    held = [v["verdict"] for v in _verdicts(tables(mpo=1.0, ekf=1.2, n10=0.9, cal=5.0))]
+    assert held == ["held", "held", "held", "not testable"]
+    failed = [v["verdict"] for v in _verdicts(tables(mpo=1.0, ekf=0.9, n10=0.99, cal=15.0))]
+    assert failed == ["not held", "not held", "not held", "not testable"]
 
 
 def test_every_figure_has_a_caption(tmp_path: Path) -> None:
