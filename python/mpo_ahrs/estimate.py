@@ -32,8 +32,8 @@ MPO_Q_SCALE = {"car": 3.0, "flight": 100.0}
 #: turns expose (degrees of slow residual), and the quick gain that follows the GPS tilt follows
 #: that residual just as quickly: no fixed gain can do one without the other, as the EKF's
 #: covariance does. Chosen on seeds 0-95 step 5, distorted and calibrated as in ``mpo-ahrs
-#: paper`` (README, "The MPO"); with a field calibration or an undistorted magnetometer the
-#: default weight stays, since there it would cost accuracy.
+#: paper`` (docs/studies.md, "The MPO's heading weight"); with a field calibration or an
+#: undistorted magnetometer the default weight stays, since there it would cost accuracy.
 MPO_HARMONIC_FLIGHT_HEADING_NOISE = 5.0
 
 
