@@ -372,3 +372,14 @@ def test_cli_mapping_option_reads_read_only_data_in_place(tmp_path):
         assert len(read_log(out, required=())["est"]) == 500
     finally:
         data.chmod(0o755)
+
+
+def test_a_mapping_beside_the_file_wins_over_a_native_looking_header(tmp_path):
+    p = minimal(tmp_path)
+    p.write_text(p.read_text().replace("t,wx", "time [s],wx", 1))  # looks like ours, is not
+    (tmp_path / "m.mapping.toml").write_text(
+        'time = "time [s]"\n[imu]\ngyro = ["wx", "wy", "wz"]\naccel = ["fx", "fy", "fz"]\n')
+    log = read_log(p)
+    assert log.meta["format"] == "csv_mapped" and len(log["imu"]) == 500
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(p), "-q", "-o", str(out)]) == 0

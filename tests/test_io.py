@@ -349,7 +349,7 @@ def test_csv_validation_errors_name_file_and_line(tmp_path):
     raises(
         [
             "run.csv: 2 problems",
-            f"stream 'imu' sample 101 (line {i101 + 1}), column 'time'",
+            f"stream 'imu' sample 101 (line {i101 + 1}), column 'time [s]'",
             f"goes back before sample 100 (line {i100 + 1})",
             "stream 'ref' sample 101",
         ],
@@ -554,7 +554,7 @@ def test_step_back_exactly_at_a_chunk_boundary(tmp_path):
     assert len(first["imu"]) == 300
     with pytest.raises(LogError) as info:
         next(chunks)
-    assert "edge.csv: stream 'imu' sample 300 (line 302), column 'time'" in str(info.value)
+    assert "edge.csv: stream 'imu' sample 300 (line 302), column 'time [s]'" in str(info.value)
     assert "goes back before sample 299 (line 301)" in str(info.value)
 
 

@@ -22,7 +22,7 @@ import h5py
 
 from ..log import LogError, SensorLog
 from ..validate import Locate, validate_log
-from ._shared import window_chunks
+from ._shared import mapping_for, window_chunks
 from .csvlog import CsvWriter, iter_csv_chunks, looks_like_ours, read_csv
 from .h5log import H5Writer, is_ours, iter_h5_chunks, read_h5
 
@@ -57,6 +57,8 @@ def detect_format(path: str | Path) -> Literal["csv", "h5", "foreign"]:
     if h5py.is_hdf5(p) or p.suffix.lower() in _H5_SUFFIXES:
         # A truncated or non-HDF5 '.h5' file raises a LogError here, naming the file.
         return "h5" if is_ours(p) else "foreign"
+    if mapping_for(p) is not None:
+        return "foreign"  # a user's CSV, whatever its header: its mapping says how to read it
     try:
         return "csv" if looks_like_ours(p) else "foreign"
     except OSError as err:
@@ -189,10 +191,10 @@ def _read_foreign(
     """The log, where its samples are in its files (or ``None``), and its name for messages:
     users' CSV files through a mapping, else ``mpo_ahrs.readers.read_foreign`` (imported lazily:
     heavy dependencies)."""
-    from ..readers._common import parser_guard
-    from ..readers.csvmap import mapping_for, read_mapped
-
     if mapping is not None or mapping_for(path) is not None:
+        from ..readers._common import parser_guard
+        from ..readers.csvmap import read_mapped
+
         with parser_guard(path if mapping is None or isinstance(mapping, dict) else mapping, "mapped CSV"):
             return read_mapped(path, mapping)
     try:

@@ -2,7 +2,8 @@
 
 ``window_chunks`` cuts multi-rate streams into consecutive time windows without loading them
 whole, for the HDF5 reader (sources are h5py datasets, read slice by slice) and for in-memory logs
-of foreign formats (numpy arrays): both support ``len`` and slicing. ``meta_json`` for writers.
+of foreign formats (numpy arrays): both support ``len`` and slicing. ``meta_json`` for writers;
+``mapping_for``, the mapping file beside a user's CSV.
 """
 
 from __future__ import annotations
@@ -104,3 +105,16 @@ def meta_json(meta: dict[str, Any], path: str | Path) -> str:
         raise LogError(
             f"{path}: meta must be JSON-serialisable (str, numbers, lists, dicts): {err}"
         ) from err
+
+
+MAPPING_SUFFIXES = (".mapping.toml", ".mapping.json")
+
+
+def mapping_for(path: str | Path) -> Path | None:
+    """The mapping file beside a CSV (``data.csv`` -> ``data.mapping.toml`` or ``.json``), if any."""
+    p = Path(path)
+    for suffix in MAPPING_SUFFIXES:
+        m = p.with_name(p.stem + suffix)
+        if m.is_file():
+            return m
+    return None

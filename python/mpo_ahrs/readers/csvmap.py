@@ -36,13 +36,13 @@ from typing import Any
 
 import numpy as np
 
+from ..io._shared import MAPPING_SUFFIXES, mapping_for
 from ..log import UNITS, VEHICLES, LogError, SensorLog
 from ..rotations import enu_to_ned_quat, euler_to_quat, quat_normalize, quat_to_dcm
 from ._common import axis_map, changed_rows, check_file, course_velocity, fail, guarded, rotate_to_body
 
 __all__ = ["read_mapped_csv", "read_mapped", "mapping_for", "MAPPING_KEYS"]
 
-_SUFFIXES = (".mapping.toml", ".mapping.json")
 #: Keys every stream table may set, overriding the top level's.
 _CLOCK = ("file", "delimiter", "time", "time_unit", "time_offset")
 #: The valid keys of each table of a mapping ("" is the top level).
@@ -61,16 +61,6 @@ ARBITRARY = "arbitrary"
 NOMINAL_FIELD_UT = 50.0
 #: Mount matrices and quaternions must be orthonormal / unit to this tolerance.
 MOUNT_TOL = 1e-6
-
-
-def mapping_for(path: str | Path) -> Path | None:
-    """The mapping file beside a CSV (``data.csv`` -> ``data.mapping.toml`` or ``.json``), if any."""
-    p = Path(path)
-    for suffix in _SUFFIXES:
-        m = p.with_name(p.stem + suffix)
-        if m.is_file():
-            return m
-    return None
 
 
 @guarded("mapped CSV")
@@ -95,7 +85,7 @@ def read_mapped(
         mapping = mapping_for(path)
         if mapping is None:
             p = Path(path)
-            raise fail(p, f"no mapping given and no {' or '.join(p.stem + s for s in _SUFFIXES)} beside it")
+            raise fail(p, f"no mapping given and no {' or '.join(p.stem + s for s in MAPPING_SUFFIXES)} beside it")
     spec, where, base = _load(mapping)
     _check_keys(spec, "", where)
     for kind in ("imu", "mag", "gps", "ref"):
