@@ -383,3 +383,14 @@ def test_a_mapping_beside_the_file_wins_over_a_native_looking_header(tmp_path):
     assert log.meta["format"] == "csv_mapped" and len(log["imu"]) == 500
     out = tmp_path / "est.csv"
     assert main(["estimate", str(p), "-q", "-o", str(out)]) == 0
+
+
+def test_gps_clock_in_milliseconds_is_named(tmp_path):
+    p = minimal(tmp_path)
+    g = tmp_path / "g.csv"
+    g.write_text("t,la,lo,h\n" + "".join(f"{1000.0 * k!r},47.0,8.0,400\n" for k in range(5)))
+    spec = {"time": "t", "imu": IMU_TABLE, "gps": {"file": str(g), "position": ["la", "lo", "h"]}}
+    with pytest.raises(LogError, match=r"stream 'gps' sample 0 \(g.csv line 2\), column 't'.*looks like ms read as"):
+        read_log(p, mapping=spec)
+    spec["gps"]["time_unit"] = "ms"
+    assert len(read_log(p, mapping=spec)["gps"]) == 5

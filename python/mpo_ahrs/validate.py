@@ -9,10 +9,10 @@ Checks (all vectorised, a few passes over each stream):
 * required streams present and non-empty (``imu`` by default);
 * timestamps and data finite (no NaN/inf);
 * timestamps strictly increasing per stream (within a log and across chunk boundaries);
-* a clock in the unit it claims: an IMU or magnetometer stream whose median interval makes a rate
-  no such sensor has (below ``SENSOR_RATE_HZ[0]`` or above ``[1]``) is a clock in another unit
-  (milliseconds read as seconds, or the reverse), and every stream must overlap the IMU's time span
-  (streams on different clocks need a declared offset);
+* a clock in the unit it claims: an IMU, magnetometer or GPS stream whose median interval makes a
+  rate no such sensor has (outside ``SENSOR_RATE_HZ``) is a clock in another unit (milliseconds
+  read as seconds, or the reverse), and every stream must overlap the IMU's time span (streams on
+  different clocks need a declared offset);
 * no gap larger than ``max(10 x median interval, 1 s)`` in a stream whose median interval is below
   1 s, unless ``max_gap_s`` says which gaps to accept (e.g. GPS outages);
 * magnitudes that betray wrong units: accelerometer (m/s^2, not g), gyroscope (rad/s, not deg/s),
@@ -66,9 +66,9 @@ GYRO_MAG_MIN_ROTATION = 0.02
 GYRO_MAG_MAX_TURN = 0.3
 GYRO_MAG_MIN_WINDOWS = 20
 GYRO_SCALE_RANGE = (0.1, 10.0)
-# Sample rates of real IMUs and magnetometers: a median interval outside 1/SENSOR_RATE_HZ is a clock
-# in another unit (ms read as s makes a 100 Hz IMU 0.1 Hz).
-SENSOR_RATE_HZ = (2.0, 100_000.0)
+# Sample rates of real sensors (Hz): a median interval outside 1/SENSOR_RATE_HZ is a clock in another
+# unit (ms read as s makes a 100 Hz IMU 0.1 Hz, a 1 Hz GPS one fix in 17 minutes).
+SENSOR_RATE_HZ = {"imu": (2.0, 100_000.0), "mag": (2.0, 100_000.0), "gps": (0.02, 100.0)}
 CLOCK_UNITS = {"ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 # GPS: ground vehicles and small aircraft stay far below 400 m/s.
 GPS_SPEED_MAX = 400.0
@@ -321,9 +321,9 @@ class _Check:
     def clock(self) -> list[str]:
         """A sensor's rate far outside any real one's: the clock is in another unit."""
         median = self.state.median_dt
-        if self.s.kind not in ("imu", "mag") or self.state.ref_intervals < 2:
+        if self.s.kind not in SENSOR_RATE_HZ or self.state.ref_intervals < 2 or not median > 0.0:
             return []
-        lo, hi = SENSOR_RATE_HZ
+        lo, hi = SENSOR_RATE_HZ[self.s.kind]
         if 1.0 / hi <= median <= 1.0 / lo:
             return []
         if median > 1.0 / lo:
