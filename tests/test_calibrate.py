@@ -442,7 +442,7 @@ def test_cli_calibrate(drives, tmp_path, capsys):
     assert not (tmp_path / "e.json").exists()
     assert main(["calibrate", "harmonic", str(path), "-o", str(out), "--reference", "gps",
                  "--min-speed", "1000"]) == 2
-    assert "too few samples" in capsys.readouterr().err
+    assert "min_speed = 1000 m/s (command line: --min-speed)" in capsys.readouterr().err
 
 
 def test_mpo_weighs_a_harmonic_heading_less_on_an_aircraft(drives):
