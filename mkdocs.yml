@@ -24,20 +24,21 @@ validation:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
-  # - Your own data: your-data.md
-  # - Calibration: calibration.md
-  # - Harmonic calibration: calibration-harmonic.md
+  - Your own data: your-data.md
+  - Readers: readers.md
+  - Calibration: calibration.md
+  - Harmonic calibration: calibration-harmonic.md
   - Estimators: estimators.md
   - Frames and conventions: conventions.md
   - Theory: theory.md
-  # - Simulator: simulator.md
-  # - Python API: python-api.md
-  # - Command line: cli.md
+  - Simulator: simulator.md
+  - Python API: python-api.md
+  - Command line: cli.md
   # - API reference: api.md
   - Results:
       - Paper reproduction: results-paper.md
       - Benchmark on BROAD: benchmark.md
-      # - BROAD, cross-validated: results-broad.md
+      - BROAD, cross-validated: results-broad.md
       - Speed: results-speed.md
       - Studies: studies.md
   - Credits and licences: credits.md

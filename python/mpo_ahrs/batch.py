@@ -220,7 +220,8 @@ def enable_batch(p: argparse.ArgumentParser, command: str) -> None:
     file."""
     for action in p._actions:
         if action.dest == "log":
-            action.nargs = "+"
+            # A log that may be left out (read through --mapping) stays optional.
+            action.nargs = "*" if action.nargs == "?" else "+"
             action.help = (action.help or "") + "; or several, a folder or a glob, run as a batch"
     add_batch_options(p)
     if command == "compare":
@@ -229,6 +230,9 @@ def enable_batch(p: argparse.ArgumentParser, command: str) -> None:
     single = p.get_default("func")
 
     def run(a: argparse.Namespace) -> int:
+        if not a.log:
+            a.log = None
+            return single(a)
         if len(a.log) == 1 and Path(a.log[0]).is_file():
             a.log = a.log[0]
             return single(a)

@@ -62,7 +62,8 @@ def check_file(estimator: str, path: str | Path, saturated: int = 0, chunk_sampl
     from .io import iter_log_chunks
 
     samples, outside, first, top, meta = 0, 0, None, 0.0, {}
-    for chunk in iter_log_chunks(path, max_samples=chunk_samples, required=("est",)):
+    # Our own output, just written: read as it is (its gaps are the input's, accepted already).
+    for chunk in iter_log_chunks(path, max_samples=chunk_samples, validate=False, required=("est",)):
         meta = meta or dict(chunk.meta)
         if "est" not in chunk:
             continue

@@ -428,6 +428,11 @@ class _Check:
             return []
         k = float(x[0])
         lo, hi = GYRO_SCALE_RANGE
+        if k - 3.0 * se <= 0.0:
+            # No unit error turns the field against the body or not at all: a scale not clearly
+            # positive means the field itself moved (spatial anomalies along the path, a nearby
+            # magnet), and says nothing about the gyroscope.
+            return []
         if k + 3.0 * se < lo:
             hint = (f"this looks like deg/s (the field turns {k:.3g} times the reported rotation; deg/s read "
                     f"as rad/s gives {RAD_PER_DEG:.3g}): convert to rad/s, e.g. write the CSV header as "
