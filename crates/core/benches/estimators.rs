@@ -22,8 +22,8 @@ use std::time::Duration;
 use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
-use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
-use mpo_ahrs_core::rotation::{dcm_from_euler, Euler};
+use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::math::rotation::{dcm_from_euler, Euler};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -224,7 +224,7 @@ fn ekf_benches(c: &mut Criterion<ThreadCpuTime>) {
 /// The error-state Kalman filter with its default settings (bias states, rest detection,
 /// disturbance rejection): the same steps and runs as the EKF's.
 fn eskf_benches(c: &mut Criterion<ThreadCpuTime>) {
-    use mpo_ahrs_core::eskf::{EsSettings, Eskf};
+    use mpo_ahrs_core::filter::error_state::{eskf::Eskf, EsSettings};
 
     let data = Synthetic::new(MINUTE, 3);
     let s = EsSettings::default();
@@ -241,10 +241,11 @@ fn eskf_benches(c: &mut Criterion<ThreadCpuTime>) {
 /// observer step with the gain recomputed at every step, for the paper's horizons and terms;
 /// and one step with the default on-change policy.
 fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
-    use mpo_ahrs_core::kinematics::linearisation;
-    use mpo_ahrs_core::mpc::{MpcDesign, ObserverWorkspace};
-    use mpo_ahrs_core::mpo::{GainPolicy, Mpo, MpoSettings};
-    use mpo_ahrs_core::rotation::Euler;
+    use mpo_ahrs_core::math::kinematics::linearisation;
+    use mpo_ahrs_core::observer::mpc::{MpcDesign, ObserverWorkspace};
+    use mpo_ahrs_core::filter::euler::mpo::{Mpo, MpoSettings};
+    use mpo_ahrs_core::observer::design::GainPolicy;
+    use mpo_ahrs_core::math::rotation::Euler;
     use nalgebra::DMatrix;
 
     let data = Synthetic::new(MINUTE, 2);
@@ -275,7 +276,7 @@ fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
     let mut group = c.benchmark_group("mpo");
     configure(&mut group);
     for (horizon, terms) in [(2.0, 5), (2.0, 10), (4.0, 5), (4.0, 10)] {
-        let design = MpcDesign { horizon, terms, alpha: s.alpha, poles: mpo_ahrs_core::mpc::PoleChoice::Lqr };
+        let design = MpcDesign { horizon, terms, alpha: s.alpha, poles: mpo_ahrs_core::observer::mpc::PoleChoice::Lqr };
         let mut ws = ObserverWorkspace::new(6, 3, terms);
         group.throughput(Throughput::Elements(1));
         group.bench_function(format!("gain Tp={horizon} N={terms}"), |b| {

@@ -8,29 +8,6 @@
 
 use nalgebra::{Quaternion, Vector3};
 
-/// Status bits of an output row: what the estimator did since the previous row.
-pub mod flags {
-    pub const ACCEL_USED: u32 = 1 << 0;
-    pub const ACCEL_REJECTED: u32 = 1 << 1;
-    pub const ACCEL_GATED: u32 = 1 << 2;
-    pub const MAG_USED: u32 = 1 << 3;
-    pub const MAG_GATED: u32 = 1 << 4;
-    pub const COURSE_USED: u32 = 1 << 5;
-    pub const COURSE_GATED: u32 = 1 << 6;
-    pub const PITCH_SATURATED: u32 = 1 << 7;
-    pub const HEADING_UNINITIALISED: u32 = 1 << 8;
-    pub const ACCEL_COMPENSATED: u32 = 1 << 9;
-    pub const GAIN_FAILED: u32 = 1 << 10;
-    pub const NOT_INITIALISED: u32 = 1 << 11;
-    pub const GPS_ACCEL_USED: u32 = 1 << 12;
-    pub const GPS_ACCEL_GATED: u32 = 1 << 13;
-    /// The IMU interval before this sample exceeded `max_imu_gap`: the motion during the outage
-    /// is unknown, so the attitude restarted from this sample (levelled tilt, heading from the
-    /// next magnetometer or course sample), keeping the gyro bias. (Bits 14-16 are
-    /// `eskf::es_flags`.)
-    pub const IMU_GAP: u32 = 1 << 17;
-}
-
 /// One output row.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Output {
@@ -42,7 +19,7 @@ pub struct Output {
     pub gyro_bias: [f64; 3],
     /// One-sigma uncertainty of roll, pitch, yaw (rad) as the estimator sees it.
     pub sigma: [f64; 3],
-    /// [`flags`] bits.
+    /// [`crate::flags`] bits.
     pub flags: u32,
 }
 

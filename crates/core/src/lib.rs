@@ -2,25 +2,20 @@
 //!
 //! Conventions (SYSTEM.md section 2): navigation frame NED, body frame FRD, Z-Y-X Euler angles
 //! (yaw, pitch, roll), Hamilton quaternions scalar first, body-to-navigation; SI units.
+//!
+//! Layout: [`math`] (scalar functions, rotations, kinematics), [`model`] (measurements, noise),
+//! [`aiding`] (GPS aiding, disturbance detection, gates), [`filter`] (the per-sample filters),
+//! [`observer`] (the MPO's gain design), [`linalg`] (the design's dense linear algebra),
+//! [`calib`] (magnetometer calibration), [`driver`] (running a filter over streams), [`flags`].
 #![cfg_attr(not(feature = "std"), no_std)]
 
-mod fmath;
-pub mod settings;
-pub mod rotation;
-pub mod kinematics;
-pub mod measurement;
+pub mod math;
+pub mod ranges;
+pub mod model;
 pub mod aiding;
-pub mod euler_filter;
-pub mod ekf;
-pub mod mpo;
+pub mod flags;
 pub mod driver;
+pub mod filter;
 pub mod linalg;
-pub mod kautz;
-pub mod mpc;
-pub mod magcal;
-pub mod disturbance;
-pub mod eskf;
-#[cfg(feature = "std")]
-pub mod model_mpo;
-#[cfg(feature = "std")]
-pub mod esmpo;
+pub mod observer;
+pub mod calib;

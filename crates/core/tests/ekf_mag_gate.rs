@@ -6,12 +6,12 @@ use nalgebra::{Quaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use mpo_ahrs_core::disturbance::DisturbanceSettings;
+use mpo_ahrs_core::aiding::disturbance::DisturbanceSettings;
 use mpo_ahrs_core::driver::{run, Output, Streams};
-use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
-use mpo_ahrs_core::eskf::es_flags;
-use mpo_ahrs_core::kinematics::propagate_quat;
-use mpo_ahrs_core::rotation::{dcm_from_quat, euler_from_quat, wrap_pi};
+use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::flags;
+use mpo_ahrs_core::math::kinematics::propagate_quat;
+use mpo_ahrs_core::math::rotation::{dcm_from_quat, euler_from_quat, wrap_pi};
 
 const DT: f64 = 0.01;
 const LOAD_ON: (f64, f64) = (150.0, 210.0);
@@ -89,14 +89,14 @@ fn gate_rejects_a_switched_load_and_is_silent_when_off() {
     let (_, open, _) = run_ekf(false);
     let flagged = |out: &[Output], from: f64, to: f64| {
         let sel: Vec<_> = t.iter().zip(out).filter(|(tk, _)| **tk >= from && **tk < to).collect();
-        sel.iter().filter(|(_, o)| o.flags & es_flags::MAG_DISTURBED != 0).count() as f64 / sel.len() as f64
+        sel.iter().filter(|(_, o)| o.flags & flags::MAG_DISTURBED != 0).count() as f64 / sel.len() as f64
     };
     // The 8 uT load changes norm and dip by ~1-2 %: flagged nearly throughout, and for the
     // undisturbed time after it; the undisturbed field before it is not.
     assert!(flagged(&gated, LOAD_ON.0, LOAD_ON.1) > 0.9, "flagged {}", flagged(&gated, LOAD_ON.0, LOAD_ON.1));
     assert!(flagged(&gated, LOAD_ON.1, LOAD_ON.1 + 4.9) > 0.99);
     assert!(flagged(&gated, 20.0, LOAD_ON.0) < 0.01, "false alarms {}", flagged(&gated, 20.0, LOAD_ON.0));
-    assert!(open.iter().all(|o| o.flags & es_flags::MAG_DISTURBED == 0));
+    assert!(open.iter().all(|o| o.flags & flags::MAG_DISTURBED == 0));
     // Without the gate the load pulls the heading by degrees; with it the gyro holds it.
     let e_open = worst_yaw_error_deg(&t, &open, &truth, LOAD_ON.0, LOAD_ON.1 + 10.0);
     let e_gated = worst_yaw_error_deg(&t, &gated, &truth, LOAD_ON.0, LOAD_ON.1 + 10.0);

@@ -6,14 +6,17 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use mpo_ahrs_core::aiding::BodyVelocity;
-use mpo_ahrs_core::disturbance::DisturbanceSettings;
+use mpo_ahrs_core::aiding::gps::BodyVelocity;
+use mpo_ahrs_core::aiding::disturbance::DisturbanceSettings;
 use mpo_ahrs_core::driver::{run_with, Estimator, Output, Streams};
-use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
-use mpo_ahrs_core::eskf::{es_flags, EsSettings, Eskf};
-use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
-use mpo_ahrs_core::mpo::{GainPolicy, GainStats, Mpo, MpoSettings};
-use mpo_ahrs_core::settings::NoiseSettings;
+use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::filter::error_state::eskf::Eskf;
+use mpo_ahrs_core::filter::error_state::EsSettings;
+use mpo_ahrs_core::flags;
+use mpo_ahrs_core::filter::error_state::esmpo::{Esmpo, EsmpoSettings};
+use mpo_ahrs_core::filter::euler::mpo::{Mpo, MpoSettings};
+use mpo_ahrs_core::observer::design::{GainPolicy, GainStats};
+use mpo_ahrs_core::model::noise::NoiseSettings;
 use nalgebra::Vector3;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
@@ -285,7 +288,7 @@ macro_rules! settings_table {
     };
 }
 
-type Aiding = mpo_ahrs_core::aiding::AidingSettings;
+type Aiding = mpo_ahrs_core::aiding::gps::AidingSettings;
 
 /// The aiding settings that are not plain numbers or flags.
 fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
@@ -540,7 +543,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEkf>()?;
     m.add_class::<PyMpo>()?;
     let fl = PyDict::new(m.py());
-    use mpo_ahrs_core::driver::flags as f;
+    use mpo_ahrs_core::flags as f;
     for (name, bit) in [
         ("ACCEL_USED", f::ACCEL_USED),
         ("ACCEL_REJECTED", f::ACCEL_REJECTED),
@@ -648,7 +651,7 @@ fn register_error_state(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEskf>()?;
     m.add_class::<PyEsmpo>()?;
     let fl = m.getattr("FLAGS")?;
-    for (name, bit) in [("REST", es_flags::REST), ("MAG_DISTURBED", es_flags::MAG_DISTURBED), ("MAG_NEW_FIELD", es_flags::MAG_NEW_FIELD)] {
+    for (name, bit) in [("REST", flags::REST), ("MAG_DISTURBED", flags::MAG_DISTURBED), ("MAG_NEW_FIELD", flags::MAG_NEW_FIELD)] {
         fl.set_item(name, bit)?;
     }
     Ok(())

@@ -1,4 +1,4 @@
-//! Python bindings of the magnetometer calibration (`mpo_ahrs_core::magcal`): the harmonic
+//! Python bindings of the magnetometer calibration (`mpo_ahrs_core::calib`): the harmonic
 //! (swinging) heading-error fit, batch and recursive, and the ellipsoid fit of raw field samples.
 //! Every refusal of the core becomes a `ValueError` carrying the core's explanation.
 
@@ -8,12 +8,14 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use mpo_ahrs_core::magcal::{
-    choose_model, fit_ellipsoid, fit_ellipsoid_auto, fit_harmonic, harmonic_apply, harmonic_correction, heading_coverage,
-    spread_ratio,
-    CalError, EllipsoidFit, EllipsoidModel, EllipsoidOptions, Excitation, ExcitationLimits, HarmonicRls as CoreRls,
-    NormStats, RlsConfig, RlsStatus,
+use mpo_ahrs_core::calib::ellipsoid::{
+    choose_model, fit_ellipsoid, fit_ellipsoid_auto, spread_ratio, EllipsoidFit, EllipsoidModel, EllipsoidOptions, NormStats,
 };
+use mpo_ahrs_core::calib::harmonic::{
+    fit_harmonic, harmonic_apply, harmonic_correction, heading_coverage, Excitation, ExcitationLimits, HarmonicRls as CoreRls,
+    RlsConfig, RlsStatus,
+};
+use mpo_ahrs_core::calib::CalError;
 use nalgebra::Matrix3;
 
 pyo3::create_exception!(

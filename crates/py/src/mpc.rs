@@ -2,9 +2,9 @@
 //! CARE, the Kautz-basis MPC gain and the observer gain by duality. All matrices are 2-D float64
 //! numpy arrays; all times in seconds.
 
-use mpo_ahrs_core::kautz::{KautzNetwork, Pole};
+use mpo_ahrs_core::observer::kautz::{KautzNetwork, Pole};
 use mpo_ahrs_core::linalg;
-use mpo_ahrs_core::mpc::{self as core_mpc, MpcDesign, PoleChoice};
+use mpo_ahrs_core::observer::mpc::{self as core_mpc, MpcDesign, PoleChoice};
 use nalgebra::DMatrix;
 use numpy::ndarray::{Array1, Array2};
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2};

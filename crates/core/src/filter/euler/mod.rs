@@ -1,25 +1,30 @@
 //! The Euler-angle attitude filter of the paper (state `x = (phi, theta, psi, b_x, b_y, b_z)`),
 //! generic over how a measurement corrects the state: the EKF's covariance-based correction
-//! ([`crate::ekf`]) or the Model Predictive Observer's gain ([`crate::mpo`]).
+//! ([`crate::filter::euler::ekf`]) or the Model Predictive Observer's gain ([`crate::filter::euler::mpo`]).
 //!
 //! Everything else is shared here: exact propagation of the mean through the quaternion
 //! exponential (no forward-Euler error at high rates, no singularity at ±90°), initialisation
-//! from the first accelerometer/magnetometer samples, the measurements of [`crate::aiding`]
+//! from the first accelerometer/magnetometer samples, the measurements of [`crate::aiding::gps`]
 //! (levelled roll/pitch, calibrated heading, GPS course, GPS acceleration), wrapped angle
 //! innovations, and innovation gating. With `gyro_bias = false` the bias states stay at zero:
 //! the paper's 3-state filter.
 
+pub mod ekf;
+pub mod mpo;
+
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::aiding::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
-use crate::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
-use crate::driver::{flags, Estimator, Output};
-use crate::fmath::sqrt;
-use crate::kinematics::{linearisation_sin_cos, propagate_quat};
-use crate::rotation::euler_from_quat_near;
-use crate::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
-use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
-use crate::settings::NoiseSettings;
+use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
+use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
+use crate::aiding::gate::CountGate;
+use crate::driver::{Estimator, Output};
+use crate::flags;
+use crate::math::fmath::sqrt;
+use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
+use crate::math::rotation::euler_from_quat_near;
+use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
+use crate::math::rotation::{skew, wrap_pi, Euler, EulerTrig};
+use crate::model::noise::NoiseSettings;
 
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
@@ -60,7 +65,7 @@ impl FilterSettings {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
         self.noise.validate()?;
-        crate::settings::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
+        crate::ranges::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
     }
 }
 
@@ -74,7 +79,7 @@ pub trait Correction {
     /// rate `w`; returns status flags (e.g. a failed gain computation).
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
     /// [`predict`](Self::predict) given the linearisation `(E, J)` of the Euler kinematics at
-    /// `e` and `w` ([`crate::kinematics::linearisation`]), which the filter has evaluated
+    /// `e` and `w` ([`crate::math::kinematics::linearisation`]), which the filter has evaluated
     /// already; by default it is evaluated again.
     fn predict_linearised(&mut self, s: &FilterSettings, e: &Euler, _em: &Matrix3<f64>, _j: &Matrix3<f64>, w: &Vector3<f64>, dt: f64) -> u32 {
         self.predict(s, e, w, dt)
@@ -101,25 +106,6 @@ pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
         p[(j, 2)] = 0.0;
     }
     p[(2, 2)] = var;
-}
-
-/// Consecutive-rejection counter of one gated measurement channel.
-#[derive(Clone, Copy, Debug, Default)]
-struct Gate {
-    rejected: u32,
-}
-
-impl Gate {
-    /// Whether a squared Mahalanobis distance `m2` passes; counts rejections.
-    fn pass(&mut self, m2: f64, sigma: f64, recover: u32) -> bool {
-        if sigma <= 0.0 || m2 <= sigma * sigma || self.rejected >= recover {
-            self.rejected = 0;
-            true
-        } else {
-            self.rejected += 1;
-            false
-        }
-    }
 }
 
 /// Initial tilt uncertainty (rad) when the first samples show motion.
@@ -168,7 +154,7 @@ pub struct EulerFilter<C: Correction> {
     mag_monitor: MagMonitor,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
-    gates: [Gate; 4],
+    gates: [CountGate; 4],
     intervals: [Interval; 3],
     flags: u32,
     /// Sines and cosines of the attitude, brought up to date where they are needed.
@@ -189,7 +175,7 @@ impl<C: Correction> EulerFilter<C> {
             pending_mag: None,
             mag_monitor: MagMonitor::default(),
             rate: Vector3::zeros(),
-            gates: [Gate::default(); 4],
+            gates: [CountGate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
             flags: 0,
             trig: EulerTrig::new(&Euler::default()),

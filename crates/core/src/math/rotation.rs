@@ -4,7 +4,7 @@
 //! (SYSTEM.md (3)); quaternions are Hamilton, scalar first, body-to-navigation, so
 //! `v_n = q ⊗ v_b ⊗ q*`.
 
-use crate::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE, TINY_ANGLE};
+use crate::math::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE, TINY_ANGLE};
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
 use core::f64::consts::{PI, TAU};

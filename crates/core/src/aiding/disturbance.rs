@@ -1,4 +1,4 @@
-//! Disturbance handling for the error-state estimators ([`crate::eskf`]): rest detection (which
+//! Disturbance handling for the error-state estimators ([`crate::filter::error_state`]): rest detection (which
 //! feeds the gyro-bias estimate), the timeout of acceleration rejection, magnetic disturbance
 //! rejection against a learned field reference, and a chi-square gate that recovers after a
 //! timeout. Every threshold is a setting of [`DisturbanceSettings`] with its unit; all state is
@@ -6,7 +6,7 @@
 
 use nalgebra::Vector3;
 
-use crate::fmath::{fabs, sqrt};
+use crate::math::fmath::{fabs, sqrt};
 
 /// Thresholds and time constants of the disturbance handling.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -94,7 +94,7 @@ impl DisturbanceSettings {
             (self.mag_undisturbed_time, "mag_undisturbed_time must be non-negative (s)"),
             (self.mag_lp_tau, "mag_lp_tau must be non-negative (s)"),
         ];
-        crate::settings::check_ranges(&positive, &non_negative)
+        crate::ranges::check_ranges(&positive, &non_negative)
     }
 }
 
@@ -203,10 +203,10 @@ pub enum MagVerdict {
 }
 
 impl MagVerdict {
-    /// The status flags ([`crate::eskf::es_flags`]) this verdict sets, and whether the sample
+    /// The status flags ([`crate::flags`]) this verdict sets, and whether the sample
     /// must be left out.
     pub fn flags(self) -> (u32, bool) {
-        use crate::eskf::es_flags::{MAG_DISTURBED, MAG_NEW_FIELD};
+        use crate::flags::{MAG_DISTURBED, MAG_NEW_FIELD};
         match self {
             MagVerdict::Accepted => (0, false),
             MagVerdict::Disturbed => (MAG_DISTURBED, true),
@@ -233,7 +233,7 @@ impl MagMonitor {
         if norm.is_nan() || norm <= 0.0 {
             return MagVerdict::Disturbed;
         }
-        let f = Field { norm, dip: crate::fmath::atan2(m_n[2], sqrt(m_n[0] * m_n[0] + m_n[1] * m_n[1])) };
+        let f = Field { norm, dip: crate::math::fmath::atan2(m_n[2], sqrt(m_n[0] * m_n[0] + m_n[1] * m_n[1])) };
         let Some(reference) = self.reference.as_mut() else {
             // The first field is taken as undisturbed.
             self.reference = Some(f);
@@ -271,30 +271,6 @@ impl MagMonitor {
     /// The reference dip angle (rad), once learned.
     pub fn reference_dip(&self) -> Option<f64> {
         self.reference.map(|r| r.dip)
-    }
-}
-
-/// Chi-square gate of one measurement channel that stops rejecting after `timeout` s of
-/// consecutive rejections, so that a filter that has drifted cannot lock itself out.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct TimeoutGate {
-    rejected_since: Option<f64>,
-}
-
-impl TimeoutGate {
-    /// Whether a squared Mahalanobis distance `m2` passes `sigma` standard deviations at `t`
-    /// (`sigma` 0 disables the gate).
-    pub fn pass(&mut self, t: f64, m2: f64, sigma: f64, timeout: f64) -> bool {
-        if sigma <= 0.0 || m2 <= sigma * sigma {
-            self.rejected_since = None;
-            return true;
-        }
-        let since = *self.rejected_since.get_or_insert(t);
-        if t - since >= timeout {
-            self.rejected_since = None;
-            return true;
-        }
-        false
     }
 }
 
@@ -394,14 +370,5 @@ mod tests {
         }
         let first = first.expect("step detected");
         assert!((0.08..0.16).contains(&first), "detected after {first} s");
-    }
-
-    #[test]
-    fn gate_recovers_after_timeout() {
-        let mut g = TimeoutGate::default();
-        assert!(g.pass(0.0, 1.0, 3.0, 1.0));
-        assert!(!g.pass(0.5, 100.0, 3.0, 1.0));
-        assert!(g.pass(1.5, 100.0, 3.0, 1.0));
-        assert!(g.pass(1.6, 100.0, 0.0, 1.0));
     }
 }

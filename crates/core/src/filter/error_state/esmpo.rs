@@ -1,5 +1,5 @@
-//! The Model Predictive Observer on the error-state model ([`crate::eskf`]), built on the
-//! generic MPO correction over a linearised model `(F, G, H)` ([`crate::model_mpo::ModelMpo`]:
+//! The Model Predictive Observer on the error-state model ([`crate::filter::error_state`]), built on the
+//! generic MPO correction over a linearised model `(F, G, H)` ([`crate::observer::design::ModelMpo`]:
 //! the gain design under a recomputation policy and the exact sampled-data correction).
 //!
 //! The error-state model, in the coordinates `(φ, z = C δb)` (NED attitude error and the
@@ -12,11 +12,10 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::driver::flags;
-use crate::eskf::{forget_heading, EsCorrection, EsSettings, ErrorStateFilter, BIAS, HEADING};
-use crate::mpc::{MpcDesign, PoleChoice};
-pub use crate::model_mpo::ModelMpo;
-pub use crate::mpo::{GainPolicy, GainStats};
+use crate::flags;
+use crate::filter::error_state::{forget_heading, EsCorrection, EsSettings, ErrorStateFilter, BIAS, HEADING};
+use crate::observer::mpc::{MpcDesign, PoleChoice};
+use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EsmpoSettings {
@@ -55,8 +54,8 @@ impl Default for EsmpoSettings {
 impl EsmpoSettings {
     pub fn validate(&self) -> Result<(), &'static str> {
         self.filter.validate()?;
-        crate::settings::check_ranges(&[(self.rest_tau, "rest_tau must be positive (s)")], &[])?;
-        crate::mpo::validate_design(self.horizon, self.terms, self.alpha, self.q_scale, self.policy)
+        crate::ranges::check_ranges(&[(self.rest_tau, "rest_tau must be positive (s)")], &[])?;
+        validate_design(self.horizon, self.terms, self.alpha, self.q_scale, self.policy)
     }
 }
 
@@ -359,9 +358,9 @@ impl EsCorrection for EsmpoCorrection {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::eskf::tests::{inclination, rms, run_on, tumbling};
+    use crate::filter::error_state::eskf::tests::{inclination, rms, run_on, tumbling};
     use crate::linalg;
-    use crate::rotation::quat_angle_between;
+    use crate::math::rotation::quat_angle_between;
 
     /// Duality on the error-state model: as the horizon grows (in slowest closed-loop time
     /// constants) the MPO gain converges to the steady-state Kalman-Bucy gain `P Hᵀ R⁻¹` of the
@@ -400,7 +399,7 @@ mod tests {
         let mut c = EsmpoCorrection::new(&s);
         c.init(&s.filter, &Matrix6::identity());
         c.set_heading_observed(true);
-        let rot = crate::rotation::dcm_from_euler(&crate::rotation::Euler::new(0.4, 1.2, -2.0));
+        let rot = crate::math::rotation::dcm_from_euler(&crate::math::rotation::Euler::new(0.4, 1.2, -2.0));
         c.predict(&s.filter, &rot, 0.0035);
         let dx = c.scalar(&s.filter, &rot, HEADING, 0.1, 0.04, 0.0035, false);
         assert!(dx[0].abs() < 1e-15 && dx[1].abs() < 1e-15 && dx[2] > 0.0, "{dx}");

@@ -5,10 +5,10 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::fmath::sqrt;
-use crate::fmath::{cos, sin};
-use crate::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
-use crate::rotation::{wrap_2pi, EulerTrig, SinCos};
+use crate::math::fmath::sqrt;
+use crate::math::fmath::{cos, sin};
+use crate::model::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
+use crate::math::rotation::{wrap_2pi, EulerTrig, SinCos};
 
 /// How the body-frame velocity used for acceleration compensation is formed from GPS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -353,7 +353,7 @@ impl Aiding {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rotation::{dcm_from_euler, Euler};
+    use crate::math::rotation::{dcm_from_euler, Euler};
 
     #[test]
     fn compensation_levels_a_turning_car() {
@@ -397,7 +397,7 @@ mod tests {
         let g = 9.80665;
         let truth = dcm_from_euler(&Euler::new(0.2, -0.1, 0.7));
         let phi = Vector3::new(0.004, -0.003, 0.01);
-        let est = (Matrix3::identity() - crate::rotation::skew(&phi)) * truth;
+        let est = (Matrix3::identity() - crate::math::rotation::skew(&phi)) * truth;
         let f_b = truth.transpose() * (a_n - Vector3::new(0.0, 0.0, g));
         let mut a = Aiding::new(AidingSettings { gravity: g, ..Default::default() });
         let v0 = Vector3::new(10.0, 0.0, 0.0);

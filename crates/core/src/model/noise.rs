@@ -1,20 +1,4 @@
-//! Settings shared by the estimators: range checks and the common noise model.
-
-/// `Err` with the message of the first value that is not finite and positive (first list) or not
-/// finite and non-negative (second list).
-pub fn check_ranges(positive: &[(f64, &'static str)], non_negative: &[(f64, &'static str)]) -> Result<(), &'static str> {
-    for &(v, msg) in positive {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(msg);
-        }
-    }
-    for &(v, msg) in non_negative {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(msg);
-        }
-    }
-    Ok(())
-}
+//! The noise model shared by the estimators.
 
 /// The noise model and innovation gating that the Euler-angle filters (EKF, MPO) and the
 /// error-state filters (ESKF, ESMPO) share. For the EKFs these are noise statistics; for the MPOs
@@ -71,7 +55,7 @@ impl Default for NoiseSettings {
 impl NoiseSettings {
     /// Checks every value, naming the first invalid one.
     pub fn validate(&self) -> Result<(), &'static str> {
-        check_ranges(
+        crate::ranges::check_ranges(
             &[
                 (self.gyro_noise, "gyro_noise must be positive (rad/s/√Hz)"),
                 (self.tilt_noise, "tilt_noise must be positive (rad)"),
@@ -87,19 +71,5 @@ impl NoiseSettings {
                 (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
             ],
         )
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::check_ranges;
-
-    #[test]
-    fn names_the_first_bad_value() {
-        assert_eq!(check_ranges(&[(1.0, "a"), (0.0, "b")], &[(0.0, "c")]), Err("b"));
-        assert_eq!(check_ranges(&[(1.0, "a")], &[(0.0, "c"), (-1e-9, "d")]), Err("d"));
-        assert_eq!(check_ranges(&[(f64::INFINITY, "a")], &[]), Err("a"));
-        assert_eq!(check_ranges(&[], &[(f64::NAN, "c")]), Err("c"));
-        assert_eq!(check_ranges(&[(2.0, "a")], &[(0.0, "c")]), Ok(()));
     }
 }

@@ -4,8 +4,8 @@
 
 use nalgebra::Vector3;
 
-use crate::fmath::{atan2, sqrt};
-use crate::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
+use crate::math::fmath::{atan2, sqrt};
+use crate::math::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
 
 /// Roll and pitch (rad) of the specific force `f` (m/s^2, FRD) when it is gravity alone:
 /// `phi = atan2(−f_y, −f_z)`, `theta = atan2(f_x, sqrt(f_y² + f_z²))`.
@@ -89,7 +89,7 @@ pub fn kinematic_accel(omega: &Vector3<f64>, v_b: &Vector3<f64>, along_track: f6
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rotation::{dcm_from_euler, Euler};
+    use crate::math::rotation::{dcm_from_euler, Euler};
     use core::f64::consts::PI;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;

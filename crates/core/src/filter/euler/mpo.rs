@@ -1,6 +1,6 @@
 //! The paper's Model Predictive Observer (SYSTEM.md section 7) on the Euler-angle state: the
 //! [`EulerFilter`] with a gain from the continuous-time MPC of the dual system, the input
-//! expanded in Kautz functions placed at the LQR poles ([`crate::mpc`]).
+//! expanded in Kautz functions placed at the LQR poles ([`crate::observer::mpc`]).
 //!
 //! Gain: at the linearisation `F = [[J, −E], [0, 0]]` (`J` the Jacobian of the Euler rates,
 //! `E` the rate matrix; only the angle block without bias states), five measurement channels:
@@ -31,34 +31,19 @@
 //! on the ground with GPS but no heading yet) every GPS acceleration was gated out.
 //!
 //! The gain design under the recomputation policy and the sampled-data correction are those of
-//! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
+//! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::filter::error_state::esmpo`]).
 
 use nalgebra::{Matrix2x6, Matrix3x6, Matrix6, Matrix6x2, Matrix6x3, RowVector3, Vector2, Vector3, Vector6};
 #[cfg(test)]
 use nalgebra::Matrix3;
 
-use crate::driver::flags;
-use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
-use crate::ekf::propagate_covariance;
-use crate::kinematics::linearisation;
-use crate::model_mpo::ModelMpo;
-use crate::mpc::MpcDesign;
-use crate::rotation::Euler;
-
-/// When the gain is recomputed.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum GainPolicy {
-    /// At every IMU step (the paper). In this AHRS the accelerometer is a measurement at every
-    /// IMU sample, so "at each measurement" is this policy.
-    EveryStep,
-    /// At most once per period (s), e.g. once per GPS epoch.
-    Periodic(f64),
-    /// When the linearisation `F` (or a measurement interval) has changed by more than this
-    /// relative Frobenius norm since the last computation, or, for a new `H`, the measurements'
-    /// information by more than this relative amount, weighted by the design's covariance
-    /// (`ModelMpo`'s on-change test).
-    OnChange(f64),
-}
+use crate::flags;
+use crate::filter::euler::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::filter::euler::ekf::propagate_covariance;
+use crate::math::kinematics::linearisation;
+use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
+use crate::observer::mpc::MpcDesign;
+use crate::math::rotation::Euler;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MpoSettings {
@@ -99,23 +84,6 @@ impl MpoSettings {
     }
 }
 
-/// Checks the MPO design settings shared by the Euler-angle and error-state MPOs: horizon `T_p`
-/// (s), Kautz terms `N`, exponential weight `alpha` (1/s), `q_scale` and the gain policy.
-pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, policy: GainPolicy) -> Result<(), &'static str> {
-    if terms == 0 || terms > 40 {
-        return Err("terms must be between 1 and 40");
-    }
-    crate::settings::check_ranges(
-        &[(horizon, "horizon must be positive (s)"), (q_scale, "q_scale must be positive")],
-        &[(alpha, "alpha must be non-negative (1/s)")],
-    )?;
-    match policy {
-        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("gain_param (the gain period of gain_policy 'periodic') must be positive (s)"),
-        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("gain_param (the relative tolerance of gain_policy 'on-change') must be non-negative"),
-        _ => Ok(()),
-    }
-}
-
 /// The MPO.
 pub type Mpo = EulerFilter<MpoCorrection>;
 
@@ -126,15 +94,6 @@ impl Mpo {
     }
 }
 
-/// Gain statistics of a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct GainStats {
-    pub computed: u64,
-    pub failed: u64,
-}
-
-/// Design channels: roll, pitch, heading (direct angle measurements), then the two observable
-/// directions of the GPS acceleration ([`gps_plane`]).
 const GPS_ROWS: core::ops::Range<usize> = 3..5;
 const CHANNELS: usize = 5;
 /// Measurement kinds, each with its weight and presence: tilt (channels 0, 1), heading (2), GPS
@@ -182,7 +141,7 @@ pub struct MpoCorrection {
 impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
         let n = if s.filter.noise.gyro_bias { 6 } else { 3 };
-        let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
+        let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::observer::mpc::PoleChoice::Lqr };
         let mut model = ModelMpo::new(n, n, CHANNELS, design, s.policy);
         for i in 0..3 {
             model.h[(i, i)] = 1.0;
@@ -505,7 +464,7 @@ mod tests {
     #[test]
     fn gps_acceleration_alone_observes_heading_in_turns() {
         use crate::linalg::expm;
-        use crate::rotation::{dcm_from_euler, skew};
+        use crate::math::rotation::{dcm_from_euler, skew};
         let g = 9.80665;
         for &(bank, rate, unit) in &[(0.0, 0.0, 2), (0.5, 0.15, 1), (-0.8, -0.3, 1)] {
             let s = MpoSettings { q_scale: 100.0, ..Default::default() };
@@ -542,7 +501,7 @@ mod tests {
     /// The mean specific force (NED) and the GPS acceleration's `H = −[f̄×] M` in a
     /// coordinated turn at the attitude `e`.
     fn turn_h(e: &Euler) -> (Vector3<f64>, Matrix3x6<f64>) {
-        use crate::rotation::{dcm_from_euler, skew};
+        use crate::math::rotation::{dcm_from_euler, skew};
         let f_n = dcm_from_euler(e) * Vector3::new(0.0, 0.0, -9.80665 / e.roll.cos());
         let (st, ct, sp, cp) = (e.pitch.sin(), e.pitch.cos(), e.yaw.sin(), e.yaw.cos());
         let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);

@@ -1,5 +1,5 @@
 //! The generic Model Predictive Observer correction over a linearised model `(F, G, H)`, used
-//! by the error-state MPO ([`crate::esmpo`]) and meant for the Euler-angle MPO as well.
+//! by the error-state MPO ([`crate::filter::error_state::esmpo`]) and meant for the Euler-angle MPO as well.
 //!
 //! [`ModelMpo`] holds a model `ẋ = F x + G w`, `y = H x + v` with weights `Q_c` (of `w`) and
 //! `R` (continuous-time, of `v`; diagonal), designs the gain `L = K_mpc(Fᵀ, Hᵀ, G Q_c Gᵀ, R)ᵀ`
@@ -16,8 +16,48 @@
 
 use nalgebra::DMatrix;
 
-use crate::mpc::{MpcDesign, MpcError, ObserverWorkspace};
-use crate::mpo::{GainPolicy, GainStats};
+use crate::observer::mpc::{MpcDesign, MpcError, ObserverWorkspace};
+
+/// When the gain is recomputed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GainPolicy {
+    /// At every IMU step (the paper). In this AHRS the accelerometer is a measurement at every
+    /// IMU sample, so "at each measurement" is this policy.
+    EveryStep,
+    /// At most once per period (s), e.g. once per GPS epoch.
+    Periodic(f64),
+    /// When the linearisation `F` (or a measurement interval) has changed by more than this
+    /// relative Frobenius norm since the last computation, or, for a new `H`, the measurements'
+    /// information by more than this relative amount, weighted by the design's covariance
+    /// (`ModelMpo`'s on-change test).
+    OnChange(f64),
+}
+
+/// Gain statistics of a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GainStats {
+    pub computed: u64,
+    pub failed: u64,
+}
+
+/// Design channels: roll, pitch, heading (direct angle measurements), then the two observable
+/// directions of the GPS acceleration ([`gps_plane`]).
+/// Checks the MPO design settings shared by the Euler-angle and error-state MPOs: horizon `T_p`
+/// (s), Kautz terms `N`, exponential weight `alpha` (1/s), `q_scale` and the gain policy.
+pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, policy: GainPolicy) -> Result<(), &'static str> {
+    if terms == 0 || terms > 40 {
+        return Err("terms must be between 1 and 40");
+    }
+    crate::ranges::check_ranges(
+        &[(horizon, "horizon must be positive (s)"), (q_scale, "q_scale must be positive")],
+        &[(alpha, "alpha must be non-negative (1/s)")],
+    )?;
+    match policy {
+        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("gain_param (the gain period of gain_policy 'periodic') must be positive (s)"),
+        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("gain_param (the relative tolerance of gain_policy 'on-change') must be non-negative"),
+        _ => Ok(()),
+    }
+}
 
 /// A linearised model with its MPO gain (module docs).
 #[derive(Clone, Debug)]

@@ -9,9 +9,9 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
-use crate::kinematics::linearisation;
-use crate::rotation::Euler;
+use crate::filter::euler::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::math::kinematics::linearisation;
+use crate::math::rotation::Euler;
 
 /// EKF settings: the noise statistics of [`FilterSettings`].
 pub type EkfSettings = FilterSettings;
@@ -133,10 +133,10 @@ impl Correction for KalmanCorrection {
 mod tests {
     use super::*;
     use crate::driver::{run, Output, Streams};
-    use crate::rotation::wrap_pi;
-    use crate::settings::NoiseSettings;
-    use crate::kinematics::propagate_quat;
-    use crate::rotation::{dcm_from_quat, euler_from_quat};
+    use crate::math::rotation::wrap_pi;
+    use crate::model::noise::NoiseSettings;
+    use crate::math::kinematics::propagate_quat;
+    use crate::math::rotation::{dcm_from_quat, euler_from_quat};
     use nalgebra::Quaternion;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -191,7 +191,7 @@ mod tests {
         let mut s = 0.0;
         for (o, q) in out[from..].iter().zip(&truth[from..]) {
             let qe = Quaternion::new(o.quat[0], o.quat[1], o.quat[2], o.quat[3]);
-            let a = crate::rotation::quat_angle_between(&qe, q);
+            let a = crate::math::rotation::quat_angle_between(&qe, q);
             s += a * a;
         }
         (s / (out.len() - from) as f64).sqrt()

@@ -31,7 +31,7 @@
 //! Available with the `std` feature only (dynamically sized matrices need an allocator).
 #![cfg(feature = "std")]
 
-use crate::kautz::{self, KautzError, Pole};
+use crate::observer::kautz::{self, KautzError, Pole};
 use crate::linalg::{self, CareSolution, CareWorkspace, HorizonIntegral, LinalgError};
 use core::fmt;
 use nalgebra::{DMatrix, DVector};

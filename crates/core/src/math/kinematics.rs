@@ -3,8 +3,8 @@
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
-use crate::fmath::cos;
-use crate::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, SinCos};
+use crate::math::fmath::cos;
+use crate::math::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, SinCos};
 
 /// Smallest |cos(pitch)| used in the Euler rates: below it (|pitch| within about 0.06° of 90°)
 /// the rates and Jacobians are evaluated at this bound and flagged as saturated, so that they
@@ -91,7 +91,7 @@ pub fn propagate_euler(e: &Euler, omega: &Vector3<f64>, dt: f64) -> Euler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rotation::{quat_angle_between, wrap_pi};
+    use crate::math::rotation::{quat_angle_between, wrap_pi};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
