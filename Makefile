@@ -24,8 +24,11 @@ paper: build
 chromium:
 	command -v chromium >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null)
 
-# Every test: the Rust core's and the Python package's.
+# Every test: the Rust core's (and its firmware builds: no std and no allocator, and the gain
+# design without std) and the Python package's.
 test: build chromium
+	cargo build --release -p mpo-ahrs-core --no-default-features
+	cargo build --release -p mpo-ahrs-core --no-default-features --features design
 	cargo test --release -p mpo-ahrs-core
 	$(BIN)/python -m pytest -q
 

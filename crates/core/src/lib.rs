@@ -7,7 +7,15 @@
 //! [`aiding`] (GPS aiding, disturbance detection, gates), [`filter`] (the per-sample filters),
 //! [`observer`] (the MPO's gain design), [`linalg`] (the design's dense linear algebra),
 //! [`calib`] (magnetometer calibration), [`driver`] (running a filter over streams), [`flags`].
+//!
+//! Features: without any, the per-sample filters (EKF, ESKF), the measurement models, the
+//! harmonic calibration and the driver build with neither `std` nor an allocator; `alloc` adds
+//! the ellipsoid calibration, `design` (implies `alloc`) the MPO's gain design and the two MPOs,
+//! which design their gain online; `std` (default, with `design`) uses the platform's libm.
 #![cfg_attr(not(feature = "std"), no_std)]
+
+#[cfg(feature = "alloc")]
+extern crate alloc;
 
 pub mod math;
 pub mod ranges;
@@ -16,6 +24,8 @@ pub mod aiding;
 pub mod flags;
 pub mod driver;
 pub mod filter;
+#[cfg(feature = "design")]
 pub mod linalg;
+#[cfg(feature = "design")]
 pub mod observer;
 pub mod calib;

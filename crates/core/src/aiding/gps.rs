@@ -5,8 +5,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::math::fmath::sqrt;
-use crate::math::fmath::{cos, sin};
+use crate::math::fmath::{cos, fabs, sin, sqrt};
 use crate::model::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
 use crate::math::rotation::{wrap_2pi, EulerTrig, SinCos};
 
@@ -84,7 +83,7 @@ impl AidingSettings {
     /// `accel_reject` of gravity. Roll and pitch from a sample in free fall or a shock are
     /// arbitrary (a zero reading gives roll 180°), so the estimators do not start from one.
     pub fn can_level(&self, f: &Vector3<f64>) -> bool {
-        (f.norm() - self.gravity).abs() <= self.accel_reject
+        fabs(f.norm() - self.gravity) <= self.accel_reject
     }
 
     /// Checks every value, naming the first invalid one.
@@ -103,7 +102,7 @@ impl AidingSettings {
             return Err("heading_correction must be 5 finite numbers (rad)");
         }
         // A declination beyond ±π rad is not an angle east of north but one given in degrees.
-        if !(self.declination.abs() <= core::f64::consts::PI) {
+        if !(fabs(self.declination) <= core::f64::consts::PI) {
             return Err("declination must be within ±π rad (east positive; was it given in degrees?)");
         }
         if self.gravity <= 0.0 {
@@ -319,7 +318,7 @@ impl Aiding {
                 compensated = true;
             }
         }
-        let dev = (fc.norm() - self.settings.gravity).abs();
+        let dev = fabs(fc.norm() - self.settings.gravity);
         if dev > self.settings.accel_reject {
             return None;
         }

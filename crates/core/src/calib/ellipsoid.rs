@@ -5,6 +5,7 @@ use alloc::vec::Vec;
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
 
 use super::lsq::*;
+use crate::math::fmath::fabs;
 use super::*;
 
 // ---------------------------------------------------------------------------------------------
@@ -86,7 +87,7 @@ impl NormStats {
             n += 1.0;
             s1 += e;
             s2 += e * e;
-            mx = mx.max(e.abs());
+            mx = mx.max(fabs(e));
         }
         let mean = s1 / n;
         Self {
@@ -460,7 +461,7 @@ fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool],
         let Some((d, _)) = distance_row(u, b, p) else {
             return f64::INFINITY;
         };
-        let d = d.abs();
+        let d = fabs(d);
         sum += match huber {
             Some(c) if d > c => c * (2.0 * d - c),
             _ => d * d,
@@ -497,7 +498,7 @@ fn lm_refine<const P: usize>(
                 continue;
             };
             let h = match huber {
-                Some(hc) if d.abs() > hc => hc / d.abs(),
+                Some(hc) if fabs(d) > hc => hc / fabs(d),
                 _ => 1.0,
             };
             let j = t * row9;
@@ -551,7 +552,7 @@ fn coverage_of(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &
 
 /// Absolute distances of all points to the ellipsoid ([`distance_row`]; ∞ at the centre).
 fn distances(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f64> {
-    pts.iter().map(|p| distance_row(u, b, p).map_or(f64::INFINITY, |(d, _)| d.abs())).collect()
+    pts.iter().map(|p| distance_row(u, b, p).map_or(f64::INFINITY, |(d, _)| fabs(d))).collect()
 }
 
 /// Fraction of the samples the trimmed start of the robust ellipsoid fit keeps: up to 40 %
@@ -659,11 +660,11 @@ pub fn fit_ellipsoid(
             let med = median(&mut work);
             work.iter_mut()
                 .zip(&res)
-                .for_each(|(w, r)| *w = (r - med).abs());
+                .for_each(|(w, r)| *w = fabs(r - med));
             let sigma = (1.4826 * median(&mut work)).max(opts.min_sigma);
             let new_mask: Vec<bool> = res
                 .iter()
-                .map(|r| (r - med).abs() <= opts.k_mad * sigma)
+                .map(|r| fabs(r - med) <= opts.k_mad * sigma)
                 .collect();
             if new_mask == mask || new_mask.iter().filter(|&&k| k).count() < model.min_samples() {
                 break;

@@ -2,6 +2,8 @@
 
 use nalgebra::{SMatrix, SVector};
 
+use crate::math::fmath::fabs;
+
 // ---------------------------------------------------------------------------------------------
 // Small linear-algebra helpers (fixed size, no allocation, any P)
 // ---------------------------------------------------------------------------------------------
@@ -75,11 +77,11 @@ impl<const P: usize> SqrtInfo<P> {
                 a.add(&e, 0.0);
             }
         }
-        let dmax = (0..P).map(|j| a.r[(j, j)].abs()).fold(0.0, f64::max);
+        let dmax = (0..P).map(|j| fabs(a.r[(j, j)])).fold(0.0, f64::max);
         let mut x = SVector::<f64, P>::zeros();
         for i in (0..P).rev() {
             let d = a.r[(i, i)];
-            if !(d.abs() > 1e-13 * dmax) {
+            if !(fabs(d) > 1e-13 * dmax) {
                 return None;
             }
             let mut acc = a.z[i];
@@ -124,12 +126,12 @@ pub(super) fn singular_values<const P: usize>(mut a: SMatrix<f64, P, P>) -> SVec
                     gamma += a[(i, p)] * a[(i, q)];
                 }
                 let scale = libm::sqrt(alpha * beta);
-                if !(scale > 0.0) || gamma.abs() <= 1e-15 * scale {
+                if !(scale > 0.0) || fabs(gamma) <= 1e-15 * scale {
                     continue;
                 }
-                off = off.max(gamma.abs() / scale);
+                off = off.max(fabs(gamma) / scale);
                 let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = zeta.signum() / (zeta.abs() + libm::sqrt(1.0 + zeta * zeta));
+                let t = zeta.signum() / (fabs(zeta) + libm::sqrt(1.0 + zeta * zeta));
                 let c = 1.0 / libm::sqrt(1.0 + t * t);
                 let s = c * t;
                 for i in 0..P {

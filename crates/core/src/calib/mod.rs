@@ -22,8 +22,6 @@
 // refused rather than passed.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-extern crate alloc;
-
 use core::f64::consts::PI;
 use core::fmt;
 
@@ -143,6 +141,7 @@ impl std::error::Error for CalError {}
 
 mod lsq;
 pub mod harmonic;
+#[cfg(feature = "alloc")]
 pub mod ellipsoid;
-#[cfg(test)]
+#[cfg(all(test, feature = "alloc"))]
 mod tests;

@@ -11,10 +11,13 @@
 //! so the exponential here is an own scaling-and-squaring Padé implementation (Higham 2005) that
 //! works in place; the tests compare it with nalgebra's.
 //!
-//! Available with the `std` feature only (dynamically sized matrices need an allocator).
-#![cfg(feature = "std")]
+//! Part of the gain design (feature `design`: dynamically sized matrices need an allocator).
 
+use alloc::vec;
+use alloc::vec::Vec;
 use core::fmt;
+
+use crate::math::fmath::{ceil, exp, fabs, ln, log2, powi, sqrt};
 /// The matrix types of this module's API (re-exported so that dependants need not name
 /// nalgebra themselves).
 pub use nalgebra::{DMatrix, DVector};
@@ -69,7 +72,7 @@ pub fn all_finite(a: &DMatrix<f64>) -> bool {
 /// Matrix 1-norm (maximum absolute column sum).
 pub fn norm1(a: &DMatrix<f64>) -> f64 {
     a.column_iter()
-        .map(|c| c.iter().map(|v| v.abs()).sum::<f64>())
+        .map(|c| c.iter().map(|v| fabs(*v)).sum::<f64>())
         .fold(0.0, f64::max)
 }
 
@@ -109,9 +112,9 @@ pub fn lu_factor(a: &mut DMatrix<f64>, piv: &mut [usize]) -> Result<f64, LinalgE
     let mut log_det = 0.0;
     for k in 0..n {
         let mut p = k;
-        let mut best = s[k + k * n].abs();
+        let mut best = fabs(s[k + k * n]);
         for i in (k + 1)..n {
-            let v = s[i + k * n].abs();
+            let v = fabs(s[i + k * n]);
             if v > best {
                 best = v;
                 p = i;
@@ -129,7 +132,7 @@ pub fn lu_factor(a: &mut DMatrix<f64>, piv: &mut [usize]) -> Result<f64, LinalgE
                 s.swap(k + j * n, p + j * n);
             }
         }
-        log_det += best.ln();
+        log_det += ln(best);
         let inv = 1.0 / s[k + k * n];
         for v in &mut s[k * n + k + 1..(k + 1) * n] {
             *v *= inv;
@@ -221,7 +224,7 @@ pub fn cholesky_factor(a: &mut DMatrix<f64>) -> Result<(), LinalgError> {
         if d <= 0.0 {
             return Err(LinalgError::NotPositiveDefinite);
         }
-        let d = d.sqrt();
+        let d = sqrt(d);
         a[(j, j)] = d;
         for i in (j + 1)..n {
             let mut v = a[(i, j)];
@@ -362,9 +365,9 @@ impl Expm {
         let degree = match PADE_THETA.iter().find(|(_, th)| norm <= *th) {
             Some((m, _)) => *m,
             None => {
-                let s = (norm / EXPM_THETA13).log2().ceil().max(0.0);
+                let s = ceil(log2(norm / EXPM_THETA13)).max(0.0);
                 squarings = s as u32;
-                self.a *= 0.5f64.powi(squarings as i32);
+                self.a *= powi(0.5f64, squarings as i32);
                 13
             }
         };
@@ -691,7 +694,7 @@ impl CareWorkspace {
             lu_solve(&self.zlu, &self.piv, &mut self.zinv);
             // Determinant scaling speeds up the early iterations; near convergence c → 1 and it
             // is switched off to keep the quadratic convergence of the plain Newton iteration.
-            let c = if scaling { (log_det / n2 as f64).exp() } else { 1.0 };
+            let c = if scaling { exp(log_det / n2 as f64) } else { 1.0 };
             let mut diff = 0.0f64;
             let mut size = 0.0f64;
             for j in 0..n2 {
@@ -700,8 +703,8 @@ impl CareWorkspace {
                 for i in 0..n2 {
                     let old = self.z[(i, j)];
                     let new = 0.5 * (old / c + c * self.zinv[(i, j)]);
-                    cd += (new - old).abs();
-                    cs += new.abs();
+                    cd += fabs(new - old);
+                    cs += fabs(new);
                     self.z[(i, j)] = new;
                 }
                 diff = diff.max(cd);
@@ -743,7 +746,7 @@ impl CareWorkspace {
         let qr = lhs.qr();
         let rr = qr.r();
         let scale = rr.diagonal().amax();
-        if scale.is_nan() || scale <= 0.0 || rr.diagonal().iter().any(|d| d.abs() <= 1e-13 * scale) {
+        if scale.is_nan() || scale <= 0.0 || rr.diagonal().iter().any(|d| fabs(*d) <= 1e-13 * scale) {
             return Err(LinalgError::NoStabilisingSolution);
         }
         let qtb = qr.q().tr_mul(&rhs);
@@ -862,8 +865,8 @@ pub fn closed_loop_eigenvalues(
     let mut v: Vec<(f64, f64)> = ev.iter().map(|c| (c.re, c.im)).collect();
     // Exact conjugate symmetry: pair each eigenvalue of positive imaginary part with its mate.
     v.sort_by(|x, y| {
-        x.0.abs()
-            .partial_cmp(&y.0.abs())
+        fabs(x.0)
+            .partial_cmp(&fabs(y.0))
             .unwrap_or(core::cmp::Ordering::Equal)
             .then(y.1.partial_cmp(&x.1).unwrap_or(core::cmp::Ordering::Equal))
     });
@@ -871,7 +874,7 @@ pub fn closed_loop_eigenvalues(
     while i < n {
         if v[i].1 != 0.0 && i + 1 < n {
             let mre = 0.5 * (v[i].0 + v[i + 1].0);
-            let mim = 0.5 * (v[i].1.abs() + v[i + 1].1.abs());
+            let mim = 0.5 * (fabs(v[i].1) + fabs(v[i + 1].1));
             re[i] = mre;
             im[i] = mim;
             re[i + 1] = mre;
@@ -1012,10 +1015,10 @@ impl HorizonIntegral {
             1.0
         };
         // 1-norm of the Van Loan matrix [[−M^T, sW], [0, M]]: max over its columns.
-        let norm_rows_m = m.row_iter().map(|r| r.iter().map(|v| v.abs()).sum::<f64>()).fold(0.0, f64::max);
+        let norm_rows_m = m.row_iter().map(|r| r.iter().map(|v| fabs(*v)).sum::<f64>()).fold(0.0, f64::max);
         let norm_vl = norm_rows_m.max(w_scale * norm_w + norm_m) * horizon;
         let k = if norm_vl > EXPM_THETA13 {
-            (norm_vl / EXPM_THETA13).log2().ceil() as u32
+            ceil(log2(norm_vl / EXPM_THETA13)) as u32
         } else {
             0
         };
@@ -1023,7 +1026,7 @@ impl HorizonIntegral {
             return Err(LinalgError::NonFinite);
         }
         self.doublings = k;
-        let h = horizon * 0.5f64.powi(k as i32);
+        let h = horizon * powi(0.5f64, k as i32);
         self.x.copy_from(m);
         self.x *= h;
         self.y.copy_from(w);

@@ -14,7 +14,33 @@ macro_rules! unary {
     )*};
 }
 
-unary!(sin, cos, sqrt, floor);
+unary!(sin, cos, sqrt, floor, ceil, exp, log2);
+
+/// Natural logarithm.
+#[inline(always)]
+pub fn ln(x: f64) -> f64 {
+    #[cfg(feature = "std")]
+    {
+        x.ln()
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        libm::log(x)
+    }
+}
+
+/// `x` to the integer power `n`.
+#[inline(always)]
+pub fn powi(x: f64, n: i32) -> f64 {
+    #[cfg(feature = "std")]
+    {
+        x.powi(n)
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        libm::pow(x, n as f64)
+    }
+}
 
 #[inline(always)]
 pub fn atan2(y: f64, x: f64) -> f64 {

@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
-use crate::math::fmath::cos;
+use crate::math::fmath::{cos, fabs};
 use crate::math::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, SinCos};
 
 /// Smallest |cos(pitch)| used in the Euler rates: below it (|pitch| within about 0.06° of 90°)
@@ -20,7 +20,7 @@ pub struct EulerRates {
 
 #[inline]
 fn safe_cos_pitch(c: f64) -> (f64, bool) {
-    if c.abs() < MIN_COS_PITCH {
+    if fabs(c) < MIN_COS_PITCH {
         (MIN_COS_PITCH.copysign(c), true)
     } else {
         (c, false)
@@ -71,7 +71,7 @@ pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<f64>) 
 /// Whether `pitch` is within the band next to ±90° where the Euler rates are saturated.
 #[inline]
 pub fn pitch_saturated(pitch: f64) -> bool {
-    cos(pitch).abs() < MIN_COS_PITCH
+    fabs(cos(pitch)) < MIN_COS_PITCH
 }
 
 /// Exact strapdown step: `q ⊗ exp(omega dt / 2)` for a body rate constant over `dt`,

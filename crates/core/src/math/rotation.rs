@@ -208,7 +208,7 @@ impl EulerTrig {
         for i in 0..3 {
             let h = 0.5 * (angles[i] - self.angles[i]);
             if h != 0.0 {
-                self.half[i] = if h.abs() <= SMALL_ANGLE { self.half[i].rotated(sin_cos(h).into()) } else { SinCos::of(0.5 * angles[i]) };
+                self.half[i] = if fabs(h) <= SMALL_ANGLE { self.half[i].rotated(sin_cos(h).into()) } else { SinCos::of(0.5 * angles[i]) };
                 self.full[i] = self.half[i].doubled();
             }
         }
@@ -280,7 +280,7 @@ pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
 #[inline]
 fn atan_small(r: f64) -> f64 {
     let r2 = r * r;
-    if r.abs() <= TINY_ANGLE {
+    if fabs(r) <= TINY_ANGLE {
         return r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0)));
     }
     r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0 + r2 * (1.0 / 9.0 + r2 * (-1.0 / 11.0 + r2 * (1.0 / 13.0))))))
@@ -293,7 +293,7 @@ fn atan_small(r: f64) -> f64 {
 pub fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
     let dy = y * sc.cos - x * sc.sin;
     let dx = x * sc.cos + y * sc.sin;
-    if dx > 0.0 && dy.abs() <= SMALL_ANGLE * dx {
+    if dx > 0.0 && fabs(dy) <= SMALL_ANGLE * dx {
         a + atan_small(dy / dx)
     } else {
         atan2(y, x)

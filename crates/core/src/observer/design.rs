@@ -12,9 +12,9 @@
 //! the attitude through `−[f̄×]`) has the same exact solution in matrix form
 //! ([`vector_gain`](ModelMpo::vector_gain)). Buffers are allocated once; a gain computation
 //! reuses them.
-#![cfg(feature = "std")]
-
 use nalgebra::DMatrix;
+
+use crate::math::fmath::{exp, fabs, sqrt};
 
 use crate::observer::mpc::{MpcDesign, MpcError, ObserverWorkspace};
 
@@ -137,9 +137,9 @@ impl ModelMpo {
             GainPolicy::Periodic(period) => self.since + dt >= period,
             GainPolicy::OnChange(tol) => {
                 // Without a temporary matrix.
-                let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+                let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| sqrt(a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>());
                 let dr = (0..self.r.nrows())
-                    .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
+                    .map(|i| fabs(self.r[(i, i)] / self.r_last[(i, i)] - 1.0))
                     .fold(0.0, f64::max);
                 if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) || dr > tol {
                     return true;
@@ -177,7 +177,7 @@ impl ModelMpo {
         // ‖P^½ X P^½‖² = tr(P X P X) for symmetric X, without the square root of P.
         let weighted = |x: &DMatrix<f64>| {
             let px = &self.p * x;
-            (&px * &px).trace().max(0.0).sqrt()
+            sqrt((&px * &px).trace().max(0.0))
         };
         let base = weighted(&last);
         if base > 0.0 {
@@ -269,7 +269,7 @@ impl ModelMpo {
             return;
         }
         let ell = self.l[(i, j)] * scale;
-        let factor = if ell * dt > 1e-9 { (1.0 - (-ell * dt).exp()) / ell } else { dt };
+        let factor = if ell * dt > 1e-9 { (1.0 - exp(-ell * dt)) / ell } else { dt };
         for (k, o) in out.iter_mut().enumerate() {
             *o = (self.l[(k, j)] * scale) * (nu * factor);
         }

@@ -21,9 +21,12 @@
 //! (numerator `(s − p)` dropped), which is not orthonormal.
 //!
 //! Available with the `std` feature only (dynamically sized matrices need an allocator).
-#![cfg(feature = "std")]
+
+use alloc::vec;
+use alloc::vec::Vec;
 
 use crate::linalg::{self, Expm, LinalgError};
+use crate::math::fmath::sqrt;
 use core::fmt;
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -114,15 +117,15 @@ pub fn build_network_into(poles: &[Pole], a: &mut DMatrix<f64>, k0: &mut DVector
         match *pole {
             Pole::Real(p) => {
                 a[(row, row)] = -p;
-                k0[row] = (2.0 * p).sqrt();
+                k0[row] = sqrt(2.0 * p);
             }
             Pole::Pair { alpha, beta } => {
                 let b = 2.0 * alpha;
-                let sc = (alpha * alpha + beta * beta).sqrt();
+                let sc = sqrt(alpha * alpha + beta * beta);
                 a[(row, row)] = -b;
                 a[(row, row + 1)] = -sc;
                 a[(row + 1, row)] = sc;
-                k0[row] = (2.0 * b).sqrt();
+                k0[row] = sqrt(2.0 * b);
             }
         }
         // Coupling to all earlier functions: −B_i B_j^T, i.e. −k0[r] k0[c] for c < row.
@@ -286,14 +289,14 @@ fn kautz_functions(poles: &[Pole], all_pass_numerator: bool) -> Result<Vec<Ratio
         pole.validate()?;
         match *pole {
             Pole::Real(p) => {
-                out.push(prefix.times(&[(2.0 * p).sqrt()], &[p, 1.0]));
+                out.push(prefix.times(&[sqrt(2.0 * p)], &[p, 1.0]));
                 let num: &[f64] = if all_pass_numerator { &[-p, 1.0] } else { &[1.0] };
                 prefix = prefix.times(num, &[p, 1.0]);
             }
             Pole::Pair { alpha, beta } => {
                 let c = alpha * alpha + beta * beta;
-                let gamma = c.sqrt();
-                let k = (2.0 * alpha).sqrt();
+                let gamma = sqrt(c);
+                let k = sqrt(2.0 * alpha);
                 let den = [c, 2.0 * alpha, 1.0];
                 out.push(prefix.times(&[k * gamma, k], &den));
                 out.push(prefix.times(&[-k * gamma, k], &den));

@@ -29,10 +29,12 @@
 //! `−√(a² + b²)` (same natural frequency) fills it.
 //!
 //! Available with the `std` feature only (dynamically sized matrices need an allocator).
-#![cfg(feature = "std")]
+
+use alloc::vec::Vec;
 
 use crate::observer::kautz::{self, KautzError, Pole};
 use crate::linalg::{self, CareSolution, CareWorkspace, HorizonIntegral, LinalgError};
+use crate::math::fmath::{fabs, sqrt};
 use core::fmt;
 use nalgebra::{DMatrix, DVector};
 
@@ -123,9 +125,9 @@ pub fn poles_from_eigenvalues(re: &[f64], im: &[f64], shift: f64, terms: usize, 
         let pole = if !is_pair {
             Pole::Real(a)
         } else if terms - filled == 1 {
-            Pole::Real((a * a + im[i] * im[i]).sqrt())
+            Pole::Real(sqrt(a * a + im[i] * im[i]))
         } else {
-            Pole::Pair { alpha: a, beta: im[i].abs() }
+            Pole::Pair { alpha: a, beta: fabs(im[i]) }
         };
         filled += pole.terms();
         out.push(pole);

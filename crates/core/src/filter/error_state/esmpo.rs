@@ -13,6 +13,7 @@
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::flags;
+use crate::math::fmath::powi;
 use crate::filter::error_state::{forget_heading, EsCorrection, EsSettings, ErrorStateFilter, BIAS, HEADING};
 use crate::observer::mpc::{MpcDesign, PoleChoice};
 use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
@@ -226,7 +227,7 @@ impl EsmpoCorrection {
             }
         }
         if na == 2 {
-            self.heading_var = (self.heading_var + s.noise.gyro_noise * s.noise.gyro_noise * dt).min(core::f64::consts::PI.powi(2));
+            self.heading_var = (self.heading_var + s.noise.gyro_noise * s.noise.gyro_noise * dt).min(powi(core::f64::consts::PI, 2));
             pz[(HEADING, HEADING)] = self.heading_var;
             pz[(5, 5)] = s.noise.init_bias_sigma * s.noise.init_bias_sigma;
         }

@@ -33,7 +33,8 @@
 //!   measurement `Δv/Δt − g − mean(C f) = φ × f̄_n` ([`crate::aiding::gps::VelocityDelta`]).
 
 pub mod eskf;
-#[cfg(feature = "std")]
+// Designs its gain online like the Euler MPO (see `filter::euler`), hence `design`.
+#[cfg(feature = "design")]
 pub mod esmpo;
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
@@ -43,7 +44,7 @@ use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor
 use crate::aiding::gate::TimeoutGate;
 use crate::driver::{Estimator, Output};
 use crate::flags;
-use crate::math::fmath::{atan2, cos, sin, sqrt};
+use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
 use crate::math::kinematics::propagate_quat;
 use crate::model::measurement::{has_heading, tilt_from_accel};
 use crate::model::noise::NoiseSettings;
@@ -297,7 +298,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         let s = &self.s;
         let mut ti = s.noise.init_tilt_sigma;
         // Started while moving: the levelled attitude may be off by the acceleration's tilt.
-        if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
+        if fabs(accel.norm() - s.aiding.gravity) > 0.5 || gyro.norm() > 0.1 {
             ti = ti.max(0.5);
         }
         let (hi, bi) = (s.noise.init_heading_sigma, s.noise.init_bias_sigma);
@@ -500,7 +501,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 let k = dt_meas / (self.s.accel_lp_tau + dt_meas);
                 self.f_n_lp += (f_n - self.f_n_lp) * k;
                 let norm = self.f_n_lp.norm();
-                let dev = (norm - self.s.aiding.gravity).abs();
+                let dev = fabs(norm - self.s.aiding.gravity);
                 if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
                     let soft = dev / self.s.aiding.accel_soft;
                     let r = self.s.noise.tilt_noise * self.s.noise.tilt_noise * (1.0 + soft * soft);
@@ -580,7 +581,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting
             // for a course that is a heading would leave an aircraft without heading (and without
             // any GPS update) for the whole flight.
-            if let Some(c) = self.aiding.latest_course(t).filter(|_| self.c_bn[(2, 0)].abs() < 0.95) {
+            if let Some(c) = self.aiding.latest_course(t).filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
                 self.set_heading(wrap_pi(c - heading_of(&self.c_bn)));
                 if !self.s.aiding.gps_course_is_heading {
                     self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
@@ -592,7 +593,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             self.flags |= if self.measure_velocity_delta(t, &d) { flags::GPS_ACCEL_USED } else { flags::GPS_ACCEL_GATED };
         }
         // The body x axis must have a heading: not when it points (nearly) straight up or down.
-        if let Some(c) = gm.course.filter(|_| self.c_bn[(2, 0)].abs() < 0.95) {
+        if let Some(c) = gm.course.filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
             let sd = self.s.noise.course_noise / c.speed;
             let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
             self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };

@@ -10,6 +10,7 @@
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::filter::euler::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::math::fmath::sqrt;
 use crate::math::kinematics::linearisation;
 use crate::math::rotation::Euler;
 
@@ -70,7 +71,7 @@ fn cap_angle_variances(p: &mut Matrix6<f64>) {
     for i in 0..3 {
         let v = p[(i, i)];
         if v > MAX_ANGLE_VAR {
-            let k = (MAX_ANGLE_VAR / v).sqrt();
+            let k = sqrt(MAX_ANGLE_VAR / v);
             for j in 0..6 {
                 p[(i, j)] *= k;
                 p[(j, i)] *= k;

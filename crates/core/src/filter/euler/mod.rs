@@ -10,6 +10,10 @@
 //! the paper's 3-state filter.
 
 pub mod ekf;
+// The MPO designs its gain online, again whenever the linearisation has changed enough
+// (`GainPolicy`), with the heap-based design of `observer`; a fixed precomputed gain would be
+// another filter (no longer following the attitude-dependent model), so it needs `design`.
+#[cfg(feature = "design")]
 pub mod mpo;
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
@@ -19,7 +23,7 @@ use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::CountGate;
 use crate::driver::{Estimator, Output};
 use crate::flags;
-use crate::math::fmath::sqrt;
+use crate::math::fmath::{fabs, sqrt};
 use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::math::rotation::euler_from_quat_near;
 use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
@@ -210,7 +214,7 @@ impl<C: Correction> EulerFilter<C> {
         let (mut ti, hi, bi) = (s.noise.init_tilt_sigma, s.noise.init_heading_sigma, s.noise.init_bias_sigma);
         // Started while moving: the levelled attitude may be off by the acceleration's tilt,
         // so it must not be trusted enough to gate out the measurements that correct it.
-        if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
+        if fabs(accel.norm() - s.aiding.gravity) > 0.5 || gyro.norm() > 0.1 {
             ti = ti.max(MOVING_START_TILT_SIGMA);
         }
         // The gyro bias (zero at the start) is kept by a restart after an IMU outage: a slow

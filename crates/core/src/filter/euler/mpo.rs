@@ -40,6 +40,7 @@ use nalgebra::Matrix3;
 use crate::flags;
 use crate::filter::euler::{forget_heading, Correction, EulerFilter, FilterSettings};
 use crate::filter::euler::ekf::propagate_covariance;
+use crate::math::fmath::{cos, sin};
 use crate::math::kinematics::linearisation;
 use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
 use crate::observer::mpc::MpcDesign;
@@ -291,10 +292,10 @@ fn gps_plane(h: &Matrix3x6<f64>, yaw: f64) -> Option<nalgebra::Matrix2x3<f64>> {
     // One sign for `f̄`'s direction, so the axes do not flip between epochs.
     let u = if u[2] < 0.0 { -u.normalize() } else { u.normalize() };
     let along = |a: Vector3<f64>| a - u * u.dot(&a);
-    let mut a1 = along(Vector3::new(yaw.cos(), yaw.sin(), 0.0));
+    let mut a1 = along(Vector3::new(cos(yaw), sin(yaw), 0.0));
     if a1.norm_squared() < 1e-6 {
         // `f̄` along the heading (never with gravity about): the lateral axis instead.
-        a1 = along(Vector3::new(-yaw.sin(), yaw.cos(), 0.0));
+        a1 = along(Vector3::new(-sin(yaw), cos(yaw), 0.0));
     }
     let a1 = a1.normalize();
     let a2 = u.cross(&a1);
