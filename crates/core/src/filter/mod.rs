@@ -1,5 +1,7 @@
 //! The per-sample attitude filters: the Euler-angle family (EKF and MPO, the paper's state) and
 //! the error-state family (ESKF and ESMPO, all attitudes).
 
+pub mod kalman;
+pub mod lifecycle;
 pub mod euler;
 pub mod error_state;

@@ -2,7 +2,8 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use super::{forget_heading, ErrorStateFilter, EsCorrection, EsSettings, BIAS, HEADING, MAX_HEADING_VAR};
+use super::{ErrorStateFilter, EsCorrection, EsSettings, BIAS, HEADING, MAX_HEADING_VAR};
+use crate::filter::kalman::{forget_heading, vector_update};
 
 /// The error-state Kalman filter.
 pub type Eskf = ErrorStateFilter<KalmanCorrection>;
@@ -92,12 +93,7 @@ impl EsCorrection for KalmanCorrection {
     }
 
     fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
-        let pht = self.p * h.transpose();
-        let sm = h * pht + Matrix3::identity() * r;
-        let k = pht * sm.try_inverse()?;
-        self.p -= k * sm * k.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        Some(k * nu)
+        vector_update(&mut self.p, h, nu, r)
     }
 }
 

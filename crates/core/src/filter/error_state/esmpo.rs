@@ -14,7 +14,8 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::flags;
 use crate::math::fmath::powi;
-use crate::filter::error_state::{forget_heading, EsCorrection, EsSettings, ErrorStateFilter, BIAS, HEADING};
+use crate::filter::error_state::{EsCorrection, EsSettings, ErrorStateFilter, BIAS, HEADING};
+use crate::filter::kalman::forget_heading;
 use crate::observer::mpc::{MpcDesign, PoleChoice};
 use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
 

@@ -43,6 +43,7 @@ use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING
 use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
 use crate::aiding::gate::TimeoutGate;
 use crate::driver::{Estimator, Output};
+use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
 use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
 use crate::math::kinematics::propagate_quat;
@@ -115,7 +116,7 @@ impl EsSettings {
 }
 
 /// Error-state indices: `φ_N, φ_E, φ_D` (rad, NED), then the gyro bias (rad/s, body).
-pub const HEADING: usize = 2;
+pub use crate::filter::kalman::HEADING;
 pub const BIAS: usize = 3;
 
 /// How measurements correct the error state: the part in which the ESKF and the ESMPO differ.
@@ -139,15 +140,6 @@ pub trait EsCorrection {
     /// Increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`; `None` if it
     /// cannot be used.
     fn vector(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
-}
-
-/// Drops the correlations of the heading error and sets its variance.
-pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
-    for j in 0..6 {
-        p[(HEADING, j)] = 0.0;
-        p[(j, HEADING)] = 0.0;
-    }
-    p[(HEADING, HEADING)] = var;
 }
 
 /// The unit specific-force direction (body) whose roll and pitch (by [`tilt_from_accel`]) are
@@ -212,9 +204,7 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     t: f64,
     t_mag: f64,
     t_gps: f64,
-    initialised: bool,
-    heading_set: bool,
-    pending_mag: Option<Vector3<f64>>,
+    life: Lifecycle,
     gates: [TimeoutGate; 4],
     rest: RestDetector,
     /// Low-passed specific force in the estimated NED frame, m/s^2.
@@ -246,9 +236,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             t: 0.0,
             t_mag: f64::NAN,
             t_gps: f64::NAN,
-            initialised: false,
-            heading_set: false,
-            pending_mag: None,
+            life: Lifecycle::default(),
             gates: [TimeoutGate::default(); 4],
             rest: RestDetector::default(),
             f_n_lp: Vector3::zeros(),
@@ -295,21 +283,13 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
-        let s = &self.s;
-        let mut ti = s.noise.init_tilt_sigma;
-        // Started while moving: the levelled attitude may be off by the acceleration's tilt.
-        if fabs(accel.norm() - s.aiding.gravity) > 0.5 || gyro.norm() > 0.1 {
-            ti = ti.max(0.5);
-        }
-        let (hi, bi) = (s.noise.init_heading_sigma, s.noise.init_bias_sigma);
-        let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
-        let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
+        let p0 = initial_covariance(&self.s.noise, self.s.aiding.gravity, gyro, accel);
         self.set_quat(quat_from_euler(&Euler::new(roll, pitch, 0.0)));
         self.f_n_lp = self.c_bn * accel;
         self.corr.init(&self.s, &p0);
         self.t = t;
-        self.initialised = true;
-        if let Some(m) = self.pending_mag.take() {
+        self.life.initialised = true;
+        if let Some(m) = self.life.pending_mag.take() {
             let m_n = self.c_bn * m;
             if has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
                 let nu = self.mag_heading_innovation(&m, &m_n);
@@ -322,7 +302,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     fn set_heading(&mut self, dpsi: f64) {
         self.rotate(&Vector3::new(0.0, 0.0, dpsi));
         self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
-        self.heading_set = true;
+        self.life.heading_set = true;
         self.corr.set_heading_observed(true);
     }
 
@@ -457,15 +437,12 @@ fn interval(t: f64, last: f64, fallback: f64) -> f64 {
 impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let dt = t - self.t;
-        if self.initialised && dt > self.s.max_imu_gap {
-            // The motion during the outage is unknown: start afresh as at the start, keeping
-            // the gyro bias (which `initialise` leaves as it is).
-            self.initialised = false;
-            self.heading_set = false;
+        if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
+            // `initialise` leaves the gyro bias as it is.
             self.corr.set_heading_observed(false);
             self.flags |= flags::IMU_GAP;
         }
-        if !self.initialised {
+        if !self.life.initialised {
             if self.s.aiding.can_level(accel) {
                 self.initialise(t, gyro, accel);
             }
@@ -540,8 +517,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         if !self.s.aiding.use_mag {
             return;
         }
-        if !self.initialised {
-            self.pending_mag = Some(*mag);
+        if self.life.hold_mag(mag) {
             return;
         }
         let dt = interval(t, self.t_mag, 0.01);
@@ -553,7 +529,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         let verdict = self.mag_monitor.check(&self.s.disturbance, t, &m_n, self.rate.norm());
         let nu = self.mag_heading_innovation(mag, &m_n);
-        if !self.heading_set {
+        if !self.life.heading_set {
             self.set_heading(nu);
             return;
         }
@@ -571,12 +547,12 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
 
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
         let gm = self.aiding.on_gps(t, vel_ned, &self.c_bn.transpose());
-        if !self.initialised {
+        if !self.life.initialised {
             return;
         }
         let dt = interval(t, self.t_gps, 1.0);
         self.t_gps = t;
-        if !self.heading_set && !self.s.aiding.use_mag {
+        if !self.life.heading_set && !self.s.aiding.use_mag {
             // Without a magnetometer the course starts the heading: exactly for a car, within the
             // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting
             // for a course that is a heading would leave an aircraft without heading (and without
@@ -601,7 +577,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     }
 
     fn take_output(&mut self) -> Output {
-        let (q, c_bn) = if self.s.output_lead > 0.0 && self.initialised {
+        let (q, c_bn) = if self.s.output_lead > 0.0 && self.life.initialised {
             let q = propagate_quat(&self.q, &self.rate, self.s.output_lead);
             (q, dcm_from_quat(&q))
         } else {
@@ -610,10 +586,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         // Relative to the previous output's angles, which differ by one step: no atan2.
         let e = euler_from_dcm_near(&c_bn, &mut self.out_reference);
         let mut f = core::mem::take(&mut self.flags);
-        if !self.initialised {
+        if !self.life.initialised {
             f |= flags::NOT_INITIALISED;
         }
-        if !self.heading_set {
+        if !self.life.heading_set {
             f |= flags::HEADING_UNINITIALISED;
         }
         Output {

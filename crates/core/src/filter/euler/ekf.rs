@@ -9,7 +9,8 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::filter::euler::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
+use crate::filter::kalman::{forget_heading, vector_update};
 use crate::math::fmath::sqrt;
 use crate::math::kinematics::linearisation;
 use crate::math::rotation::Euler;
@@ -120,13 +121,7 @@ impl Correction for KalmanCorrection {
     }
 
     fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
-        let pht = self.p * h.transpose();
-        let s = h * pht + Matrix3::identity() * r;
-        let s_inv = s.try_inverse()?;
-        let k = pht * s_inv;
-        self.p -= k * s * k.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        Some(k * nu)
+        vector_update(&mut self.p, h, nu, r)
     }
 }
 

@@ -22,8 +22,9 @@ use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::CountGate;
 use crate::driver::{Estimator, Output};
+use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
-use crate::math::fmath::{fabs, sqrt};
+use crate::math::fmath::sqrt;
 use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::math::rotation::euler_from_quat_near;
 use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
@@ -102,19 +103,6 @@ pub trait Correction {
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
 }
 
-/// Drops the correlations of the heading and sets its variance: after the heading was set
-/// outright it carries no relation to the other states.
-pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
-    for j in 0..6 {
-        p[(2, j)] = 0.0;
-        p[(j, 2)] = 0.0;
-    }
-    p[(2, 2)] = var;
-}
-
-/// Initial tilt uncertainty (rad) when the first samples show motion.
-const MOVING_START_TILT_SIGMA: f64 = 0.5;
-
 const TILT: usize = 0;
 const HEADING: usize = 1;
 const COURSE: usize = 2;
@@ -152,9 +140,7 @@ pub struct EulerFilter<C: Correction> {
     corr: C,
     x: Vector6<f64>,
     t: f64,
-    initialised: bool,
-    heading_set: bool,
-    pending_mag: Option<Vector3<f64>>,
+    life: Lifecycle,
     mag_monitor: MagMonitor,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
@@ -174,9 +160,7 @@ impl<C: Correction> EulerFilter<C> {
             corr,
             x: Vector6::zeros(),
             t: 0.0,
-            initialised: false,
-            heading_set: false,
-            pending_mag: None,
+            life: Lifecycle::default(),
             mag_monitor: MagMonitor::default(),
             rate: Vector3::zeros(),
             gates: [CountGate::default(); 4],
@@ -210,22 +194,14 @@ impl<C: Correction> EulerFilter<C> {
 
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
-        let s = &self.s;
-        let (mut ti, hi, bi) = (s.noise.init_tilt_sigma, s.noise.init_heading_sigma, s.noise.init_bias_sigma);
-        // Started while moving: the levelled attitude may be off by the acceleration's tilt,
-        // so it must not be trusted enough to gate out the measurements that correct it.
-        if fabs(accel.norm() - s.aiding.gravity) > 0.5 || gyro.norm() > 0.1 {
-            ti = ti.max(MOVING_START_TILT_SIGMA);
-        }
         // The gyro bias (zero at the start) is kept by a restart after an IMU outage: a slow
         // quantity that the outage does not change.
         self.x = Vector6::new(roll, pitch, 0.0, self.x[3], self.x[4], self.x[5]);
-        let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
-        let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
+        let p0 = initial_covariance(&self.s.noise, self.s.aiding.gravity, gyro, accel);
         self.corr.init(&self.s, &p0);
         self.t = t;
-        self.initialised = true;
-        if let Some(m) = self.pending_mag.take() {
+        self.life.initialised = true;
+        if let Some(m) = self.life.pending_mag.take() {
             let (hx, hy) = horizontal_field(&m, roll, pitch);
             if has_heading(hx, hy, m.norm_squared()) {
                 self.set_heading(self.aiding.heading(&m, roll, pitch));
@@ -238,7 +214,7 @@ impl<C: Correction> EulerFilter<C> {
     fn set_heading(&mut self, yaw: f64) {
         self.x[2] = wrap_pi(yaw);
         self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
-        self.heading_set = true;
+        self.life.heading_set = true;
     }
 
     fn apply(&mut self, dx: &Vector6<f64>) {
@@ -293,13 +269,10 @@ impl<C: Correction> EulerFilter<C> {
 impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let dt = t - self.t;
-        if self.initialised && dt > self.s.max_imu_gap {
-            // The motion during the outage is unknown: start afresh as at the start.
-            self.initialised = false;
-            self.heading_set = false;
+        if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
             self.flags |= flags::IMU_GAP;
         }
-        if !self.initialised {
+        if !self.life.initialised {
             if self.s.aiding.can_level(accel) {
                 self.initialise(t, gyro, accel);
             }
@@ -363,8 +336,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         if !self.s.aiding.use_mag {
             return;
         }
-        if !self.initialised {
-            self.pending_mag = Some(*mag);
+        if self.life.hold_mag(mag) {
             return;
         }
         let dt_mag = self.intervals[HEADING].tick(t);
@@ -381,7 +353,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         } else {
             MagVerdict::Accepted
         };
-        if !self.heading_set {
+        if !self.life.heading_set {
             self.set_heading(yaw);
             return;
         }
@@ -402,11 +374,11 @@ impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
         let c_nb = self.trig().dcm().transpose();
         let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
-        if !self.initialised {
+        if !self.life.initialised {
             return;
         }
         let dt_gps = self.intervals[COURSE].tick(t);
-        if !self.heading_set && !self.s.aiding.use_mag {
+        if !self.life.heading_set && !self.s.aiding.use_mag {
             // Without a magnetometer the course starts the heading: exactly for a car, within the
             // crab angle for an aircraft, whose GPS acceleration updates then refine it.
             if let Some(c) = self.aiding.latest_course(t) {
@@ -438,10 +410,10 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let e = self.euler();
         let q = self.trig().quat();
         let mut f = core::mem::take(&mut self.flags);
-        if !self.initialised {
+        if !self.life.initialised {
             f |= flags::NOT_INITIALISED;
         }
-        if !self.heading_set {
+        if !self.life.heading_set {
             f |= flags::HEADING_UNINITIALISED;
         }
         let p = self.corr.covariance();

@@ -38,7 +38,8 @@ use nalgebra::{Matrix2x6, Matrix3x6, Matrix6, Matrix6x2, Matrix6x3, RowVector3, 
 use nalgebra::Matrix3;
 
 use crate::flags;
-use crate::filter::euler::{forget_heading, Correction, EulerFilter, FilterSettings};
+use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
+use crate::filter::kalman::forget_heading;
 use crate::filter::euler::ekf::propagate_covariance;
 use crate::math::fmath::{cos, sin};
 use crate::math::kinematics::linearisation;

@@ -1,0 +1,30 @@
+//! The Kalman-filter pieces both filter families share: their states are laid out alike
+//! (three attitude entries, heading third, then three gyro-bias entries), so one covariance
+//! routine serves both.
+
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
+
+/// Index of the heading (yaw, or the vertical attitude error) in both families' states.
+pub const HEADING: usize = 2;
+
+/// Drops the correlations of the heading and sets its variance: after the heading was set
+/// outright it carries no relation to the other states.
+pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
+    for j in 0..6 {
+        p[(HEADING, j)] = 0.0;
+        p[(j, HEADING)] = 0.0;
+    }
+    p[(HEADING, HEADING)] = var;
+}
+
+/// The Kalman update of covariance `p` by a three-row measurement `h` with innovation `nu` and
+/// noise variance `r` on each row: the state increment, or None when the innovation
+/// covariance is singular (`p` then unchanged).
+pub fn vector_update(p: &mut Matrix6<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64) -> Option<Vector6<f64>> {
+    let pht = *p * h.transpose();
+    let s = h * pht + Matrix3::identity() * r;
+    let k = pht * s.try_inverse()?;
+    *p -= k * s * k.transpose();
+    *p = (*p + p.transpose()) * 0.5;
+    Some(k * nu)
+}

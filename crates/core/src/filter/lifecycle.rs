@@ -1,0 +1,61 @@
+//! The life of a filter that both families share: it starts from the first accelerometer sample
+//! that can be levelled, holds a magnetometer sample that arrives before that start, takes its
+//! heading from the first heading source after it, and restarts the same way after an IMU
+//! outage (the motion during the outage is unknown), keeping the gyro bias.
+
+use nalgebra::{Matrix6, Vector3, Vector6};
+
+use crate::math::fmath::fabs;
+use crate::model::noise::NoiseSettings;
+
+/// Initial tilt uncertainty (rad) when the first samples show motion: the levelled attitude may
+/// then be off by the acceleration's tilt, so it must not be trusted enough to gate out the
+/// measurements that correct it.
+pub const MOVING_START_TILT_SIGMA: f64 = 0.5;
+
+/// Where a filter is in its life.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Lifecycle {
+    /// Started (levelled) and propagating.
+    pub initialised: bool,
+    /// The heading was set by a magnetometer or course sample since the (re)start.
+    pub heading_set: bool,
+    /// A magnetometer sample that arrived before the start, used at the start.
+    pub pending_mag: Option<Vector3<f64>>,
+}
+
+impl Lifecycle {
+    /// Whether an IMU interval `dt` (s) longer than `max_gap` ends the run so far; if so the
+    /// filter is to start afresh from the next sample that can be levelled.
+    pub fn restart_after_gap(&mut self, dt: f64, max_gap: f64) -> bool {
+        if self.initialised && dt > max_gap {
+            self.initialised = false;
+            self.heading_set = false;
+            return true;
+        }
+        false
+    }
+
+    /// Keeps a magnetometer sample that arrived before the start (the latest one); true if it
+    /// was kept, i.e. the filter cannot use it yet.
+    pub fn hold_mag(&mut self, mag: &Vector3<f64>) -> bool {
+        if self.initialised {
+            return false;
+        }
+        self.pending_mag = Some(*mag);
+        true
+    }
+}
+
+/// The covariance at a (re)start from the levelled accelerometer: the settings' initial
+/// uncertainties, with the tilt's at least [`MOVING_START_TILT_SIGMA`] when the first sample
+/// shows motion (specific force off gravity by more than 0.5 m/s^2 or a turn rate above
+/// 0.1 rad/s).
+pub fn initial_covariance(noise: &NoiseSettings, gravity: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) -> Matrix6<f64> {
+    let (mut ti, hi, bi) = (noise.init_tilt_sigma, noise.init_heading_sigma, noise.init_bias_sigma);
+    if fabs(accel.norm() - gravity) > 0.5 || gyro.norm() > 0.1 {
+        ti = ti.max(MOVING_START_TILT_SIGMA);
+    }
+    let bias_var = if noise.gyro_bias { bi * bi } else { 0.0 };
+    Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var))
+}
