@@ -23,46 +23,40 @@ __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "estimate", "esti
 ESTIMATORS: dict[str, type] = {"ekf": _core.PyEkf, "mpo": _core.PyMpo, "eskf": _core.PyEskf, "esmpo": _core.PyEsmpo}
 
 
-#: MPO process-weight multipliers per vehicle, tuned on seeds 0-99 (bench/tune.py --estimator mpo): a car's
-#: per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker one.
-MPO_Q_SCALE = {"car": 3.0, "flight": 100.0}
-
 #: The MPO's heading weight (rad) on an aircraft whose magnetometer is corrected by a harmonic
-#: (heading-only) calibration. Five terms cannot represent the vertical hard iron that banked
-#: turns expose (degrees of slow residual), and the quick gain that follows the GPS tilt follows
-#: that residual just as quickly: no fixed gain can do one without the other, as the EKF's
-#: covariance does. Chosen on seeds 0-95 step 5, distorted and calibrated as in ``mpo-ahrs
-#: paper`` (README, "The MPO"); with a field calibration or an undistorted magnetometer the
-#: default weight stays, since there it would cost accuracy.
-MPO_HARMONIC_FLIGHT_HEADING_NOISE = 5.0
+#: (heading-only) calibration: the core's aircraft preset (``mpo_ahrs._core.vehicle_preset``),
+#: which says why. With a field calibration or an undistorted magnetometer the default weight stays.
+MPO_HARMONIC_FLIGHT_HEADING_NOISE = _core.vehicle_preset("aircraft", "mpo", True)["heading_noise"]
+
+
+def _preset(meta: Mapping[str, Any], estimator: str, harmonic: bool = False) -> dict[str, Any]:
+    """The core's preset for the log's vehicle; a vehicle it has no preset for runs as unknown."""
+    vehicle = meta.get("vehicle", "unknown")
+    try:
+        return _core.vehicle_preset(vehicle, estimator, harmonic)
+    except ValueError:
+        return _core.vehicle_preset("unknown", estimator, harmonic)
 
 
 def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[str, Any]:
     """Settings that follow from what the log says about the vehicle.
 
-    * a car's GPS course is its heading and its body velocity is forward (no side slip);
-    * an aircraft's course is its track (wind), so the course is not used as heading; its turns
-      and turbulence defeat per-sample accelerometer levelling, so while GPS is fresh the tilt
-      comes from the GPS acceleration measurement alone;
+    * the core's vehicle preset (``mpo_ahrs._core.vehicle_preset``; a log's "flight" is the
+      aircraft): a car's GPS course is its heading and its body velocity forward, an aircraft's
+      course is its track and its tilt comes from the GPS acceleration while GPS is fresh, and
+      the MPO's ``q_scale`` per vehicle; a log's ``gps_course_is_heading`` overrides the preset's;
     * a magnetometer the reader flags as uncalibrated (``mag_calibrated`` false) is not used;
     * the declination (degrees east in ``meta["declination_deg"]``) turns magnetic heading
       into true heading.
     """
-    vehicle = meta.get("vehicle", "unknown")
-    course_is_heading = bool(meta.get("gps_course_is_heading", vehicle == "car"))
-    s: dict[str, Any] = {
-        "gps_course_is_heading": course_is_heading,
-        "body_velocity": "forward" if vehicle == "car" else "gps",
-        "accel_when_gps": vehicle != "flight",
-    }
+    s: dict[str, Any] = _preset(meta, estimator)
+    s["gps_course_is_heading"] = bool(meta.get("gps_course_is_heading", s["gps_course_is_heading"]))
     if meta.get("declination_deg") is not None:
         s["declination"] = math.radians(float(meta["declination_deg"]))
     if meta.get("mag_calibrated") is False:
         # A reader that found the magnetometer uncalibrated (UMN Thor): heading then comes from
         # GPS, as in the onboard GPS/INS, unless the user passes a calibration.
         s["use_mag"] = False
-    if estimator == "mpo" and vehicle in MPO_Q_SCALE:
-        s["q_scale"] = MPO_Q_SCALE[vehicle]
     return s
 
 
@@ -91,8 +85,9 @@ def calibration_settings(cal: Any, estimator: str = "ekf", meta: Mapping[str, An
     # A calibrated magnetometer is used even where the log flags the raw one as uncalibrated.
     if isinstance(cal, HarmonicCalibration):
         out: dict[str, Any] = {"use_mag": True, "heading_correction": [float(c) for c in cal.coefficients]}
-        if estimator == "mpo" and (meta or {}).get("vehicle") == "flight":
-            out["heading_noise"] = MPO_HARMONIC_FLIGHT_HEADING_NOISE
+        heading_noise = _preset(meta or {}, estimator, harmonic=True).get("heading_noise")
+        if heading_noise is not None:
+            out["heading_noise"] = heading_noise
         return out
     return {"use_mag": True, **(FIELD_GATE if estimator in ("ekf", "mpo") else {})}
 

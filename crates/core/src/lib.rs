@@ -6,7 +6,8 @@
 //! Layout: [`math`] (scalar functions, rotations, kinematics), [`model`] (measurements, noise),
 //! [`aiding`] (GPS aiding, disturbance detection, gates), [`filter`] (the per-sample filters),
 //! [`observer`] (the MPO's gain design), [`linalg`] (the design's dense linear algebra),
-//! [`calib`] (magnetometer calibration), [`driver`] (running a filter over streams), [`flags`].
+//! [`calib`] (magnetometer calibration), [`driver`] (running a filter over streams), [`flags`],
+//! [`presets`] (vehicle settings).
 //!
 //! Features: without any, the per-sample filters (EKF, ESKF), the measurement models, the
 //! harmonic calibration and the driver build with neither `std` nor an allocator; `alloc` adds
@@ -29,3 +30,4 @@ pub mod linalg;
 #[cfg(feature = "design")]
 pub mod observer;
 pub mod calib;
+pub mod presets;

@@ -17,6 +17,7 @@ use mpo_ahrs_core::filter::error_state::esmpo::{Esmpo, EsmpoSettings};
 use mpo_ahrs_core::filter::euler::mpo::{Mpo, MpoSettings};
 use mpo_ahrs_core::observer::design::{GainPolicy, GainStats};
 use mpo_ahrs_core::model::noise::NoiseSettings;
+use mpo_ahrs_core::presets::Vehicle;
 use nalgebra::Vector3;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
@@ -312,8 +313,12 @@ fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResu
     Ok(true)
 }
 
+fn body_velocity_name(b: BodyVelocity) -> &'static str {
+    if b == BodyVelocity::Forward { "forward" } else { "gps" }
+}
+
 fn aiding_special_to_dict(d: &Bound<'_, PyDict>, a: &Aiding) -> PyResult<()> {
-    d.set_item("body_velocity", if a.body_velocity == BodyVelocity::Forward { "forward" } else { "gps" })?;
+    d.set_item("body_velocity", body_velocity_name(a.body_velocity))?;
     d.set_item("heading_correction", PyList::new(d.py(), a.heading_correction)?)
 }
 
@@ -539,7 +544,39 @@ estimator_class!(
     mpo_stats
 );
 
+/// The keyword settings of the core's vehicle preset `vehicle` ("car", "aircraft" or its log name
+/// "flight", "unknown") for `estimator` ("ekf", "mpo", "eskf", "esmpo"): the aiding entries that
+/// depend on the vehicle and, for the MPO, its `q_scale` and, when `harmonic` (a harmonic
+/// magnetometer calibration is applied), its heading weight `heading_noise`.
+#[pyfunction]
+#[pyo3(signature = (vehicle, estimator, harmonic = false))]
+fn vehicle_preset<'py>(py: Python<'py>, vehicle: &str, estimator: &str, harmonic: bool) -> PyResult<Bound<'py, PyDict>> {
+    let v = Vehicle::from_name(vehicle).ok_or_else(|| {
+        let names: Vec<&str> = Vehicle::ALL.iter().map(|(n, _)| *n).collect();
+        PyValueError::new_err(format!("unknown vehicle {vehicle:?}; choose one of: {}", names.join(", ")))
+    })?;
+    if !["ekf", "mpo", "eskf", "esmpo"].contains(&estimator) {
+        return Err(PyValueError::new_err(format!("unknown estimator {estimator:?}; choose one of: ekf, mpo, eskf, esmpo")));
+    }
+    let a = v.aiding(Aiding::default());
+    let d = PyDict::new(py);
+    d.set_item("gps_course_is_heading", a.gps_course_is_heading)?;
+    d.set_item("body_velocity", body_velocity_name(a.body_velocity))?;
+    d.set_item("accel_when_gps", a.accel_when_gps)?;
+    if estimator == "mpo" {
+        if let Some(q) = v.mpo_q_scale() {
+            d.set_item("q_scale", q)?;
+        }
+        if let Some(h) = v.mpo_harmonic_heading_noise().filter(|_| harmonic) {
+            d.set_item("heading_noise", h)?;
+        }
+    }
+    Ok(d)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(vehicle_preset, m)?)?;
+    m.add("VEHICLES", Vehicle::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
     m.add_class::<PyEkf>()?;
     m.add_class::<PyMpo>()?;
     let fl = PyDict::new(m.py());
