@@ -64,7 +64,7 @@ def _attitude(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     roll, pitch, yaw = 0.2 * np.sin(wr * t), 0.1 * np.sin(wp * t), wy * t
     droll, dpitch = 0.2 * wr * np.cos(wr * t), 0.1 * wp * np.cos(wp * t)
     sf, cf, st, ct = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
-    # Body rates from Euler rates (inverse of SYSTEM.md (4)).
+    # Body rates from Euler rates (inverse of the paper's (4)).
     omega = np.column_stack([droll - wy * st, dpitch * cf + wy * sf * ct, -dpitch * sf + wy * cf * ct])
     return omega, _dcm_zyx(roll, pitch, yaw)
 

@@ -14,7 +14,7 @@ TABRIZ = (38.08, 46.29, 1350.0)
 
 
 def test_tabriz_field_matches_scenarios():
-    # SCENARIOS.md: about 26.4 N, 2.7 E, 39.9 D uT, declination +5.8 deg, at the WMM2025 epoch.
+    # docs/simulator.md: about 26.4 N, 2.7 E, 39.9 D uT, declination +5.8 deg, at the WMM2025 epoch.
     f = earth_field(*TABRIZ, 2025.0)
     assert f.model.endswith("WMM_2025.COF")
     np.testing.assert_allclose(f.field_ned, [26.4, 2.7, 39.9], atol=2.0)

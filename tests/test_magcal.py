@@ -24,7 +24,7 @@ from mpo_ahrs.magcal import (
 
 DEG = math.pi / 180.0
 TRUE_COEF = np.array([0.2153, 0.1001, -0.2616, 0.0725, -0.0400])  # the paper's (56) plus an E
-EARTH_NED = np.array([26.4, 2.7, 39.9])  # uT, SCENARIOS.md site
+EARTH_NED = np.array([26.4, 2.7, 39.9])  # uT, docs/simulator.md site
 SOFT = np.array([[1.06, 0.05, -0.03], [0.05, 0.95, 0.07], [-0.03, 0.07, 1.02]])
 HARD = np.array([12.0, -8.5, 17.0])
 

@@ -1,4 +1,4 @@
-"""The Model Predictive Observer theory (SYSTEM.md 7) against independent scipy computations.
+"""The Model Predictive Observer theory (docs/theory.md) against independent scipy computations.
 
 - the CARE solver against ``scipy.linalg.solve_continuous_are``;
 - Kautz networks orthonormal by ``scipy.linalg.solve_continuous_lyapunov``;

@@ -27,7 +27,7 @@ def test_euler_to_dcm_is_zyx_intrinsic_like_scipy():
 
 
 def test_euler_to_dcm_matches_system_md_closed_form_entry():
-    # SYSTEM.md (3): C[0,1] = sφ sθ cψ − cφ sψ, C[2,0] = −sθ.
+    # the paper's (3): C[0,1] = sφ sθ cψ − cφ sψ, C[2,0] = −sθ.
     c = R.euler_to_dcm(0.3, -0.4, 2.0)
     assert c[0, 1] == pytest.approx(np.sin(0.3) * np.sin(-0.4) * np.cos(2.0) - np.cos(0.3) * np.sin(2.0))
     assert c[2, 0] == pytest.approx(-np.sin(-0.4))

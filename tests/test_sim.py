@@ -1,7 +1,7 @@
 """The car/flight simulator: determinism, exact self-consistency of the truth and the ideal sensors
 (checked with independent computations: scipy rotations, a quaternion-exponential strapdown
 integrator written here, numerical differentiation/integration), the scenario rules of
-SCENARIOS.md, and the statistics of the sensor error models."""
+docs/simulator.md, and the statistics of the sensor error models."""
 
 from __future__ import annotations
 

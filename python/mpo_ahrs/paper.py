@@ -320,13 +320,12 @@ def _gain_us(repeats: int = 20) -> dict[str, float]:
     weighted by the core's default noise model: the paper's "higher computational cost", measured
     where it arises rather than through whole runs on a shared machine."""
     from . import _core
-    from .estimate import MPO_Q_SCALE
 
     s = _core.PyMpo().settings()
     f = np.zeros((6, 6))
     f[:3, 3:] = -np.eye(3)
     h = np.hstack([np.eye(3), np.zeros((3, 3))])
-    q = MPO_Q_SCALE["flight"] * np.diag([s["gyro_noise"] ** 2] * 3 + [s["bias_walk"] ** 2] * 3)
+    q = _core.vehicle_preset("aircraft", "mpo")["q_scale"] * np.diag([s["gyro_noise"] ** 2] * 3 + [s["bias_walk"] ** 2] * 3)
     r = np.diag([s["tilt_noise"] ** 2] * 2 + [s["heading_noise"] ** 2])
     cost = {}
     for label, (_, design) in RUNS["flight"].items():

@@ -1,26 +1,33 @@
 //! mpo-ahrs core: attitude and heading estimation without allocation or I/O in per-sample paths.
 //!
-//! Conventions (SYSTEM.md section 2): navigation frame NED, body frame FRD, Z-Y-X Euler angles
+//! Conventions (docs/theory.md): navigation frame NED, body frame FRD, Z-Y-X Euler angles
 //! (yaw, pitch, roll), Hamilton quaternions scalar first, body-to-navigation; SI units.
+//!
+//! Layout: [`math`] (scalar functions, rotations, kinematics), [`model`] (measurements, noise),
+//! [`aiding`] (GPS aiding, disturbance detection, gates), [`filter`] (the per-sample filters),
+//! [`observer`] (the MPO's gain design), [`linalg`] (the design's dense linear algebra),
+//! [`calib`] (magnetometer calibration), [`driver`] (running a filter over streams), [`flags`],
+//! [`presets`] (vehicle settings).
+//!
+//! Features: without any, the per-sample filters (EKF, ESKF), the measurement models, the
+//! harmonic calibration and the driver build with neither `std` nor an allocator; `alloc` adds
+//! the ellipsoid calibration, `design` (implies `alloc`) the MPO's gain design and the two MPOs,
+//! which design their gain online; `std` (default, with `design`) uses the platform's libm.
 #![cfg_attr(not(feature = "std"), no_std)]
 
-mod fmath;
-pub mod settings;
-pub mod rotation;
-pub mod kinematics;
-pub mod measurement;
+#[cfg(feature = "alloc")]
+extern crate alloc;
+
+pub mod math;
+pub mod ranges;
+pub mod model;
 pub mod aiding;
-pub mod euler_filter;
-pub mod ekf;
-pub mod mpo;
+pub mod flags;
 pub mod driver;
+pub mod filter;
+#[cfg(feature = "design")]
 pub mod linalg;
-pub mod kautz;
-pub mod mpc;
-pub mod magcal;
-pub mod disturbance;
-pub mod eskf;
-#[cfg(feature = "std")]
-pub mod model_mpo;
-#[cfg(feature = "std")]
-pub mod esmpo;
+#[cfg(feature = "design")]
+pub mod observer;
+pub mod calib;
+pub mod presets;

@@ -6,14 +6,18 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use mpo_ahrs_core::aiding::BodyVelocity;
-use mpo_ahrs_core::disturbance::DisturbanceSettings;
+use mpo_ahrs_core::aiding::gps::BodyVelocity;
+use mpo_ahrs_core::aiding::disturbance::DisturbanceSettings;
 use mpo_ahrs_core::driver::{run_with, Estimator, Output, Streams};
-use mpo_ahrs_core::ekf::{Ekf, EkfSettings};
-use mpo_ahrs_core::eskf::{es_flags, EsSettings, Eskf};
-use mpo_ahrs_core::esmpo::{Esmpo, EsmpoSettings};
-use mpo_ahrs_core::mpo::{GainPolicy, GainStats, Mpo, MpoSettings};
-use mpo_ahrs_core::settings::NoiseSettings;
+use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::filter::error_state::eskf::Eskf;
+use mpo_ahrs_core::filter::error_state::EsSettings;
+use mpo_ahrs_core::flags;
+use mpo_ahrs_core::filter::error_state::esmpo::{Esmpo, EsmpoSettings};
+use mpo_ahrs_core::filter::euler::mpo::{Mpo, MpoSettings};
+use mpo_ahrs_core::observer::design::{GainPolicy, GainStats};
+use mpo_ahrs_core::model::noise::NoiseSettings;
+use mpo_ahrs_core::presets::Vehicle;
 use nalgebra::Vector3;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
@@ -285,7 +289,7 @@ macro_rules! settings_table {
     };
 }
 
-type Aiding = mpo_ahrs_core::aiding::AidingSettings;
+type Aiding = mpo_ahrs_core::aiding::gps::AidingSettings;
 
 /// The aiding settings that are not plain numbers or flags.
 fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
@@ -309,8 +313,12 @@ fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResu
     Ok(true)
 }
 
+fn body_velocity_name(b: BodyVelocity) -> &'static str {
+    if b == BodyVelocity::Forward { "forward" } else { "gps" }
+}
+
 fn aiding_special_to_dict(d: &Bound<'_, PyDict>, a: &Aiding) -> PyResult<()> {
-    d.set_item("body_velocity", if a.body_velocity == BodyVelocity::Forward { "forward" } else { "gps" })?;
+    d.set_item("body_velocity", body_velocity_name(a.body_velocity))?;
     d.set_item("heading_correction", PyList::new(d.py(), a.heading_correction)?)
 }
 
@@ -536,11 +544,43 @@ estimator_class!(
     mpo_stats
 );
 
+/// The keyword settings of the core's vehicle preset `vehicle` ("car", "aircraft" or its log name
+/// "flight", "unknown") for `estimator` ("ekf", "mpo", "eskf", "esmpo"): the aiding entries that
+/// depend on the vehicle and, for the MPO, its `q_scale` and, when `harmonic` (a harmonic
+/// magnetometer calibration is applied), its heading weight `heading_noise`.
+#[pyfunction]
+#[pyo3(signature = (vehicle, estimator, harmonic = false))]
+fn vehicle_preset<'py>(py: Python<'py>, vehicle: &str, estimator: &str, harmonic: bool) -> PyResult<Bound<'py, PyDict>> {
+    let v = Vehicle::from_name(vehicle).ok_or_else(|| {
+        let names: Vec<&str> = Vehicle::ALL.iter().map(|(n, _)| *n).collect();
+        PyValueError::new_err(format!("unknown vehicle {vehicle:?}; choose one of: {}", names.join(", ")))
+    })?;
+    if !["ekf", "mpo", "eskf", "esmpo"].contains(&estimator) {
+        return Err(PyValueError::new_err(format!("unknown estimator {estimator:?}; choose one of: ekf, mpo, eskf, esmpo")));
+    }
+    let a = v.aiding(Aiding::default());
+    let d = PyDict::new(py);
+    d.set_item("gps_course_is_heading", a.gps_course_is_heading)?;
+    d.set_item("body_velocity", body_velocity_name(a.body_velocity))?;
+    d.set_item("accel_when_gps", a.accel_when_gps)?;
+    if estimator == "mpo" {
+        if let Some(q) = v.mpo_q_scale() {
+            d.set_item("q_scale", q)?;
+        }
+        if let Some(h) = v.mpo_harmonic_heading_noise().filter(|_| harmonic) {
+            d.set_item("heading_noise", h)?;
+        }
+    }
+    Ok(d)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(vehicle_preset, m)?)?;
+    m.add("VEHICLES", Vehicle::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
     m.add_class::<PyEkf>()?;
     m.add_class::<PyMpo>()?;
     let fl = PyDict::new(m.py());
-    use mpo_ahrs_core::driver::flags as f;
+    use mpo_ahrs_core::flags as f;
     for (name, bit) in [
         ("ACCEL_USED", f::ACCEL_USED),
         ("ACCEL_REJECTED", f::ACCEL_REJECTED),
@@ -648,7 +688,7 @@ fn register_error_state(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEskf>()?;
     m.add_class::<PyEsmpo>()?;
     let fl = m.getattr("FLAGS")?;
-    for (name, bit) in [("REST", es_flags::REST), ("MAG_DISTURBED", es_flags::MAG_DISTURBED), ("MAG_NEW_FIELD", es_flags::MAG_NEW_FIELD)] {
+    for (name, bit) in [("REST", flags::REST), ("MAG_DISTURBED", flags::MAG_DISTURBED), ("MAG_NEW_FIELD", flags::MAG_NEW_FIELD)] {
         fl.set_item(name, bit)?;
     }
     Ok(())

@@ -1,5 +1,5 @@
 //! The generic Model Predictive Observer correction over a linearised model `(F, G, H)`, used
-//! by the error-state MPO ([`crate::esmpo`]) and meant for the Euler-angle MPO as well.
+//! by the error-state MPO ([`crate::filter::error_state::esmpo`]) and meant for the Euler-angle MPO as well.
 //!
 //! [`ModelMpo`] holds a model `ẋ = F x + G w`, `y = H x + v` with weights `Q_c` (of `w`) and
 //! `R` (continuous-time, of `v`; diagonal), designs the gain `L = K_mpc(Fᵀ, Hᵀ, G Q_c Gᵀ, R)ᵀ`
@@ -12,12 +12,52 @@
 //! the attitude through `−[f̄×]`) has the same exact solution in matrix form
 //! ([`vector_gain`](ModelMpo::vector_gain)). Buffers are allocated once; a gain computation
 //! reuses them.
-#![cfg(feature = "std")]
-
 use nalgebra::DMatrix;
 
-use crate::mpc::{MpcDesign, MpcError, ObserverWorkspace};
-use crate::mpo::{GainPolicy, GainStats};
+use crate::math::fmath::{exp, fabs, sqrt};
+
+use crate::observer::mpc::{MpcDesign, MpcError, ObserverWorkspace};
+
+/// When the gain is recomputed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GainPolicy {
+    /// At every IMU step (the paper). In this AHRS the accelerometer is a measurement at every
+    /// IMU sample, so "at each measurement" is this policy.
+    EveryStep,
+    /// At most once per period (s), e.g. once per GPS epoch.
+    Periodic(f64),
+    /// When the linearisation `F` (or a measurement interval) has changed by more than this
+    /// relative Frobenius norm since the last computation, or, for a new `H`, the measurements'
+    /// information by more than this relative amount, weighted by the design's covariance
+    /// (`ModelMpo`'s on-change test).
+    OnChange(f64),
+}
+
+/// Gain statistics of a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GainStats {
+    pub computed: u64,
+    pub failed: u64,
+}
+
+/// Design channels: roll, pitch, heading (direct angle measurements), then the two observable
+/// directions of the GPS acceleration ([`gps_plane`]).
+/// Checks the MPO design settings shared by the Euler-angle and error-state MPOs: horizon `T_p`
+/// (s), Kautz terms `N`, exponential weight `alpha` (1/s), `q_scale` and the gain policy.
+pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, policy: GainPolicy) -> Result<(), &'static str> {
+    if terms == 0 || terms > 40 {
+        return Err("terms must be between 1 and 40");
+    }
+    crate::ranges::check_ranges(
+        &[(horizon, "horizon must be positive (s)"), (q_scale, "q_scale must be positive")],
+        &[(alpha, "alpha must be non-negative (1/s)")],
+    )?;
+    match policy {
+        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("gain_param (the gain period of gain_policy 'periodic') must be positive (s)"),
+        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("gain_param (the relative tolerance of gain_policy 'on-change') must be non-negative"),
+        _ => Ok(()),
+    }
+}
 
 /// A linearised model with its MPO gain (module docs).
 #[derive(Clone, Debug)]
@@ -97,9 +137,9 @@ impl ModelMpo {
             GainPolicy::Periodic(period) => self.since + dt >= period,
             GainPolicy::OnChange(tol) => {
                 // Without a temporary matrix.
-                let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt();
+                let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| sqrt(a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>());
                 let dr = (0..self.r.nrows())
-                    .map(|i| (self.r[(i, i)] / self.r_last[(i, i)] - 1.0).abs())
+                    .map(|i| fabs(self.r[(i, i)] / self.r_last[(i, i)] - 1.0))
                     .fold(0.0, f64::max);
                 if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) || dr > tol {
                     return true;
@@ -137,7 +177,7 @@ impl ModelMpo {
         // ‖P^½ X P^½‖² = tr(P X P X) for symmetric X, without the square root of P.
         let weighted = |x: &DMatrix<f64>| {
             let px = &self.p * x;
-            (&px * &px).trace().max(0.0).sqrt()
+            sqrt((&px * &px).trace().max(0.0))
         };
         let base = weighted(&last);
         if base > 0.0 {
@@ -229,7 +269,7 @@ impl ModelMpo {
             return;
         }
         let ell = self.l[(i, j)] * scale;
-        let factor = if ell * dt > 1e-9 { (1.0 - (-ell * dt).exp()) / ell } else { dt };
+        let factor = if ell * dt > 1e-9 { (1.0 - exp(-ell * dt)) / ell } else { dt };
         for (k, o) in out.iter_mut().enumerate() {
             *o = (self.l[(k, j)] * scale) * (nu * factor);
         }

@@ -5,10 +5,9 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::fmath::sqrt;
-use crate::fmath::{cos, sin};
-use crate::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
-use crate::rotation::{wrap_2pi, EulerTrig, SinCos};
+use crate::math::fmath::{cos, fabs, sin, sqrt};
+use crate::model::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
+use crate::math::rotation::{wrap_2pi, EulerTrig, SinCos};
 
 /// How the body-frame velocity used for acceleration compensation is formed from GPS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,6 +36,9 @@ pub struct AidingSettings {
     pub accel_soft: f64,
     /// Remove the kinematic acceleration estimated from GPS before levelling.
     pub accel_compensation: bool,
+    /// The body velocity for the kinematic acceleration: "forward", `(V, 0, 0)` with `V` the GPS
+    /// ground speed (a car without side slip), or "gps", the GPS velocity rotated into the body at
+    /// each fix and held until the next (keeps an aircraft's crab and climb).
     pub body_velocity: BodyVelocity,
     /// GPS data older than this no longer aids (compensation and course), s.
     pub gps_timeout: f64,
@@ -46,8 +48,8 @@ pub struct AidingSettings {
     pub gps_course_is_heading: bool,
     /// Magnetic declination added to the magnetic heading, rad (east positive).
     pub declination: f64,
-    /// Harmonic (swinging) calibration `[A, B, C, D, E]`, rad, applied to the magnetic heading
-    /// by SYSTEM.md (15); zeros for none.
+    /// Harmonic (swinging) calibration `[A, B, C, D, E]`, rad, added to the magnetic heading ψ as
+    /// `A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`; zeros for none.
     pub heading_correction: [f64; 5],
     /// Use the magnetometer at all.
     pub use_mag: bool,
@@ -84,7 +86,7 @@ impl AidingSettings {
     /// `accel_reject` of gravity. Roll and pitch from a sample in free fall or a shock are
     /// arbitrary (a zero reading gives roll 180°), so the estimators do not start from one.
     pub fn can_level(&self, f: &Vector3<f64>) -> bool {
-        (f.norm() - self.gravity).abs() <= self.accel_reject
+        fabs(f.norm() - self.gravity) <= self.accel_reject
     }
 
     /// Checks every value, naming the first invalid one.
@@ -103,7 +105,7 @@ impl AidingSettings {
             return Err("heading_correction must be 5 finite numbers (rad)");
         }
         // A declination beyond ±π rad is not an angle east of north but one given in degrees.
-        if !(self.declination.abs() <= core::f64::consts::PI) {
+        if !(fabs(self.declination) <= core::f64::consts::PI) {
             return Err("declination must be within ±π rad (east positive; was it given in degrees?)");
         }
         if self.gravity <= 0.0 {
@@ -319,7 +321,7 @@ impl Aiding {
                 compensated = true;
             }
         }
-        let dev = (fc.norm() - self.settings.gravity).abs();
+        let dev = fabs(fc.norm() - self.settings.gravity);
         if dev > self.settings.accel_reject {
             return None;
         }
@@ -353,7 +355,7 @@ impl Aiding {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rotation::{dcm_from_euler, Euler};
+    use crate::math::rotation::{dcm_from_euler, Euler};
 
     #[test]
     fn compensation_levels_a_turning_car() {
@@ -397,7 +399,7 @@ mod tests {
         let g = 9.80665;
         let truth = dcm_from_euler(&Euler::new(0.2, -0.1, 0.7));
         let phi = Vector3::new(0.004, -0.003, 0.01);
-        let est = (Matrix3::identity() - crate::rotation::skew(&phi)) * truth;
+        let est = (Matrix3::identity() - crate::math::rotation::skew(&phi)) * truth;
         let f_b = truth.transpose() * (a_n - Vector3::new(0.0, 0.0, g));
         let mut a = Aiding::new(AidingSettings { gravity: g, ..Default::default() });
         let v0 = Vector3::new(10.0, 0.0, 0.0);

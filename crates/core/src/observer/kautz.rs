@@ -1,4 +1,4 @@
-//! Orthonormal Kautz networks (SYSTEM.md 7.3, paper (37)-(41)).
+//! Orthonormal Kautz networks (docs/theory.md, paper (37)-(41)).
 //!
 //! A network for the stable poles `p_1, ..., p_r` (real poles and complex-conjugate pairs) is a
 //! state-space form `K(t) = e^{A_k t} K(0)` of `N` functions (one per real pole, two per pair)
@@ -21,9 +21,12 @@
 //! (numerator `(s − p)` dropped), which is not orthonormal.
 //!
 //! Available with the `std` feature only (dynamically sized matrices need an allocator).
-#![cfg(feature = "std")]
+
+use alloc::vec;
+use alloc::vec::Vec;
 
 use crate::linalg::{self, Expm, LinalgError};
+use crate::math::fmath::sqrt;
 use core::fmt;
 use nalgebra::{Complex, DMatrix, DVector};
 
@@ -114,15 +117,15 @@ pub fn build_network_into(poles: &[Pole], a: &mut DMatrix<f64>, k0: &mut DVector
         match *pole {
             Pole::Real(p) => {
                 a[(row, row)] = -p;
-                k0[row] = (2.0 * p).sqrt();
+                k0[row] = sqrt(2.0 * p);
             }
             Pole::Pair { alpha, beta } => {
                 let b = 2.0 * alpha;
-                let sc = (alpha * alpha + beta * beta).sqrt();
+                let sc = sqrt(alpha * alpha + beta * beta);
                 a[(row, row)] = -b;
                 a[(row, row + 1)] = -sc;
                 a[(row + 1, row)] = sc;
-                k0[row] = (2.0 * b).sqrt();
+                k0[row] = sqrt(2.0 * b);
             }
         }
         // Coupling to all earlier functions: −B_i B_j^T, i.e. −k0[r] k0[c] for c < row.
@@ -270,7 +273,7 @@ pub fn classical_kautz(poles: &[Pole]) -> Result<Vec<Rational>, KautzError> {
 }
 
 /// The paper's printed (37): as [`classical_kautz`] but with the all-pass numerators dropped
-/// (`1/(s + p)` in place of `(s − p)/(s + p)`). Kept to demonstrate the erratum (SYSTEM.md 10,
+/// (`1/(s + p)` in place of `(s − p)/(s + p)`). Kept to demonstrate the erratum (docs/theory.md,
 /// item 6): these functions are not orthonormal.
 pub fn paper_printed_kautz(poles: &[Pole]) -> Result<Vec<Rational>, KautzError> {
     kautz_functions(poles, false)
@@ -286,14 +289,14 @@ fn kautz_functions(poles: &[Pole], all_pass_numerator: bool) -> Result<Vec<Ratio
         pole.validate()?;
         match *pole {
             Pole::Real(p) => {
-                out.push(prefix.times(&[(2.0 * p).sqrt()], &[p, 1.0]));
+                out.push(prefix.times(&[sqrt(2.0 * p)], &[p, 1.0]));
                 let num: &[f64] = if all_pass_numerator { &[-p, 1.0] } else { &[1.0] };
                 prefix = prefix.times(num, &[p, 1.0]);
             }
             Pole::Pair { alpha, beta } => {
                 let c = alpha * alpha + beta * beta;
-                let gamma = c.sqrt();
-                let k = (2.0 * alpha).sqrt();
+                let gamma = sqrt(c);
+                let k = sqrt(2.0 * alpha);
                 let den = [c, 2.0 * alpha, 1.0];
                 out.push(prefix.times(&[k * gamma, k], &den));
                 out.push(prefix.times(&[-k * gamma, k], &den));
@@ -353,7 +356,7 @@ mod tests {
         let gr = frequency_gram(&|s| restored.iter().map(|f| f.eval(s)).collect(), 3, 2.0);
         let gp = frequency_gram(&|s| printed.iter().map(|f| f.eval(s)).collect(), 3, 2.0);
         assert!(identity_error(&gr) < 1e-10, "restored: {gr}");
-        // SYSTEM.md 7.3: off-diagonal 0.31 (K1, K2), diagonal 0.18 (K2, K3).
+        // docs/theory.md: off-diagonal 0.31 (K1, K2), diagonal 0.18 (K2, K3).
         assert!((gp[(0, 1)] - 0.31).abs() < 5e-3, "{gp}");
         assert!((gp[(1, 1)] - 0.18).abs() < 5e-3 && (gp[(2, 2)] - 0.18).abs() < 5e-3, "{gp}");
         assert!(identity_error(&gp) > 0.3);

@@ -1,10 +1,10 @@
-//! Attitude kinematics: the Euler-angle rates of SYSTEM.md (4) with their Jacobians, and exact
+//! Attitude kinematics: the Euler-angle rates of the paper's (4) with their Jacobians, and exact
 //! strapdown propagation by the exponential map.
 
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
-use crate::fmath::cos;
-use crate::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, SinCos};
+use crate::math::fmath::{cos, fabs};
+use crate::math::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, SinCos};
 
 /// Smallest |cos(pitch)| used in the Euler rates: below it (|pitch| within about 0.06° of 90°)
 /// the rates and Jacobians are evaluated at this bound and flagged as saturated, so that they
@@ -20,14 +20,14 @@ pub struct EulerRates {
 
 #[inline]
 fn safe_cos_pitch(c: f64) -> (f64, bool) {
-    if c.abs() < MIN_COS_PITCH {
+    if fabs(c) < MIN_COS_PITCH {
         (MIN_COS_PITCH.copysign(c), true)
     } else {
         (c, false)
     }
 }
 
-/// The matrix `E(phi, theta)` with `[phi_dot, theta_dot, psi_dot] = E * omega` (SYSTEM.md (4)).
+/// The matrix `E(phi, theta)` with `[phi_dot, theta_dot, psi_dot] = E * omega` (the paper's (4)).
 pub fn rate_matrix(e: &Euler) -> (Matrix3<f64>, bool) {
     let (em, _, sat) = linearisation(e, &Vector3::zeros());
     (em, sat)
@@ -71,7 +71,7 @@ pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<f64>) 
 /// Whether `pitch` is within the band next to ±90° where the Euler rates are saturated.
 #[inline]
 pub fn pitch_saturated(pitch: f64) -> bool {
-    cos(pitch).abs() < MIN_COS_PITCH
+    fabs(cos(pitch)) < MIN_COS_PITCH
 }
 
 /// Exact strapdown step: `q ⊗ exp(omega dt / 2)` for a body rate constant over `dt`,
@@ -91,7 +91,7 @@ pub fn propagate_euler(e: &Euler, omega: &Vector3<f64>, dt: f64) -> Euler {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rotation::{quat_angle_between, wrap_pi};
+    use crate::math::rotation::{quat_angle_between, wrap_pi};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -1,6 +1,6 @@
-//! The paper's Model Predictive Observer (SYSTEM.md section 7) on the Euler-angle state: the
+//! The paper's Model Predictive Observer (docs/theory.md) on the Euler-angle state: the
 //! [`EulerFilter`] with a gain from the continuous-time MPC of the dual system, the input
-//! expanded in Kautz functions placed at the LQR poles ([`crate::mpc`]).
+//! expanded in Kautz functions placed at the LQR poles ([`crate::observer::mpc`]).
 //!
 //! Gain: at the linearisation `F = [[J, −E], [0, 0]]` (`J` the Jacobian of the Euler rates,
 //! `E` the rate matrix; only the angle block without bias states), five measurement channels:
@@ -16,7 +16,7 @@
 //! zero). Otherwise, e.g. on an aircraft whose accelerometer levelling stops while GPS aids, the
 //! design counts on a tilt measurement that never comes and the GPS gain stays weak.
 //!
-//! Sampled data (SYSTEM.md 7.5): a measurement of state `i` with innovation `ν` held over its
+//! Sampled data (docs/theory.md): a measurement of state `i` with innovation `ν` held over its
 //! interval `Δ` drives `ẋ = L_i (y − x_i)`, whose exact solution is `x += L_i ν (1 − e^{−ℓΔ})/ℓ`
 //! with `ℓ = L_ii`: the correction never overshoots (`x_i` moves by at most `ν`), for any
 //! sampling interval, unlike a raw `Δ L ν`; the GPS acceleration, a vector, by the matrix form
@@ -31,34 +31,21 @@
 //! on the ground with GPS but no heading yet) every GPS acceleration was gated out.
 //!
 //! The gain design under the recomputation policy and the sampled-data correction are those of
-//! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::esmpo`]).
+//! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::filter::error_state::esmpo`]).
 
 use nalgebra::{Matrix2x6, Matrix3x6, Matrix6, Matrix6x2, Matrix6x3, RowVector3, Vector2, Vector3, Vector6};
 #[cfg(test)]
 use nalgebra::Matrix3;
 
-use crate::driver::flags;
-use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
-use crate::ekf::propagate_covariance;
-use crate::kinematics::linearisation;
-use crate::model_mpo::ModelMpo;
-use crate::mpc::MpcDesign;
-use crate::rotation::Euler;
-
-/// When the gain is recomputed.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum GainPolicy {
-    /// At every IMU step (the paper). In this AHRS the accelerometer is a measurement at every
-    /// IMU sample, so "at each measurement" is this policy.
-    EveryStep,
-    /// At most once per period (s), e.g. once per GPS epoch.
-    Periodic(f64),
-    /// When the linearisation `F` (or a measurement interval) has changed by more than this
-    /// relative Frobenius norm since the last computation, or, for a new `H`, the measurements'
-    /// information by more than this relative amount, weighted by the design's covariance
-    /// (`ModelMpo`'s on-change test).
-    OnChange(f64),
-}
+use crate::flags;
+use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
+use crate::filter::kalman::forget_heading;
+use crate::filter::euler::ekf::propagate_covariance;
+use crate::math::fmath::{cos, sin};
+use crate::math::kinematics::linearisation;
+use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
+use crate::observer::mpc::MpcDesign;
+use crate::math::rotation::Euler;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MpoSettings {
@@ -73,6 +60,10 @@ pub struct MpoSettings {
     /// and leaves the biases unobserved; weighting shifts every mode by `α`, so that `α T_p ≥ 5`
     /// puts the horizon beyond five weighted time constants while keeping the LQR limit.
     pub alpha: f64,
+    /// When the gain is recomputed, as the settings `gain_policy` and `gain_param`: "every-step"
+    /// (every IMU sample, as in the paper), "periodic" (every `gain_param` s) or "on-change" (when
+    /// the linearisation, a measurement interval or the measurements' information has changed by
+    /// more than the relative tolerance `gain_param`).
     pub policy: GainPolicy,
     /// Multiplier of the process weight `Q` (the noise-based `FilterSettings`) in the design:
     /// the MPO's tuning knob between smoothing (small) and tracking (large).
@@ -99,23 +90,6 @@ impl MpoSettings {
     }
 }
 
-/// Checks the MPO design settings shared by the Euler-angle and error-state MPOs: horizon `T_p`
-/// (s), Kautz terms `N`, exponential weight `alpha` (1/s), `q_scale` and the gain policy.
-pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, policy: GainPolicy) -> Result<(), &'static str> {
-    if terms == 0 || terms > 40 {
-        return Err("terms must be between 1 and 40");
-    }
-    crate::settings::check_ranges(
-        &[(horizon, "horizon must be positive (s)"), (q_scale, "q_scale must be positive")],
-        &[(alpha, "alpha must be non-negative (1/s)")],
-    )?;
-    match policy {
-        GainPolicy::Periodic(p) if !(p.is_finite() && p > 0.0) => Err("gain_param (the gain period of gain_policy 'periodic') must be positive (s)"),
-        GainPolicy::OnChange(t) if !(t.is_finite() && t >= 0.0) => Err("gain_param (the relative tolerance of gain_policy 'on-change') must be non-negative"),
-        _ => Ok(()),
-    }
-}
-
 /// The MPO.
 pub type Mpo = EulerFilter<MpoCorrection>;
 
@@ -126,15 +100,6 @@ impl Mpo {
     }
 }
 
-/// Gain statistics of a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct GainStats {
-    pub computed: u64,
-    pub failed: u64,
-}
-
-/// Design channels: roll, pitch, heading (direct angle measurements), then the two observable
-/// directions of the GPS acceleration ([`gps_plane`]).
 const GPS_ROWS: core::ops::Range<usize> = 3..5;
 const CHANNELS: usize = 5;
 /// Measurement kinds, each with its weight and presence: tilt (channels 0, 1), heading (2), GPS
@@ -182,7 +147,7 @@ pub struct MpoCorrection {
 impl MpoCorrection {
     fn new(s: &MpoSettings) -> Self {
         let n = if s.filter.noise.gyro_bias { 6 } else { 3 };
-        let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::mpc::PoleChoice::Lqr };
+        let design = MpcDesign { horizon: s.horizon, terms: s.terms, alpha: s.alpha, poles: crate::observer::mpc::PoleChoice::Lqr };
         let mut model = ModelMpo::new(n, n, CHANNELS, design, s.policy);
         for i in 0..3 {
             model.h[(i, i)] = 1.0;
@@ -332,10 +297,10 @@ fn gps_plane(h: &Matrix3x6<f64>, yaw: f64) -> Option<nalgebra::Matrix2x3<f64>> {
     // One sign for `f̄`'s direction, so the axes do not flip between epochs.
     let u = if u[2] < 0.0 { -u.normalize() } else { u.normalize() };
     let along = |a: Vector3<f64>| a - u * u.dot(&a);
-    let mut a1 = along(Vector3::new(yaw.cos(), yaw.sin(), 0.0));
+    let mut a1 = along(Vector3::new(cos(yaw), sin(yaw), 0.0));
     if a1.norm_squared() < 1e-6 {
         // `f̄` along the heading (never with gravity about): the lateral axis instead.
-        a1 = along(Vector3::new(-yaw.sin(), yaw.cos(), 0.0));
+        a1 = along(Vector3::new(-sin(yaw), cos(yaw), 0.0));
     }
     let a1 = a1.normalize();
     let a2 = u.cross(&a1);
@@ -451,7 +416,7 @@ mod tests {
         }
     }
 
-    /// SYSTEM.md 7.5: the sampled observer's error dynamics over one measurement period,
+    /// docs/theory.md: the sampled observer's error dynamics over one measurement period,
     /// `C^j Φ^k` (k IMU steps of `Φ = e^{F dt}`, j corrections `C = Π_i (I − g_i e_iᵀ)` with the
     /// exact sampled gains), have spectral radius below 1 for IMU rates 50-1000 Hz and
     /// measurement rates 1-1000 Hz, at linearisations along a turning, climbing trajectory.
@@ -505,7 +470,7 @@ mod tests {
     #[test]
     fn gps_acceleration_alone_observes_heading_in_turns() {
         use crate::linalg::expm;
-        use crate::rotation::{dcm_from_euler, skew};
+        use crate::math::rotation::{dcm_from_euler, skew};
         let g = 9.80665;
         for &(bank, rate, unit) in &[(0.0, 0.0, 2), (0.5, 0.15, 1), (-0.8, -0.3, 1)] {
             let s = MpoSettings { q_scale: 100.0, ..Default::default() };
@@ -542,7 +507,7 @@ mod tests {
     /// The mean specific force (NED) and the GPS acceleration's `H = −[f̄×] M` in a
     /// coordinated turn at the attitude `e`.
     fn turn_h(e: &Euler) -> (Vector3<f64>, Matrix3x6<f64>) {
-        use crate::rotation::{dcm_from_euler, skew};
+        use crate::math::rotation::{dcm_from_euler, skew};
         let f_n = dcm_from_euler(e) * Vector3::new(0.0, 0.0, -9.80665 / e.roll.cos());
         let (st, ct, sp, cp) = (e.pitch.sin(), e.pitch.cos(), e.yaw.sin(), e.yaw.cos());
         let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);

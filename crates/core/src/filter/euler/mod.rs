@@ -1,25 +1,35 @@
 //! The Euler-angle attitude filter of the paper (state `x = (phi, theta, psi, b_x, b_y, b_z)`),
 //! generic over how a measurement corrects the state: the EKF's covariance-based correction
-//! ([`crate::ekf`]) or the Model Predictive Observer's gain ([`crate::mpo`]).
+//! ([`crate::filter::euler::ekf`]) or the Model Predictive Observer's gain ([`crate::filter::euler::mpo`]).
 //!
 //! Everything else is shared here: exact propagation of the mean through the quaternion
 //! exponential (no forward-Euler error at high rates, no singularity at ±90°), initialisation
-//! from the first accelerometer/magnetometer samples, the measurements of [`crate::aiding`]
+//! from the first accelerometer/magnetometer samples, the measurements of [`crate::aiding::gps`]
 //! (levelled roll/pitch, calibrated heading, GPS course, GPS acceleration), wrapped angle
 //! innovations, and innovation gating. With `gyro_bias = false` the bias states stay at zero:
 //! the paper's 3-state filter.
 
+pub mod ekf;
+// The MPO designs its gain online, again whenever the linearisation has changed enough
+// (`GainPolicy`), with the heap-based design of `observer`; a fixed precomputed gain would be
+// another filter (no longer following the attitude-dependent model), so it needs `design`.
+#[cfg(feature = "design")]
+pub mod mpo;
+
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::aiding::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
-use crate::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
-use crate::driver::{flags, Estimator, Output};
-use crate::fmath::sqrt;
-use crate::kinematics::{linearisation_sin_cos, propagate_quat};
-use crate::rotation::euler_from_quat_near;
-use crate::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
-use crate::rotation::{skew, wrap_pi, Euler, EulerTrig};
-use crate::settings::NoiseSettings;
+use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
+use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
+use crate::aiding::gate::CountGate;
+use crate::driver::{Estimator, Output};
+use crate::filter::lifecycle::{initial_covariance, Lifecycle};
+use crate::flags;
+use crate::math::fmath::sqrt;
+use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
+use crate::math::rotation::euler_from_quat_near;
+use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
+use crate::math::rotation::{skew, wrap_pi, Euler, EulerTrig};
+use crate::model::noise::NoiseSettings;
 
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
@@ -60,7 +70,7 @@ impl FilterSettings {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
         self.noise.validate()?;
-        crate::settings::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
+        crate::ranges::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
     }
 }
 
@@ -74,7 +84,7 @@ pub trait Correction {
     /// rate `w`; returns status flags (e.g. a failed gain computation).
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
     /// [`predict`](Self::predict) given the linearisation `(E, J)` of the Euler kinematics at
-    /// `e` and `w` ([`crate::kinematics::linearisation`]), which the filter has evaluated
+    /// `e` and `w` ([`crate::math::kinematics::linearisation`]), which the filter has evaluated
     /// already; by default it is evaluated again.
     fn predict_linearised(&mut self, s: &FilterSettings, e: &Euler, _em: &Matrix3<f64>, _j: &Matrix3<f64>, w: &Vector3<f64>, dt: f64) -> u32 {
         self.predict(s, e, w, dt)
@@ -92,38 +102,6 @@ pub trait Correction {
     /// arriving every `dt_meas` seconds; `None` if it cannot be used.
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
 }
-
-/// Drops the correlations of the heading and sets its variance: after the heading was set
-/// outright it carries no relation to the other states.
-pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
-    for j in 0..6 {
-        p[(2, j)] = 0.0;
-        p[(j, 2)] = 0.0;
-    }
-    p[(2, 2)] = var;
-}
-
-/// Consecutive-rejection counter of one gated measurement channel.
-#[derive(Clone, Copy, Debug, Default)]
-struct Gate {
-    rejected: u32,
-}
-
-impl Gate {
-    /// Whether a squared Mahalanobis distance `m2` passes; counts rejections.
-    fn pass(&mut self, m2: f64, sigma: f64, recover: u32) -> bool {
-        if sigma <= 0.0 || m2 <= sigma * sigma || self.rejected >= recover {
-            self.rejected = 0;
-            true
-        } else {
-            self.rejected += 1;
-            false
-        }
-    }
-}
-
-/// Initial tilt uncertainty (rad) when the first samples show motion.
-const MOVING_START_TILT_SIGMA: f64 = 0.5;
 
 const TILT: usize = 0;
 const HEADING: usize = 1;
@@ -162,13 +140,11 @@ pub struct EulerFilter<C: Correction> {
     corr: C,
     x: Vector6<f64>,
     t: f64,
-    initialised: bool,
-    heading_set: bool,
-    pending_mag: Option<Vector3<f64>>,
+    life: Lifecycle,
     mag_monitor: MagMonitor,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
-    gates: [Gate; 4],
+    gates: [CountGate; 4],
     intervals: [Interval; 3],
     flags: u32,
     /// Sines and cosines of the attitude, brought up to date where they are needed.
@@ -184,12 +160,10 @@ impl<C: Correction> EulerFilter<C> {
             corr,
             x: Vector6::zeros(),
             t: 0.0,
-            initialised: false,
-            heading_set: false,
-            pending_mag: None,
+            life: Lifecycle::default(),
             mag_monitor: MagMonitor::default(),
             rate: Vector3::zeros(),
-            gates: [Gate::default(); 4],
+            gates: [CountGate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
             flags: 0,
             trig: EulerTrig::new(&Euler::default()),
@@ -220,22 +194,14 @@ impl<C: Correction> EulerFilter<C> {
 
     fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let (roll, pitch) = tilt_from_accel(accel);
-        let s = &self.s;
-        let (mut ti, hi, bi) = (s.noise.init_tilt_sigma, s.noise.init_heading_sigma, s.noise.init_bias_sigma);
-        // Started while moving: the levelled attitude may be off by the acceleration's tilt,
-        // so it must not be trusted enough to gate out the measurements that correct it.
-        if (accel.norm() - s.aiding.gravity).abs() > 0.5 || gyro.norm() > 0.1 {
-            ti = ti.max(MOVING_START_TILT_SIGMA);
-        }
         // The gyro bias (zero at the start) is kept by a restart after an IMU outage: a slow
         // quantity that the outage does not change.
         self.x = Vector6::new(roll, pitch, 0.0, self.x[3], self.x[4], self.x[5]);
-        let bias_var = if s.noise.gyro_bias { bi * bi } else { 0.0 };
-        let p0 = Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var));
+        let p0 = initial_covariance(&self.s.noise, self.s.aiding.gravity, gyro, accel);
         self.corr.init(&self.s, &p0);
         self.t = t;
-        self.initialised = true;
-        if let Some(m) = self.pending_mag.take() {
+        self.life.initialised = true;
+        if let Some(m) = self.life.pending_mag.take() {
             let (hx, hy) = horizontal_field(&m, roll, pitch);
             if has_heading(hx, hy, m.norm_squared()) {
                 self.set_heading(self.aiding.heading(&m, roll, pitch));
@@ -248,7 +214,7 @@ impl<C: Correction> EulerFilter<C> {
     fn set_heading(&mut self, yaw: f64) {
         self.x[2] = wrap_pi(yaw);
         self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
-        self.heading_set = true;
+        self.life.heading_set = true;
     }
 
     fn apply(&mut self, dx: &Vector6<f64>) {
@@ -303,13 +269,10 @@ impl<C: Correction> EulerFilter<C> {
 impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let dt = t - self.t;
-        if self.initialised && dt > self.s.max_imu_gap {
-            // The motion during the outage is unknown: start afresh as at the start.
-            self.initialised = false;
-            self.heading_set = false;
+        if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
             self.flags |= flags::IMU_GAP;
         }
-        if !self.initialised {
+        if !self.life.initialised {
             if self.s.aiding.can_level(accel) {
                 self.initialise(t, gyro, accel);
             }
@@ -373,8 +336,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         if !self.s.aiding.use_mag {
             return;
         }
-        if !self.initialised {
-            self.pending_mag = Some(*mag);
+        if self.life.hold_mag(mag) {
             return;
         }
         let dt_mag = self.intervals[HEADING].tick(t);
@@ -391,7 +353,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         } else {
             MagVerdict::Accepted
         };
-        if !self.heading_set {
+        if !self.life.heading_set {
             self.set_heading(yaw);
             return;
         }
@@ -412,11 +374,11 @@ impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
         let c_nb = self.trig().dcm().transpose();
         let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
-        if !self.initialised {
+        if !self.life.initialised {
             return;
         }
         let dt_gps = self.intervals[COURSE].tick(t);
-        if !self.heading_set && !self.s.aiding.use_mag {
+        if !self.life.heading_set && !self.s.aiding.use_mag {
             // Without a magnetometer the course starts the heading: exactly for a car, within the
             // crab angle for an aircraft, whose GPS acceleration updates then refine it.
             if let Some(c) = self.aiding.latest_course(t) {
@@ -448,10 +410,10 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let e = self.euler();
         let q = self.trig().quat();
         let mut f = core::mem::take(&mut self.flags);
-        if !self.initialised {
+        if !self.life.initialised {
             f |= flags::NOT_INITIALISED;
         }
-        if !self.heading_set {
+        if !self.life.heading_set {
             f |= flags::HEADING_UNINITIALISED;
         }
         let p = self.corr.covariance();

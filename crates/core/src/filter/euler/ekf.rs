@@ -1,4 +1,4 @@
-//! The paper's Extended Kalman Filter baseline (SYSTEM.md section 6) on Euler angles, with
+//! The paper's Extended Kalman Filter baseline (docs/theory.md) on Euler angles, with
 //! optional gyroscope-bias states: the [`EulerFilter`] with a covariance-based correction.
 //!
 //! The covariance is propagated with the Jacobian of the Euler kinematics (4) (blockwise, since
@@ -9,9 +9,11 @@
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
-use crate::euler_filter::{forget_heading, Correction, EulerFilter, FilterSettings};
-use crate::kinematics::linearisation;
-use crate::rotation::Euler;
+use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
+use crate::filter::kalman::{forget_heading, vector_update};
+use crate::math::fmath::sqrt;
+use crate::math::kinematics::linearisation;
+use crate::math::rotation::Euler;
 
 /// EKF settings: the noise statistics of [`FilterSettings`].
 pub type EkfSettings = FilterSettings;
@@ -70,7 +72,7 @@ fn cap_angle_variances(p: &mut Matrix6<f64>) {
     for i in 0..3 {
         let v = p[(i, i)];
         if v > MAX_ANGLE_VAR {
-            let k = (MAX_ANGLE_VAR / v).sqrt();
+            let k = sqrt(MAX_ANGLE_VAR / v);
             for j in 0..6 {
                 p[(i, j)] *= k;
                 p[(j, i)] *= k;
@@ -119,13 +121,7 @@ impl Correction for KalmanCorrection {
     }
 
     fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
-        let pht = self.p * h.transpose();
-        let s = h * pht + Matrix3::identity() * r;
-        let s_inv = s.try_inverse()?;
-        let k = pht * s_inv;
-        self.p -= k * s * k.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        Some(k * nu)
+        vector_update(&mut self.p, h, nu, r)
     }
 }
 
@@ -133,10 +129,10 @@ impl Correction for KalmanCorrection {
 mod tests {
     use super::*;
     use crate::driver::{run, Output, Streams};
-    use crate::rotation::wrap_pi;
-    use crate::settings::NoiseSettings;
-    use crate::kinematics::propagate_quat;
-    use crate::rotation::{dcm_from_quat, euler_from_quat};
+    use crate::math::rotation::wrap_pi;
+    use crate::model::noise::NoiseSettings;
+    use crate::math::kinematics::propagate_quat;
+    use crate::math::rotation::{dcm_from_quat, euler_from_quat};
     use nalgebra::Quaternion;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
@@ -191,7 +187,7 @@ mod tests {
         let mut s = 0.0;
         for (o, q) in out[from..].iter().zip(&truth[from..]) {
             let qe = Quaternion::new(o.quat[0], o.quat[1], o.quat[2], o.quat[3]);
-            let a = crate::rotation::quat_angle_between(&qe, q);
+            let a = crate::math::rotation::quat_angle_between(&qe, q);
             s += a * a;
         }
         (s / (out.len() - from) as f64).sqrt()

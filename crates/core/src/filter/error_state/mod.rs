@@ -1,0 +1,626 @@
+//! All-attitude error-state (multiplicative) estimators: the quaternion is the state, the filter
+//! estimates its small error `φ` (a rotation vector in NED, `q_true = exp(φ/2) ⊗ q`) and the
+//! gyro-bias error `δb` (body, rad/s). [`ErrorStateFilter`] is generic over how a measurement
+//! corrects them: the error-state Kalman filter ([`Eskf`], covariance-based) or the error-state
+//! Model Predictive Observer ([`crate::filter::error_state::esmpo::Esmpo`], Kautz/LQR gain of the same model).
+//!
+//! Model: `φ̇ = −C δb − C n_g`, `δḃ = n_b` (`C = C_b^n`, white gyro noise `n_g`, bias walk
+//! `n_b`), well conditioned at every attitude, unlike the Euler-angle form near pitch ±90°.
+//! The mean is propagated exactly (`q ⊗ exp(ω dt / 2)`, [`propagate_quat`]).
+//!
+//! Measurements (all expressed as the NED error they observe, so `H` is a unit row or a 3×6
+//! block):
+//!
+//! - gravity direction: the rotation taking the estimated direction of the specific force in
+//!   NED to straight up is an exact measurement of the tilt part `(φ_N, φ_E)` at any attitude.
+//!   The specific force is levelled by [`Aiding::tilt`] when GPS is fresh (kinematic
+//!   acceleration removed), rotated into NED with the estimate and low-passed there
+//!   (`accel_lp_tau`): it averages to gravity when the velocity is bounded. The filter's state
+//!   is rotated with every attitude correction, so it always refers to the current estimate.
+//!   The noise is inflated with the deviation of the filtered norm from `g`; beyond
+//!   `accel_reject` the update is skipped until `accel_recover_time` has passed
+//!   ([`crate::aiding::disturbance`]);
+//! - magnetometer, heading only (default): the innovation is the heading of the field in the
+//!   estimated NED frame against the calibrated reference ([`Aiding::heading`]), observing `φ_D`
+//!   alone, and the update leaves the tilt rows out, so a disturbed field can never tilt roll
+//!   and pitch; or, with `mag_vector`, the whole field direction against the learned reference
+//!   (dip and declination), where the field is trusted. Samples whose norm or dip disagree with
+//!   the learned field are rejected; a new field that stays consistent is accepted after
+//!   `mag_accept_time`;
+//! - at rest (detected from gyro and accelerometer), the low-passed gyro reading measures the
+//!   bias directly;
+//! - GPS: the course over ground as heading (when it is one) and the lag-free GPS acceleration
+//!   measurement `Δv/Δt − g − mean(C f) = φ × f̄_n` ([`crate::aiding::gps::VelocityDelta`]).
+
+pub mod eskf;
+// Designs its gain online like the Euler MPO (see `filter::euler`), hence `design`.
+#[cfg(feature = "design")]
+pub mod esmpo;
+
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
+
+use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
+use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
+use crate::aiding::gate::TimeoutGate;
+use crate::driver::{Estimator, Output};
+use crate::filter::lifecycle::{initial_covariance, Lifecycle};
+use crate::flags;
+use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
+use crate::math::kinematics::propagate_quat;
+use crate::model::measurement::{has_heading, tilt_from_accel};
+use crate::model::noise::NoiseSettings;
+use crate::math::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
+
+/// Noise model and measurement handling of the error-state estimators. For the EKF these are
+/// noise statistics; for the MPO the weights `Q` and `R` of its design, in the same units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EsSettings {
+    pub aiding: AidingSettings,
+    pub disturbance: DisturbanceSettings,
+    pub noise: NoiseSettings,
+    /// Time constant of the low-pass filter of the specific force in NED, s (0: each sample
+    /// as it is). Rotated into NED with the estimate, the specific force averages to gravity
+    /// whenever the velocity stays bounded (hand-held motion, vibration), so the filtered
+    /// direction measures the tilt without the acceleration that corrupts single samples.
+    pub accel_lp_tau: f64,
+    /// Use the whole magnetic field direction (tilt and heading) instead of the heading alone.
+    pub mag_vector: bool,
+    /// A channel rejected by the gate for this long, s, is accepted again.
+    pub gate_timeout: f64,
+    /// The output attitude is the estimate carried ahead by this time, s, at the rate of the
+    /// latest gyro sample as integrated (bias-corrected; 0: the estimate itself). It compensates a known latency of the
+    /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
+    /// to the reference system): causal, and the filter's own state is not changed.
+    pub output_lead: f64,
+    /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
+    /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
+    pub max_imu_gap: f64,
+}
+
+impl Default for EsSettings {
+    fn default() -> Self {
+        Self {
+            aiding: AidingSettings::default(),
+            disturbance: DisturbanceSettings::default(),
+            noise: NoiseSettings { gyro_noise: 0.005, tilt_noise: 0.08, heading_noise: 0.2, gate_sigma: 0.0, ..Default::default() },
+            accel_lp_tau: 3.0,
+            mag_vector: false,
+            gate_timeout: 2.0,
+            output_lead: 0.0,
+            max_imu_gap: 1.0,
+        }
+    }
+}
+
+impl EsSettings {
+    /// The settings with the disturbance settings changed by `f`.
+    pub fn with_disturbance(mut self, f: impl FnOnce(&mut DisturbanceSettings)) -> Self {
+        f(&mut self.disturbance);
+        self
+    }
+
+    /// Checks every value, naming the first invalid one.
+    pub fn validate(&self) -> Result<(), &'static str> {
+        self.aiding.validate()?;
+        self.disturbance.validate()?;
+        self.noise.validate()?;
+        crate::ranges::check_ranges(
+            &[(self.max_imu_gap, "max_imu_gap must be positive (s)")],
+            &[
+                (self.accel_lp_tau, "accel_lp_tau must be non-negative (s)"),
+                (self.gate_timeout, "gate_timeout must be non-negative (s)"),
+                (self.output_lead, "output_lead must be non-negative (s)"),
+            ],
+        )
+    }
+}
+
+/// Error-state indices: `φ_N, φ_E, φ_D` (rad, NED), then the gyro bias (rad/s, body).
+pub use crate::filter::kalman::HEADING;
+pub const BIAS: usize = 3;
+
+/// How measurements correct the error state: the part in which the ESKF and the ESMPO differ.
+pub trait EsCorrection {
+    /// Starts from the initial covariance `p0`.
+    fn init(&mut self, s: &EsSettings, p0: &Matrix6<f64>);
+    /// The heading was set outright with variance `var`: forget its correlations.
+    fn reset_heading(&mut self, var: f64);
+    /// Time update over `dt` at the attitude `c_bn` (before the step); returns status flags.
+    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> u32;
+    /// Whether the heading is observed (a magnetometer or course has been seen): the MPO's
+    /// design depends on it.
+    fn set_heading_observed(&mut self, observed: bool);
+    /// Covariance used for gating and reported as uncertainty.
+    fn covariance(&self) -> &Matrix6<f64>;
+    /// Error-state increment for a direct measurement of state `i` with innovation `nu`,
+    /// variance `r`, arriving every `dt_meas` s, at the attitude `c_bn`. With `keep_tilt` the
+    /// tilt states `φ_N, φ_E` are left as they are.
+    #[allow(clippy::too_many_arguments)]
+    fn scalar(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt_meas: f64, keep_tilt: bool) -> Vector6<f64>;
+    /// Increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`; `None` if it
+    /// cannot be used.
+    fn vector(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
+}
+
+/// The unit specific-force direction (body) whose roll and pitch (by [`tilt_from_accel`]) are
+/// `roll`, `pitch`: the exact inverse, so a levelled tilt from [`Aiding::tilt`] gives back the
+/// levelled direction.
+#[inline]
+fn up_direction(roll: f64, pitch: f64) -> Vector3<f64> {
+    let (sf, cf, st, ct) = (sin(roll), cos(roll), sin(pitch), cos(pitch));
+    Vector3::new(st, -sf * ct, -cf * ct)
+}
+
+/// The tilt error `(φ_N, φ_E)` (rad) that rotates the direction `u` (unit, NED) onto straight up
+/// `(0, 0, −1)`, exactly: `|φ|` is the angle between them.
+#[inline]
+fn tilt_error(u: &Vector3<f64>) -> (f64, f64) {
+    // u × (0, 0, −1) = (−u_E, u_N, 0): horizontal, so the error has no heading part.
+    let (ax, ay) = (-u[1], u[0]);
+    let s = sqrt(ax * ax + ay * ay);
+    let c = -u[2];
+    // angle / s, by the series of atan(x)/x in x = s/c where it converges fast (errors below
+    // 2°, x² < 1.3e-3: eight terms leave a remainder below 1e-23), atan2 beyond.
+    const INV_ODD: [f64; 8] = [1.0, 1.0 / 3.0, 1.0 / 5.0, 1.0 / 7.0, 1.0 / 9.0, 1.0 / 11.0, 1.0 / 13.0, 1.0 / 15.0];
+    let ratio = if c > 0.0 && s < 0.035 * c {
+        let c_inv = 1.0 / c;
+        let x = s * c_inv;
+        let x2 = x * x;
+        // Four terms suffice below x = 1/128 (remainder below 2e-17), the usual case.
+        let terms = if x2 <= 1.0 / 16384.0 { &INV_ODD[..4] } else { &INV_ODD[..] };
+        let series = terms.iter().rev().fold(0.0, |acc, k| k - x2 * acc);
+        series * c_inv
+    } else if s < 1e-300 {
+        1.0
+    } else {
+        atan2(s, c) / s
+    };
+    (ax * ratio, ay * ratio)
+}
+
+/// Heading of the body x axis, rad (for the course measurement; undefined when pointing up).
+#[inline]
+fn heading_of(c_bn: &Matrix3<f64>) -> f64 {
+    atan2(c_bn[(1, 0)], c_bn[(0, 0)])
+}
+
+const TILT_GATE: usize = 0;
+const MAG_GATE: usize = 1;
+const COURSE_GATE: usize = 2;
+const GPS_ACCEL_GATE: usize = 3;
+
+/// When the heading is unobserved its error is a pure gyro random walk; its variance is capped
+/// at this (rad²) so that the reported sigma stays meaningful (about 180°).
+const MAX_HEADING_VAR: f64 = core::f64::consts::PI * core::f64::consts::PI;
+
+#[derive(Clone, Debug)]
+pub struct ErrorStateFilter<C: EsCorrection> {
+    s: EsSettings,
+    aiding: Aiding,
+    corr: C,
+    q: Quaternion<f64>,
+    c_bn: Matrix3<f64>,
+    bias: Vector3<f64>,
+    t: f64,
+    t_mag: f64,
+    t_gps: f64,
+    life: Lifecycle,
+    gates: [TimeoutGate; 4],
+    rest: RestDetector,
+    /// Low-passed specific force in the estimated NED frame, m/s^2.
+    f_n_lp: Vector3<f64>,
+    /// Latest bias-corrected body rate, rad/s.
+    rate: Vector3<f64>,
+    accel_rejection: AccelRejection,
+    mag_monitor: MagMonitor,
+    flags: u32,
+    /// The Euler angles of the last output, the reference for the next.
+    out_reference: EulerReference,
+    /// Sine and cosine of the declination.
+    declination: SinCos,
+}
+
+impl<C: EsCorrection> ErrorStateFilter<C> {
+    pub fn with_correction(settings: EsSettings, corr: C) -> Result<Self, &'static str> {
+        settings.validate()?;
+        // The accelerometer bound is applied here (with its recovery timeout), so the aiding
+        // only levels and inflates the noise.
+        let aiding = AidingSettings { accel_reject: f64::MAX, ..settings.aiding };
+        Ok(Self {
+            s: settings,
+            aiding: Aiding::new(aiding),
+            corr,
+            q: Quaternion::identity(),
+            c_bn: Matrix3::identity(),
+            bias: Vector3::zeros(),
+            t: 0.0,
+            t_mag: f64::NAN,
+            t_gps: f64::NAN,
+            life: Lifecycle::default(),
+            gates: [TimeoutGate::default(); 4],
+            rest: RestDetector::default(),
+            f_n_lp: Vector3::zeros(),
+            rate: Vector3::zeros(),
+            accel_rejection: AccelRejection::default(),
+            mag_monitor: MagMonitor::default(),
+            flags: 0,
+            out_reference: EulerReference::default(),
+            declination: SinCos::of(settings.aiding.declination),
+        })
+    }
+
+    pub fn settings(&self) -> &EsSettings {
+        &self.s
+    }
+
+    pub fn correction(&self) -> &C {
+        &self.corr
+    }
+
+    /// Body-to-NED attitude.
+    pub fn quat(&self) -> &Quaternion<f64> {
+        &self.q
+    }
+
+    pub fn gyro_bias(&self) -> &Vector3<f64> {
+        &self.bias
+    }
+
+    pub fn covariance(&self) -> &Matrix6<f64> {
+        self.corr.covariance()
+    }
+
+    fn set_quat(&mut self, q: Quaternion<f64>) {
+        self.q = q * (1.0 / q.norm());
+        self.c_bn = dcm_from_quat(&self.q);
+    }
+
+    /// As [`set_quat`](Self::set_quat) for a quaternion that is already unit.
+    fn set_unit_quat(&mut self, q: Quaternion<f64>) {
+        self.q = q;
+        self.c_bn = dcm_from_quat(&self.q);
+    }
+
+    fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let (roll, pitch) = tilt_from_accel(accel);
+        let p0 = initial_covariance(&self.s.noise, self.s.aiding.gravity, gyro, accel);
+        self.set_quat(quat_from_euler(&Euler::new(roll, pitch, 0.0)));
+        self.f_n_lp = self.c_bn * accel;
+        self.corr.init(&self.s, &p0);
+        self.t = t;
+        self.life.initialised = true;
+        if let Some(m) = self.life.pending_mag.take() {
+            let m_n = self.c_bn * m;
+            if has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
+                let nu = self.mag_heading_innovation(&m, &m_n);
+                self.set_heading(nu);
+            }
+        }
+    }
+
+    /// Rotates the estimate about the vertical by `dpsi` (rad), the heading set outright.
+    fn set_heading(&mut self, dpsi: f64) {
+        self.rotate(&Vector3::new(0.0, 0.0, dpsi));
+        self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
+        self.life.heading_set = true;
+        self.corr.set_heading_observed(true);
+    }
+
+    /// Corrects the attitude by the NED rotation `phi`, and with it the NED specific-force
+    /// filter, whose samples were rotated with the uncorrected attitude.
+    fn rotate(&mut self, phi: &Vector3<f64>) {
+        self.rotate_by(&quat_exp(phi));
+    }
+
+    /// [`rotate`](Self::rotate) by an error-state correction: the quaternion `(1, φ/2)`
+    /// normalised, the Gibbs (Rodrigues) form of the small rotation, equal to `exp(φ/2)` up to
+    /// `|φ|³/12` in angle (below 1e-7 rad for a correction of 0.01 rad) and free of
+    /// trigonometric functions on the per-sample path.
+    fn correct_attitude(&mut self, phi: &Vector3<f64>) {
+        let h = phi * 0.5;
+        let r = Quaternion::new(1.0, h[0], h[1], h[2]);
+        self.rotate_by(&(r * (1.0 / r.norm())));
+    }
+
+    fn rotate_by(&mut self, r: &Quaternion<f64>) {
+        self.set_quat(r * self.q);
+        // v' = v + 2w (u × v) + 2 u × (u × v) for the unit quaternion (w, u).
+        let u = Vector3::new(r.i, r.j, r.k);
+        let uv = u.cross(&self.f_n_lp);
+        self.f_n_lp += uv * (2.0 * r.w) + u.cross(&uv) * 2.0;
+    }
+
+    fn apply(&mut self, dx: &Vector6<f64>) {
+        self.correct_attitude(&Vector3::new(dx[0], dx[1], dx[2]));
+        if self.s.noise.gyro_bias {
+            self.bias += Vector3::new(dx[3], dx[4], dx[5]);
+        }
+    }
+
+    fn euler(&self) -> Euler {
+        euler_from_dcm(&self.c_bn)
+    }
+
+    /// Heading error `φ_D` (rad) observed by the field `m` (body), `m_n = C m`: the declination
+    /// minus the heading of the field in the estimated NED frame, at every attitude. With a
+    /// harmonic heading correction it is the calibrated heading of [`Aiding::heading`] minus
+    /// the estimate's: `Aiding::heading` compensates the tilt with the estimate's own roll and
+    /// pitch, so without a correction the two are the same quantity.
+    fn mag_heading_innovation(&self, m: &Vector3<f64>, m_n: &Vector3<f64>) -> f64 {
+        if self.s.aiding.heading_correction == [0.0; 5] {
+            // The field's heading is close to the declination whenever the estimate is good.
+            let dec = self.s.aiding.declination;
+            wrap_pi(dec - atan2_near(m_n[1], m_n[0], dec, self.declination))
+        } else {
+            let e = self.euler();
+            wrap_pi(self.aiding.heading(m, e.roll, e.pitch) - e.yaw)
+        }
+    }
+
+    /// Gated sequential update of the tilt states from a NED tilt error.
+    fn measure_tilt(&mut self, t: f64, nu: (f64, f64), r: f64, dt: f64) -> bool {
+        let p = self.corr.covariance();
+        let m2 = if self.s.noise.gate_sigma > 0.0 { nu.0 * nu.0 / (p[(0, 0)] + r) + nu.1 * nu.1 / (p[(1, 1)] + r) } else { 0.0 };
+        if !self.gates[TILT_GATE].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
+            return false;
+        }
+        let dx = self.corr.scalar(&self.s, &self.c_bn, 0, nu.0, r, dt, false);
+        // The second component is measured after the first was applied: its linear innovation
+        // drops by what the first moved it.
+        let dx2 = self.corr.scalar(&self.s, &self.c_bn, 1, nu.1 - dx[1], r, dt, false);
+        self.apply(&(dx + dx2));
+        true
+    }
+
+    /// Gated heading update that leaves the tilt alone.
+    fn measure_heading(&mut self, t: f64, nu: f64, r: f64, dt: f64, gate: usize) -> bool {
+        let m2 = if self.s.noise.gate_sigma > 0.0 { nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r) } else { 0.0 };
+        if !self.gates[gate].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
+            return false;
+        }
+        let dx = self.corr.scalar(&self.s, &self.c_bn, HEADING, nu, r, dt, true);
+        self.apply(&dx);
+        true
+    }
+
+    /// Gated vector update `nu ≈ H δx`.
+    fn measure_vector(&mut self, t: f64, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64, gate: usize) -> bool {
+        let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
+        let Some(s_inv) = sm.try_inverse() else { return false };
+        let m2 = (nu.transpose() * s_inv * nu)[0];
+        if !self.gates[gate].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
+            return false;
+        }
+        match self.corr.vector(&self.s, &self.c_bn, h, nu, r, dt) {
+            Some(dx) => {
+                self.apply(&dx);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] φ`.
+    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+        let mut h = Matrix3x6::zeros();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n)));
+        let sv = self.s.noise.course_noise / d.dt;
+        let r = 2.0 * sv * sv + self.s.noise.accel_meas_noise * self.s.noise.accel_meas_noise;
+        self.measure_vector(t, &h, &d.nu, r, d.dt, GPS_ACCEL_GATE)
+    }
+
+    /// The whole field direction against the reference: `m_ref = exp(φ) m̂_n`, so
+    /// `m_ref − m̂_n = −[m̂_n×] φ` (unit vectors).
+    fn measure_mag_vector(&mut self, t: f64, m: &Vector3<f64>, dip: f64, dt: f64) -> bool {
+        let m_n = self.c_bn * m;
+        let u = m_n / m_n.norm();
+        let dec = self.s.aiding.declination;
+        let reference = Vector3::new(cos(dip) * cos(dec), cos(dip) * sin(dec), sin(dip));
+        let mut h = Matrix3x6::zeros();
+        h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&u)));
+        let r = self.s.noise.heading_noise * self.s.noise.heading_noise;
+        self.measure_vector(t, &h, &(reference - u), r, dt, MAG_GATE)
+    }
+}
+
+/// Interval since the previous sample of a stream (s), or `fallback` for the first one.
+#[inline]
+fn interval(t: f64, last: f64, fallback: f64) -> f64 {
+    let d = t - last;
+    if d.is_finite() && d > 0.0 {
+        d
+    } else {
+        fallback
+    }
+}
+
+impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
+    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+        let dt = t - self.t;
+        if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
+            // `initialise` leaves the gyro bias as it is.
+            self.corr.set_heading_observed(false);
+            self.flags |= flags::IMU_GAP;
+        }
+        if !self.life.initialised {
+            if self.s.aiding.can_level(accel) {
+                self.initialise(t, gyro, accel);
+            }
+            return;
+        }
+        let w = gyro - self.bias;
+        self.rate = w;
+        if dt > 0.0 {
+            self.flags |= self.corr.predict(&self.s, &self.c_bn, dt);
+            self.set_unit_quat(propagate_quat(&self.q, &w, dt));
+        }
+        self.t = t;
+        let dt_meas = if dt > 0.0 { dt } else { 0.01 };
+        // The specific force in NED: levelled by the aiding while GPS is fresh (the levelled
+        // direction at the magnitude of gravity: the aiding gives the direction only), the
+        // sample itself otherwise (the aiding would return its direction unchanged).
+        let f_n = if self.aiding.gps_fresh(t) {
+            // Roll and pitch feed the aiding's along-track compensation.
+            let e = self.euler();
+            self.aiding.tilt(t, &w, accel, e.roll, e.pitch).map(|tilt| {
+                if tilt.compensated {
+                    self.flags |= flags::ACCEL_COMPENSATED;
+                    self.c_bn * up_direction(tilt.roll, tilt.pitch) * self.s.aiding.gravity
+                } else {
+                    self.c_bn * accel
+                }
+            })
+        } else {
+            Some(self.c_bn * accel)
+        };
+        match f_n {
+            Some(f_n) => {
+                let k = dt_meas / (self.s.accel_lp_tau + dt_meas);
+                self.f_n_lp += (f_n - self.f_n_lp) * k;
+                let norm = self.f_n_lp.norm();
+                let dev = fabs(norm - self.s.aiding.gravity);
+                if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
+                    let soft = dev / self.s.aiding.accel_soft;
+                    let r = self.s.noise.tilt_noise * self.s.noise.tilt_noise * (1.0 + soft * soft);
+                    if self.measure_tilt(t, tilt_error(&(self.f_n_lp * (1.0 / norm))), r, dt_meas) {
+                        self.flags |= flags::ACCEL_USED;
+                    } else {
+                        self.flags |= flags::ACCEL_GATED;
+                    }
+                } else {
+                    self.flags |= flags::ACCEL_REJECTED;
+                }
+            }
+            None => self.flags |= flags::ACCEL_REJECTED,
+        }
+        // A GPS ground speed above `gps_min_speed` says the vehicle is not at rest, whatever the
+        // gyro and accelerometer show (an aircraft in calm straight flight, a car cruising).
+        if self.s.noise.gyro_bias && self.s.disturbance.rest_detection && self.aiding.latest_course(t).is_none() {
+            if let Some(w_rest) = self.rest.update(&self.s.disturbance, t, dt_meas, gyro, accel) {
+                let r = self.s.disturbance.rest_bias_noise * self.s.disturbance.rest_bias_noise;
+                let mut total = Vector6::zeros();
+                for k in 0..3 {
+                    let nu = w_rest[k] - self.bias[k] - total[BIAS + k];
+                    total += self.corr.scalar(&self.s, &self.c_bn, BIAS + k, nu, r, dt_meas, false);
+                }
+                self.apply(&total);
+                self.flags |= flags::REST;
+            }
+        }
+        // Samples before the first fix would be dropped at that fix: not summed at all.
+        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
+            self.aiding.accumulate(accel, &self.c_bn);
+        }
+    }
+
+    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>) {
+        if !self.s.aiding.use_mag {
+            return;
+        }
+        if self.life.hold_mag(mag) {
+            return;
+        }
+        let dt = interval(t, self.t_mag, 0.01);
+        self.t_mag = t;
+        let m_n = self.c_bn * mag;
+        if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
+            self.flags |= flags::MAG_DISTURBED;
+            return;
+        }
+        let verdict = self.mag_monitor.check(&self.s.disturbance, t, &m_n, self.rate.norm());
+        let nu = self.mag_heading_innovation(mag, &m_n);
+        if !self.life.heading_set {
+            self.set_heading(nu);
+            return;
+        }
+        let (verdict_flags, skip) = verdict.flags();
+        self.flags |= verdict_flags;
+        if skip {
+            return;
+        }
+        let used = match self.mag_monitor.reference_dip().filter(|_| self.s.mag_vector) {
+            Some(dip) => self.measure_mag_vector(t, mag, dip, dt),
+            None => self.measure_heading(t, nu, self.s.noise.heading_noise * self.s.noise.heading_noise, dt, MAG_GATE),
+        };
+        self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
+    }
+
+    fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+        let gm = self.aiding.on_gps(t, vel_ned, &self.c_bn.transpose());
+        if !self.life.initialised {
+            return;
+        }
+        let dt = interval(t, self.t_gps, 1.0);
+        self.t_gps = t;
+        if !self.life.heading_set && !self.s.aiding.use_mag {
+            // Without a magnetometer the course starts the heading: exactly for a car, within the
+            // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting
+            // for a course that is a heading would leave an aircraft without heading (and without
+            // any GPS update) for the whole flight.
+            if let Some(c) = self.aiding.latest_course(t).filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
+                self.set_heading(wrap_pi(c - heading_of(&self.c_bn)));
+                if !self.s.aiding.gps_course_is_heading {
+                    self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
+                }
+            }
+            return;
+        }
+        if let Some(d) = gm.velocity_delta {
+            self.flags |= if self.measure_velocity_delta(t, &d) { flags::GPS_ACCEL_USED } else { flags::GPS_ACCEL_GATED };
+        }
+        // The body x axis must have a heading: not when it points (nearly) straight up or down.
+        if let Some(c) = gm.course.filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
+            let sd = self.s.noise.course_noise / c.speed;
+            let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
+            self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };
+        }
+    }
+
+    fn take_output(&mut self) -> Output {
+        let (q, c_bn) = if self.s.output_lead > 0.0 && self.life.initialised {
+            let q = propagate_quat(&self.q, &self.rate, self.s.output_lead);
+            (q, dcm_from_quat(&q))
+        } else {
+            (self.q, self.c_bn)
+        };
+        // Relative to the previous output's angles, which differ by one step: no atan2.
+        let e = euler_from_dcm_near(&c_bn, &mut self.out_reference);
+        let mut f = core::mem::take(&mut self.flags);
+        if !self.life.initialised {
+            f |= flags::NOT_INITIALISED;
+        }
+        if !self.life.heading_set {
+            f |= flags::HEADING_UNINITIALISED;
+        }
+        Output {
+            quat: [q.w, q.i, q.j, q.k],
+            euler: [e.roll, e.pitch, e.yaw],
+            gyro_bias: [self.bias[0], self.bias[1], self.bias[2]],
+            sigma: euler_sigma(&e, &c_bn, self.corr.covariance()),
+            flags: f,
+        }
+    }
+}
+
+/// One-sigma roll, pitch, yaw (rad) of the NED attitude error covariance (the upper 3×3 of
+/// `p`) at the attitude `c_bn` (Euler angles `e`): `φ = M δe` with `M`'s columns the roll axis
+/// `Rz Ry e1`, the pitch axis `Rz e2` and `e3`, whose inverse has the rows
+/// `(cψ, sψ, 0)/cθ`, `(−sψ, cψ, 0)`, `tθ (cψ, sψ, 0) + e3`; the sines and cosines come from
+/// `C` itself (`cθ cψ = C₀₀`, `cθ sψ = C₁₀`, `sθ = −C₂₀`). Near pitch ±90° roll and yaw are
+/// undefined and reported as π, the pitch from the pitch axis alone.
+pub fn euler_sigma(e: &Euler, c_bn: &Matrix3<f64>, p: &Matrix6<f64>) -> [f64; 3] {
+    let quad = |a: &Vector3<f64>| {
+        let v = a[0] * a[0] * p[(0, 0)] + a[1] * a[1] * p[(1, 1)] + a[2] * a[2] * p[(2, 2)]
+            + 2.0 * (a[0] * a[1] * p[(0, 1)] + a[0] * a[2] * p[(0, 2)] + a[1] * a[2] * p[(1, 2)]);
+        sqrt(v.max(0.0))
+    };
+    let ct = sqrt(c_bn[(0, 0)] * c_bn[(0, 0)] + c_bn[(1, 0)] * c_bn[(1, 0)]);
+    if ct > 1e-3 {
+        let sec = 1.0 / ct;
+        let (cp, sp, tt) = (c_bn[(0, 0)] * sec, c_bn[(1, 0)] * sec, -c_bn[(2, 0)] * sec);
+        [quad(&Vector3::new(cp * sec, sp * sec, 0.0)), quad(&Vector3::new(-sp, cp, 0.0)), quad(&Vector3::new(tt * cp, tt * sp, 1.0))]
+    } else {
+        let pi = core::f64::consts::PI;
+        [pi, quad(&Vector3::new(-sin(e.yaw), cos(e.yaw), 0.0)), pi]
+    }
+}
