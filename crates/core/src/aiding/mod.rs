@@ -4,3 +4,4 @@
 pub mod gps;
 pub mod disturbance;
 pub mod gate;
+pub mod heading_sources;

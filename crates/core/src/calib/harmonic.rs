@@ -62,7 +62,7 @@ pub struct Excitation {
 }
 
 impl Excitation {
-    fn from_parts(weights: &[f64; N_SECTORS], min_weight: f64, cond: f64) -> Self {
+    pub(super) fn from_parts(weights: &[f64; N_SECTORS], min_weight: f64, cond: f64) -> Self {
         let occupied = |k: usize| weights[k % N_SECTORS] >= min_weight;
         let sectors = (0..N_SECTORS).filter(|&k| occupied(k)).count();
         let gap = if sectors == 0 {

@@ -141,6 +141,7 @@ impl std::error::Error for CalError {}
 
 mod lsq;
 pub mod harmonic;
+pub mod online;
 #[cfg(feature = "alloc")]
 pub mod ellipsoid;
 #[cfg(all(test, feature = "alloc"))]
