@@ -116,6 +116,10 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
             counts = run(estimator)
     used = {k: v for k, v in counts.items() if v}
     print(f"wrote {a.output} ({estimator}); status counts: {used}")
+    if used.get("MAG_INCONSISTENT"):
+        print(f"the magnetometer disagreed with the GPS course and was not used on {used['MAG_INCONSISTENT']} samples: "
+              "the heading came from the course and the gyro there (calibrate it, e.g. `mpo-ahrs calibrate harmonic "
+              "--centre level`, or set use_mag=false)")
     return 0
 
 

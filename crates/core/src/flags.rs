@@ -46,3 +46,6 @@ pub const MAG_NEW_FIELD: u32 = 1 << 16;
 /// is unknown, so the attitude restarted from this sample (levelled tilt, heading from the
 /// next magnetometer or course sample), keeping the gyro bias.
 pub const IMU_GAP: u32 = 1 << 17;
+/// The magnetometer disagreed with the GPS course (where the course is a heading) by more than
+/// `mag_course_max_rms` and was not used: the heading comes from the course and the gyro.
+pub const MAG_INCONSISTENT: u32 = 1 << 18;

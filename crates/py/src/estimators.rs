@@ -290,6 +290,7 @@ macro_rules! settings_table {
 }
 
 type Aiding = mpo_ahrs_core::aiding::gps::AidingSettings;
+use mpo_ahrs_core::aiding::heading_sources::HeadingSourceSettings;
 
 /// The aiding settings that are not plain numbers or flags.
 fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
@@ -326,12 +327,25 @@ settings_table!(
     AIDING_PLAIN, set_aiding, aiding_to_dict, Aiding,
     [gravity, accel_reject, accel_soft, accel_compensation, gps_timeout, gps_min_speed,
      gps_course_is_heading, declination, use_mag, gps_accel_update, accel_when_gps],
-    set_aiding_special, aiding_special_to_dict
+    |a: &mut Aiding, k: &str, v: &Bound<'_, PyAny>| {
+        if set_heading_sources(&mut a.heading_sources, k, v)? { Ok(true) } else { set_aiding_special(a, k, v) }
+    },
+    |d: &Bound<'_, PyDict>, a: &Aiding| {
+        heading_sources_to_dict(d, &a.heading_sources)?;
+        aiding_special_to_dict(d, a)
+    }
+);
+
+settings_table!(
+    HEADING_SOURCE_NAMES, set_heading_sources, heading_sources_to_dict, HeadingSourceSettings,
+    [mag_course_check, mag_course_tau, mag_course_max_rms, mag_course_trust_rms, mag_course_min_fixes, online_harmonic],
+    |_s: &mut HeadingSourceSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
+    |_d: &Bound<'_, PyDict>, _s: &HeadingSourceSettings| Ok(())
 );
 
 /// All aiding setting names, plain and special.
 pub(crate) fn aiding_names() -> Vec<&'static str> {
-    AIDING_PLAIN.iter().copied().chain(["body_velocity", "heading_correction"]).collect()
+    AIDING_PLAIN.iter().copied().chain(["body_velocity", "heading_correction"]).chain(HEADING_SOURCE_NAMES.iter().copied()).collect()
 }
 
 // The magnetic field-norm / dip gate: `mag_gate` of the Euler filters, part of the ES
@@ -597,6 +611,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         ("GPS_ACCEL_USED", f::GPS_ACCEL_USED),
         ("GPS_ACCEL_GATED", f::GPS_ACCEL_GATED),
         ("IMU_GAP", f::IMU_GAP),
+        ("MAG_INCONSISTENT", f::MAG_INCONSISTENT),
     ] {
         fl.set_item(name, bit)?;
     }

@@ -3,6 +3,7 @@
 //! calibrated true heading, and GPS course. Shared by the EKF and the MPO so that they see the
 //! same measurements and differ only in how they weigh them.
 
+use super::heading_sources::HeadingSourceSettings;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::math::fmath::{cos, fabs, sin, sqrt};
@@ -59,6 +60,8 @@ pub struct AidingSettings {
     /// whose turns and turbulence the per-sample compensation cannot follow: the GPS
     /// acceleration measurement then carries the tilt.
     pub accel_when_gps: bool,
+    /// Whether to believe the magnetometer against the GPS course, and its online calibration.
+    pub heading_sources: HeadingSourceSettings,
 }
 
 impl Default for AidingSettings {
@@ -77,6 +80,7 @@ impl Default for AidingSettings {
             use_mag: true,
             gps_accel_update: true,
             accel_when_gps: true,
+            heading_sources: HeadingSourceSettings::default(),
         }
     }
 }
@@ -91,6 +95,7 @@ impl AidingSettings {
 
     /// Checks every value, naming the first invalid one.
     pub fn validate(&self) -> Result<(), &'static str> {
+        self.heading_sources.validate()?;
         let finite = [
             (self.gravity, "gravity must be finite (m/s^2)"),
             (self.accel_reject, "accel_reject must be finite (m/s^2)"),

@@ -166,10 +166,20 @@ impl HeadingSources {
     /// one, else the configured correction and declination; `None` when the learned model leaves
     /// no field to point with.
     pub fn heading(&self, hx: f64, hy: f64) -> Option<f64> {
-        match self.online.as_ref().filter(|o| o.level_field().is_some()) {
+        match self.online.as_ref().filter(|o| o.level_field().is_some() && self.configured == [0.0; 5]) {
             Some(o) => o.heading(hx, hy),
             None => Some(wrap_pi(harmonic_apply(&self.configured, atan2(-hy, hx)) + self.declination)),
         }
+    }
+
+    /// The online calibration's heading (rad) of the levelled field, where it replaces the
+    /// configured one: once learned, and only when the user configured no harmonic correction (a
+    /// calibration given explicitly is kept). `None` means: use the configured heading.
+    pub fn learned_heading(&self, hx: f64, hy: f64) -> Option<f64> {
+        if self.configured != [0.0; 5] {
+            return None;
+        }
+        self.online.as_ref()?.heading(hx, hy)
     }
 
     /// Records a magnetometer sample at `t`: its levelled field and the filter's yaw then.
@@ -192,7 +202,7 @@ impl HeadingSources {
         if !self.s.mag_course_check {
             return false;
         }
-        let learned = self.level_field().is_some();
+        let learned = self.level_field().is_some() && self.configured == [0.0; 5];
         if learned != self.judging_learned {
             // A new heading model must prove itself: the disagreement of the old one is not its.
             self.judging_learned = learned;

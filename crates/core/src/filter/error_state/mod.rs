@@ -42,6 +42,7 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
 use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
 use crate::aiding::gate::TimeoutGate;
+use crate::aiding::heading_sources::HeadingSources;
 use crate::driver::{Estimator, Output};
 use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
@@ -213,6 +214,8 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     rate: Vector3<f64>,
     accel_rejection: AccelRejection,
     mag_monitor: MagMonitor,
+    /// The magnetometer judged against the course, and its online calibration.
+    sources: HeadingSources,
     flags: u32,
     /// The Euler angles of the last output, the reference for the next.
     out_reference: EulerReference,
@@ -243,6 +246,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             rate: Vector3::zeros(),
             accel_rejection: AccelRejection::default(),
             mag_monitor: MagMonitor::default(),
+            sources: HeadingSources::new(settings.aiding.heading_sources, settings.aiding.heading_correction, settings.aiding.declination),
             flags: 0,
             out_reference: EulerReference::default(),
             declination: SinCos::of(settings.aiding.declination),
@@ -527,8 +531,20 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             self.flags |= flags::MAG_DISTURBED;
             return;
         }
+        // The field levelled into the heading frame (forward, right): what the course judges.
+        let yaw = heading_of(&self.c_bn);
+        let (sy, cy) = (sin(yaw), cos(yaw));
+        let (hx, hy) = (m_n[0] * cy + m_n[1] * sy, -m_n[0] * sy + m_n[1] * cy);
+        self.sources.on_mag(t, hx, hy, yaw);
+        if !self.sources.mag_usable() {
+            self.flags |= flags::MAG_INCONSISTENT;
+            return;
+        }
         let verdict = self.mag_monitor.check(&self.s.disturbance, t, &m_n, self.rate.norm());
-        let nu = self.mag_heading_innovation(mag, &m_n);
+        let nu = match self.sources.learned_heading(hx, hy) {
+            Some(learned) => wrap_pi(learned - yaw),
+            None => self.mag_heading_innovation(mag, &m_n),
+        };
         if !self.life.heading_set {
             self.set_heading(nu);
             return;
@@ -572,6 +588,13 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         if let Some(c) = gm.course.filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
             let sd = self.s.noise.course_noise / c.speed;
             let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
+            if self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, heading_of(&self.c_bn)) {
+                // The heading came from a magnetometer the course now refutes: start it afresh
+                // from the course rather than let the gate keep the course out.
+                self.set_heading(nu);
+                self.flags |= flags::MAG_INCONSISTENT;
+                return;
+            }
             self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };
         }
     }

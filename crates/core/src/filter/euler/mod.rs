@@ -18,6 +18,7 @@ pub mod mpo;
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
+use crate::aiding::heading_sources::HeadingSources;
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::CountGate;
@@ -142,6 +143,8 @@ pub struct EulerFilter<C: Correction> {
     t: f64,
     life: Lifecycle,
     mag_monitor: MagMonitor,
+    /// The magnetometer judged against the course, and its online calibration.
+    sources: HeadingSources,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
     gates: [CountGate; 4],
@@ -162,6 +165,7 @@ impl<C: Correction> EulerFilter<C> {
             t: 0.0,
             life: Lifecycle::default(),
             mag_monitor: MagMonitor::default(),
+            sources: HeadingSources::new(settings.aiding.heading_sources, settings.aiding.heading_correction, settings.aiding.declination),
             rate: Vector3::zeros(),
             gates: [CountGate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
@@ -346,7 +350,16 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.flags |= MagVerdict::Disturbed.flags().0;
             return;
         }
-        let yaw = self.aiding.heading_sin_cos(mag, roll, pitch);
+        self.sources.on_mag(t, hx, hy, self.x[2]);
+        if !self.sources.mag_usable() {
+            // Not withheld: a magnetometer the course has refuted leaves the MPO's design.
+            self.flags |= flags::MAG_INCONSISTENT;
+            return;
+        }
+        let yaw = match self.sources.learned_heading(hx, hy) {
+            Some(learned) => learned,
+            None => self.aiding.heading_sin_cos(mag, roll, pitch),
+        };
         let verdict = if self.s.mag_gate.mag_rejection {
             let m_n = self.trig().dcm() * mag;
             self.mag_monitor.check(&self.s.mag_gate, t, &m_n, self.rate.norm())
@@ -398,6 +411,12 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         if let Some(c) = gm.course {
             let sd = self.s.noise.course_noise / c.speed;
+            if self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]) {
+                // The heading came from a magnetometer the course now refutes: start it afresh
+                // from the course rather than let the gate keep the course out.
+                self.set_heading(c.yaw);
+                self.flags |= flags::MAG_INCONSISTENT;
+            }
             if self.measure(2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
                 self.flags |= flags::COURSE_USED;
             } else {

@@ -1,0 +1,50 @@
+"""The magnetometer weighed against the GPS course: a car whose hard iron is larger than the
+horizontal field (the simulator's road impairments) must not pull the Euler filters' heading away
+from the course, and the output says when the magnetometer was set aside."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mpo_ahrs import FLAGS
+from mpo_ahrs.estimate import estimate
+from mpo_ahrs.evaluate import attitude_errors
+from mpo_ahrs.sim import simulate
+
+OFF = {"mag_course_check": False, "online_harmonic": False}
+
+
+@pytest.fixture(scope="module")
+def road_car():
+    # A tuning seed (0-99): the figures quoted in the docs are on held-out seeds (bench road).
+    return simulate("car", 7, duration_s=420, impairments="road")
+
+
+def _yaw_error(log, name: str, settings: dict) -> tuple[float, int]:
+    _, res = estimate(log, name, settings)
+    err = attitude_errors(res.t, res.quat, log["ref"].t, log["ref"].data, skip_s=120)
+    return float(np.mean(np.abs(err.angle("yaw")))), int(np.count_nonzero(res.flags & FLAGS["MAG_INCONSISTENT"]))
+
+
+@pytest.mark.parametrize("name", ["ekf", "mpo"])
+def test_a_magnetometer_the_course_refutes_is_set_aside(road_car, name: str) -> None:
+    trusting, none_flagged = _yaw_error(road_car, name, OFF)
+    judged, flagged = _yaw_error(road_car, name, {})
+    assert none_flagged == 0 and flagged > 0
+    assert trusting > 10.0, trusting
+    assert judged < 0.3 * trusting, (judged, trusting)
+
+
+@pytest.mark.parametrize("name", ["eskf", "esmpo"])
+def test_the_error_state_filters_are_not_made_worse(road_car, name: str) -> None:
+    # Their field monitor already sets most of this field aside; the judgement must not cost them.
+    trusting, _ = _yaw_error(road_car, name, OFF)
+    judged, flagged = _yaw_error(road_car, name, {})
+    assert flagged > 0 and judged <= 1.05 * trusting, (judged, trusting)
+
+
+def test_a_good_magnetometer_is_kept() -> None:
+    log = simulate("car", 8, duration_s=300, distortion=False)
+    _, res = estimate(log, "ekf")
+    assert not np.any(res.flags & FLAGS["MAG_INCONSISTENT"])
