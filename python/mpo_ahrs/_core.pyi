@@ -28,6 +28,8 @@ class SampleOutput(TypedDict):
 
 #: Status flag bits by name.
 FLAGS: dict[str, int]
+#: Vehicle kinds the core has presets for.
+VEHICLES: list[str]
 
 class _CoreEstimator:
     def __init__(self, **settings: Any) -> None: ...
@@ -147,3 +149,4 @@ def mpc_gain(
     poles: list[tuple[float, float]] | None = None,
 ) -> _F64: ...
 def observer_gain(f: _F64, h: _F64, q: _F64, r: _F64, horizon: float, terms: int, alpha: float = 0.0) -> _F64: ...
+def vehicle_preset(vehicle: str, estimator: str, harmonic: bool = False) -> dict[str, object]: ...

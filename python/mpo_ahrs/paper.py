@@ -261,10 +261,15 @@ def _table_rows(scenario: str, tab: dict[str, Any]):
                    paper[j] if paper else None)
 
 
-def _format(tables: dict[str, Any], impairments: str = "none") -> str:
-    lines = [] if impairments == "none" else [
+def _impairment_lines(impairments: str) -> list[str]:
+    """What the report says of the simulator's impairments (nothing for none)."""
+    return [] if impairments == "none" else [
         f"simulator impairments: {impairments} ({_describe_impairments(impairments)}), on the calibration and "
         "evaluation drives"]
+
+
+def _format(tables: dict[str, Any], impairments: str = "none") -> str:
+    lines = _impairment_lines(impairments)
     names = {"flight": "Table 2 / Table 4 (flight)", "car": "Table 3 (car)"}
     for scenario, tab in tables.items():
         seeds = tab["seeds"]
@@ -443,7 +448,7 @@ def _versions() -> dict[str, str]:
 
 
 def _html(tables: dict[str, Any], figures: list[Path], verdicts: list[dict[str, str]], versions: dict[str, str],
-          seed: int) -> str:
+          seed: int, impairments: str = "none") -> str:
     def img(p: Path) -> str:
         data = base64.b64encode(p.read_bytes()).decode()
         text = html.escape(caption(p, seed))
@@ -457,6 +462,7 @@ def _html(tables: dict[str, Any], figures: list[Path], verdicts: list[dict[str, 
              "<h1>Reproduction of Vosoughi, Keighobadi, Faraji (2017) on simulated runs</h1>",
              "<p>Ours: mean over seeds (± spread over seeds) of each run's mean and standard deviation of the absolute "
              "errors against the simulated truth. Paper: real car and flight tests against a Vitans INS.</p>",
+             *(f"<p>{html.escape(line)}.</p>" for line in _impairment_lines(impairments)),
              "<h2>The paper's claims</h2><table id='verdicts'><tr><th>claim</th><th>verdict</th><th>rule</th>"
              "<th>this run</th><th>decided by</th></tr>"]
     for v in verdicts:
@@ -523,7 +529,7 @@ def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: floa
               "calibration": {f"{r.scenario} {r.seed}": r.calibration for r in results},
               "settings": settings, "paper": PAPER, "impairments": impairments, "versions": _versions()}
     (out / "paper.json").write_text(json.dumps(report, indent=1, default=float))
-    (out / "report.html").write_text(_html(tables, figures, verdicts, report["versions"], seeds[0]))
+    (out / "report.html").write_text(_html(tables, figures, verdicts, report["versions"], seeds[0], impairments))
     print(text)
     print(f"\nwrote {out}/report.html, paper.json and {len(figures)} figures")
     return report
