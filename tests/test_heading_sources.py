@@ -4,6 +4,8 @@ from the course, and the output says when the magnetometer was set aside."""
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 
@@ -48,3 +50,19 @@ def test_a_good_magnetometer_is_kept() -> None:
     log = simulate("car", 8, duration_s=300, distortion=False)
     _, res = estimate(log, "ekf")
     assert not np.any(res.flags & FLAGS["MAG_INCONSISTENT"])
+
+
+@pytest.mark.parametrize("name", ["ekf", "eskf"])
+def test_after_an_imu_outage_the_course_restarts_the_heading(road_car, name: str) -> None:
+    # An IMU outage restarts the attitude; with the magnetometer refuted, the next course fix must
+    # give the heading back (the rows must not stay HEADING_UNINITIALISED).
+    imu = road_car["imu"]
+    keep = (imu.t < 300.0) | (imu.t > 303.0)
+    log = copy.copy(road_car)
+    log.streams = dict(road_car.streams)
+    log.add("imu", imu.t[keep], imu.data[keep])
+    _, res = estimate(log, name)
+    after = res.t > 303.0
+    assert np.any(res.flags & FLAGS["IMU_GAP"])
+    assert np.any(res.flags[after] & FLAGS["MAG_INCONSISTENT"])
+    assert np.count_nonzero(res.flags[after] & FLAGS["HEADING_UNINITIALISED"]) < 300

@@ -588,9 +588,11 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         if let Some(c) = gm.course.filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
             let sd = self.s.noise.course_noise / c.speed;
             let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
-            if self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, heading_of(&self.c_bn)) {
-                // The heading came from a magnetometer the course now refutes: start it afresh
-                // from the course rather than let the gate keep the course out.
+            let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, heading_of(&self.c_bn));
+            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
+                // The heading came from a magnetometer the course now refutes (or, after a
+                // restart, from none): start it afresh from the course rather than let the gate
+                // keep the course out.
                 self.set_heading(nu);
                 self.flags |= flags::MAG_INCONSISTENT;
                 return;

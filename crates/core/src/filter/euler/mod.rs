@@ -411,9 +411,11 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         if let Some(c) = gm.course {
             let sd = self.s.noise.course_noise / c.speed;
-            if self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]) {
-                // The heading came from a magnetometer the course now refutes: start it afresh
-                // from the course rather than let the gate keep the course out.
+            let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]);
+            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
+                // The heading came from a magnetometer the course now refutes (or, after a
+                // restart, from none): start it afresh from the course rather than let the gate
+                // keep the course out.
                 self.set_heading(c.yaw);
                 self.flags |= flags::MAG_INCONSISTENT;
             }
