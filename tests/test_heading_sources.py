@@ -66,3 +66,20 @@ def test_after_an_imu_outage_the_course_restarts_the_heading(road_car, name: str
     assert np.any(res.flags & FLAGS["IMU_GAP"])
     assert np.any(res.flags[after] & FLAGS["MAG_INCONSISTENT"])
     assert np.count_nonzero(res.flags[after] & FLAGS["HEADING_UNINITIALISED"]) < 300
+
+
+def test_gps_glitches_are_rejected_without_costing_clean_runs(road_car) -> None:
+    # The road set's GPS speed glitches and position jumps: the ESKF, which trusted them, swung
+    # its tilt by tens of degrees; a clean drive has no fix rejected.
+    def worst_tilt(settings: dict) -> tuple[float, int]:
+        _, res = estimate(road_car, "eskf", settings)
+        err = attitude_errors(res.t, res.quat, road_car["ref"].t, road_car["ref"].data, skip_s=120)
+        tilt = max(np.max(np.abs(err.angle("roll"))), np.max(np.abs(err.angle("pitch"))))
+        return float(tilt), int(np.count_nonzero(res.flags & FLAGS["GPS_REJECTED"]))
+
+    trusting, none = worst_tilt({"gps_max_accel_mismatch": 0.0})
+    screened, rejected = worst_tilt({})
+    assert none == 0 and rejected > 0
+    assert screened < trusting, (screened, trusting)
+    _, clean = estimate(simulate("car", 8, duration_s=300), "eskf")
+    assert not np.any(clean.flags & FLAGS["GPS_REJECTED"])

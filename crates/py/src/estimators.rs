@@ -326,7 +326,8 @@ fn aiding_special_to_dict(d: &Bound<'_, PyDict>, a: &Aiding) -> PyResult<()> {
 settings_table!(
     AIDING_PLAIN, set_aiding, aiding_to_dict, Aiding,
     [gravity, accel_reject, accel_soft, accel_compensation, gps_timeout, gps_min_speed,
-     gps_course_is_heading, declination, use_mag, gps_accel_update, accel_when_gps],
+     gps_course_is_heading, declination, use_mag, gps_accel_update, accel_when_gps, gps_max_accel_mismatch,
+     gps_glitch_recover],
     |a: &mut Aiding, k: &str, v: &Bound<'_, PyAny>| {
         if set_heading_sources(&mut a.heading_sources, k, v)? { Ok(true) } else { set_aiding_special(a, k, v) }
     },
@@ -612,6 +613,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         ("GPS_ACCEL_GATED", f::GPS_ACCEL_GATED),
         ("IMU_GAP", f::IMU_GAP),
         ("MAG_INCONSISTENT", f::MAG_INCONSISTENT),
+        ("GPS_REJECTED", f::GPS_REJECTED),
     ] {
         fl.set_item(name, bit)?;
     }

@@ -60,6 +60,14 @@ pub struct AidingSettings {
     /// whose turns and turbulence the per-sample compensation cannot follow: the GPS
     /// acceleration measurement then carries the tilt.
     pub accel_when_gps: bool,
+    /// A GPS fix whose velocity change since the last accepted fix, as an acceleration, differs in
+    /// norm from the accelerometer's over the same interval by more than this is a glitch and is
+    /// not used (levelling, compensation, course, GPS acceleration), m/s^2; 0 disables the check.
+    /// Norms, so that the test does not depend on the attitude estimate it protects.
+    pub gps_max_accel_mismatch: f64,
+    /// After fixes have been rejected for this long, s, the next one starts afresh: the rejected
+    /// run may have been the truth and the accepted fix before it the glitch.
+    pub gps_glitch_recover: f64,
     /// Whether to believe the magnetometer against the GPS course, and its online calibration.
     pub heading_sources: HeadingSourceSettings,
 }
@@ -80,6 +88,8 @@ impl Default for AidingSettings {
             use_mag: true,
             gps_accel_update: true,
             accel_when_gps: true,
+            gps_max_accel_mismatch: 5.0,
+            gps_glitch_recover: 3.0,
             heading_sources: HeadingSourceSettings::default(),
         }
     }
@@ -102,6 +112,8 @@ impl AidingSettings {
             (self.accel_soft, "accel_soft must be finite (m/s^2)"),
             (self.gps_timeout, "gps_timeout must be finite (s)"),
             (self.gps_min_speed, "gps_min_speed must be finite (m/s)"),
+            (self.gps_max_accel_mismatch, "gps_max_accel_mismatch must be finite (m/s^2)"),
+            (self.gps_glitch_recover, "gps_glitch_recover must be finite (s)"),
         ];
         if let Some(&(_, msg)) = finite.iter().find(|(v, _)| !v.is_finite()) {
             return Err(msg);
@@ -121,6 +133,9 @@ impl AidingSettings {
         }
         if self.gps_timeout <= 0.0 || self.gps_min_speed < 0.0 {
             return Err("gps_timeout must be positive (s) and gps_min_speed non-negative (m/s)");
+        }
+        if self.gps_max_accel_mismatch < 0.0 || self.gps_glitch_recover < 0.0 {
+            return Err("gps_max_accel_mismatch (m/s^2) and gps_glitch_recover (s) must be non-negative");
         }
         Ok(())
     }
@@ -194,6 +209,8 @@ pub struct VelocityDelta {
 pub struct GpsMeasurements {
     pub course: Option<Course>,
     pub velocity_delta: Option<VelocityDelta>,
+    /// The fix was a glitch (`gps_max_accel_mismatch`) and was not used.
+    pub rejected: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -202,11 +219,13 @@ pub struct Aiding {
     fix: Option<Fix>,
     window: Window,
     last_vel: Option<(f64, Vector3<f64>)>,
+    /// Time of the first fix of the current run of rejected ones.
+    rejected_since: Option<f64>,
 }
 
 impl Aiding {
     pub fn new(settings: AidingSettings) -> Self {
-        Self { settings, fix: None, window: Window::default(), last_vel: None }
+        Self { settings, fix: None, window: Window::default(), last_vel: None, rejected_since: None }
     }
 
     pub fn has_gps(&self) -> bool {
@@ -233,12 +252,30 @@ impl Aiding {
     /// acceleration measurement (when the previous fix is recent and the interval has samples).
     pub fn on_gps(&mut self, t: f64, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> GpsMeasurements {
         let speed = sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1] + v_ned[2] * v_ned[2]);
-        let w = core::mem::take(&mut self.window);
+        let g_n = Vector3::new(0.0, 0.0, self.settings.gravity);
+        let mut w = core::mem::take(&mut self.window);
+        let max = self.settings.gps_max_accel_mismatch;
+        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && t - tp <= self.settings.gps_timeout && w.n_f_n > 0) {
+            let a_gps = (v_ned - vp) / (t - tp) - g_n;
+            let f_mean_n = w.sum_f_n / f64::from(w.n_f_n);
+            if fabs(a_gps.norm() - f_mean_n.norm()) > max {
+                let since = *self.rejected_since.get_or_insert(t);
+                if t - since < self.settings.gps_glitch_recover {
+                    // The interval goes on to the next fix: keep what the accelerometer saw.
+                    self.window = w;
+                    return GpsMeasurements { rejected: true, ..Default::default() };
+                }
+                // Rejected for long enough: this fix starts afresh, measuring nothing yet.
+                self.fix = None;
+                self.last_vel = None;
+                w = Window::default();
+            }
+        }
+        self.rejected_since = None;
         let velocity_delta = match self.last_vel {
             Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= self.settings.gps_timeout && w.n_f_n > 0 => {
                 let dt = t - tp;
                 let f_mean_n = w.sum_f_n / f64::from(w.n_f_n);
-                let g_n = Vector3::new(0.0, 0.0, self.settings.gravity);
                 Some(VelocityDelta { nu: (v_ned - vp) / dt - g_n - f_mean_n, f_mean_n, dt })
             }
             _ => None,
@@ -259,7 +296,7 @@ impl Aiding {
         let course = gps_course(v_ned, self.settings.gps_min_speed);
         self.fix = Some(Fix { t, speed, course, v_b, along_track, mean_f, mean_g, has_window });
         let course = if self.settings.gps_course_is_heading { course.map(|yaw| Course { yaw, speed }) } else { None };
-        GpsMeasurements { course, velocity_delta }
+        GpsMeasurements { course, velocity_delta, rejected: false }
     }
 
     /// The latest valid GPS course (rad), whether or not it is a heading; for initialisation.
@@ -428,4 +465,40 @@ mod tests {
         assert!(plane.on_gps(0.0, &v, &Matrix3::identity()).course.is_none());
         assert!(plane.latest_course(0.5).is_some());
     }
+
+    #[test]
+    fn a_gps_glitch_is_rejected_and_the_run_recovers() {
+        // Level and at rest: the accelerometer says no acceleration; a fix 72 m/s off is a glitch.
+        let g = 9.80665;
+        // A long timeout, so that the run of rejected fixes below is compared with the last good one.
+        let mut a = Aiding::new(AidingSettings { gravity: g, gps_timeout: 10.0, ..Default::default() });
+        let f_b = Vector3::new(0.0, 0.0, -g);
+        let still = Vector3::new(10.0, 0.0, 0.0);
+        let fix = |a: &mut Aiding, t: f64, v: Vector3<f64>| {
+            for _ in 0..100 {
+                a.accumulate(&f_b, &Matrix3::identity());
+            }
+            a.on_gps(t, &v, &Matrix3::identity())
+        };
+        assert!(!fix(&mut a, 0.0, still).rejected);
+        assert!(fix(&mut a, 1.0, still).velocity_delta.is_some());
+        let glitch = still + Vector3::new(72.0, 0.0, 0.0);
+        let r = fix(&mut a, 2.0, glitch);
+        assert!(r.rejected && r.course.is_none() && r.velocity_delta.is_none());
+        // The next good fix is measured against the last accepted one, over both intervals.
+        let d = fix(&mut a, 3.0, still).velocity_delta.unwrap();
+        assert!((d.dt - 2.0).abs() < 1e-12 && d.nu.norm() < 1e-9, "{d:?}");
+        // A lasting change (the glitch was the old fixes) is accepted after gps_glitch_recover.
+        let moved = still + Vector3::new(60.0, 0.0, 0.0);
+        assert!(fix(&mut a, 4.0, moved).rejected);
+        assert!(fix(&mut a, 6.0, moved).rejected);
+        let restart = fix(&mut a, 7.0, moved);
+        assert!(!restart.rejected && restart.velocity_delta.is_none(), "{restart:?}");
+        assert!(!fix(&mut a, 8.5, moved).rejected);
+        // Off: nothing is rejected.
+        let mut off = Aiding::new(AidingSettings { gravity: g, gps_max_accel_mismatch: 0.0, ..Default::default() });
+        fix(&mut off, 0.0, still);
+        assert!(!fix(&mut off, 1.0, glitch).rejected);
+    }
+
 }

@@ -563,6 +563,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
 
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
         let gm = self.aiding.on_gps(t, vel_ned, &self.c_bn.transpose());
+        if gm.rejected {
+            self.flags |= flags::GPS_REJECTED;
+            return;
+        }
         if !self.life.initialised {
             return;
         }

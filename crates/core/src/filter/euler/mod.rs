@@ -387,6 +387,10 @@ impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
         let c_nb = self.trig().dcm().transpose();
         let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
+        if gm.rejected {
+            self.flags |= flags::GPS_REJECTED;
+            return;
+        }
         if !self.life.initialised {
             return;
         }
