@@ -15,8 +15,8 @@
 * a row holds the samples of every stream that has a sample at that time; the cells of the other
   streams are empty. A stream's part of a row is complete (all its columns) or empty.
 
-The writer writes SI units and shortest round-trip floats (``repr``), so a log read back is
-bit-identical. The reader also converts the other units of ``mpo_ahrs.log.UNITS``; it parses with
+The writer writes SI units and shortest round-trip floats (pyarrow's CSV writer: ``0``, ``0.1``,
+``1e-7``), so a log read back is bit-identical. The reader also converts the other units of ``mpo_ahrs.log.UNITS``; it parses with
 pyarrow (``mpo_ahrs.io._table``).
 """
 
@@ -30,7 +30,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
-from typing import Any, BinaryIO, TextIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -148,13 +148,13 @@ class CsvWriter:
         self.kinds = [k for k in STREAMS if k in kinds]
         meta_text = meta_json(meta, path)
         try:
-            self._file: TextIO = open(path, "w", encoding="utf-8", newline="\n")
+            self._file: BinaryIO = open(path, "wb")
         except OSError as err:
             raise LogError(f"{path}: cannot create the CSV file: {err}") from err
         if meta:
-            self._file.write(f"# meta: {meta_text}\n")
+            self._file.write(f"# meta: {meta_text}\n".encode())
         names = [TIME_HEADER] + [f"{n} [{u}]" for k in self.kinds for n, u in STREAMS[k]]
-        self._file.write(",".join(names) + "\n")
+        self._file.write((",".join(names) + "\n").encode())
 
     def append(self, chunk: SensorLog) -> None:
         """Append ``chunk`` as rows of one merged, time-sorted timeline (nothing is reordered)."""
@@ -176,17 +176,23 @@ class CsvWriter:
         present = [(k, s) for k, s in chunk.streams.items() if len(s)]
         if not present:
             return
+        import pyarrow as pa
+        import pyarrow.csv as pc
+
         times = np.unique(np.concatenate([s.t for _, s in present]))
-        cells = [list(map(repr, times.tolist()))]
+        columns = [pa.array(times)]
         for kind in self.kinds:
-            column = np.full(len(times), "," * (len(STREAMS[kind]) - 1), dtype=object)
-            if kind in chunk.streams and len(chunk.streams[kind]):
-                stream = chunk.streams[kind]
-                column[np.searchsorted(times, stream.t)] = [
-                    ",".join(map(repr, row)) for row in stream.data.tolist()
-                ]
-            cells.append(column.tolist())
-        self._file.write("".join(",".join(row) + "\n" for row in zip(*cells)))
+            stream = chunk.streams.get(kind)
+            values = np.zeros((len(times), len(STREAMS[kind])))
+            empty = np.ones(len(times), dtype=bool)
+            if stream is not None and len(stream):
+                rows = np.searchsorted(times, stream.t)
+                values[rows], empty[rows] = stream.data, False
+            columns += [pa.array(values[:, i], mask=empty) for i in range(values.shape[1])]
+        # pyarrow formats a double as its shortest round-trip decimal, as repr does, and a null
+        # as an empty cell; it never quotes a number.
+        table = pa.Table.from_arrays(columns, names=[str(i) for i in range(len(columns))])
+        pc.write_csv(table, self._file, pc.WriteOptions(include_header=False))
 
     def close(self) -> None:
         self._file.close()
