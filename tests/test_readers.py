@@ -13,6 +13,7 @@ import datetime as dt
 import json
 import os
 import time
+import warnings
 from pathlib import Path
 
 import h5py
@@ -23,7 +24,7 @@ from pyulog import ULog
 
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.readers import (
-    FORMATS, detect_format, list_broad_trials, read_broad_trial, read_foreign, read_thor,
+    FORMATS, DuplicateSamplesWarning, detect_format, list_broad_trials, read_broad_trial, read_foreign, read_thor,
     read_dataflash, read_mapped_csv, read_nmea, read_rosbag, read_ulog, read_xio_csv,
 )
 from mpo_ahrs.rotations import euler_to_quat, quat_rotate, quat_to_euler, tilt_from_accel, wrap_pi
@@ -433,7 +434,8 @@ def test_xio_bad_rows_clock_jumps_duplicates(tmp_path):
         read_xio_csv(back)
     dup = tmp_path / "dup.csv"
     dup.write_text("\n".join([lines[0]] + rows[:10] + rows[9:]) + "\n")
-    log = read_xio_csv(dup)
+    with pytest.warns(DuplicateSamplesWarning, match="dup.csv: stream 'imu'.*1 exact duplicate"):
+        log = read_xio_csv(dup)
     assert len(log["imu"]) == len(rows) and log.meta["duplicates_dropped"]["imu"] == 1
     cut = tmp_path / "cut.csv"
     cut.write_text("\n".join(lines[:30]) + "\n" + lines[30][:-3])
@@ -888,11 +890,13 @@ DATAFLASH_LAYOUTS = {
 }
 
 
-def write_dataflash(path: Path, *, with_imu: bool = True, layout: str = "4.1", zero_mag: int = 0) -> None:
+def write_dataflash(path: Path, *, with_imu: bool = True, layout: str = "4.1", zero_mag: int = 0,
+                    duplicate_imu: tuple[int, ...] = ()) -> None:
     """A DataFlash log in a firmware generation's ``layout``, packed with pymavlink's own format
     table (struct codes and scale factors; FMT messages first). 200 Hz, two IMUs, a 50 Hz
     magnetometer, ATT at 25 Hz, a 5 Hz GPS logged at 10 Hz (every fix twice). ``zero_mag``: every
-    n-th magnetometer sample is (0, 0, 0) (1: all)."""
+    n-th magnetometer sample is (0, 0, 0) (1: all). ``duplicate_imu``: the samples whose IMU
+    messages are logged twice in a row."""
     import struct
 
     from pymavlink.DFReader import FORMAT_TO_STRUCT
@@ -929,10 +933,11 @@ def write_dataflash(path: Path, *, with_imu: bool = True, layout: str = "4.1", z
         if with_imu:
             for inst in (0, 1):
                 imu = dict(GyrX=0.01 * inst, GyrY=0.02, GyrZ=0.03 + 1e-4 * k, AccX=0.1, AccY=-0.2, AccZ=-9.8)
-                if "I" in fmts["IMU"][1]:
-                    msg("IMU", t, I=inst, **imu)
-                else:
-                    msg("IMU2" if inst else "IMU", t, **imu)
+                for _ in range(2 if k in duplicate_imu else 1):
+                    if "I" in fmts["IMU"][1]:
+                        msg("IMU", t, I=inst, **imu)
+                    else:
+                        msg("IMU2" if inst else "IMU", t, **imu)
         if k % 4 == 0:
             field = (0, 0, 0) if zero_mag and (k // 4) % zero_mag == 0 else (200, -50, 430)
             msg("MAG", t + 0.001, I=0, MagX=field[0], MagY=field[1], MagZ=field[2])
@@ -1025,9 +1030,11 @@ def test_dataflash_truncated_and_corrupted(tmp_path):
 
 # ------------------------------------------------------------------------------------ ROS bags
 
-def write_rosbag(path: Path, version: int, n: int = 100, with_imu: bool = True) -> dict[str, np.ndarray]:
+def write_rosbag(path: Path, version: int, n: int = 100, with_imu: bool = True,
+                 duplicate_imu: tuple[int, ...] = ()) -> dict[str, np.ndarray]:
     """A bag written with rosbags (ROS 1 file or ROS 2 directory) in ROS conventions (FLU, ENU,
-    tesla, orientation x-y-z-w), from an FRD/NED truth."""
+    tesla, orientation x-y-z-w), from an FRD/NED truth. ``duplicate_imu``: the samples whose IMU
+    message is recorded twice (same stamp and values, recorded 1 µs apart)."""
     from rosbags.typesys import Stores, get_typestore
 
     from mpo_ahrs.readers._common import axis_map
@@ -1081,7 +1088,8 @@ def write_rosbag(path: Path, version: int, n: int = 100, with_imu: bool = True) 
                     orientation_covariance=cov, angular_velocity=vec(M.T @ w_b[k]),
                     angular_velocity_covariance=cov, linear_acceleration=vec(M.T @ f_b[k]),
                     linear_acceleration_covariance=cov)
-                writer.write(imu_c, ns, ser(msg, "sensor_msgs/msg/Imu"))
+                for copy in range(2 if k in duplicate_imu else 1):
+                    writer.write(imu_c, ns + 1000 * copy, ser(msg, "sensor_msgs/msg/Imu"))
             if k % 2 == 0:
                 msg = T["sensor_msgs/msg/MagneticField"](header=header(t[k]), magnetic_field=vec(M.T @ m_b[k] * 1e-6),
                                                          magnetic_field_covariance=cov)
@@ -1145,3 +1153,54 @@ def test_axes_option_rotates_body_frame_consistently(sample_log):
     np.testing.assert_allclose(same.accel, sample_log.accel)
     with pytest.raises(LogError, match="right-handed"):
         read_foreign(SAMPLE, axes="FRU")
+
+
+# ------------------------------------------------------------- duplicates in binary formats
+
+def _ulog_with_duplicates(path: Path) -> int:
+    """The SITL log's sensor_combined with samples 10, 11 and 500 logged twice; its sample count."""
+    def edit(u):
+        ds = next(d for d in u.data_list if d.name == "sensor_combined")
+        for name, values in ds.data.items():
+            ds.data[name] = np.insert(values, [11, 12, 501], values[[10, 11, 500]])
+
+    rewrite_ulog(SITL, path, {"sensor_combined", "vehicle_attitude"}, edit)
+    return len(ULog(str(SITL), ["sensor_combined"]).data_list[0].data["timestamp"])
+
+
+@pytest.mark.parametrize("fmt", ["ulog", "dataflash", "rosbag1", "rosbag2"])
+def test_binary_readers_report_duplicate_samples(tmp_path, fmt):
+    """A message logged twice (same time, same values) is removed, never silently: a warning names
+    the file, the stream and the count, and the log's metadata holds the count."""
+    if fmt == "ulog":
+        path = tmp_path / "dup.ulg"
+        n = _ulog_with_duplicates(path)
+        read, stream = read_ulog, "sensor_combined"
+    elif fmt == "dataflash":
+        path, n = tmp_path / "dup.bin", 400
+        write_dataflash(path, duplicate_imu=(10, 11, 300))
+        read, stream = read_dataflash, "IMU"
+    else:
+        path, n = tmp_path / ("dup.bag" if fmt == "rosbag1" else "dup_bag"), 100
+        write_rosbag(path, 1 if fmt == "rosbag1" else 2, duplicate_imu=(10, 11, 50))
+        read, stream = read_rosbag, "/imu/data"
+    # A bag's IMU messages also carry the reference orientation: its copies are removed too.
+    expected = {"imu": 3, "ref": 3} if fmt.startswith("rosbag") else {"imu": 3}
+    with pytest.warns(DuplicateSamplesWarning) as caught:
+        log = read(path)
+    texts = sorted(str(c.message) for c in caught if issubclass(c.category, DuplicateSamplesWarning))
+    assert len(texts) == len(expected)
+    for text, kind in zip(texts, sorted(expected)):
+        assert text.startswith(str(path)) and f"stream {kind!r}" in text and stream in text
+        assert "3 exact duplicate sample(s) removed" in text
+    assert log.meta["duplicates_dropped"] == expected
+    assert len(log["imu"]) == n and np.all(np.diff(log["imu"].t) > 0)
+
+
+def test_readers_without_duplicates_do_not_warn(tmp_path):
+    path = tmp_path / "clean.bin"
+    write_dataflash(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DuplicateSamplesWarning)
+        log = read_dataflash(path)
+    assert "duplicates_dropped" not in log.meta

@@ -15,7 +15,7 @@ from pathlib import Path
 from collections.abc import Callable
 
 from ..log import LogError, SensorLog
-from ._common import axis_map, check_file, fail, parser_guard, remap_axes
+from ._common import DuplicateSamplesWarning, axis_map, check_file, fail, parser_guard, remap_axes
 from ._matfile import check_mat5
 from .broad import BroadTrial, list_broad_trials, read_broad, read_broad_trial
 from .csvmap import mapping_for, read_mapped_csv
@@ -27,7 +27,7 @@ from .umn_thor import read_thor
 from .xio import XIO_HEADER, read_xio_csv
 
 __all__ = [
-    "FORMATS", "detect_format", "read_foreign", "axis_map", "remap_axes",
+    "FORMATS", "detect_format", "read_foreign", "axis_map", "remap_axes", "DuplicateSamplesWarning",
     "read_ulog", "read_dataflash", "read_rosbag", "read_thor", "read_xio_csv", "read_nmea",
     "read_mapped_csv", "read_broad", "read_broad_trial", "BroadTrial", "list_broad_trials",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
+import warnings
 from pathlib import Path
 from typing import TypeVar
 from collections.abc import Callable, Iterator
@@ -17,6 +18,12 @@ F = TypeVar("F", bound=Callable)
 
 #: 1 gauss = 100 microtesla.
 UT_PER_GAUSS = UNITS["uT"]["G"]
+
+
+class DuplicateSamplesWarning(UserWarning):
+    """A reader removed exact duplicate samples (same timestamp, same values: a message logged
+    twice); the warning names the file, the stream and the count, ``meta["duplicates_dropped"]``
+    holds the count per stream."""
 
 
 def fail(path: str | Path, message: str) -> LogError:
@@ -150,8 +157,9 @@ def add_stream(
 ) -> None:
     """Validate a converted stream and add it to ``log``.
 
-    Exact duplicates (same timestamp, same values: a message logged twice) are dropped and counted
-    in ``log.meta["duplicates_dropped"]``. Anything else that breaks the model's contract raises
+    Exact duplicates (same timestamp, same values: a message logged twice) are removed, counted in
+    ``log.meta["duplicates_dropped"]`` and reported by a ``DuplicateSamplesWarning`` naming the
+    file, the stream, its source and the count. Anything else that breaks the model's contract raises
     a ``LogError`` naming the file, the stream, its source in the file and the sample: non-finite
     values, and timestamps that do not increase (a clock jump backwards, or two different
     samples with one timestamp).
@@ -168,9 +176,13 @@ def add_stream(
     dup = np.zeros(len(t), dtype=bool)
     dup[1:] = (t[1:] == t[:-1]) & np.all(data[1:] == data[:-1], axis=1)
     if dup.any():
+        n, first = int(dup.sum()), int(np.flatnonzero(dup)[0])
+        warnings.warn(f"{path}: {where}: {n} exact duplicate sample(s) removed (same time and values as the "
+                      f"sample before; the first is sample {first}, t={t[first]:.6f} s); counted in "
+                      f"meta['duplicates_dropped']", DuplicateSamplesWarning, stacklevel=2)
         t, data = t[~dup], data[~dup]
         counts = log.meta.setdefault("duplicates_dropped", {})
-        counts[kind] = counts.get(kind, 0) + int(dup.sum())
+        counts[kind] = counts.get(kind, 0) + n
     dt = np.diff(t)
     if (dt <= 0).any():
         i = int(np.flatnonzero(dt <= 0)[0]) + 1
