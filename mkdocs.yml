@@ -12,8 +12,32 @@ markdown_extensions:
   - toc:
       permalink: true
   - admonition
+extra_css:
+  - css/api.css
 hooks:
   - docs/hooks/reference.py
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [python]
+          options:
+            docstring_style: google
+            docstring_options:
+              returns_multiple_items: false
+              returns_named_value: false
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            show_signature_annotations: true
+            separate_signature: true
+            signature_crossrefs: false
+            members_order: source
+            filters: ["!^_"]
+            show_bases: false
+            heading_level: 2
 exclude_docs: |
   hooks/
 validation:
@@ -34,7 +58,7 @@ nav:
   - Simulator: simulator.md
   - Python API: python-api.md
   - Command line: cli.md
-  # - API reference: api.md
+  - API reference: api.md
   - Results:
       - Paper reproduction: results-paper.md
       - Benchmark on BROAD: benchmark.md

@@ -130,3 +130,81 @@ def test_readme_is_short_and_has_exactly_the_two_setup_commands() -> None:
     # No other make target offered as a set-up step anywhere in the README.
     assert re.findall(r"^make \w+", readme, re.M) == ["make paper", "make test"]
     assert not re.search(r"^#+ .*\bissues? \d", readme, re.M | re.I)
+
+
+def _resolve(dotted: str) -> object:
+    """The object an API heading's anchor (``mpo_ahrs.Ekf``, ``mpo_ahrs.estimate.estimate``) names."""
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        for attr in parts[i:]:
+            obj = getattr(obj, attr)
+        return obj
+    raise ImportError(dotted)
+
+
+def test_api_reference_documents_every_public_name(site: Path) -> None:
+    """Every name of ``mpo_ahrs.__all__`` has a heading on the API page whose anchor is that very object,
+    with its docstring rendered below it."""
+    import mpo_ahrs
+
+    dom = _dom(site / "api.html")
+    headings = re.findall(r'<h2 id="([\w.]+)" class="doc doc-heading"', dom)
+    documented: dict[str, str] = {}
+    for anchor in headings:
+        obj = _resolve(anchor)
+        for name in mpo_ahrs.__all__:
+            value = getattr(mpo_ahrs, name)
+            if obj is value or (name == "__version__" and anchor == "mpo_ahrs.__version__"):
+                documented[name] = anchor
+    assert sorted(documented) == sorted(mpo_ahrs.__all__)
+    for name, anchor in documented.items():
+        section = re.split(r"<h[23] id=", dom.split(f'id="{anchor}"', 1)[1], maxsplit=1)[0]
+        assert re.search(r'class="doc doc-contents[^"]*"[^>]*>\s*<p>\w', section), name
+
+
+def test_public_docstrings_document_every_parameter() -> None:
+    """The docstrings are Google style (the API page parses them so): every parameter of a public function or
+    method has its line under ``Args:``, every function says what it returns unless it returns None."""
+    import inspect
+
+    import mpo_ahrs
+
+    def check(label: str, f) -> None:
+        doc = inspect.getdoc(f) or ""
+        assert doc, f"{label}: no docstring"
+        sig = inspect.signature(f)
+        params = [p for p in sig.parameters.values() if p.name not in ("self", "cls")]
+        if params:
+            args = re.search(r"^Args:\n((?:    .*\n?|\n)*)", doc, re.M)
+            assert args, f"{label}: no Args section"
+            for p in params:
+                star = {inspect.Parameter.VAR_KEYWORD: "**", inspect.Parameter.VAR_POSITIONAL: "*"}.get(p.kind, "")
+                assert re.search(rf"^    {re.escape(star + p.name)}:", args.group(1), re.M), f"{label}: {p.name}"
+        if sig.return_annotation not in ("None", None, inspect.Signature.empty) and not inspect.isclass(f):
+            assert re.search(r"^(Returns|Yields):", doc, re.M), f"{label}: no Returns section"
+
+    for name in mpo_ahrs.__all__:
+        obj = getattr(mpo_ahrs, name)
+        if inspect.isfunction(obj):
+            check(name, obj)
+    for method in ("process", "update_imu", "update_mag", "update_gps", "output", "settings", "stats",
+                   "setting_names"):
+        check(f"Estimator.{method}", getattr(mpo_ahrs.Estimator, method))
+    check("Estimator", _class_doc(mpo_ahrs.Estimator))
+
+
+def _class_doc(cls):
+    """A callable whose docstring is the class's and whose signature is its constructor's (Google style documents
+    a constructor's arguments in the class docstring)."""
+    import inspect
+
+    def constructor(*args, **kwargs):
+        pass
+
+    constructor.__doc__ = cls.__doc__
+    constructor.__signature__ = inspect.signature(cls)
+    return constructor

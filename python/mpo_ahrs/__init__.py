@@ -21,10 +21,16 @@ import importlib
 from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING, Any
 
-try:
-    __version__: str = version("mpo-ahrs")
-except PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
-    __version__ = "0+unknown"
+def _version() -> str:
+    try:
+        return version("mpo-ahrs")
+    except PackageNotFoundError:  # a source tree on PYTHONPATH, not installed
+        return "0+unknown"
+
+
+__version__: str = _version()
+"""The installed package's version (``mpo-ahrs --version`` prints it); "0+unknown" for a source tree
+that is not installed."""
 
 # Imported here, not on first use: the function ``estimate`` must win over the module of the same
 # name, which an import of ``mpo_ahrs.estimate`` would otherwise leave as the package's attribute.

@@ -272,23 +272,40 @@ def harmonic_data(log: SensorLog, reference: str = "gps", min_speed: float = 5.0
 def calibrate_harmonic(log: SensorLog, reference: str = "gps", min_speed: float = 5.0, roll_pitch: str = "ref",
                        declination: float | None = None, date: Any = None, centre: str | None = None,
                        field_ned: Sequence[float] | None = None, **limits: float) -> HarmonicCalibration:
-    """Harmonic (swinging) calibration (8)-(15) of a log against ``reference`` ("gps": course above
-    ``min_speed`` m/s; "ref": the reference attitude), roll/pitch from ``roll_pitch`` ("ref" or
-    "accel"). The artefact's ``span.source`` records the log and the sources used. ``limits``
-    override the excitation test (see ``magcal.fit_harmonic``). Raises ``LogError`` explaining a
-    refusal.
+    """Harmonic (swinging) calibration of the magnetic heading, fitted on a log.
 
-    ``centre`` (None: the paper's method) selects the centred method: an offset (horizontal hard
-    iron and the effective vertical offset, which with the pitch turns into the tilt term) is
-    fitted first and removed from the field, and the five terms then model only what remains
-    (soft iron: small, first and second harmonics). "level": the attitude-independent level
-    ellipsoid (``magcal.fit_ellipsoid_level``: a drive in circles suffices, whatever the speed);
-    "gps", "ekf", "ref": the "level" vector model with that attitude of :func:`vector_data`. Both
-    need the Earth field: ``field_ned`` (uT NED), else the log's metadata, else the world model
-    at the log's GPS position on ``date``; ``date`` also gives the declination when the log's
-    metadata has none. Without it the five terms must represent the
-    whole hard iron: a level error ``asin(r sin(...))`` with r = |b_h| / H up to 1, whose third
-    and higher harmonics it cannot, and for r >= 1 the measured heading does not go round."""
+    Five terms correct the magnetic heading as a function of itself and of the pitch. With
+    ``centre`` None (the paper's method) they must represent the whole hard iron: a level error
+    ``asin(r sin(...))`` with ``r = |b_h| / H``, whose third and higher harmonics they cannot,
+    and for ``r >= 1`` the measured heading does not go round. The centred method first fits an
+    offset (the horizontal hard iron and the effective vertical offset) and removes it from the
+    field; the five terms then model only what remains. The result's ``span.source`` records the
+    log and the sources used.
+
+    Args:
+        log: A log with magnetometer and IMU streams, and GPS or a reference attitude.
+        reference: The reference heading: "gps" (the course over ground above ``min_speed``) or
+            "ref" (the log's reference attitude).
+        min_speed: Speed above which the GPS course is used, m/s.
+        roll_pitch: Roll and pitch from "ref" (the reference attitude) or "accel" (the levelled
+            accelerometer).
+        declination: Degrees east (default: the log's, else the world model at its GPS
+            position).
+        date: The date of the world model (default: the log's, else today).
+        centre: None for the paper's method; "level" for the attitude-independent level
+            ellipsoid (a drive in circles suffices, whatever the speed); "gps", "ekf" or "ref"
+            for the level vector model with that attitude. Both need the Earth field.
+        field_ned: The Earth field, µT NED (default: the log's metadata, else the world model at
+            the GPS position on ``date``).
+        **limits: Thresholds of the excitation test (see ``mpo_ahrs.magcal.fit_harmonic``).
+
+    Returns:
+        The calibration; ``to_json(path)`` writes it, ``estimate(..., mag_cal=...)`` applies it.
+
+    Raises:
+        LogError: The drive cannot determine the model (too few heading sectors at speed, a
+            poor conditioning...), with the reason.
+    """
     offset = None
     if centre == "level":
         offset = calibrate_ellipsoid(log, model="level", field_ned=field_ned, date=date).offset
@@ -339,17 +356,29 @@ def _excitation_hint(d: HarmonicData, offset: np.ndarray | None, limits: dict[st
 def calibrate_ellipsoid(log: SensorLog, model: str = "auto", robust: bool = True,
                         expected_strength: float | None = None, field_ned: Sequence[float] | None = None,
                         date: Any = None, level_fallback: bool = True, **options: Any) -> EllipsoidCalibration:
-    """Attitude-independent ellipsoid calibration of the log's magnetometer stream (``model``:
-    "auto", "sym", "diag", "eye", "level"). ``expected_strength`` (uT, 3-D models) defaults to the
-    norm of the log's expected field when its metadata has one. Raises ``LogError`` explaining a
-    refusal.
+    """Attitude-independent ellipsoid calibration of the log's magnetometer (hard and soft iron).
 
-    "level" (a vehicle that hardly tilts, see ``magcal.fit_ellipsoid_level``) needs the Earth field:
-    ``field_ned`` (uT NED), else the log's metadata, else the world model at the GPS position on
-    ``date`` (see :func:`expected_field_ned`). "auto" takes it when the 3-D fit is refused for
-    coverage (the samples cover too little of the sphere or are planar) and such a field is
-    available, and says so in ``span.source`` (not with ``level_fallback`` False: the 3-D fit
-    only). ``options`` go to the fit."""
+    Args:
+        log: A log with a magnetometer stream.
+        model: "sym" (symmetric soft iron), "diag", "eye" (hard iron only), "level" (a vehicle
+            that hardly tilts: needs the Earth field) or "auto" (the 3-D fit; "level" instead
+            when the samples cover too little of the sphere and the field is known, said in the
+            result's ``span.source``).
+        robust: Down-weight outliers in the fit.
+        expected_strength: The field's strength, µT, for the 3-D models (default: the norm of
+            the log's expected field when its metadata has one).
+        field_ned: The Earth field, µT NED, for "level" (default: the log's metadata, else the
+            world model at the GPS position on ``date``).
+        date: The date of the world model (default: the log's, else today).
+        level_fallback: With "auto", allow the fall-back to "level".
+        **options: Passed to the fit (``mpo_ahrs.magcal``).
+
+    Returns:
+        The calibration; ``to_json(path)`` writes it, ``estimate(..., mag_cal=...)`` applies it.
+
+    Raises:
+        LogError: The samples cannot determine the model, with the reason.
+    """
     _require(log, "mag")
     mag = log["mag"]
     src = log.meta.get("source", "<memory>")
@@ -452,11 +481,27 @@ def _magfree_attitude(log: SensorLog) -> tuple[np.ndarray, np.ndarray]:
 def calibrate_vector(log: SensorLog, attitude: str = "ref", min_speed: float = 5.0,
                      field_ned: Sequence[float] | None = None, date: Any = None,
                      **options: Any) -> VectorCalibration:
-    """Attitude-aided vector calibration ``m = S C_n^b m_n + b`` of a log (see ``vector_data`` and
-    ``magcal.fit_vector``; ``options`` are passed to the fit, e.g. ``model="level"`` for a car:
-    symmetric ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical offset, the part of the
-    vertical distortion a vehicle that hardly tilts determines). Raises ``LogError`` explaining a
-    refusal (poor excitation or conditioning, too many outliers...)."""
+    """Attitude-aided vector calibration ``m = S C_n^b m_n + b`` of the log's magnetometer.
+
+    Args:
+        log: A log with a magnetometer stream and what ``attitude`` needs.
+        attitude: Where the attitude ``C_n^b`` comes from: "ref" (the log's reference), "gps"
+            (the GPS course above ``min_speed`` with the levelled accelerometer's tilt) or "ekf"
+            (the EKF run without the magnetometer).
+        min_speed: Speed above which the GPS course is used, m/s.
+        field_ned: The Earth field ``m_n``, µT NED (default: the log's metadata, else the world
+            model at the GPS position on ``date``).
+        date: The date of the world model (default: the log's, else today).
+        **options: Passed to the fit (``mpo_ahrs.magcal.fit_vector``), e.g. ``model="level"``
+            for a car: symmetric ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical
+            offset, the part of the vertical distortion a vehicle that hardly tilts determines.
+
+    Returns:
+        The calibration; ``to_json(path)`` writes it, ``estimate(..., mag_cal=...)`` applies it.
+
+    Raises:
+        LogError: A poor excitation or conditioning, too many outliers..., with the reason.
+    """
     t, m, expected, what = vector_data(log, attitude, min_speed, field_ned, date)
     src = log.meta.get("source", "<memory>")
     try:

@@ -138,8 +138,16 @@ def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: M
 
 
 class EstimateResult:
-    """Per-IMU-sample output of an estimator: ``t`` (s), ``quat`` body-to-NED, ``euler`` (rad),
-    ``gyro_bias`` (rad/s), ``sigma`` (rad) and ``flags`` (see ``mpo_ahrs._core.FLAGS``)."""
+    """The output of an estimator over a log, one row per IMU sample.
+
+    Attributes:
+        t: (n,) IMU timestamps, s.
+        quat: (n, 4) attitude, body-to-NED quaternion, scalar first.
+        euler: (n, 3) roll, pitch, yaw, rad.
+        gyro_bias: (n, 3) gyroscope bias estimate, rad/s.
+        sigma: (n, 3) one-sigma of roll, pitch and yaw, rad.
+        flags: (n,) uint32 status flags, bits of ``FLAGS``.
+    """
 
     def __init__(self, t: np.ndarray, out: Mapping[str, np.ndarray]):
         self.t = t
@@ -150,6 +158,7 @@ class EstimateResult:
         self.flags = out["flags"]
 
     def flag_counts(self) -> dict[str, int]:
+        """The number of rows on which each status flag is set, by flag name."""
         return {name: int(np.count_nonzero(self.flags & bit)) for name, bit in _core.FLAGS.items()}
 
 
@@ -174,9 +183,28 @@ def estimate(
 ) -> tuple[SensorLog, EstimateResult]:
     """Estimate the attitude over a whole in-memory log.
 
-    ``mag_cal``: a calibration from ``mpo_ahrs.magcal`` (or the path of its JSON artefact).
-    Returns a new log holding the ``est`` stream (one row per IMU sample) and, if present, the
-    input's ``ref`` stream, plus the full result arrays.
+    The settings applied are, in order: the preset of the vehicle the log's metadata names, the
+    calibration's, the declination (the log's, else the world model at its GPS position), then
+    ``settings``.
+
+    Args:
+        log: The log, e.g. from ``read_log`` or ``simulate``.
+        estimator: "ekf", "mpo", "eskf" or "esmpo".
+        settings: Estimator settings (SI units) over the vehicle's preset.
+        mag_cal: A magnetometer calibration (from ``calibrate_harmonic``, ``calibrate_ellipsoid``,
+            ``calibrate_vector`` or ``load_calibration``), or the path of its JSON file.
+
+    Returns:
+        A new log with the streams ``est`` (quaternion and gyroscope bias) and ``att`` (Euler
+        angles, sigma and flags), one row per IMU sample, and the input's ``ref`` if it has one;
+        and the same estimate as arrays.
+
+    Raises:
+        LogError: An unknown estimator, invalid settings, or input the estimator refuses.
+
+    Warns:
+        DeclinationWarning: The magnetometer gives the heading and the declination is unknown
+            (no GPS and none in the log): headings are then magnetic.
     """
     cal = _load_cal(mag_cal)
     log = apply_calibration(log, cal)
@@ -276,10 +304,26 @@ def estimate_file(
     """Stream a log file through an estimator chunk by chunk and write the estimate.
 
     Memory stays bounded by ``chunk_samples`` whatever the log's length; the result is identical
-    to the in-memory ``estimate`` (the core processes samples in the same order). ``mag_cal`` as
-    in ``estimate``; ``mapping`` as in ``mpo_ahrs.io.read_log``; ``max_gap_s`` the largest gap between
-    timestamps the reader accepts (see ``mpo_ahrs.validate``; default its rule). Returns the counts of
-    each status flag over the run.
+    to the in-memory ``estimate`` (the core processes the samples in the same order).
+
+    Args:
+        in_path: The log file (any format ``read_log`` reads); None when ``mapping`` names the
+            files.
+        out_path: The output file, CSV (``.csv``) or HDF5 (``.h5``).
+        estimator: "ekf", "mpo", "eskf" or "esmpo".
+        settings: Estimator settings, as in ``estimate``.
+        chunk_samples: Samples read and processed at a time.
+        progress: Show a progress bar.
+        mag_cal: A calibration or the path of its JSON file, as in ``estimate``.
+        mapping: A mapping file for users' CSV files, as in ``read_log``.
+        max_gap_s: The largest gap between timestamps the reader accepts (default: the
+            validator's rule).
+
+    Returns:
+        The number of samples on which each status flag was set, by flag name.
+
+    Raises:
+        LogError: Unreadable or invalid input, or invalid settings.
     """
     from .io import LogWriter, iter_log_chunks
 

@@ -31,8 +31,9 @@ from .validate import ChunkValidator
 
 __all__ = ["Ekf", "Mpo", "Eskf", "Esmpo", "Estimator", "FLAGS", "stream_order"]
 
-#: Status flag bits of the ``flags`` output, by name.
 FLAGS: dict[str, int] = dict(_core.FLAGS)
+"""Status flag bits of the ``flags`` output, by name (``FLAGS["GPS_REJECTED"]`` is one bit); the
+flags are listed with their meaning in the estimators' documentation."""
 
 #: Streamed samples are checked in windows of this many samples of a stream: enough intervals for
 #: the checks that judge a stream's rate and the gyroscope against the magnetometer, at a
@@ -70,10 +71,19 @@ def _triple(name: str, value: ArrayLike) -> tuple[float, float, float]:
 class Estimator:
     """Shared batch and streaming interface of the four estimators.
 
-    ``Estimator(**settings)``: keyword settings in SI units (rad, rad/s, m/s^2, m/s, s), listed by
-    ``setting_names()``; an unknown or invalid one raises ``ValueError`` naming it.
-    ``check_units`` (default True) runs the unit checks of :mod:`mpo_ahrs.validate` on every
-    input; pass False only for input already validated (e.g. read by :func:`mpo_ahrs.read_log`).
+    Batch and streaming give the same result: ``process`` equals the ``update_*`` calls made in
+    time order (at equal timestamps the IMU sample first, then the magnetometer, then the GPS)
+    with ``output()`` read once per IMU sample; ``stream_order`` gives that order.
+
+    Args:
+        check_units: Run the unit checks of ``mpo_ahrs.validate`` on every input (an
+            accelerometer in g, a gyroscope in deg/s or a clock in ms raise ``LogError``). Pass
+            False only for input already validated, e.g. read by ``read_log``.
+        **settings: Keyword settings in SI units (rad, rad/s, m/s^2, m/s, s); ``setting_names()``
+            lists them, the estimators' documentation gives each one's unit, default and meaning.
+
+    Raises:
+        ValueError: An unknown setting, or a value out of its range, named in the message.
     """
 
     _CORE: ClassVar[type]
@@ -91,15 +101,27 @@ class Estimator:
 
     @classmethod
     def setting_names(cls) -> list[str]:
-        """Names of the keyword settings."""
+        """The names of the keyword settings.
+
+        Returns:
+            The names, in the order of the estimators' documentation.
+        """
         return list(cls._CORE.setting_names())
 
     def settings(self) -> dict[str, Any]:
-        """The settings in force (defaults and the ones passed)."""
+        """The settings in force.
+
+        Returns:
+            Every setting by name, the defaults and the ones passed.
+        """
         return dict(self._core.settings())
 
     def stats(self) -> dict[str, Any]:
-        """Estimator-specific counters (the MPOs: gain computations and failures)."""
+        """Estimator-specific counters.
+
+        Returns:
+            The counters by name (the MPOs' gain computations and failures; none for the EKFs).
+        """
         return dict(self._core.stats())
 
     # --------------------------------------------------------------------------------- batch
@@ -115,15 +137,29 @@ class Estimator:
     ) -> dict[str, NDArray[Any]]:
         """Estimate over a chunk of samples; the state carries over to the next call.
 
-        ``t_imu`` (n,) s; ``imu`` (n, 6): gyroscope rad/s (the mean rate over the interval ending
-        at the sample) then specific force m/s^2, body frame; ``t_mag``/``mag`` (m, 3) uT (any
-        consistent unit of about Earth's field strength); ``t_gps``/``gps`` (k, 6): latitude deg,
-        longitude deg, altitude m, velocity north, east, down m/s. Timestamps strictly increase
-        per stream (across calls too).
+        Arrays may be numpy arrays of any real dtype or nested sequences. Timestamps strictly
+        increase within each stream, across calls too.
 
-        Returns one row per IMU sample: ``quat`` (n, 4) body-to-NED, ``euler`` (n, 3) rad,
-        ``gyro_bias`` (n, 3) rad/s, ``sigma`` (n, 3) rad (one-sigma of roll, pitch, yaw),
-        ``flags`` (n,) uint32 (bits of :data:`FLAGS`).
+        Args:
+            t_imu: (n,) IMU timestamps, s.
+            imu: (n, 6) gyroscope, rad/s (the mean rate over the interval ending at the sample),
+                then specific force, m/s^2; body frame FRD.
+            t_mag: (m,) magnetometer timestamps, s; given with ``mag``.
+            mag: (m, 3) magnetic field, body frame, µT (or any consistent unit of about Earth's
+                field strength).
+            t_gps: (k,) GPS timestamps, s; given with ``gps``.
+            gps: (k, 6) latitude deg, longitude deg, altitude m, velocity north, east, down m/s.
+
+        Returns:
+            One row per IMU sample, by name. ``quat`` (n, 4) body-to-NED, ``euler`` (n, 3) roll,
+            pitch, yaw in rad, ``gyro_bias`` (n, 3) rad/s, ``sigma`` (n, 3) one-sigma of roll, pitch
+            and yaw in rad, ``flags`` (n,) uint32, bits of ``FLAGS``.
+
+        Raises:
+            TypeError: A time array without its values or the reverse, or non-numeric input.
+            ValueError: A wrong shape, mismatched lengths, non-finite values or timestamps that
+                do not increase.
+            LogError: Input in the wrong unit (with ``check_units``).
         """
         streams = {"imu": (_array("t_imu", t_imu, (None,)), _array("imu", imu, (None, 6)))}
         for kind, t, v in (("mag", t_mag, mag), ("gps", t_gps, gps)):
@@ -146,29 +182,48 @@ class Estimator:
     # ----------------------------------------------------------------------------- streaming
 
     def update_imu(self, t: float, gyro: ArrayLike, accel: ArrayLike) -> None:
-        """One IMU sample at ``t`` (s): ``gyro`` (3,) rad/s, the mean rate over the interval
-        ending at ``t``; ``accel`` (3,) specific force, m/s^2."""
+        """Feed one IMU sample.
+
+        Args:
+            t: Time, s.
+            gyro: (3,) angular rate, rad/s: the mean rate over the interval ending at ``t``.
+            accel: (3,) specific force, m/s^2.
+        """
         g, a = _triple("gyro", gyro), _triple("accel", accel)
         self._queue("imu", t, g + a)
         self._core.update_imu(float(t), g, a)
 
     def update_mag(self, t: float, mag: ArrayLike) -> None:
-        """One magnetometer sample at ``t`` (s), body frame, uT."""
+        """Feed one magnetometer sample.
+
+        Args:
+            t: Time, s.
+            mag: (3,) magnetic field, body frame, µT.
+        """
         m = _triple("mag", mag)
         self._queue("mag", t, m)
         self._core.update_mag(float(t), m)
 
     def update_gps(self, t: float, lla: ArrayLike, vel_ned: ArrayLike) -> None:
-        """One GPS fix at ``t`` (s): ``lla`` latitude deg, longitude deg, altitude m;
-        ``vel_ned`` (3,) m/s."""
+        """Feed one GPS fix.
+
+        Args:
+            t: Time, s.
+            lla: Latitude deg, longitude deg, altitude m.
+            vel_ned: (3,) velocity north, east, down, m/s.
+        """
         p, v = _triple("lla", lla), _triple("vel_ned", vel_ned)
         self._queue("gps", t, p + v)
         self._core.update_gps(float(t), p, v)
 
     def output(self) -> dict[str, Any]:
-        """The current estimate, as one row of :meth:`process`'s result: ``quat`` (4,),
-        ``euler`` (3,) rad, ``gyro_bias`` (3,) rad/s, ``sigma`` (3,) rad (numpy float64
-        arrays) and ``flags`` (numpy uint32: what happened since the previous call)."""
+        """The current estimate.
+
+        Returns:
+            One row of the result of ``process``, by name. ``quat`` (4,), ``euler`` (3,) rad,
+            ``gyro_bias`` (3,) rad/s, ``sigma`` (3,) rad as numpy float64 arrays, and ``flags`` (numpy uint32:
+            what happened since the previous call).
+        """
         o = self._core.output()
         out: dict[str, Any] = {k: np.array(o[k], dtype=np.float64) for k in ("quat", "euler", "gyro_bias", "sigma")}
         out["flags"] = np.uint32(o["flags"])
@@ -199,34 +254,47 @@ class Estimator:
 
 
 class Ekf(Estimator):
-    """Euler-angle extended Kalman filter: roll, pitch, yaw and gyroscope biases, GPS-aided
-    levelling and heading. The fastest of the four; for cars and aircraft (pitch within ±90°)."""
+    """Euler-angle extended Kalman filter.
+
+    Its state is roll, pitch, yaw and the gyroscope biases, with GPS-aided levelling and heading.
+    The fastest of the four; for cars and aircraft (pitch within ±90°). Arguments, methods and
+    errors as in ``Estimator``.
+    """
 
     _CORE = _core.PyEkf
     name = "ekf"
 
 
 class Mpo(Estimator):
-    """Kautz-basis Model Predictive Observer on the EKF's state and measurements: its gain
-    minimises a predicted error over the horizon ``horizon`` (s) with ``terms`` Kautz functions
-    per input; every EKF setting is also one of its weights."""
+    """Kautz-basis Model Predictive Observer on the EKF's state and measurements.
+
+    Its gain minimises a predicted error over the horizon ``horizon`` (s) with ``terms`` Kautz
+    functions per input; every EKF setting is also one of its weights. Arguments, methods and
+    errors as in ``Estimator``.
+    """
 
     _CORE = _core.PyMpo
     name = "mpo"
 
 
 class Eskf(Estimator):
-    """Error-state (multiplicative quaternion) Kalman filter: every attitude, rest detection,
-    rejection of accelerations and magnetic disturbances. For anything that can point up or down
-    or is moved by hand."""
+    """Error-state (multiplicative quaternion) Kalman filter.
+
+    It follows every attitude, detects rest and rejects accelerations and magnetic disturbances:
+    for anything that can point up or down or is moved by hand. Arguments, methods and errors as
+    in ``Estimator``.
+    """
 
     _CORE = _core.PyEskf
     name = "eskf"
 
 
 class Esmpo(Estimator):
-    """The ESKF's model and measurements with the Model Predictive Observer's gain (``horizon``
-    s, ``terms``, ``alpha`` 1/s, ``q_scale``)."""
+    """The ESKF's model and measurements with the Model Predictive Observer's gain.
+
+    The gain's own settings are ``horizon`` (s), ``terms``, ``alpha`` (1/s) and ``q_scale``.
+    Arguments, methods and errors as in ``Estimator``.
+    """
 
     _CORE = _core.PyEsmpo
     name = "esmpo"
@@ -235,10 +303,21 @@ class Esmpo(Estimator):
 def stream_order(
     t_imu: ArrayLike, t_mag: ArrayLike | None = None, t_gps: ArrayLike | None = None
 ) -> Iterator[tuple[Literal["imu", "mag", "gps", "output"], int]]:
-    """The sequence of streaming calls that reproduces ``process``: ``(kind, index)`` pairs,
-    ``kind`` "imu", "mag" or "gps" (call ``update_<kind>`` with sample ``index``) or "output"
-    (read ``output()``, the row of IMU sample ``index``). Samples in time order; at equal
-    timestamps the IMU sample first, then the magnetometer, then the GPS."""
+    """The sequence of streaming calls that reproduces ``process``.
+
+    Samples come in time order; at equal timestamps the IMU sample first, then the magnetometer,
+    then the GPS.
+
+    Args:
+        t_imu: (n,) IMU timestamps, s.
+        t_mag: (m,) magnetometer timestamps, s, if any.
+        t_gps: (k,) GPS timestamps, s, if any.
+
+    Yields:
+        ``(kind, index)`` pairs. For ``kind`` "imu", "mag" or "gps", call ``update_<kind>`` with
+        sample ``index`` of that stream; for "output", read ``output()``, the row of IMU sample
+        ``index``.
+    """
     times: dict[str, Sequence[float]] = {
         "imu": np.asarray(t_imu, dtype=np.float64),
         "mag": np.asarray(t_mag if t_mag is not None else [], dtype=np.float64),

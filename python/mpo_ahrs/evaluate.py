@@ -83,7 +83,21 @@ def paper_table(err: AttitudeErrors) -> dict[str, dict[str, float]]:
 
 
 def evaluate_log(log: SensorLog, skip_s: float = 0.0) -> tuple[dict[str, Any], AttitudeErrors]:
-    """Score the ``est`` stream of a log against its ``ref`` stream."""
+    """Score the estimate of a log against its reference attitude.
+
+    Args:
+        log: A log with an ``est`` stream (an estimator's output, e.g. from ``estimate``) and a
+            ``ref`` stream.
+        skip_s: Seconds at the start left out (the estimator's convergence).
+
+    Returns:
+        A summary and the errors at every reference sample. The summary's ``errors_deg`` holds
+        the mean, standard deviation and RMS of the absolute roll, pitch and yaw errors in
+        degrees (yaw wrapped), beside ``samples`` and ``max_abs_yaw_error_deg``.
+
+    Raises:
+        LogError: The log has no estimate or no reference.
+    """
     if "est" not in log:
         raise LogError(f"{log.meta.get('source', 'the log')}: no estimate (run `mpo-ahrs estimate` first)")
     if "ref" not in log:

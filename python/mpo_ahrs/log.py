@@ -46,7 +46,10 @@ VEHICLES = ("car", "flight", "unknown")
 
 
 class LogError(ValueError):
-    """Bad input: the message names the file, the stream, and the line or sample concerned."""
+    """Bad input: the message names the file, the stream, and the line or sample concerned.
+
+    A subclass of ``ValueError``.
+    """
 
 
 #: Known stream kinds: column names and their SI units, in storage order.
@@ -114,13 +117,18 @@ class Stream:
 class SensorLog:
     """A multi-rate log: a mapping from stream kind to ``Stream``, plus JSON-serialisable metadata.
 
-    ``meta`` keys used by the project (all optional):
+    Stream kinds (columns and SI units in ``mpo_ahrs.log.STREAMS``): ``imu`` (gyroscope rad/s,
+    specific force m/s^2), ``mag`` (µT), ``gps`` (latitude, longitude deg, altitude m, velocity
+    NED m/s), ``ref`` (a reference attitude, quaternion body-to-NED), and an estimator's output
+    ``est`` and ``att``. ``log["imu"]`` is the stream; ``"mag" in log`` tests for one.
 
-    * ``vehicle``: ``"car"``, ``"flight"`` or ``"unknown"``;
-    * ``gps_course_is_heading``: whether the GPS course over ground equals the heading (a car
-      without side slip: true; an aircraft in wind: false);
-    * ``declination_deg``: magnetic declination at the site, degrees east;
-    * ``source``: where the log came from (file name, scenario and seed...).
+    Attributes:
+        streams: The streams by kind.
+        meta: Metadata; the keys the project reads (all optional) are ``vehicle`` ("car",
+            "flight" or "unknown"), ``gps_course_is_heading`` (the GPS course over ground is the
+            heading: a car without side slip, not an aircraft in wind), ``declination_deg``
+            (magnetic declination at the site, degrees east) and ``source`` (where the log came
+            from).
     """
 
     streams: dict[str, Stream] = field(default_factory=dict)
@@ -138,23 +146,32 @@ class SensorLog:
             ) from None
 
     def add(self, kind: str, t: np.ndarray, data: np.ndarray) -> "SensorLog":
+        """Add (or replace) the stream ``kind`` with times ``t`` (n,) s and ``data`` (n, k), SI.
+
+        Returns:
+            The log itself, so that calls chain.
+        """
         self.streams[kind] = Stream(kind, t, data)
         return self
 
     # Convenience views of the common columns.
     @property
     def gyro(self) -> np.ndarray:
+        """(n, 3) gyroscope, rad/s (a view of the ``imu`` stream)."""
         return self["imu"].data[:, 0:3]
 
     @property
     def accel(self) -> np.ndarray:
+        """(n, 3) specific force, m/s^2 (a view of the ``imu`` stream)."""
         return self["imu"].data[:, 3:6]
 
     @property
     def t_imu(self) -> np.ndarray:
+        """(n,) IMU timestamps, s."""
         return self["imu"].t
 
     def duration(self) -> float:
+        """Seconds from the first sample of any stream to the last."""
         ts = [s.t for s in self.streams.values() if len(s)]
         if not ts:
             return 0.0

@@ -793,7 +793,18 @@ _KINDS: dict[str, type[HarmonicCalibration] | type[EllipsoidCalibration]] = {
 
 
 def load_calibration(path: str | Path) -> HarmonicCalibration | EllipsoidCalibration:
-    """Read a calibration artefact of any kind (a ``VectorCalibration`` is an ``EllipsoidCalibration``)."""
+    """Read a calibration file of any kind, as written by the calibrations' ``to_json``.
+
+    Args:
+        path: The JSON file (``mpo-ahrs calibrate`` writes one).
+
+    Returns:
+        The calibration, ready for ``estimate(..., mag_cal=...)`` (a vector calibration is an
+        ``EllipsoidCalibration``).
+
+    Raises:
+        CalibrationError: The file cannot be read, is not a calibration or is of an unknown kind.
+    """
     kind = _read(path)["kind"]
     if kind not in _KINDS:
         raise CalibrationError(f"{path}: unknown calibration kind {kind!r} (known: {', '.join(_KINDS)})")

@@ -73,13 +73,29 @@ def read_log(
     required: Sequence[str] = ("imu",),
     mapping: str | Path | dict[str, Any] | None = None,
 ) -> SensorLog:
-    """Read a whole log of any supported format (``SUPPORTED_FORMATS``), validated by default.
+    """Read a whole log of any supported format, validated by default.
 
-    ``max_gap_s``: the largest gap between timestamps to accept (default: the rule of
-    ``mpo_ahrs.validate``); pass it for logs with genuine outages. ``required``: the stream kinds
-    that must be present and non-empty (``()`` for, e.g., an estimator's output without IMU).
-    ``mapping``: read users' CSV files as this mapping (file or dict) describes; ``path`` is then
-    the data file of the streams whose table names none (``None`` if all do).
+    The format is recognised from the file's content: the project's CSV and HDF5 logs, users'
+    CSV files through a mapping, and the foreign formats of ``mpo_ahrs.readers`` (PX4 ULog,
+    ArduPilot DataFlash, ROS bags, NMEA, ...). Units and frames are converted to the project's.
+
+    Args:
+        path: The log file; None when ``mapping`` names every file.
+        validate: Check the units, rates, gaps and values, naming the file, line or sample of
+            each problem.
+        max_gap_s: The largest gap between timestamps to accept (default: the validator's
+            rule); pass it for logs with genuine outages.
+        required: The stream kinds that must be present and non-empty (``()`` for, e.g., an
+            estimator's output without IMU).
+        mapping: Read users' CSV files as this mapping (a TOML file or a dict) describes;
+            ``path`` is then the data file of the streams whose table names none.
+
+    Returns:
+        The log, in SI units, body frame FRD, navigation frame NED.
+
+    Raises:
+        LogError: The file cannot be read, or fails validation; the message names the file and
+            the line, column or sample.
     """
     if mapping is None:
         if path is None:
@@ -96,7 +112,16 @@ def read_log(
 
 
 def write_log(log: SensorLog, path: str | Path) -> None:
-    """Write ``log`` to ``path``: CSV for ``.csv``, HDF5 for ``.h5``/``.hdf5`` (SI units, exact)."""
+    """Write a log in the project's format; read back, it is bit for bit the same.
+
+    Args:
+        log: The log to write.
+        path: The file: CSV for ``.csv``, HDF5 for ``.h5`` or ``.hdf5``; SI units.
+
+    Raises:
+        LogError: An unknown extension, a file that cannot be created, or streams whose
+            timestamps do not strictly increase.
+    """
     with LogWriter(path, list(log.streams), log.meta) as writer:
         writer.append(log)
 

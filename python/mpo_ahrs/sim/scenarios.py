@@ -277,21 +277,34 @@ def simulate(
     gps_latency_s: float | None = None,
     impairments: Impairments | str | None = None,
 ) -> SensorLog:
-    """Simulate one deterministic run of a scenario (the paper's car or flight test) and return its ``SensorLog``.
+    """Simulate one deterministic run of a scenario (the paper's car or flight test).
 
-    scenario: "car", "flight" or "circles" (a car's calibration drive). seed: trajectory and noise draws. vehicle_seed: vehicle constants
-    (hard/soft iron, turn-on biases, scale factors, misalignment, electrical load), default = seed.
-    rate_hz: IMU and magnetometer rate; gps_rate_hz: GPS rate. duration_s: None = the scenario's
-    (car 1200 s, flight 900 s); shorter runs keep the rules that fit. distortion: vehicle magnetic
-    distortion and disturbances on/off. ideal: no sensor errors at all (IMU, magnetometer, GPS,
-    vibration, distortion). reference: "truth" (exact) or "ins" (Vitans-like, ~0.075 deg per axis,
-    slowly varying). gps_outages: (start s, length s) intervals without GPS. gps_latency_s: each
-    fix stamped this much after the instant it describes (None: the impairments', default 0).
-    impairments: an ``Impairments``, or a name of ``IMPAIRMENTS`` ("none", "road"): hard iron,
-    field anomalies, position-only GPS, GPS glitches and jumps, latency, IMU logging gaps, the
-    magnetometer's own rate (see ``mpo_ahrs.sim.impairments``). ``ideal`` switches off the sensor
-    errors among them (hard iron, anomalies, glitches, jumps), not the receiver's and logger's
-    properties (position-only fixes, latency, gaps, rate).
+    Args:
+        scenario: "car", "flight" or "circles" (a car's calibration drive).
+        seed: The trajectory and noise draws.
+        vehicle_seed: The vehicle's constants (hard and soft iron, turn-on biases, scale factors,
+            misalignment, electrical load); default ``seed``.
+        rate_hz: IMU and magnetometer rate, Hz.
+        gps_rate_hz: GPS rate, Hz.
+        duration_s: The run's length, s (None: the scenario's, car 1200 s, flight 900 s);
+            shorter runs keep the rules that fit.
+        distortion: The vehicle's magnetic distortion and disturbances on or off.
+        ideal: No sensor errors at all (IMU, magnetometer, GPS, vibration, distortion); the
+            receiver's and logger's properties among the impairments (position-only fixes,
+            latency, gaps, rate) stay.
+        reference: The ``ref`` stream: "truth" (exact) or "ins" (a reference INS, about 0.075°
+            per axis, slowly varying).
+        gps_outages: (start s, length s) intervals without GPS.
+        gps_latency_s: Each fix stamped this much after the instant it describes (None: the
+            impairments', default 0).
+        impairments: An ``Impairments`` or the name of one in
+            ``mpo_ahrs.sim.impairments.IMPAIRMENTS`` ("none", "road"): hard iron, field
+            anomalies, position-only GPS, GPS glitches and jumps, latency, IMU logging gaps, the
+            magnetometer's own rate.
+
+    Returns:
+        The log, with ``imu``, ``mag``, ``gps`` and ``ref`` streams, with the vehicle and the run's
+        settings in ``meta``.
     """
     return simulate_with_truth(
         scenario, seed, vehicle_seed=vehicle_seed, rate_hz=rate_hz, gps_rate_hz=gps_rate_hz,
