@@ -1,4 +1,5 @@
-"""MkDocs hook: tables of every estimator setting and status flag, built from the code itself.
+"""MkDocs hook: tables of every estimator setting and status flag, built from the code itself, and
+the results pages' tables, built from the benchmark commands' results files.
 
 A page writes ``<!-- settings: ekf -->`` (or mpo, eskf, esmpo) or ``<!-- flags -->``; the hook puts
 there a table whose names and defaults come from the compiled core (``setting_names()``,
@@ -10,6 +11,9 @@ nests (``pub aiding: AidingSettings``), so that a name two structs share (``alph
 gets the text of the estimator that uses it, and a setting is never described by an unrelated field
 of the same name elsewhere (``Output::gyro_bias``). Every undocumented setting or flag is listed in
 one error, so that one build shows everything that is missing.
+
+A page writes ``<!-- results: TABLE FILE[:ALG,...] ... -->`` for a table of benchmark figures from
+the files in ``docs/results`` (see ``mpo_ahrs.bench.results``), with where they come from.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 CORE_SRC = ROOT / "crates" / "core" / "src"
+#: The benchmark commands' results files that the results pages' tables are built from.
+RESULTS_DIR = ROOT / "docs" / "results"
 MARKER = re.compile(r"<!--\s*(settings:\s*(\w+)|flags)\s*-->")
 #: The settings struct of each estimator in the core (type aliases resolved).
 TOP_STRUCT = {"ekf": "FilterSettings", "mpo": "MpoSettings", "eskf": "EsSettings", "esmpo": "EsmpoSettings"}
@@ -132,7 +138,35 @@ def flags_table(docs: RustDocs) -> str:
     return "\n".join(rows)
 
 
+def results_tables(markdown: str, src_path: str) -> str:
+    """The page with each ``<!-- results: TABLE FILE... -->`` replaced by the table built from the
+    benchmark results files in ``docs/results`` (``mpo_ahrs.bench.results``), and each
+    ``<!-- broad: FILE ALG CONFIG DIM METRIC -->`` by that figure."""
+    from mkdocs.exceptions import PluginError
+
+    from mpo_ahrs.bench.results import (MARKER as RESULTS_MARKER, SPEED_MARKER, VALUE_MARKER, ResultsError,
+                                        broad_value, render, speed_value)
+
+    def table(m: re.Match[str]) -> str:
+        try:
+            return render(m.group(1), m.group(2), RESULTS_DIR, src_path)
+        except ResultsError as e:
+            raise PluginError(str(e)) from e
+
+    def value(get):
+        def sub(m: re.Match[str]) -> str:
+            try:
+                return get(*m.groups(), RESULTS_DIR, src_path)
+            except ResultsError as e:
+                raise PluginError(str(e)) from e
+        return sub
+
+    markdown = re.sub(RESULTS_MARKER, table, markdown)
+    return re.sub(SPEED_MARKER, value(speed_value), re.sub(VALUE_MARKER, value(broad_value), markdown))
+
+
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 (MkDocs hook signature)
+    markdown = results_tables(markdown, page.file.src_path)
     if not MARKER.search(markdown):
         return markdown
     from mkdocs.exceptions import PluginError

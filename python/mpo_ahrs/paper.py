@@ -500,9 +500,11 @@ def _html(tables: dict[str, Any], figures: list[Path], verdicts: list[dict[str, 
 
 
 def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: float | None = None,
-              progress: bool = True, impairments: str = "none") -> dict[str, Any]:
+              progress: bool = True, impairments: str = "none", argv: list[str] | None = None) -> dict[str, Any]:
     """Run the reproduction and write tables, figures and the report into ``out``. ``impairments``
-    names a set of ``mpo_ahrs.sim.IMPAIRMENTS`` the simulated drives get (default none)."""
+    names a set of ``mpo_ahrs.sim.IMPAIRMENTS`` the simulated drives get (default none); ``argv``,
+    the command line that asked for it, goes into ``paper.json``'s provenance."""
+    from .bench.results import FORMAT_VERSION, FORMATS, provenance
     from .sim import IMPAIRMENTS
 
     from tqdm import tqdm
@@ -525,7 +527,8 @@ def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: floa
     text = _format(tables, impairments) + "\n" + _format_verdicts(verdicts)
     figures = sorted(out.glob("*_calibration/*.png")) + _figures(results, out)
     settings = {f"{r.scenario} {k}": v for r in results if r.series is not None for k, v in r.settings.items()}
-    report = {"verdicts": verdicts, "tables": tables,
+    report = {"format": FORMATS["paper"], "format_version": FORMAT_VERSION,
+              "provenance": provenance(argv, caller="mpo_ahrs.paper.run_paper"), "verdicts": verdicts, "tables": tables,
               "calibration": {f"{r.scenario} {r.seed}": r.calibration for r in results},
               "settings": settings, "paper": PAPER, "impairments": impairments, "versions": _versions()}
     (out / "paper.json").write_text(json.dumps(report, indent=1, default=float))
@@ -538,7 +541,8 @@ def run_paper(seeds: list[int], out: str | Path, jobs: int = 2, duration_s: floa
 def _cmd(a: argparse.Namespace) -> int:
     lo, _, hi = a.seeds.partition(":")
     seeds = list(range(int(lo), int(hi))) if hi else [int(lo)]
-    run_paper(seeds, a.out, jobs=a.jobs, duration_s=a.duration, progress=not a.quiet, impairments=a.impairments)
+    run_paper(seeds, a.out, jobs=a.jobs, duration_s=a.duration, progress=not a.quiet, impairments=a.impairments,
+              argv=getattr(a, "argv", None))
     return 0
 
 

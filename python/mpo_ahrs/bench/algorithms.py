@@ -226,7 +226,8 @@ def version(name: str) -> str:
 
 #: The benchmark's modules that schedule, search and report but never change a run's result:
 #: left out of our version, so that editing them keeps the cached runs.
-NOT_IN_RESULTS = ("bench/cli.py", "bench/cv.py", "bench/report.py", "bench/speed.py", "bench/tagp.py")
+NOT_IN_RESULTS = ("bench/cli.py", "bench/cv.py", "bench/report.py", "bench/results.py", "bench/speed.py",
+                  "bench/tagp.py")
 
 
 @functools.lru_cache(maxsize=1)

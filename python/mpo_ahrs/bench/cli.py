@@ -16,6 +16,7 @@ from . import algorithms
 from .metric import errors_deg, group_table
 from .report import (format_groups, format_markdown, format_speed, format_speed_markdown, format_summary,
                      format_tagp, plot_groups, plot_trial_errors, run_name, write_csv, write_json, write_speed_csv)
+from .results import FORMAT_VERSION, FORMATS, provenance
 from .runner import Executor, Job, default_cache_dir
 from .speed import machine_info, measure, speed_table
 from .cv import cross_validate, make_folds, parse_folds
@@ -140,7 +141,9 @@ def run_broad(a: argparse.Namespace) -> dict[str, Any]:
                         runs.append(_cv_run(ex, evaluate, sweep, folds, paths, groups, log))
         computed, cached = ex.computed, ex.cached
         executor = ex.describe()
-    report = {"folder": str(a.folder),
+    report = {"format": FORMATS["broad"], "format_version": FORMAT_VERSION,
+              "provenance": provenance(getattr(a, "argv", None), names, "mpo_ahrs.bench.cli.run_broad"),
+              "folder": str(a.folder),
               "trials": [{"name": t.name, "groups": list(t.groups), "samples": len(t.t), "rate_hz": t.rate,
                           "scored": int(t.scored.sum()), "file": t.path} for t in trials],
               "groups": groups, "folds": folds, "runs": runs, "skipped": skipped, "executor": executor,
@@ -239,7 +242,9 @@ def _cmd_speed(a: argparse.Namespace) -> int:
     for k, v in info.items():
         print(f"  {k}: {v}")
     print(format_speed(table))
-    doc = {"machine": info, "samples": a.samples, "reps": a.reps, "results": table, "skipped": skipped}
+    doc = {"format": FORMATS["speed"], "format_version": FORMAT_VERSION,
+           "provenance": {**provenance(getattr(a, "argv", None), names, "mpo_ahrs.bench.cli speed"), "machine": info},
+           "machine": info, "samples": a.samples, "reps": a.reps, "results": table, "skipped": skipped}
     _write_outputs(a, doc, lambda f: write_speed_csv(f, table), lambda: format_speed_markdown(table))
     return 0
 

@@ -1,0 +1,145 @@
+"""The benchmark commands' results files and the results pages' tables built from them: the commands
+write files the renderer accepts (with the command line, date and machine), the tables show the files'
+figures, and a malformed or stale file is refused with a message naming it."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from mpo_ahrs.bench.results import FORMAT_VERSION, ResultsError, broad_value, load, render, speed_value
+from mpo_ahrs.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results"
+BROAD = ROOT / ".." / "shared" / "data" / "broad"
+
+
+def _rows(markdown: str) -> list[list[str]]:
+    """The cells of the first Markdown table's body rows (bold marks removed)."""
+    lines = [ln for ln in markdown.splitlines() if ln.startswith("|")][2:]
+    return [[c.strip().replace("**", "") for c in ln.strip("|").split(" | ")] for ln in lines]
+
+
+def test_broad_tables_show_the_files_figures() -> None:
+    """Each row of the CV table is the file's cv and default runs of that algorithm, to 3 decimals."""
+    cv, quick = (json.loads((RESULTS / f).read_text()) for f in ("broad-cv.json", "broad-cv-quick.json"))
+    md = render("broad-cv", "broad-cv.json:eskf broad-cv-quick.json:esmpo broad-cv.json:vqf", RESULTS, "page.md")
+    rows = _rows(md)
+    expected = []
+    for doc, alg in ((cv, "eskf"), (quick, "esmpo"), (cv, "vqf")):
+        for config in ("cv", "default"):
+            nine = next(r for r in doc["runs"] if (r["algorithm"], r["config"], r["dim"]) == (alg, config, "9D"))
+            six = next(r for r in doc["runs"] if (r["algorithm"], r["config"], r["dim"]) == (alg, config, "6D"))
+            g = nine["groups"]
+            figures = [g["all_trials"]["total"], g["all_trials"]["heading"], g["all_trials"]["inclination"],
+                       g["undisturbed"]["total"], g["disturbed"]["total"], six["groups"]["all_trials"]["inclination"]]
+            expected.append([nine["label"]] + [f"{v:.3f}" for v in figures])
+    assert [[r[0]] + r[2:] for r in rows] == expected
+    assert [r[1] for r in rows] == ["CV", "default", "CV (reduced search)", "default", "CV", "default"]
+    # The best cross-validated causal 9D total is in bold, and only that one in its column.
+    best = min(float(r[2]) for r, cfg in zip(rows, ["CV", "d"] * 3) if cfg == "CV")
+    assert md.count(f"**{best:.3f}**") == 1
+    assert "`mpo-ahrs bench broad ../shared/data/broad --algorithms vqf vqf-offline fusion eskf ekf --cv loo`" in md
+    assert broad_value("broad-cv.json", "eskf", "tagp", "9D", "total", None, RESULTS, "p") == \
+        f"{next(r for r in cv['runs'] if (r['algorithm'], r['config'], r['dim']) == ('eskf', 'tagp', '9D'))['groups']['all_trials']['total']:.3f}"
+
+
+def test_speed_table_shows_the_files_figures() -> None:
+    doc = json.loads((RESULTS / "speed.json").read_text())
+    rows = _rows(render("speed", "speed.json", RESULTS, "page.md"))
+    assert [r[0] for r in rows] == list(doc["results"])
+    for row, r in zip(rows, doc["results"].values()):
+        assert row[1:] == [str(r["samples"]), f"{r['samples_per_s_cpu'] / 1e6:.4f}",
+                           f"{r['samples_per_s_wall'] / 1e6:.4f}", f"{r['ratio_to_fastest_peer']:.3f}"]
+    assert speed_value("speed.json", "ekf", "9D", "ratio", RESULTS, "p") == \
+        f"{doc['results']['ekf 9D']['ratio_to_fastest_peer']:.2f}"
+
+
+def test_paper_tables_show_the_files_figures() -> None:
+    doc = json.loads((RESULTS / "paper.json").read_text())
+    for scenario in ("car", "flight"):
+        rows = [r for r in _rows(render(f"paper-{scenario}", "paper.json", RESULTS, "page.md"))
+                if r[0].startswith("ours")]
+        table = doc["tables"][scenario]["rows"]
+        assert len(rows) == len(table)
+        for row, (label, r) in zip(rows, table.items()):
+            assert row[0] == "ours " + label.replace("Tp=", "T_p=")
+            for i in range(3):
+                mean, spread, std = (float(x) for x in re.findall(r"[\d.]+", row[1 + 2 * i] + " " + row[2 + 2 * i]))
+                assert mean == pytest.approx(r["mean"][0][i], rel=6e-3, abs=6e-4)
+                assert spread == pytest.approx(r["spread"][0][i], rel=6e-3, abs=6e-4)
+                assert std == pytest.approx(r["mean"][1][i], rel=6e-3, abs=6e-4)
+    claims = _rows(render("paper-claims", "paper.json", RESULTS, "page.md"))
+    assert [c[2].split(":")[0] for c in claims] == [v["verdict"] for v in doc["verdicts"]]
+
+
+def _write(tmp_path: Path, name: str, doc: dict) -> Path:
+    (tmp_path / name).write_text(json.dumps(doc))
+    return tmp_path / name
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.pop("provenance"), r"broad-cv.json: the file: no 'provenance'"),
+    (lambda d: d["provenance"].pop("date"), r"broad-cv.json: provenance: no 'date'"),
+    (lambda d: d.update(format="mpo-ahrs bench speed"), r"not a results file of `mpo-ahrs bench broad`"),
+    (lambda d: d["runs"][0]["groups"]["all_trials"].update(total=float("nan")), r"total: nan is not a finite number"),
+    (lambda d: d["runs"][0]["groups"]["all_trials"].update(total="2.0"), r"total: '2.0' is not a finite number"),
+    (lambda d: d["runs"][0].pop("label"), r"runs\[0\]: no 'label'"),
+    (lambda d: d.update(format_version=FORMAT_VERSION - 1),
+     r"broad-cv.json: stale: format version 0.*regenerate it with `mpo-ahrs bench broad"),
+])
+def test_malformed_or_stale_broad_file_is_refused(tmp_path: Path, edit, message: str) -> None:
+    doc = json.loads((RESULTS / "broad-cv.json").read_text())
+    edit(doc)
+    _write(tmp_path, "broad-cv.json", doc)
+    with pytest.raises(ResultsError, match=message):
+        render("broad-cv", "broad-cv.json:eskf", tmp_path, "page.md")
+
+
+def test_table_asks_for_what_the_file_lacks(tmp_path: Path) -> None:
+    doc = json.loads((RESULTS / "broad-cv.json").read_text())
+    doc["runs"] = [r for r in doc["runs"] if not (r["algorithm"] == "vqf" and r["config"] == "cv" and r["dim"] == "6D")]
+    _write(tmp_path, "broad-cv.json", doc)
+    with pytest.raises(ResultsError, match=r"page.md: results/broad-cv.json has no 'cv' run of vqf 6D"):
+        render("broad-cv", "broad-cv.json:vqf", tmp_path, "page.md")
+    doc = json.loads((RESULTS / "broad-cv.json").read_text())
+    for r in doc["runs"]:
+        r["groups"].pop("disturbed", None)
+    _write(tmp_path, "broad-cv.json", doc)
+    with pytest.raises(ResultsError, match=r"the cv run of eskf 9D: groups: no 'disturbed'"):
+        render("broad-cv", "broad-cv.json:eskf", tmp_path, "page.md")
+    with pytest.raises(ResultsError, match="unknown results table 'broad-all'"):
+        render("broad-all", "broad-cv.json", tmp_path, "page.md")
+
+
+def test_speed_file_missing_an_algorithm_is_stale(tmp_path: Path) -> None:
+    """An algorithm the command runs today but the file lacks: the run predates it."""
+    doc = json.loads((RESULTS / "speed.json").read_text())
+    del doc["results"]["esmpo 6D"]
+    _write(tmp_path, "speed.json", doc)
+    with pytest.raises(ResultsError, match=r"speed.json is stale: it has no esmpo 6D; regenerate it with "
+                                           r"`mpo-ahrs bench speed --reps 7`"):
+        render("speed", "speed.json", tmp_path, "page.md")
+
+
+def test_commands_write_files_the_renderer_reads(tmp_path: Path) -> None:
+    """``bench speed`` and ``bench broad`` with ``--json`` record their command line, date and machine."""
+    speed = tmp_path / "speed.json"
+    argv = ["bench", "speed", "--algorithms", "ekf", "--dims", "9D", "--samples", "1000", "--reps", "1", "-q",
+            "--json", str(speed)]
+    assert main(argv) == 0
+    doc = load(speed, "speed")
+    assert doc["provenance"]["command"] == "mpo-ahrs " + " ".join(argv)
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d UTC", doc["provenance"]["date"])
+    assert doc["provenance"]["machine"]["logical_cpus"] >= 1
+    broad = tmp_path / "broad.json"
+    argv = ["bench", "broad", str(BROAD), "--trials", "2", "--algorithms", "eskf", "--workers", "0", "--no-cache",
+            "-q", "--json", str(broad)]
+    assert main(argv) == 0
+    doc = load(broad, "broad")
+    assert doc["provenance"]["command"] == "mpo-ahrs " + " ".join(argv)
+    assert {(r["dim"], r["config"]) for r in doc["runs"]} == {("9D", "default"), ("6D", "default")}
