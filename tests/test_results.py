@@ -143,3 +143,37 @@ def test_commands_write_files_the_renderer_reads(tmp_path: Path) -> None:
     doc = load(broad, "broad")
     assert doc["provenance"]["command"] == "mpo-ahrs " + " ".join(argv)
     assert {(r["dim"], r["config"]) for r in doc["runs"]} == {("9D", "default"), ("6D", "default")}
+
+
+def test_readme_headline_table_agrees_with_the_results_files() -> None:
+    """The README's one table of figures is written by hand: each cell must be the results files' figure
+    rounded to the digits the cell shows."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    header = re.search(r"^\| \| ours ESKF \|.*$", readme, re.M).group(0)
+    columns = {"ours ESKF": ("broad-cv.json", "eskf"), "ours ESMPO": ("broad-cv-quick.json", "esmpo"),
+               "ours EKF": ("broad-cv.json", "ekf"), "VQF": ("broad-cv.json", "vqf"),
+               "x-io Fusion": ("broad-cv.json", "fusion"), "offline VQF (non-causal)": ("broad-cv.json", "vqf-offline")}
+    names = [c.strip() for c in header.strip("|").split("|")][1:]
+    assert names == list(columns)
+    docs = {f: json.loads((RESULTS / f).read_text()) for f in ("broad-cv.json", "broad-cv-quick.json")}
+    speed = json.loads((RESULTS / "speed.json").read_text())["results"]
+
+    def broad(f: str, alg: str, config: str, dim: str, metric: str) -> float:
+        run = next(r for r in docs[f]["runs"] if (r["algorithm"], r["config"], r["dim"]) == (alg, config, dim))
+        return run["groups"]["all_trials"][metric]
+
+    rows = {
+        "9D mean total RMSE, cross-validated (deg)": lambda f, a: broad(f, a, "cv", "9D", "total"),
+        "9D, defaults (deg)": lambda f, a: broad(f, a, "default", "9D", "total"),
+        "6D inclination RMSE, cross-validated (deg)": lambda f, a: broad(f, a, "cv", "6D", "inclination"),
+        "M samples/s, 9D": lambda f, a: speed[f"{a} 9D"]["samples_per_s_cpu"] / 1e6,
+    }
+    for label, figure in rows.items():
+        line = re.search(rf"^\| {re.escape(label)} \|.*$", readme, re.M)
+        assert line, label
+        cells = [c.strip() for c in line.group(0).strip("|").split("|")][1:]
+        for cell, (f, alg) in zip(cells, columns.values(), strict=True):
+            shown = re.match(r"\**([\d.]+)", cell).group(1)
+            digits = len(shown.split(".")[1]) if "." in shown else 0
+            # A rounding of the figure (the files' 3 decimals leave a tie such as 2.025 either way).
+            assert abs(float(shown) - figure(f, alg)) <= 0.5 * 10.0 ** -digits + 1e-9, (label, alg, cell)

@@ -141,11 +141,11 @@ def flags_table(docs: RustDocs) -> str:
 def results_tables(markdown: str, src_path: str) -> str:
     """The page with each ``<!-- results: TABLE FILE... -->`` replaced by the table built from the
     benchmark results files in ``docs/results`` (``mpo_ahrs.bench.results``), and each
-    ``<!-- broad: FILE ALG CONFIG DIM METRIC -->`` by that figure."""
+    ``<!-- broad: ... -->``, ``<!-- speed: ... -->`` or ``<!-- paper: ... -->`` by that figure."""
     from mkdocs.exceptions import PluginError
 
-    from mpo_ahrs.bench.results import (MARKER as RESULTS_MARKER, SPEED_MARKER, VALUE_MARKER, ResultsError,
-                                        broad_value, render, speed_value)
+    from mpo_ahrs.bench.results import (MARKER as RESULTS_MARKER, PAPER_MARKER, SPEED_MARKER, VALUE_MARKER,
+                                        ResultsError, broad_value, paper_value, render, speed_value)
 
     def table(m: re.Match[str]) -> str:
         try:
@@ -162,7 +162,9 @@ def results_tables(markdown: str, src_path: str) -> str:
         return sub
 
     markdown = re.sub(RESULTS_MARKER, table, markdown)
-    return re.sub(SPEED_MARKER, value(speed_value), re.sub(VALUE_MARKER, value(broad_value), markdown))
+    for marker, get in ((VALUE_MARKER, broad_value), (SPEED_MARKER, speed_value), (PAPER_MARKER, paper_value)):
+        markdown = re.sub(marker, value(get), markdown)
+    return markdown
 
 
 def on_page_markdown(markdown: str, page, config, files) -> str:  # noqa: ARG001 (MkDocs hook signature)

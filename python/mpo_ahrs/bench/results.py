@@ -23,7 +23,7 @@ from typing import Any
 from ..log import LogError
 
 __all__ = ["FORMAT_VERSION", "FORMATS", "ResultsError", "provenance", "load", "render", "broad_value",
-           "speed_value", "MARKER", "VALUE_MARKER", "SPEED_MARKER"]
+           "speed_value", "paper_value", "MARKER", "VALUE_MARKER", "SPEED_MARKER", "PAPER_MARKER"]
 
 #: The version of the results files' layout; a file of another version is refused as stale.
 FORMAT_VERSION = 1
@@ -37,6 +37,11 @@ VALUE_MARKER = r"<!--\s*broad:\s*([\w.-]+)\s+([\w-]+)\s+(\w+)\s+(9D|6D)\s+(\w+)(
 #: One speed figure: ``<!-- speed: FILE ALG DIM ratio|msps -->`` (the ratio to the fastest peer, or
 #: millions of samples per second of CPU time, 2 decimals).
 SPEED_MARKER = r"<!--\s*speed:\s*([\w.-]+)\s+([\w-]+)\s+(9D|6D)\s+(ratio|msps)\s*-->"
+#: One figure of the paper reproduction: ``<!-- paper: FILE car|flight ekf|mpo mean|spread|std
+#: roll|pitch|yaw -->`` (the MPO with T_p = 2 s, N = 5; as the tables print it), or ``<!-- paper: FILE
+#: car|flight heading uncalibrated|harmonic -->`` (the magnetic heading RMS, 1 decimal).
+PAPER_MARKER = (r"<!--\s*paper:\s*([\w.-]+)\s+(car|flight)\s+(?:(ekf|mpo)\s+(mean|spread|std)\s+(roll|pitch|yaw)"
+                r"|heading\s+(uncalibrated|harmonic))\s*-->")
 
 
 class ResultsError(LogError):
@@ -360,3 +365,17 @@ def speed_value(file: str, algorithm: str, dim: str, what: str, results_dir: str
     if what == "ratio":
         return f"{_get(case, page, 'ratio_to_fastest_peer', float, f'results[{algorithm} {dim}]'):.2f}"
     return f"{case['samples_per_s_cpu'] / 1e6:.2f}"
+
+
+def paper_value(file: str, scenario: str, estimator: str | None, stat: str | None, angle: str | None,
+                heading: str | None, results_dir: str | Path, page: str) -> str:
+    """One figure of ``paper.json`` (see ``PAPER_MARKER``), degrees, as the tables print it."""
+    t = load(Path(results_dir) / file, "paper")["tables"][scenario]
+    if heading is not None:
+        value = t["heading_rms_eval_deg"].get(heading)
+        if value is None:
+            raise ResultsError(f"{page}: results/{file}: no {heading} heading RMS for the {scenario} test")
+        return f"{value:.1f}"
+    row = t["rows"]["EKF" if estimator == "ekf" else "MPO Tp=2 N=5"]
+    j, i = (1 if stat == "std" else 0), _ANGLES.index(angle or "")
+    return _sig(row["spread" if stat == "spread" else "mean"][j][i])
