@@ -208,3 +208,29 @@ def _class_doc(cls):
     constructor.__doc__ = cls.__doc__
     constructor.__signature__ = inspect.signature(cls)
     return constructor
+
+
+def test_results_pages_render_the_results_files(site: Path) -> None:
+    """The results pages' tables in the browser hold the figures of the committed results files."""
+    import json
+
+    results = ROOT / "docs" / "results"
+    cv = json.loads((results / "broad-cv.json").read_text())
+    tables = _tables(_dom(site / "results-broad.html"))
+    (table,) = [t for t in tables if t and t[0][:3] == ["algorithm", "parameters", "9D total"]]
+    runs = {(r["label"], r["config"], r["dim"]): r for r in cv["runs"]}
+    vqf = [row for row in table[1:] if row[0] == "VQF"]
+    for row, config in zip(vqf, ("cv", "default"), strict=True):
+        nine, six = runs[("VQF", config, "9D")]["groups"], runs[("VQF", config, "6D")]["groups"]
+        assert row[2:] == [f"{v:.3f}" for v in (nine["all_trials"]["total"], nine["all_trials"]["heading"],
+                                                nine["all_trials"]["inclination"], nine["undisturbed"]["total"],
+                                                nine["disturbed"]["total"], six["all_trials"]["inclination"])]
+    assert len(table) == 1 + 2 * 6
+    speed = json.loads((results / "speed.json").read_text())["results"]
+    (table,) = [t for t in _tables(_dom(site / "results-speed.html")) if t and t[0][:2] == ["algorithm", "samples"]]
+    assert {row[0]: float(row[2]) for row in table[1:]} == {
+        case: round(r["samples_per_s_cpu"] / 1e6, 4) for case, r in speed.items()}
+    paper = json.loads((results / "paper.json").read_text())
+    (table,) = [t for t in _tables(_dom(site / "results-paper.html")) if t and t[0][0] == "Table 3, car"]
+    ekf = next(row for row in table if row[0] == "ours EKF")
+    assert float(ekf[1].split("±")[0]) == pytest.approx(paper["tables"]["car"]["rows"]["EKF"]["mean"][0][0], abs=5e-4)

@@ -25,7 +25,12 @@ def paper_out(tmp_path_factory) -> Path:
 def test_tables_and_figures_written(paper_out: Path) -> None:
     import json
 
+    from mpo_ahrs.bench.results import load
+
     report = json.loads((paper_out / "paper.json").read_text())
+    # The file the results page is built from: checked as the docs hook checks it, with its command line.
+    assert load(paper_out / "paper.json", "paper")["provenance"]["command"].startswith(
+        "mpo-ahrs paper --seeds 1000:1002 --duration 600")
     for scenario in ("car", "flight"):
         tab = report["tables"][scenario]
         assert tab["seeds"] == [1000, 1001]

@@ -69,10 +69,10 @@ def test_paper_tables_show_the_files_figures() -> None:
         for row, (label, r) in zip(rows, table.items()):
             assert row[0] == "ours " + label.replace("Tp=", "T_p=")
             for i in range(3):
-                mean, spread, std = (float(x) for x in re.findall(r"[\d.]+", row[1 + 2 * i] + " " + row[2 + 2 * i]))
-                assert mean == pytest.approx(r["mean"][0][i], rel=6e-3, abs=6e-4)
-                assert spread == pytest.approx(r["spread"][0][i], rel=6e-3, abs=6e-4)
-                assert std == pytest.approx(r["mean"][1][i], rel=6e-3, abs=6e-4)
+                shown = re.findall(r"[\d.]+", row[1 + 2 * i] + " " + row[2 + 2 * i])
+                for text, value in zip(shown, (r["mean"][0][i], r["spread"][0][i], r["mean"][1][i]), strict=True):
+                    digits = len(text.partition(".")[2])  # a rounding of the file's figure to the digits shown
+                    assert abs(float(text) - value) <= 0.5 * 10.0 ** -digits + 1e-12, (label, text, value)
     claims = _rows(render("paper-claims", "paper.json", RESULTS, "page.md"))
     assert [c[2].split(":")[0] for c in claims] == [v["verdict"] for v in doc["verdicts"]]
 

@@ -147,9 +147,11 @@ def results_tables(markdown: str, src_path: str) -> str:
     from mpo_ahrs.bench.results import (MARKER as RESULTS_MARKER, PAPER_MARKER, SPEED_MARKER, VALUE_MARKER,
                                         ResultsError, broad_value, paper_value, render, speed_value)
 
+    noted: set[str] = set()  # the files whose provenance the page already gives
+
     def table(m: re.Match[str]) -> str:
         try:
-            return render(m.group(1), m.group(2), RESULTS_DIR, src_path)
+            return render(m.group(1), m.group(2), RESULTS_DIR, src_path, noted)
         except ResultsError as e:
             raise PluginError(str(e)) from e
 

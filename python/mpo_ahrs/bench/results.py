@@ -272,7 +272,7 @@ def paper_table(doc: Mapping[str, Any], scenario: str) -> str:
     for label, row in t["rows"].items():
         (mean, std), (spread, _) = row["mean"], row["spread"]
         rows.append(f"| ours {_run_label(label)} | " + " | ".join(
-            f"{_sig(mean[i])} ± {_sig(spread[i])} | {_sig(std[i])}" for i in range(3)) + " |")
+            f"{_sig(mean[i])} ± {_same_digits(spread[i], _sig(mean[i]))} | {_sig(std[i])}" for i in range(3)) + " |")
         paper = doc.get("paper", {}).get(scenario, {}).get(label)
         if paper:
             rows.append(f"| paper {_run_label(label)} | " + " | ".join(f"{paper[0][i]} | {paper[1][i]}"
@@ -287,6 +287,11 @@ def _run_label(label: str) -> str:
 def _sig(v: float) -> str:
     """Three decimals below 1, three significant figures above."""
     return f"{v:.3g}" if abs(v) >= 1 else f"{v:.3f}"
+
+
+def _same_digits(v: float, like: str) -> str:
+    """``v`` with as many decimals as the number ``like`` shows."""
+    return f"{v:.{len(like.partition('.')[2])}f}"
 
 
 def heading_table(doc: Mapping[str, Any]) -> str:
@@ -317,9 +322,10 @@ _KIND_OF_TABLE = {"broad-cv": "broad", "broad-in-sample": "broad", "speed": "spe
                   "paper-flight": "paper", "paper-heading": "paper", "paper-claims": "paper"}
 
 
-def render(table: str, args: str, results_dir: str | Path, page: str) -> str:
+def render(table: str, args: str, results_dir: str | Path, page: str, noted: set[str] | None = None) -> str:
     """The Markdown of the results table ``table`` from the files ``args`` names (``FILE`` or
-    ``FILE:ALG,ALG``, relative to ``results_dir``), followed by where each file comes from.
+    ``FILE:ALG,ALG``, relative to ``results_dir``), followed by where each file comes from (once
+    per page: the files in ``noted`` are not described again, and are added to it).
 
     Raises:
         ResultsError: An unknown table, or a file that ``load`` or the table refuses.
@@ -341,7 +347,10 @@ def render(table: str, args: str, results_dir: str | Path, page: str) -> str:
         body = heading_table(docs[sources[0][0]])
     else:
         body = paper_table(docs[sources[0][0]], table.split("-")[1])
-    return body + "\n\n" + _provenance_note(list(docs.items()))
+    new = [(name, doc) for name, doc in docs.items() if noted is None or name not in noted]
+    if noted is not None:
+        noted.update(docs)
+    return body + ("\n\n" + _provenance_note(new) if new else "")
 
 
 def broad_value(file: str, algorithm: str, config: str, dim: str, metric: str, group: str | None,
@@ -377,5 +386,7 @@ def paper_value(file: str, scenario: str, estimator: str | None, stat: str | Non
             raise ResultsError(f"{page}: results/{file}: no {heading} heading RMS for the {scenario} test")
         return f"{value:.1f}"
     row = t["rows"]["EKF" if estimator == "ekf" else "MPO Tp=2 N=5"]
-    j, i = (1 if stat == "std" else 0), _ANGLES.index(angle or "")
-    return _sig(row["spread" if stat == "spread" else "mean"][j][i])
+    i = _ANGLES.index(angle or "")
+    if stat == "spread":
+        return _same_digits(row["spread"][0][i], _sig(row["mean"][0][i]))
+    return _sig(row["mean"][1 if stat == "std" else 0][i])
