@@ -177,3 +177,22 @@ def test_readme_headline_table_agrees_with_the_results_files() -> None:
             digits = len(shown.split(".")[1]) if "." in shown else 0
             # A rounding of the figure (the files' 3 decimals leave a tie such as 2.025 either way).
             assert abs(float(shown) - figure(f, alg)) <= 0.5 * 10.0 ** -digits + 1e-9, (label, alg, cell)
+
+
+def test_transcribed_broad_figures_agree_with_a_real_run() -> None:
+    """broad-cv.json was transcribed from the page's figures; broad-peers.json is a real run of the peers (from
+    the benchmark's cache). Where both hold a figure they agree to the transcription's 3 decimals, with the same
+    parameters."""
+    transcribed = {(r["algorithm"], r["config"], r["dim"]): r for r in load(RESULTS / "broad-cv.json", "broad")["runs"]}
+    real = load(RESULTS / "broad-peers.json", "broad")
+    assert "transcribed" not in real["provenance"]
+    compared = 0
+    for run in real["runs"]:
+        t = transcribed[(run["algorithm"], run["config"], run["dim"])]
+        assert t["params"] == run["params"]
+        for group, metrics in t["groups"].items():
+            for metric, value in metrics.items():
+                assert abs(run["groups"][group][metric] - value) <= 5e-4 + 1e-12, (run["algorithm"], group, metric)
+                compared += 1
+    # Three peers, three configurations; per 9D run at least the total, per 6D run the inclination.
+    assert compared >= 3 * 3 * 2
