@@ -196,3 +196,18 @@ def test_transcribed_broad_figures_agree_with_a_real_run() -> None:
                 compared += 1
     # Three peers, three configurations; per 9D run at least the total, per 6D run the inclination.
     assert compared >= 3 * 3 * 2
+
+
+def test_docs_hook_refuses_a_marker_it_does_not_understand() -> None:
+    import importlib.util
+
+    from mkdocs.exceptions import PluginError
+
+    spec = importlib.util.spec_from_file_location("docs_reference_hook", ROOT / "docs" / "hooks" / "reference.py")
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    page = "EKF yaw <!-- paper: paper.json car ekf mean yaw --> and <!-- speed: speed.json ekf 9D ratio -->."
+    assert re.fullmatch(r"EKF yaw 0\.\d{3} and \d\.\d\d\.", hook.results_tables(page, "p.md"))
+    with pytest.raises(PluginError, match=r"p.md: a results marker that is not understood: "
+                                          r"<!-- paper: paper.json car ekf average yaw -->"):
+        hook.results_tables("<!-- paper: paper.json car ekf average yaw -->", "p.md")

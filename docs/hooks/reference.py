@@ -144,18 +144,12 @@ def results_tables(markdown: str, src_path: str) -> str:
     ``<!-- broad: ... -->``, ``<!-- speed: ... -->`` or ``<!-- paper: ... -->`` by that figure."""
     from mkdocs.exceptions import PluginError
 
-    from mpo_ahrs.bench.results import (MARKER as RESULTS_MARKER, PAPER_MARKER, SPEED_MARKER, VALUE_MARKER,
+    from mpo_ahrs.bench.results import (BROAD_MARKER, MARKER as RESULTS_MARKER, PAPER_MARKER, SPEED_MARKER,
                                         ResultsError, broad_value, paper_value, render, speed_value)
 
     noted: set[str] = set()  # the files whose provenance the page already gives
 
-    def table(m: re.Match[str]) -> str:
-        try:
-            return render(m.group(1), m.group(2), RESULTS_DIR, src_path, noted)
-        except ResultsError as e:
-            raise PluginError(str(e)) from e
-
-    def value(get):
+    def replace(get):
         def sub(m: re.Match[str]) -> str:
             try:
                 return get(*m.groups(), RESULTS_DIR, src_path)
@@ -163,9 +157,16 @@ def results_tables(markdown: str, src_path: str) -> str:
                 raise PluginError(str(e)) from e
         return sub
 
-    markdown = re.sub(RESULTS_MARKER, table, markdown)
-    for marker, get in ((VALUE_MARKER, broad_value), (SPEED_MARKER, speed_value), (PAPER_MARKER, paper_value)):
-        markdown = re.sub(marker, value(get), markdown)
+    def table(name: str, args: str, results_dir: Path, page: str) -> str:
+        return render(name, args, results_dir, page, noted)
+
+    for marker, get in ((RESULTS_MARKER, table), (BROAD_MARKER, broad_value), (SPEED_MARKER, speed_value),
+                        (PAPER_MARKER, paper_value)):
+        markdown = re.sub(marker, replace(get), markdown)
+    # A marker none of the patterns took would vanish from the page as a comment: say so instead.
+    left = re.search(r"<!--\s*(?:results|broad|speed|paper):[^>]*-->", markdown)
+    if left:
+        raise PluginError(f"{src_path}: a results marker that is not understood: {left.group(0)}")
     return markdown
 
 

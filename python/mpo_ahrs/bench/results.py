@@ -23,7 +23,7 @@ from typing import Any
 from ..log import LogError
 
 __all__ = ["FORMAT_VERSION", "FORMATS", "ResultsError", "provenance", "load", "render", "broad_value",
-           "speed_value", "paper_value", "MARKER", "VALUE_MARKER", "SPEED_MARKER", "PAPER_MARKER"]
+           "speed_value", "paper_value", "MARKER", "BROAD_MARKER", "SPEED_MARKER", "PAPER_MARKER"]
 
 #: The version of the results files' layout; a file of another version is refused as stale.
 FORMAT_VERSION = 1
@@ -33,7 +33,7 @@ FORMATS = {"paper": "mpo-ahrs paper", "broad": "mpo-ahrs bench broad", "speed": 
 MARKER = r"<!--\s*results:\s*([\w-]+)((?:\s+[\w.-]+(?::[\w,-]+)?)+)\s*-->"
 #: One BROAD figure in a page's text: ``<!-- broad: FILE ALG CONFIG DIM METRIC [GROUP] -->``
 #: (``broad-cv.json eskf cv 9D total``: the mean over all trials, 3 decimals).
-VALUE_MARKER = r"<!--\s*broad:\s*([\w.-]+)\s+([\w-]+)\s+(\w+)\s+(9D|6D)\s+(\w+)(?:\s+(\w+))?\s*-->"
+BROAD_MARKER = r"<!--\s*broad:\s*([\w.-]+)\s+([\w-]+)\s+(\w+)\s+(9D|6D)\s+(\w+)(?:\s+(\w+))?\s*-->"
 #: One speed figure: ``<!-- speed: FILE ALG DIM ratio|msps -->`` (the ratio to the fastest peer, or
 #: millions of samples per second of CPU time, 2 decimals).
 SPEED_MARKER = r"<!--\s*speed:\s*([\w.-]+)\s+([\w-]+)\s+(9D|6D)\s+(ratio|msps)\s*-->"
