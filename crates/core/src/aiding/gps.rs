@@ -213,7 +213,7 @@ pub struct GpsMeasurements {
     pub rejected: bool,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct Aiding {
     pub settings: AidingSettings,
     fix: Option<Fix>,

@@ -89,7 +89,7 @@ struct MagSample {
 }
 
 /// Verdict on the magnetometer and its online calibration; one per filter.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct HeadingSources {
     s: HeadingSourceSettings,
     /// The heading correction and declination configured by the user, rad.

@@ -260,7 +260,7 @@ pub enum RlsStatus {
 /// square-root information (QR) form: each update forgets `R`, `z` by `sqrt(λ)` and rotates the new
 /// row in. The sector occupancy is forgotten with the same λ, so the coverage test always describes
 /// the information the estimate actually holds.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct HarmonicRls {
     cfg: RlsConfig,
     info: SqrtInfo<5>,

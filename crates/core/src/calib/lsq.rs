@@ -12,7 +12,7 @@ use crate::math::fmath::fabs;
 /// `min Σ w_i (y_i − h_iᵀ x)²`: upper-triangular `R` and `z` with `RᵀR = Σ w h hᵀ`, `Rᵀz = Σ w h y`,
 /// updated row by row with Givens rotations. This is QR least squares without storing the rows, so
 /// the condition number is that of the regression matrix itself, not its square.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub(super) struct SqrtInfo<const P: usize> {
     pub(super) r: SMatrix<f64, P, P>,
     pub(super) z: SVector<f64, P>,

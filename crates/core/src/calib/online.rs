@@ -40,7 +40,7 @@ const MIN_FIELD_FRACTION: f64 = 0.2;
 
 /// Online calibration of a vehicle's magnetometer against a reference heading (the GPS course): the level field model, then the harmonic deviation of
 /// its heading (soft iron), each published only once the headings driven determine it.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct OnlineCalibration {
     level: SqrtInfo<4>,
     sectors: [f64; N_SECTORS],

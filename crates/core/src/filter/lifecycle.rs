@@ -59,3 +59,23 @@ pub fn initial_covariance(noise: &NoiseSettings, gravity: f64, gyro: &Vector3<f6
     let bias_var = if noise.gyro_bias { bi * bi } else { 0.0 };
     Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var))
 }
+
+/// A filter's whole state between two samples: attitude, gyro bias, covariance and the memory
+/// of its aiding, gates and monitors, with the settings it ran under. A filter of the same
+/// settings given it continues exactly, bit for bit, as the one it was taken from (a restart
+/// from a stored state, a filter run ahead and wound back). A plain copy without heap memory
+/// for the EKF and ESKF; the MPOs' carries their gain design.
+#[derive(Clone, Copy, Debug)]
+pub struct State<F>(pub(crate) F);
+
+impl<F> State<F> {
+    /// The filter as it was when the state was taken: its attitude, bias and covariance.
+    pub fn filter(&self) -> &F {
+        &self.0
+    }
+}
+
+/// Why [`State`] is refused by a filter of other settings.
+pub const OTHER_SETTINGS: &str = "the state was taken from a filter with other settings";
+/// Why a heading cannot be set yet.
+pub const NOT_STARTED: &str = "the filter has not started (no accelerometer sample levelled yet): there is no attitude to set the heading of";

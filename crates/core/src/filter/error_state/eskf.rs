@@ -15,7 +15,7 @@ impl Eskf {
 }
 
 /// The error-state covariance and its updates.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct KalmanCorrection {
     p: Matrix6<f64>,
 }
@@ -94,6 +94,14 @@ impl EsCorrection for KalmanCorrection {
 
     fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
         vector_update(&mut self.p, h, nu, r)
+    }
+
+    fn fresh(&self) -> Self {
+        Self { p: Matrix6::zeros() }
+    }
+
+    fn same_settings(&self, _other: &Self) -> bool {
+        true
     }
 }
 

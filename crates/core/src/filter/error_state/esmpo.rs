@@ -111,6 +111,8 @@ pub struct EsmpoCorrection {
     /// Variance of the unobserved heading (6D): a gyro random walk.
     heading_var: f64,
     c_bn: Matrix3<f64>,
+    /// The settings it was made with, for a reset and to tell a state of other settings.
+    settings: EsmpoSettings,
 }
 
 /// The error-state model on the observed axes `axes` (0 north, 1 east, 2 down), with bias states
@@ -146,6 +148,7 @@ impl EsmpoCorrection {
             ModelMpo::new(3, 3, 3, design, s.policy),
         ];
         Self {
+            settings: *s,
             q_scale: s.q_scale,
             rest_tau: s.rest_tau,
             bias,
@@ -274,6 +277,14 @@ impl EsmpoCorrection {
 }
 
 impl EsCorrection for EsmpoCorrection {
+    fn fresh(&self) -> Self {
+        Self::new(&self.settings)
+    }
+
+    fn same_settings(&self, other: &Self) -> bool {
+        self.settings == other.settings
+    }
+
     fn init(&mut self, s: &EsSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
         self.heading_var = s.noise.init_heading_sigma * s.noise.init_heading_sigma;

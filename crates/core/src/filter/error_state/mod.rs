@@ -44,7 +44,7 @@ use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor
 use crate::aiding::gate::TimeoutGate;
 use crate::aiding::heading_sources::HeadingSources;
 use crate::driver::{Estimator, Output};
-use crate::filter::lifecycle::{initial_covariance, Lifecycle};
+use crate::filter::lifecycle::{self, initial_covariance, Lifecycle, State};
 use crate::flags;
 use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
 use crate::math::kinematics::propagate_quat;
@@ -141,6 +141,13 @@ pub trait EsCorrection {
     /// Increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`; `None` if it
     /// cannot be used.
     fn vector(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
+    /// The correction of a new filter of the same settings ([`ErrorStateFilter::reset`]).
+    fn fresh(&self) -> Self
+    where
+        Self: Sized;
+    /// Whether `other` was made with the same settings of its own (the MPO's design), beyond
+    /// the [`EsSettings`] the filter compares.
+    fn same_settings(&self, other: &Self) -> bool;
 }
 
 /// The unit specific-force direction (body) whose roll and pitch (by [`tilt_from_accel`]) are
@@ -194,7 +201,7 @@ const GPS_ACCEL_GATE: usize = 3;
 /// at this (rad²) so that the reported sigma stays meaningful (about 180°).
 const MAX_HEADING_VAR: f64 = core::f64::consts::PI * core::f64::consts::PI;
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct ErrorStateFilter<C: EsCorrection> {
     s: EsSettings,
     aiding: Aiding,
@@ -435,6 +442,52 @@ fn interval(t: f64, last: f64, fallback: f64) -> f64 {
         d
     } else {
         fallback
+    }
+}
+
+/// The calls that steer a running filter: reset, set the heading, take and restore the state.
+impl<C: EsCorrection + Clone> ErrorStateFilter<C> {
+    /// Whether the filter has started (levelled its first accelerometer sample).
+    pub fn started(&self) -> bool {
+        self.life.initialised
+    }
+
+    /// Back to the un-started state of a new filter with the same settings.
+    pub fn reset(&mut self) {
+        // The settings passed validation when the filter was made.
+        if let Ok(fresh) = Self::with_correction(self.s, self.corr.fresh()) {
+            *self = fresh;
+        }
+    }
+
+    /// Sets the heading (yaw, rad, NED) outright by a rotation about the vertical, which keeps
+    /// the tilt and the gyro bias, with the uncertainty `init_heading_sigma` (its correlations
+    /// dropped); a magnetometer or course sample no longer starts the heading, it corrects it.
+    /// Refused before the start.
+    pub fn set_yaw(&mut self, yaw: f64) -> Result<(), &'static str> {
+        if !yaw.is_finite() {
+            return Err("the heading must be finite (rad)");
+        }
+        if !self.life.initialised {
+            return Err(lifecycle::NOT_STARTED);
+        }
+        self.set_heading(wrap_pi(yaw - self.euler().yaw));
+        Ok(())
+    }
+
+    /// The whole state, to restore with [`set_state`](Self::set_state).
+    pub fn state(&self) -> State<Self> {
+        State(self.clone())
+    }
+
+    /// Restores a state taken with [`state`](Self::state) from a filter of the same settings:
+    /// from here on the filter gives exactly the output that one gave.
+    pub fn set_state(&mut self, st: &State<Self>) -> Result<(), &'static str> {
+        if st.0.s != self.s || !st.0.corr.same_settings(&self.corr) {
+            return Err(lifecycle::OTHER_SETTINGS);
+        }
+        *self = st.0.clone();
+        Ok(())
     }
 }
 

@@ -83,7 +83,7 @@ fn cap_angle_variances(p: &mut Matrix6<f64>) {
 }
 
 /// The Kalman covariance and its updates.
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct KalmanCorrection {
     p: Matrix6<f64>,
 }
@@ -122,6 +122,14 @@ impl Correction for KalmanCorrection {
 
     fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
         vector_update(&mut self.p, h, nu, r)
+    }
+
+    fn fresh(&self) -> Self {
+        Self { p: Matrix6::zeros() }
+    }
+
+    fn same_settings(&self, _other: &Self) -> bool {
+        true
     }
 }
 

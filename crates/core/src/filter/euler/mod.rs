@@ -23,7 +23,7 @@ use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::CountGate;
 use crate::driver::{Estimator, Output};
-use crate::filter::lifecycle::{initial_covariance, Lifecycle};
+use crate::filter::lifecycle::{self, initial_covariance, Lifecycle, State};
 use crate::flags;
 use crate::math::fmath::sqrt;
 use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
@@ -102,6 +102,13 @@ pub trait Correction {
     /// State increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`,
     /// arriving every `dt_meas` seconds; `None` if it cannot be used.
     fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
+    /// The correction of a new filter of the same settings ([`EulerFilter::reset`]).
+    fn fresh(&self) -> Self
+    where
+        Self: Sized;
+    /// Whether `other` was made with the same settings of its own (the MPO's design), beyond
+    /// the [`FilterSettings`] the filter compares.
+    fn same_settings(&self, other: &Self) -> bool;
 }
 
 const TILT: usize = 0;
@@ -134,7 +141,7 @@ impl Interval {
     }
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Copy, Debug)]
 pub struct EulerFilter<C: Correction> {
     s: FilterSettings,
     aiding: Aiding,
@@ -267,6 +274,56 @@ impl<C: Correction> EulerFilter<C> {
             }
             None => false,
         }
+    }
+}
+
+/// The calls that steer a running filter: reset, set the heading, take and restore the state.
+impl<C: Correction + Clone> EulerFilter<C> {
+    /// Gyroscope bias estimate, rad/s (body).
+    pub fn gyro_bias(&self) -> Vector3<f64> {
+        Vector3::new(self.x[3], self.x[4], self.x[5])
+    }
+
+    /// Whether the filter has started (levelled its first accelerometer sample).
+    pub fn started(&self) -> bool {
+        self.life.initialised
+    }
+
+    /// Back to the un-started state of a new filter with the same settings.
+    pub fn reset(&mut self) {
+        // The settings passed validation when the filter was made.
+        if let Ok(fresh) = Self::with_correction(self.s, self.corr.fresh()) {
+            *self = fresh;
+        }
+    }
+
+    /// Sets the heading (yaw, rad, NED) outright, keeping roll, pitch and the gyro bias, with
+    /// the uncertainty `init_heading_sigma` (its correlations dropped); a magnetometer or course
+    /// sample no longer starts the heading, it corrects it. Refused before the start.
+    pub fn set_yaw(&mut self, yaw: f64) -> Result<(), &'static str> {
+        if !yaw.is_finite() {
+            return Err("the heading must be finite (rad)");
+        }
+        if !self.life.initialised {
+            return Err(lifecycle::NOT_STARTED);
+        }
+        self.set_heading(yaw);
+        Ok(())
+    }
+
+    /// The whole state, to restore with [`set_state`](Self::set_state).
+    pub fn state(&self) -> State<Self> {
+        State(self.clone())
+    }
+
+    /// Restores a state taken with [`state`](Self::state) from a filter of the same settings:
+    /// from here on the filter gives exactly the output that one gave.
+    pub fn set_state(&mut self, st: &State<Self>) -> Result<(), &'static str> {
+        if st.0.s != self.s || !st.0.corr.same_settings(&self.corr) {
+            return Err(lifecycle::OTHER_SETTINGS);
+        }
+        *self = st.0.clone();
+        Ok(())
     }
 }
 

@@ -142,6 +142,8 @@ pub struct MpoCorrection {
     l: Matrix6x3<f64>,
     /// The error covariance of this observer with its actual gains (module docs).
     p: Matrix6<f64>,
+    /// The settings it was made with, for a reset and to tell a state of other settings.
+    settings: MpoSettings,
 }
 
 impl MpoCorrection {
@@ -156,6 +158,7 @@ impl MpoCorrection {
             model.g[(i, i)] = 1.0;
         }
         Self {
+            settings: *s,
             model,
             q_scale: s.q_scale,
             n,
@@ -308,6 +311,14 @@ fn gps_plane(h: &Matrix3x6<f64>, yaw: f64) -> Option<nalgebra::Matrix2x3<f64>> {
 }
 
 impl Correction for MpoCorrection {
+    fn fresh(&self) -> Self {
+        Self::new(&self.settings)
+    }
+
+    fn same_settings(&self, other: &Self) -> bool {
+        self.settings == other.settings
+    }
+
     fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
         self.p = *p0;
         self.since = [f64::INFINITY; 3];
