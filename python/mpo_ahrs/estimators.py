@@ -81,8 +81,13 @@ class Estimator:
 
     def __init__(self, *, check_units: bool = True, **settings: Any) -> None:
         self._core = self._CORE(**settings)
+        self._check_units = check_units
+        self._start_checks()
+
+    def _start_checks(self) -> None:
+        """Unit checks from scratch: the samples to come are a stream of their own."""
         self._validator = ChunkValidator(f"{type(self).__name__} input", max_gap_s=math.inf, required=()) \
-            if check_units else None
+            if self._check_units else None
         self._pending: dict[str, tuple[list[float], list[tuple[float, ...]]]] = {k: ([], []) for k in _WIDTHS}
         self._checked: set[str] = set()  # streams whose first window has been checked
 
@@ -173,6 +178,32 @@ class Estimator:
         out: dict[str, Any] = {k: np.array(o[k], dtype=np.float64) for k in ("quat", "euler", "gyro_bias", "sigma")}
         out["flags"] = np.uint32(o["flags"])
         return out
+
+    # ------------------------------------------------------------------------------ lifecycle
+
+    def reset(self) -> None:
+        """Back to the un-started state of a new estimator with the same settings."""
+        self._core.reset()
+        self._start_checks()
+
+    def set_heading(self, yaw: float) -> None:
+        """Set the heading (yaw, rad, NED) outright, keeping roll, pitch and the gyroscope bias,
+        with the uncertainty ``init_heading_sigma``; later magnetometer or course samples correct
+        it. ``ValueError`` before the estimator has started (levelled its first accelerometer
+        sample) or for a non-finite yaw."""
+        self._core.set_heading(float(yaw))
+
+    def state(self) -> _core.EstimatorState:
+        """The whole state of the estimator (attitude, bias, covariance and the memory of its
+        aiding), opaque, for :meth:`set_state`."""
+        return self._core.state()
+
+    def set_state(self, state: _core.EstimatorState) -> None:
+        """Restore a state taken with :meth:`state` from an estimator of the same class and
+        settings (``ValueError`` otherwise): given the same samples, this estimator then gives
+        exactly, bit for bit, the output that one gave after the state was taken."""
+        self._core.set_state(state)
+        self._start_checks()
 
     def _queue(self, kind: str, t: float, row: tuple[float, ...]) -> None:
         """Keep a streamed sample for the unit checks, made on the first ``CHECK_FIRST`` samples of

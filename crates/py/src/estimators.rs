@@ -18,7 +18,9 @@ use mpo_ahrs_core::filter::euler::mpo::{Mpo, MpoSettings};
 use mpo_ahrs_core::observer::design::{GainPolicy, GainStats};
 use mpo_ahrs_core::model::noise::NoiseSettings;
 use mpo_ahrs_core::presets::Vehicle;
+use mpo_ahrs_core::filter::lifecycle::State;
 use nalgebra::Vector3;
+use std::any::Any;
 
 /// Checks one stream: finite values and strictly increasing timestamps, naming the sample.
 fn check_stream(name: &str, t: &[f64], rows: &[f64], width: usize, last_t: f64) -> PyResult<()> {
@@ -384,6 +386,20 @@ fn ekf_names() -> Vec<&'static str> {
     NOISE_NAMES.iter().chain(EKF_NAMES).chain(MAG_GATE_NAMES).copied().chain(aiding_names()).collect()
 }
 
+/// The state of an estimator (`state()`), opaque: its only use is `set_state`.
+#[pyclass(module = "mpo_ahrs._core", frozen)]
+pub struct EstimatorState {
+    state: Box<dyn Any + Send + Sync>,
+    estimator: &'static str,
+}
+
+#[pymethods]
+impl EstimatorState {
+    fn __repr__(&self) -> String {
+        format!("<{} state>", self.estimator)
+    }
+}
+
 /// Generates an estimator class with the shared batch (`process`) and streaming (`update_*`)
 /// API around a core estimator type, its settings type and settings table.
 macro_rules! estimator_class {
@@ -473,6 +489,35 @@ macro_rules! estimator_class {
             /// Estimator-specific statistics (e.g. gain computations of the MPO).
             fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
                 $extra(py, &self.inner)
+            }
+
+            /// Back to the un-started state of a new estimator with the same settings.
+            fn reset(&mut self) {
+                self.inner.reset();
+                self.clock = Clock::new();
+            }
+
+            /// Sets the heading (yaw, rad, NED) outright, keeping roll, pitch and the gyro bias;
+            /// ValueError before the filter has started.
+            fn set_heading(&mut self, yaw: f64) -> PyResult<()> {
+                self.inner.set_yaw(yaw).map_err(PyValueError::new_err)
+            }
+
+            /// The whole state (with the times of the last samples), for `set_state`.
+            fn state(&self) -> EstimatorState {
+                EstimatorState { state: Box::new((self.inner.state(), self.clock)), estimator: $label }
+            }
+
+            /// Restores a state taken with `state()` from an estimator of the same kind and
+            /// settings: the output continues exactly as that estimator's did.
+            fn set_state(&mut self, state: &EstimatorState) -> PyResult<()> {
+                let (st, clock) = state
+                    .state
+                    .downcast_ref::<(State<$inner>, Clock)>()
+                    .ok_or_else(|| PyValueError::new_err(format!("a state of the {} cannot be given to the {}", state.estimator, $label)))?;
+                self.inner.set_state(st).map_err(PyValueError::new_err)?;
+                self.clock = *clock;
+                Ok(())
             }
         }
     };
@@ -592,6 +637,7 @@ fn vehicle_preset<'py>(py: Python<'py>, vehicle: &str, estimator: &str, harmonic
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(vehicle_preset, m)?)?;
     m.add("VEHICLES", Vehicle::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
+    m.add_class::<EstimatorState>()?;
     m.add_class::<PyEkf>()?;
     m.add_class::<PyMpo>()?;
     let fl = PyDict::new(m.py());
