@@ -1,0 +1,793 @@
+//! C interface of the mpo-ahrs core.
+//!
+//! The estimator lives in caller-provided storage (`MpoAhrs`, a plain struct of fixed size the
+//! caller declares statically, on the stack or in its own allocation): no call allocates, and
+//! without the `std` feature the library uses neither std nor an allocator. Every call returns a
+//! status (`MPO_AHRS_OK` or a negative `MPO_AHRS_ERR_*`); a refused sample leaves the estimator
+//! as it was, and `mpo_ahrs_last_error` says why in words.
+//!
+//! Call order: `mpo_ahrs_settings_default` (kind and vehicle preset), change settings,
+//! `mpo_ahrs_init`; then per sample `mpo_ahrs_update_imu` (or `_imu_dt`), `mpo_ahrs_update_mag`,
+//! `mpo_ahrs_update_gps` in time order and `mpo_ahrs_output` after each IMU sample;
+//! `mpo_ahrs_release` at the end (it frees the MPOs' heap memory; a no-op otherwise).
+//!
+//! Conventions as in the core: NED navigation frame, FRD body frame, Z-Y-X Euler angles,
+//! Hamilton quaternions scalar first, body-to-NED; SI units (rad, rad/s, m/s^2, m/s, s).
+#![cfg_attr(not(feature = "std"), no_std)]
+
+use core::ffi::{c_char, CStr};
+use core::fmt::Write;
+use core::mem::{align_of, size_of};
+use core::ptr;
+
+use mpo_ahrs_core::aiding::gps::{AidingSettings, BodyVelocity};
+use mpo_ahrs_core::driver::{Estimator, Output};
+use mpo_ahrs_core::filter::error_state::eskf::Eskf;
+use mpo_ahrs_core::filter::error_state::EsSettings;
+use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::filter::lifecycle::State;
+use mpo_ahrs_core::flags;
+use mpo_ahrs_core::model::noise::NoiseSettings;
+use mpo_ahrs_core::presets::Vehicle;
+#[cfg(feature = "std")]
+use mpo_ahrs_core::filter::error_state::esmpo::{Esmpo, EsmpoSettings};
+#[cfg(feature = "std")]
+use mpo_ahrs_core::filter::euler::mpo::{Mpo, MpoSettings};
+use nalgebra::Vector3;
+
+/// The Euler-angle extended Kalman filter.
+pub const MPO_AHRS_EKF: u32 = 0;
+/// The error-state (quaternion) Kalman filter: every attitude.
+pub const MPO_AHRS_ESKF: u32 = 1;
+/// The Euler-angle Model Predictive Observer (the library built with the `std` feature only).
+pub const MPO_AHRS_MPO: u32 = 2;
+/// The error-state Model Predictive Observer (the library built with the `std` feature only).
+pub const MPO_AHRS_ESMPO: u32 = 3;
+
+/// Success.
+pub const MPO_AHRS_OK: i32 = 0;
+/// A pointer argument was NULL.
+pub const MPO_AHRS_ERR_NULL: i32 = -1;
+/// The `MpoAhrs` was not set up by a successful `mpo_ahrs_init` (or was released).
+pub const MPO_AHRS_ERR_UNINITIALISED: i32 = -2;
+/// A setting is out of range (`mpo_ahrs_last_error` names it).
+pub const MPO_AHRS_ERR_SETTINGS: i32 = -3;
+/// The vehicle preset name is not one of `mpo_ahrs_preset_name`'s.
+pub const MPO_AHRS_ERR_PRESET: i32 = -4;
+/// The estimator kind is unknown, or not in this build (the MPOs need the `std` feature).
+pub const MPO_AHRS_ERR_KIND: i32 = -5;
+/// A sample has a non-finite value or a time that does not increase; it was not used.
+pub const MPO_AHRS_ERR_INPUT: i32 = -6;
+/// The estimator has not started (no accelerometer sample levelled yet): no heading to set.
+pub const MPO_AHRS_ERR_NOT_STARTED: i32 = -7;
+/// The state is not one taken by `mpo_ahrs_get_state` from an estimator of the same kind and
+/// settings, or the kind has no copyable state (the MPOs).
+pub const MPO_AHRS_ERR_STATE: i32 = -8;
+
+// Status flag bits of `MpoAhrsOutput::flags` (the core's `flags`; checked equal below).
+/// The accelerometer's tilt corrected the attitude.
+pub const MPO_AHRS_FLAG_ACCEL_USED: u32 = 1 << 0;
+/// The accelerometer was set aside (norm far from g, or recovering from that).
+pub const MPO_AHRS_FLAG_ACCEL_REJECTED: u32 = 1 << 1;
+/// The accelerometer's tilt failed the innovation gate.
+pub const MPO_AHRS_FLAG_ACCEL_GATED: u32 = 1 << 2;
+/// The magnetic heading corrected the heading.
+pub const MPO_AHRS_FLAG_MAG_USED: u32 = 1 << 3;
+/// The magnetic heading failed the innovation gate.
+pub const MPO_AHRS_FLAG_MAG_GATED: u32 = 1 << 4;
+/// The GPS course corrected the heading.
+pub const MPO_AHRS_FLAG_COURSE_USED: u32 = 1 << 5;
+/// The GPS course failed the innovation gate.
+pub const MPO_AHRS_FLAG_COURSE_GATED: u32 = 1 << 6;
+/// Euler-angle filters: pitch next to ±90°.
+pub const MPO_AHRS_FLAG_PITCH_SATURATED: u32 = 1 << 7;
+/// No heading source seen yet (nor a heading set): yaw is arbitrary.
+pub const MPO_AHRS_FLAG_HEADING_UNINITIALISED: u32 = 1 << 8;
+/// The GPS-known kinematic acceleration was removed before levelling.
+pub const MPO_AHRS_FLAG_ACCEL_COMPENSATED: u32 = 1 << 9;
+/// MPOs: a gain computation failed, the previous gain stayed in force.
+pub const MPO_AHRS_FLAG_GAIN_FAILED: u32 = 1 << 10;
+/// Not started: waiting for an accelerometer sample close to g.
+pub const MPO_AHRS_FLAG_NOT_INITIALISED: u32 = 1 << 11;
+/// The GPS acceleration corrected the attitude.
+pub const MPO_AHRS_FLAG_GPS_ACCEL_USED: u32 = 1 << 12;
+/// The GPS acceleration failed the innovation gate.
+pub const MPO_AHRS_FLAG_GPS_ACCEL_GATED: u32 = 1 << 13;
+/// Error-state filters: rest detected, the gyro measured its bias.
+pub const MPO_AHRS_FLAG_REST: u32 = 1 << 14;
+/// The magnetometer disagreed with the learned field and was not used.
+pub const MPO_AHRS_FLAG_MAG_DISTURBED: u32 = 1 << 15;
+/// A new magnetic field was accepted as the reference.
+pub const MPO_AHRS_FLAG_MAG_NEW_FIELD: u32 = 1 << 16;
+/// An IMU outage longer than `max_imu_gap`: the attitude restarted.
+pub const MPO_AHRS_FLAG_IMU_GAP: u32 = 1 << 17;
+/// The magnetometer disagreed with the GPS course and was not used.
+pub const MPO_AHRS_FLAG_MAG_INCONSISTENT: u32 = 1 << 18;
+/// A GPS fix was a glitch and was not used.
+pub const MPO_AHRS_FLAG_GPS_REJECTED: u32 = 1 << 19;
+
+const _: () = {
+    let pairs = [
+        (MPO_AHRS_FLAG_ACCEL_USED, flags::ACCEL_USED),
+        (MPO_AHRS_FLAG_ACCEL_REJECTED, flags::ACCEL_REJECTED),
+        (MPO_AHRS_FLAG_ACCEL_GATED, flags::ACCEL_GATED),
+        (MPO_AHRS_FLAG_MAG_USED, flags::MAG_USED),
+        (MPO_AHRS_FLAG_MAG_GATED, flags::MAG_GATED),
+        (MPO_AHRS_FLAG_COURSE_USED, flags::COURSE_USED),
+        (MPO_AHRS_FLAG_COURSE_GATED, flags::COURSE_GATED),
+        (MPO_AHRS_FLAG_PITCH_SATURATED, flags::PITCH_SATURATED),
+        (MPO_AHRS_FLAG_HEADING_UNINITIALISED, flags::HEADING_UNINITIALISED),
+        (MPO_AHRS_FLAG_ACCEL_COMPENSATED, flags::ACCEL_COMPENSATED),
+        (MPO_AHRS_FLAG_GAIN_FAILED, flags::GAIN_FAILED),
+        (MPO_AHRS_FLAG_NOT_INITIALISED, flags::NOT_INITIALISED),
+        (MPO_AHRS_FLAG_GPS_ACCEL_USED, flags::GPS_ACCEL_USED),
+        (MPO_AHRS_FLAG_GPS_ACCEL_GATED, flags::GPS_ACCEL_GATED),
+        (MPO_AHRS_FLAG_REST, flags::REST),
+        (MPO_AHRS_FLAG_MAG_DISTURBED, flags::MAG_DISTURBED),
+        (MPO_AHRS_FLAG_MAG_NEW_FIELD, flags::MAG_NEW_FIELD),
+        (MPO_AHRS_FLAG_IMU_GAP, flags::IMU_GAP),
+        (MPO_AHRS_FLAG_MAG_INCONSISTENT, flags::MAG_INCONSISTENT),
+        (MPO_AHRS_FLAG_GPS_REJECTED, flags::GPS_REJECTED),
+    ];
+    let mut i = 0;
+    while i < pairs.len() {
+        assert!(pairs[i].0 == pairs[i].1, "a C flag differs from the core's");
+        i += 1;
+    }
+};
+
+/// Size of `MpoAhrs` and `MpoAhrsState` in 8-byte words.
+pub const MPO_AHRS_STORAGE_WORDS: usize = 512;
+
+/// An estimator, in storage the caller provides. Opaque: set up by `mpo_ahrs_init`. An MPO
+/// (std build) keeps heap memory referenced from here: do not copy it, release it.
+#[repr(C)]
+pub struct MpoAhrs {
+    _opaque: [u64; MPO_AHRS_STORAGE_WORDS],
+}
+
+/// The whole state of an EKF or ESKF (`mpo_ahrs_get_state`), opaque: a plain copy, which may be
+/// stored (in the same build of the library) and given back with `mpo_ahrs_set_state`.
+#[repr(C)]
+pub struct MpoAhrsState {
+    _opaque: [u64; MPO_AHRS_STORAGE_WORDS],
+}
+
+/// One output row.
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct MpoAhrsOutput {
+    /// Body-to-NED attitude, scalar first.
+    pub quat: [f64; 4],
+    /// Roll, pitch, yaw (rad); yaw in (−π, π].
+    pub euler: [f64; 3],
+    /// Gyroscope bias estimate (rad/s, body).
+    pub gyro_bias: [f64; 3],
+    /// One-sigma uncertainty of roll, pitch, yaw (rad).
+    pub sigma: [f64; 3],
+    /// `MPO_AHRS_FLAG_*` bits: what happened since the previous output.
+    pub flags: u32,
+}
+
+/// The settings an application sets; every other setting keeps the core's default. Fill it
+/// with `mpo_ahrs_settings_default`, then change what differs.
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub struct MpoAhrsSettings {
+    /// `MPO_AHRS_EKF`, `MPO_AHRS_ESKF`, `MPO_AHRS_MPO` or `MPO_AHRS_ESMPO`.
+    pub kind: u32,
+    /// Gravity, m/s^2.
+    pub gravity: f64,
+    /// Magnetic declination, rad east of true north.
+    pub declination: f64,
+    /// Harmonic heading correction `[A, B, C, D, E]` of the magnetometer (rad).
+    pub heading_correction: [f64; 5],
+    /// Use the magnetometer.
+    pub use_mag: bool,
+    /// The GPS course over ground is the vehicle's heading (a car).
+    pub gps_course_is_heading: bool,
+    /// The body velocity is along the body x axis (a car); otherwise it is the GPS velocity.
+    pub body_velocity_forward: bool,
+    /// Level on the accelerometer while GPS is fresh (an aircraft: no, GPS acceleration only).
+    pub accel_when_gps: bool,
+    /// Use the GPS acceleration (velocity change between fixes) as a tilt measurement.
+    pub gps_accel_update: bool,
+    /// Accelerometer samples whose norm differs from g by more than this (m/s^2) are not used.
+    pub accel_reject: f64,
+    /// GPS older than this (s) no longer aids.
+    pub gps_timeout: f64,
+    /// The course is used above this speed, m/s.
+    pub gps_min_speed: f64,
+    /// Estimate the gyroscope bias.
+    pub gyro_bias: bool,
+    /// Gyroscope noise density, rad/s/√Hz.
+    pub gyro_noise: f64,
+    /// Gyroscope bias random walk, rad/s/√s.
+    pub bias_walk: f64,
+    /// Levelled-tilt noise, rad.
+    pub tilt_noise: f64,
+    /// Magnetic heading noise, rad.
+    pub heading_noise: f64,
+    /// GPS velocity noise, m/s.
+    pub course_noise: f64,
+    /// Accelerometer noise in the GPS acceleration update, m/s^2.
+    pub accel_meas_noise: f64,
+    /// Innovation gate, sigmas (0: off).
+    pub gate_sigma: f64,
+    /// Initial tilt uncertainty, rad.
+    pub init_tilt_sigma: f64,
+    /// Initial heading uncertainty, rad (also that of a heading set by `mpo_ahrs_set_heading`).
+    pub init_heading_sigma: f64,
+    /// Initial gyroscope-bias uncertainty, rad/s.
+    pub init_bias_sigma: f64,
+    /// An IMU interval longer than this (s) restarts the attitude.
+    pub max_imu_gap: f64,
+    /// MPOs: multiplier of the process weight in the gain design (ignored by the Kalman filters).
+    pub q_scale: f64,
+}
+
+/// Copies between the flat C settings and a core settings struct, one field list for both ways.
+macro_rules! mirror {
+    ($out:ident, $in:ident, $ty:ty, [$($f:ident),* $(,)?]) => {
+        fn $out(c: &$ty, s: &mut MpoAhrsSettings) {
+            $(s.$f = c.$f;)*
+        }
+        fn $in(s: &MpoAhrsSettings, c: &mut $ty) {
+            $(c.$f = s.$f;)*
+        }
+    };
+}
+
+mirror!(noise_out, noise_in, NoiseSettings, [
+    gyro_bias, gyro_noise, bias_walk, tilt_noise, heading_noise, course_noise, accel_meas_noise, gate_sigma,
+    init_tilt_sigma, init_heading_sigma, init_bias_sigma,
+]);
+mirror!(aiding_out, aiding_in, AidingSettings, [
+    gravity, declination, heading_correction, use_mag, gps_course_is_heading, accel_when_gps, gps_accel_update,
+    accel_reject, gps_timeout, gps_min_speed,
+]);
+
+/// The core settings of one estimator kind.
+#[derive(Clone, Copy)]
+enum CoreSettings {
+    Ekf(EkfSettings),
+    Eskf(EsSettings),
+    #[cfg(feature = "std")]
+    Mpo(MpoSettings),
+    #[cfg(feature = "std")]
+    Esmpo(EsmpoSettings),
+}
+
+impl CoreSettings {
+    /// The core's defaults of `kind`.
+    fn default_of(kind: u32) -> Option<Self> {
+        match kind {
+            MPO_AHRS_EKF => Some(Self::Ekf(EkfSettings::default())),
+            MPO_AHRS_ESKF => Some(Self::Eskf(EsSettings::default())),
+            #[cfg(feature = "std")]
+            MPO_AHRS_MPO => Some(Self::Mpo(MpoSettings::default())),
+            #[cfg(feature = "std")]
+            MPO_AHRS_ESMPO => Some(Self::Esmpo(EsmpoSettings::default())),
+            _ => None,
+        }
+    }
+
+    /// The parts the C settings carry: aiding, noise, the IMU gap, the MPO's `q_scale`.
+    fn parts(&mut self) -> (&mut AidingSettings, &mut NoiseSettings, &mut f64, Option<&mut f64>) {
+        match self {
+            Self::Ekf(s) => (&mut s.aiding, &mut s.noise, &mut s.max_imu_gap, None),
+            Self::Eskf(s) => (&mut s.aiding, &mut s.noise, &mut s.max_imu_gap, None),
+            #[cfg(feature = "std")]
+            Self::Mpo(s) => (&mut s.filter.aiding, &mut s.filter.noise, &mut s.filter.max_imu_gap, Some(&mut s.q_scale)),
+            #[cfg(feature = "std")]
+            Self::Esmpo(s) => (&mut s.filter.aiding, &mut s.filter.noise, &mut s.filter.max_imu_gap, Some(&mut s.q_scale)),
+        }
+    }
+
+    /// The preset's changes: the vehicle's aiding, and the Euler MPO's `q_scale`.
+    fn apply_preset(&mut self, v: Vehicle) {
+        let is_mpo = matches!(self.kind(), MPO_AHRS_MPO);
+        let (aiding, _, _, q_scale) = self.parts();
+        *aiding = v.aiding(*aiding);
+        if let (true, Some(q), Some(vq)) = (is_mpo, q_scale, v.mpo_q_scale()) {
+            *q = vq;
+        }
+    }
+
+    fn kind(&self) -> u32 {
+        match self {
+            Self::Ekf(_) => MPO_AHRS_EKF,
+            Self::Eskf(_) => MPO_AHRS_ESKF,
+            #[cfg(feature = "std")]
+            Self::Mpo(_) => MPO_AHRS_MPO,
+            #[cfg(feature = "std")]
+            Self::Esmpo(_) => MPO_AHRS_ESMPO,
+        }
+    }
+
+    fn to_c(mut self) -> MpoAhrsSettings {
+        let kind = self.kind();
+        let (aiding, noise, gap, q_scale) = self.parts();
+        let mut s = MpoAhrsSettings {
+            kind,
+            gravity: 0.0,
+            declination: 0.0,
+            heading_correction: [0.0; 5],
+            use_mag: false,
+            gps_course_is_heading: false,
+            body_velocity_forward: aiding.body_velocity == BodyVelocity::Forward,
+            accel_when_gps: false,
+            gps_accel_update: false,
+            accel_reject: 0.0,
+            gps_timeout: 0.0,
+            gps_min_speed: 0.0,
+            gyro_bias: false,
+            gyro_noise: 0.0,
+            bias_walk: 0.0,
+            tilt_noise: 0.0,
+            heading_noise: 0.0,
+            course_noise: 0.0,
+            accel_meas_noise: 0.0,
+            gate_sigma: 0.0,
+            init_tilt_sigma: 0.0,
+            init_heading_sigma: 0.0,
+            init_bias_sigma: 0.0,
+            max_imu_gap: *gap,
+            q_scale: q_scale.map_or(1.0, |q| *q),
+        };
+        aiding_out(aiding, &mut s);
+        noise_out(noise, &mut s);
+        s
+    }
+
+    fn from_c(s: &MpoAhrsSettings) -> Option<Self> {
+        let mut c = Self::default_of(s.kind)?;
+        let (aiding, noise, gap, q_scale) = c.parts();
+        aiding_in(s, aiding);
+        aiding.body_velocity = if s.body_velocity_forward { BodyVelocity::Forward } else { BodyVelocity::FromGps };
+        noise_in(s, noise);
+        *gap = s.max_imu_gap;
+        if let Some(q) = q_scale {
+            *q = s.q_scale;
+        }
+        Some(c)
+    }
+}
+
+/// The estimator itself.
+enum Filter {
+    Ekf(Ekf),
+    Eskf(Eskf),
+    #[cfg(feature = "std")]
+    Mpo(Box<Mpo>),
+    #[cfg(feature = "std")]
+    Esmpo(Box<Esmpo>),
+}
+
+/// Runs `$body` with `$f` bound to the filter, whatever its kind.
+macro_rules! with_filter {
+    ($filter:expr, $f:ident => $body:expr) => {
+        match $filter {
+            Filter::Ekf($f) => $body,
+            Filter::Eskf($f) => $body,
+            #[cfg(feature = "std")]
+            Filter::Mpo($f) => $body,
+            #[cfg(feature = "std")]
+            Filter::Esmpo($f) => $body,
+        }
+    };
+}
+
+/// The copyable state of the Kalman filters.
+#[derive(Clone, Copy)]
+enum FilterState {
+    Ekf(State<Ekf>),
+    Eskf(State<Eskf>),
+}
+
+/// Time of the last sample of each stream, s (for the ordering checks).
+#[derive(Clone, Copy)]
+struct Clock {
+    imu: f64,
+    mag: f64,
+    gps: f64,
+}
+
+const CLOCK_START: Clock = Clock { imu: f64::NEG_INFINITY, mag: f64::NEG_INFINITY, gps: f64::NEG_INFINITY };
+
+const MESSAGE_LEN: usize = 200;
+/// Marks a set-up `MpoAhrs`, a failed `mpo_ahrs_init` (message only) and a taken state.
+const MAGIC: u64 = 0x6d70_6f61_6872_7331;
+const MAGIC_FAILED: u64 = 0x6d70_6f61_6872_7330;
+const MAGIC_STATE: u64 = 0x6d70_6f61_6872_7353;
+
+/// What an `MpoAhrs` holds. `magic` and `message` come first so that a failed set-up (which
+/// writes nothing else) can still be asked why.
+#[repr(C)]
+struct Handle {
+    magic: u64,
+    message: [u8; MESSAGE_LEN],
+    clock: Clock,
+    filter: Filter,
+}
+
+#[repr(C)]
+struct StateInner {
+    magic: u64,
+    clock: Clock,
+    state: FilterState,
+}
+
+const _: () = {
+    assert!(size_of::<Handle>() <= size_of::<MpoAhrs>(), "MPO_AHRS_STORAGE_WORDS too small for the estimator");
+    assert!(size_of::<StateInner>() <= size_of::<MpoAhrsState>(), "MPO_AHRS_STORAGE_WORDS too small for the state");
+    assert!(align_of::<Handle>() <= align_of::<MpoAhrs>() && align_of::<StateInner>() <= align_of::<MpoAhrsState>());
+};
+
+/// A message into a fixed buffer, cut to fit, NUL-terminated.
+struct Message<'a> {
+    buf: &'a mut [u8; MESSAGE_LEN],
+    len: usize,
+}
+
+impl Write for Message<'_> {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        let room = MESSAGE_LEN - 1 - self.len;
+        let n = s.len().min(room);
+        self.buf[self.len..self.len + n].copy_from_slice(&s.as_bytes()[..n]);
+        self.len += n;
+        self.buf[self.len] = 0;
+        Ok(())
+    }
+}
+
+fn set_message(buf: &mut [u8; MESSAGE_LEN], args: core::fmt::Arguments<'_>) {
+    buf[0] = 0;
+    let _ = Message { buf, len: 0 }.write_fmt(args);
+}
+
+/// The set-up estimator behind `p`.
+///
+/// # Safety
+/// `p` is NULL or points to an `MpoAhrs`.
+unsafe fn handle<'a>(p: *mut MpoAhrs) -> Result<&'a mut Handle, i32> {
+    if p.is_null() {
+        return Err(MPO_AHRS_ERR_NULL);
+    }
+    let h = p.cast::<Handle>();
+    if ptr::read(p.cast::<u64>()) != MAGIC {
+        return Err(MPO_AHRS_ERR_UNINITIALISED);
+    }
+    Ok(&mut *h)
+}
+
+fn status(r: Result<(), i32>) -> i32 {
+    r.err().unwrap_or(MPO_AHRS_OK)
+}
+
+/// The vehicle preset of a C string.
+///
+/// # Safety
+/// `name` is NULL or a NUL-terminated string.
+unsafe fn vehicle(name: *const c_char) -> Result<Vehicle, i32> {
+    if name.is_null() {
+        return Err(MPO_AHRS_ERR_NULL);
+    }
+    CStr::from_ptr(name).to_str().ok().and_then(Vehicle::from_name).ok_or(MPO_AHRS_ERR_PRESET)
+}
+
+/// Fills `out` with the core's settings of estimator `kind` for the vehicle `preset`
+/// (`"car"`, `"aircraft"`, `"unknown"`, ...: `mpo_ahrs_preset_name`).
+///
+/// # Safety
+/// `out` points to writable `MpoAhrsSettings`; `preset` is a NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_settings_default(out: *mut MpoAhrsSettings, kind: u32, preset: *const c_char) -> i32 {
+    status((|| {
+        if out.is_null() {
+            return Err(MPO_AHRS_ERR_NULL);
+        }
+        let v = vehicle(preset)?;
+        let mut c = CoreSettings::default_of(kind).ok_or(MPO_AHRS_ERR_KIND)?;
+        c.apply_preset(v);
+        ptr::write(out, c.to_c());
+        Ok(())
+    })())
+}
+
+/// The name of vehicle preset `index` (0, 1, ...) copied into `buf` (`len` bytes, NUL
+/// included); returns the name's length, 0 past the last preset.
+///
+/// # Safety
+/// `buf` points to `len` writable bytes (or `len` is 0).
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_preset_name(index: usize, buf: *mut c_char, len: usize) -> usize {
+    let Some((name, _)) = Vehicle::ALL.get(index) else { return 0 };
+    if !buf.is_null() && len > 0 {
+        let n = name.len().min(len - 1);
+        ptr::copy_nonoverlapping(name.as_ptr().cast::<c_char>(), buf, n);
+        *buf.add(n) = 0;
+    }
+    name.len()
+}
+
+/// Sets up an estimator in `ahrs` with `settings`. On `MPO_AHRS_ERR_SETTINGS`,
+/// `mpo_ahrs_last_error(ahrs)` names the setting. An `ahrs` set up before is released first.
+///
+/// # Safety
+/// `ahrs` points to writable `MpoAhrs` storage, `settings` to `MpoAhrsSettings`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_init(ahrs: *mut MpoAhrs, settings: *const MpoAhrsSettings) -> i32 {
+    if ahrs.is_null() || settings.is_null() {
+        return MPO_AHRS_ERR_NULL;
+    }
+    mpo_ahrs_release(ahrs);
+    let h = ahrs.cast::<Handle>();
+    ptr::write(ptr::addr_of_mut!((*h).magic), MAGIC_FAILED);
+    let message = &mut *ptr::addr_of_mut!((*h).message);
+    let s = &*settings;
+    let Some(core) = CoreSettings::from_c(s) else {
+        set_message(message, format_args!("unknown estimator kind {} (or not in this build)", s.kind));
+        return MPO_AHRS_ERR_KIND;
+    };
+    let filter = match core {
+        CoreSettings::Ekf(c) => Ekf::new(c).map(Filter::Ekf),
+        CoreSettings::Eskf(c) => Eskf::new(c).map(Filter::Eskf),
+        #[cfg(feature = "std")]
+        CoreSettings::Mpo(c) => Mpo::new(c).map(|f| Filter::Mpo(Box::new(f))),
+        #[cfg(feature = "std")]
+        CoreSettings::Esmpo(c) => Esmpo::new(c).map(|f| Filter::Esmpo(Box::new(f))),
+    };
+    match filter {
+        Ok(f) => {
+            ptr::write(ptr::addr_of_mut!((*h).filter), f);
+            ptr::write(ptr::addr_of_mut!((*h).clock), CLOCK_START);
+            message[0] = 0;
+            ptr::write(ptr::addr_of_mut!((*h).magic), MAGIC);
+            MPO_AHRS_OK
+        }
+        Err(e) => {
+            set_message(message, format_args!("invalid settings: {e}"));
+            MPO_AHRS_ERR_SETTINGS
+        }
+    }
+}
+
+/// Releases what `ahrs` holds (an MPO's heap memory; nothing else); the storage may then be
+/// reused or freed. Harmless on storage that is not set up.
+///
+/// # Safety
+/// `ahrs` is NULL or points to `MpoAhrs` storage.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_release(ahrs: *mut MpoAhrs) {
+    if let Ok(h) = handle(ahrs) {
+        h.magic = 0;
+        ptr::drop_in_place(ptr::addr_of_mut!(h.filter));
+    }
+}
+
+/// Why the last call on `ahrs` failed, in words (empty after a success of `mpo_ahrs_init`).
+///
+/// # Safety
+/// `ahrs` is NULL or points to `MpoAhrs` storage.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_last_error(ahrs: *const MpoAhrs) -> *const c_char {
+    const NOT_SET_UP: &CStr = c"the MpoAhrs was not set up by mpo_ahrs_init";
+    if ahrs.is_null() {
+        return c"NULL MpoAhrs".as_ptr();
+    }
+    let magic = ptr::read(ahrs.cast::<u64>());
+    if magic != MAGIC && magic != MAGIC_FAILED {
+        return NOT_SET_UP.as_ptr();
+    }
+    ptr::addr_of!((*ahrs.cast::<Handle>()).message).cast::<c_char>()
+}
+
+/// Checks a sample's time against the stream's last and its values for finiteness.
+fn check_sample(msg: &mut [u8; MESSAGE_LEN], stream: &str, t: f64, last: &mut f64, values: &[&[f64; 3]]) -> Result<(), i32> {
+    if !t.is_finite() || t <= *last {
+        set_message(msg, format_args!("{stream}: time {t} s does not increase (previous {} s); sample not used", *last));
+        return Err(MPO_AHRS_ERR_INPUT);
+    }
+    if let Some(v) = values.iter().find(|v| v.iter().any(|x| !x.is_finite())) {
+        set_message(msg, format_args!("{stream} at {t} s: a value is not finite ({v:?}); sample not used"));
+        return Err(MPO_AHRS_ERR_INPUT);
+    }
+    *last = t;
+    Ok(())
+}
+
+/// # Safety
+/// `p` is NULL or points to 3 doubles.
+unsafe fn vec3<'a>(p: *const f64) -> Result<&'a [f64; 3], i32> {
+    if p.is_null() {
+        return Err(MPO_AHRS_ERR_NULL);
+    }
+    Ok(&*p.cast::<[f64; 3]>())
+}
+
+/// One IMU sample at time `t` (s): `gyro` (rad/s, the mean rate over the interval ending at `t`)
+/// and `accel` (specific force, m/s^2), body frame.
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`; `gyro` and `accel` to 3 doubles each.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_update_imu(ahrs: *mut MpoAhrs, t: f64, gyro: *const f64, accel: *const f64) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        let (g, a) = (vec3(gyro)?, vec3(accel)?);
+        check_sample(&mut h.message, "imu", t, &mut h.clock.imu, &[g, a])?;
+        let (g, a) = (Vector3::from(*g), Vector3::from(*a));
+        with_filter!(&mut h.filter, f => f.update_imu(t, &g, &a));
+        Ok(())
+    })())
+}
+
+/// As `mpo_ahrs_update_imu`, the sample `dt` seconds after the previous one (the first at `dt`).
+///
+/// # Safety
+/// As `mpo_ahrs_update_imu`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_update_imu_dt(ahrs: *mut MpoAhrs, dt: f64, gyro: *const f64, accel: *const f64) -> i32 {
+    let last = match handle(ahrs) {
+        Ok(h) => h.clock.imu,
+        Err(e) => return e,
+    };
+    mpo_ahrs_update_imu(ahrs, if last.is_finite() { last + dt } else { dt }, gyro, accel)
+}
+
+/// One magnetometer sample at `t` (s), body frame, any consistent unit (uT).
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`; `mag` to 3 doubles.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_update_mag(ahrs: *mut MpoAhrs, t: f64, mag: *const f64) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        let m = vec3(mag)?;
+        check_sample(&mut h.message, "mag", t, &mut h.clock.mag, &[m])?;
+        let m = Vector3::from(*m);
+        with_filter!(&mut h.filter, f => f.update_mag(t, &m));
+        Ok(())
+    })())
+}
+
+/// One GPS fix at `t` (s): `lla` latitude (deg), longitude (deg), altitude (m); `vel_ned` (m/s).
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`; `lla` and `vel_ned` to 3 doubles each.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_update_gps(ahrs: *mut MpoAhrs, t: f64, lla: *const f64, vel_ned: *const f64) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        let (p, v) = (vec3(lla)?, vec3(vel_ned)?);
+        check_sample(&mut h.message, "gps", t, &mut h.clock.gps, &[p, v])?;
+        let (p, v) = (Vector3::from(*p), Vector3::from(*v));
+        with_filter!(&mut h.filter, f => f.update_gps(t, &p, &v));
+        Ok(())
+    })())
+}
+
+/// The current estimate into `out`, with the flags gathered since the previous call (which
+/// this call clears): read it once after each IMU sample and the samples at its time.
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`; `out` to writable `MpoAhrsOutput`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_output(ahrs: *mut MpoAhrs, out: *mut MpoAhrsOutput) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        if out.is_null() {
+            return Err(MPO_AHRS_ERR_NULL);
+        }
+        let o: Output = with_filter!(&mut h.filter, f => f.take_output());
+        ptr::write(out, MpoAhrsOutput { quat: o.quat, euler: o.euler, gyro_bias: o.gyro_bias, sigma: o.sigma, flags: o.flags });
+        Ok(())
+    })())
+}
+
+/// Back to the un-started state of a new estimator with the same settings (the sample times
+/// start afresh too).
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_reset(ahrs: *mut MpoAhrs) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        with_filter!(&mut h.filter, f => f.reset());
+        h.clock = CLOCK_START;
+        Ok(())
+    })())
+}
+
+/// Sets the heading (yaw, rad, NED) outright, keeping roll, pitch and the gyroscope bias, with
+/// the uncertainty `init_heading_sigma`; later magnetometer or course samples correct it.
+/// `MPO_AHRS_ERR_NOT_STARTED` before the first levelled accelerometer sample.
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_set_heading(ahrs: *mut MpoAhrs, yaw: f64) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        if !yaw.is_finite() {
+            set_message(&mut h.message, format_args!("set_heading: the heading {yaw} is not finite"));
+            return Err(MPO_AHRS_ERR_INPUT);
+        }
+        let started = with_filter!(&h.filter, f => f.started());
+        if !started {
+            set_message(&mut h.message, format_args!("set_heading: the estimator has not started (no accelerometer sample levelled yet)"));
+            return Err(MPO_AHRS_ERR_NOT_STARTED);
+        }
+        let r = with_filter!(&mut h.filter, f => f.set_yaw(yaw));
+        r.map_err(|e| {
+            set_message(&mut h.message, format_args!("set_heading: {e}"));
+            MPO_AHRS_ERR_INPUT
+        })
+    })())
+}
+
+/// Copies the whole state of an EKF or ESKF into `state` (`MPO_AHRS_ERR_STATE` for the MPOs).
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`; `state` to writable `MpoAhrsState`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_get_state(ahrs: *mut MpoAhrs, state: *mut MpoAhrsState) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        if state.is_null() {
+            return Err(MPO_AHRS_ERR_NULL);
+        }
+        let st = match &h.filter {
+            Filter::Ekf(f) => FilterState::Ekf(f.state()),
+            Filter::Eskf(f) => FilterState::Eskf(f.state()),
+            #[cfg(feature = "std")]
+            _ => {
+                set_message(&mut h.message, format_args!("get_state: the MPOs' state is not a plain copy"));
+                return Err(MPO_AHRS_ERR_STATE);
+            }
+        };
+        ptr::write(state.cast::<StateInner>(), StateInner { magic: MAGIC_STATE, clock: h.clock, state: st });
+        Ok(())
+    })())
+}
+
+/// Restores a state taken by `mpo_ahrs_get_state` from an estimator of the same kind and
+/// settings: given the same samples, `ahrs` then gives exactly that estimator's output.
+///
+/// # Safety
+/// `ahrs` points to a set-up `MpoAhrs`; `state` to `MpoAhrsState` filled by `mpo_ahrs_get_state`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_set_state(ahrs: *mut MpoAhrs, state: *const MpoAhrsState) -> i32 {
+    status((|| {
+        let h = handle(ahrs)?;
+        if state.is_null() {
+            return Err(MPO_AHRS_ERR_NULL);
+        }
+        if ptr::read(state.cast::<u64>()) != MAGIC_STATE {
+            set_message(&mut h.message, format_args!("set_state: not a state taken by mpo_ahrs_get_state"));
+            return Err(MPO_AHRS_ERR_STATE);
+        }
+        let st = &*state.cast::<StateInner>();
+        let r = match (&mut h.filter, &st.state) {
+            (Filter::Ekf(f), FilterState::Ekf(s)) => f.set_state(s),
+            (Filter::Eskf(f), FilterState::Eskf(s)) => f.set_state(s),
+            _ => Err("the state is of another estimator kind"),
+        };
+        r.map_err(|e| {
+            set_message(&mut h.message, format_args!("set_state: {e}"));
+            MPO_AHRS_ERR_STATE
+        })?;
+        h.clock = st.clock;
+        Ok(())
+    })())
+}
+
+/// Without std there is no unwinding: a panic (an invariant broken inside the library, which
+/// the tests do not reach) stops here, where a watchdog or debugger finds it.
+#[cfg(not(feature = "std"))]
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    loop {}
+}
