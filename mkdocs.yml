@@ -33,6 +33,7 @@ nav:
   - Theory: theory.md
   - Simulator: simulator.md
   - Python API: python-api.md
+  - Firmware (C): firmware.md
   - Command line: cli.md
   # - API reference: api.md
   - Results:

@@ -19,21 +19,33 @@ from mpo_ahrs.sim import simulate
 ROOT = Path(__file__).resolve().parents[1]
 FFI = ROOT / "crates" / "ffi"
 LIB = ROOT / "target" / "firmware" / "libmpo_ahrs.a"
+STD_LIB = ROOT / "target" / "release" / "libmpo_ahrs.a"
 DECLINATION = 0.05  # rad, to show the settings reach the filter
+
+
+def build_replay(out_dir: Path, cargo_args: list[str], lib: Path, libs: list[str]) -> Path:
+    """The C example, compiled with the system C compiler and linked against ``lib``."""
+    cargo, gcc = shutil.which("cargo"), shutil.which("gcc")
+    assert cargo and gcc, "the C interface test needs cargo and gcc"
+    subprocess.run([cargo, "build", "--quiet", "-p", "mpo-ahrs-ffi", *cargo_args], cwd=ROOT, check=True, timeout=1800)
+    exe = out_dir / "replay"
+    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I", str(FFI / "include"),
+                    str(FFI / "examples" / "replay.c"), str(lib), *libs, "-o", str(exe)], check=True, timeout=300)
+    return exe
 
 
 @pytest.fixture(scope="module")
 def replay(tmp_path_factory) -> Path:
-    """The C example, compiled and linked against the no-std static library."""
-    cargo = shutil.which("cargo")
-    gcc = shutil.which("gcc")
-    assert cargo and gcc, "the C interface test needs cargo and gcc"
-    subprocess.run([cargo, "build", "--quiet", "--profile", "firmware", "-p", "mpo-ahrs-ffi"], cwd=ROOT, check=True,
-                   timeout=1800)
-    exe = tmp_path_factory.mktemp("ffi") / "replay"
-    subprocess.run([gcc, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I", str(FFI / "include"),
-                    str(FFI / "examples" / "replay.c"), str(LIB), "-lm", "-o", str(exe)], check=True, timeout=300)
-    return exe
+    """Linked against the static library without std or allocator."""
+    return build_replay(tmp_path_factory.mktemp("ffi"), ["--profile", "firmware"], LIB, ["-lm"])
+
+
+@pytest.fixture(scope="module")
+def replay_std(tmp_path_factory) -> Path:
+    """Linked against the static library with std (and the MPOs), which needs the platform's
+    threads and dynamic loader libraries."""
+    return build_replay(tmp_path_factory.mktemp("ffi_std"), ["--release", "--features", "std"], STD_LIB,
+                        ["-lgcc_s", "-lutil", "-lrt", "-lpthread", "-lm", "-ldl", "-lc"])
 
 
 @pytest.fixture(scope="module")
@@ -67,20 +79,18 @@ def test_static_library_needs_no_std(replay: Path) -> None:
         ["nm", "-C", str(LIB)], capture_output=True, text=True, check=True).stdout
 
 
-@pytest.mark.parametrize("name", ["ekf", "eskf"])
-def test_c_example_matches_python(replay: Path, car_log, tmp_path: Path, name: str) -> None:
+def run_and_compare(exe: Path, log, tmp_path: Path, name: str, extra: list[str]) -> str:
+    """Runs the example on ``log`` with the car preset and compares every row with Python's."""
     events, rows = tmp_path / "events.csv", tmp_path / "out.csv"
-    write_events(car_log, events)
-    n = len(car_log["imu"].t)
-    done = subprocess.run([str(replay), name, "car", repr(DECLINATION), str(events), str(rows), str(n // 2)],
-                          capture_output=True, text=True, timeout=300)
+    write_events(log, events)
+    done = subprocess.run([str(exe), name, "car", repr(DECLINATION), str(events), str(rows), *extra],
+                          capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    # The state copied at the middle continued bit for bit in the second estimator.
-    assert f"state round trip: {n - n // 2 - 1} rows compared, 0 differ" in done.stdout
     c = np.loadtxt(rows, delimiter=",")
+    n = len(log["imu"].t)
     assert c.shape == (n, 14)
     est = ESTIMATORS[name](check_units=False, **_core.vehicle_preset("car", name), declination=DECLINATION)
-    imu, mag, gps = car_log["imu"], car_log["mag"], car_log["gps"]
+    imu, mag, gps = log["imu"], log["mag"], log["gps"]
     py = est.process(imu.t, imu.data, mag.t, mag.data, gps.t, gps.data)
     expected = np.hstack([py["quat"], py["euler"], py["gyro_bias"], py["sigma"]])
     worst = np.max(np.abs(c[:, :13] - expected))
@@ -90,6 +100,25 @@ def test_c_example_matches_python(replay: Path, car_log, tmp_path: Path, name: s
     # The drive used every sensor, so the comparison covers every update.
     for flag in ("ACCEL_USED", "MAG_USED", "COURSE_USED", "GPS_ACCEL_USED"):
         assert np.any(py["flags"] & _core.FLAGS[flag]), flag
+    return done.stdout
+
+
+@pytest.mark.parametrize("name", ["ekf", "eskf"])
+def test_c_example_matches_python(replay: Path, car_log, tmp_path: Path, name: str) -> None:
+    n = len(car_log["imu"].t)
+    out = run_and_compare(replay, car_log, tmp_path, name, [str(n // 2)])
+    # The state copied at the middle continued bit for bit in the second estimator.
+    assert f"state round trip: {n - n // 2 - 1} rows compared, 0 differ" in out
+
+
+@pytest.mark.parametrize("name", ["mpo", "esmpo"])
+def test_c_example_runs_the_mpos_with_std(replay: Path, replay_std: Path, car_log, tmp_path: Path, name: str) -> None:
+    run_and_compare(replay_std, car_log, tmp_path, name, [])
+    # Without std the MPOs are not in the library, and the example says so.
+    events = tmp_path / "events.csv"
+    done = subprocess.run([str(replay), name, "car", "0", str(events), str(tmp_path / "x.csv")],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and f"estimator {name} is not in this build" in done.stderr
 
 
 def test_c_example_reports_a_bad_sample(replay: Path, tmp_path: Path) -> None:

@@ -2,7 +2,8 @@
  *
  *   replay KIND PRESET DECLINATION_RAD IN.csv OUT.csv [STATE_AT]
  *
- * KIND is ekf or eskf, PRESET a vehicle preset (car, aircraft, unknown, ...). IN.csv holds one
+ * KIND is ekf or eskf (mpo and esmpo too with the library built with std), PRESET a vehicle
+ * preset (car, aircraft, unknown, ...). IN.csv holds one
  * event per line, in time order:
  *   imu,t,gx,gy,gz,ax,ay,az     (s, rad/s, m/s^2)
  *   mag,t,mx,my,mz              (uT)
@@ -10,8 +11,9 @@
  *   out                         (write the current estimate as a row of OUT.csv)
  * OUT.csv gets q0,q1,q2,q3,roll,pitch,yaw,bx,by,bz,sroll,spitch,syaw,flags per "out" line.
  *
- * With STATE_AT, the state after output row STATE_AT is copied into a second estimator, which
- * from then on is fed the same samples: its output must equal the first one's bit for bit.
+ * With STATE_AT (EKF and ESKF), the state after output row STATE_AT is copied into a second
+ * estimator, which from then on is fed the same samples: its output must equal the first one's
+ * bit for bit.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -32,11 +34,17 @@ int main(int argc, char **argv) {
         fprintf(stderr, "usage: replay KIND PRESET DECLINATION_RAD IN.csv OUT.csv [STATE_AT]\n");
         return 2;
     }
-    uint32_t kind = strcmp(argv[1], "eskf") == 0 ? MPO_AHRS_ESKF : MPO_AHRS_EKF;
+    static const char *const kinds[] = {"ekf", "eskf", "mpo", "esmpo"};
+    uint32_t kind = 0;
+    while (kind < 4 && strcmp(argv[1], kinds[kind]) != 0) kind++;
     long state_at = argc > 6 ? atol(argv[6]) : -1;
 
     MpoAhrsSettings settings;
     int st = mpo_ahrs_settings_default(&settings, kind, argv[2]);
+    if (st == MPO_AHRS_ERR_KIND) {
+        fprintf(stderr, "replay: estimator %s is not in this build of the library\n", argv[1]);
+        return 2;
+    }
     if (st != MPO_AHRS_OK) {
         fprintf(stderr, "replay: unknown preset %s (%d)\n", argv[2], st);
         return 2;
