@@ -8,8 +8,9 @@
 
 use nalgebra::{Quaternion, Vector3};
 
-/// One output row.
+/// One output row (C layout: the C interface hands it out as it is).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C)]
 pub struct Output {
     /// Body-to-NED attitude, scalar first.
     pub quat: [f64; 4],

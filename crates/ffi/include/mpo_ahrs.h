@@ -173,7 +173,7 @@ typedef struct {
   uint64_t _opaque[MPO_AHRS_STORAGE_WORDS];
 } MpoAhrs;
 
-// One output row.
+// One output row (C layout: the C interface hands it out as it is).
 typedef struct {
   // Body-to-NED attitude, scalar first.
   double quat[4];
@@ -181,9 +181,9 @@ typedef struct {
   double euler[3];
   // Gyroscope bias estimate (rad/s, body).
   double gyro_bias[3];
-  // One-sigma uncertainty of roll, pitch, yaw (rad).
+  // One-sigma uncertainty of roll, pitch, yaw (rad) as the estimator sees it.
   double sigma[3];
-  // `MPO_AHRS_FLAG_*` bits: what happened since the previous output.
+  // [`crate::flags`] bits.
   uint32_t flags;
 } MpoAhrsOutput;
 
@@ -260,7 +260,7 @@ int32_t mpo_ahrs_update_gps(MpoAhrs *ahrs, double t, const double *lla, const do
 // this call clears): read it once after each IMU sample and the samples at its time.
 //
 // # Safety
-// `ahrs` points to a set-up `MpoAhrs`; `out` to writable `MpoAhrsOutput`.
+// `ahrs` points to a set-up `MpoAhrs`; `out` to writable `MpoAhrsOutput` (the core's `Output`).
 int32_t mpo_ahrs_output(MpoAhrs *ahrs, MpoAhrsOutput *out);
 
 // Back to the un-started state of a new estimator with the same settings (the sample times

@@ -64,7 +64,7 @@ pub const MPO_AHRS_ERR_NOT_STARTED: i32 = -7;
 /// settings, or the kind has no copyable state (the MPOs).
 pub const MPO_AHRS_ERR_STATE: i32 = -8;
 
-// Status flag bits of `MpoAhrsOutput::flags` (the core's `flags`; checked equal below).
+// Status flag bits of `Output::flags` (`MpoAhrsOutput` in C) (the core's `flags`; checked equal below).
 /// The accelerometer's tilt corrected the attitude.
 pub const MPO_AHRS_FLAG_ACCEL_USED: u32 = 1 << 0;
 /// The accelerometer was set aside (norm far from g, or recovering from that).
@@ -151,22 +151,6 @@ pub struct MpoAhrs {
 #[repr(C)]
 pub struct MpoAhrsState {
     _opaque: [u64; MPO_AHRS_STORAGE_WORDS],
-}
-
-/// One output row.
-#[repr(C)]
-#[derive(Clone, Copy)]
-pub struct MpoAhrsOutput {
-    /// Body-to-NED attitude, scalar first.
-    pub quat: [f64; 4],
-    /// Roll, pitch, yaw (rad); yaw in (−π, π].
-    pub euler: [f64; 3],
-    /// Gyroscope bias estimate (rad/s, body).
-    pub gyro_bias: [f64; 3],
-    /// One-sigma uncertainty of roll, pitch, yaw (rad).
-    pub sigma: [f64; 3],
-    /// `MPO_AHRS_FLAG_*` bits: what happened since the previous output.
-    pub flags: u32,
 }
 
 /// The settings an application sets; every other setting keeps the core's default. Fill it
@@ -672,16 +656,15 @@ pub unsafe extern "C" fn mpo_ahrs_update_gps(ahrs: *mut MpoAhrs, t: f64, lla: *c
 /// this call clears): read it once after each IMU sample and the samples at its time.
 ///
 /// # Safety
-/// `ahrs` points to a set-up `MpoAhrs`; `out` to writable `MpoAhrsOutput`.
+/// `ahrs` points to a set-up `MpoAhrs`; `out` to writable `MpoAhrsOutput` (the core's `Output`).
 #[no_mangle]
-pub unsafe extern "C" fn mpo_ahrs_output(ahrs: *mut MpoAhrs, out: *mut MpoAhrsOutput) -> i32 {
+pub unsafe extern "C" fn mpo_ahrs_output(ahrs: *mut MpoAhrs, out: *mut Output) -> i32 {
     status((|| {
         let h = handle(ahrs)?;
         if out.is_null() {
             return Err(MPO_AHRS_ERR_NULL);
         }
-        let o: Output = with_filter!(&mut h.filter, f => f.take_output());
-        ptr::write(out, MpoAhrsOutput { quat: o.quat, euler: o.euler, gyro_bias: o.gyro_bias, sigma: o.sigma, flags: o.flags });
+        ptr::write(out, with_filter!(&mut h.filter, f => f.take_output()));
         Ok(())
     })())
 }

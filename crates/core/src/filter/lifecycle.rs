@@ -79,3 +79,49 @@ impl<F> State<F> {
 pub const OTHER_SETTINGS: &str = "the state was taken from a filter with other settings";
 /// Why a heading cannot be set yet.
 pub const NOT_STARTED: &str = "the filter has not started (no accelerometer sample levelled yet): there is no attitude to set the heading of";
+
+/// Refuses a heading that is not finite, or one set before the start.
+pub(crate) fn check_yaw(yaw: f64, life: &Lifecycle) -> Result<(), &'static str> {
+    if !yaw.is_finite() {
+        return Err("the heading must be finite (rad)");
+    }
+    if !life.initialised {
+        return Err(NOT_STARTED);
+    }
+    Ok(())
+}
+
+/// The steering calls both families share, for an `impl` of a filter with fields `s`
+/// (settings), `corr` (its correction, with `fresh` and `same_settings`) and `life`.
+macro_rules! steering_calls {
+    () => {
+        /// Whether the filter has started (levelled its first accelerometer sample).
+        pub fn started(&self) -> bool {
+            self.life.initialised
+        }
+
+        /// Back to the un-started state of a new filter with the same settings.
+        pub fn reset(&mut self) {
+            // The settings passed validation when the filter was made.
+            if let Ok(fresh) = Self::with_correction(self.s, self.corr.fresh()) {
+                *self = fresh;
+            }
+        }
+
+        /// The whole state, to restore with [`set_state`](Self::set_state).
+        pub fn state(&self) -> $crate::filter::lifecycle::State<Self> {
+            $crate::filter::lifecycle::State(self.clone())
+        }
+
+        /// Restores a state taken with [`state`](Self::state) from a filter of the same
+        /// settings: from here on the filter gives exactly the output that one gave.
+        pub fn set_state(&mut self, st: &$crate::filter::lifecycle::State<Self>) -> Result<(), &'static str> {
+            if st.0.s != self.s || !st.0.corr.same_settings(&self.corr) {
+                return Err($crate::filter::lifecycle::OTHER_SETTINGS);
+            }
+            *self = st.0.clone();
+            Ok(())
+        }
+    };
+}
+pub(crate) use steering_calls;

@@ -23,7 +23,7 @@ use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::CountGate;
 use crate::driver::{Estimator, Output};
-use crate::filter::lifecycle::{self, initial_covariance, Lifecycle, State};
+use crate::filter::lifecycle::{self, initial_covariance, Lifecycle};
 use crate::flags;
 use crate::math::fmath::sqrt;
 use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
@@ -284,45 +284,14 @@ impl<C: Correction + Clone> EulerFilter<C> {
         Vector3::new(self.x[3], self.x[4], self.x[5])
     }
 
-    /// Whether the filter has started (levelled its first accelerometer sample).
-    pub fn started(&self) -> bool {
-        self.life.initialised
-    }
-
-    /// Back to the un-started state of a new filter with the same settings.
-    pub fn reset(&mut self) {
-        // The settings passed validation when the filter was made.
-        if let Ok(fresh) = Self::with_correction(self.s, self.corr.fresh()) {
-            *self = fresh;
-        }
-    }
+    lifecycle::steering_calls!();
 
     /// Sets the heading (yaw, rad, NED) outright, keeping roll, pitch and the gyro bias, with
     /// the uncertainty `init_heading_sigma` (its correlations dropped); a magnetometer or course
     /// sample no longer starts the heading, it corrects it. Refused before the start.
     pub fn set_yaw(&mut self, yaw: f64) -> Result<(), &'static str> {
-        if !yaw.is_finite() {
-            return Err("the heading must be finite (rad)");
-        }
-        if !self.life.initialised {
-            return Err(lifecycle::NOT_STARTED);
-        }
+        lifecycle::check_yaw(yaw, &self.life)?;
         self.set_heading(yaw);
-        Ok(())
-    }
-
-    /// The whole state, to restore with [`set_state`](Self::set_state).
-    pub fn state(&self) -> State<Self> {
-        State(self.clone())
-    }
-
-    /// Restores a state taken with [`state`](Self::state) from a filter of the same settings:
-    /// from here on the filter gives exactly the output that one gave.
-    pub fn set_state(&mut self, st: &State<Self>) -> Result<(), &'static str> {
-        if st.0.s != self.s || !st.0.corr.same_settings(&self.corr) {
-            return Err(lifecycle::OTHER_SETTINGS);
-        }
-        *self = st.0.clone();
         Ok(())
     }
 }
