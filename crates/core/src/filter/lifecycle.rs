@@ -59,3 +59,69 @@ pub fn initial_covariance(noise: &NoiseSettings, gravity: f64, gyro: &Vector3<f6
     let bias_var = if noise.gyro_bias { bi * bi } else { 0.0 };
     Matrix6::from_diagonal(&Vector6::new(ti * ti, ti * ti, hi * hi, bias_var, bias_var, bias_var))
 }
+
+/// A filter's whole state between two samples: attitude, gyro bias, covariance and the memory
+/// of its aiding, gates and monitors, with the settings it ran under. A filter of the same
+/// settings given it continues exactly, bit for bit, as the one it was taken from (a restart
+/// from a stored state, a filter run ahead and wound back). A plain copy without heap memory
+/// for the EKF and ESKF; the MPOs' carries their gain design.
+#[derive(Clone, Copy, Debug)]
+pub struct State<F>(pub(crate) F);
+
+impl<F> State<F> {
+    /// The filter as it was when the state was taken: its attitude, bias and covariance.
+    pub fn filter(&self) -> &F {
+        &self.0
+    }
+}
+
+/// Why [`State`] is refused by a filter of other settings.
+pub const OTHER_SETTINGS: &str = "the state was taken from a filter with other settings";
+/// Why a heading cannot be set yet.
+pub const NOT_STARTED: &str = "the filter has not started (no accelerometer sample levelled yet): there is no attitude to set the heading of";
+
+/// Refuses a heading that is not finite, or one set before the start.
+pub(crate) fn check_yaw(yaw: f64, life: &Lifecycle) -> Result<(), &'static str> {
+    if !yaw.is_finite() {
+        return Err("the heading must be finite (rad)");
+    }
+    if !life.initialised {
+        return Err(NOT_STARTED);
+    }
+    Ok(())
+}
+
+/// The steering calls both families share, for an `impl` of a filter with fields `s`
+/// (settings), `corr` (its correction, with `fresh` and `same_settings`) and `life`.
+macro_rules! steering_calls {
+    () => {
+        /// Whether the filter has started (levelled its first accelerometer sample).
+        pub fn started(&self) -> bool {
+            self.life.initialised
+        }
+
+        /// Back to the un-started state of a new filter with the same settings.
+        pub fn reset(&mut self) {
+            // The settings passed validation when the filter was made.
+            if let Ok(fresh) = Self::with_correction(self.s, self.corr.fresh()) {
+                *self = fresh;
+            }
+        }
+
+        /// The whole state, to restore with [`set_state`](Self::set_state).
+        pub fn state(&self) -> $crate::filter::lifecycle::State<Self> {
+            $crate::filter::lifecycle::State(self.clone())
+        }
+
+        /// Restores a state taken with [`state`](Self::state) from a filter of the same
+        /// settings: from here on the filter gives exactly the output that one gave.
+        pub fn set_state(&mut self, st: &$crate::filter::lifecycle::State<Self>) -> Result<(), &'static str> {
+            if st.0.s != self.s || !st.0.corr.same_settings(&self.corr) {
+                return Err($crate::filter::lifecycle::OTHER_SETTINGS);
+            }
+            *self = st.0.clone();
+            Ok(())
+        }
+    };
+}
+pub(crate) use steering_calls;
