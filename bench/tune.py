@@ -6,7 +6,7 @@ the seeds, and the candidate with the lowest sum. Reporting seeds (1000+) are ne
     python bench/tune.py --scenario flight --seeds 0:100:5
     python bench/tune.py --estimator mpo --scenario car
     python bench/tune.py --estimator mpo --scenario flight --distortion both \
-        --grid '{"q_scale": [30, 100, 300], "heading_noise": [0.5, 1.5, 2.5, 3.5, 5]}'
+        --grid '{"q_scale": [30, 100, 300], "heading_noise": [0.05, 0.15, 0.25, 0.35, 0.5]}'
 
 ``--distortion``: "off" (default) simulates without magnetic distortion; "calibrated" with it,
 each vehicle calibrated as ``mpo-ahrs paper`` does (its harmonic fit on the vehicle's own
@@ -29,8 +29,9 @@ from mpo_ahrs.sim import simulate
 
 GRIDS = {
     "ekf": {
-        "tilt_noise": [0.02, 0.035, 0.06],
-        "heading_noise": [0.03, 0.05, 0.1],
+        # Noise densities, rad·√s (0.02-0.06 and 0.03-0.1 rad per sample at the simulator's 100 Hz).
+        "tilt_noise": [0.002, 0.0035, 0.006],
+        "heading_noise": [0.003, 0.005, 0.01],
         "bias_walk": [1e-5, 3e-5, 1e-4],
     },
     "mpo": {"q_scale": [1.0, 3.0, 10.0, 30.0, 100.0]},

@@ -11,7 +11,7 @@ def test_presets_follow_the_vehicle():
     assert car == {"gps_course_is_heading": True, "body_velocity": "forward", "accel_when_gps": True, "q_scale": 3.0}
     air = _core.vehicle_preset("aircraft", "mpo", True)
     assert air == {"gps_course_is_heading": False, "body_velocity": "gps", "accel_when_gps": False,
-                   "q_scale": 100.0, "heading_noise": 5.0}
+                   "q_scale": 100.0, "heading_noise": 0.5}
     # The logs' name of an aircraft run; the MPO-only entries stay out of the other estimators.
     assert _core.vehicle_preset("flight", "ekf", True) == {k: air[k] for k in ("gps_course_is_heading", "body_velocity",
                                                                                  "accel_when_gps")}

@@ -194,8 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--terms", type=int, default=None, help="MPO Kautz functions per dual input N "
                    f"(default {mpo['terms']} for mpo, {esmpo['terms']} for esmpo)")
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="estimator setting in SI units (rad, rad/s, m/s^2, m/s, s), repeatable, e.g. "
-                   "--set tilt_noise=0.03 --set gyro_bias=false")
+                   help="estimator setting in SI units (rad, rad/s, m/s^2, m/s, s; noise densities per "
+                   "root second, e.g. tilt_noise in rad*sqrt(s)), repeatable, e.g. "
+                   "--set tilt_noise=0.003 --set gyro_bias=false")
     e.add_argument("--mag-cal", metavar="FILE", default=None,
                    help="magnetometer calibration JSON from `mpo-ahrs calibrate` (harmonic: corrects the heading; "
                    "ellipsoid or vector: corrects the field)")

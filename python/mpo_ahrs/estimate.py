@@ -26,7 +26,7 @@ __all__ = ["ESTIMATORS", "make_estimator", "vehicle_settings", "calibration_sett
 ESTIMATORS: dict[str, type[Estimator]] = {c.name: c for c in (Ekf, Mpo, Eskf, Esmpo)}
 
 
-#: The MPO's heading weight (rad) on an aircraft whose magnetometer is corrected by a harmonic
+#: The MPO's heading weight (``heading_noise``, rad·√s) on an aircraft whose magnetometer is corrected by a harmonic
 #: (heading-only) calibration: the core's aircraft preset (``mpo_ahrs._core.vehicle_preset``),
 #: which says why. With a field calibration or an undistorted magnetometer the default weight stays.
 MPO_HARMONIC_FLIGHT_HEADING_NOISE = _core.vehicle_preset("aircraft", "mpo", True)["heading_noise"]

@@ -269,9 +269,9 @@ fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
         qm[(r + 3, r + 3)] = (s.filter.noise.bias_walk * s.filter.noise.bias_walk).max(1e-14) * s.q_scale;
     }
     let rm = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
-        s.filter.noise.tilt_noise.powi(2) * DT,
-        s.filter.noise.tilt_noise.powi(2) * DT,
-        s.filter.noise.heading_noise.powi(2) * DT,
+        s.filter.noise.tilt_noise.powi(2),
+        s.filter.noise.tilt_noise.powi(2),
+        s.filter.noise.heading_noise.powi(2),
     ]));
     let mut group = c.benchmark_group("mpo");
     configure(&mut group);

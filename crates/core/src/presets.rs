@@ -63,10 +63,12 @@ impl Vehicle {
         }
     }
 
-    /// The MPO's heading weight (rad) with a harmonic magnetometer calibration (None: the
-    /// default weight, which a field calibration or an undistorted magnetometer keeps).
+    /// The MPO's heading weight (`heading_noise`, rad·√s) with a harmonic magnetometer
+    /// calibration (None: the default weight, which a field calibration or an undistorted
+    /// magnetometer keeps).
     pub fn mpo_harmonic_heading_noise(self) -> Option<f64> {
-        (self == Vehicle::Aircraft).then_some(5.0)
+        // 5 rad per sample at 100 Hz.
+        (self == Vehicle::Aircraft).then_some(0.5)
     }
 }
 

@@ -57,8 +57,9 @@ fn run_ekf(gate: bool) -> (Vec<f64>, Vec<Output>, Vec<Quaternion<f64>>) {
     let (t, imu, mag, truth) = streams();
     let mut s = EkfSettings::default();
     s.aiding.declination = 2.7f64.atan2(26.4);
-    // Heading noise for a clean field (the default 0.5 rad is for slow calibration residuals).
-    s.noise.heading_noise = 0.05;
+    // Heading noise for a clean field, 0.05 rad per sample (the default 0.05 rad·√s, 0.5 rad per
+    // sample at 100 Hz, is for slow calibration residuals).
+    s.noise.heading_noise = 0.05 * DT.sqrt();
     if gate {
         s.mag_gate = DisturbanceSettings {
             mag_rejection: true,

@@ -25,32 +25,35 @@ __all__ = ["Sweep", "sweep_for", "search", "SearchResult", "TAGP_START", "Evalua
            "best_point"]
 
 #: Start points of our error-state estimators: their TAGP optimum on the 22 shared BROAD trials
-#: (coordinate search, issue 7). SI units.
-_ES_COMMON_9D = {"accel_soft": 4.0, "rest_bias_noise": 0.001, "heading_noise": 0.8, "mag_dip_tol": 0.2,
+#: (coordinate search, issue 7). SI units; the noise densities (``tilt_noise``, ``heading_noise``,
+#: rad·√s, ``rest_bias_noise``, rad/s·√s) are the per-sample values found then at BROAD's 285.7 Hz
+#: times √(1/285.7 s), to two digits.
+_ES_COMMON_9D = {"accel_soft": 4.0, "rest_bias_noise": 5.9e-5, "heading_noise": 0.047, "mag_dip_tol": 0.2,
                  "accel_lp_tau": 1.5, "mag_undisturbed_time": 0.5, "accel_reject": 6.0}
-_ES_COMMON_6D = {"gyro_noise": 0.0005, "accel_soft": 4.0, "rest_gyro": 0.02, "rest_bias_noise": 0.03,
+_ES_COMMON_6D = {"gyro_noise": 0.0005, "accel_soft": 4.0, "rest_gyro": 0.02, "rest_bias_noise": 0.0018,
                  "bias_walk": 3e-05, "accel_lp_tau": 3.0, "accel_reject": 6.0}
 TAGP_START: dict[tuple[str, str], dict[str, Any]] = {
-    ("eskf", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.002, "rest_gyro": 0.02, "tilt_noise": 0.08,
+    ("eskf", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.002, "rest_gyro": 0.02, "tilt_noise": 0.0047,
                      "bias_walk": 3e-05, "mag_norm_tol": 0.2},
-    ("eskf", "6D"): {**_ES_COMMON_6D, "tilt_noise": 0.02},
-    ("esmpo", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.005, "rest_gyro": 0.1, "tilt_noise": 0.02,
+    ("eskf", "6D"): {**_ES_COMMON_6D, "tilt_noise": 0.0012},
+    ("esmpo", "9D"): {**_ES_COMMON_9D, "gyro_noise": 0.005, "rest_gyro": 0.1, "tilt_noise": 0.0012,
                       "bias_walk": 1e-05, "mag_norm_tol": 0.1, "mag_accept_time": 2.0, "mag_new_min_gyro": 0.1},
-    ("esmpo", "6D"): {**_ES_COMMON_6D, "gyro_noise": 0.001, "tilt_noise": 0.04, "rest_tau": 8.0},
+    ("esmpo", "6D"): {**_ES_COMMON_6D, "gyro_noise": 0.001, "tilt_noise": 0.0024, "rest_tau": 8.0},
 }
 
-#: Values the coordinate search tries for the error-state estimators (SI units).
+#: Values the coordinate search tries for the error-state estimators (SI units; the densities as
+#: in ``TAGP_START``).
 _ES_AXES: dict[str, list[Any]] = {
     "gyro_noise": [0.0005, 0.001, 0.002, 0.005, 0.01],
-    "tilt_noise": [0.02, 0.04, 0.08, 0.15],
-    "heading_noise": [0.2, 0.4, 0.8, 1.5],
+    "tilt_noise": [0.0012, 0.0024, 0.0047, 0.0089],
+    "heading_noise": [0.012, 0.024, 0.047, 0.089],
     "bias_walk": [1e-6, 1e-5, 3e-5, 1e-4],
     "accel_soft": [1.0, 2.0, 4.0],
     "accel_reject": [3.0, 6.0, 12.0],
     "mag_norm_tol": [0.1, 0.2, 0.3],
     "mag_dip_tol": [0.1, 0.2, 0.3],
     "rest_gyro": [0.02, 0.05, 0.1],
-    "rest_bias_noise": [0.001, 0.01, 0.03],
+    "rest_bias_noise": [5.9e-5, 5.9e-4, 0.0018],
     "accel_lp_tau": [0.5, 1.5, 3.0],
     "mag_undisturbed_time": [0.5, 1.5],
 }
@@ -60,8 +63,8 @@ _ESMPO_AXES = {"horizon": [5.0, 20.0, 60.0], "q_scale": [0.3, 1.0, 3.0], "rest_t
 #: The Euler-angle EKF and MPO (the paper's formulation; no disturbance handling of their own).
 _EULER_AXES: dict[str, list[Any]] = {
     "gyro_noise": [0.0003, 0.001, 0.003, 0.01],
-    "tilt_noise": [0.01, 0.035, 0.1, 0.3],
-    "heading_noise": [0.1, 0.2, 0.5, 1.0],
+    "tilt_noise": [0.00059, 0.0021, 0.0059, 0.018],
+    "heading_noise": [0.0059, 0.012, 0.03, 0.059],
     "bias_walk": [1e-6, 1e-5, 1e-4],
     "accel_soft": [0.5, 2.0, 4.0],
     "accel_reject": [2.0, 6.0],

@@ -21,7 +21,9 @@ pub struct DisturbanceSettings {
     pub rest_time: f64,
     /// Time constant of the low-pass filters of rest detection, s.
     pub rest_filter_tau: f64,
-    /// Standard deviation of the bias measurement at rest (the low-passed gyro), rad/s.
+    /// Noise density of the bias measurement at rest (the low-passed gyro, one per IMU sample),
+    /// rad/s·√s: a sample `Δ` s after the previous has the standard deviation
+    /// `rest_bias_noise / √Δ`.
     pub rest_bias_noise: f64,
     /// After the accelerometer has been rejected (`| |f| − g |` above `accel_reject`) for this
     /// long, s, it is used again (with its inflated noise): a sustained acceleration must not
@@ -60,7 +62,7 @@ impl Default for DisturbanceSettings {
             rest_accel: 0.5,
             rest_time: 1.5,
             rest_filter_tau: 0.5,
-            rest_bias_noise: 0.01,
+            rest_bias_noise: 0.001, // 0.01 rad/s per sample at 100 Hz
             accel_recover_time: 5.0,
             mag_rejection: true,
             mag_norm_tol: 0.1,
@@ -81,7 +83,7 @@ impl DisturbanceSettings {
             (self.rest_gyro, "rest_gyro must be positive (rad/s)"),
             (self.rest_accel, "rest_accel must be positive (m/s^2)"),
             (self.rest_filter_tau, "rest_filter_tau must be positive (s)"),
-            (self.rest_bias_noise, "rest_bias_noise must be positive (rad/s)"),
+            (self.rest_bias_noise, "rest_bias_noise must be positive (rad/s·√s)"),
             (self.mag_norm_tol, "mag_norm_tol must be positive"),
             (self.mag_dip_tol, "mag_dip_tol must be positive (rad)"),
             (self.mag_ref_tau, "mag_ref_tau must be positive (s)"),

@@ -1,9 +1,16 @@
-//! The noise model shared by the estimators.
+//! The noise model shared by the estimators, in continuous-time units: every white noise is a
+//! density (its unit times √s, or over √Hz), every time a time in seconds, so that a sensor sampled
+//! faster is not trusted more. A sample of a white noise of density `N` averaged over its interval
+//! `Δ` has the variance `N² / Δ` ([`per_sample_variance`]): the information per second, `1 / N²`,
+//! is the same at every rate. The defaults were chosen per sample at the simulator's 100 Hz and are
+//! those values times `√0.01 s`, so at 100 Hz the estimates are what they were.
 
 /// The noise model and innovation gating that the Euler-angle filters (EKF, MPO) and the
 /// error-state filters (ESKF, ESMPO) share. For the EKFs these are noise statistics; for the MPOs
 /// the weights `Q` and `R` of their dual predictive-control design, in the same units. The
-/// default is the Euler-angle filters'; the error-state filters change four entries.
+/// default is the Euler-angle filters'; the error-state filters change four entries. The
+/// accelerometer's and magnetometer's noises are densities, converted to each sample's own
+/// interval ([`per_sample_variance`]); the GPS's are per fix.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseSettings {
     /// Estimate gyroscope biases (false: the paper's 3-state filter).
@@ -12,16 +19,18 @@ pub struct NoiseSettings {
     pub gyro_noise: f64,
     /// Gyroscope bias random-walk density, rad/s/√s.
     pub bias_walk: f64,
-    /// Standard deviation of the gravity direction (roll/pitch) from one accelerometer sample, rad.
+    /// Noise density of the gravity direction (roll/pitch) from the accelerometer, rad·√s: one
+    /// sample `Δ` s after the previous has the standard deviation `tilt_noise / √Δ`.
     pub tilt_noise: f64,
-    /// Standard deviation of the heading (or field direction) from one magnetometer sample, rad.
-    /// Large for the Euler filters: the error of a calibrated magnetometer is mostly slow
-    /// (residual distortion, disturbances), not white, so at 100 Hz it must not outvote the GPS
+    /// Noise density of the heading (or field direction) from the magnetometer, rad·√s: one sample
+    /// `Δ` s after the previous magnetometer sample (its own rate) has the standard deviation
+    /// `heading_noise / √Δ`. Large for the Euler filters: the error of a calibrated magnetometer is
+    /// mostly slow (residual distortion, disturbances), not white, so it must not outvote the GPS
     /// course (car) or the GPS acceleration in turns (aircraft); chosen on seeds 0-3 of both
     /// scenarios, distorted and calibrated as in `mpo-ahrs paper`, and undistorted (`bench/tune.py`).
     pub heading_noise: f64,
-    /// GPS velocity noise, m/s: the course's standard deviation is this over the ground speed,
-    /// and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
+    /// GPS velocity noise per fix, m/s: the course's standard deviation is this over the ground
+    /// speed, and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
     pub course_noise: f64,
     /// Extra standard deviation of the GPS acceleration measurement, m/s^2 (vibration, model).
     pub accel_meas_noise: f64,
@@ -42,8 +51,8 @@ impl Default for NoiseSettings {
             gyro_bias: true,
             gyro_noise: 2.0 * deg / 60.0, // 2 °/√h
             bias_walk: 1e-5,
-            tilt_noise: 2.0 * deg,
-            heading_noise: 0.5,
+            tilt_noise: 0.2 * deg, // 2° per sample at 100 Hz
+            heading_noise: 0.05,   // 0.5 rad per sample at 100 Hz
             course_noise: 0.2,
             accel_meas_noise: 0.05,
             gate_sigma: 5.0,
@@ -60,8 +69,8 @@ impl NoiseSettings {
         crate::ranges::check_ranges(
             &[
                 (self.gyro_noise, "gyro_noise must be positive (rad/s/√Hz)"),
-                (self.tilt_noise, "tilt_noise must be positive (rad)"),
-                (self.heading_noise, "heading_noise must be positive (rad)"),
+                (self.tilt_noise, "tilt_noise must be positive (rad·√s)"),
+                (self.heading_noise, "heading_noise must be positive (rad·√s)"),
                 (self.course_noise, "course_noise must be positive (m/s)"),
                 (self.accel_meas_noise, "accel_meas_noise must be positive (m/s^2)"),
                 (self.init_tilt_sigma, "init_tilt_sigma must be positive (rad)"),
@@ -73,5 +82,107 @@ impl NoiseSettings {
                 (self.init_bias_sigma, "init_bias_sigma must be non-negative (rad/s)"),
             ],
         )
+    }
+}
+
+/// Per-sample variance of a measurement whose white noise has the density `density` (its unit
+/// times √s), for a sample taken `dt` s after the previous one: `density² / dt`. The sample stands
+/// for its interval, so a sensor twice as fast gets twice the samples at twice the variance, and
+/// the same information per second.
+#[inline]
+pub fn per_sample_variance(density: f64, dt: f64) -> f64 {
+    density * density / dt
+}
+
+/// The typical sampling interval of one stream (s), for converting its noise densities: a
+/// running average of the intervals seen, so that jitter and a single gap (which does not turn
+/// its sample into the average of a longer interval) barely move it, while a stream at its own
+/// rate (a magnetometer slower than the IMU) is measured from its second sample on.
+#[derive(Clone, Copy, Debug)]
+pub struct SampleInterval {
+    last: f64,
+    dt: f64,
+    measured: bool,
+}
+
+impl SampleInterval {
+    /// `guess` (s) is used until a second sample gives an interval.
+    pub fn new(guess: f64) -> Self {
+        Self { last: f64::NAN, dt: guess, measured: false }
+    }
+
+    /// Records a sample at `t` (s); returns the typical interval (s).
+    pub fn tick(&mut self, t: f64) -> f64 {
+        let d = t - self.last;
+        if d.is_finite() && d > 0.0 {
+            if self.measured {
+                // An interval beyond three typical ones counts as three: a gap moves the average
+                // by a fifth at most, a lasting change of rate is followed within a few samples.
+                self.dt = 0.9 * self.dt + 0.1 * d.min(3.0 * self.dt);
+            } else {
+                self.dt = d;
+                self.measured = true;
+            }
+        }
+        self.last = t;
+        self.dt
+    }
+
+    /// The typical interval so far (s).
+    pub fn get(&self) -> f64 {
+        self.dt
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The information a stream carries per second, `Σ 1/r` over one second of samples, is the
+    /// density's `1/N²` at every rate.
+    #[test]
+    fn information_per_second_is_independent_of_rate() {
+        let density = 0.0035;
+        for hz in [10.0, 50.0, 100.0, 286.0, 1000.0] {
+            let mut iv = SampleInterval::new(0.01);
+            let mut info = 0.0;
+            for k in 0..=(hz as usize) {
+                let dt = iv.tick(k as f64 / hz);
+                if k > 0 {
+                    info += 1.0 / per_sample_variance(density, dt);
+                }
+            }
+            let expected = 1.0 / (density * density);
+            assert!((info / expected - 1.0).abs() < 1e-9, "{hz} Hz: {info} vs {expected}");
+        }
+        // The defaults' conversion: the density times √0.01 s is the per-sample deviation at 100 Hz.
+        let s = NoiseSettings::default();
+        assert!((per_sample_variance(s.tilt_noise, 0.01).sqrt() - 2f64.to_radians()).abs() < 1e-15);
+        assert!((per_sample_variance(s.heading_noise, 0.01).sqrt() - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn interval_follows_the_stream_and_not_its_gaps() {
+        // A 10 Hz stream measured from its second sample, whatever the guess.
+        let mut iv = SampleInterval::new(0.01);
+        iv.tick(0.0);
+        assert!((iv.tick(0.1) - 0.1).abs() < 1e-15);
+        // A 2 s gap moves it by a fifth at most, and it comes back.
+        let gap = iv.tick(2.1);
+        assert!(gap > 0.1 && gap <= 0.12 + 1e-12, "{gap}");
+        let mut t = 2.1;
+        for _ in 0..100 {
+            t += 0.1;
+            iv.tick(t);
+        }
+        assert!((iv.get() - 0.1).abs() < 1e-6, "{}", iv.get());
+        // A lasting change of rate (10 -> 1 Hz) is followed.
+        for _ in 0..60 {
+            t += 1.0;
+            iv.tick(t);
+        }
+        assert!((iv.get() - 1.0).abs() < 0.01, "{}", iv.get());
+        // Repeated or backward stamps leave it alone.
+        assert_eq!(iv.tick(t), iv.get());
     }
 }

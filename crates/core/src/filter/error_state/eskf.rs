@@ -173,6 +173,40 @@ pub(crate) mod tests {
         out
     }
 
+    /// The final one-sigma roll, pitch, yaw of `make()` on a still, level sensor with a
+    /// magnetometer, both at `hz` for 60 s.
+    fn still_sigma<E: Estimator>(hz: f64, make: impl Fn() -> E) -> [f64; 3] {
+        let n = (60.0 * hz) as usize;
+        let t: Vec<f64> = (0..n).map(|k| k as f64 / hz).collect();
+        let imu = vec![[0.0, 0.0, 0.0, 0.0, 0.0, -9.80665]; n];
+        let mag = vec![FIELD; n];
+        let mut out = vec![Output::default(); n];
+        run(&mut make(), &Streams { t_imu: &t, imu: &imu, t_mag: &t, mag: &mag, t_gps: &[], gps: &[] }, &mut out);
+        out.last().unwrap().sigma
+    }
+
+    /// Noise densities: the uncertainty a still sensor settles at is set by the information per
+    /// second, the same at 50, 100 and 1000 Hz (with per-sample noise the 1000 Hz sensor's tilt
+    /// sigma was a third of the 100 Hz one's), for the Euler EKF and the ESKF (whose gyro at rest
+    /// measures the bias, `rest_bias_noise`).
+    #[test]
+    fn uncertainty_is_independent_of_the_sample_rate() {
+        use crate::filter::euler::ekf::{Ekf, EkfSettings};
+        let ekf = || Ekf::new(EkfSettings::default()).unwrap();
+        let eskf = || Eskf::new(EsSettings::default()).unwrap();
+        let check = |name: &str, at: &dyn Fn(f64) -> [f64; 3]| {
+            let base = at(100.0);
+            for hz in [50.0, 1000.0] {
+                let s = at(hz);
+                for i in 0..3 {
+                    assert!((s[i] / base[i] - 1.0).abs() < 0.03, "{name} axis {i} at {hz} Hz: {} against {} at 100 Hz", s[i], base[i]);
+                }
+            }
+        };
+        check("ekf", &|hz| still_sigma(hz, ekf));
+        check("eskf", &|hz| still_sigma(hz, eskf));
+    }
+
     #[test]
     fn tracks_all_attitudes_and_learns_the_bias() {
         let bias = Vector3::new(0.02, -0.015, 0.01);
@@ -236,7 +270,8 @@ pub(crate) mod tests {
         // accelerometer 0.05 m/s² (0.005 rad of direction), field 0.3 µT of 49 µT (0.006 rad).
         let r = tumbling(30_000, 0.01, Vector3::new(0.01, 0.0, -0.01), 0.0, 2);
         let mut s = EsSettings::default();
-        s.noise = NoiseSettings { tilt_noise: 0.005, gyro_noise: 0.0005, heading_noise: 0.006, bias_walk: 1e-6, ..s.noise };
+        // As densities: the per-sample deviations times √0.01 s.
+        s.noise = NoiseSettings { tilt_noise: 0.0005, gyro_noise: 0.0005, heading_noise: 0.0006, bias_walk: 1e-6, ..s.noise };
         let mut f = Eskf::new(s).unwrap();
         let mut nees = 0.0;
         let mut n = 0.0;

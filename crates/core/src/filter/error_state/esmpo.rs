@@ -75,9 +75,9 @@ impl Esmpo {
     }
 }
 
-/// IMU steps without an accelerometer tilt measurement after which the vector measurements'
+/// Time without an accelerometer tilt measurement (s) after which the vector measurements'
 /// tilt weight is the design's.
-const STEPS_WITHOUT_TILT: u32 = 200;
+const TIME_WITHOUT_TILT: f64 = 2.0;
 
 /// A vector measurement's axis whose information `|h_i|²` is below this fraction of its mean
 /// over the axes (`1 − u_i²` for `−[u×]`: within 13° of the unobserved direction) is not used.
@@ -97,14 +97,12 @@ pub struct EsmpoCorrection {
     /// Tilt only (6D), tilt and heading (9D), bias at rest.
     models: [ModelMpo; 3],
     heading_observed: bool,
-    /// Measurement intervals (s) of tilt, heading, rest measurements as last seen.
-    seen_dt: [f64; 3],
     /// Continuous-time weight of each measurement kind in the design now in force.
     design_weight: [f64; 3],
-    /// IMU steps since the last accelerometer tilt measurement; when there are none (an
-    /// aircraft while GPS is fresh) the GPS acceleration's tilt pseudo-measurements set the
-    /// tilt weight of the design instead (`gps_tilt_weight`).
-    steps_without_tilt: u32,
+    /// Time since the last accelerometer tilt measurement, s; when there are none (an aircraft
+    /// while GPS is fresh) the GPS acceleration's tilt pseudo-measurements set the tilt weight of
+    /// the design instead (`gps_tilt_weight`).
+    time_without_tilt: f64,
     gps_tilt_weight: f64,
     /// Covariance in body coordinates for gating and output.
     p: Matrix6<f64>,
@@ -151,9 +149,8 @@ impl EsmpoCorrection {
             bias,
             models,
             heading_observed: false,
-            seen_dt: [0.01; 3],
             design_weight: [0.0; 3],
-            steps_without_tilt: u32::MAX,
+            time_without_tilt: f64::INFINITY,
             gps_tilt_weight: 0.0,
             p: Matrix6::zeros(),
             heading_var: 0.0,
@@ -178,11 +175,11 @@ impl EsmpoCorrection {
         }
     }
 
-    /// Sets the weights of the designs from the measurement intervals and refreshes the gains.
+    /// Sets the weights of the designs (the squared noise densities: continuous-time weights, the
+    /// same at every rate) and refreshes the gains.
     fn refresh(&mut self, s: &EsSettings, dt: f64) -> u32 {
-        let nominal = [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, s.disturbance.rest_bias_noise * s.disturbance.rest_bias_noise];
-        let mut w = [nominal[0] * self.seen_dt[0], nominal[1] * self.seen_dt[1], nominal[2] * self.seen_dt[2]];
-        if self.steps_without_tilt > STEPS_WITHOUT_TILT && self.gps_tilt_weight > 0.0 {
+        let mut w = [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, s.disturbance.rest_bias_noise * s.disturbance.rest_bias_noise];
+        if self.time_without_tilt > TIME_WITHOUT_TILT && self.gps_tilt_weight > 0.0 {
             w[0] = self.gps_tilt_weight;
         }
         let mut fl = 0;
@@ -293,7 +290,7 @@ impl EsCorrection for EsmpoCorrection {
 
     fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> u32 {
         self.c_bn = *c_bn;
-        self.steps_without_tilt = self.steps_without_tilt.saturating_add(1);
+        self.time_without_tilt += dt;
         let fl = self.refresh(s, dt);
         self.update_covariance(s, dt);
         fl
@@ -305,14 +302,11 @@ impl EsCorrection for EsmpoCorrection {
 
     fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt: f64, keep_tilt: bool) -> Vector6<f64> {
         if i < BIAS {
-            let kind = if i == HEADING { 1 } else { 0 };
-            self.seen_dt[kind] = dt;
-            if kind == 0 {
-                self.steps_without_tilt = 0;
+            if i != HEADING {
+                self.time_without_tilt = 0.0;
             }
             return self.attitude_increment(i, nu, r, dt, keep_tilt);
         }
-        self.seen_dt[2] = dt;
         let j = i - BIAS;
         let mut inc = [0.0; 3];
         self.models[REST].increment(j, j, nu, self.design_weight[2] / (r * dt), dt, &mut inc);
@@ -354,7 +348,7 @@ impl EsCorrection for EsmpoCorrection {
             rest -= ha * inc.fixed_rows::<3>(0);
             dx += inc;
         }
-        if self.steps_without_tilt > STEPS_WITHOUT_TILT && tilt_var.iter().all(|v| v.is_finite()) {
+        if self.time_without_tilt > TIME_WITHOUT_TILT && tilt_var.iter().all(|v| v.is_finite()) {
             self.gps_tilt_weight = 0.5 * (tilt_var[0] + tilt_var[1]) * dt;
         }
         Some(dx)
@@ -377,7 +371,7 @@ mod tests {
         for (na, bias) in [(3, true), (2, true), (3, false)] {
             let n = if bias { 2 * na } else { na };
             let mut worst = vec![];
-            let weights = [s.noise.tilt_noise.powi(2) * 0.0035, s.noise.tilt_noise.powi(2) * 0.0035, s.noise.heading_noise.powi(2) * 0.0035];
+            let weights = [s.noise.tilt_noise.powi(2), s.noise.tilt_noise.powi(2), s.noise.heading_noise.powi(2)];
             let mut probe = ModelMpo::new(n, n, na, MpcDesign::new(1.0, n), GainPolicy::EveryStep);
             build_error_state_model(&mut probe, na, bias, &s, 1.0, &weights);
             probe.refresh(0.0).unwrap();

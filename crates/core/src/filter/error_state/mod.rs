@@ -49,7 +49,7 @@ use crate::flags;
 use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
 use crate::math::kinematics::propagate_quat;
 use crate::model::measurement::{has_heading, tilt_from_accel};
-use crate::model::noise::NoiseSettings;
+use crate::model::noise::{per_sample_variance, NoiseSettings, SampleInterval};
 use crate::math::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_from_dcm_near, quat_exp, quat_from_euler, skew, wrap_pi, Euler, EulerReference, SinCos};
 
 /// Noise model and measurement handling of the error-state estimators. For the EKF these are
@@ -83,7 +83,8 @@ impl Default for EsSettings {
         Self {
             aiding: AidingSettings::default(),
             disturbance: DisturbanceSettings::default(),
-            noise: NoiseSettings { gyro_noise: 0.005, tilt_noise: 0.08, heading_noise: 0.2, gate_sigma: 0.0, ..Default::default() },
+            // Tilt and heading: 0.08 and 0.2 rad per sample at 100 Hz.
+            noise: NoiseSettings { gyro_noise: 0.005, tilt_noise: 0.008, heading_noise: 0.02, gate_sigma: 0.0, ..Default::default() },
             accel_lp_tau: 3.0,
             mag_vector: false,
             gate_timeout: 2.0,
@@ -203,8 +204,10 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     c_bn: Matrix3<f64>,
     bias: Vector3<f64>,
     t: f64,
-    t_mag: f64,
-    t_gps: f64,
+    /// Typical intervals of the IMU, magnetometer and GPS streams, each its own.
+    imu_interval: SampleInterval,
+    mag_interval: SampleInterval,
+    gps_interval: SampleInterval,
     life: Lifecycle,
     gates: [TimeoutGate; 4],
     rest: RestDetector,
@@ -237,8 +240,9 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             c_bn: Matrix3::identity(),
             bias: Vector3::zeros(),
             t: 0.0,
-            t_mag: f64::NAN,
-            t_gps: f64::NAN,
+            imu_interval: SampleInterval::new(0.01),
+            mag_interval: SampleInterval::new(0.01),
+            gps_interval: SampleInterval::new(1.0),
             life: Lifecycle::default(),
             gates: [TimeoutGate::default(); 4],
             rest: RestDetector::default(),
@@ -422,25 +426,17 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         let reference = Vector3::new(cos(dip) * cos(dec), cos(dip) * sin(dec), sin(dip));
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&u)));
-        let r = self.s.noise.heading_noise * self.s.noise.heading_noise;
+        let r = per_sample_variance(self.s.noise.heading_noise, dt);
         self.measure_vector(t, &h, &(reference - u), r, dt, MAG_GATE)
-    }
-}
-
-/// Interval since the previous sample of a stream (s), or `fallback` for the first one.
-#[inline]
-fn interval(t: f64, last: f64, fallback: f64) -> f64 {
-    let d = t - last;
-    if d.is_finite() && d > 0.0 {
-        d
-    } else {
-        fallback
     }
 }
 
 impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let dt = t - self.t;
+        // The typical interval converts the noise densities; the time filters take the actual one.
+        let dt_meas = self.imu_interval.tick(t);
+        let dt_lp = if dt > 0.0 { dt } else { dt_meas };
         if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
             // `initialise` leaves the gyro bias as it is.
             self.corr.set_heading_observed(false);
@@ -459,7 +455,6 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             self.set_unit_quat(propagate_quat(&self.q, &w, dt));
         }
         self.t = t;
-        let dt_meas = if dt > 0.0 { dt } else { 0.01 };
         // The specific force in NED: levelled by the aiding while GPS is fresh (the levelled
         // direction at the magnitude of gravity: the aiding gives the direction only), the
         // sample itself otherwise (the aiding would return its direction unchanged).
@@ -479,13 +474,13 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         };
         match f_n {
             Some(f_n) => {
-                let k = dt_meas / (self.s.accel_lp_tau + dt_meas);
+                let k = dt_lp / (self.s.accel_lp_tau + dt_lp);
                 self.f_n_lp += (f_n - self.f_n_lp) * k;
                 let norm = self.f_n_lp.norm();
                 let dev = fabs(norm - self.s.aiding.gravity);
                 if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
                     let soft = dev / self.s.aiding.accel_soft;
-                    let r = self.s.noise.tilt_noise * self.s.noise.tilt_noise * (1.0 + soft * soft);
+                    let r = per_sample_variance(self.s.noise.tilt_noise, dt_meas) * (1.0 + soft * soft);
                     if self.measure_tilt(t, tilt_error(&(self.f_n_lp * (1.0 / norm))), r, dt_meas) {
                         self.flags |= flags::ACCEL_USED;
                     } else {
@@ -500,8 +495,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         // A GPS ground speed above `gps_min_speed` says the vehicle is not at rest, whatever the
         // gyro and accelerometer show (an aircraft in calm straight flight, a car cruising).
         if self.s.noise.gyro_bias && self.s.disturbance.rest_detection && self.aiding.latest_course(t).is_none() {
-            if let Some(w_rest) = self.rest.update(&self.s.disturbance, t, dt_meas, gyro, accel) {
-                let r = self.s.disturbance.rest_bias_noise * self.s.disturbance.rest_bias_noise;
+            if let Some(w_rest) = self.rest.update(&self.s.disturbance, t, dt_lp, gyro, accel) {
+                let r = per_sample_variance(self.s.disturbance.rest_bias_noise, dt_meas);
                 let mut total = Vector6::zeros();
                 for k in 0..3 {
                     let nu = w_rest[k] - self.bias[k] - total[BIAS + k];
@@ -524,8 +519,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         if self.life.hold_mag(mag) {
             return;
         }
-        let dt = interval(t, self.t_mag, 0.01);
-        self.t_mag = t;
+        let dt = self.mag_interval.tick(t);
         let m_n = self.c_bn * mag;
         if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
             self.flags |= flags::MAG_DISTURBED;
@@ -556,7 +550,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         let used = match self.mag_monitor.reference_dip().filter(|_| self.s.mag_vector) {
             Some(dip) => self.measure_mag_vector(t, mag, dip, dt),
-            None => self.measure_heading(t, nu, self.s.noise.heading_noise * self.s.noise.heading_noise, dt, MAG_GATE),
+            None => self.measure_heading(t, nu, per_sample_variance(self.s.noise.heading_noise, dt), dt, MAG_GATE),
         };
         self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
     }
@@ -570,8 +564,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         if !self.life.initialised {
             return;
         }
-        let dt = interval(t, self.t_gps, 1.0);
-        self.t_gps = t;
+        let dt = self.gps_interval.tick(t);
         if !self.life.heading_set && !self.s.aiding.use_mag {
             // Without a magnetometer the course starts the heading: exactly for a car, within the
             // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting

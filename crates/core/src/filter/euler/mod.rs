@@ -30,7 +30,7 @@ use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::math::rotation::euler_from_quat_near;
 use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
 use crate::math::rotation::{skew, wrap_pi, Euler, EulerTrig};
-use crate::model::noise::NoiseSettings;
+use crate::model::noise::{per_sample_variance, NoiseSettings, SampleInterval};
 
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
@@ -109,31 +109,6 @@ const HEADING: usize = 1;
 const COURSE: usize = 2;
 const GPS_ACCEL: usize = 3;
 
-/// Running estimate of a measurement's sampling interval (s), for the sampled-data correction.
-#[derive(Clone, Copy, Debug)]
-struct Interval {
-    last: f64,
-    dt: f64,
-}
-
-impl Interval {
-    fn new(dt: f64) -> Self {
-        Self { last: f64::NAN, dt }
-    }
-
-    /// Records a sample at `t`; returns the interval to use (the typical one, so that a gap
-    /// does not turn one sample into a huge correction).
-    fn tick(&mut self, t: f64) -> f64 {
-        let d = t - self.last;
-        if d.is_finite() && d > 0.0 {
-            // Exponential average, quick to settle and deaf to single gaps.
-            self.dt = if d < 3.0 * self.dt { 0.9 * self.dt + 0.1 * d } else { self.dt };
-        }
-        self.last = t;
-        self.dt
-    }
-}
-
 #[derive(Clone, Debug)]
 pub struct EulerFilter<C: Correction> {
     s: FilterSettings,
@@ -148,7 +123,8 @@ pub struct EulerFilter<C: Correction> {
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
     gates: [CountGate; 4],
-    intervals: [Interval; 3],
+    /// Typical intervals of the accelerometer, magnetometer and GPS streams, each its own.
+    intervals: [SampleInterval; 3],
     flags: u32,
     /// Sines and cosines of the attitude, brought up to date where they are needed.
     trig: EulerTrig,
@@ -168,7 +144,7 @@ impl<C: Correction> EulerFilter<C> {
             sources: HeadingSources::new(settings.aiding.heading_sources, settings.aiding.heading_correction, settings.aiding.declination),
             rate: Vector3::zeros(),
             gates: [CountGate::default(); 4],
-            intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
+            intervals: [SampleInterval::new(0.01), SampleInterval::new(0.01), SampleInterval::new(1.0)],
             flags: 0,
             trig: EulerTrig::new(&Euler::default()),
         })
@@ -273,6 +249,7 @@ impl<C: Correction> EulerFilter<C> {
 impl<C: Correction> Estimator for EulerFilter<C> {
     fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
         let dt = t - self.t;
+        let dt_tilt = self.intervals[TILT].tick(t);
         if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
             self.flags |= flags::IMU_GAP;
         }
@@ -298,14 +275,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.x[2] = e2.yaw;
         }
         self.t = t;
-        let dt_tilt = self.intervals[TILT].tick(t);
         // The sines and cosines still hold the attitude before the step: close to the levelled one.
         match self.aiding.tilt_near(t, &w, accel, self.x[0], self.x[1], &self.trig) {
             Some(tilt) => {
                 if tilt.compensated {
                     self.flags |= flags::ACCEL_COMPENSATED;
                 }
-                let r = self.s.noise.tilt_noise * self.s.noise.tilt_noise * tilt.variance_scale;
+                let r = per_sample_variance(self.s.noise.tilt_noise, dt_tilt) * tilt.variance_scale;
                 // Roll and pitch are gated together: a disturbance shows in both.
                 let nu_r = wrap_pi(tilt.roll - self.x[0]);
                 let nu_p = tilt.pitch - self.x[1];
@@ -376,7 +352,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.corr.withheld(2, dt_mag);
             return;
         }
-        let r = self.s.noise.heading_noise * self.s.noise.heading_noise;
+        let r = per_sample_variance(self.s.noise.heading_noise, dt_mag);
         if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
             self.flags |= flags::MAG_USED;
         } else {

@@ -9,8 +9,9 @@
 //! heading whenever the vehicle accelerates horizontally, e.g. an aircraft in a turn) in the two
 //! directions it observes, orthogonal to `f̄` (the third, along `f̄`, is never observed:
 //! [`gps_plane`]), `Q = blkdiag(σ_g² E Eᵀ, σ_b² I)` and the continuous-time measurement weights
-//! `R = diag(σ_t² Δ_t, σ_t² Δ_t, σ_h² Δ_h, r_a Δ_a I₂)` (`Δ` each measurement's sampling
-//! interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`. Only the measurement kinds actually arriving count: a
+//! `R = diag(N_t², N_t², N_h², r_a Δ_a I₂)` (`N` the tilt and heading noise densities, `r_a` the
+//! GPS acceleration's variance per fix and `Δ_a` the fix interval), `L = K_mpc(Fᵀ, Hᵀ, Q, R)ᵀ`:
+//! the same gain at every sample rate. Only the measurement kinds actually arriving count: a
 //! kind not seen for 2 s (and three of its intervals) leaves the design (a direct channel keeps
 //! a weight 10⁶ times larger, so that the dual problem stays solvable; the GPS rows become
 //! zero). Otherwise, e.g. on an aircraft whose accelerometer levelling stops while GPS aids, the
@@ -190,10 +191,10 @@ impl MpoCorrection {
         self.since[kind] <= ABSENT_AFTER.max(3.0 * self.seen_dt[kind])
     }
 
-    /// Continuous-time weight per channel of each kind at the intervals seen.
+    /// Continuous-time weight per channel of each kind: the squared densities of the tilt and
+    /// heading, the same at every rate; the GPS acceleration's per-fix variance times its interval.
     fn weights(&self, s: &FilterSettings) -> [f64; 3] {
-        let nominal = [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, self.gps_r];
-        [0, 1, 2].map(|k| nominal[k] * self.seen_dt[k])
+        [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, self.gps_r * self.seen_dt[GPS_KIND]]
     }
 
     /// Sets `F`, `Q` (as `Q_c` with `G = I`) of the model at the attitude `e` with the body rate
@@ -443,7 +444,7 @@ mod tests {
                     let mut corr = Matrix6::<f64>::identity();
                     for i in 0..3 {
                         let r = if i == 2 { s.filter.noise.heading_noise } else { s.filter.noise.tilt_noise };
-                        let g = c.correct(i, 1.0, r * r, dm);
+                        let g = c.correct(i, 1.0, crate::model::noise::per_sample_variance(r, dm), dm);
                         let mut ci = Matrix6::<f64>::identity();
                         for row in 0..6 {
                             ci[(row, i)] -= g[row];
