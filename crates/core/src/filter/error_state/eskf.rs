@@ -186,9 +186,9 @@ pub(crate) mod tests {
     }
 
     /// Noise densities: the uncertainty a still sensor settles at is set by the information per
-    /// second, the same at 50, 100 and 1000 Hz (with per-sample noise the 1000 Hz sensor's tilt
-    /// sigma was a third of the 100 Hz one's), for the Euler EKF and the ESKF (whose gyro at rest
-    /// measures the bias, `rest_bias_noise`).
+    /// second, the same at 50, 100 and 1000 Hz (with per-sample noise the steady-state sigma of a
+    /// measured angle goes as the fourth root of the interval: 0.56 times the 100 Hz one at 1 kHz),
+    /// for the Euler EKF and the ESKF (whose gyro at rest measures the bias, `rest_bias_noise`).
     #[test]
     fn uncertainty_is_independent_of_the_sample_rate() {
         use crate::filter::euler::ekf::{Ekf, EkfSettings};
