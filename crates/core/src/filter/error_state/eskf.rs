@@ -61,33 +61,36 @@ impl EsCorrection for KalmanCorrection {
         &self.p
     }
 
-    fn scalar(&mut self, _s: &EsSettings, c_bn: &Matrix3<f64>, i: usize, nu: f64, r: f64, _dt: f64, keep_tilt: bool) -> Vector6<f64> {
-        let s = self.p[(i, i)] + r;
-        let s_inv = 1.0 / s;
-        let mut k: Vector6<f64> = self.p.column(i) * s_inv;
-        if keep_tilt {
-            // Heading only: no tilt correction, and of the bias only the component about the
-            // vertical (body axes `Cᵀ e3`), the one that drives the heading; a wrong heading
-            // then cannot reach the tilt through the bias either.
-            k[0] = 0.0;
-            k[1] = 0.0;
-            let up = c_bn.row(2).transpose();
-            let kb = Vector3::new(k[3], k[4], k[5]);
-            k.fixed_rows_mut::<3>(BIAS).copy_from(&(up * up.dot(&kb)));
-            // Joseph form, the gain being no longer the optimal one:
-            // (I − K eᵢᵀ) P (I − K eᵢᵀ)ᵀ + K r Kᵀ = P − K cᵀ − c Kᵀ + S K Kᵀ (c = P eᵢ)
-            // = P + K (S K − c)ᵀ − c Kᵀ, in one pass in place.
-            let c: Vector6<f64> = self.p.column(i).into_owned();
-            let u = k * s - c;
-            for col in 0..6 {
-                for row in 0..6 {
-                    self.p[(row, col)] += k[row] * u[col] - c[row] * k[col];
-                }
+    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, i: usize, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
+        let s_inv = 1.0 / (self.p[(i, i)] + r);
+        let k: Vector6<f64> = self.p.column(i) * s_inv;
+        // P − K S Kᵀ = P − c cᵀ / S (c the column i), symmetric by construction, in place.
+        let c: Vector6<f64> = self.p.column(i).into_owned();
+        self.p.ger(-s_inv, &c, &c, 1.0);
+        k * nu
+    }
+
+    fn heading(&mut self, _s: &EsSettings, c_bn: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
+        // c = P hᵀ over the attitude columns, S = h P hᵀ + r with the full row.
+        let c: Vector6<f64> = self.p.fixed_columns::<3>(0) * h;
+        let s = h.dot(&c.fixed_rows::<3>(0)) + r;
+        let mut k = c / s;
+        // No tilt correction, and of the bias only the component about the vertical (body axes
+        // `Cᵀ e3`), the one that drives the heading; a wrong heading then cannot reach the tilt
+        // through the bias either.
+        k[0] = 0.0;
+        k[1] = 0.0;
+        let up = c_bn.row(2).transpose();
+        let kb = Vector3::new(k[3], k[4], k[5]);
+        k.fixed_rows_mut::<3>(BIAS).copy_from(&(up * up.dot(&kb)));
+        // Joseph form, the gain being no longer the optimal one:
+        // (I − K h) P (I − K h)ᵀ + K r Kᵀ = P − K cᵀ − c Kᵀ + S K Kᵀ = P + K (S K − c)ᵀ − c Kᵀ,
+        // in one pass in place.
+        let u = k * s - c;
+        for col in 0..6 {
+            for row in 0..6 {
+                self.p[(row, col)] += k[row] * u[col] - c[row] * k[col];
             }
-        } else {
-            // P − K S Kᵀ = P − c cᵀ / S (c the column i), symmetric by construction, in place.
-            let c: Vector6<f64> = self.p.column(i).into_owned();
-            self.p.ger(-s_inv, &c, &c, 1.0);
         }
         k * nu
     }
@@ -431,22 +434,97 @@ pub(crate) mod tests {
         let c_bn = dcm_from_quat(&quat_from_euler(&Euler::new(0.3, 0.9, -1.2)));
         let mut kc = KalmanCorrection { p: p0 };
         let (nu, r) = (0.05, 0.02);
-        let dx = kc.scalar(&EsSettings::default(), &c_bn, HEADING, nu, r, 0.01, true);
-        // The gain: P e₂ / S with the tilt rows removed and the bias rows projected on the
-        // body vertical.
-        let mut k: Vector6<f64> = p0.column(HEADING) / (p0[(HEADING, HEADING)] + r);
+        // A heading row with tilt terms, as at a dip of 66°.
+        let hr = Vector3::new(-2.1, -0.4, 1.0);
+        let dx = kc.heading(&EsSettings::default(), &c_bn, &hr, nu, r, 0.01);
+        // The gain: P hᵀ / (h P hᵀ + r) with the tilt rows removed and the bias rows projected
+        // on the body vertical.
+        let h = Vector6::new(hr[0], hr[1], hr[2], 0.0, 0.0, 0.0);
+        let mut k: Vector6<f64> = p0 * h / ((h.transpose() * p0 * h)[0] + r);
         k[0] = 0.0;
         k[1] = 0.0;
         let up = c_bn.row(2).transpose();
         let kb = up * up.dot(&Vector3::new(k[3], k[4], k[5]));
         k.fixed_rows_mut::<3>(BIAS).copy_from(&kb);
-        let mut h = Vector6::zeros();
-        h[HEADING] = 1.0;
         let ikh = Matrix6::identity() - k * h.transpose();
         let expected = ikh * p0 * ikh.transpose() + k * k.transpose() * r;
         assert!((kc.p - expected).norm() < 1e-14 * expected.norm(), "{}", (kc.p - expected).norm());
         assert!((dx - k * nu).norm() < 1e-15);
         assert!(dx[0] == 0.0 && dx[1] == 0.0);
+    }
+
+    /// Worst residual `|ν(φ) − h · φ|` over random attitudes and error directions of size `eps`
+    /// for the innovation `nu` of a measurement at the estimate `q` whose true attitude is
+    /// `exp(φ) q`, with the row `row` at the estimate, for the heading-only model `h = e₃`
+    /// and the full row.
+    fn heading_residuals(rng: &mut ChaCha8Rng, eps: f64, attitude: &dyn Fn(&mut ChaCha8Rng) -> Euler, nu: &dyn Fn(&Quaternion<f64>, &Quaternion<f64>) -> f64, row: &dyn Fn(&Quaternion<f64>) -> Vector3<f64>) -> (f64, f64) {
+        let (mut full, mut down) = (0.0f64, 0.0f64);
+        for _ in 0..300 {
+            let q = quat_from_euler(&attitude(rng));
+            let dir = Vector3::new(normal(rng), normal(rng), normal(rng)).normalize();
+            let phi = dir * eps;
+            let truth = quat_exp(&phi) * q;
+            let v = nu(&q, &truth);
+            full = full.max((v - row(&q).dot(&phi)).abs());
+            down = down.max((v - phi[2]).abs());
+        }
+        (full, down)
+    }
+
+    #[test]
+    fn mag_heading_row_is_the_exact_linearisation_at_every_dip() {
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        for dip_deg in [0.0f64, 30.0, 60.0, 66.0, 75.0, 80.0] {
+            let dip = dip_deg.to_radians();
+            let mut s = EsSettings::default();
+            s.aiding.declination = rng.gen_range(-0.4..0.4);
+            let dec = s.aiding.declination;
+            let field = Vector3::new(dip.cos() * dec.cos(), dip.cos() * dec.sin(), dip.sin()) * 48.0;
+            let f = std::cell::RefCell::new(Eskf::new(s).unwrap());
+            // The magnetometer reads the reference field in the true body frame; the filter
+            // judges it in its estimated frame.
+            let nu = |q: &Quaternion<f64>, truth: &Quaternion<f64>| {
+                let m = dcm_from_quat(truth).transpose() * field;
+                let mut f = f.borrow_mut();
+                f.set_quat(*q);
+                f.mag_heading_innovation(&m, &(f.c_bn * m))
+            };
+            let row = |q: &Quaternion<f64>| {
+                let m = dcm_from_quat(q).transpose() * field;
+                heading_row(&(dcm_from_quat(q) * m))
+            };
+            let any = |r: &mut ChaCha8Rng| Euler::new(r.gen_range(-3.1..3.1), r.gen_range(-1.5..1.5), r.gen_range(-3.1..3.1));
+            let tan2 = 1.0 + dip.tan().powi(2);
+            for eps in [1e-2, 1e-3, 1e-4] {
+                let (full, down) = heading_residuals(&mut rng, eps, &any, &nu, &row);
+                // Second order: the residual over eps² stays bounded (and shrinks with eps).
+                assert!(full < 2.0 * tan2 * eps * eps, "dip {dip_deg}°, |φ| {eps}: residual {full:e}");
+                // The heading-only model leaves a first-order residual, tan I |φ| at worst.
+                if dip_deg >= 30.0 {
+                    assert!(down > 0.5 * dip.tan() * eps, "dip {dip_deg}°: e₃ residual {down:e}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn course_heading_row_is_the_exact_linearisation() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for pitch_deg in [0.0f64, 20.0, 45.0, 60.0] {
+            let p = pitch_deg.to_radians();
+            let att = |r: &mut ChaCha8Rng| Euler::new(r.gen_range(-3.1..3.1), if r.gen() { p } else { -p }, r.gen_range(-3.1..3.1));
+            // The course of a vehicle moving along its body x axis, as the filter's innovation.
+            let nu = |q: &Quaternion<f64>, truth: &Quaternion<f64>| wrap_pi(heading_of(&dcm_from_quat(truth)) - heading_of(&dcm_from_quat(q)));
+            let row = |q: &Quaternion<f64>| heading_row(&dcm_from_quat(q).column(0).into_owned());
+            let sec2 = 1.0 + p.tan().powi(2);
+            for eps in [1e-2, 1e-3, 1e-4] {
+                let (full, down) = heading_residuals(&mut rng, eps, &att, &nu, &row);
+                assert!(full < 2.0 * sec2 * eps * eps, "pitch {pitch_deg}°, |φ| {eps}: residual {full:e}");
+                if pitch_deg >= 20.0 {
+                    assert!(down > 0.5 * p.tan() * eps, "pitch {pitch_deg}°: e₃ residual {down:e}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //! only: tilt alone until a heading source has been seen (6D), tilt and heading after. At rest
 //! the gyro measures the bias directly through a third design (`F = 0`, `H = I`).
 
-use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector2, Vector3, Vector6};
 
 use crate::flags;
 use crate::math::fmath::powi;
@@ -303,14 +303,14 @@ impl EsCorrection for EsmpoCorrection {
         &self.p
     }
 
-    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt: f64, keep_tilt: bool) -> Vector6<f64> {
+    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
         if i < BIAS {
             let kind = if i == HEADING { 1 } else { 0 };
             self.seen_dt[kind] = dt;
             if kind == 0 {
                 self.steps_without_tilt = 0;
             }
-            return self.attitude_increment(i, nu, r, dt, keep_tilt);
+            return self.attitude_increment(i, nu, r, dt, false);
         }
         self.seen_dt[2] = dt;
         let j = i - BIAS;
@@ -320,6 +320,15 @@ impl EsCorrection for EsmpoCorrection {
         // The rest design is diagonal: channel j moves bias j only.
         dx[i] = inc[j];
         dx
+    }
+
+    fn heading(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+        self.seen_dt[1] = dt;
+        // The heading channel never corrects the tilt, so the tilt error it sees (`h_t · φ_t`)
+        // is noise to it: its variance is added to the measurement's.
+        let ht = Vector2::new(h[0], h[1]);
+        let leak = (ht.transpose() * self.p.fixed_view::<2, 2>(0, 0) * ht)[0];
+        self.attitude_increment(HEADING, nu, r + leak, dt, true)
     }
 
     fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
@@ -407,7 +416,7 @@ mod tests {
         c.set_heading_observed(true);
         let rot = crate::math::rotation::dcm_from_euler(&crate::math::rotation::Euler::new(0.4, 1.2, -2.0));
         c.predict(&s.filter, &rot, 0.0035);
-        let dx = c.scalar(&s.filter, &rot, HEADING, 0.1, 0.04, 0.0035, false);
+        let dx = c.heading(&s.filter, &rot, &Vector3::new(-2.0, 0.5, 1.0), 0.1, 0.04, 0.0035);
         assert!(dx[0].abs() < 1e-15 && dx[1].abs() < 1e-15 && dx[2] > 0.0, "{dx}");
         // The bias correction of the heading channel is along the vertical in body axes.
         let db = Vector3::new(dx[3], dx[4], dx[5]);

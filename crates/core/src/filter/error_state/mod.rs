@@ -21,15 +21,17 @@
 //!   `accel_reject` the update is skipped until `accel_recover_time` has passed
 //!   ([`crate::aiding::disturbance`]);
 //! - magnetometer, heading only (default): the innovation is the heading of the field in the
-//!   estimated NED frame against the calibrated reference ([`Aiding::heading`]), observing `φ_D`
-//!   alone, and the update leaves the tilt rows out, so a disturbed field can never tilt roll
-//!   and pitch; or, with `mag_vector`, the whole field direction against the learned reference
+//!   estimated NED frame against the calibrated reference ([`Aiding::heading`]), observing
+//!   `φ_D − tan I (cos D φ_N + sin D φ_E)` ([`heading_row`]; `I` the dip, `D` the declination).
+//!   The update leaves the tilt rows of the gain out, so a disturbed field can never tilt roll
+//!   and pitch, while the tilt terms count in the innovation variance and the covariance; or, with `mag_vector`, the whole field direction against the learned reference
 //!   (dip and declination), where the field is trusted. Samples whose norm or dip disagree with
 //!   the learned field are rejected; a new field that stays consistent is accepted after
 //!   `mag_accept_time`;
 //! - at rest (detected from gyro and accelerometer), the low-passed gyro reading measures the
 //!   bias directly;
-//! - GPS: the course over ground as heading (when it is one) and the lag-free GPS acceleration
+//! - GPS: the course over ground as heading (when it is one; `φ_D + tan θ (cos ψ φ_N + sin ψ φ_E)`,
+//!   updated like the magnetometer's heading) and the lag-free GPS acceleration
 //!   measurement `Δv/Δt − g − mean(C f) = φ × f̄_n` ([`crate::aiding::gps::VelocityDelta`]).
 
 pub mod eskf;
@@ -134,10 +136,14 @@ pub trait EsCorrection {
     /// Covariance used for gating and reported as uncertainty.
     fn covariance(&self) -> &Matrix6<f64>;
     /// Error-state increment for a direct measurement of state `i` with innovation `nu`,
-    /// variance `r`, arriving every `dt_meas` s, at the attitude `c_bn`. With `keep_tilt` the
-    /// tilt states `φ_N, φ_E` are left as they are.
+    /// variance `r`, arriving every `dt_meas` s, at the attitude `c_bn`.
     #[allow(clippy::too_many_arguments)]
-    fn scalar(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt_meas: f64, keep_tilt: bool) -> Vector6<f64>;
+    fn scalar(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
+    /// Increment for a heading measurement `nu ≈ h · φ` ([`heading_row`]) with variance `r`:
+    /// the tilt states `φ_N, φ_E` are left as they are (a heading source must never tilt the
+    /// filter); the tilt terms of `h` enter the innovation variance.
+    #[allow(clippy::too_many_arguments)]
+    fn heading(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
     /// Increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`; `None` if it
     /// cannot be used.
     fn vector(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
@@ -177,6 +183,18 @@ fn tilt_error(u: &Vector3<f64>) -> (f64, f64) {
         atan2(s, c) / s
     };
     (ax * ratio, ay * ratio)
+}
+
+/// The row `h` of a heading measurement `ν ≈ h · φ`: the change in the heading of the NED
+/// vector `v` when the attitude is corrected by `φ` (`v → v + φ × v`),
+/// `h = (−v_D v_N, −v_D v_E, v_N² + v_E²) / (v_N² + v_E²)`. For the magnetometer `v` is the
+/// field in the estimated frame (`h = (−tan I cos D, −tan I sin D, 1)`, `I` the dip, `D` the
+/// declination), for the course the body x axis (`h = (tan θ cos ψ, tan θ sin ψ, 1)`): a tilt
+/// error shows in the heading multiplied by the tangent of the vector's elevation.
+#[inline]
+pub(crate) fn heading_row(v: &Vector3<f64>) -> Vector3<f64> {
+    let k = -v[2] / (v[0] * v[0] + v[1] * v[1]);
+    Vector3::new(k * v[0], k * v[1], 1.0)
 }
 
 /// Heading of the body x axis, rad (for the course measurement; undefined when pointing up).
@@ -368,21 +386,27 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         if !self.gates[TILT_GATE].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
-        let dx = self.corr.scalar(&self.s, &self.c_bn, 0, nu.0, r, dt, false);
+        let dx = self.corr.scalar(&self.s, &self.c_bn, 0, nu.0, r, dt);
         // The second component is measured after the first was applied: its linear innovation
         // drops by what the first moved it.
-        let dx2 = self.corr.scalar(&self.s, &self.c_bn, 1, nu.1 - dx[1], r, dt, false);
+        let dx2 = self.corr.scalar(&self.s, &self.c_bn, 1, nu.1 - dx[1], r, dt);
         self.apply(&(dx + dx2));
         true
     }
 
-    /// Gated heading update that leaves the tilt alone.
-    fn measure_heading(&mut self, t: f64, nu: f64, r: f64, dt: f64, gate: usize) -> bool {
-        let m2 = if self.s.noise.gate_sigma > 0.0 { nu * nu / (self.corr.covariance()[(HEADING, HEADING)] + r) } else { 0.0 };
+    /// Gated heading update `nu ≈ h · φ` that leaves the tilt alone.
+    #[allow(clippy::too_many_arguments)]
+    fn measure_heading(&mut self, t: f64, nu: f64, h: &Vector3<f64>, r: f64, dt: f64, gate: usize) -> bool {
+        let m2 = if self.s.noise.gate_sigma > 0.0 {
+            let paa = self.corr.covariance().fixed_view::<3, 3>(0, 0).into_owned();
+            nu * nu / ((h.transpose() * paa * h)[0] + r)
+        } else {
+            0.0
+        };
         if !self.gates[gate].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
-        let dx = self.corr.scalar(&self.s, &self.c_bn, HEADING, nu, r, dt, true);
+        let dx = self.corr.heading(&self.s, &self.c_bn, h, nu, r, dt);
         self.apply(&dx);
         true
     }
@@ -505,7 +529,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 let mut total = Vector6::zeros();
                 for k in 0..3 {
                     let nu = w_rest[k] - self.bias[k] - total[BIAS + k];
-                    total += self.corr.scalar(&self.s, &self.c_bn, BIAS + k, nu, r, dt_meas, false);
+                    total += self.corr.scalar(&self.s, &self.c_bn, BIAS + k, nu, r, dt_meas);
                 }
                 self.apply(&total);
                 self.flags |= flags::REST;
@@ -556,7 +580,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         let used = match self.mag_monitor.reference_dip().filter(|_| self.s.mag_vector) {
             Some(dip) => self.measure_mag_vector(t, mag, dip, dt),
-            None => self.measure_heading(t, nu, self.s.noise.heading_noise * self.s.noise.heading_noise, dt, MAG_GATE),
+            None => self.measure_heading(t, nu, &heading_row(&m_n), self.s.noise.heading_noise * self.s.noise.heading_noise, dt, MAG_GATE),
         };
         self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
     }
@@ -601,7 +625,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
                 self.flags |= flags::MAG_INCONSISTENT;
                 return;
             }
-            self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };
+            let h = heading_row(&self.c_bn.column(0).into_owned());
+            self.flags |= if self.measure_heading(t, nu, &h, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };
         }
     }
 
