@@ -63,6 +63,17 @@ class PyEskf(_CoreEstimator):
 class PyEsmpo(_CoreEstimator):
     """Error-state Model Predictive Observer."""
 
+def eskf_smooth(
+    eskf: PyEskf,
+    t_imu: _F64,
+    imu: _F64,
+    t_mag: _F64 | None = None,
+    mag: _F64 | None = None,
+    t_gps: _F64 | None = None,
+    gps: _F64 | None = None,
+    segment: int = 0,
+) -> BatchOutput: ...
+
 # ------------------------------------------------------------------ magnetometer calibration
 
 class CoverageError(ValueError):

@@ -101,6 +101,9 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
 
+    if a.smooth:
+        return _smooth_file(a, settings)
+
     def run(name: str) -> dict[str, int]:
         return estimate_file(a.log, a.output, name, settings, chunk_samples=a.chunk, progress=not a.quiet,
                              mag_cal=a.mag_cal, mapping=a.mapping, max_gap_s=a.max_gap)
@@ -120,6 +123,21 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
         print(f"the magnetometer disagreed with the GPS course and was not used on {used['MAG_INCONSISTENT']} samples: "
               "the heading came from the course and the gyro there (calibrate it, e.g. `mpo-ahrs calibrate harmonic "
               "--centre level`, or set use_mag=false)")
+    return 0
+
+
+def _smooth_file(a: argparse.Namespace, settings: dict[str, Any]) -> int:
+    """``estimate --smooth``: the ESKF's smoother over the whole log, read into memory."""
+    from .estimate import estimate
+    from .io import read_log, write_log
+
+    if a.estimator not in (None, "eskf"):
+        raise LogError(f"--smooth smooths the eskf; --estimator {a.estimator} cannot be smoothed")
+    log = read_log(a.log, mapping=a.mapping, max_gap_s=a.max_gap)
+    out, res = estimate(log, "eskf", settings, mag_cal=a.mag_cal, smooth=True)
+    write_log(out, a.output)
+    used = {k: v for k, v in res.flag_counts().items() if v}
+    print(f"wrote {a.output} (eskf, smoothed); status counts: {used}")
     return 0
 
 
@@ -200,6 +218,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="magnetometer calibration JSON from `mpo-ahrs calibrate` (harmonic: corrects the heading; "
                    "ellipsoid or vector: corrects the field)")
     add_gap_options(e)
+    e.add_argument("--smooth", action="store_true",
+                   help="post-process: the ESKF's forward-backward (Rauch-Tung-Striebel) smoother, each sample "
+                   "estimated from the whole log (non-causal; the log is read into memory, the smoother's own "
+                   "memory grows with the square root of its length; see docs/estimators.md)")
     e.add_argument("--chunk", type=int, default=1_000_000, help="samples per chunk (default 1e6)")
     e.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     e.add_argument("-o", "--output", required=True, help="output estimate (.csv or .h5)")

@@ -153,7 +153,8 @@ class EstimateResult:
         return {name: int(np.count_nonzero(self.flags & bit)) for name, bit in _core.FLAGS.items()}
 
 
-def _feed(est, log: SensorLog) -> dict[str, np.ndarray]:
+def _feed(est, log: SensorLog, smooth: bool = False) -> dict[str, np.ndarray]:
+    """``est.process`` over the log's streams, or with ``smooth`` ``est.smooth`` (the ESKF's)."""
     imu = log["imu"]
     kw: dict[str, np.ndarray] = {}
     if "mag" in log and len(log["mag"]):
@@ -161,7 +162,7 @@ def _feed(est, log: SensorLog) -> dict[str, np.ndarray]:
     if "gps" in log and len(log["gps"]):
         kw["t_gps"], kw["gps"] = log["gps"].t, log["gps"].data
     try:
-        return est.process(imu.t, imu.data, **kw)
+        return (est.smooth if smooth else est.process)(imu.t, imu.data, **kw)
     except ValueError as e:
         raise LogError(f"{log.meta.get('source', '<memory>')}: {e}") from None
 
@@ -171,19 +172,27 @@ def estimate(
     estimator: str = "ekf",
     settings: Mapping[str, Any] | None = None,
     mag_cal: Any = None,
+    smooth: bool = False,
 ) -> tuple[SensorLog, EstimateResult]:
     """Estimate the attitude over a whole in-memory log.
 
     ``mag_cal``: a calibration from ``mpo_ahrs.magcal`` (or the path of its JSON artefact).
+    ``smooth``: the ESKF's Rauch-Tung-Striebel smoother instead of the filter (non-causal; see
+    :meth:`mpo_ahrs.Eskf.smooth`), for ``estimator`` "eskf" only.
     Returns a new log holding the ``est`` stream (one row per IMU sample) and, if present, the
     input's ``ref`` stream, plus the full result arrays.
     """
+    if smooth and estimator != "eskf":
+        raise LogError(f"smoothing is done with the eskf, not the {estimator}")
     cal = _load_cal(mag_cal)
     log = apply_calibration(log, cal)
     extra, meta = run_settings(log, estimator, settings, cal)
     est = make_estimator(estimator, meta, extra)
-    res = EstimateResult(log.t_imu, _feed(est, log))
-    out = _result_log(log, res, _result_meta(meta, estimator, est.settings()))
+    res = EstimateResult(log.t_imu, _feed(est, log, smooth))
+    meta = _result_meta(meta, estimator, est.settings())
+    if smooth:
+        meta["smoothed"] = True
+    out = _result_log(log, res, meta)
     return out, res
 
 

@@ -67,6 +67,39 @@ def _triple(name: str, value: ArrayLike) -> tuple[float, float, float]:
     return x, y, z
 
 
+def _streams(
+    validator: ChunkValidator | None,
+    t_imu: ArrayLike,
+    imu: ArrayLike,
+    t_mag: ArrayLike | None,
+    mag: ArrayLike | None,
+    t_gps: ArrayLike | None,
+    gps: ArrayLike | None,
+) -> tuple[tuple[NDArray[np.float64], NDArray[np.float64]], dict[str, NDArray[np.float64]]]:
+    """The streams of a chunk as the core's arguments (the IMU arrays, the others by keyword),
+    checked by ``validator`` (None: not checked)."""
+    streams = {"imu": (_array("t_imu", t_imu, (None,)), _array("imu", imu, (None, 6)))}
+    for kind, t, v in (("mag", t_mag, mag), ("gps", t_gps, gps)):
+        if (t is None) != (v is None):
+            raise TypeError(f"give t_{kind} and {kind} together")
+        if t is not None:
+            streams[kind] = (_array(f"t_{kind}", t, (None,)), _array(kind, v, (None, _WIDTHS[kind])))
+    for kind, (t, v) in streams.items():
+        if len(t) != len(v):
+            raise ValueError(f"t_{kind} has {len(t)} timestamps but {kind} has {len(v)} rows")
+    if validator is not None:
+        chunk = SensorLog()
+        for kind, (t, v) in streams.items():
+            chunk.add(kind, t, v)
+        validator.check(chunk)
+    kw = {f"{p}{kind}": a for kind, (t, v) in streams.items() if kind != "imu" for p, a in (("t_", t), ("", v))}
+    return streams["imu"], kw
+
+
+def _validator(name: str, check_units: bool) -> ChunkValidator | None:
+    return ChunkValidator(f"{name} input", max_gap_s=math.inf, required=()) if check_units else None
+
+
 class Estimator:
     """Shared batch and streaming interface of the four estimators.
 
@@ -81,8 +114,8 @@ class Estimator:
 
     def __init__(self, *, check_units: bool = True, **settings: Any) -> None:
         self._core = self._CORE(**settings)
-        self._validator = ChunkValidator(f"{type(self).__name__} input", max_gap_s=math.inf, required=()) \
-            if check_units else None
+        self._validator = _validator(type(self).__name__, check_units)
+        self._check_units = check_units
         self._pending: dict[str, tuple[list[float], list[tuple[float, ...]]]] = {k: ([], []) for k in _WIDTHS}
         self._checked: set[str] = set()  # streams whose first window has been checked
 
@@ -125,23 +158,10 @@ class Estimator:
         ``gyro_bias`` (n, 3) rad/s, ``sigma`` (n, 3) rad (one-sigma of roll, pitch, yaw),
         ``flags`` (n,) uint32 (bits of :data:`FLAGS`).
         """
-        streams = {"imu": (_array("t_imu", t_imu, (None,)), _array("imu", imu, (None, 6)))}
-        for kind, t, v in (("mag", t_mag, mag), ("gps", t_gps, gps)):
-            if (t is None) != (v is None):
-                raise TypeError(f"give t_{kind} and {kind} together")
-            if t is not None:
-                streams[kind] = (_array(f"t_{kind}", t, (None,)), _array(kind, v, (None, _WIDTHS[kind])))
-        for kind, (t, v) in streams.items():
-            if len(t) != len(v):
-                raise ValueError(f"t_{kind} has {len(t)} timestamps but {kind} has {len(v)} rows")
         if self._validator is not None:
             self._check_pending()
-            chunk = SensorLog()
-            for kind, (t, v) in streams.items():
-                chunk.add(kind, t, v)
-            self._validator.check(chunk)
-        kw = {f"{p}{kind}": a for kind, (t, v) in streams.items() if kind != "imu" for p, a in (("t_", t), ("", v))}
-        return dict(self._core.process(*streams["imu"], **kw))
+        args, kw = _streams(self._validator, t_imu, imu, t_mag, mag, t_gps, gps)
+        return dict(self._core.process(*args, **kw))
 
     # ----------------------------------------------------------------------------- streaming
 
@@ -222,6 +242,31 @@ class Eskf(Estimator):
 
     _CORE = _core.PyEskf
     name = "eskf"
+
+    def smooth(
+        self,
+        t_imu: ArrayLike,
+        imu: ArrayLike,
+        t_mag: ArrayLike | None = None,
+        mag: ArrayLike | None = None,
+        t_gps: ArrayLike | None = None,
+        gps: ArrayLike | None = None,
+        *,
+        segment: int = 0,
+    ) -> dict[str, NDArray[Any]]:
+        """Rauch-Tung-Striebel smoothing of a whole log with this filter's settings: every row
+        uses the samples after it as well as those before (non-causal, for post-processing).
+
+        The arguments and the result are those of :meth:`process`, for one complete log; the
+        streaming state is neither used nor changed. ``sigma`` is the smoothed one-sigma, at most
+        the filter's; ``flags`` are the filter's. ``segment``: the IMU samples between the copies
+        of the filter that the backward pass restarts from (0: the square root of their number),
+        which bounds the memory; the result does not depend on it.
+        """
+        if segment < 0:
+            raise ValueError(f"segment must be non-negative, got {segment}")
+        args, kw = _streams(_validator(type(self).__name__, self._check_units), t_imu, imu, t_mag, mag, t_gps, gps)
+        return dict(_core.eskf_smooth(self._core, *args, segment=segment, **kw))
 
 
 class Esmpo(Estimator):

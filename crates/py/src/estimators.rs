@@ -11,6 +11,7 @@ use mpo_ahrs_core::aiding::disturbance::DisturbanceSettings;
 use mpo_ahrs_core::driver::{run_with, Estimator, Output, Streams};
 use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
 use mpo_ahrs_core::filter::error_state::eskf::Eskf;
+use mpo_ahrs_core::filter::error_state::smoother::smooth;
 use mpo_ahrs_core::filter::error_state::EsSettings;
 use mpo_ahrs_core::flags;
 use mpo_ahrs_core::filter::error_state::esmpo::{Esmpo, EsmpoSettings};
@@ -90,24 +91,24 @@ struct OutputArrays<'a> {
     flags: &'a mut [u32],
 }
 
+impl OutputArrays<'_> {
+    /// Writes row `k`.
+    fn store(&mut self, k: usize, o: &Output) {
+        self.quat[4 * k..4 * k + 4].copy_from_slice(&o.quat);
+        self.euler[3 * k..3 * k + 3].copy_from_slice(&o.euler);
+        self.bias[3 * k..3 * k + 3].copy_from_slice(&o.gyro_bias);
+        self.sigma[3 * k..3 * k + 3].copy_from_slice(&o.sigma);
+        self.flags[k] = o.flags;
+    }
+}
+
 /// `driver::run` over `s`, writing each row straight into the numpy arrays `out` (which have
 /// exactly one row per IMU sample).
 fn run_into<E: Estimator>(est: &mut E, s: &Streams<'_>, out: &mut OutputArrays<'_>) {
-    let mut rows = out
-        .quat
-        .chunks_exact_mut(4)
-        .zip(out.euler.chunks_exact_mut(3))
-        .zip(out.bias.chunks_exact_mut(3))
-        .zip(out.sigma.chunks_exact_mut(3))
-        .zip(out.flags.iter_mut());
+    let mut k = 0;
     run_with(est, s, |o| {
-        if let Some(((((q, e), b), sg), f)) = rows.next() {
-            q.copy_from_slice(&o.quat);
-            e.copy_from_slice(&o.euler);
-            b.copy_from_slice(&o.gyro_bias);
-            sg.copy_from_slice(&o.sigma);
-            *f = o.flags;
-        }
+        out.store(k, &o);
+        k += 1;
     });
 }
 
@@ -153,12 +154,12 @@ fn slice2_or_empty<'a>(name: &str, a: &'a Option<PyReadonlyArray2<'_, f64>>, wid
     }
 }
 
-/// Runs a chunk through `est`, checking inputs first so that bad samples raise instead of
-/// producing NaN.
+/// Checks the arrays of a chunk first, so that bad samples raise instead of producing NaN, runs
+/// `runner` on them (without the GIL), which writes one row per IMU sample, and returns the rows
+/// as a dict of arrays.
 #[allow(clippy::too_many_arguments)]
-fn process_chunk<'py, E: Estimator + Send>(
+fn process_with<'py>(
     py: Python<'py>,
-    est: &mut E,
     clock: &mut Clock,
     t_imu: PyReadonlyArray1<'py, f64>,
     imu: PyReadonlyArray2<'py, f64>,
@@ -166,6 +167,7 @@ fn process_chunk<'py, E: Estimator + Send>(
     mag: Arr2<'py>,
     t_gps: Arr1<'py>,
     gps: Arr2<'py>,
+    runner: impl FnOnce(&Streams<'_>, &mut OutputArrays<'_>) + Send,
 ) -> PyResult<Bound<'py, PyDict>> {
     let ti = t_imu.as_slice().map_err(|_| PyValueError::new_err("t_imu must be contiguous"))?;
     let imu = Some(imu);
@@ -204,7 +206,7 @@ fn process_chunk<'py, E: Estimator + Send>(
                 flags: fl.as_slice_mut()?,
             }
         };
-        py.allow_threads(|| run_into(est, &streams, &mut out));
+        py.allow_threads(|| runner(&streams, &mut out));
     }
     clock.imu = ti.last().copied().unwrap_or(clock.imu);
     clock.mag = tm.last().copied().unwrap_or(clock.mag);
@@ -437,7 +439,8 @@ macro_rules! estimator_class {
                 t_gps: Arr1<'py>,
                 gps: Arr2<'py>,
             ) -> PyResult<Bound<'py, PyDict>> {
-                process_chunk(py, &mut self.inner, &mut self.clock, t_imu, imu, t_mag, mag, t_gps, gps)
+                let inner = &mut self.inner;
+                process_with(py, &mut self.clock, t_imu, imu, t_mag, mag, t_gps, gps, |s, out| run_into(inner, s, out))
             }
 
             /// One IMU sample: gyro (rad/s, averaged over the interval ending at `t`) and
@@ -700,9 +703,41 @@ estimator_class!(
     esmpo_stats
 );
 
+/// Rauch-Tung-Striebel smoothing of a whole log with the settings of `eskf` (its streaming state
+/// is neither used nor changed): the arrays as for `process`, one row per IMU sample, and
+/// `segment`, the IMU samples between the copies of the filter the backward pass starts from
+/// (0: the square root of their number).
+#[pyfunction]
+#[pyo3(signature = (eskf, t_imu, imu, t_mag=None, mag=None, t_gps=None, gps=None, segment=0))]
+#[allow(clippy::too_many_arguments)]
+fn eskf_smooth<'py>(
+    py: Python<'py>,
+    eskf: PyRef<'py, PyEskf>,
+    t_imu: PyReadonlyArray1<'py, f64>,
+    imu: PyReadonlyArray2<'py, f64>,
+    t_mag: Arr1<'py>,
+    mag: Arr2<'py>,
+    t_gps: Arr1<'py>,
+    gps: Arr2<'py>,
+    segment: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let settings = eskf.settings;
+    let mut result = Ok(());
+    let d = process_with(py, &mut Clock::new(), t_imu, imu, t_mag, mag, t_gps, gps, |s, out| {
+        let mut rows = vec![Output::default(); s.t_imu.len()];
+        result = smooth(settings, s, segment, &mut rows).map(|_| ());
+        for (k, o) in rows.iter().enumerate() {
+            out.store(k, o);
+        }
+    })?;
+    result.map_err(|e| PyValueError::new_err(format!("invalid ESKF settings: {e}")))?;
+    Ok(d)
+}
+
 /// Adds the error-state classes and their status flags to the module (after `FLAGS` exists).
 fn register_error_state(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyEskf>()?;
+    m.add_function(wrap_pyfunction!(eskf_smooth, m)?)?;
     m.add_class::<PyEsmpo>()?;
     let fl = m.getattr("FLAGS")?;
     for (name, bit) in [("REST", flags::REST), ("MAG_DISTURBED", flags::MAG_DISTURBED), ("MAG_NEW_FIELD", flags::MAG_NEW_FIELD)] {

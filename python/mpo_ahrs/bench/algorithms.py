@@ -63,13 +63,16 @@ def _gyr_acc(tr: Trial) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(tr.imu[:, :3]), np.ascontiguousarray(tr.imu[:, 3:])
 
 
-def _ours(name: str) -> Callable[[Trial, bool, Mapping[str, Any]], Output]:
+def _ours(name: str, smooth: bool = False) -> Callable[[Trial, bool, Mapping[str, Any]], Output]:
+    """Our estimator ``name``'s runner; with ``smooth``, the ESKF's offline smoother."""
+
     def run_ours(tr: Trial, nine_d: bool, params: Mapping[str, Any]) -> Output:
         from ..estimate import make_estimator
 
         # The trials are the benchmark's own data, read by its reader: the core alone is measured.
         est = make_estimator(name, BROAD_META, params, check_units=False)
-        out = est.process(tr.t, tr.imu, tr.t, tr.mag) if nine_d else est.process(tr.t, tr.imu)
+        call = est.smooth if smooth else est.process
+        out = call(tr.t, tr.imu, tr.t, tr.mag) if nine_d else call(tr.t, tr.imu)
         extra: dict[str, float] = {}
         if hasattr(est, "stats"):  # the MPOs count their gain recomputations
             extra = {k: float(v) for k, v in est.stats().items() if k.startswith("gains_")}
@@ -155,11 +158,14 @@ def _const(d: dict[str, Any]) -> Callable[[bool], dict[str, Any]]:
 
 OURS = ("ekf", "mpo", "eskf", "esmpo")
 _OURS_LABELS = {"ekf": "ours EKF (Euler)", "mpo": "ours MPO (Euler)", "eskf": "ours ESKF", "esmpo": "ours ESMPO"}
+_OURS_PARAMS = "the core's settings (SI: rad, rad/s, m/s^2, s); see `mpo-ahrs estimate --help`"
 
 ALGORITHMS: dict[str, Algorithm] = {
-    **{n: Algorithm(n, _OURS_LABELS[n], None, None, True,
-                    "the core's settings (SI: rad, rad/s, m/s^2, s); see `mpo-ahrs estimate --help`",
+    **{n: Algorithm(n, _OURS_LABELS[n], None, None, True, _OURS_PARAMS,
                     _ours(n), functools.partial(lambda n, nine_d: _ours_defaults(n), n), from_ned) for n in OURS},
+    "eskf-smooth": Algorithm("eskf-smooth", "ours ESKF smoother (non-causal)", None, None, False,
+                             "the ESKF's settings; " + _OURS_PARAMS, _ours("eskf", smooth=True),
+                             lambda nine_d: _ours_defaults("eskf"), from_ned),
     "vqf": Algorithm("vqf", "VQF", "vqf", "vqf", True, "tauAcc, tauMag: time constants (s)",
                      _vqf, _const({"tauAcc": 3.0, "tauMag": 9.0}), from_enu),
     "vqf-offline": Algorithm("vqf-offline", "offline VQF (non-causal)", "vqf", "vqf", False,
@@ -177,7 +183,7 @@ ALGORITHMS: dict[str, Algorithm] = {
                           "var_gyr, var_acc, var_mag: noise variances of the normalised vectors", _ahrs_ekf,
                           _const({"var_gyr": 0.3**2, "var_acc": 0.5**2, "var_mag": 0.8**2}), from_ned),
 }
-PEERS = tuple(n for n in ALGORITHMS if n not in OURS)
+PEERS = tuple(n for n, a in ALGORITHMS.items() if not a.ours)
 
 
 def run(name: str, trial: Trial, nine_d: bool, params: Mapping[str, Any] | None = None) -> Output:

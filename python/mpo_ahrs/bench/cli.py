@@ -254,7 +254,7 @@ def register_cli(subparsers: Any) -> None:
     register_road(sub)
     all_algs = list(algorithms.ALGORITHMS)
     alg_help = ("algorithms to run (default: all). Ours: " + ", ".join(algorithms.OURS) + " (Euler-angle EKF/MPO, "
-                "error-state ESKF/ESMPO); peers, skipped with a message when their package is missing: vqf (VQF "
+                "error-state ESKF/ESMPO), eskf-smooth (the ESKF's offline smoother, non-causal, reported apart); peers, skipped with a message when their package is missing: vqf (VQF "
                 "online), vqf-offline (offlineVQF, non-causal, reported apart), fusion (x-io Fusion, imufusion), "
                 "madgwick, mahony, ahrs-ekf (the ahrs package)")
 

@@ -114,6 +114,9 @@ def sweep_for(algorithm: str, nine_d: bool, quick: bool = False, from_defaults: 
     (which every held-out trial helped choose), one round (``quick``: over ``_ES_QUICK`` only).
     The other sweeps already are such sweeps."""
     dim = "9D" if nine_d else "6D"
+    if algorithm == "eskf-smooth":
+        # The stored optimum is the causal filter's: the smoother's search starts at the defaults.
+        return sweep_for("eskf", nine_d, quick, from_defaults=True)
     if algorithm in ("eskf", "esmpo"):
         axes = {**_ES_AXES, **(_ESMPO_AXES if algorithm == "esmpo" else {})}
         if from_defaults:

@@ -14,6 +14,42 @@ impl Eskf {
     }
 }
 
+/// The error-state transition over `dt` at the attitude `c_bn` (before the step):
+/// `Φ = [[I, −C dt], [0, I]]`.
+pub(crate) fn transition(c_bn: &Matrix3<f64>, dt: f64) -> Matrix6<f64> {
+    let mut phi = Matrix6::identity();
+    phi.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-c_bn * dt));
+    phi
+}
+
+/// The covariance `p` carried over `dt` at the attitude `c_bn`: `Φ P Φᵀ + Q_d` ([`transition`],
+/// `Q_d = blkdiag(σ_g² dt I, σ_b² dt I)`), done blockwise, with the heading variance capped.
+pub(crate) fn propagate_covariance(p: &Matrix6<f64>, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> Matrix6<f64> {
+    let g = -c_bn * dt;
+    let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
+    let pab = p.fixed_view::<3, 3>(0, 3).into_owned();
+    let pbb = p.fixed_view::<3, 3>(3, 3).into_owned();
+    let top = pab + g * pbb;
+    let mut new_paa = paa + g * pab.transpose() + top * g.transpose();
+    new_paa = (new_paa + new_paa.transpose()) * 0.5;
+    let qa = s.noise.gyro_noise * s.noise.gyro_noise * dt;
+    for i in 0..3 {
+        new_paa[(i, i)] += qa;
+    }
+    new_paa[(HEADING, HEADING)] = new_paa[(HEADING, HEADING)].min(MAX_HEADING_VAR);
+    let mut out = *p;
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
+    out.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
+    out.fixed_view_mut::<3, 3>(3, 0).copy_from(&top.transpose());
+    if s.noise.gyro_bias {
+        let qb = s.noise.bias_walk * s.noise.bias_walk * dt;
+        for i in 3..6 {
+            out[(i, i)] += qb;
+        }
+    }
+    out
+}
+
 /// The error-state covariance and its updates.
 #[derive(Clone, Debug)]
 pub struct KalmanCorrection {
@@ -32,28 +68,7 @@ impl EsCorrection for KalmanCorrection {
     fn set_heading_observed(&mut self, _observed: bool) {}
 
     fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> u32 {
-        // Φ = [[I, −C dt], [0, I]], Q_d = blkdiag(σ_g² dt I, σ_b² dt I), done blockwise.
-        let g = -c_bn * dt;
-        let paa = self.p.fixed_view::<3, 3>(0, 0).into_owned();
-        let pab = self.p.fixed_view::<3, 3>(0, 3).into_owned();
-        let pbb = self.p.fixed_view::<3, 3>(3, 3).into_owned();
-        let top = pab + g * pbb;
-        let mut new_paa = paa + g * pab.transpose() + top * g.transpose();
-        new_paa = (new_paa + new_paa.transpose()) * 0.5;
-        let qa = s.noise.gyro_noise * s.noise.gyro_noise * dt;
-        for i in 0..3 {
-            new_paa[(i, i)] += qa;
-        }
-        new_paa[(HEADING, HEADING)] = new_paa[(HEADING, HEADING)].min(MAX_HEADING_VAR);
-        self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
-        self.p.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
-        self.p.fixed_view_mut::<3, 3>(3, 0).copy_from(&top.transpose());
-        if s.noise.gyro_bias {
-            let qb = s.noise.bias_walk * s.noise.bias_walk * dt;
-            for i in 3..6 {
-                self.p[(i, i)] += qb;
-            }
-        }
+        self.p = propagate_covariance(&self.p, s, c_bn, dt);
         0
     }
 

@@ -38,6 +38,8 @@ pub mod eskf;
 // Designs its gain online like the Euler MPO (see `filter::euler`), hence `design`.
 #[cfg(feature = "design")]
 pub mod esmpo;
+#[cfg(feature = "alloc")]
+pub mod smoother;
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 
@@ -631,14 +633,6 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     }
 
     fn take_output(&mut self) -> Output {
-        let (q, c_bn) = if self.s.output_lead > 0.0 && self.life.initialised {
-            let q = propagate_quat(&self.q, &self.rate, self.s.output_lead);
-            (q, dcm_from_quat(&q))
-        } else {
-            (self.q, self.c_bn)
-        };
-        // Relative to the previous output's angles, which differ by one step: no atan2.
-        let e = euler_from_dcm_near(&c_bn, &mut self.out_reference);
         let mut f = core::mem::take(&mut self.flags);
         if !self.life.initialised {
             f |= flags::NOT_INITIALISED;
@@ -646,13 +640,30 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         if !self.life.heading_set {
             f |= flags::HEADING_UNINITIALISED;
         }
-        Output {
-            quat: [q.w, q.i, q.j, q.k],
-            euler: [e.roll, e.pitch, e.yaw],
-            gyro_bias: [self.bias[0], self.bias[1], self.bias[2]],
-            sigma: euler_sigma(&e, &c_bn, self.corr.covariance()),
-            flags: f,
-        }
+        let lead = if self.life.initialised { self.s.output_lead } else { 0.0 };
+        output_row(&self.q, &self.c_bn, &self.rate, lead, &self.bias, self.corr.covariance(), &mut self.out_reference, f)
+    }
+}
+
+/// The output row of the attitude `q` (`c_bn` its matrix), carried ahead by `lead` s at the
+/// rate `rate`, with the gyro bias `bias`, the error covariance `p` and the flags `f`; the Euler
+/// angles are taken relative to `reference`, the previous row's.
+#[allow(clippy::too_many_arguments)]
+fn output_row(q: &Quaternion<f64>, c_bn: &Matrix3<f64>, rate: &Vector3<f64>, lead: f64, bias: &Vector3<f64>, p: &Matrix6<f64>, reference: &mut EulerReference, f: u32) -> Output {
+    let (q, c_bn) = if lead > 0.0 {
+        let q = propagate_quat(q, rate, lead);
+        (q, dcm_from_quat(&q))
+    } else {
+        (*q, *c_bn)
+    };
+    // Relative to the previous output's angles, which differ by one step: no atan2.
+    let e = euler_from_dcm_near(&c_bn, reference);
+    Output {
+        quat: [q.w, q.i, q.j, q.k],
+        euler: [e.roll, e.pitch, e.yaw],
+        gyro_bias: [bias[0], bias[1], bias[2]],
+        sigma: euler_sigma(&e, &c_bn, p),
+        flags: f,
     }
 }
 
