@@ -328,7 +328,6 @@ impl EsCorrection for EsmpoCorrection {
     }
 
     fn heading(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
-        self.seen_dt[1] = dt;
         // The heading channel never corrects the tilt, so the tilt error it sees (`h_t · φ_t`)
         // is noise to it: its variance is added to the measurement's.
         let ht = Vector2::new(h[0], h[1]);
