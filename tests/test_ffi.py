@@ -131,3 +131,12 @@ def test_c_example_reports_a_bad_sample(replay: Path, tmp_path: Path) -> None:
     done = subprocess.run([str(replay), "ekf", "boat", "0", str(events), str(tmp_path / "out.csv")],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "unknown preset boat" in done.stderr
+
+
+def test_c_steering_calls_and_errors(replay: Path, tmp_path: Path) -> None:
+    """tests/c/steering.c: set heading, reset, state between kinds, refused samples and settings."""
+    exe = tmp_path / "steering"
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I", str(FFI / "include"),
+                    str(ROOT / "tests" / "c" / "steering.c"), str(LIB), "-lm", "-o", str(exe)], check=True, timeout=300)
+    done = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "all checks passed" in done.stdout, done.stdout + done.stderr
