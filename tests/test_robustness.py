@@ -19,7 +19,7 @@ NAMES = list(ESTIMATORS)
 
 #: Values of the wrong type for a setting (the right type is a float, bool, int or string).
 WRONG_TYPES = [("tilt_noise", "abc"), ("tilt_noise", None), ("tilt_noise", [1.0, 2.0]), ("gyro_bias", "yes"),
-               ("use_mag", 0), ("body_velocity", 3), ("gate_timeout", "x"), ("gate_recover", -3), ("terms", -1),
+               ("use_mag", 0), ("body_velocity", 3), ("gate_timeout", "x"), ("terms", -1),
                ("terms", 1.5)]
 
 

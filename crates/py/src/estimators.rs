@@ -369,7 +369,7 @@ settings_table!(
 
 settings_table!(
     EKF_NAMES, set_ekf, ekf_to_dict, EkfSettings,
-    [gate_recover, max_imu_gap],
+    [gate_timeout, max_imu_gap],
     |s: &mut EkfSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_noise(&mut s.noise, k, v)? || set_mag_gate(&mut s.mag_gate, k, v)? { Ok(true) } else { set_aiding(&mut s.aiding, k, v) }
     },

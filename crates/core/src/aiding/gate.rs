@@ -1,5 +1,7 @@
-//! Innovation gates: a chi-square test of one measurement channel that stops rejecting after a
-//! while, so that a filter that has drifted cannot lock itself out.
+//! The innovation gate of every measurement channel of every estimator: a chi-square test that
+//! stops rejecting after a time, so that a filter that has drifted cannot lock itself out. The
+//! time is in seconds, not a count of samples, so that a channel recovers after the same time
+//! whatever its rate (a 1 Hz course and a 100 Hz accelerometer alike).
 
 /// Chi-square gate of one measurement channel that stops rejecting after `timeout` s of
 /// consecutive rejections.
@@ -25,26 +27,6 @@ impl TimeoutGate {
     }
 }
 
-/// Chi-square gate of one measurement channel that stops rejecting after `recover` consecutive
-/// rejections.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct CountGate {
-    rejected: u32,
-}
-
-impl CountGate {
-    /// Whether a squared Mahalanobis distance `m2` passes; counts rejections.
-    pub fn pass(&mut self, m2: f64, sigma: f64, recover: u32) -> bool {
-        if sigma <= 0.0 || m2 <= sigma * sigma || self.rejected >= recover {
-            self.rejected = 0;
-            true
-        } else {
-            self.rejected += 1;
-            false
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -56,5 +38,31 @@ mod tests {
         assert!(!g.pass(0.5, 100.0, 3.0, 1.0));
         assert!(g.pass(1.5, 100.0, 3.0, 1.0));
         assert!(g.pass(1.6, 100.0, 0.0, 1.0));
+    }
+
+    #[test]
+    fn gate_recovery_is_a_time_whatever_the_rate() {
+        // A channel rejected for good: at 1 Hz and at 100 Hz it is let through after the same
+        // 2 s, then rejected again for the next 2 s.
+        for rate in [1.0, 100.0] {
+            let mut g = TimeoutGate::default();
+            let passed: Vec<f64> = (0..(10.0 * rate) as usize)
+                .map(|k| k as f64 / rate)
+                .filter(|&t| g.pass(t, 1e6, 5.0, 2.0))
+                .collect();
+            assert!(passed.len() >= 3, "rate {rate}: {passed:?}");
+            // The first rejection starts the clock; the next sample after the pass starts it again.
+            assert!((passed[0] - 2.0).abs() <= 1.0 / rate + 1e-9, "rate {rate}: {passed:?}");
+            for w in passed.windows(2) {
+                assert!((w[1] - w[0] - 2.0 - 1.0 / rate).abs() <= 1.0 / rate + 1e-9, "rate {rate}: {passed:?}");
+            }
+        }
+        // An innovation within the gate always passes and ends a rejected run.
+        let mut g = TimeoutGate::default();
+        assert!(!g.pass(0.0, 30.0, 5.0, 2.0));
+        assert!(g.pass(1.0, 24.0, 5.0, 2.0));
+        assert!(!g.pass(2.5, 30.0, 5.0, 2.0));
+        assert!(!g.pass(4.0, 30.0, 5.0, 2.0));
+        assert!(g.pass(4.5, 30.0, 5.0, 2.0));
     }
 }

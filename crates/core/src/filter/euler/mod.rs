@@ -21,7 +21,7 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 use crate::aiding::heading_sources::HeadingSources;
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
-use crate::aiding::gate::CountGate;
+use crate::aiding::gate::TimeoutGate;
 use crate::driver::{Estimator, Output};
 use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
@@ -39,9 +39,9 @@ use crate::model::noise::NoiseSettings;
 pub struct FilterSettings {
     pub aiding: AidingSettings,
     pub noise: NoiseSettings,
-    /// After this many consecutive rejections of one measurement it is accepted again, so a
-    /// filter that has drifted away cannot lock itself out for good.
-    pub gate_recover: u32,
+    /// A channel rejected by the gate for this long, s, is accepted again, so that a filter that
+    /// has drifted away cannot lock itself out for good.
+    pub gate_timeout: f64,
     /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
     /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
     /// default (`mag_rejection` false): a raw field's norm varies by tens of percent as the
@@ -58,7 +58,7 @@ impl Default for FilterSettings {
         Self {
             aiding: AidingSettings::default(),
             noise: NoiseSettings::default(),
-            gate_recover: 200,
+            gate_timeout: 2.0,
             mag_gate: DisturbanceSettings { mag_rejection: false, ..Default::default() },
             max_imu_gap: 1.0,
         }
@@ -71,7 +71,10 @@ impl FilterSettings {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
         self.noise.validate()?;
-        crate::ranges::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
+        crate::ranges::check_ranges(
+            &[(self.max_imu_gap, "max_imu_gap must be positive (s)")],
+            &[(self.gate_timeout, "gate_timeout must be non-negative (s)")],
+        )
     }
 }
 
@@ -147,7 +150,7 @@ pub struct EulerFilter<C: Correction> {
     sources: HeadingSources,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
-    gates: [CountGate; 4],
+    gates: [TimeoutGate; 4],
     intervals: [Interval; 3],
     flags: u32,
     /// Sines and cosines of the attitude, brought up to date where they are needed.
@@ -167,7 +170,7 @@ impl<C: Correction> EulerFilter<C> {
             mag_monitor: MagMonitor::default(),
             sources: HeadingSources::new(settings.aiding.heading_sources, settings.aiding.heading_correction, settings.aiding.declination),
             rate: Vector3::zeros(),
-            gates: [CountGate::default(); 4],
+            gates: [TimeoutGate::default(); 4],
             intervals: [Interval::new(0.01), Interval::new(0.01), Interval::new(1.0)],
             flags: 0,
             trig: EulerTrig::new(&Euler::default()),
@@ -231,9 +234,9 @@ impl<C: Correction> EulerFilter<C> {
     }
 
     /// Gated direct measurement of state `i`.
-    fn measure(&mut self, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
+    fn measure(&mut self, t: f64, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
         let s = self.corr.covariance()[(i, i)] + r;
-        if !self.gates[gate].pass(nu * nu / s, self.s.noise.gate_sigma, self.s.gate_recover) {
+        if !self.gates[gate].pass(t, nu * nu / s, self.s.noise.gate_sigma, self.s.gate_timeout) {
             self.corr.withheld(i, dt_meas);
             return false;
         }
@@ -245,7 +248,7 @@ impl<C: Correction> EulerFilter<C> {
     /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] M δe`, where `M` maps Euler-angle
     /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
     /// axis `Rz e2`, and `e3`).
-    fn measure_velocity_delta(&mut self, d: &VelocityDelta) -> bool {
+    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
         let (pitch, yaw) = (self.trig().pitch(), self.trig.yaw());
         let (st, ct) = (pitch.sin, pitch.cos);
         let (sp, cp) = (yaw.sin, yaw.cos);
@@ -257,7 +260,7 @@ impl<C: Correction> EulerFilter<C> {
         let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
         let Some(s_inv) = sm.try_inverse() else { return false };
         let m2 = (d.nu.transpose() * s_inv * d.nu)[0];
-        if !self.gates[GPS_ACCEL].pass(m2, self.s.noise.gate_sigma, self.s.gate_recover) {
+        if !self.gates[GPS_ACCEL].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
         match self.corr.vector(&self.s, &h, &d.nu, r, d.dt) {
@@ -311,7 +314,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 let nu_p = tilt.pitch - self.x[1];
                 let p = self.corr.covariance();
                 let m2 = nu_r * nu_r / (p[(0, 0)] + r) + nu_p * nu_p / (p[(1, 1)] + r);
-                if self.gates[TILT].pass(m2, self.s.noise.gate_sigma, self.s.gate_recover) {
+                if self.gates[TILT].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
                     let dx = self.corr.scalar(&self.s, 0, nu_r, r, dt_tilt);
                     self.apply(&dx);
                     let nu_p = tilt.pitch - self.x[1];
@@ -377,7 +380,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         let r = self.s.noise.heading_noise * self.s.noise.heading_noise;
-        if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
+        if self.measure(t, 2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
             self.flags |= flags::MAG_USED;
         } else {
             self.flags |= flags::MAG_GATED;
@@ -407,7 +410,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         if let Some(d) = gm.velocity_delta {
-            if self.measure_velocity_delta(&d) {
+            if self.measure_velocity_delta(t, &d) {
                 self.flags |= flags::GPS_ACCEL_USED;
             } else {
                 self.flags |= flags::GPS_ACCEL_GATED;
@@ -423,7 +426,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 self.set_heading(c.yaw);
                 self.flags |= flags::MAG_INCONSISTENT;
             }
-            if self.measure(2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
+            if self.measure(t, 2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
                 self.flags |= flags::COURSE_USED;
             } else {
                 self.flags |= flags::COURSE_GATED;
