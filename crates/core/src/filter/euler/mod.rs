@@ -25,7 +25,7 @@ use crate::aiding::gate::TimeoutGate;
 use crate::driver::{Estimator, Output};
 use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
-use crate::math::fmath::sqrt;
+use crate::math::fmath::{fabs, sqrt};
 use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::math::rotation::euler_from_quat_near;
 use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
@@ -401,7 +401,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         if !self.life.heading_set && !self.s.aiding.use_mag {
             // Without a magnetometer the course starts the heading: exactly for a car, within the
             // crab angle for an aircraft, whose GPS acceleration updates then refine it.
-            if let Some(c) = self.aiding.latest_course(t) {
+            if let Some(c) = self.aiding.latest_course(t).filter(|_| fabs(self.trig().dcm()[(2, 0)]) < 0.95) {
                 self.set_heading(c);
                 if !self.s.aiding.gps_course_is_heading {
                     self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
@@ -416,7 +416,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 self.flags |= flags::GPS_ACCEL_GATED;
             }
         }
-        if let Some(c) = gm.course {
+        // The body x axis must have a heading: not when it points (nearly) straight up or down.
+        if let Some(c) = gm.course.filter(|_| fabs(self.trig().dcm()[(2, 0)]) < 0.95) {
             let sd = self.s.noise.course_noise / c.speed;
             let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]);
             if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
@@ -425,6 +426,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 // keep the course out.
                 self.set_heading(c.yaw);
                 self.flags |= flags::MAG_INCONSISTENT;
+                return;
             }
             if self.measure(t, 2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
                 self.flags |= flags::COURSE_USED;
