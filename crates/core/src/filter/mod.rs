@@ -3,5 +3,6 @@
 
 pub mod kalman;
 pub mod lifecycle;
+pub mod gps_update;
 pub mod euler;
 pub mod error_state;

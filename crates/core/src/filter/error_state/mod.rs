@@ -39,11 +39,12 @@ pub mod esmpo;
 
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 
-use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
+use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
 use crate::aiding::gate::TimeoutGate;
 use crate::aiding::heading_sources::HeadingSources;
 use crate::driver::{Estimator, Output};
+use crate::filter::gps_update::{update_gps, GpsAided};
 use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
 use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
@@ -405,7 +406,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] φ`.
-    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+    fn velocity_delta_update(&mut self, t: f64, d: &VelocityDelta) -> bool {
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n)));
         let sv = self.s.noise.course_noise / d.dt;
@@ -435,6 +436,47 @@ fn interval(t: f64, last: f64, fallback: f64) -> f64 {
         d
     } else {
         fallback
+    }
+}
+
+impl<C: EsCorrection> GpsAided for ErrorStateFilter<C> {
+    fn aiding(&mut self) -> &mut Aiding {
+        &mut self.aiding
+    }
+    fn lifecycle(&self) -> &Lifecycle {
+        &self.life
+    }
+    fn heading_sources(&mut self) -> &mut HeadingSources {
+        &mut self.sources
+    }
+    fn add_flags(&mut self, f: u32) {
+        self.flags |= f;
+    }
+    fn attitude(&mut self) -> Matrix3<f64> {
+        self.c_bn
+    }
+    fn heading(&mut self) -> f64 {
+        heading_of(&self.c_bn)
+    }
+    fn gps_interval(&mut self, t: f64) -> f64 {
+        let dt = interval(t, self.t_gps, 1.0);
+        self.t_gps = t;
+        dt
+    }
+    fn set_heading_to(&mut self, yaw: f64) {
+        self.set_heading(wrap_pi(yaw - heading_of(&self.c_bn)));
+    }
+    fn reset_heading_variance(&mut self, var: f64) {
+        self.corr.reset_heading(var);
+    }
+    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+        self.velocity_delta_update(t, d)
+    }
+    fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
+        self.measure_heading(t, nu, r, dt, COURSE_GATE)
+    }
+    fn course_noise(&self) -> f64 {
+        self.s.noise.course_noise
     }
 }
 
@@ -562,47 +604,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
     }
 
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        let gm = self.aiding.on_gps(t, vel_ned, &self.c_bn.transpose());
-        if gm.rejected {
-            self.flags |= flags::GPS_REJECTED;
-            return;
-        }
-        if !self.life.initialised {
-            return;
-        }
-        let dt = interval(t, self.t_gps, 1.0);
-        self.t_gps = t;
-        if !self.life.heading_set && !self.s.aiding.use_mag {
-            // Without a magnetometer the course starts the heading: exactly for a car, within the
-            // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting
-            // for a course that is a heading would leave an aircraft without heading (and without
-            // any GPS update) for the whole flight.
-            if let Some(c) = self.aiding.latest_course(t).filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
-                self.set_heading(wrap_pi(c - heading_of(&self.c_bn)));
-                if !self.s.aiding.gps_course_is_heading {
-                    self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
-                }
-            }
-            return;
-        }
-        if let Some(d) = gm.velocity_delta {
-            self.flags |= if self.measure_velocity_delta(t, &d) { flags::GPS_ACCEL_USED } else { flags::GPS_ACCEL_GATED };
-        }
-        // The body x axis must have a heading: not when it points (nearly) straight up or down.
-        if let Some(c) = gm.course.filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
-            let sd = self.s.noise.course_noise / c.speed;
-            let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
-            let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, heading_of(&self.c_bn));
-            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
-                // The heading came from a magnetometer the course now refutes (or, after a
-                // restart, from none): start it afresh from the course rather than let the gate
-                // keep the course out.
-                self.set_heading(nu);
-                self.flags |= flags::MAG_INCONSISTENT;
-                return;
-            }
-            self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };
-        }
+        update_gps(self, t, vel_ned);
     }
 
     fn take_output(&mut self) -> Output {

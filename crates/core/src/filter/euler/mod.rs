@@ -19,13 +19,14 @@ pub mod mpo;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::heading_sources::HeadingSources;
-use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
+use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::TimeoutGate;
 use crate::driver::{Estimator, Output};
+use crate::filter::gps_update::{update_gps, GpsAided};
 use crate::filter::lifecycle::{initial_covariance, Lifecycle};
 use crate::flags;
-use crate::math::fmath::{fabs, sqrt};
+use crate::math::fmath::sqrt;
 use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::math::rotation::euler_from_quat_near;
 use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
@@ -248,7 +249,7 @@ impl<C: Correction> EulerFilter<C> {
     /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] M δe`, where `M` maps Euler-angle
     /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
     /// axis `Rz e2`, and `e3`).
-    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+    fn velocity_delta_update(&mut self, t: f64, d: &VelocityDelta) -> bool {
         let (pitch, yaw) = (self.trig().pitch(), self.trig.yaw());
         let (st, ct) = (pitch.sin, pitch.cos);
         let (sp, cp) = (yaw.sin, yaw.cos);
@@ -270,6 +271,45 @@ impl<C: Correction> EulerFilter<C> {
             }
             None => false,
         }
+    }
+}
+
+impl<C: Correction> GpsAided for EulerFilter<C> {
+    fn aiding(&mut self) -> &mut Aiding {
+        &mut self.aiding
+    }
+    fn lifecycle(&self) -> &Lifecycle {
+        &self.life
+    }
+    fn heading_sources(&mut self) -> &mut HeadingSources {
+        &mut self.sources
+    }
+    fn add_flags(&mut self, f: u32) {
+        self.flags |= f;
+    }
+    fn attitude(&mut self) -> Matrix3<f64> {
+        self.trig().dcm()
+    }
+    fn heading(&mut self) -> f64 {
+        self.x[2]
+    }
+    fn gps_interval(&mut self, t: f64) -> f64 {
+        self.intervals[COURSE].tick(t)
+    }
+    fn set_heading_to(&mut self, yaw: f64) {
+        self.set_heading(yaw);
+    }
+    fn reset_heading_variance(&mut self, var: f64) {
+        self.corr.reset_heading(var);
+    }
+    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+        self.velocity_delta_update(t, d)
+    }
+    fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
+        self.measure(t, 2, nu, r, dt, COURSE)
+    }
+    fn course_noise(&self) -> f64 {
+        self.s.noise.course_noise
     }
 }
 
@@ -388,52 +428,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
     }
 
     fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        let c_nb = self.trig().dcm().transpose();
-        let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
-        if gm.rejected {
-            self.flags |= flags::GPS_REJECTED;
-            return;
-        }
-        if !self.life.initialised {
-            return;
-        }
-        let dt_gps = self.intervals[COURSE].tick(t);
-        if !self.life.heading_set && !self.s.aiding.use_mag {
-            // Without a magnetometer the course starts the heading: exactly for a car, within the
-            // crab angle for an aircraft, whose GPS acceleration updates then refine it.
-            if let Some(c) = self.aiding.latest_course(t).filter(|_| fabs(self.trig().dcm()[(2, 0)]) < 0.95) {
-                self.set_heading(c);
-                if !self.s.aiding.gps_course_is_heading {
-                    self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
-                }
-            }
-            return;
-        }
-        if let Some(d) = gm.velocity_delta {
-            if self.measure_velocity_delta(t, &d) {
-                self.flags |= flags::GPS_ACCEL_USED;
-            } else {
-                self.flags |= flags::GPS_ACCEL_GATED;
-            }
-        }
-        // The body x axis must have a heading: not when it points (nearly) straight up or down.
-        if let Some(c) = gm.course.filter(|_| fabs(self.trig().dcm()[(2, 0)]) < 0.95) {
-            let sd = self.s.noise.course_noise / c.speed;
-            let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]);
-            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
-                // The heading came from a magnetometer the course now refutes (or, after a
-                // restart, from none): start it afresh from the course rather than let the gate
-                // keep the course out.
-                self.set_heading(c.yaw);
-                self.flags |= flags::MAG_INCONSISTENT;
-                return;
-            }
-            if self.measure(t, 2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
-                self.flags |= flags::COURSE_USED;
-            } else {
-                self.flags |= flags::COURSE_GATED;
-            }
-        }
+        update_gps(self, t, vel_ned);
     }
 
     fn take_output(&mut self) -> Output {
