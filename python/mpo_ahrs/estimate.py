@@ -50,7 +50,11 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
       the MPO's ``q_scale`` per vehicle; a log's ``gps_course_is_heading`` overrides the preset's;
     * a magnetometer the reader flags as uncalibrated (``mag_calibrated`` false) is not used;
     * the declination (degrees east in ``meta["declination_deg"]``) turns magnetic heading
-      into true heading.
+      into true heading;
+    * a position-only receiver (``meta["gps_position_only"]``, set by the readers and the
+      simulator) has its velocity derived from the positions inside the core
+      (``gps_velocity_from_positions``), and a known GPS latency (``meta["gps_latency_s"]``) is
+      handled by comparing each fix with the estimate at its time of validity (``gps_latency``).
     """
     s: dict[str, Any] = _preset(meta, estimator)
     s["gps_course_is_heading"] = bool(meta.get("gps_course_is_heading", s["gps_course_is_heading"]))
@@ -60,6 +64,10 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
         # A reader that found the magnetometer uncalibrated (UMN Thor): heading then comes from
         # GPS, as in the onboard GPS/INS, unless the user passes a calibration.
         s["use_mag"] = False
+    if meta.get("gps_position_only"):
+        s["gps_velocity_from_positions"] = True
+    if float(meta.get("gps_latency_s") or 0.0) > 0.0:
+        s["gps_latency"] = float(meta["gps_latency_s"])
     return s
 
 

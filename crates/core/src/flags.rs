@@ -50,5 +50,6 @@ pub const IMU_GAP: u32 = 1 << 17;
 /// `mag_course_max_rms` and was not used: the heading comes from the course and the gyro.
 pub const MAG_INCONSISTENT: u32 = 1 << 18;
 /// A GPS fix was a glitch (its velocity change disagreed with the accelerometer by more than
-/// `gps_max_accel_mismatch`) and was not used.
+/// `gps_max_accel_mismatch`; for a position-only receiver, a position step no vehicle can make)
+/// and was not used.
 pub const GPS_REJECTED: u32 = 1 << 19;

@@ -344,6 +344,8 @@ def _convert(kind: str, plan: _Plan, t: np.ndarray, block: np.ndarray, meta: dic
 
         vel = velocity_from_positions(t, pos)
         meta["gps_velocity"] = "derived from the positions (central differences)"
+        # The estimators then derive their own velocity, with its noise (gps_velocity_from_positions).
+        meta["gps_position_only"] = True
     return np.hstack([pos, vel])
 
 

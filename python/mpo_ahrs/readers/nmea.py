@@ -145,5 +145,7 @@ def read_nmea(path: str | Path, *, max_bad_fraction: float = 0.01) -> SensorLog:
                                     f"velocity derived from the positions (central differences)")
         if not given.any():
             log.meta["vel_d"] = "derived from the GGA altitudes"
+            # The estimators then derive their own velocity, with its noise (gps_velocity_from_positions).
+            log.meta["gps_position_only"] = True
     add_stream(log, "gps", t, np.hstack([fix[:, :3], vel]), p, "RMC/GGA/VTG fixes")
     return log

@@ -3,12 +3,13 @@
 //! calibrated true heading, and GPS course. Shared by the EKF and the MPO so that they see the
 //! same measurements and differ only in how they weigh them.
 
+use super::gate::TimeoutGate;
 use super::heading_sources::HeadingSourceSettings;
 use nalgebra::{Matrix3, Vector3};
 
-use crate::math::fmath::{cos, fabs, sin, sqrt};
+use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
 use crate::model::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
-use crate::math::rotation::{wrap_2pi, EulerTrig, SinCos};
+use crate::math::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
 
 /// How the body-frame velocity used for acceleration compensation is formed from GPS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,8 +67,22 @@ pub struct AidingSettings {
     /// Norms, so that the test does not depend on the attitude estimate it protects.
     pub gps_max_accel_mismatch: f64,
     /// After fixes have been rejected for this long, s, the next one starts afresh: the rejected
-    /// run may have been the truth and the accepted fix before it the glitch.
+    /// run may have been the truth and the accepted fix before it the glitch. Also the time after
+    /// which the GPS along-track acceleration, set aside for disagreeing with the accelerometer,
+    /// is used again.
     pub gps_glitch_recover: f64,
+    /// Each fix describes the vehicle this long before its timestamp, s (the receiver's latency):
+    /// the fix is compared with the estimate at its time of validity (the course with the heading
+    /// then, the velocity change with the accelerometer over the same instants).
+    pub gps_latency: f64,
+    /// The receiver reports positions only (NMEA GGA): the velocity columns are ignored and the
+    /// velocity is derived from successive positions, `(p_k − p_{k−1}) / Δt`, valid at the middle
+    /// of the interval, its noise `√2 gps_position_noise / Δt`; its vertical part is not used.
+    pub gps_velocity_from_positions: bool,
+    /// Fix-to-fix (white) horizontal position noise of a position-only receiver, m: sets the
+    /// weight of the velocity derived from positions (course and GPS acceleration) and of the
+    /// levelling it compensates.
+    pub gps_position_noise: f64,
     /// Whether to believe the magnetometer against the GPS course, and its online calibration.
     pub heading_sources: HeadingSourceSettings,
 }
@@ -90,6 +105,9 @@ impl Default for AidingSettings {
             accel_when_gps: true,
             gps_max_accel_mismatch: 5.0,
             gps_glitch_recover: 3.0,
+            gps_latency: 0.0,
+            gps_velocity_from_positions: false,
+            gps_position_noise: 1.0,
             heading_sources: HeadingSourceSettings::default(),
         }
     }
@@ -114,6 +132,8 @@ impl AidingSettings {
             (self.gps_min_speed, "gps_min_speed must be finite (m/s)"),
             (self.gps_max_accel_mismatch, "gps_max_accel_mismatch must be finite (m/s^2)"),
             (self.gps_glitch_recover, "gps_glitch_recover must be finite (s)"),
+            (self.gps_latency, "gps_latency must be finite (s)"),
+            (self.gps_position_noise, "gps_position_noise must be finite (m)"),
         ];
         if let Some(&(_, msg)) = finite.iter().find(|(v, _)| !v.is_finite()) {
             return Err(msg);
@@ -137,6 +157,12 @@ impl AidingSettings {
         if self.gps_max_accel_mismatch < 0.0 || self.gps_glitch_recover < 0.0 {
             return Err("gps_max_accel_mismatch (m/s^2) and gps_glitch_recover (s) must be non-negative");
         }
+        if self.gps_latency < 0.0 || self.gps_latency >= self.gps_timeout {
+            return Err("gps_latency must be non-negative and below gps_timeout (s)");
+        }
+        if self.gps_position_noise <= 0.0 {
+            return Err("gps_position_noise must be positive (m)");
+        }
         Ok(())
     }
 }
@@ -157,6 +183,9 @@ pub struct Tilt {
 pub struct Course {
     pub yaw: f64,
     pub speed: f64,
+    /// Noise of the velocity it comes from, m/s, when derived from positions; `None` for the
+    /// receiver's velocity (the filters' `course_noise`).
+    pub velocity_sigma: Option<f64>,
 }
 
 /// The GPS-derived state needed between fixes.
@@ -174,6 +203,10 @@ struct Fix {
     mean_g: f64,
     /// Whether the interval means exist (false at the first fix and after a GPS gap).
     has_window: bool,
+    /// Noise of a velocity derived from positions, m/s (`None`: the receiver's).
+    derived_sigma: Option<f64>,
+    /// Variance of `along_track` from derived speeds, (m/s^2)^2 (0 for the receiver's).
+    along_var: f64,
 }
 
 /// Sums over the current GPS interval, for the interval means of [`Fix`].
@@ -202,6 +235,134 @@ pub struct VelocityDelta {
     pub f_mean_n: Vector3<f64>,
     /// Interval length, s.
     pub dt: f64,
+    /// Variance of each row's GPS part, m^2/s^4, when the velocities are derived from positions;
+    /// `None` for the receiver's velocity (`2 (course_noise / dt)^2`).
+    pub derived_var: Option<f64>,
+    /// The weight of the vertical row, by which its residual is scaled and its row of the
+    /// measurement matrix is to be: 1 for the receiver's velocity, 1/2 for velocities derived
+    /// from positions, whose altitudes jitter twice as much as their horizontal positions (the
+    /// row then carries four times the variance of the others).
+    pub vertical_weight: f64,
+}
+
+impl VelocityDelta {
+    /// The variance of each row, m^2/s^4, given the receiver's velocity noise `course_noise`
+    /// (m/s) and the extra `accel_meas_noise` (m/s^2).
+    pub fn variance(&self, course_noise: f64, accel_meas_noise: f64) -> f64 {
+        let gps = match self.derived_var {
+            Some(v) => v,
+            None => {
+                let sv = course_noise / self.dt;
+                2.0 * sv * sv
+            }
+        };
+        gps + accel_meas_noise * accel_meas_noise
+    }
+}
+
+/// A velocity derived from positions ([`Aiding::derive_velocity`]).
+enum Derived {
+    /// Fewer than three positions since the start or the last restart.
+    NotYet,
+    /// The position stepped as no vehicle can.
+    Jump,
+    /// The velocity (m/s, NED), its time of validity (s) and noise (m/s).
+    Velocity(Vector3<f64>, f64, f64),
+}
+
+/// Entries of the history kept for the fixes valid before their stamps (6 KB).
+const HISTORY: usize = 128;
+
+/// The estimate at one past instant, for a fix valid then.
+#[derive(Clone, Copy, Debug, Default)]
+struct Past {
+    t: f64,
+    /// Running sums, since the start, of the specific force in NED and of the samples summed.
+    sum_f_n: Vector3<f64>,
+    n: u64,
+    /// Heading of the body x axis, rad.
+    heading: f64,
+}
+
+/// A fixed-size ring of [`Past`] entries, one at most every `span / (HISTORY − 16)` s
+/// ([`Aiding::history_span`]): no allocation, whatever the IMU rate.
+#[derive(Clone, Copy, Debug)]
+struct History {
+    at: [Past; HISTORY],
+    next: usize,
+    len: usize,
+    sum_f_n: Vector3<f64>,
+    n: u64,
+}
+
+impl Default for History {
+    fn default() -> Self {
+        Self { at: [Past::default(); HISTORY], next: 0, len: 0, sum_f_n: Vector3::zeros(), n: 0 }
+    }
+}
+
+impl History {
+    fn latest(&self) -> Option<&Past> {
+        (self.len > 0).then(|| &self.at[(self.next + HISTORY - 1) % HISTORY])
+    }
+
+    fn push(&mut self, t: f64, f_n: Option<Vector3<f64>>, heading: f64, spacing: f64) {
+        if let Some(f) = f_n {
+            self.sum_f_n += f;
+            self.n += 1;
+        }
+        if self.latest().is_some_and(|p| t - p.t < spacing) {
+            // Too close to the last entry: update it, so the newest sums are always there.
+            let i = (self.next + HISTORY - 1) % HISTORY;
+            self.at[i] = Past { t: self.at[i].t, sum_f_n: self.sum_f_n, n: self.n, heading };
+            return;
+        }
+        self.at[self.next] = Past { t, sum_f_n: self.sum_f_n, n: self.n, heading };
+        self.next = (self.next + 1) % HISTORY;
+        self.len = (self.len + 1).min(HISTORY);
+    }
+
+    /// The newest entry at or before `t` (the oldest kept if none is that old).
+    fn at_or_before(&self, t: f64) -> Option<&Past> {
+        let mut found = None;
+        for k in 1..=self.len {
+            let p = &self.at[(self.next + HISTORY - k) % HISTORY];
+            found = Some(p);
+            if p.t <= t {
+                break;
+            }
+        }
+        found
+    }
+
+    /// The mean specific force in NED over `(t0, t1]`, if samples were summed then.
+    fn mean_between(&self, t0: f64, t1: f64) -> Option<Vector3<f64>> {
+        let (a, b) = (self.at_or_before(t0)?, self.at_or_before(t1)?);
+        (b.n > a.n).then(|| (b.sum_f_n - a.sum_f_n) / (b.n - a.n) as f64)
+    }
+
+    /// The sums over `(t − lag, t]` with `t` the newest entry: what the accelerometer measured in
+    /// the last `lag` s.
+    fn tail(&self, lag: f64) -> (Vector3<f64>, u64) {
+        match (self.latest(), self.latest().and_then(|p| self.at_or_before(p.t - lag))) {
+            (Some(now), Some(then)) => (now.sum_f_n - then.sum_f_n, now.n - then.n),
+            _ => (Vector3::zeros(), 0),
+        }
+    }
+}
+
+/// The NED displacement (m) from `a` to `b` (latitude, longitude in degrees, altitude in m), on
+/// the WGS-84 ellipsoid's radii of curvature at `a`: exact to a few millimetres over the metres
+/// between two fixes.
+pub fn ned_displacement(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
+    const A: f64 = 6_378_137.0;
+    const E2: f64 = 6.694_379_990_14e-3;
+    let deg = core::f64::consts::PI / 180.0;
+    let s = sin(a[0] * deg);
+    let w = sqrt(1.0 - E2 * s * s);
+    let (r_lat, r_lon) = (A * (1.0 - E2) / (w * w * w) + a[2], (A / w + a[2]) * cos(a[0] * deg));
+    let dlon = wrap_pi((b[1] - a[1]) * deg);
+    Vector3::new((b[0] - a[0]) * deg * r_lat, dlon * r_lon, a[2] - b[2])
 }
 
 /// What a GPS fix yields for the estimators.
@@ -209,7 +370,8 @@ pub struct VelocityDelta {
 pub struct GpsMeasurements {
     pub course: Option<Course>,
     pub velocity_delta: Option<VelocityDelta>,
-    /// The fix was a glitch (`gps_max_accel_mismatch`) and was not used.
+    /// The fix was a glitch (`gps_max_accel_mismatch`; for a position-only receiver also a
+    /// position step no vehicle makes) and was not used.
     pub rejected: bool,
 }
 
@@ -221,15 +383,36 @@ pub struct Aiding {
     last_vel: Option<(f64, Vector3<f64>)>,
     /// Time of the first fix of the current run of rejected ones.
     rejected_since: Option<f64>,
+    /// The estimate's recent past, for fixes valid before their timestamp (`gps_latency`).
+    history: History,
+    /// The accelerometer's sums over the latency before the last accepted fix's timestamp.
+    tail: (Vector3<f64>, u64),
+    /// The last two fixes' times of validity and positions (the newest second), for velocities
+    /// derived from positions, and how many of them there are since the last restart.
+    positions: [(f64, Vector3<f64>); 2],
+    n_positions: usize,
+    /// The GPS along-track acceleration against the accelerometer's.
+    along_gate: TimeoutGate,
 }
 
 impl Aiding {
     pub fn new(settings: AidingSettings) -> Self {
-        Self { settings, fix: None, window: Window::default(), last_vel: None, rejected_since: None }
+        Self {
+            settings,
+            fix: None,
+            window: Window::default(),
+            last_vel: None,
+            rejected_since: None,
+            history: History::default(),
+            tail: (Vector3::zeros(), 0),
+            positions: [(0.0, Vector3::zeros()); 2],
+            n_positions: 0,
+            along_gate: TimeoutGate::default(),
+        }
     }
 
     pub fn has_gps(&self) -> bool {
-        self.last_vel.is_some()
+        self.last_vel.is_some() || self.n_positions > 0
     }
 
     /// Whether a GPS fix recent enough to aid at time `t` exists.
@@ -237,27 +420,125 @@ impl Aiding {
         self.fix.is_some_and(|f| t >= f.t && t - f.t <= self.settings.gps_timeout)
     }
 
-    /// Adds one accelerometer sample, rotated into NED by the current estimate `c_bn`, to the
-    /// interval mean of the GPS acceleration measurement.
+    /// Whether [`record`](Self::record) wants the IMU samples (and so the attitude) now.
     #[inline]
-    pub fn accumulate(&mut self, f: &Vector3<f64>, c_bn: &Matrix3<f64>) {
-        if self.settings.gps_accel_update {
-            self.window.sum_f_n += c_bn * f;
+    pub fn wants_record(&self) -> bool {
+        (self.settings.gps_accel_update && self.has_gps()) || self.history_span() > 0.0
+    }
+
+    /// Records one accelerometer sample `f` at `t` with the current estimate `c_bn`: rotated into
+    /// NED, it is added to the interval mean of the GPS acceleration measurement, and with a
+    /// latency the estimate is kept for the fixes valid before their timestamps.
+    #[inline]
+    pub fn record(&mut self, t: f64, f: &Vector3<f64>, c_bn: &Matrix3<f64>) {
+        let summed = self.settings.gps_accel_update && self.has_gps();
+        let f_n = summed.then(|| c_bn * f);
+        if let Some(f_n) = f_n {
+            self.window.sum_f_n += f_n;
             self.window.n_f_n += 1;
+        }
+        let span = self.history_span();
+        if span > 0.0 {
+            let heading = atan2(c_bn[(1, 0)], c_bn[(0, 0)]);
+            self.history.push(t, f_n, heading, span / (HISTORY - 16) as f64);
         }
     }
 
-    /// Records a GPS fix at time `t` (s) with NED velocity (m/s); `c_nb` is the current estimate
-    /// of `C_n^b`. Returns the course (when the course is a heading and valid) and the GPS
-    /// acceleration measurement (when the previous fix is recent and the interval has samples).
-    pub fn on_gps(&mut self, t: f64, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> GpsMeasurements {
+    /// How far back the history must reach, s: the latency, and for a velocity derived from
+    /// positions the two fix intervals (each up to the timeout) its position test spans; 0 when
+    /// every fix is valid at its stamp.
+    fn history_span(&self) -> f64 {
+        let derived = if self.settings.gps_velocity_from_positions { 2.0 * self.settings.gps_timeout } else { 0.0 };
+        self.settings.gps_latency + derived
+    }
+
+    /// The heading change of the estimate since `t` (rad), from the history.
+    fn heading_change_since(&self, t: f64) -> f64 {
+        match (self.history.latest(), self.history.at_or_before(t)) {
+            (Some(now), Some(then)) => wrap_pi(now.heading - then.heading),
+            _ => 0.0,
+        }
+    }
+
+    /// The velocity of a position-only receiver from its position `lla` valid at `t` (s) and the
+    /// two before: the central difference `(p_k − p_{k−2}) / (t_k − t_{k−2})`, the chord of a
+    /// constant-rate turn and so parallel to the velocity at the middle fix, valid then, its
+    /// horizontal noise `√2 σ / (t_k − t_{k−2})` (half that of `(p_k − p_{k−1}) / Δt`).
+    ///
+    /// Before that, the position step is tested: the second difference of the positions, an
+    /// acceleration over the two intervals, must agree in norm with the accelerometer's over the
+    /// same span within `gps_max_accel_mismatch` (its vertical part taken from the accelerometer,
+    /// altitudes being too noisy). A step no vehicle can make (a multipath jump) is rejected and
+    /// the derivation starts again from the new position, so that the fixes after a lasting jump
+    /// are differenced among themselves and a single outlier is never differenced at all.
+    fn derive_velocity(&mut self, t: f64, lla: &Vector3<f64>) -> Derived {
+        let timeout = self.settings.gps_timeout;
+        if self.n_positions > 0 && !(t - self.positions[1].0 > 0.0 && t - self.positions[1].0 <= timeout) {
+            self.n_positions = 0;
+        }
+        if self.n_positions < 2 {
+            self.positions = [self.positions[1], (t, *lla)];
+            self.n_positions += 1;
+            return Derived::NotYet;
+        }
+        let [(t0, p0), (t1, p1)] = self.positions;
+        let (d1, d2) = (t1 - t0, t - t1);
+        let (s1, s2) = (ned_displacement(&p0, &p1), ned_displacement(&p1, lla));
+        let mut acc = (s2 / d2 - s1 / d1) * (2.0 / (d1 + d2));
+        let max = self.settings.gps_max_accel_mismatch;
+        if max > 0.0 {
+            let g = self.settings.gravity;
+            let f = self.history.mean_between(t0, t).unwrap_or(Vector3::new(0.0, 0.0, -g));
+            acc[2] = f[2] + g;
+            if fabs((acc - Vector3::new(0.0, 0.0, g)).norm() - f.norm()) > max {
+                self.positions[1] = (t, *lla);
+                self.n_positions = 1;
+                return Derived::Jump;
+            }
+        }
+        self.positions = [self.positions[1], (t, *lla)];
+        let span = t - t0;
+        Derived::Velocity((s1 + s2) / span, t1, core::f64::consts::SQRT_2 * self.settings.gps_position_noise / span)
+    }
+
+    /// Records a GPS fix stamped `t` (s) with position `lla` (deg, deg, m) and NED velocity
+    /// (m/s); `c_nb` is the current estimate of `C_n^b`. Returns the course (when the course is a
+    /// heading and valid) and the GPS acceleration measurement (when the previous fix is recent
+    /// and the interval has samples).
+    pub fn on_gps(&mut self, t: f64, lla: &Vector3<f64>, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> GpsMeasurements {
+        let stamp = t;
+        let t = t - self.settings.gps_latency;
+        let (t, v_ned, derived_sigma) = if self.settings.gps_velocity_from_positions {
+            match self.derive_velocity(t, lla) {
+                Derived::Velocity(v, t_valid, sigma) => (t_valid, v, Some(sigma)),
+                Derived::NotYet => return GpsMeasurements::default(),
+                Derived::Jump => return GpsMeasurements { rejected: true, ..Default::default() },
+            }
+        } else {
+            (t, *v_ned, None)
+        };
+        let v_ned = &v_ned;
         let speed = sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1] + v_ned[2] * v_ned[2]);
         let g_n = Vector3::new(0.0, 0.0, self.settings.gravity);
         let mut w = core::mem::take(&mut self.window);
+        let lag = stamp - t;
+        let tail = if lag > 0.0 { self.history.tail(lag) } else { (Vector3::zeros(), 0) };
+        // The samples over the fix interval shifted back to the times of validity: those since
+        // the last accepted fix's stamp, less the last `lag` s, plus the `lag` s before that stamp.
+        let (sum_f_n, n_f_n) = if lag > 0.0 {
+            let n = (i64::from(w.n_f_n) + self.tail.1 as i64 - tail.1 as i64).max(0);
+            (w.sum_f_n + self.tail.0 - tail.0, n as u32)
+        } else {
+            (w.sum_f_n, w.n_f_n)
+        };
         let max = self.settings.gps_max_accel_mismatch;
-        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && t - tp <= self.settings.gps_timeout && w.n_f_n > 0) {
-            let a_gps = (v_ned - vp) / (t - tp) - g_n;
-            let f_mean_n = w.sum_f_n / f64::from(w.n_f_n);
+        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && t - tp <= self.settings.gps_timeout && n_f_n > 0) {
+            let mut a_gps = (v_ned - vp) / (t - tp) - g_n;
+            let f_mean_n = sum_f_n / f64::from(n_f_n);
+            if derived_sigma.is_some() {
+                // No vertical velocity from positions: the vertical as the accelerometer's.
+                a_gps[2] = f_mean_n[2];
+            }
             if fabs(a_gps.norm() - f_mean_n.norm()) > max {
                 let since = *self.rejected_since.get_or_insert(t);
                 if t - since < self.settings.gps_glitch_recover {
@@ -271,31 +552,65 @@ impl Aiding {
                 w = Window::default();
             }
         }
+        // Two central differences apart share no position; across a rejected fix they share one,
+        // and their difference has 3/2 the variance.
+        let shared = if self.rejected_since.is_some() { 3.0 } else { 2.0 };
         self.rejected_since = None;
+        self.tail = tail;
         let velocity_delta = match self.last_vel {
-            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= self.settings.gps_timeout && w.n_f_n > 0 => {
+            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= self.settings.gps_timeout && n_f_n > 0 && w.n_f_n > 0 => {
                 let dt = t - tp;
-                let f_mean_n = w.sum_f_n / f64::from(w.n_f_n);
-                Some(VelocityDelta { nu: (v_ned - vp) / dt - g_n - f_mean_n, f_mean_n, dt })
+                let f_mean_n = sum_f_n / f64::from(n_f_n);
+                let mut nu = (v_ned - vp) / dt - g_n - f_mean_n;
+                let derived_var = derived_sigma.map(|s| shared * s * s / (dt * dt));
+                let vertical_weight = if derived_sigma.is_some() { 0.5 } else { 1.0 };
+                if derived_sigma.is_some() {
+                    nu[2] *= vertical_weight;
+                }
+                Some(VelocityDelta { nu, f_mean_n, dt, derived_var, vertical_weight })
             }
             _ => None,
         };
         self.last_vel = Some((t, *v_ned));
-        let (along_track, mean_f, mean_g, has_window) = match self.fix {
+        // The vertical velocity from altitudes serves the GPS acceleration only (weighted there):
+        // the speed, the course and the body velocity of the compensation are horizontal.
+        let horizontal = Vector3::new(v_ned[0], v_ned[1], 0.0);
+        let v_ned = if derived_sigma.is_some() { &horizontal } else { v_ned };
+        let speed = if derived_sigma.is_some() { sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1]) } else { speed };
+        let (mut along_track, mean_f, mean_g, has_window, along_var) = match self.fix {
             // Fixes further apart than the timeout say nothing about the present acceleration.
             Some(prev) if t - prev.t > 0.0 && t - prev.t <= self.settings.gps_timeout && w.n > 0 => {
                 let n = f64::from(w.n);
-                ((speed - prev.speed) / (t - prev.t), w.sum_f / n, w.sum_g / n, true)
+                let dt = t - prev.t;
+                let var = derived_sigma.map_or(0.0, |s| shared * s * s / (dt * dt));
+                ((speed - prev.speed) / dt, w.sum_f / n, w.sum_g / n, true, var)
             }
-            _ => (0.0, 0.0, 0.0, false),
+            _ => (0.0, 0.0, 0.0, false, 0.0),
         };
+        if has_window && max > 0.0 {
+            // The along-track acceleration the accelerometer measured over the same interval: a
+            // GPS value far from it (a glitch the norm test did not see, a noisy derived speed)
+            // is not trusted for the compensation, which then keeps the accelerometer's.
+            let measured = mean_f + mean_g;
+            let d = along_track - measured;
+            if !self.along_gate.pass(t, d * d, max, self.settings.gps_glitch_recover) {
+                along_track = measured;
+            }
+        }
         let v_b = match self.settings.body_velocity {
             BodyVelocity::Forward => Vector3::new(speed, 0.0, 0.0),
             BodyVelocity::FromGps => c_nb * v_ned,
         };
         let course = gps_course(v_ned, self.settings.gps_min_speed);
-        self.fix = Some(Fix { t, speed, course, v_b, along_track, mean_f, mean_g, has_window });
-        let course = if self.settings.gps_course_is_heading { course.map(|yaw| Course { yaw, speed }) } else { None };
+        self.fix = Some(Fix { t, speed, course, v_b, along_track, mean_f, mean_g, has_window, derived_sigma, along_var });
+        let course = if self.settings.gps_course_is_heading {
+            // A course valid before the stamp is carried to it by the estimate's own heading
+            // change since: the heading error it measures is the same.
+            let lag = if stamp > t { self.heading_change_since(t) } else { 0.0 };
+            course.map(|yaw| Course { yaw: if stamp > t { wrap_2pi(yaw + lag) } else { yaw }, speed, velocity_sigma: derived_sigma })
+        } else {
+            None
+        };
         GpsMeasurements { course, velocity_delta, rejected: false }
     }
 
@@ -338,6 +653,8 @@ impl Aiding {
         }
         let mut fc = *f;
         let mut compensated = false;
+        // Variance of the compensation from a velocity derived from positions, (m/s^2)^2.
+        let mut comp_var = 0.0;
         if self.settings.accel_compensation {
             if let Some(fix) = self.fix.filter(|x| t - x.t <= self.settings.gps_timeout && t >= x.t) {
                 let speed = fix.v_b.norm();
@@ -361,6 +678,11 @@ impl Aiding {
                 };
                 fc -= kinematic_accel(omega, &v_now, along);
                 compensated = true;
+                if let Some(sv) = fix.derived_sigma {
+                    // The turn term `ω × v` carries the velocity's noise, the along-track term
+                    // that of the difference of two derived speeds.
+                    comp_var = omega.norm_squared() * sv * sv + fix.along_var;
+                }
             }
         }
         let dev = fabs(fc.norm() - self.settings.gravity);
@@ -372,7 +694,9 @@ impl Aiding {
             None => tilt_from_accel(&fc),
         };
         let r = dev / self.settings.accel_soft;
-        Some(Tilt { roll, pitch, variance_scale: 1.0 + r * r, compensated })
+        // An acceleration uncertainty of `accel_soft` doubles the variance, as a deviation does.
+        let soft2 = self.settings.accel_soft * self.settings.accel_soft;
+        Some(Tilt { roll, pitch, variance_scale: 1.0 + r * r + comp_var / soft2, compensated })
     }
 
     /// Calibrated true heading (rad, [0, 2π)) of the field `m` at the given roll and pitch.
@@ -399,6 +723,10 @@ mod tests {
     use super::*;
     use crate::math::rotation::{dcm_from_euler, Euler};
 
+    fn lla0() -> Vector3<f64> {
+        Vector3::new(47.4, 8.5, 400.0)
+    }
+
     #[test]
     fn compensation_levels_a_turning_car() {
         // A level car at 20 m/s turning at 0.3 rad/s: the accelerometer sees 6 m/s^2 sideways.
@@ -408,7 +736,7 @@ mod tests {
         let omega = Vector3::new(0.0, 0.0, 0.3);
         let raw = a.tilt(0.0, &omega, &f, 0.0, 0.0);
         assert!(raw.is_none() || raw.unwrap().roll.abs() > 0.3);
-        a.on_gps(0.0, &Vector3::new(0.0, 20.0, 0.0), &Matrix3::identity());
+        a.on_gps(0.0, &lla0(), &Vector3::new(0.0, 20.0, 0.0), &Matrix3::identity());
         let t = a.tilt(0.5, &omega, &f, 0.0, 0.0).unwrap();
         assert!(t.compensated && t.roll.abs() < 1e-12 && t.pitch.abs() < 1e-12);
         assert!((t.variance_scale - 1.0).abs() < 1e-12);
@@ -445,11 +773,11 @@ mod tests {
         let f_b = truth.transpose() * (a_n - Vector3::new(0.0, 0.0, g));
         let mut a = Aiding::new(AidingSettings { gravity: g, ..Default::default() });
         let v0 = Vector3::new(10.0, 0.0, 0.0);
-        assert!(a.on_gps(0.0, &v0, &truth.transpose()).velocity_delta.is_none());
+        assert!(a.on_gps(0.0, &lla0(), &v0, &truth.transpose()).velocity_delta.is_none());
         for _ in 0..100 {
-            a.accumulate(&f_b, &est);
+            a.record(0.0, &f_b, &est);
         }
-        let d = a.on_gps(1.0, &(v0 + a_n), &truth.transpose()).velocity_delta.unwrap();
+        let d = a.on_gps(1.0, &lla0(), &(v0 + a_n), &truth.transpose()).velocity_delta.unwrap();
         let expected = phi.cross(&d.f_mean_n);
         // Equal to first order in φ: the remainder is about |φ|²|f|/2.
         assert!((d.nu - expected).norm() < 0.02 * expected.norm(), "{} vs {}", d.nu, expected);
@@ -459,10 +787,10 @@ mod tests {
     fn course_only_when_it_is_a_heading() {
         let v = Vector3::new(10.0, 10.0, 0.0);
         let mut car = Aiding::new(AidingSettings { gps_course_is_heading: true, ..Default::default() });
-        let c = car.on_gps(0.0, &v, &Matrix3::identity()).course.unwrap();
+        let c = car.on_gps(0.0, &lla0(), &v, &Matrix3::identity()).course.unwrap();
         assert!((c.yaw - core::f64::consts::FRAC_PI_4).abs() < 1e-12);
         let mut plane = Aiding::new(AidingSettings::default());
-        assert!(plane.on_gps(0.0, &v, &Matrix3::identity()).course.is_none());
+        assert!(plane.on_gps(0.0, &lla0(), &v, &Matrix3::identity()).course.is_none());
         assert!(plane.latest_course(0.5).is_some());
     }
 
@@ -476,9 +804,9 @@ mod tests {
         let still = Vector3::new(10.0, 0.0, 0.0);
         let fix = |a: &mut Aiding, t: f64, v: Vector3<f64>| {
             for _ in 0..100 {
-                a.accumulate(&f_b, &Matrix3::identity());
+                a.record(t, &f_b, &Matrix3::identity());
             }
-            a.on_gps(t, &v, &Matrix3::identity())
+            a.on_gps(t, &lla0(), &v, &Matrix3::identity())
         };
         assert!(!fix(&mut a, 0.0, still).rejected);
         assert!(fix(&mut a, 1.0, still).velocity_delta.is_some());
@@ -501,4 +829,165 @@ mod tests {
         assert!(!fix(&mut off, 1.0, glitch).rejected);
     }
 
+    /// Accelerometer samples at 100 Hz over `(t0, t1]`, the vehicle level with attitude `c_bn`
+    /// and specific force `f_b(t)`.
+    fn samples(a: &mut Aiding, t0: f64, t1: f64, c_bn: &Matrix3<f64>, f_b: impl Fn(f64) -> Vector3<f64>) {
+        let n = ((t1 - t0) * 100.0).round() as usize;
+        for k in 1..=n {
+            let t = t0 + k as f64 * 0.01;
+            a.record(t, &f_b(t), c_bn);
+        }
+    }
+
+    /// The position `n` m north and `e` m east of [`lla0`].
+    fn offset(n: f64, e: f64) -> Vector3<f64> {
+        let p0 = lla0();
+        let unit = ned_displacement(&p0, &Vector3::new(p0[0] + 1e-4, p0[1] + 1e-4, p0[2]));
+        Vector3::new(p0[0] + 1e-4 * n / unit[0], p0[1] + 1e-4 * e / unit[1], p0[2])
+    }
+
+    #[test]
+    fn ned_displacement_matches_the_ellipsoid() {
+        // One arc-minute at 47.4° N, 400 m up, on WGS-84: of latitude 1853.09 m (meridian radius
+        // 6 370 066.9 m there, plus the height), of longitude 1258.19 m (normal radius
+        // 6 389 736.2 m plus the height, times cos φ).
+        let p0 = lla0();
+        let d = ned_displacement(&p0, &Vector3::new(p0[0] + 1.0 / 60.0, p0[1] + 1.0 / 60.0, p0[2] - 10.0));
+        assert!((d[0] - 1853.09).abs() < 0.01 && (d[1] - 1258.19).abs() < 0.01 && (d[2] - 10.0).abs() < 1e-12, "{d}");
+    }
+
+    #[test]
+    fn velocity_from_positions_is_derived_with_its_noise() {
+        let s = AidingSettings { gps_velocity_from_positions: true, gps_course_is_heading: true, ..Default::default() };
+        let g = s.gravity;
+        let mut a = Aiding::new(s);
+        let c = Matrix3::identity();
+        let level = |_t: f64| Vector3::new(0.0, 0.0, -g);
+        // The velocity columns are ignored: 6 m/s north, 8 m/s east from the positions.
+        let junk = Vector3::new(99.0, -99.0, 99.0);
+        let fix = |a: &mut Aiding, k: usize| {
+            let t = k as f64;
+            if k > 0 {
+                samples(a, t - 1.0, t, &c, level);
+            }
+            a.on_gps(t, &offset(6.0 * t, 8.0 * t), &junk, &c)
+        };
+        // Three positions make the first velocity.
+        for k in 0..2 {
+            let m = fix(&mut a, k);
+            assert!(m.course.is_none() && m.velocity_delta.is_none() && !m.rejected);
+        }
+        let course = fix(&mut a, 2).course.unwrap();
+        assert!((course.yaw - 8.0f64.atan2(6.0)).abs() < 1e-5 && (course.speed - 10.0).abs() < 1e-3, "{course:?}");
+        // Over two intervals: half the noise of one.
+        assert!((course.velocity_sigma.unwrap() - s.gps_position_noise / 2f64.sqrt()).abs() < 1e-12);
+        // Valid one interval back: the fix is as fresh as that.
+        assert!(a.gps_fresh(1.0 + s.gps_timeout) && !a.gps_fresh(1.1 + s.gps_timeout));
+        let d = fix(&mut a, 3).velocity_delta.unwrap();
+        // Adjacent central differences share no position: the variance of their difference over
+        // Δt is 2 (σ / (√2 · 2Δt))² · 4 / Δt² = σ² / Δt⁴.
+        assert!(d.vertical_weight == 0.5 && d.nu.norm() < 1e-3 && (d.derived_var.unwrap() - 1.0).abs() < 1e-9, "{d:?}");
+        assert!((d.variance(0.2, 0.05) - 1.0 - 0.0025).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_position_step_no_vehicle_makes_is_rejected() {
+        // North at 10 m/s; the receiver's fixes jump 30 m east for 5 s (multipath) and back.
+        let s = AidingSettings { gps_velocity_from_positions: true, gps_course_is_heading: true, ..Default::default() };
+        let g = s.gravity;
+        let mut a = Aiding::new(s);
+        let c = Matrix3::identity();
+        let (mut rejected, mut derived) = (Vec::new(), Vec::new());
+        for k in 0..16 {
+            let t = k as f64;
+            if k > 0 {
+                samples(&mut a, t - 1.0, t, &c, |_| Vector3::new(0.0, 0.0, -g));
+            }
+            let east = if (5..10).contains(&k) { 30.0 } else { 0.0 };
+            let m = a.on_gps(t, &offset(10.0 * t, east), &Vector3::zeros(), &c);
+            if m.rejected {
+                rejected.push(k);
+            } else if let Some(c) = m.course {
+                // Every velocity derived sees the true course, north.
+                assert!(c.yaw.min(2.0 * core::f64::consts::PI - c.yaw) < 1e-4, "fix {k}: course {}", c.yaw);
+                derived.push(k);
+            }
+        }
+        // The step and the step back; the derivation starts again from each, so no velocity
+        // spans one.
+        assert_eq!(rejected, vec![5, 10]);
+        assert_eq!(derived, vec![2, 3, 4, 7, 8, 9, 12, 13, 14, 15]);
+    }
+
+    #[test]
+    fn a_late_course_is_compared_with_the_heading_at_its_time() {
+        // Turning at 0.2 rad/s; each fix describes the vehicle 0.5 s before its stamp.
+        let rate = 0.2;
+        let course_at = |latency: f64| {
+            let s = AidingSettings { gps_course_is_heading: true, gps_latency: latency, ..Default::default() };
+            let mut a = Aiding::new(s);
+            for k in 1..=300 {
+                let t = k as f64 * 0.01;
+                a.record(t, &Vector3::new(0.0, 0.0, -s.gravity), &dcm_from_euler(&Euler::new(0.0, 0.0, rate * t)));
+            }
+            let psi = rate * 2.5;
+            a.on_gps(3.0, &lla0(), &(Vector3::new(psi.cos(), psi.sin(), 0.0) * 10.0), &Matrix3::identity()).course.unwrap().yaw
+        };
+        // Carried to the stamp by the estimate's turn since: the heading at the stamp, 0.6 rad.
+        assert!((course_at(0.5) - 0.6).abs() < 0.003, "{}", course_at(0.5));
+        assert!((course_at(0.0) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_late_velocity_change_is_compared_with_the_accelerometer_at_its_time() {
+        // Level, accelerating north at 2 m/s^2 from t = 1.75 s; fixes 0.5 s late.
+        let g = 9.80665;
+        let accel = |t: f64| if t > 1.75 { 2.0 } else { 0.0 };
+        let v_at = |t: f64| Vector3::new(2.0 * (t - 1.75).max(0.0), 0.0, 0.0);
+        let residual = |latency: f64| {
+            let s = AidingSettings { gravity: g, gps_latency: latency, ..Default::default() };
+            let mut a = Aiding::new(s);
+            let c = Matrix3::identity();
+            let mut nu = Vector3::zeros();
+            for k in 1..=3 {
+                let t = k as f64;
+                samples(&mut a, t - 1.0, t, &c, |t| Vector3::new(accel(t), 0.0, -g));
+                if let Some(d) = a.on_gps(t, &lla0(), &v_at(t - 0.5), &c).velocity_delta {
+                    nu = d.nu;
+                }
+            }
+            nu
+        };
+        // Within the history's resolution (an entry every two samples here).
+        assert!(residual(0.5).norm() < 0.06, "{}", residual(0.5));
+        // Taken at its stamp, the fix lags the accelerometer by the latency.
+        assert!((residual(0.0)[0] + 0.5).abs() < 0.03, "{}", residual(0.0));
+    }
+
+    #[test]
+    fn the_gps_along_track_acceleration_must_agree_with_the_accelerometer() {
+        // A speed jump of 8 m/s within one interval that the accelerometer does not show is not
+        // used for the compensation; the level vehicle then levels as it is.
+        let g = 9.80665;
+        let s = AidingSettings { gravity: g, body_velocity: BodyVelocity::Forward, ..Default::default() };
+        let mut a = Aiding::new(s);
+        let c = Matrix3::identity();
+        let f_b = Vector3::new(0.0, 0.0, -g);
+        let omega = Vector3::zeros();
+        let tilt_at = |a: &mut Aiding, t0: f64| {
+            for k in 1..=100 {
+                let t = t0 + k as f64 * 0.01;
+                a.record(t, &f_b, &c);
+                a.tilt(t, &omega, &f_b, 0.0, 0.0);
+            }
+        };
+        a.on_gps(0.0, &lla0(), &Vector3::new(10.0, 0.0, 0.0), &c);
+        tilt_at(&mut a, 0.0);
+        a.on_gps(1.0, &lla0(), &Vector3::new(10.0, 0.0, 0.0), &c);
+        tilt_at(&mut a, 1.0);
+        // The norm test lets it through (|(8, 0, −g)| − g = 2.9 m/s^2); the along-track test does not.
+        assert!(!a.on_gps(2.0, &lla0(), &Vector3::new(18.0, 0.0, 0.0), &c).rejected);
+        let t = a.tilt(2.5, &omega, &f_b, 0.0, 0.0).unwrap();
+        assert!(t.compensated && t.pitch.abs() < 1e-9, "{t:?}");
+    }
 }

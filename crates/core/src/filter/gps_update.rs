@@ -38,7 +38,7 @@ pub trait GpsAided {
     fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool;
     /// The gated heading update by the course innovation `nu` (rad) of variance `r` (rad²).
     fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool;
-    /// GPS velocity noise, m/s.
+    /// The receiver's GPS velocity noise, m/s.
     fn course_noise(&self) -> f64;
 }
 
@@ -47,10 +47,10 @@ fn has_heading_axis(c_bn: &Matrix3<f64>) -> bool {
     fabs(c_bn[(2, 0)]) < MAX_VERTICAL_X
 }
 
-/// One GPS fix at `t` (s) with NED velocity `vel_ned` (m/s).
-pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, vel_ned: &Vector3<f64>) {
+/// One GPS fix stamped `t` (s) with position `lla` (deg, deg, m) and NED velocity `vel_ned` (m/s).
+pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
     let c_nb = f.attitude().transpose();
-    let gm = f.aiding().on_gps(t, vel_ned, &c_nb);
+    let gm = f.aiding().on_gps(t, lla, vel_ned, &c_nb);
     if gm.rejected {
         f.add_flags(flags::GPS_REJECTED);
         return;
@@ -79,7 +79,7 @@ pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, vel_ned: &Vector3<f64>) {
         f.add_flags(if used { flags::GPS_ACCEL_USED } else { flags::GPS_ACCEL_GATED });
     }
     let Some(c) = gm.course.filter(|_| has_heading_axis(&f.attitude())) else { return };
-    let sd = f.course_noise() / c.speed;
+    let sd = c.velocity_sigma.unwrap_or_else(|| f.course_noise()) / c.speed;
     let psi = f.heading();
     let refuted = settings.use_mag && f.heading_sources().on_course(t, c.yaw, psi);
     if refuted || (!f.lifecycle().heading_set && !f.heading_sources().mag_usable()) {

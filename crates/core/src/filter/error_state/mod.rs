@@ -409,8 +409,10 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     fn velocity_delta_update(&mut self, t: f64, d: &VelocityDelta) -> bool {
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n)));
-        let sv = self.s.noise.course_noise / d.dt;
-        let r = 2.0 * sv * sv + self.s.noise.accel_meas_noise * self.s.noise.accel_meas_noise;
+        if d.vertical_weight != 1.0 {
+            h.row_mut(2).scale_mut(d.vertical_weight);
+        }
+        let r = d.variance(self.s.noise.course_noise, self.s.noise.accel_meas_noise);
         self.measure_vector(t, &h, &d.nu, r, d.dt, GPS_ACCEL_GATE)
     }
 
@@ -554,8 +556,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             }
         }
         // Samples before the first fix would be dropped at that fix: not summed at all.
-        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
-            self.aiding.accumulate(accel, &self.c_bn);
+        if self.aiding.wants_record() {
+            self.aiding.record(t, accel, &self.c_bn);
         }
     }
 
@@ -603,8 +605,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
     }
 
-    fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        update_gps(self, t, vel_ned);
+    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+        update_gps(self, t, lla, vel_ned);
     }
 
     fn take_output(&mut self) -> Output {

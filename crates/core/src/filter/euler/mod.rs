@@ -256,8 +256,10 @@ impl<C: Correction> EulerFilter<C> {
         let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n) * m));
-        let sv = self.s.noise.course_noise / d.dt;
-        let r = 2.0 * sv * sv + self.s.noise.accel_meas_noise * self.s.noise.accel_meas_noise;
+        if d.vertical_weight != 1.0 {
+            h.row_mut(2).scale_mut(d.vertical_weight);
+        }
+        let r = d.variance(self.s.noise.course_noise, self.s.noise.accel_meas_noise);
         let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
         let Some(s_inv) = sm.try_inverse() else { return false };
         let m2 = (d.nu.transpose() * s_inv * d.nu)[0];
@@ -373,9 +375,9 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 self.flags |= flags::ACCEL_REJECTED;
             }
         }
-        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
+        if self.aiding.wants_record() {
             let c_bn = self.trig().dcm();
-            self.aiding.accumulate(accel, &c_bn);
+            self.aiding.record(t, accel, &c_bn);
         }
     }
 
@@ -427,8 +429,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
     }
 
-    fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        update_gps(self, t, vel_ned);
+    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+        update_gps(self, t, lla, vel_ned);
     }
 
     fn take_output(&mut self) -> Output {
