@@ -19,10 +19,11 @@ pub mod mpo;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::heading_sources::HeadingSources;
-use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta, TRACK_AS_HEADING_SIGMA};
+use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
-use crate::aiding::gate::CountGate;
+use crate::aiding::gate::TimeoutGate;
 use crate::driver::{Estimator, Output};
+use crate::filter::gps_update::{update_gps, GpsAided};
 use crate::filter::lifecycle::{self, initial_covariance, Lifecycle};
 use crate::flags;
 use crate::math::fmath::sqrt;
@@ -39,9 +40,11 @@ use crate::model::noise::{per_sample_variance, NoiseSettings, SampleInterval};
 pub struct FilterSettings {
     pub aiding: AidingSettings,
     pub noise: NoiseSettings,
-    /// After this many consecutive rejections of one measurement it is accepted again, so a
-    /// filter that has drifted away cannot lock itself out for good.
-    pub gate_recover: u32,
+    /// A channel rejected by the gate for this long, s, is accepted again, so that a filter that
+    /// has drifted away cannot lock itself out for good. 4 s: against 2 s, as good or better on
+    /// the simulated car and flight (seeds 0-1, distorted: car EKF yaw 0.34° → 0.20°), and the
+    /// Euler filters' old 200 rejections at a 50 Hz IMU.
+    pub gate_timeout: f64,
     /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
     /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
     /// default (`mag_rejection` false): a raw field's norm varies by tens of percent as the
@@ -58,7 +61,7 @@ impl Default for FilterSettings {
         Self {
             aiding: AidingSettings::default(),
             noise: NoiseSettings::default(),
-            gate_recover: 200,
+            gate_timeout: 4.0,
             mag_gate: DisturbanceSettings { mag_rejection: false, ..Default::default() },
             max_imu_gap: 1.0,
         }
@@ -71,7 +74,10 @@ impl FilterSettings {
         self.aiding.validate()?;
         self.mag_gate.validate()?;
         self.noise.validate()?;
-        crate::ranges::check_ranges(&[(self.max_imu_gap, "max_imu_gap must be positive (s)")], &[])
+        crate::ranges::check_ranges(
+            &[(self.max_imu_gap, "max_imu_gap must be positive (s)")],
+            &[(self.gate_timeout, "gate_timeout must be non-negative (s)")],
+        )
     }
 }
 
@@ -129,7 +135,7 @@ pub struct EulerFilter<C: Correction> {
     sources: HeadingSources,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<f64>,
-    gates: [CountGate; 4],
+    gates: [TimeoutGate; 4],
     /// Typical intervals of the accelerometer, magnetometer and GPS streams, each its own.
     intervals: [SampleInterval; 3],
     flags: u32,
@@ -150,7 +156,7 @@ impl<C: Correction> EulerFilter<C> {
             mag_monitor: MagMonitor::default(),
             sources: HeadingSources::new(settings.aiding.heading_sources, settings.aiding.heading_correction, settings.aiding.declination),
             rate: Vector3::zeros(),
-            gates: [CountGate::default(); 4],
+            gates: [TimeoutGate::default(); 4],
             intervals: [SampleInterval::new(0.01), SampleInterval::new(0.01), SampleInterval::new(1.0)],
             flags: 0,
             trig: EulerTrig::new(&Euler::default()),
@@ -214,9 +220,9 @@ impl<C: Correction> EulerFilter<C> {
     }
 
     /// Gated direct measurement of state `i`.
-    fn measure(&mut self, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
+    fn measure(&mut self, t: f64, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
         let s = self.corr.covariance()[(i, i)] + r;
-        if !self.gates[gate].pass(nu * nu / s, self.s.noise.gate_sigma, self.s.gate_recover) {
+        if !self.gates[gate].pass(t, nu * nu / s, self.s.noise.gate_sigma, self.s.gate_timeout) {
             self.corr.withheld(i, dt_meas);
             return false;
         }
@@ -228,19 +234,21 @@ impl<C: Correction> EulerFilter<C> {
     /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] M δe`, where `M` maps Euler-angle
     /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
     /// axis `Rz e2`, and `e3`).
-    fn measure_velocity_delta(&mut self, d: &VelocityDelta) -> bool {
+    fn velocity_delta_update(&mut self, t: f64, d: &VelocityDelta) -> bool {
         let (pitch, yaw) = (self.trig().pitch(), self.trig.yaw());
         let (st, ct) = (pitch.sin, pitch.cos);
         let (sp, cp) = (yaw.sin, yaw.cos);
         let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n) * m));
-        let sv = self.s.noise.course_noise / d.dt;
-        let r = 2.0 * sv * sv + self.s.noise.accel_meas_noise * self.s.noise.accel_meas_noise;
+        if d.vertical_weight != 1.0 {
+            h.row_mut(2).scale_mut(d.vertical_weight);
+        }
+        let r = d.variance(self.s.noise.course_noise, self.s.noise.accel_meas_noise);
         let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
         let Some(s_inv) = sm.try_inverse() else { return false };
         let m2 = (d.nu.transpose() * s_inv * d.nu)[0];
-        if !self.gates[GPS_ACCEL].pass(m2, self.s.noise.gate_sigma, self.s.gate_recover) {
+        if !self.gates[GPS_ACCEL].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
             return false;
         }
         match self.corr.vector(&self.s, &h, &d.nu, r, d.dt) {
@@ -269,6 +277,45 @@ impl<C: Correction + Clone> EulerFilter<C> {
         lifecycle::check_yaw(yaw, &self.life)?;
         self.set_heading(yaw);
         Ok(())
+    }
+}
+
+impl<C: Correction> GpsAided for EulerFilter<C> {
+    fn aiding(&mut self) -> &mut Aiding {
+        &mut self.aiding
+    }
+    fn lifecycle(&self) -> &Lifecycle {
+        &self.life
+    }
+    fn heading_sources(&mut self) -> &mut HeadingSources {
+        &mut self.sources
+    }
+    fn add_flags(&mut self, f: u32) {
+        self.flags |= f;
+    }
+    fn attitude(&mut self) -> Matrix3<f64> {
+        self.trig().dcm()
+    }
+    fn heading(&mut self) -> f64 {
+        self.x[2]
+    }
+    fn gps_interval(&mut self, t: f64) -> f64 {
+        self.intervals[COURSE].tick(t)
+    }
+    fn set_heading_to(&mut self, yaw: f64) {
+        self.set_heading(yaw);
+    }
+    fn reset_heading_variance(&mut self, var: f64) {
+        self.corr.reset_heading(var);
+    }
+    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+        self.velocity_delta_update(t, d)
+    }
+    fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
+        self.measure(t, 2, nu, r, dt, COURSE)
+    }
+    fn course_noise(&self) -> f64 {
+        self.s.noise.course_noise
     }
 }
 
@@ -313,7 +360,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 let nu_p = tilt.pitch - self.x[1];
                 let p = self.corr.covariance();
                 let m2 = nu_r * nu_r / (p[(0, 0)] + r) + nu_p * nu_p / (p[(1, 1)] + r);
-                if self.gates[TILT].pass(m2, self.s.noise.gate_sigma, self.s.gate_recover) {
+                if self.gates[TILT].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
                     let dx = self.corr.scalar(&self.s, 0, nu_r, r, dt_tilt);
                     self.apply(&dx);
                     let nu_p = tilt.pitch - self.x[1];
@@ -332,9 +379,9 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                 self.flags |= flags::ACCEL_REJECTED;
             }
         }
-        if self.s.aiding.gps_accel_update && self.aiding.has_gps() {
+        if self.aiding.wants_record() {
             let c_bn = self.trig().dcm();
-            self.aiding.accumulate(accel, &c_bn);
+            self.aiding.record(t, accel, &c_bn);
         }
     }
 
@@ -379,58 +426,15 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         let r = per_sample_variance(self.s.noise.heading_noise, dt_mag);
-        if self.measure(2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
+        if self.measure(t, 2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
             self.flags |= flags::MAG_USED;
         } else {
             self.flags |= flags::MAG_GATED;
         }
     }
 
-    fn update_gps(&mut self, t: f64, _lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
-        let c_nb = self.trig().dcm().transpose();
-        let gm = self.aiding.on_gps(t, vel_ned, &c_nb);
-        if gm.rejected {
-            self.flags |= flags::GPS_REJECTED;
-            return;
-        }
-        if !self.life.initialised {
-            return;
-        }
-        let dt_gps = self.intervals[COURSE].tick(t);
-        if !self.life.heading_set && !self.s.aiding.use_mag {
-            // Without a magnetometer the course starts the heading: exactly for a car, within the
-            // crab angle for an aircraft, whose GPS acceleration updates then refine it.
-            if let Some(c) = self.aiding.latest_course(t) {
-                self.set_heading(c);
-                if !self.s.aiding.gps_course_is_heading {
-                    self.corr.reset_heading(TRACK_AS_HEADING_SIGMA * TRACK_AS_HEADING_SIGMA);
-                }
-            }
-            return;
-        }
-        if let Some(d) = gm.velocity_delta {
-            if self.measure_velocity_delta(&d) {
-                self.flags |= flags::GPS_ACCEL_USED;
-            } else {
-                self.flags |= flags::GPS_ACCEL_GATED;
-            }
-        }
-        if let Some(c) = gm.course {
-            let sd = self.s.noise.course_noise / c.speed;
-            let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]);
-            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
-                // The heading came from a magnetometer the course now refutes (or, after a
-                // restart, from none): start it afresh from the course rather than let the gate
-                // keep the course out.
-                self.set_heading(c.yaw);
-                self.flags |= flags::MAG_INCONSISTENT;
-            }
-            if self.measure(2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
-                self.flags |= flags::COURSE_USED;
-            } else {
-                self.flags |= flags::COURSE_GATED;
-            }
-        }
+    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+        update_gps(self, t, lla, vel_ned);
     }
 
     fn take_output(&mut self) -> Output {
