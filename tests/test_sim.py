@@ -176,7 +176,7 @@ def test_meta_conventions():
     assert car.meta["declination_deg"] == pytest.approx(5.84, abs=0.01)
     assert np.linalg.norm(car.meta["earth_field_ned_uT"]) == pytest.approx(47.9, abs=0.1)
     assert car.meta["site"] == [38.08, 46.29, 1350.0]
-    assert set(SCENARIOS) == {"car", "flight", "circles"}
+    assert set(SCENARIOS) == {"car", "flight", "multicopter", "circles"}
     assert SCENARIOS["circles"].vehicle == "car" and SCENARIOS["circles"].gps_course_is_heading
 
 

@@ -19,7 +19,10 @@ from .sensors import (
     G0, GPS_H_WHITE, VehicleConstants, accel_measurements, draw_vehicle, engine_vibration, gps_errors,
     gyro_measurements, load_disturbances, mag_measurements, reference_ins, road_disturbances,
 )
-from .trajectory import CAR_REST_START_S, CIRCLES_REST_S, car_kinematics, circles_kinematics, flight_kinematics
+from .trajectory import (
+    CAR_REST_START_S, CIRCLES_REST_S, COPTER_REST_S, car_kinematics, circles_kinematics, flight_kinematics,
+    multicopter_kinematics,
+)
 
 SITE = (38.08, 46.29, 1350.0)  #: latitude deg, longitude deg, altitude m (near Tabriz)
 EARTH_FIELD_NED_UT = np.array([26.4, 2.7, 39.9])
@@ -56,6 +59,12 @@ SCENARIOS: dict[str, ScenarioSpec] = {
         "flight", 2, "flight", 900.0, False, (2.0, 8.0), (3.0, 8.0), False,
         "light aircraft: take-off roll, climb, coordinated turns 15-40 deg both ways, climbs and "
         "descents, 35-55 m/s, wind 5-10 m/s with gusts (crab), turbulence, electrical-load field",
+    ),
+    "multicopter": ScenarioSpec(
+        "multicopter", 4, "multicopter", 600.0, False, (2.0, 8.0), (3.0, 8.0), False,
+        "multicopter: 20 s at rest, vertical take-off to 10-30 m, hovers turning on the spot 90-270 deg, "
+        "translations at 2-8 m/s in directions apart from the heading (sideways, backwards), landing; the tilt "
+        "the thrust needs (rotor drag included), motor-current field",
     ),
     "circles": ScenarioSpec(
         "circles", 3, "car", 95.0, True, (5.0, 20.0), (0.0, 0.0), True,
@@ -143,6 +152,8 @@ def simulate_with_truth(
         kin = car_kinematics(rng(_TRAJECTORY), t_all, duration, spec.default_duration_s)
     elif spec.name == "circles":
         kin = circles_kinematics(rng(_TRAJECTORY), t_all, duration)
+    elif spec.name == "multicopter":
+        kin = multicopter_kinematics(rng(_TRAJECTORY), t_all, duration)
     else:
         kin = flight_kinematics(rng(_TRAJECTORY), t_all, duration)
     # Output samples 1..n: gyro sample k is the rate over the interval that ends at t[k], the
@@ -177,8 +188,9 @@ def simulate_with_truth(
             first = (CAR_REST_START_S if spec.name == "car" else CIRCLES_REST_S) + 5.0
             field, intervals = road_disturbances(rng(_DISTURBANCE), tt, lambda v: nav_to_body(qq, v), duration, first)
         else:
-            # Switched on only once airborne (take-off and climb-out take about 100 s).
-            field, intervals = load_disturbances(rng(_DISTURBANCE), tt, vehicle.electrical_load_uT, duration, 120.0)
+            # Switched on only once airborne (an aircraft's take-off and climb-out take about 100 s).
+            first = COPTER_REST_S + 10.0 if spec.name == "multicopter" else 120.0
+            field, intervals = load_disturbances(rng(_DISTURBANCE), tt, vehicle.electrical_load_uT, duration, first)
         if imp.field_anomaly > 0.0:
             pos = kin.pos_spline(tt)
             height = np.zeros(len(tt)) if spec.vehicle == "car" else -pos[:, 2]
@@ -279,7 +291,7 @@ def simulate(
 ) -> SensorLog:
     """Simulate one deterministic run of a scenario (the paper's car or flight test) and return its ``SensorLog``.
 
-    scenario: "car", "flight" or "circles" (a car's calibration drive). seed: trajectory and noise draws. vehicle_seed: vehicle constants
+    scenario: "car", "flight", "multicopter" or "circles" (a car's calibration drive). seed: trajectory and noise draws. vehicle_seed: vehicle constants
     (hard/soft iron, turn-on biases, scale factors, misalignment, electrical load), default = seed.
     rate_hz: IMU and magnetometer rate; gps_rate_hz: GPS rate. duration_s: None = the scenario's
     (car 1200 s, flight 900 s); shorter runs keep the rules that fit. distortion: vehicle magnetic

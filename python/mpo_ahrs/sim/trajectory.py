@@ -439,3 +439,74 @@ def flight_kinematics(rng: np.random.Generator, t: np.ndarray, duration_s: float
     turbulence = airborne[:, None] * x * (np.array(TURB_RATE_DEG_S) * DEG / xdot.std(axis=0))
     euler = np.column_stack((roll + turbulence[:, 0], pitch + turbulence[:, 1], heading))
     return _finish(t, euler, ground, wind, airspeed)
+
+
+# ----------------------------------------------------------------------------- multicopter
+
+COPTER_REST_S = 20.0  #: on the ground before take-off
+COPTER_CLIMB_SPEED = 2.0  #: m/s, vertical take-off and landing
+COPTER_HEIGHT_M = (10.0, 30.0)
+COPTER_HOVER_S = (8.0, 20.0)
+COPTER_YAW_TURN_DEG = (90.0, 270.0)  #: turned on the spot while hovering, either way
+COPTER_YAW_RATE_DEG_S = (20.0, 45.0)
+COPTER_TRANSLATE_S = (10.0, 30.0)
+COPTER_SPEED = (2.0, 8.0)  #: m/s, in a direction drawn apart from the heading (sideways, backwards)
+COPTER_TRANSLATE_YAW_RATE_DEG_S = 10.0  #: at most, turning slowly while translating
+COPTER_SMOOTH_S = 5.0  #: velocity and yaw-rate transitions
+COPTER_DRAG = 0.3  #: 1/s, rotor drag per unit of air-relative velocity: tilts it into the motion
+COPTER_WOBBLE_DEG = 0.5  #: roll/pitch std of the attitude controller's small corrections
+COPTER_WOBBLE_HZ = 1.5
+COPTER_LAND_S = 20.0  #: from the start of the descent to the end
+
+
+def multicopter_kinematics(rng: np.random.Generator, t: np.ndarray, duration_s: float) -> Kinematics:
+    """A multicopter flight: at rest, vertical take-off, then hovers in which it turns on the spot
+    and slow translations in directions drawn apart from its heading (so the GPS course is no
+    heading), landing at the end. The tilt is the one the thrust needs: the body z axis against the
+    specific force plus the rotor drag of the velocity, which the accelerometer sees."""
+    dt = t[1] - t[0]
+    height = rng.uniform(*COPTER_HEIGHT_M)
+    climb_s = height / COPTER_CLIMB_SPEED
+    t_air = min(COPTER_REST_S, 0.2 * duration_s)
+    t_land = max(duration_s - COPTER_LAND_S, t_air + climb_s)
+    # Segments after the climb: alternately hover (turning on the spot) and translate.
+    starts, vel_cmd, rate_cmd = [0.0, t_air], [np.zeros(3), np.array([0.0, 0.0, -COPTER_CLIMB_SPEED])], [0.0, 0.0]
+    s, hover = t_air + climb_s, True
+    while s < t_land:
+        if hover:
+            turn = rng.uniform(*COPTER_YAW_TURN_DEG) * DEG * rng.choice([-1.0, 1.0])
+            rate = rng.uniform(*COPTER_YAW_RATE_DEG_S) * DEG * np.sign(turn)
+            length = max(rng.uniform(*COPTER_HOVER_S), abs(turn / rate) + COPTER_SMOOTH_S)
+            starts += [s, s + abs(turn / rate)]
+            vel_cmd += [np.zeros(3), np.zeros(3)]
+            rate_cmd += [rate, 0.0]
+        else:
+            length = rng.uniform(*COPTER_TRANSLATE_S)
+            direction = rng.uniform(0.0, 2.0 * np.pi)
+            speed = rng.uniform(*COPTER_SPEED)
+            starts.append(s)
+            vel_cmd.append(speed * np.array([np.cos(direction), np.sin(direction), 0.0]))
+            rate_cmd.append(rng.uniform(-1.0, 1.0) * COPTER_TRANSLATE_YAW_RATE_DEG_S * DEG)
+        s, hover = s + length, not hover
+    starts += [t_land, t_land + climb_s]
+    vel_cmd += [np.array([0.0, 0.0, COPTER_CLIMB_SPEED]), np.zeros(3)]
+    rate_cmd += [0.0, 0.0]
+    starts_a = np.array(starts)
+    vel = hann_smooth(_piecewise(t, starts_a + 0.5 * COPTER_SMOOTH_S, np.array(vel_cmd)), COPTER_SMOOTH_S / dt)
+    yaw_rate = hann_smooth(_piecewise(t, starts_a + 0.5 * COPTER_SMOOTH_S, np.array(rate_cmd)), COPTER_SMOOTH_S / dt)
+    spline = make_interp_spline(t, vel, k=5)
+    acc = spline.derivative()(t)
+    yaw = rng.uniform(0.0, 2.0 * np.pi) + _cumtrapz(yaw_rate, dt)
+    # Thrust per unit mass: the acceleration less gravity, plus what overcomes the drag; it acts
+    # along the body's up axis.
+    thrust = acc - np.array([0.0, 0.0, G0]) + COPTER_DRAG * spline(t)
+    z_b = -thrust / np.linalg.norm(thrust, axis=1, keepdims=True)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    wx, wy, wz = cy * z_b[:, 0] + sy * z_b[:, 1], -sy * z_b[:, 0] + cy * z_b[:, 1], z_b[:, 2]
+    airborne = hann_smooth(((t > t_air) & (t < t_land + climb_s)).astype(float), COPTER_SMOOTH_S / dt)
+    x, _ = _base_process(rng, t, COPTER_WOBBLE_HZ, 2)
+    wobble = airborne[:, None] * x * COPTER_WOBBLE_DEG * DEG
+    roll = np.arctan2(-wy, np.hypot(wx, wz)) + wobble[:, 0]
+    pitch = np.arctan2(wx, wz) + wobble[:, 1]
+    speed = np.linalg.norm(vel[:, :2], axis=1)
+    return _finish(t, np.column_stack((roll, pitch, yaw)), spline, np.zeros_like(vel), speed)
