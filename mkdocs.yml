@@ -29,6 +29,7 @@ nav:
   - Calibration: calibration.md
   - Harmonic calibration: calibration-harmonic.md
   - Estimators: estimators.md
+  - Vehicle kinds: vehicles.md
   - Frames and conventions: conventions.md
   - Theory: theory.md
   - Simulator: simulator.md

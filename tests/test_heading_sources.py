@@ -5,6 +5,7 @@ from the course, and the output says when the magnetometer was set aside."""
 from __future__ import annotations
 
 import copy
+import re
 
 import numpy as np
 import pytest
@@ -83,3 +84,58 @@ def test_gps_glitches_are_rejected_without_costing_clean_runs(road_car) -> None:
     assert screened < trusting, (screened, trusting)
     _, clean = estimate(simulate("car", 8, duration_s=300), "eskf")
     assert not np.any(clean.flags & FLAGS["GPS_REJECTED"])
+
+
+def _level_fit_from_truth(log) -> np.ndarray:
+    """The level field model ``h = R(ψ)ᵀ (X, Y) + b`` fitted by batch least squares to the
+    magnetometer levelled by the true attitude, against the true heading: the offset ``b``."""
+    from mpo_ahrs.evaluate import interpolate_quat
+    from mpo_ahrs.rotations import quat_to_dcm
+
+    mag = log["mag"]
+    c = quat_to_dcm(interpolate_quat(log["ref"].t, log["ref"].data, mag.t))
+    m_n = np.einsum("nij,nj->ni", c, mag.data)
+    psi = np.arctan2(c[:, 1, 0], c[:, 0, 0])
+    cs, sn = np.cos(psi), np.sin(psi)
+    hx, hy = m_n[:, 0] * cs + m_n[:, 1] * sn, -m_n[:, 0] * sn + m_n[:, 1] * cs
+    one, zero = np.ones_like(cs), np.zeros_like(cs)
+    a = np.vstack([np.column_stack([cs, sn, one, zero]), np.column_stack([-sn, cs, zero, one])])
+    x = np.linalg.lstsq(a, np.concatenate([hx, hy]), rcond=None)[0]
+    return x[2:]
+
+
+@pytest.fixture(scope="module")
+def distorted_car():
+    # The default distortion (a hard iron of 5-20 uT and soft iron), which a few turns calibrate.
+    return simulate("car", 7, duration_s=420)
+
+
+@pytest.mark.parametrize("name", ["ekf", "mpo", "eskf", "esmpo"])
+def test_the_online_calibration_is_reported(distorted_car, name: str) -> None:
+    from mpo_ahrs.estimate import make_estimator
+
+    fresh = make_estimator(name, distorted_car.meta).calibration()
+    assert (fresh["online"], fresh["stage"], fresh["fixes"], fresh["published"]) == (True, "collecting", 0, False)
+    assert fresh["level_field"] is None and fresh["harmonic"] is None and fresh["trust"] == "unproven"
+    _, res = estimate(distorted_car, name)
+    cal = res.calibration
+    assert cal["stage"] in ("level", "harmonic") and cal["published"], cal
+    assert cal["sectors"] >= 8 and cal["sectors_total"] == 12 and cal["turns"] > 1.0 and cal["fixes"] > 100
+    # The hard iron it learned is the one a batch fit on the true attitude finds.
+    offset = np.array(cal["level_field"]["offset"])
+    truth = _level_fit_from_truth(distorted_car)
+    assert np.linalg.norm(offset - truth) < 0.1 * np.linalg.norm(truth), (offset, truth)
+    off = make_estimator(name, distorted_car.meta, {"online_harmonic": False}).calibration()
+    assert (off["online"], off["stage"]) == (False, "off")
+
+
+def test_estimate_prints_the_online_calibration(distorted_car, tmp_path, capsys) -> None:
+    from mpo_ahrs.cli import main
+    from mpo_ahrs.io import write_log
+
+    path = tmp_path / "road.h5"
+    write_log(distorted_car, path)
+    assert main(["estimate", str(path), "-o", str(tmp_path / "out.h5"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"online magnetometer calibration: stage (level|harmonic) \(in use\), \d+ course fixes, "
+                     r"[\d.]+ turns, \d+ of 12 heading sectors, hard iron", out), out

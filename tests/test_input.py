@@ -257,7 +257,7 @@ def test_unknown_mapping_keys_are_refused_with_the_valid_ones(tmp_path):
         read_log(p, mapping={"time": "t", "vehicel": "car", "imu": IMU_TABLE})
     with pytest.raises(LogError, match=r"unknown key\(s\) 'gyro_units' in \[imu\]; valid keys: .*gyro_unit"):
         read_log(p, mapping={"time": "t", "imu": {**IMU_TABLE, "gyro_units": "deg/s"}})
-    with pytest.raises(LogError, match=r"vehicle = 'boat': one of car, flight, unknown"):
+    with pytest.raises(LogError, match=r"vehicle = 'boat': one of car, aircraft, multicopter, handheld, unknown, flight"):
         read_log(p, mapping={"time": "t", "vehicle": "boat", "imu": IMU_TABLE})
     assert "time_offset" in MAPPING_KEYS["gps"] and "body" in MAPPING_KEYS["ref"]
 

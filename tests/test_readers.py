@@ -126,7 +126,7 @@ def test_ulog_old_layout_streams_units_and_time_base(sample_log, sample_raw):
 
 def test_ulog_meta_from_parameters(sample_log):
     m = sample_log.meta
-    assert m["vehicle"] == "flight" and m["gps_course_is_heading"] is False
+    assert m["vehicle"] == "multicopter" and m["mav_type"] == 2 and m["gps_course_is_heading"] is False
     assert m["estimator"] == "attitude_estimator_q"  # SYS_MC_EST_GROUP = 1
     assert m["declination_deg"] == 0.0 and m["declination_source"].startswith("ATT_MAG_DECL")
     assert m["onboard_params"]["SYS_MC_EST_GROUP"] == 1

@@ -30,6 +30,26 @@ class SampleOutput(TypedDict):
 FLAGS: dict[str, int]
 #: Vehicle kinds the core has presets for.
 VEHICLES: list[str]
+#: Other names of vehicle kinds: alias -> its name in VEHICLES ("flight" -> "aircraft").
+VEHICLE_ALIASES: dict[str, str]
+
+class LevelFieldState(TypedDict):
+    field: list[float]  # earth's horizontal field, north and east (magnetometer unit)
+    offset: list[float]  # horizontal hard iron, forward and right (magnetometer unit)
+
+class CalibrationState(TypedDict):
+    trust: Literal["unproven", "trusted", "distrusted"]
+    disagreement_rms: float | None  # rad
+    online: bool
+    stage: Literal["off", "collecting", "level", "harmonic"]
+    published: bool
+    fixes: int
+    turns: float
+    sectors: int
+    sectors_total: int
+    largest_gap_deg: float
+    level_field: LevelFieldState | None
+    harmonic: list[float] | None  # [A, B, C, D, E] rad
 
 class _CoreEstimator:
     def __init__(self, **settings: Any) -> None: ...
@@ -50,6 +70,7 @@ class _CoreEstimator:
     def update_gps(self, t: float, lla: list[float] | tuple[float, ...], vel_ned: list[float] | tuple[float, ...]) -> None: ...
     def output(self) -> SampleOutput: ...
     def stats(self) -> dict[str, int]: ...
+    def calibration(self) -> CalibrationState: ...
 
 class PyEkf(_CoreEstimator):
     """Euler-angle extended Kalman filter."""
@@ -150,3 +171,4 @@ def mpc_gain(
 ) -> _F64: ...
 def observer_gain(f: _F64, h: _F64, q: _F64, r: _F64, horizon: float, terms: int, alpha: float = 0.0) -> _F64: ...
 def vehicle_preset(vehicle: str, estimator: str, harmonic: bool = False) -> dict[str, object]: ...
+def vehicle_kind(vehicle: str) -> dict[str, object]: ...

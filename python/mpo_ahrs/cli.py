@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -101,9 +102,11 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
     elif a.horizon is not None or a.terms is not None:
         raise LogError("--horizon and --terms apply to --estimator mpo and esmpo only")
 
+    details: dict[str, Any] = {}
+
     def run(name: str) -> dict[str, int]:
         return estimate_file(a.log, a.output, name, settings, chunk_samples=a.chunk, progress=not a.quiet,
-                             mag_cal=a.mag_cal, mapping=a.mapping, max_gap_s=a.max_gap)
+                             mag_cal=a.mag_cal, mapping=a.mapping, max_gap_s=a.max_gap, details=details)
 
     counts = run(estimator)
     if estimator in ("ekf", "mpo"):
@@ -120,7 +123,41 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
         print(f"the magnetometer disagreed with the GPS course and was not used on {used['MAG_INCONSISTENT']} samples: "
               "the heading came from the course and the gyro there (calibrate it, e.g. `mpo-ahrs calibrate harmonic "
               "--centre level`, or set use_mag=false)")
+    for line in (heading_note(used, details), calibration_note(details["calibration"])):
+        if line:
+            print(line)
     return 0
+
+
+def heading_note(counts: dict[str, int], details: dict[str, Any]) -> str | None:
+    """A line saying that the yaw is relative where no heading source was seen
+    (``HEADING_UNINITIALISED``), and why for the log's vehicle kind."""
+    from . import _core
+
+    n = counts.get("HEADING_UNINITIALISED", 0)
+    # The rows before the filter starts and its first heading sample are no news.
+    if n - counts.get("NOT_INITIALISED", 0) <= 0.01 * details["samples"]:
+        return None
+    kind = _core.vehicle_kind(details["vehicle"])
+    why = ("the GPS course gives the heading once the vehicle moves" if kind["heading_without_mag"] else
+           f"a {kind['name']} vehicle's heading is observed by a magnetometer alone (its GPS course is not its heading)")
+    return (f"the yaw is relative, not a heading, on {n} of {details['samples']} samples (HEADING_UNINITIALISED: no "
+            f"heading source yet; {why})")
+
+
+def calibration_note(cal: dict[str, Any]) -> str | None:
+    """One line on the online magnetometer calibration, where it learned from course fixes."""
+    if not cal["online"] or not cal["fixes"]:
+        return None
+    line = (f"online magnetometer calibration: stage {cal['stage']} ({'in use' if cal['published'] else 'not in use'}), "
+            f"{cal['fixes']} course fixes, {cal['turns']:.1f} turns, {cal['sectors']} of {cal['sectors_total']} "
+            f"heading sectors")
+    if cal["level_field"] is not None:
+        off = cal["level_field"]["offset"]
+        line += f", hard iron {off[0]:.1f}, {off[1]:.1f} (forward, right)"
+    if cal["harmonic"] is not None:
+        line += ", harmonic [" + ", ".join(f"{math.degrees(c):.2f}" for c in cal["harmonic"]) + "] deg"
+    return line
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
@@ -155,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .sim import IMPAIRMENTS, SCENARIOS
 
     s.add_argument("scenario", choices=list(SCENARIOS), help="car: the paper's road test; flight: its flight test; "
+                   "multicopter: hovers, turns on the spot and slow translations apart from the heading; "
                    "circles: a car's calibration drive (four circles at 3-5 m/s)")
     s.add_argument("--seed", type=int, default=0, help="trajectory and noise seed (default 0)")
     s.add_argument("--vehicle-seed", type=int, default=None,
@@ -185,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--estimator", default=None, choices=list(ESTIMATORS),
                    help="ekf: the Euler-angle EKF; mpo: the Kautz-basis Model Predictive Observer; eskf, esmpo: "
                    "their all-attitude error-state (quaternion) forms with disturbance rejection (default ekf; "
-                   "eskf when the log names no vehicle and the EKF's pitch goes beyond ±80°, said in the output). "
+                   "eskf when the log's vehicle is unknown or hand-held and the EKF's pitch goes beyond ±80°, said in "
+                   "the output). "
                    "An Euler-angle filter chosen here is kept, with a recommendation when the pitch goes beyond")
 
     mpo, esmpo = ESTIMATORS["mpo"](check_units=False).settings(), ESTIMATORS["esmpo"](check_units=False).settings()

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
 from .rotations import quat_to_euler
 
 __all__ = ["EULER_PITCH_LIMIT_DEG", "ALL_ATTITUDE", "DomainCheck", "check_pitch", "check_file", "advice"]
@@ -81,16 +82,17 @@ def advice(check: DomainCheck, meta: Mapping[str, Any], chosen: bool, beside: bo
            ) -> tuple[str | None, str | None]:
     """What to do about a check: ``(use, message)``. The error-state counterpart ``use`` replaces
     the Euler filter (or runs ``beside`` it, where results are compared) when the user did not
-    choose the estimator (``chosen`` False) and the log names no vehicle (a car's or an aircraft's
-    presets are tuned for the Euler filters, whose attitudes stay far from ±90°); otherwise it is
-    recommended. ``(None, None)`` inside the domain."""
+    choose the estimator (``chosen`` False) and the log's vehicle kind may point up (unknown,
+    hand-held: ``_core.vehicle_kind``; a car's or an aircraft's presets are tuned for the Euler
+    filters, whose attitudes stay far from ±90°); otherwise it is recommended. ``(None, None)``
+    inside the domain."""
     if not check.left or check.estimator not in ALL_ATTITUDE:
         return None, None
     other = ALL_ATTITUDE[check.estimator]
     first = "" if check.first_t is None else f"first at {check.first_t:.2f} s, "
     what = (f"{check.estimator}: pitch beyond ±{EULER_PITCH_LIMIT_DEG:g}° on {check.outside} of {check.samples} "
             f"samples ({first}up to {check.max_pitch_deg:.1f}°), outside the Euler-angle filters' domain")
-    if not chosen and meta.get("vehicle", "unknown") == "unknown":
+    if not chosen and _core.vehicle_kind(meta.get("vehicle", "unknown"))["points_up"]:
         if beside:
             return other, f"{what}: also running {other}, the all-attitude error-state filter"
         return other, f"{what}: using {other}, the all-attitude error-state filter, instead " \

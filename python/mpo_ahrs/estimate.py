@@ -33,21 +33,23 @@ MPO_HARMONIC_FLIGHT_HEADING_NOISE = _core.vehicle_preset("aircraft", "mpo", True
 
 
 def _preset(meta: Mapping[str, Any], estimator: str, harmonic: bool = False) -> dict[str, Any]:
-    """The core's preset for the log's vehicle; a vehicle it has no preset for runs as unknown."""
+    """The core's preset for the log's vehicle; a vehicle it has no preset for is refused."""
     vehicle = meta.get("vehicle", "unknown")
     try:
         return _core.vehicle_preset(vehicle, estimator, harmonic)
-    except ValueError:
-        return _core.vehicle_preset("unknown", estimator, harmonic)
+    except ValueError as e:
+        raise LogError(f"{meta.get('source', 'the log')}: {e}") from None
 
 
 def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[str, Any]:
     """Settings that follow from what the log says about the vehicle.
 
-    * the core's vehicle preset (``mpo_ahrs._core.vehicle_preset``; a log's "flight" is the
-      aircraft): a car's GPS course is its heading and its body velocity forward, an aircraft's
-      course is its track and its tilt comes from the GPS acceleration while GPS is fresh, and
-      the MPO's ``q_scale`` per vehicle; a log's ``gps_course_is_heading`` overrides the preset's;
+    * the core's vehicle preset (``mpo_ahrs._core.vehicle_preset``, docs/vehicles.md; a log's
+      "flight" is the aircraft): a car's GPS course is its heading and its body velocity forward,
+      an aircraft's course is its track and its tilt comes from the GPS acceleration while GPS is
+      fresh, the MPO's ``q_scale`` per vehicle, the error-state filters' hand-held settings for a
+      hand-held or unknown vehicle; a log's ``gps_course_is_heading`` overrides the preset's. A
+      vehicle the core has no preset for is refused (``LogError``, naming the valid ones);
     * a magnetometer the reader flags as uncalibrated (``mag_calibrated`` false) is not used;
     * the declination (degrees east in ``meta["declination_deg"]``) turns magnetic heading
       into true heading.
@@ -139,10 +141,13 @@ def make_estimator(name: str, meta: Mapping[str, Any] | None = None, settings: M
 
 class EstimateResult:
     """Per-IMU-sample output of an estimator: ``t`` (s), ``quat`` body-to-NED, ``euler`` (rad),
-    ``gyro_bias`` (rad/s), ``sigma`` (rad) and ``flags`` (see ``mpo_ahrs._core.FLAGS``)."""
+    ``gyro_bias`` (rad/s), ``sigma`` (rad) and ``flags`` (see ``mpo_ahrs._core.FLAGS``); after a
+    whole run, ``calibration``: the estimator's ``calibration()`` at its end (the magnetometer's
+    verdict and online calibration)."""
 
-    def __init__(self, t: np.ndarray, out: Mapping[str, np.ndarray]):
+    def __init__(self, t: np.ndarray, out: Mapping[str, np.ndarray], calibration: dict[str, Any] | None = None):
         self.t = t
+        self.calibration = calibration
         self.quat = out["quat"]
         self.euler = out["euler"]
         self.gyro_bias = out["gyro_bias"]
@@ -183,6 +188,7 @@ def estimate(
     extra, meta = run_settings(log, estimator, settings, cal)
     est = make_estimator(estimator, meta, extra)
     res = EstimateResult(log.t_imu, _feed(est, log))
+    res.calibration = est.calibration()
     out = _result_log(log, res, _result_meta(meta, estimator, est.settings()))
     return out, res
 
@@ -272,6 +278,7 @@ def estimate_file(
     mag_cal: Any = None,
     mapping: str | Path | None = None,
     max_gap_s: float | None = None,
+    details: dict[str, Any] | None = None,
 ) -> dict[str, int]:
     """Stream a log file through an estimator chunk by chunk and write the estimate.
 
@@ -279,7 +286,8 @@ def estimate_file(
     to the in-memory ``estimate`` (the core processes samples in the same order). ``mag_cal`` as
     in ``estimate``; ``mapping`` as in ``mpo_ahrs.io.read_log``; ``max_gap_s`` the largest gap between
     timestamps the reader accepts (see ``mpo_ahrs.validate``; default its rule). Returns the counts of
-    each status flag over the run.
+    each status flag over the run; ``details``, if given, receives ``samples`` (the rows written),
+    ``vehicle`` (the log's) and ``calibration`` (the estimator's ``calibration()`` at the end).
     """
     from .io import LogWriter, iter_log_chunks
 
@@ -288,6 +296,7 @@ def estimate_file(
                                                   max_gap_s=max_gap_s)
     name = Path(in_path if in_path is not None else mapping or "").name
     counts: dict[str, int] = {name: 0 for name in _core.FLAGS}
+    samples = 0
     writer = None
     est = None
     bar = None
@@ -310,6 +319,7 @@ def estimate_file(
                 chunk = SensorLog(dict(chunk.streams), chunk.meta)
                 chunk.add("imu", np.empty(0), np.empty((0, 6)))
             res = EstimateResult(chunk["imu"].t, _feed(est, chunk))
+            samples += len(res.t)
             for name, n in res.flag_counts().items():
                 counts[name] += n
             writer.append(_result_log(chunk, res, {}))
@@ -322,4 +332,6 @@ def estimate_file(
             bar.close()
     if est is None:
         raise LogError(f"{name}: the log holds no samples")
+    if details is not None:
+        details.update(samples=samples, vehicle=meta.get("vehicle", "unknown"), calibration=est.calibration())
     return counts

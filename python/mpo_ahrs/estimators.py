@@ -102,6 +102,19 @@ class Estimator:
         """Estimator-specific counters (the MPOs: gain computations and failures)."""
         return dict(self._core.stats())
 
+    def calibration(self) -> dict[str, Any]:
+        """The magnetometer's verdict against the GPS course and the state of its online
+        calibration (where the course is a heading): ``trust`` ("unproven", "trusted",
+        "distrusted") and ``disagreement_rms`` (rad, None before a comparison); ``online``
+        (whether the online calibration runs, setting ``online_harmonic``), ``stage`` ("off",
+        "collecting", "level": the level field model learned, "harmonic": its harmonic deviation
+        too), ``published`` (its heading replaces the configured one), ``fixes`` (course fixes
+        learned from), ``turns`` (full turns of the course seen), ``sectors`` of
+        ``sectors_total`` 30° sectors occupied and ``largest_gap_deg``, ``level_field``
+        (``field`` north/east and ``offset`` forward/right, in the magnetometer's unit, or None)
+        and ``harmonic`` (``[A, B, C, D, E]`` rad, or None)."""
+        return dict(self._core.calibration())
+
     # --------------------------------------------------------------------------------- batch
 
     def process(

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
+
 __all__ = ["STREAMS", "UNITS", "G0", "VEHICLES", "Stream", "SensorLog", "LogError"]
 
 #: Standard gravity, m/s^2 per g.
@@ -41,8 +43,10 @@ UNITS: dict[str, dict[str, float]] = {
     "1": {"1": 1.0},
 }
 
-#: Vehicle kinds a log may declare (``meta["vehicle"]``).
-VEHICLES = ("car", "flight", "unknown")
+#: Vehicle kinds a log may declare (``meta["vehicle"]``): the core's presets
+#: (``mpo_ahrs._core.VEHICLES``) and their aliases (``_core.VEHICLE_ALIASES``: a log's "flight" is
+#: the aircraft). ``_core.vehicle_kind`` says how each moves.
+VEHICLES = tuple(_core.VEHICLES) + tuple(_core.VEHICLE_ALIASES)
 
 
 class LogError(ValueError):
@@ -116,7 +120,8 @@ class SensorLog:
 
     ``meta`` keys used by the project (all optional):
 
-    * ``vehicle``: ``"car"``, ``"flight"`` or ``"unknown"``;
+    * ``vehicle``: one of ``VEHICLES`` (``"car"``, ``"flight"``, ``"multicopter"``, ``"handheld"``,
+      ``"unknown"``...);
     * ``gps_course_is_heading``: whether the GPS course over ground equals the heading (a car
       without side slip: true; an aircraft in wind: false);
     * ``declination_deg``: magnetic declination at the site, degrees east;

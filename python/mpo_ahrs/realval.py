@@ -395,8 +395,8 @@ def register_cli(subparsers: Any) -> None:
 
     c.add_argument("--estimator", nargs="+", default=None, choices=list(ESTIMATORS),
                    help="estimators to run (default: ekf mpo, and beside each its all-attitude counterpart eskf or "
-                   "esmpo when the log names no vehicle and its pitch goes beyond ±80°, said in the output; "
-                   "estimators chosen here are run as they are, with a recommendation)")
+                   "esmpo when the log's vehicle is unknown or hand-held and its pitch goes beyond ±80°, said in the "
+                   "output; estimators chosen here are run as they are, with a recommendation)")
     c.add_argument("--skip", type=float, default=SKIP_S, help=f"seconds ignored after the start (default {SKIP_S:g})")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="extra estimator setting in SI units for experiments (the validation uses none)")

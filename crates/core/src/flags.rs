@@ -20,7 +20,10 @@ pub const COURSE_GATED: u32 = 1 << 6;
 /// Euler-angle filters: pitch was next to ±90°, where the Jacobians of the Euler kinematics were
 /// bounded.
 pub const PITCH_SATURATED: u32 = 1 << 7;
-/// No heading source (magnetometer or GPS course) has been seen yet: yaw is arbitrary.
+/// No heading source (magnetometer, GPS course, or an aircraft's track) has been seen since the
+/// start: the yaw is relative, the gyro's integral from an arbitrary start, not a heading. On
+/// every row where the heading is unobservable: a multicopter or hand-held device without
+/// magnetometer, a vehicle whose GPS course is not its heading.
 pub const HEADING_UNINITIALISED: u32 = 1 << 8;
 /// The kinematic acceleration known from GPS (turn rate × velocity, along-track acceleration) was
 /// removed from the accelerometer before levelling.

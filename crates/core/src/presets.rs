@@ -1,72 +1,205 @@
 //! Vehicle presets: the settings that follow from what the vehicle is, the same for every face
-//! of the library (Rust, Python, command line).
+//! of the library (Rust, C, Python, command line). Each kind documents how it moves
+//! ([`Behaviour`]); the settings follow from that:
 //!
-//! * a car's GPS course is its heading and its body velocity is forward (no side slip);
-//! * an aircraft's course is its track (wind), so the course is not a heading and the body
-//!   velocity is the GPS velocity; its turns and turbulence defeat per-sample accelerometer
-//!   levelling, so while GPS is fresh the tilt comes from the GPS acceleration alone;
-//! * of an unknown vehicle nothing is assumed: the core's defaults but for the course, which is
-//!   not taken for a heading.
+//! * a car's GPS course is its heading and its body velocity is forward (no side slip), so the
+//!   course gives the heading even without a magnetometer;
+//! * a fixed-wing aircraft's course is its track (it crabs in wind), so the course is not a
+//!   heading and the body velocity is the GPS velocity; without a magnetometer the track starts
+//!   the heading within the crab angle, and the GPS acceleration of its turns refines it; its
+//!   turns and turbulence defeat per-sample accelerometer levelling, so while GPS is fresh the
+//!   tilt comes from the GPS acceleration alone;
+//! * a multicopter hovers, turns on the spot and flies in any direction: its track says nothing
+//!   of its heading, which only a magnetometer observes; it starts and stops within a GPS
+//!   interval in any direction, which per-sample compensation follows no better than an
+//!   aircraft's turns, so while GPS is fresh its tilt too comes from the GPS acceleration;
+//! * a hand-held device points anywhere and has no GPS to speak of: the error-state filters'
+//!   settings chosen by cross-validation on hand-held recordings;
+//! * of an unknown vehicle nothing is assumed about its motion: the course is not taken for a
+//!   heading; the error-state filters' settings are the hand-held ones, the only ones chosen on
+//!   data no tuning saw.
 //!
-//! The MPO's process-weight multiplier `q_scale` per vehicle was tuned on simulation seeds 0-99:
-//! a car's per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker
-//! one. With a harmonic (heading-only) magnetometer calibration the aircraft MPO weighs the
+//! The MPOs' process-weight multiplier `q_scale` per vehicle was tuned on simulation seeds 0-99:
+//! a car's per-sample levelling prefers a smoother gain, the 1 Hz GPS tilt of an aircraft or a
+//! multicopter a quicker one. With a harmonic (heading-only) magnetometer calibration the aircraft MPO weighs the
 //! heading less ([`Vehicle::mpo_harmonic_heading_noise`]): five terms cannot represent the
 //! vertical hard iron that banked turns expose, and the quick gain that follows the GPS tilt
 //! would follow that residual just as quickly.
 
 use crate::aiding::gps::{AidingSettings, BodyVelocity};
+use crate::filter::error_state::EsSettings;
+use crate::filter::euler::FilterSettings;
 
 /// The kind of vehicle a preset is for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Vehicle {
     Car,
     Aircraft,
+    Multicopter,
+    Handheld,
     Unknown,
+}
+
+/// How a kind of vehicle moves: what the presets assume of it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Behaviour {
+    /// The GPS course over ground is the vehicle's heading (it goes where it points).
+    pub course_is_heading: bool,
+    /// Its velocity may have a sideways part in the body: crab in wind, side slip, flying sideways.
+    pub side_slip: bool,
+    /// It may hover or stand still in the air, where the GPS course means nothing.
+    pub hovers: bool,
+    /// It may turn on the spot, changing heading without moving.
+    pub turns_on_spot: bool,
+    /// It may point up or down, beyond the Euler-angle filters' pitch domain.
+    pub points_up: bool,
+    /// Without a magnetometer, the heading still comes from GPS: the course (a car), or the track
+    /// within the crab angle refined by the GPS acceleration in turns (an aircraft). Where false,
+    /// a log without a magnetometer leaves the yaw relative (`HEADING_UNINITIALISED`).
+    pub heading_without_mag: bool,
+    /// The estimator recommended for it.
+    pub recommended: &'static str,
+}
+
+/// ESKF and ESMPO settings of hand-held motion (and of an unknown vehicle), chosen by
+/// leave-one-trial-out cross-validation on 22 hand-held recordings (every fold chose them).
+pub mod handheld {
+    /// Tilt-noise inflation scale under acceleration, m/s²: hand-held motion keeps the specific
+    /// force within a few m/s² of g for long stretches, whose low-passed direction is still a
+    /// good tilt measurement; the core's 0.5 m/s² discards most of it.
+    pub const ACCEL_SOFT: f64 = 4.0;
+    /// Gyro noise, rad/s/√Hz: a MEMS gyro held still, below the core's vehicle-grade 0.005.
+    pub const GYRO_NOISE: f64 = 0.002;
+    /// Rest threshold of the low-passed gyro norm, rad/s: a hand held still trembles below it,
+    /// where the core's 0.05 rad/s also takes slow turns for rest.
+    pub const REST_GYRO: f64 = 0.02;
 }
 
 impl Vehicle {
     /// Every preset, by name.
-    pub const ALL: [(&'static str, Vehicle); 3] = [("car", Vehicle::Car), ("aircraft", Vehicle::Aircraft), ("unknown", Vehicle::Unknown)];
+    pub const ALL: [(&'static str, Vehicle); 5] = [
+        ("car", Vehicle::Car),
+        ("aircraft", Vehicle::Aircraft),
+        ("multicopter", Vehicle::Multicopter),
+        ("handheld", Vehicle::Handheld),
+        ("unknown", Vehicle::Unknown),
+    ];
 
-    /// The preset of a name of [`ALL`](Self::ALL); `"flight"` (the logs' and simulator's name of
-    /// an aircraft run) is the aircraft.
+    /// Other names of presets: `"flight"` (the logs' and simulator's name of an aircraft run),
+    /// `"fixed-wing"`, `"hand-held"`.
+    pub const ALIASES: [(&'static str, Vehicle); 3] =
+        [("flight", Vehicle::Aircraft), ("fixed-wing", Vehicle::Aircraft), ("hand-held", Vehicle::Handheld)];
+
+    /// The preset of a name of [`ALL`](Self::ALL) or [`ALIASES`](Self::ALIASES).
     pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "flight" => Some(Vehicle::Aircraft),
-            _ => Self::ALL.iter().find(|(n, _)| *n == name).map(|&(_, v)| v),
+        Self::ALL.iter().chain(Self::ALIASES.iter()).find(|(n, _)| *n == name).map(|&(_, v)| v)
+    }
+
+    /// The preset's name in [`ALL`](Self::ALL).
+    pub fn name(self) -> &'static str {
+        Self::ALL.iter().find(|(_, v)| *v == self).map_or("unknown", |(n, _)| n)
+    }
+
+    /// How this kind of vehicle moves.
+    pub fn behaviour(self) -> Behaviour {
+        let b = Behaviour {
+            course_is_heading: false,
+            side_slip: true,
+            hovers: false,
+            turns_on_spot: false,
+            points_up: false,
+            heading_without_mag: false,
+            recommended: "eskf",
+        };
+        match self {
+            Vehicle::Car => Behaviour { course_is_heading: true, side_slip: false, heading_without_mag: true, recommended: "ekf", ..b },
+            Vehicle::Aircraft => Behaviour { heading_without_mag: true, recommended: "ekf", ..b },
+            Vehicle::Multicopter => Behaviour { hovers: true, turns_on_spot: true, ..b },
+            Vehicle::Handheld | Vehicle::Unknown => Behaviour { hovers: true, turns_on_spot: true, points_up: true, ..b },
         }
     }
 
     /// Whether the GPS course over ground is the vehicle's heading.
     pub fn course_is_heading(self) -> bool {
-        self == Vehicle::Car
+        self.behaviour().course_is_heading
     }
 
     /// The aiding settings of this vehicle on top of `base` (only the vehicle-dependent entries
     /// change).
     pub fn aiding(self, base: AidingSettings) -> AidingSettings {
+        let b = self.behaviour();
         AidingSettings {
-            gps_course_is_heading: self.course_is_heading(),
-            body_velocity: if self == Vehicle::Car { BodyVelocity::Forward } else { BodyVelocity::FromGps },
-            accel_when_gps: self != Vehicle::Aircraft,
+            gps_course_is_heading: b.course_is_heading,
+            body_velocity: if b.side_slip { BodyVelocity::FromGps } else { BodyVelocity::Forward },
+            accel_when_gps: !matches!(self, Vehicle::Aircraft | Vehicle::Multicopter),
+            track_starts_heading: b.heading_without_mag && !b.course_is_heading,
             ..base
         }
+    }
+
+    /// The Euler-angle filters' settings (EKF; the MPO's `filter`) of this vehicle on top of `base`.
+    pub fn filter(self, base: FilterSettings) -> FilterSettings {
+        FilterSettings { aiding: self.aiding(base.aiding), ..base }
+    }
+
+    /// The error-state filters' settings (ESKF; the ESMPO's `filter`) of this vehicle on top of
+    /// `base`.
+    pub fn error_state(self, base: EsSettings) -> EsSettings {
+        let mut s = EsSettings { aiding: self.aiding(base.aiding), ..base };
+        if matches!(self, Vehicle::Handheld | Vehicle::Unknown) {
+            s.aiding.accel_soft = handheld::ACCEL_SOFT;
+            s.noise.gyro_noise = handheld::GYRO_NOISE;
+            s.disturbance.rest_gyro = handheld::REST_GYRO;
+        }
+        s
     }
 
     /// The MPO's `q_scale` for this vehicle (None: the MPO's default).
     pub fn mpo_q_scale(self) -> Option<f64> {
         match self {
             Vehicle::Car => Some(3.0),
-            Vehicle::Aircraft => Some(100.0),
-            Vehicle::Unknown => None,
+            Vehicle::Aircraft | Vehicle::Multicopter => Some(100.0),
+            _ => None,
         }
+    }
+
+    /// The ESMPO's `q_scale` for this vehicle (None: the ESMPO's default): a multicopter's tilt
+    /// from the 1 Hz GPS acceleration wants a quicker gain than the default 1 (simulated
+    /// multicopter, seeds 0-3: roll RMS 1.2° at 1, 0.60° at 10, 0.59° at 30, 0.71° at 100).
+    pub fn esmpo_q_scale(self) -> Option<f64> {
+        (self == Vehicle::Multicopter).then_some(30.0)
     }
 
     /// The MPO's heading weight (rad) with a harmonic magnetometer calibration (None: the
     /// default weight, which a field calibration or an undistorted magnetometer keeps).
     pub fn mpo_harmonic_heading_noise(self) -> Option<f64> {
         (self == Vehicle::Aircraft).then_some(5.0)
+    }
+}
+
+#[cfg(feature = "design")]
+mod design_presets {
+    use super::Vehicle;
+    use crate::filter::error_state::esmpo::EsmpoSettings;
+    use crate::filter::euler::mpo::MpoSettings;
+
+    impl Vehicle {
+        /// The MPO's settings of this vehicle on top of `base`; `harmonic` when a harmonic
+        /// magnetometer calibration corrects the heading.
+        pub fn mpo(self, base: MpoSettings, harmonic: bool) -> MpoSettings {
+            let mut s = MpoSettings { filter: self.filter(base.filter), ..base };
+            s.q_scale = self.mpo_q_scale().unwrap_or(s.q_scale);
+            if let Some(h) = self.mpo_harmonic_heading_noise().filter(|_| harmonic) {
+                s.filter.noise.heading_noise = h;
+            }
+            s
+        }
+
+        /// The ESMPO's settings of this vehicle on top of `base`.
+        pub fn esmpo(self, base: EsmpoSettings) -> EsmpoSettings {
+            let q_scale = self.esmpo_q_scale().unwrap_or(base.q_scale);
+            EsmpoSettings { filter: self.error_state(base.filter), q_scale, ..base }
+        }
     }
 }
 
@@ -77,15 +210,33 @@ mod tests {
     #[test]
     fn names_and_vehicle_rules() {
         assert_eq!(Vehicle::from_name("flight"), Some(Vehicle::Aircraft));
+        assert_eq!(Vehicle::from_name("hand-held"), Some(Vehicle::Handheld));
         assert_eq!(Vehicle::from_name("boat"), None);
         for (name, v) in Vehicle::ALL {
-            assert_eq!(Vehicle::from_name(name), Some(v));
+            assert_eq!((Vehicle::from_name(name), v.name()), (Some(v), name));
         }
         let car = Vehicle::Car.aiding(AidingSettings::default());
         assert!(car.gps_course_is_heading && car.accel_when_gps && car.body_velocity == BodyVelocity::Forward);
+        assert!(!car.track_starts_heading);
         let air = Vehicle::Aircraft.aiding(AidingSettings::default());
         assert!(!air.gps_course_is_heading && !air.accel_when_gps && air.body_velocity == BodyVelocity::FromGps);
-        let unknown = Vehicle::Unknown.aiding(AidingSettings::default());
-        assert!(!unknown.gps_course_is_heading && unknown.accel_when_gps);
+        assert!(air.track_starts_heading);
+        let copter = Vehicle::Multicopter.aiding(AidingSettings::default());
+        assert!(!copter.gps_course_is_heading && !copter.accel_when_gps && !copter.track_starts_heading);
+        for v in [Vehicle::Handheld, Vehicle::Unknown] {
+            let a = v.aiding(AidingSettings::default());
+            assert!(!a.gps_course_is_heading && a.accel_when_gps && !a.track_starts_heading, "{v:?}");
+        }
+    }
+
+    #[test]
+    fn error_state_presets() {
+        let base = EsSettings::default();
+        let hand = Vehicle::Handheld.error_state(base);
+        assert_eq!((hand.aiding.accel_soft, hand.noise.gyro_noise, hand.disturbance.rest_gyro), (4.0, 0.002, 0.02));
+        assert_eq!(Vehicle::Unknown.error_state(base), hand);
+        let car = Vehicle::Car.error_state(base);
+        assert_eq!((car.aiding.accel_soft, car.noise, car.disturbance), (base.aiding.accel_soft, base.noise, base.disturbance));
+        assert!(hand.validate().is_ok() && car.validate().is_ok());
     }
 }

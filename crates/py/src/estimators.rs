@@ -290,7 +290,7 @@ macro_rules! settings_table {
 }
 
 type Aiding = mpo_ahrs_core::aiding::gps::AidingSettings;
-use mpo_ahrs_core::aiding::heading_sources::HeadingSourceSettings;
+use mpo_ahrs_core::aiding::heading_sources::{HeadingSourceSettings, HeadingSources};
 
 /// The aiding settings that are not plain numbers or flags.
 fn set_aiding_special(a: &mut Aiding, key: &str, v: &Bound<'_, PyAny>) -> PyResult<bool> {
@@ -327,7 +327,7 @@ settings_table!(
     AIDING_PLAIN, set_aiding, aiding_to_dict, Aiding,
     [gravity, accel_reject, accel_soft, accel_compensation, gps_timeout, gps_min_speed,
      gps_course_is_heading, declination, use_mag, gps_accel_update, accel_when_gps, gps_max_accel_mismatch,
-     gps_glitch_recover],
+     gps_glitch_recover, track_starts_heading],
     |a: &mut Aiding, k: &str, v: &Bound<'_, PyAny>| {
         if set_heading_sources(&mut a.heading_sources, k, v)? { Ok(true) } else { set_aiding_special(a, k, v) }
     },
@@ -474,8 +474,53 @@ macro_rules! estimator_class {
             fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
                 $extra(py, &self.inner)
             }
+
+            /// The magnetometer's verdict against the GPS course and its online calibration:
+            /// `trust` ("unproven", "trusted", "distrusted"), `disagreement_rms` (rad or None),
+            /// `online` (whether the online calibration runs), `stage` ("off", "collecting",
+            /// "level", "harmonic"), `published` (its heading replaces the configured one),
+            /// `fixes`, `turns` (full turns of the course seen), `sectors` (of `sectors_total`
+            /// 30° sectors occupied), `largest_gap_deg`, `level_field` (`field` and `offset`,
+            /// in the magnetometer's unit, or None) and `harmonic` ([A, B, C, D, E] rad or None).
+            fn calibration<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+                calibration_dict(py, self.inner.heading_sources())
+            }
         }
     };
+}
+
+fn calibration_dict<'py>(py: Python<'py>, src: &HeadingSources) -> PyResult<Bound<'py, PyDict>> {
+    use mpo_ahrs_core::aiding::heading_sources::MagTrust;
+    use mpo_ahrs_core::calib::harmonic::N_SECTORS;
+    let d = PyDict::new(py);
+    let trust = match src.trust() {
+        MagTrust::Unproven => "unproven",
+        MagTrust::Trusted => "trusted",
+        MagTrust::Distrusted => "distrusted",
+    };
+    d.set_item("trust", trust)?;
+    d.set_item("disagreement_rms", src.disagreement_rms())?;
+    let state = src.online_state();
+    d.set_item("online", state.is_some())?;
+    d.set_item("stage", state.map_or("off", |s| s.stage.name()))?;
+    d.set_item("published", src.learned_in_use())?;
+    d.set_item("fixes", state.map_or(0, |s| s.fixes))?;
+    d.set_item("turns", state.map_or(0.0, |s| s.turns))?;
+    d.set_item("sectors", state.map_or(0, |s| s.excitation.sectors))?;
+    d.set_item("sectors_total", N_SECTORS)?;
+    d.set_item("largest_gap_deg", state.map_or(360.0, |s| s.excitation.largest_gap_deg))?;
+    let level = match state.and_then(|s| s.level_field) {
+        Some(f) => {
+            let l = PyDict::new(py);
+            l.set_item("field", f.field.to_vec())?;
+            l.set_item("offset", f.offset.to_vec())?;
+            Some(l)
+        }
+        None => None,
+    };
+    d.set_item("level_field", level)?;
+    d.set_item("harmonic", state.and_then(|s| s.harmonic).map(|c| c.to_vec()))?;
+    Ok(d)
 }
 
 fn no_stats<'py, T>(py: Python<'py>, _e: &T) -> PyResult<Bound<'py, PyDict>> {
@@ -559,39 +604,88 @@ estimator_class!(
     mpo_stats
 );
 
-/// The keyword settings of the core's vehicle preset `vehicle` ("car", "aircraft" or its log name
-/// "flight", "unknown") for `estimator` ("ekf", "mpo", "eskf", "esmpo"): the aiding entries that
-/// depend on the vehicle and, for the MPO, its `q_scale` and, when `harmonic` (a harmonic
-/// magnetometer calibration is applied), its heading weight `heading_noise`.
-#[pyfunction]
-#[pyo3(signature = (vehicle, estimator, harmonic = false))]
-fn vehicle_preset<'py>(py: Python<'py>, vehicle: &str, estimator: &str, harmonic: bool) -> PyResult<Bound<'py, PyDict>> {
-    let v = Vehicle::from_name(vehicle).ok_or_else(|| {
+fn vehicle_of(name: &str) -> PyResult<Vehicle> {
+    Vehicle::from_name(name).ok_or_else(|| {
         let names: Vec<&str> = Vehicle::ALL.iter().map(|(n, _)| *n).collect();
-        PyValueError::new_err(format!("unknown vehicle {vehicle:?}; choose one of: {}", names.join(", ")))
-    })?;
-    if !["ekf", "mpo", "eskf", "esmpo"].contains(&estimator) {
-        return Err(PyValueError::new_err(format!("unknown estimator {estimator:?}; choose one of: ekf, mpo, eskf, esmpo")));
-    }
-    let a = v.aiding(Aiding::default());
+        let aliases: Vec<String> = Vehicle::ALIASES.iter().map(|(a, v)| format!("{a} = {}", v.name())).collect();
+        PyValueError::new_err(format!("unknown vehicle {name:?}; choose one of: {} (aliases: {})", names.join(", "), aliases.join(", ")))
+    })
+}
+
+/// The entries of `preset` that differ from `base`, plus the vehicle-dependent aiding entries
+/// whatever their value (what the vehicle says of the course, the body velocity and levelling).
+fn preset_dict<'py>(py: Python<'py>, base: &Bound<'py, PyDict>, preset: &Bound<'py, PyDict>) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("gps_course_is_heading", a.gps_course_is_heading)?;
-    d.set_item("body_velocity", body_velocity_name(a.body_velocity))?;
-    d.set_item("accel_when_gps", a.accel_when_gps)?;
-    if estimator == "mpo" {
-        if let Some(q) = v.mpo_q_scale() {
-            d.set_item("q_scale", q)?;
-        }
-        if let Some(h) = v.mpo_harmonic_heading_noise().filter(|_| harmonic) {
-            d.set_item("heading_noise", h)?;
+    for (k, v) in preset.iter() {
+        let key: String = k.extract()?;
+        let always = ["gps_course_is_heading", "body_velocity", "accel_when_gps", "track_starts_heading"].contains(&key.as_str());
+        if always || !base.get_item(&k)?.map_or(Ok(false), |b| b.eq(&v))? {
+            d.set_item(k, v)?;
         }
     }
     Ok(d)
 }
 
+/// The keyword settings of the core's vehicle preset `vehicle` (a name of `VEHICLES` or
+/// `VEHICLE_ALIASES`) for `estimator` ("ekf", "mpo", "eskf", "esmpo"): the entries that differ
+/// from the estimator's defaults and the vehicle-dependent aiding entries; `harmonic` when a
+/// harmonic magnetometer calibration is applied (the aircraft MPO's heading weight).
+#[pyfunction]
+#[pyo3(signature = (vehicle, estimator, harmonic = false))]
+fn vehicle_preset<'py>(py: Python<'py>, vehicle: &str, estimator: &str, harmonic: bool) -> PyResult<Bound<'py, PyDict>> {
+    let v = vehicle_of(vehicle)?;
+    let (base, preset) = (PyDict::new(py), PyDict::new(py));
+    match estimator {
+        "ekf" => {
+            ekf_to_dict(&base, &EkfSettings::default())?;
+            ekf_to_dict(&preset, &v.filter(EkfSettings::default()))?;
+        }
+        "mpo" => {
+            mpo_to_dict(&base, &MpoSettings::default())?;
+            mpo_to_dict(&preset, &v.mpo(MpoSettings::default(), harmonic))?;
+        }
+        "eskf" => {
+            es_to_dict(&base, &EsSettings::default())?;
+            es_to_dict(&preset, &v.error_state(EsSettings::default()))?;
+        }
+        "esmpo" => {
+            esmpo_to_dict(&base, &EsmpoSettings::default())?;
+            esmpo_to_dict(&preset, &v.esmpo(EsmpoSettings::default()))?;
+        }
+        _ => return Err(PyValueError::new_err(format!("unknown estimator {estimator:?}; choose one of: ekf, mpo, eskf, esmpo"))),
+    }
+    preset_dict(py, &base, &preset)
+}
+
+/// How the vehicle kind `vehicle` (a name of `VEHICLES` or `VEHICLE_ALIASES`) moves, as the
+/// core's presets assume: `name` (its name in `VEHICLES`), `course_is_heading`, `side_slip`,
+/// `hovers`, `turns_on_spot`, `points_up`, `heading_without_mag` (bools) and `recommended` (an
+/// estimator name).
+#[pyfunction]
+fn vehicle_kind<'py>(py: Python<'py>, vehicle: &str) -> PyResult<Bound<'py, PyDict>> {
+    let v = vehicle_of(vehicle)?;
+    let b = v.behaviour();
+    let d = PyDict::new(py);
+    d.set_item("name", v.name())?;
+    d.set_item("course_is_heading", b.course_is_heading)?;
+    d.set_item("side_slip", b.side_slip)?;
+    d.set_item("hovers", b.hovers)?;
+    d.set_item("turns_on_spot", b.turns_on_spot)?;
+    d.set_item("points_up", b.points_up)?;
+    d.set_item("heading_without_mag", b.heading_without_mag)?;
+    d.set_item("recommended", b.recommended)?;
+    Ok(d)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(vehicle_preset, m)?)?;
+    m.add_function(wrap_pyfunction!(vehicle_kind, m)?)?;
     m.add("VEHICLES", Vehicle::ALL.iter().map(|(n, _)| *n).collect::<Vec<_>>())?;
+    let aliases = PyDict::new(m.py());
+    for (alias, v) in Vehicle::ALIASES {
+        aliases.set_item(alias, v.name())?;
+    }
+    m.add("VEHICLE_ALIASES", aliases)?;
     m.add_class::<PyEkf>()?;
     m.add_class::<PyMpo>()?;
     let fl = PyDict::new(m.py());

@@ -283,7 +283,7 @@ def _read_files(plans: dict[str, _Plan], where: str) -> dict[tuple[Path, str], _
 def _meta(spec: dict[str, Any], where: str, plans: dict[str, _Plan]) -> dict[str, Any]:
     vehicle = spec.get("vehicle", "unknown")
     if vehicle not in VEHICLES:
-        raise fail(where, f"vehicle = {vehicle!r}: one of {', '.join(VEHICLES)} expected")
+        raise fail(where, f"vehicle = {vehicle!r}: one of {', '.join(VEHICLES)} expected (see docs/vehicles.md)")
     meta: dict[str, Any] = {
         "source": ", ".join(dict.fromkeys(str(p.file) for p in plans.values())),
         "format": "csv_mapped", "mapping": where, "vehicle": vehicle, "mag_unit": "uT",

@@ -45,7 +45,7 @@ _TYPES = {"IMU": ("IMU", None), "IMU2": ("IMU", 1), "IMU3": ("IMU", 2), "MAG": (
           "ATT": ("ATT", None)}
 _PARAMS = ("COMPASS_DEC", "COMPASS_AUTODEC", "COMPASS_USE", "COMPASS_ORIENT", "AHRS_EKF_TYPE",
            "AHRS_ORIENTATION", "EK2_MAG_CAL", "EK3_MAG_CAL", "EK3_SRC1_YAW", "GPS_TYPE")
-_VEHICLES = {"ArduCopter": "flight", "ArduPlane": "flight", "ArduRover": "car", "Rover": "car",
+_VEHICLES = {"ArduCopter": "multicopter", "ArduPlane": "flight", "ArduRover": "car", "Rover": "car",
              "Blimp": "flight", "ArduSub": "unknown", "AntennaTracker": "unknown"}
 
 

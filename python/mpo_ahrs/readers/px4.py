@@ -41,7 +41,10 @@ _RELATIVE_TIMESTAMP_INVALID = 2**31 - 1
 
 # MAV_TYPE values: fixed wing, quadrotor, coaxial, helicopter, airship, free balloon, hexa-,
 # octo-, tricopter, flapping wing, kite, VTOL types, parafoil, dodeca-, decarotor.
-_AIR_MAV_TYPES = {1, 2, 3, 4, 7, 8, 13, 14, 15, 16, 17, 19, 20, 21, 22, 23, 24, 25, 28, 29, 35}
+#: MAVLink MAV_TYPE: rotorcraft that hover and turn on the spot (quad-, coaxial, heli, hexa-, octo-,
+#: tri-, dodeca-, decarotor), the other aircraft (fixed wing, airship, VTOL, ...).
+_MULTICOPTER_MAV_TYPES = {2, 3, 4, 13, 14, 15, 29, 35}
+_AIR_MAV_TYPES = {1, 7, 8, 16, 17, 19, 20, 21, 22, 23, 24, 25, 28}
 _GROUND_MAV_TYPES = {10}  # ground rover: no side slip, its GPS course is its heading
 
 # Parameters of PX4's attitude estimators that bear on heading and on how this log was made.
@@ -255,6 +258,8 @@ def _read_reference(topics: _Topics, log: SensorLog, path: Path, reference: str)
 
 def _vehicle_meta(params: Mapping[str, Any]) -> dict[str, Any]:
     mav = params.get("MAV_TYPE")
+    if mav in _MULTICOPTER_MAV_TYPES:
+        return {"vehicle": "multicopter", "gps_course_is_heading": False, "mav_type": int(mav)}
     if mav in _AIR_MAV_TYPES:
         return {"vehicle": "flight", "gps_course_is_heading": False, "mav_type": int(mav)}
     if mav in _GROUND_MAV_TYPES:

@@ -49,6 +49,12 @@ pub struct AidingSettings {
     pub gps_course_is_heading: bool,
     /// Magnetic declination added to the magnetic heading, rad (east positive).
     pub declination: f64,
+    /// Without a magnetometer heading, the GPS track (the course over ground, above
+    /// `gps_min_speed`) starts the heading within [`TRACK_AS_HEADING_SIGMA`], where the course is
+    /// not a heading: an aircraft's track is its heading up to the crab angle, and its GPS
+    /// acceleration in turns then refines it. Off where the track says nothing of the heading (a
+    /// multicopter flies in any direction): the yaw then stays relative (`HEADING_UNINITIALISED`).
+    pub track_starts_heading: bool,
     /// Harmonic (swinging) calibration `[A, B, C, D, E]`, rad, added to the magnetic heading ψ as
     /// `A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`; zeros for none.
     pub heading_correction: [f64; 5],
@@ -84,6 +90,7 @@ impl Default for AidingSettings {
             gps_min_speed: 3.0,
             gps_course_is_heading: false,
             declination: 0.0,
+            track_starts_heading: false,
             heading_correction: [0.0; 5],
             use_mag: true,
             gps_accel_update: true,
@@ -101,6 +108,13 @@ impl AidingSettings {
     /// arbitrary (a zero reading gives roll 180°), so the estimators do not start from one.
     pub fn can_level(&self, f: &Vector3<f64>) -> bool {
         fabs(f.norm() - self.gravity) <= self.accel_reject
+    }
+
+    /// Whether a GPS fix starts the heading of a filter that has none: the course where it is the
+    /// heading and the magnetometer is off, the track where `track_starts_heading`. (Where the
+    /// course is the heading and the magnetometer on but silent, the course update starts it.)
+    pub fn gps_starts_heading(&self) -> bool {
+        if self.gps_course_is_heading { !self.use_mag } else { self.track_starts_heading }
     }
 
     /// Checks every value, naming the first invalid one.

@@ -11,7 +11,7 @@
 //! judgement does not depend on the sensors' rates.
 
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
-use crate::calib::online::{LevelField, OnlineCalibration};
+use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
 use crate::math::fmath::{atan2, exp, sqrt};
 use crate::math::rotation::wrap_pi;
 
@@ -152,6 +152,17 @@ impl HeadingSources {
         self.online.as_ref().and_then(|o| o.harmonic().coefficients())
     }
 
+    /// What the online calibration has seen and learned, `None` when it is off.
+    pub fn online_state(&self) -> Option<OnlineState> {
+        self.online.as_ref().map(|o| o.state())
+    }
+
+    /// Whether the online calibration's heading is in use: learned, and no harmonic correction
+    /// configured (which is kept).
+    pub fn learned_in_use(&self) -> bool {
+        self.level_field().is_some() && self.configured == [0.0; 5]
+    }
+
     /// State of the online harmonic stage, `None` when the online calibration is off.
     pub fn harmonic_status(&self) -> Option<RlsStatus> {
         self.online.as_ref().map(|o| o.harmonic().status())
@@ -202,7 +213,7 @@ impl HeadingSources {
         if !self.s.mag_course_check {
             return false;
         }
-        let learned = self.level_field().is_some() && self.configured == [0.0; 5];
+        let learned = self.learned_in_use();
         if learned != self.judging_learned {
             // A new heading model must prove itself: the disagreement of the old one is not its.
             self.judging_learned = learned;

@@ -6,7 +6,7 @@ use nalgebra::SVector;
 
 use super::harmonic::{sector_of, Excitation, HarmonicRls, RlsConfig, N_SECTORS};
 use super::lsq::SqrtInfo;
-use crate::math::fmath::{atan2, cos, sin, sqrt};
+use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
 use crate::math::rotation::wrap_pi;
 
 /// The level ("centred") field model learned against the course: in the levelled body frame
@@ -44,15 +44,65 @@ const MIN_FIELD_FRACTION: f64 = 0.2;
 pub struct OnlineCalibration {
     level: SqrtInfo<4>,
     sectors: [f64; N_SECTORS],
+    excitation: Excitation,
     level_fit: Option<LevelField>,
     harmonic: HarmonicRls,
+    fixes: u64,
+    last_psi: Option<f64>,
+    turned: f64,
+}
+
+/// How far the online calibration has come.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    /// Collecting headings: no model published yet.
+    Collecting,
+    /// The level field model is published (hard iron and the field's direction).
+    Level,
+    /// The harmonic deviation of the level model's heading is published too (soft iron).
+    Harmonic,
+}
+
+impl Stage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Collecting => "collecting",
+            Stage::Level => "level",
+            Stage::Harmonic => "harmonic",
+        }
+    }
+}
+
+/// What the online calibration has seen and learned.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OnlineState {
+    pub stage: Stage,
+    /// Course fixes learned from.
+    pub fixes: u64,
+    /// Headings turned through while learning, in full turns.
+    pub turns: f64,
+    /// Excitation of the level model's data (sectors of the course occupied, with forgetting).
+    pub excitation: Excitation,
+    pub level_field: Option<LevelField>,
+    /// The harmonic coefficients `[A, B, C, D, E]` (rad), once published.
+    pub harmonic: Option<[f64; 5]>,
 }
 
 impl OnlineCalibration {
     /// New, empty; `None` only if the default recursive-fit settings were refused.
     pub fn new() -> Option<Self> {
         let harmonic = HarmonicRls::new(RlsConfig::default()).ok()?;
-        Some(Self { level: SqrtInfo::new(), sectors: [0.0; N_SECTORS], level_fit: None, harmonic })
+        let excitation = Excitation::from_parts(&[0.0; N_SECTORS], 1.0, f64::INFINITY);
+        Some(Self {
+            level: SqrtInfo::new(),
+            sectors: [0.0; N_SECTORS],
+            excitation,
+            level_fit: None,
+            harmonic,
+            fixes: 0,
+            last_psi: None,
+            turned: 0.0,
+        })
     }
 
     /// One pair of levelled field and true heading `psi` (the course at the sample's time).
@@ -65,7 +115,11 @@ impl OnlineCalibration {
         self.level.add(&SVector::from([-s, c, 0.0, 1.0]), hy);
         self.sectors.iter_mut().for_each(|w| *w *= lambda);
         self.sectors[sector_of(psi)] += 1.0;
+        self.fixes += 1;
+        self.turned += self.last_psi.map_or(0.0, |last| fabs(wrap_pi(psi - last)));
+        self.last_psi = Some(psi);
         let excitation = Excitation::from_parts(&self.sectors, limits.min_sector_weight, self.level.cond_normalised());
+        self.excitation = excitation;
         if excitation.passes(&limits) {
             if let Some(x) = self.level.solve(self.harmonic.config().ridge) {
                 let fit = LevelField { field: [x[0], x[1]], offset: [x[2], x[3]] };
@@ -90,6 +144,24 @@ impl OnlineCalibration {
     /// The level field model, once published.
     pub fn level_field(&self) -> Option<LevelField> {
         self.level_fit
+    }
+
+    /// What it has seen and learned so far.
+    pub fn state(&self) -> OnlineState {
+        let harmonic = self.harmonic.coefficients();
+        let stage = match (self.level_fit, harmonic) {
+            (None, _) => Stage::Collecting,
+            (Some(_), None) => Stage::Level,
+            (Some(_), Some(_)) => Stage::Harmonic,
+        };
+        OnlineState {
+            stage,
+            fixes: self.fixes,
+            turns: self.turned / (2.0 * core::f64::consts::PI),
+            excitation: self.excitation,
+            level_field: self.level_fit,
+            harmonic,
+        }
     }
 
     /// The harmonic stage (of the level model's heading).

@@ -261,6 +261,11 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         &self.corr
     }
 
+    /// The verdict on the magnetometer and its online calibration.
+    pub fn heading_sources(&self) -> &HeadingSources {
+        &self.sources
+    }
+
     /// Body-to-NED attitude.
     pub fn quat(&self) -> &Quaternion<f64> {
         &self.q
@@ -572,11 +577,11 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         let dt = interval(t, self.t_gps, 1.0);
         self.t_gps = t;
-        if !self.life.heading_set && !self.s.aiding.use_mag {
-            // Without a magnetometer the course starts the heading: exactly for a car, within the
-            // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting
-            // for a course that is a heading would leave an aircraft without heading (and without
-            // any GPS update) for the whole flight.
+        if !self.life.heading_set && self.s.aiding.gps_starts_heading() {
+            // Without a magnetometer heading the GPS starts it: the course exactly for a car, the
+            // track within the crab angle for an aircraft, whose GPS acceleration updates then
+            // refine it. Waiting for a course that is a heading would leave an aircraft without
+            // heading (and without any GPS update) for the whole flight.
             if let Some(c) = self.aiding.latest_course(t).filter(|_| fabs(self.c_bn[(2, 0)]) < 0.95) {
                 self.set_heading(wrap_pi(c - heading_of(&self.c_bn)));
                 if !self.s.aiding.gps_course_is_heading {
@@ -585,7 +590,9 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             }
             return;
         }
-        if let Some(d) = gm.velocity_delta {
+        // The GPS acceleration is compared with the specific force rotated into NED, which
+        // takes a heading: none yet, and it would tilt the attitude by the heading's error.
+        if let Some(d) = gm.velocity_delta.filter(|_| self.life.heading_set) {
             self.flags |= if self.measure_velocity_delta(t, &d) { flags::GPS_ACCEL_USED } else { flags::GPS_ACCEL_GATED };
         }
         // The body x axis must have a heading: not when it points (nearly) straight up or down.
@@ -593,12 +600,14 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             let sd = self.s.noise.course_noise / c.speed;
             let nu = wrap_pi(c.yaw - heading_of(&self.c_bn));
             let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, heading_of(&self.c_bn));
-            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
-                // The heading came from a magnetometer the course now refutes (or, after a
-                // restart, from none): start it afresh from the course rather than let the gate
-                // keep the course out.
+            if refuted || !self.life.heading_set {
+                // The heading came from a magnetometer the course now refutes, or from none yet
+                // (no magnetometer, or a restart): start it afresh from the course rather than
+                // let the gate keep the course out.
+                if refuted || !self.sources.mag_usable() {
+                    self.flags |= flags::MAG_INCONSISTENT;
+                }
                 self.set_heading(nu);
-                self.flags |= flags::MAG_INCONSISTENT;
                 return;
             }
             self.flags |= if self.measure_heading(t, nu, sd * sd, dt, COURSE_GATE) { flags::COURSE_USED } else { flags::COURSE_GATED };

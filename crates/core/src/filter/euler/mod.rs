@@ -182,6 +182,11 @@ impl<C: Correction> EulerFilter<C> {
         &self.corr
     }
 
+    /// The verdict on the magnetometer and its online calibration.
+    pub fn heading_sources(&self) -> &HeadingSources {
+        &self.sources
+    }
+
     pub fn euler(&self) -> Euler {
         Euler::new(self.x[0], self.x[1], self.x[2])
     }
@@ -395,9 +400,10 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             return;
         }
         let dt_gps = self.intervals[COURSE].tick(t);
-        if !self.life.heading_set && !self.s.aiding.use_mag {
-            // Without a magnetometer the course starts the heading: exactly for a car, within the
-            // crab angle for an aircraft, whose GPS acceleration updates then refine it.
+        if !self.life.heading_set && self.s.aiding.gps_starts_heading() {
+            // Without a magnetometer heading the GPS starts it: the course exactly for a car, the
+            // track within the crab angle for an aircraft, whose GPS acceleration updates then
+            // refine it.
             if let Some(c) = self.aiding.latest_course(t) {
                 self.set_heading(c);
                 if !self.s.aiding.gps_course_is_heading {
@@ -406,7 +412,9 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             }
             return;
         }
-        if let Some(d) = gm.velocity_delta {
+        // The GPS acceleration is compared with the specific force rotated into NED, which
+        // takes a heading: none yet, and it would tilt the attitude by the heading's error.
+        if let Some(d) = gm.velocity_delta.filter(|_| self.life.heading_set) {
             if self.measure_velocity_delta(&d) {
                 self.flags |= flags::GPS_ACCEL_USED;
             } else {
@@ -416,12 +424,14 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         if let Some(c) = gm.course {
             let sd = self.s.noise.course_noise / c.speed;
             let refuted = self.s.aiding.use_mag && self.sources.on_course(t, c.yaw, self.x[2]);
-            if refuted || (!self.life.heading_set && !self.sources.mag_usable()) {
-                // The heading came from a magnetometer the course now refutes (or, after a
-                // restart, from none): start it afresh from the course rather than let the gate
-                // keep the course out.
+            if refuted || !self.life.heading_set {
+                // The heading came from a magnetometer the course now refutes, or from none yet
+                // (no magnetometer, or a restart): start it afresh from the course rather than
+                // let the gate keep the course out.
+                if refuted || !self.sources.mag_usable() {
+                    self.flags |= flags::MAG_INCONSISTENT;
+                }
                 self.set_heading(c.yaw);
-                self.flags |= flags::MAG_INCONSISTENT;
             }
             if self.measure(2, wrap_pi(c.yaw - self.x[2]), sd * sd, dt_gps, COURSE) {
                 self.flags |= flags::COURSE_USED;
