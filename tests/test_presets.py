@@ -36,7 +36,7 @@ def test_presets_follow_the_vehicle():
     copter = {"gps_course_is_heading": False, "body_velocity": "gps", "accel_when_gps": False,
               "track_starts_heading": False}
     assert _core.vehicle_preset("multicopter", "eskf") == copter
-    assert _core.vehicle_preset("multicopter", "esmpo") == {**copter, "q_scale": 30.0}
+    assert _core.vehicle_preset("multicopter", "esmpo") == _core.vehicle_preset("multicopter", "mpo") == copter
     assert "q_scale" not in _core.vehicle_preset("unknown", "mpo")
     assert _core.VEHICLES == KINDS
     assert set(VEHICLES) == set(KINDS) | {"flight", "fixed-wing", "hand-held"}
@@ -160,3 +160,27 @@ def test_estimate_says_when_the_yaw_is_relative(flight, tmp_path, capsys):
     n = re.search(r"the yaw is relative, not a heading, on (\d+) of (\d+) samples", out)
     assert n and n.group(1) == n.group(2), out
     assert "multicopter" in out
+
+
+# ------------------------------------------------------------------------- multicopter
+
+
+@pytest.fixture(scope="module")
+def copter():
+    # A tuning seed (0-99); held-out figures are in docs/vehicles.md.
+    return simulate("multicopter", 6, duration_s=300)
+
+
+def _tilt_rms(log: SensorLog, name: str, settings: dict) -> float:
+    _, res = estimate(log, name, settings)
+    err = attitude_errors(res.t, res.quat, log["ref"].t, log["ref"].data, skip_s=60)
+    return float(np.sqrt(np.mean(err.angle("roll") ** 2 + err.angle("pitch") ** 2)))
+
+
+@pytest.mark.parametrize("name", ["ekf", "mpo", "eskf", "esmpo"])
+def test_the_multicopter_preset_levels_by_the_gps_acceleration(copter, name: str) -> None:
+    # Per-sample levelling cannot follow a multicopter's starts and stops; the GPS acceleration can.
+    per_sample = _tilt_rms(copter, name, {"accel_when_gps": True})
+    preset = _tilt_rms(copter, name, {})
+    bound = (0.75, 2.0) if name == "esmpo" else (0.4, 0.6)  # the ESMPO gains less: docs/vehicles.md
+    assert preset < bound[0] * per_sample and preset < bound[1], (preset, per_sample)

@@ -48,9 +48,14 @@ def flight_full():
     return simulate_with_truth("flight", 3, ideal=True)
 
 
-@pytest.fixture(scope="module", params=["car", "flight"])
-def full(request, car_full, flight_full):
-    return car_full if request.param == "car" else flight_full
+@pytest.fixture(scope="module")
+def copter_full():
+    return simulate_with_truth("multicopter", 3, ideal=True)
+
+
+@pytest.fixture(scope="module", params=["car", "flight", "multicopter"])
+def full(request, car_full, flight_full, copter_full):
+    return {"car": car_full, "flight": flight_full, "multicopter": copter_full}[request.param]
 
 
 # ----------------------------------------------------------------------------- determinism
@@ -148,7 +153,7 @@ def test_position_is_integral_of_velocity(full):
     v = truth.vel_ned
     integral = np.vstack((np.zeros(3), np.cumsum(0.5 * (v[1:] + v[:-1]) * dt, axis=0)))
     assert np.abs(integral - truth.pos_ned).max() < 1e-3
-    assert np.abs(truth.pos_ned).max() > 1000.0  # a real trajectory, not a trivial one
+    assert np.abs(truth.pos_ned).max() > 200.0  # a real trajectory, not a trivial one
 
 
 def test_ideal_magnetometer_and_gps(full):
@@ -276,6 +281,25 @@ def test_flight_rules(flight_full):
 
 
 # ----------------------------------------------------------------------------- sensor models
+
+
+def test_multicopter_rules(copter_full):
+    log, truth = copter_full
+    assert log.meta["vehicle"] == "multicopter" and log.meta["gps_course_is_heading"] is False
+    t, speed, yaw = truth.t, horizontal_speed(truth.vel_ned), np.unwrap(truth.euler[:, 2])
+    height = -truth.pos_ned[:, 2]
+    assert abs(height[0]) < 1e-6 and 10.0 <= height.max() <= 30.5 and height.min() > -0.5
+    assert speed.max() < 8.5 and np.degrees(np.abs(truth.euler[:, :2])).max() < 30.0
+    # It hovers and turns on the spot: stretches airborne, nearly still, while the yaw turns by 90 deg or more.
+    still = (speed < 0.05) & (height > 5.0)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], still.astype(int), [0]))))
+    turns = [abs(yaw[b - 1] - yaw[a]) for a, b in zip(edges[::2], edges[1::2]) if t[b - 1] - t[a] > 3.0]
+    assert turns and max(turns) > np.radians(90.0), turns
+    # It flies sideways and backwards: the course is no heading.
+    moving = speed > 1.5
+    course = np.arctan2(truth.vel_ned[moving, 1], truth.vel_ned[moving, 0])
+    off = np.degrees(np.abs(np.angle(np.exp(1j * (course - truth.euler[moving, 2])))))
+    assert np.mean(off > 45.0) > 0.3 and off.max() > 120.0
 
 
 def test_gyro_and_accel_noise_and_bias_at_rest():

@@ -19,9 +19,12 @@
 //!   heading; the error-state filters' settings are the hand-held ones, the only ones chosen on
 //!   data no tuning saw.
 //!
-//! The MPOs' process-weight multiplier `q_scale` per vehicle was tuned on simulation seeds 0-99:
-//! a car's per-sample levelling prefers a smoother gain, the 1 Hz GPS tilt of an aircraft or a
-//! multicopter a quicker one. With a harmonic (heading-only) magnetometer calibration the aircraft MPO weighs the
+//! The MPO's process-weight multiplier `q_scale` per vehicle was tuned on simulation seeds 0-99:
+//! a car's per-sample levelling prefers a smoother gain, an aircraft's 1 Hz GPS tilt a quicker
+//! one. A multicopter keeps the MPOs' defaults: a quicker gain levels it better but follows the
+//! errors of an uncalibrated magnetometer in yaw more closely, and the total error grows
+//! (simulated multicopter, seeds 0-3, RMS roll/pitch/yaw: MPO 0.71/0.66/6.1° at `q_scale` 10,
+//! 0.41/0.34/8.2° at 100; ESMPO 1.25/1.05/8.8° at 1, 0.86/0.79/12.1° at 30). With a harmonic (heading-only) magnetometer calibration the aircraft MPO weighs the
 //! heading less ([`Vehicle::mpo_harmonic_heading_noise`]): five terms cannot represent the
 //! vertical hard iron that banked turns expose, and the quick gain that follows the GPS tilt
 //! would follow that residual just as quickly.
@@ -158,16 +161,9 @@ impl Vehicle {
     pub fn mpo_q_scale(self) -> Option<f64> {
         match self {
             Vehicle::Car => Some(3.0),
-            Vehicle::Aircraft | Vehicle::Multicopter => Some(100.0),
+            Vehicle::Aircraft => Some(100.0),
             _ => None,
         }
-    }
-
-    /// The ESMPO's `q_scale` for this vehicle (None: the ESMPO's default): a multicopter's tilt
-    /// from the 1 Hz GPS acceleration wants a quicker gain than the default 1 (simulated
-    /// multicopter, seeds 0-3: roll RMS 1.2° at 1, 0.60° at 10, 0.59° at 30, 0.71° at 100).
-    pub fn esmpo_q_scale(self) -> Option<f64> {
-        (self == Vehicle::Multicopter).then_some(30.0)
     }
 
     /// The MPO's heading weight (rad) with a harmonic magnetometer calibration (None: the
@@ -197,8 +193,7 @@ mod design_presets {
 
         /// The ESMPO's settings of this vehicle on top of `base`.
         pub fn esmpo(self, base: EsmpoSettings) -> EsmpoSettings {
-            let q_scale = self.esmpo_q_scale().unwrap_or(base.q_scale);
-            EsmpoSettings { filter: self.error_state(base.filter), q_scale, ..base }
+            EsmpoSettings { filter: self.error_state(base.filter), ..base }
         }
     }
 }

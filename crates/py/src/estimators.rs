@@ -667,12 +667,16 @@ fn vehicle_kind<'py>(py: Python<'py>, vehicle: &str) -> PyResult<Bound<'py, PyDi
     let b = v.behaviour();
     let d = PyDict::new(py);
     d.set_item("name", v.name())?;
-    d.set_item("course_is_heading", b.course_is_heading)?;
-    d.set_item("side_slip", b.side_slip)?;
-    d.set_item("hovers", b.hovers)?;
-    d.set_item("turns_on_spot", b.turns_on_spot)?;
-    d.set_item("points_up", b.points_up)?;
-    d.set_item("heading_without_mag", b.heading_without_mag)?;
+    for (key, yes) in [
+        ("course_is_heading", b.course_is_heading),
+        ("side_slip", b.side_slip),
+        ("hovers", b.hovers),
+        ("turns_on_spot", b.turns_on_spot),
+        ("points_up", b.points_up),
+        ("heading_without_mag", b.heading_without_mag),
+    ] {
+        d.set_item(key, yes)?;
+    }
     d.set_item("recommended", b.recommended)?;
     Ok(d)
 }
