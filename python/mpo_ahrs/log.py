@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from . import _core
+
 __all__ = ["STREAMS", "UNITS", "G0", "VEHICLES", "Stream", "SensorLog", "LogError"]
 
 #: Standard gravity, m/s^2 per g.
@@ -41,8 +43,10 @@ UNITS: dict[str, dict[str, float]] = {
     "1": {"1": 1.0},
 }
 
-#: Vehicle kinds a log may declare (``meta["vehicle"]``).
-VEHICLES = ("car", "flight", "unknown")
+#: Vehicle kinds a log may declare (``meta["vehicle"]``): the core's presets
+#: (``mpo_ahrs._core.VEHICLES``) and their aliases (``_core.VEHICLE_ALIASES``: a log's "flight" is
+#: the aircraft). ``_core.vehicle_kind`` says how each moves.
+VEHICLES = tuple(_core.VEHICLES) + tuple(_core.VEHICLE_ALIASES)
 
 
 class LogError(ValueError):
@@ -124,8 +128,8 @@ class SensorLog:
 
     Attributes:
         streams: The streams by kind.
-        meta: Metadata; the keys the project reads (all optional) are ``vehicle`` ("car",
-            "flight" or "unknown"), ``gps_course_is_heading`` (the GPS course over ground is the
+        meta: Metadata; the keys the project reads (all optional) are ``vehicle`` (one of
+            ``VEHICLES``: "car", "aircraft" or "flight", "multicopter", "handheld", "unknown"), ``gps_course_is_heading`` (the GPS course over ground is the
             heading: a car without side slip, not an aircraft in wind), ``declination_deg``
             (magnetic declination at the site, degrees east) and ``source`` (where the log came
             from).

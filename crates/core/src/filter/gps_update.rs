@@ -60,11 +60,11 @@ pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, lla: &Vector3<f64>, vel_ned: &
     }
     let dt = f.gps_interval(t);
     let settings = f.aiding().settings;
-    if !f.lifecycle().heading_set && !settings.use_mag {
-        // Without a magnetometer the course starts the heading: exactly for a car, within the
-        // crab angle for an aircraft, whose GPS acceleration updates then refine it. Waiting for
-        // a course that is a heading would leave an aircraft without heading (and without any
-        // GPS update) for the whole flight.
+    if !f.lifecycle().heading_set && settings.gps_starts_heading() {
+        // Without a magnetometer heading the GPS starts it: the course exactly for a car, the
+        // track within the crab angle for an aircraft, whose GPS acceleration updates then refine
+        // it. Waiting for a course that is a heading would leave an aircraft without heading (and
+        // without any GPS update) for the whole flight.
         let up = !has_heading_axis(&f.attitude());
         if let Some(c) = f.aiding().latest_course(t).filter(|_| !up) {
             f.set_heading_to(c);
@@ -74,7 +74,9 @@ pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, lla: &Vector3<f64>, vel_ned: &
         }
         return;
     }
-    if let Some(d) = gm.velocity_delta {
+    // The GPS acceleration is compared with the specific force rotated into NED, which takes a
+    // heading: none yet, and it would tilt the attitude by the heading's error.
+    if let Some(d) = gm.velocity_delta.filter(|_| f.lifecycle().heading_set) {
         let used = f.measure_velocity_delta(t, &d);
         f.add_flags(if used { flags::GPS_ACCEL_USED } else { flags::GPS_ACCEL_GATED });
     }
@@ -82,12 +84,14 @@ pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, lla: &Vector3<f64>, vel_ned: &
     let sd = c.velocity_sigma.unwrap_or_else(|| f.course_noise()) / c.speed;
     let psi = f.heading();
     let refuted = settings.use_mag && f.heading_sources().on_course(t, c.yaw, psi);
-    if refuted || (!f.lifecycle().heading_set && !f.heading_sources().mag_usable()) {
-        // The heading came from a magnetometer the course now refutes (or, after a restart,
-        // from none): start it afresh from the course rather than let the gate keep the course
-        // out.
+    if refuted || !f.lifecycle().heading_set {
+        // The heading came from a magnetometer the course now refutes, or from none yet (no
+        // magnetometer, or a restart): start it afresh from the course rather than let the gate
+        // keep the course out.
+        if refuted || !f.heading_sources().mag_usable() {
+            f.add_flags(flags::MAG_INCONSISTENT);
+        }
         f.set_heading_to(c.yaw);
-        f.add_flags(flags::MAG_INCONSISTENT);
         return;
     }
     let used = f.measure_course(t, wrap_pi(c.yaw - psi), sd * sd, dt);

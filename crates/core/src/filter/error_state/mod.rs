@@ -293,6 +293,11 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         &self.corr
     }
 
+    /// The verdict on the magnetometer and its online calibration.
+    pub fn heading_sources(&self) -> &HeadingSources {
+        &self.sources
+    }
+
     /// Body-to-NED attitude.
     pub fn quat(&self) -> &Quaternion<f64> {
         &self.q

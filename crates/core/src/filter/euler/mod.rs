@@ -171,6 +171,11 @@ impl<C: Correction> EulerFilter<C> {
         &self.corr
     }
 
+    /// The verdict on the magnetometer and its online calibration.
+    pub fn heading_sources(&self) -> &HeadingSources {
+        &self.sources
+    }
+
     pub fn euler(&self) -> Euler {
         Euler::new(self.x[0], self.x[1], self.x[2])
     }
