@@ -1,6 +1,6 @@
 """Issue 2 acceptance: the EKF on undistorted car and flight runs, reporting seeds 1000-1019.
 
-Settings are the defaults chosen on tuning seeds 0-99 (bench/tune.py); these seeds were not
+Settings are the defaults chosen on tuning seeds 0-99 (bench/tuning/tune.py); these seeds were not
 used for tuning.
 """
 

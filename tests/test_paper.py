@@ -129,7 +129,7 @@ def test_vehicle_refused_by_every_harmonic_drive_falls_back_to_the_ellipsoid(mon
     from mpo_ahrs.sim import simulate
 
     monkeypatch.setattr(paper, "CAL_LIMITS", {**paper.CAL_LIMITS, "max_cond": 1.0})
-    cal, data, cal_log, refusals = paper._calibrate("car", 1000, 600.0)
+    cal, data, cal_log, refusals = paper.calibrate_vehicle("car", 1000, 600.0)
     assert len(refusals) == paper.CAL_ATTEMPTS and all("condition number" in r for r in refusals)
     assert data is None and cal.kind == "ellipsoid-level" and cal_log is not None
     ev = simulate("car", 1000, vehicle_seed=1000, duration_s=600.0)

@@ -1,6 +1,6 @@
 """Streaming estimation: ``estimate_file`` in small chunks equals ``estimate`` in memory, bit for bit.
 
-The long-log benchmark (``bench/stream_memory.py``) shows the same on 24 hours at 1 kHz; here a
+The long-log benchmark (``bench/studies/stream_memory.py``) shows the same on 24 hours at 1 kHz; here a
 2-minute simulated car run, with chunks small enough (777 samples over all streams) that chunk
 boundaries fall between the IMU, magnetometer, GPS and reference samples many times.
 """

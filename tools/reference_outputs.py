@@ -32,13 +32,13 @@ FIELDS = ("quat", "euler", "gyro_bias", "sigma", "flags")
 
 def _runs():
     """(name, log, calibration) for every run."""
-    from mpo_ahrs.paper import _calibrate
+    from mpo_ahrs.paper import calibrate_vehicle
     from mpo_ahrs.readers import read_foreign
     from mpo_ahrs.sim import simulate
 
     for scenario in ("car", "flight"):
         for seed in SEEDS:
-            cal = _calibrate(scenario, seed, None)[0]
+            cal = calibrate_vehicle(scenario, seed, None)[0]
             yield f"{scenario}{seed}_calibrated", simulate(scenario, seed, vehicle_seed=seed), cal
             yield f"{scenario}{seed}_undistorted", simulate(scenario, seed, vehicle_seed=seed, distortion=False), None
     for trial in BROAD_9D + BROAD_6D:

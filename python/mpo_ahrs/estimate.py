@@ -69,7 +69,7 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
 #: from the learned reference by more than ``mag_norm_tol`` (relative) in norm or ``mag_dip_tol``
 #: (rad) in dip, nor for ``mag_undisturbed_time`` (s) after. A switched electrical load of 3-8 uT
 #: changes a 48 uT field by 1-15 %; the low-pass makes the per-sample noise (0.3 %) negligible.
-#: Tuned on flight seeds 0-7 and car seeds 0-3 (bench/calibrated_accuracy.py reports 1000+).
+#: Tuned on flight seeds 0-7 and car seeds 0-3 (bench/studies/calibrated_accuracy.py reports 1000+).
 FIELD_GATE: dict[str, Any] = {"mag_rejection": True, "mag_norm_tol": 0.005, "mag_dip_tol": 0.02,
                               "mag_lp_tau": 0.5, "mag_undisturbed_time": 5.0}
 

@@ -13,7 +13,8 @@ import numpy as np
 from .log import LogError, SensorLog
 from .rotations import quat_multiply, quat_conj, quat_to_euler, wrap_pi
 
-__all__ = ["AttitudeErrors", "attitude_errors", "interpolate_quat", "paper_table", "evaluate_log", "format_table"]
+__all__ = ["AttitudeErrors", "attitude_errors", "interpolate_quat", "paper_table", "evaluate_log", "format_table",
+           "calibration_recovery"]
 
 ANGLES = ("roll", "pitch", "yaw")
 
@@ -110,3 +111,22 @@ def format_table(rows: dict[str, dict[str, dict[str, float]]], title: str = "") 
             vals = "".join(f"{table[a][stat]:10.4f}" for a in ANGLES)
             lines.append(f"{name + ' ' + label:28s}{vals}")
     return "\n".join(lines)
+
+
+def calibration_recovery(cal: Any, log: SensorLog) -> dict[str, float]:
+    """Errors of a field calibration's hard and soft iron (``cal.offset``, ``cal.soft_iron``) against
+    the simulated ones of ``log.meta``, relative to their size: ``hard_rel`` |b_fit - b| / |b|,
+    ``hard_h_rel`` the same of the horizontal part, ``soft_rel`` ||S_fit - S|| / ||S|| and
+    ``soft_rel_dev`` relative to ||S - I|| (Frobenius). For the
+    level models (``cal.model`` "vector-level" or "level") the targets are what they determine:
+    ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical offset ``b_z + (S_zz - 1) m_D``
+    (``m_D`` the simulator's field)."""
+    s, b = np.array(log.meta["soft_iron"]), np.array(log.meta["hard_iron_uT"])
+    s_t, b_t = s.copy(), b.copy()
+    if cal.model in ("vector-level", "level"):
+        b_t[2] += (s[2, 2] - 1.0) * float(log.meta["earth_field_ned_uT"][2])
+        s_t[2, 2] = 1.0
+    return {"hard_rel": float(np.linalg.norm(cal.offset - b_t) / np.linalg.norm(b)),
+            "hard_h_rel": float(np.linalg.norm(cal.offset[:2] - b_t[:2]) / np.linalg.norm(b)),
+            "soft_rel": float(np.linalg.norm(cal.soft_iron - s_t) / np.linalg.norm(s)),
+            "soft_rel_dev": float(np.linalg.norm(cal.soft_iron - s_t) / np.linalg.norm(s - np.eye(3)))}

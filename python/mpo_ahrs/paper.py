@@ -39,7 +39,7 @@ import numpy as np
 from .figures import save_figure
 from .log import LogError
 
-__all__ = ["PAPER", "run_paper", "register_cli"]
+__all__ = ["PAPER", "run_paper", "calibrate_vehicle", "register_cli"]
 
 ANGLES = ("roll", "pitch", "yaw")
 CAL_SEED_OFFSET = 50000
@@ -88,7 +88,7 @@ class RunResult:
     settings: dict[str, dict[str, Any]]
 
 
-def _calibrate(scenario: str, seed: int, duration: float | None, impairments: str = "none"):
+def calibrate_vehicle(scenario: str, seed: int, duration: float | None, impairments: str = "none"):
     """The harmonic fit on a calibration drive of the vehicle. A drive whose headings do not
     determine the five coefficients is refused by the fit; as a user would, drive again (up to
     ``CAL_ATTEMPTS`` drives). When every drive is refused, the vehicle is calibrated as a user of
@@ -131,7 +131,7 @@ def _one(job: tuple[str, int, float | None, bool, str, str]) -> RunResult:
     from .evaluate import evaluate_log
     from .sim import simulate
 
-    cal, data, cal_log, refusals = _calibrate(scenario, seed, duration, impairments)
+    cal, data, cal_log, refusals = calibrate_vehicle(scenario, seed, duration, impairments)
     log = simulate(scenario, seed, vehicle_seed=seed, duration_s=duration, impairments=impairments)
     _, raw_err = heading_errors(log)
     calibration = {

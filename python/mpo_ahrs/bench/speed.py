@@ -15,7 +15,7 @@ import os
 import platform
 import statistics
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,8 @@ from ..rotations import euler_to_dcm
 from . import algorithms
 from .trials import Trial
 
-__all__ = ["synthetic", "synthetic_trial", "measure", "speed_table", "machine_info", "SLOW_SAMPLES"]
+__all__ = ["synthetic", "synthetic_trial", "time_calls", "pin_one_core", "measure", "speed_table", "machine_info",
+           "SLOW_SAMPLES"]
 
 #: Samples given to the algorithms without a compiled batch path (a full run would take minutes).
 SLOW_SAMPLES = {"fusion": 200_000, "madgwick": 20_000, "mahony": 20_000, "ahrs-ekf": 10_000}
@@ -64,34 +65,74 @@ def _truncate(tr: Trial, n: int) -> Trial:
                  np.ascontiguousarray(tr.mag[:n]), tr.ref[:n], tr.scored[:n])
 
 
+#: A case of :func:`time_calls`: a call, or ``(setup, run)`` with ``run(setup())`` timed and the
+#: setup (building an estimator, say) outside the timing.
+Case = Callable[[], object] | tuple[Callable[[], Any], Callable[[Any], object]]
+
+
+def time_calls(cases: Mapping[str, Case], reps: int, *, warmup: bool = True,
+               progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
+    """Median CPU and wall seconds of each case over ``reps`` repetitions, interleaved so that a
+    change of load on a shared machine affects all cases alike, after one untimed call of each
+    (imports, page-in of code and data) unless ``warmup`` is False. Returns, per key of
+    ``cases``: ``cpu_s``, ``wall_s`` (medians) and ``raw_cpu_s``, ``raw_wall_s`` (every
+    repetition). CPU time is the figure to trust on a shared machine."""
+    def run(case: Case) -> tuple[float, float]:
+        if isinstance(case, tuple):
+            setup, call = case
+            arg = setup()
+            w0, c0 = time.perf_counter(), time.process_time()
+            call(arg)
+        else:
+            w0, c0 = time.perf_counter(), time.process_time()
+            case()
+        return time.process_time() - c0, time.perf_counter() - w0
+
+    if warmup:
+        for case in cases.values():
+            run(case)
+    times: dict[str, dict[str, list[float]]] = {k: {"cpu": [], "wall": []} for k in cases}
+    for rep in range(reps):
+        if progress:
+            progress(f"repetition {rep + 1}/{reps}")
+        for key, case in cases.items():
+            cpu, wall = run(case)
+            times[key]["cpu"].append(cpu)
+            times[key]["wall"].append(wall)
+    return {k: {"cpu_s": statistics.median(v["cpu"]), "wall_s": statistics.median(v["wall"]),
+                "raw_cpu_s": v["cpu"], "raw_wall_s": v["wall"]} for k, v in times.items()}
+
+
+def pin_one_core(cpu: int | None = None) -> int:
+    """Pins the process to one core (``cpu``, default the first allowed) where the platform can;
+    returns the core."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
+    core = allowed[0] if cpu is None else cpu
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {core})
+    return core
+
+
 def measure(names: Sequence[str], dims: Sequence[bool], samples: int, reps: int,
             progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
-    """Median CPU and wall seconds of each (algorithm, 9D/6D) case, interleaved repetitions;
-    keys ``"vqf 9D"`` etc. Each case records its sample count."""
+    """Median CPU and wall seconds of each (algorithm, 9D/6D) case (:func:`time_calls`); keys
+    ``"vqf 9D"`` etc. Each case records its sample count."""
     full = synthetic_trial(samples)
-    cases: dict[str, tuple[Callable[[], object], int]] = {}
+    cases: dict[str, Callable[[], object]] = {}
+    counts: dict[str, int] = {}
     for name in names:
         n = min(samples, SLOW_SAMPLES.get(name, samples))
         tr = full if n == samples else _truncate(full, n)
         runner = algorithms.ALGORITHMS[name].runner
         for nine_d in dims:
-            cases[f"{name} {'9D' if nine_d else '6D'}"] = (lambda r=runner, t=tr, d=nine_d: r(t, d, {}), n)
-    times: dict[str, dict[str, list[float]]] = {k: {"wall": [], "cpu": []} for k in cases}
-    for f, _ in cases.values():  # warm-up: imports, page-in of code and data
-        f()
-    for rep in range(reps):
-        if progress:
-            progress(f"repetition {rep + 1}/{reps}")
-        for key, (f, _) in cases.items():
-            w0, c0 = time.perf_counter(), time.process_time()
-            f()
-            times[key]["cpu"].append(time.process_time() - c0)
-            times[key]["wall"].append(time.perf_counter() - w0)
+            key = f"{name} {'9D' if nine_d else '6D'}"
+            cases[key] = lambda r=runner, t=tr, d=nine_d: r(t, d, {})
+            counts[key] = n
     out = {}
-    for key, (_, n) in cases.items():
-        cpu, wall = statistics.median(times[key]["cpu"]), statistics.median(times[key]["wall"])
+    for key, t in time_calls(cases, reps, progress=progress).items():
+        n, cpu, wall = counts[key], t["cpu_s"], t["wall_s"]
         out[key] = {"samples": n, "cpu_s": cpu, "wall_s": wall, "samples_per_s_cpu": n / cpu,
-                    "samples_per_s_wall": n / wall, "raw_cpu_s": times[key]["cpu"]}
+                    "samples_per_s_wall": n / wall, "raw_cpu_s": t["raw_cpu_s"]}
     return out
 
 

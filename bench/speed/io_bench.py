@@ -1,6 +1,6 @@
 """Read and write speed of the log formats (median of several runs).
 
-    python bench/io_bench.py [--samples 1000000] [--csv-rows 100000] [--runs 5] [--csv-only]
+    python bench/speed/io_bench.py [--samples 1000000] [--csv-rows 100000] [--runs 5] [--csv-only]
 
 HDF5: a log of ``--samples`` IMU samples (100 Hz) plus a 50 Hz magnetometer and a 5 Hz GPS, read
 whole (with and without validation) and in chunks. CSV: ``--csv-rows`` IMU rows, in our format and
@@ -11,14 +11,13 @@ afterwards. ``--csv-only`` skips the HDF5 figures.
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from mpo_ahrs.bench.speed import time_calls
 from mpo_ahrs.io import iter_chunks, read_log, write_log
 from mpo_ahrs.log import SensorLog
 from mpo_ahrs.readers import read_mapped_csv
@@ -61,14 +60,9 @@ def make_log(n_imu: int, seed: int = 0) -> SensorLog:
 
 def median_time(func: Callable[[], object], runs: int) -> tuple[float, float]:
     """Median wall-clock and CPU seconds of ``runs`` calls (CPU time is the figure to trust on a
-    machine shared with other jobs)."""
-    wall, cpu = [], []
-    for _ in range(runs):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        func()
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return statistics.median(wall), statistics.median(cpu)
+    machine shared with other jobs); each case runs on its own, after the files it reads exist."""
+    t = time_calls({"call": func}, runs, warmup=False)["call"]
+    return t["wall_s"], t["cpu_s"]
 
 
 def consume_chunks(path: Path, max_samples: int) -> int:

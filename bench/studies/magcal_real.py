@@ -6,7 +6,7 @@ the attitude-independent ellipsoid fit (``model="auto"``, robust, no expected st
 logs carry no site or date) with its before/after norm spread (std of |m|/B over the inliers, %),
 its model, inliers and coverage, or the refusal and its reason.
 
-    python bench/magcal_real.py [--data DIR]   # DIR default ../shared/data (or $MPO_AHRS_SHARED/data)
+    python bench/studies/magcal_real.py [--data DIR]   # DIR default ../shared/data (or $MPO_AHRS_SHARED/data)
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from mpo_ahrs.log import LogError
 
 def default_data() -> Path:
     shared = os.environ.get("MPO_AHRS_SHARED")
-    root = Path(shared) if shared else Path(__file__).resolve().parents[1].parent / "shared"
+    root = Path(shared) if shared else Path(__file__).resolve().parents[3] / "shared"
     return root / "data"
 
 

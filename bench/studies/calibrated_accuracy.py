@@ -20,7 +20,7 @@ dropped (an oracle). Car rows "vector level, EKF attitude", "harmonic centred" a
 level" (attitude independent, against the world-model field) use only what a car's user has (no
 reference INS).
 
-    python bench/calibrated_accuracy.py [--first 1000] [--seeds 20] [--scenarios car flight] [--json F]
+    python bench/studies/calibrated_accuracy.py [--first 1000] [--seeds 20] [--scenarios car flight] [--json F]
 """
 
 from __future__ import annotations
@@ -35,11 +35,10 @@ import numpy as np
 
 from mpo_ahrs.calibrate import calibrate_ellipsoid, calibrate_harmonic, calibrate_vector, screen_field
 from mpo_ahrs.estimate import estimate
-from mpo_ahrs.evaluate import evaluate_log
+from mpo_ahrs.evaluate import calibration_recovery, evaluate_log
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.sim import simulate
 
-from magcal_study import recovery  # bench/ is the script's folder, hence on sys.path
 
 ANGLES = ("roll", "pitch", "yaw")
 CALS = ("vector", "vector level, EKF attitude", "harmonic", "harmonic centred", "ellipsoid", "ellipsoid level")
@@ -86,7 +85,7 @@ def run(scenario: str, seed: int) -> dict[str, Any]:
             continue
         row[name] = mean_abs(ev, cal)
         if not name.startswith("harmonic"):
-            row.setdefault("recovery", {})[name] = recovery(cal, cal_log)
+            row.setdefault("recovery", {})[name] = calibration_recovery(cal, cal_log)
             row[f"{name}, no gate"] = mean_abs(ev, cal, {"mag_rejection": False})
             row[f"{name}, norm screen"] = mean_abs(screen_field(ev, cal))
         row[f"{name}, disturbances masked"] = mean_abs(masked(ev), cal)

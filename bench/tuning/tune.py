@@ -3,9 +3,9 @@
 Prints, for each candidate setting, the mean absolute roll/pitch/yaw error (deg) averaged over
 the seeds, and the candidate with the lowest sum. Reporting seeds (1000+) are never used here.
 
-    python bench/tune.py --scenario flight --seeds 0:100:5
-    python bench/tune.py --estimator mpo --scenario car
-    python bench/tune.py --estimator mpo --scenario flight --distortion both \
+    python bench/tuning/tune.py --scenario flight --seeds 0:100:5
+    python bench/tuning/tune.py --estimator mpo --scenario car
+    python bench/tuning/tune.py --estimator mpo --scenario flight --distortion both \
         --grid '{"q_scale": [30, 100, 300], "heading_noise": [0.5, 1.5, 2.5, 3.5, 5]}'
 
 ``--distortion``: "off" (default) simulates without magnetic distortion; "calibrated" with it,
@@ -24,7 +24,7 @@ from tqdm import tqdm
 
 from mpo_ahrs.estimate import estimate
 from mpo_ahrs.evaluate import evaluate_log
-from mpo_ahrs.paper import _calibrate
+from mpo_ahrs.paper import calibrate_vehicle
 from mpo_ahrs.sim import simulate
 
 GRIDS = {
@@ -61,7 +61,7 @@ def main() -> None:
         if a.distortion in ("off", "both"):
             runs.append((simulate(a.scenario, s, distortion=False), None))
         if a.distortion in ("calibrated", "both"):
-            cal, *_ = _calibrate(a.scenario, s, None)
+            cal, *_ = calibrate_vehicle(a.scenario, s, None)
             runs.append((simulate(a.scenario, s, vehicle_seed=s), cal))
     grid = a.grid or GRIDS[a.estimator]
     names = list(grid)

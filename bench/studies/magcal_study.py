@@ -19,7 +19,7 @@ Also: recovered hard iron |b_fit - b| / |b| and soft iron ||S_fit - S|| / ||S|| 
 relative to ||S - I||), and the harmonic residual against pitch with the part of it that the
 tilt dependence of the distortion predicts (see ``tilt_term``).
 
-    python bench/magcal_study.py [--first 1000] [--pairs 20] [--duration S] [--plots DIR] [--json F]
+    python bench/studies/magcal_study.py [--first 1000] [--pairs 20] [--duration S] [--plots DIR] [--json F]
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ from mpo_ahrs.calibrate import (
     vector_data,
 )
 from mpo_ahrs.magcal import fit_vector
+from mpo_ahrs.evaluate import calibration_recovery
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.rotations import euler_to_dcm, quat_to_dcm, quat_to_euler, wrap_pi
 from mpo_ahrs.sim import simulate
@@ -109,22 +110,6 @@ def hard_iron_ratio(log: SensorLog) -> float:
     m_n = np.array(log.meta["earth_field_ned_uT"])
     b_eff = b + (s - np.eye(3))[:, 2] * m_n[2]
     return float(np.linalg.norm(b_eff[:2]) / np.linalg.norm(m_n[:2]))
-
-
-def recovery(cal: Any, log: SensorLog) -> dict[str, float]:
-    """Errors of the recovered hard and soft iron relative to the simulated ones' size. For the
-    level models (``cal.model`` "vector-level" or "level") the targets are what they determine:
-    ``S`` with ``S_zz = 1`` and ``b_z`` the effective vertical offset ``b_z + (S_zz - 1) m_D``
-    (``m_D`` the simulator's field); ``hard_z_rel`` is then the error of that offset relative to |b|."""
-    s, b = np.array(log.meta["soft_iron"]), np.array(log.meta["hard_iron_uT"])
-    s_t, b_t = s.copy(), b.copy()
-    if cal.model in ("vector-level", "level"):
-        b_t[2] += (s[2, 2] - 1.0) * float(log.meta["earth_field_ned_uT"][2])
-        s_t[2, 2] = 1.0
-    return {"hard_rel": float(np.linalg.norm(cal.offset - b_t) / np.linalg.norm(b)),
-            "hard_h_rel": float(np.linalg.norm(cal.offset[:2] - b_t[:2]) / np.linalg.norm(b)),
-            "soft_rel": float(np.linalg.norm(cal.soft_iron - s_t) / np.linalg.norm(s)),
-            "soft_rel_dev": float(np.linalg.norm(cal.soft_iron - s_t) / np.linalg.norm(s - np.eye(3)))}
 
 
 def _vector_fits(log: SensorLog, attitude: str, models: tuple[str, ...]) -> dict[str, Any]:
@@ -206,7 +191,7 @@ def run_pair(vehicle: int, duration_s: float | None = None) -> dict[str, Any]:
         row["hard_iron_z_uT"] = float(ev_log.meta["hard_iron_uT"][2])
     for name in RECOVERY_ROWS + ("ellipsoid",):
         if name in cals:
-            row[f"{name}_recovery"] = recovery(cals[name], cal_log)
+            row[f"{name}_recovery"] = calibration_recovery(cals[name], cal_log)
             if hasattr(cals[name], "conditioning"):
                 row[f"{name}_sigma_b_uT"] = cals[name].conditioning["sigma_offset_uT"]
                 row[f"{name}_cond"] = cals[name].conditioning["cond"]

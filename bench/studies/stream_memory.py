@@ -1,6 +1,6 @@
 """Streaming a long log: peak memory and time of ``estimate_file``, and streamed == in memory.
 
-    python bench/stream_memory.py [--hours 24] [--chunk 1000000] [--dir /tmp] [--json out.json]
+    python bench/studies/stream_memory.py [--hours 24] [--chunk 1000000] [--dir /tmp] [--json out.json]
 
 1. Writes a synthetic log chunk by chunk with ``mpo_ahrs.io.LogWriter`` (HDF5, never the whole
    log in memory): IMU at ``--rate`` Hz (default 1 kHz, so 86.4 million samples in 24 h), a

@@ -3,7 +3,7 @@
 For each scenario and estimator: the mean over seeds of the per-run mean and standard deviation
 of the absolute roll/pitch/yaw errors (deg), with the spread (std) of those over seeds.
 
-    python bench/report_accuracy.py --seeds 1000:1020 [--distortion] [--json out.json]
+    python bench/reproductions/report_accuracy.py --seeds 1000:1020 [--distortion] [--json out.json]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Agreement of our EKF and MPO with the onboard estimators / ground truth of the shared real logs
 (issue 6): RMS roll/pitch/yaw difference per log and estimator, the reference checks, and plots.
 
-    python bench/real_logs.py [--out out/real_logs] [--diagnostics]
+    python bench/studies/real_logs.py [--out out/real_logs] [--diagnostics]
 
 Writes OUT/agreement.md (the tables), OUT/agreement.json (everything) and OUT/CONFIG_LOG_*.png.
 Two configurations, each the same for every log (see ``mpo_ahrs.realval``): ``defaults`` (the
@@ -21,14 +21,12 @@ import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
+from mpo_ahrs.io import read_log
+from mpo_ahrs.log import SensorLog
+from mpo_ahrs.readers import read_thor
+from mpo_ahrs.realval import compare_log, format_agreement, plot_comparison, reference_checks
 
-from mpo_ahrs.io import read_log  # noqa: E402
-from mpo_ahrs.log import SensorLog  # noqa: E402
-from mpo_ahrs.readers import read_thor  # noqa: E402
-from mpo_ahrs.realval import compare_log, format_agreement, plot_comparison, reference_checks  # noqa: E402
-
-DATA = Path(os.environ.get("MPO_AHRS_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
+DATA = Path(os.environ.get("MPO_AHRS_SHARED", Path(__file__).resolve().parents[3] / "shared")) / "data"
 LOGS = {
     "px4_sample": DATA / "px4" / "sample.ulg",
     "px4_sitl": DATA / "px4" / "sitl_with_groundtruth.ulg",

@@ -20,7 +20,7 @@ NED):
   holding the heading through the motion; and on each control trial, the ESKF with its fitted
   offset removed next to the field as measured.
 
-    python bench/broad_field.py [--trial 27] [--controls 10 11 15] [--segment 16] [--data ../shared/data/broad]
+    python bench/studies/broad_field.py [--trial 27] [--controls 10 11 15] [--segment 16] [--data ../shared/data/broad]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from mpo_ahrs.bench.trials import Trial, find_trials, load_trial, select_trials
 from mpo_ahrs.estimate import make_estimator
 from mpo_ahrs.rotations import quat_to_dcm
 
-DATA = Path(os.environ.get("MPO_AHRS_SHARED", Path(__file__).resolve().parents[2] / "shared")) / "data"
+DATA = Path(os.environ.get("MPO_AHRS_SHARED", Path(__file__).resolve().parents[3] / "shared")) / "data"
 
 
 def body_offset(tr: Trial, ok: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
