@@ -18,12 +18,12 @@ from mpo_ahrs.calibrate import (
     calibrate_vector,
     harmonic_data,
     heading_errors,
-    interp_quat,
     magnetic_heading,
     screen_field,
 )
 from mpo_ahrs.cli import main
 from mpo_ahrs.estimate import apply_calibration
+from mpo_ahrs.evaluate import interpolate_quat
 from mpo_ahrs.io import write_log
 from mpo_ahrs.log import LogError, SensorLog
 from mpo_ahrs.magcal import HarmonicRls, VectorCalibration, fit_harmonic, fit_vector, load_calibration
@@ -55,7 +55,7 @@ def test_magnetic_heading_of_a_rotated_field_is_the_yaw_minus_the_field_azimuth(
     assert np.all((got >= 0) & (got < 2 * np.pi))
 
 
-def test_interp_quat_matches_slerp_and_survives_sign_flips():
+def test_interpolate_quat_matches_slerp_and_survives_sign_flips():
     rng = np.random.default_rng(2)
     t_src = np.arange(200) * 0.01
     rot = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.01, (200, 3)), axis=0))
@@ -63,7 +63,7 @@ def test_interp_quat_matches_slerp_and_survives_sign_flips():
     q = np.column_stack([xyzw[:, 3], xyzw[:, :3]])
     q[::3] *= -1.0  # the same rotations, scalar sign flipped
     t = np.sort(rng.uniform(0, t_src[-1], 300))
-    got = interp_quat(t_src, q, t)
+    got = interpolate_quat(t_src, q, t)
     ref = Slerp(t_src, rot)(t)
     angle = (scipy_quat(got).inv() * ref).magnitude()
     assert np.max(angle) < 1e-6

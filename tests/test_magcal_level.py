@@ -84,7 +84,7 @@ def test_gauss_newton_minimises_the_stacked_residual_and_uses_tilted_samples():
     rng = np.random.default_rng(2)
     yaw = np.linspace(0, 8 * np.pi, 4000)
     m, _ = drive(rng, yaw, 4.0, 0.125)
-    w_v = magcal.VERTICAL_WEIGHT
+    w_v = 0.7
     f = math.hypot(H, D)
 
     def cost(x: np.ndarray) -> np.ndarray:
@@ -92,14 +92,21 @@ def test_gauss_newton_minimises_the_stacked_residual_and_uses_tilted_samples():
         c = np.linalg.solve(s, (m - x[5:]).T).T
         return np.concatenate([np.linalg.norm(c, axis=1) - f, w_v * (c[:, 2] - D)])
 
-    closed = fit_ellipsoid_level(m, EARTH_NED, refine=False)
-    x0 = np.r_[closed.soft_iron[0], closed.soft_iron[1, 1:], closed.offset]
+    def params(cal: LevelCalibration) -> np.ndarray:
+        return np.r_[cal.soft_iron[0], cal.soft_iron[1, 1:], cal.offset]
+
+    # No rejection (k_mad infinite): the closed form and its refinement on every sample.
+    closed = fit_ellipsoid_level(m, EARTH_NED, refine=False, k_mad=math.inf)
+    refined = fit_ellipsoid_level(m, EARTH_NED, vertical_weight=w_v, k_mad=math.inf)
+    assert closed.n_inliers == refined.n_inliers == len(m)
+    x0 = params(closed)
     ref = least_squares(cost, x0, xtol=1e-14, ftol=1e-14, gtol=1e-14).x
-    gn = magcal._level_gauss_newton(m, x0, H, D, w_v)
+    gn = params(refined)
     np.testing.assert_allclose(gn, ref, atol=1e-7)
     assert np.sum(cost(gn) ** 2) <= np.sum(cost(x0) ** 2)
     # On tilted samples (here up to 4 deg) the refinement comes closer to the true distortion
     # (the closed form takes the tilt as noise on the ellipse; the norm residual does not see it).
+    closed = fit_ellipsoid_level(m, EARTH_NED, refine=False)
     cal = fit_ellipsoid_level(m, EARTH_NED)
     assert cal.refinement == "gauss-newton" and cal.n_inliers > 0.99 * len(m)
     for err in (lambda c: np.linalg.norm(c.soft_iron - S_LEVEL), lambda c: np.linalg.norm(c.offset - B_LEVEL)):

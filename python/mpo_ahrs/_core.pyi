@@ -133,6 +133,40 @@ def ellipsoid_fit(
 ) -> dict[str, Any]: ...
 def ellipsoid_choose_model(m: _F64) -> str: ...
 def ellipsoid_spread_ratio(m: _F64) -> float: ...
+def vector_fit(
+    m: _F64,
+    expected: _F64,
+    *,
+    model: str = "general",
+    k_mad: float | None = None,
+    max_iter: int | None = None,
+    max_outlier_fraction: float | None = None,
+    min_spread: float | None = None,
+    min_vertical_spread_uT: float | None = None,
+    max_sigma_offset_uT: float | None = None,
+    max_axis_ratio: float | None = None,
+) -> dict[str, Any]: ...
+def ellipsoid_level_fit(
+    m: _F64,
+    field: _F64,
+    *,
+    refine: bool = True,
+    vertical_weight: float | None = None,
+    k_mad: float | None = None,
+    max_iter: int | None = None,
+    max_outlier_fraction: float | None = None,
+    min_spread: float | None = None,
+    min_sectors: int | None = None,
+    max_gap_deg: float | None = None,
+    min_sector_weight: float | None = None,
+    max_axis_ratio: float | None = None,
+    max_rms_pct: float | None = None,
+    max_tilt_deg: float | None = None,
+) -> dict[str, Any]: ...
+def magnetic_heading(m: _F64, roll: _F64, pitch: _F64) -> _F64: ...
+def tilt_from_accel(f: _F64) -> tuple[_F64, _F64]: ...
+def kinematic_accel(omega: _F64, v_b: _F64, along_track: _F64) -> _F64: ...
+def wrap_pi(a: _F64) -> _F64: ...
 
 # ------------------------------------------------------------------------- MPC / Kautz theory
 

@@ -50,7 +50,9 @@ from .magcal import (
     fit_harmonic,
     fit_vector,
 )
-from .rotations import euler_to_dcm, quat_normalize, quat_to_dcm, quat_to_euler, tilt_from_accel, wrap_pi
+from . import _core
+from .evaluate import interpolate_quat
+from .rotations import euler_to_dcm, quat_to_dcm, quat_to_euler, tilt_from_accel, wrap_pi
 
 __all__ = [
     "magnetic_heading",
@@ -62,7 +64,6 @@ __all__ = [
     "vector_data",
     "expected_field_ned",
     "declination_deg",
-    "interp_quat",
     "heading_errors",
     "screen_field",
     "plot_harmonic",
@@ -76,28 +77,14 @@ DEG = math.pi / 180.0
 # ----------------------------------------------------------------------------------- geometry
 
 
-def magnetic_heading(m: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+def magnetic_heading(m: np.ndarray, roll: np.ndarray | float, pitch: np.ndarray | float) -> np.ndarray:
     """Tilt-compensated magnetic heading (6)-(7), ``atan2(-M_h_y, M_h_x)`` in [0, 2 pi) (rad), of
-    body-frame (FRD) field samples ``m`` (n, 3) at roll and pitch (rad)."""
-    m = np.asarray(m, dtype=float)
-    sf, cf = np.sin(roll), np.cos(roll)
-    st, ct = np.sin(pitch), np.cos(pitch)
-    hx = ct * m[..., 0] + st * sf * m[..., 1] + cf * st * m[..., 2]
-    hy = cf * m[..., 1] - sf * m[..., 2]
-    return np.mod(np.arctan2(-hy, hx), 2.0 * math.pi)
-
-
-def interp_quat(t_src: np.ndarray, q: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Body-to-NED quaternions ``q`` (n, 4) at ``t_src`` (s) interpolated to ``t`` (s) by
-    normalised linear interpolation (accurate for the small rotations between samples of a
-    reference stream); the sign is made continuous first. Times outside the span are clamped."""
-    q = np.array(q, dtype=float)
-    flips = np.cumsum(np.r_[0, np.sum(q[1:] * q[:-1], axis=1) < 0]) % 2 == 1
-    q[flips] *= -1.0
-    if len(t_src) == len(t) and np.array_equal(t_src, t):
-        return quat_normalize(q)
-    out = np.column_stack([np.interp(t, t_src, q[:, k]) for k in range(4)])
-    return quat_normalize(out)
+    body-frame (FRD) field samples ``m`` (n, 3) at roll and pitch (rad; arrays (n,) or scalars),
+    computed by the core's measurement model."""
+    m = np.ascontiguousarray(np.atleast_2d(np.asarray(m, dtype=float)))
+    n = len(m)
+    angle = lambda a: np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), (n,)))  # noqa: E731
+    return _core.magnetic_heading(m, angle(roll), angle(pitch))
 
 
 def _require(log: SensorLog, *kinds: str) -> None:
@@ -149,26 +136,29 @@ def _world_model(log: SensorLog, date: Any, what: str):
 
 def _levelled_tilt(log: SensorLog, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Roll and pitch (rad) at ``t`` from the accelerometer averaged over 1 s. For a car the
-    kinematic acceleration ``omega x v_b + (dV/dt) x_b`` with ``v_b = (V, 0, 0)`` (no side slip)
-    is removed first, V and dV/dt from the GPS speed; other vehicles are levelled uncompensated
-    (wrong in turns: use the reference attitude instead)."""
+    kinematic acceleration ``omega x v_b + (dV/dt) x_b`` with ``v_b = (V, 0, 0)`` (no side slip;
+    the core's ``kinematic_accel``) is removed first, V and dV/dt from the GPS speed; other
+    vehicles are levelled uncompensated (wrong in turns: use the reference attitude instead)."""
     imu = log["imu"]
     f = imu.data[:, 3:6].copy()
     if log.meta.get("vehicle") == "car" and "gps" in log and len(log["gps"]) > 1:
         g = log["gps"]
         speed = np.linalg.norm(g.data[:, 3:6], axis=1)
-        v = np.interp(imu.t, g.t, speed)
+        v_b = np.zeros((len(imu), 3))
+        v_b[:, 0] = np.interp(imu.t, g.t, speed)
         a_long = np.interp(imu.t, g.t, np.gradient(speed, g.t))
-        w = imu.data[:, 0:3]
-        f -= np.column_stack([a_long, w[:, 2] * v, -w[:, 1] * v])
-    dt = float(np.median(np.diff(imu.t))) if len(imu) > 1 else 1.0
-    k = max(1, int(round(1.0 / dt)))
-    kernel = np.ones(k) / k
-    # Edge samples average fewer points ("same" with renormalisation) rather than zeros.
-    norm = np.convolve(np.ones(len(f)), kernel, mode="same")
-    fs = np.column_stack([np.convolve(f[:, i], kernel, mode="same") / norm for i in range(3)])
+        f -= _core.kinematic_accel(np.ascontiguousarray(imu.data[:, 0:3]), v_b, a_long)
+    fs = np.column_stack([_centred_mean(imu.t, f[:, i], 1.0) for i in range(3)])
     roll, pitch = tilt_from_accel(fs)
     return np.interp(t, imu.t, roll), np.interp(t, imu.t, pitch)
+
+
+def _centred_mean(t: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred moving mean of ``x`` over ``window_s`` (s) of samples at times ``t``; samples at the
+    edges average the fewer points they have rather than zeros."""
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    kernel = np.ones(max(1, int(round(window_s / dt))))
+    return np.convolve(x, kernel, mode="same") / np.convolve(np.ones(len(x)), kernel, mode="same")
 
 
 def _roll_pitch(log: SensorLog, t: np.ndarray, source: str) -> tuple[np.ndarray, np.ndarray]:
@@ -178,7 +168,7 @@ def _roll_pitch(log: SensorLog, t: np.ndarray, source: str) -> tuple[np.ndarray,
                            "'ref' stream, which the log lacks: level with the accelerometer instead, roll_pitch='accel' "
                            "(command line: --roll-pitch accel)")
         _require(log, "ref")
-        roll, pitch, _ = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
+        roll, pitch, _ = quat_to_euler(interpolate_quat(log["ref"].t, log["ref"].data, t))
         return roll, pitch
     if source == "accel":
         _require(log, "imu")
@@ -259,7 +249,7 @@ def harmonic_data(log: SensorLog, reference: str = "gps", min_speed: float = 5.0
         _require(log, "ref")
         keep = _inside(log["ref"].t, mag.t)
         t, m = mag.t[keep], mag.data[keep]
-        roll_r, pitch_r, yaw = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
+        roll_r, pitch_r, yaw = quat_to_euler(interpolate_quat(log["ref"].t, log["ref"].data, t))
         roll, pitch = (roll_r, pitch_r) if roll_pitch == "ref" else _roll_pitch(log, t, roll_pitch)
         psi_ref = np.mod(yaw - dec * DEG, 2.0 * math.pi)
         return HarmonicData(t, magnetic_heading(m, roll, pitch), psi_ref, pitch,
@@ -410,14 +400,14 @@ def vector_data(log: SensorLog, attitude: str = "ref", min_speed: float = 5.0,
         _require(log, "ref")
         keep = _inside(log["ref"].t, mag.t)
         t, m = mag.t[keep], mag.data[keep]
-        c_bn = quat_to_dcm(interp_quat(log["ref"].t, log["ref"].data, t))
+        c_bn = quat_to_dcm(interpolate_quat(log["ref"].t, log["ref"].data, t))
         what = f"attitude from the reference 'ref' ({log.meta.get('reference', 'reference INS')})"
     elif attitude == "ekf":
         _require(log, "imu", "gps")
         t_imu, q = _magfree_attitude(log)
         keep = _inside(t_imu, mag.t)
         t, m = mag.t[keep], mag.data[keep]
-        c_bn = quat_to_dcm(interp_quat(t_imu, q, t))
+        c_bn = quat_to_dcm(interpolate_quat(t_imu, q, t))
         what = "attitude from the project's EKF without magnetometer (GPS course, GPS-aided levelling)"
     elif attitude == "gps":
         t_c, course = _gps_course(log, min_speed)
@@ -438,7 +428,6 @@ def _magfree_attitude(log: SensorLog) -> tuple[np.ndarray, np.ndarray]:
     """IMU times (s) and body-to-NED quaternions of the EKF run without the magnetometer, only
     where its heading is initialised (from the GPS course: this needs a vehicle whose course is
     its heading, a car)."""
-    from . import _core
     from .estimate import estimate
 
     if not log.meta.get("gps_course_is_heading", log.meta.get("vehicle") == "car"):
@@ -479,7 +468,7 @@ def heading_errors(log: SensorLog, cal: HarmonicCalibration | EllipsoidCalibrati
     mag = log["mag"]
     keep = _inside(log["ref"].t, mag.t)
     t, m = mag.t[keep], mag.data[keep]
-    roll, pitch, yaw = quat_to_euler(interp_quat(log["ref"].t, log["ref"].data, t))
+    roll, pitch, yaw = quat_to_euler(interpolate_quat(log["ref"].t, log["ref"].data, t))
     if isinstance(cal, EllipsoidCalibration):
         m = cal.apply(m)
     if isinstance(cal, HarmonicCalibration):
@@ -503,9 +492,7 @@ def screen_field(log: SensorLog, cal: EllipsoidCalibration, max_dev_pct: float =
     mag = log["mag"]
     h = cal.apply(mag.data)
     dev = np.linalg.norm(h, axis=1) / cal.field_strength - 1.0
-    dt = float(np.median(np.diff(mag.t))) if len(mag) > 1 else 1.0
-    k = max(1, int(round(window_s / dt)))
-    smooth = np.convolve(dev, np.ones(k), mode="same") / np.convolve(np.ones(len(dev)), np.ones(k), mode="same")
+    smooth = _centred_mean(mag.t, dev, window_s)
     flagged = np.abs(smooth) > max_dev_pct / 100.0
     # Time of the latest flagged sample at or before each sample.
     last = np.maximum.accumulate(np.where(flagged, np.arange(len(dev)), -1))

@@ -35,8 +35,9 @@ class AttitudeErrors:
 
 
 def interpolate_quat(t: np.ndarray, q: np.ndarray, t_new: np.ndarray) -> np.ndarray:
-    """Normalised linear interpolation of unit quaternions (signs aligned first), adequate for
-    the sample spacings of attitude logs; ``t_new`` must lie within ``t``."""
+    """Normalised linear interpolation of unit quaternions ``q`` (n, 4) at ``t`` (s) to ``t_new``
+    (signs aligned first), adequate for the small rotations between the samples of attitude logs;
+    times outside ``t`` take the first or last quaternion."""
     q = np.array(q, dtype=float)
     # Flip signs so consecutive quaternions lie in the same hemisphere.
     flips = np.cumsum(np.r_[0, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]) % 2 == 1

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from . import _core
+
 __all__ = [
     "quat_multiply", "quat_conj", "quat_normalize", "quat_rotate",
     "euler_to_quat", "quat_to_euler", "euler_to_dcm", "quat_to_dcm", "dcm_to_quat",
@@ -21,10 +23,9 @@ __all__ = [
 
 
 def wrap_pi(a: ArrayLike) -> np.ndarray:
-    """Wrap angles (rad) to (−π, π]."""
-    w = np.mod(np.asarray(a, dtype=float) + np.pi, 2 * np.pi) - np.pi
-    # np.mod maps +π to −π; the project's half-open interval keeps +π.
-    return np.where(w <= -np.pi, w + 2 * np.pi, w)
+    """Wrap angles (rad) to (−π, π], by the core's wrap."""
+    a = np.asarray(a, dtype=float)
+    return _core.wrap_pi(np.ascontiguousarray(a.reshape(-1))).reshape(a.shape)
 
 
 def quat_multiply(p: ArrayLike, q: ArrayLike) -> np.ndarray:
@@ -140,14 +141,14 @@ def dcm_to_quat(c: ArrayLike) -> np.ndarray:
 
 
 def tilt_from_accel(f: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch (rad) from a body-frame specific force ``f = C_n^b (a − g)`` at rest.
+    """Roll and pitch (rad) from a body-frame specific force ``f = C_n^b (a − g)`` at rest, by the
+    core's measurement model: ``roll = atan2(−f_y, −f_z)``, ``pitch = atan2(f_x, sqrt(f_y² + f_z²))``.
 
     At rest ``f = −g C_n^b e_down = (g sinθ, −g sinφ cosθ, −g cosφ cosθ)`` in FRD.
     """
     f = np.asarray(f, dtype=float)
-    roll = np.arctan2(-f[..., 1], -f[..., 2])
-    pitch = np.arctan2(f[..., 0], np.hypot(f[..., 1], f[..., 2]))
-    return roll, pitch
+    roll, pitch = _core.tilt_from_accel(np.ascontiguousarray(f.reshape(-1, 3)))
+    return roll.reshape(f.shape[:-1]), pitch.reshape(f.shape[:-1])
 
 
 #: The rotation taking ENU coordinates to NED ones (x<->y swapped, z negated): 180° about

@@ -9,12 +9,16 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use mpo_ahrs_core::calib::ellipsoid::{
-    choose_model, fit_ellipsoid, fit_ellipsoid_auto, spread_ratio, EllipsoidFit, EllipsoidModel, EllipsoidOptions, NormStats,
+    choose_model, fit_ellipsoid, fit_ellipsoid_auto, spread_ratio, EllipsoidFit, EllipsoidModel, EllipsoidOptions, FieldCalibration,
+    NormStats,
 };
 use mpo_ahrs_core::calib::harmonic::{
     fit_harmonic, harmonic_apply, harmonic_correction, heading_coverage, Excitation, ExcitationLimits, HarmonicRls as CoreRls,
     RlsConfig, RlsStatus,
 };
+use mpo_ahrs_core::calib::level::{fit_ellipsoid_level, LevelOptions};
+use mpo_ahrs_core::calib::robust::RobustOptions;
+use mpo_ahrs_core::calib::vector::{fit_vector, VectorModel, VectorOptions};
 use mpo_ahrs_core::calib::CalError;
 use nalgebra::Matrix3;
 
@@ -293,9 +297,10 @@ fn mat3<'py>(py: Python<'py>, m: &Matrix3<f64>) -> Bound<'py, numpy::PyArray2<f6
     Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py)
 }
 
-fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py, PyDict>> {
+/// The items every field calibration has: offset, soft_iron, correction, field_strength, before,
+/// after, n_samples, n_inliers.
+fn field_dict<'py>(py: Python<'py>, f: &FieldCalibration) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("model", f.model.name())?;
     d.set_item("offset", PyArray1::from_slice(py, f.offset.as_slice()))?;
     d.set_item("soft_iron", mat3(py, &f.soft_iron))?;
     d.set_item("correction", mat3(py, &f.correction))?;
@@ -304,6 +309,12 @@ fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py,
     d.set_item("after", norm_stats_dict(py, &f.after)?)?;
     d.set_item("n_samples", f.n_samples)?;
     d.set_item("n_inliers", f.n_inliers)?;
+    Ok(d)
+}
+
+fn ellipsoid_dict<'py>(py: Python<'py>, f: &EllipsoidFit) -> PyResult<Bound<'py, PyDict>> {
+    let d = field_dict(py, &f.field)?;
+    d.set_item("model", f.model.name())?;
     d.set_item("spread_ratio", f.spread_ratio)?;
     d.set_item("coverage", f.coverage)?;
     d.set_item("cond", f.cond)?;
@@ -385,6 +396,148 @@ fn ellipsoid_spread_ratio(m: PyReadonlyArray2<'_, f64>) -> PyResult<f64> {
     Ok(spread_ratio(&rows3("m", &m)?))
 }
 
+fn robust_from(
+    d: RobustOptions,
+    k_mad: Option<f64>,
+    max_iter: Option<usize>,
+    max_outlier_fraction: Option<f64>,
+) -> RobustOptions {
+    RobustOptions {
+        k_mad: k_mad.unwrap_or(d.k_mad),
+        max_iter: max_iter.unwrap_or(d.max_iter),
+        max_outlier_fraction: max_outlier_fraction.unwrap_or(d.max_outlier_fraction),
+        min_inliers: d.min_inliers,
+    }
+}
+
+/// Attitude-aided vector calibration m = S expected + b of raw field samples m (n, 3) uT against
+/// the field a known attitude predicts in the sensor frame, expected (n, 3) uT, by robust linear
+/// least squares (two starts, MAD rejection).
+///
+/// model: "general" (any S, needs some tilt) or "level" (S symmetric with S_zz = 1, b_z the
+/// effective vertical offset: a vehicle that hardly tilts). Other keywords override the core's
+/// defaults (k_mad 5, max_iter 10, max_outlier_fraction 0.4, min_spread 0.2,
+/// min_vertical_spread_uT 0.1, max_sigma_offset_uT 0.5, max_axis_ratio 3).
+/// Returns a dict: model, offset (3,), soft_iron (3, 3), correction (3, 3), field_strength (median
+/// expected norm), before / after {rms_pct, std_pct, max_pct}, n_samples, n_inliers, spread (3,)
+/// principal std of the expected field (uT, largest first), cond, sigma_offset, sigma_soft_iron,
+/// residual_rms (uT). Raises ValueError explaining a refusal.
+#[pyfunction]
+#[pyo3(signature = (m, expected, *, model="general", k_mad=None, max_iter=None, max_outlier_fraction=None, min_spread=None, min_vertical_spread_uT=None, max_sigma_offset_uT=None, max_axis_ratio=None))]
+#[allow(clippy::too_many_arguments, non_snake_case)]
+fn vector_fit<'py>(
+    py: Python<'py>,
+    m: PyReadonlyArray2<'py, f64>,
+    expected: PyReadonlyArray2<'py, f64>,
+    model: &str,
+    k_mad: Option<f64>,
+    max_iter: Option<usize>,
+    max_outlier_fraction: Option<f64>,
+    min_spread: Option<f64>,
+    min_vertical_spread_uT: Option<f64>,
+    max_sigma_offset_uT: Option<f64>,
+    max_axis_ratio: Option<f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (raw, exp) = (rows3("m", &m)?, rows3("expected", &expected)?);
+    let model: VectorModel = model
+        .parse()
+        .map_err(|_| PyValueError::new_err(format!("vector model must be one of general, level, got {model:?}")))?;
+    let d = VectorOptions::default();
+    let opts = VectorOptions {
+        model,
+        robust: robust_from(d.robust, k_mad, max_iter, max_outlier_fraction),
+        min_spread: min_spread.unwrap_or(d.min_spread),
+        min_vertical_spread: min_vertical_spread_uT.unwrap_or(d.min_vertical_spread),
+        max_sigma_offset: max_sigma_offset_uT.unwrap_or(d.max_sigma_offset),
+        max_axis_ratio: max_axis_ratio.unwrap_or(d.max_axis_ratio),
+    };
+    let f = py
+        .allow_threads(|| fit_vector(&raw, &exp, &opts))
+        .map_err(|e| cal_err("vector calibration refused", e))?;
+    let out = field_dict(py, &f.field)?;
+    out.set_item("model", f.model.name())?;
+    out.set_item("spread", PyArray1::from_slice(py, &f.spread))?;
+    out.set_item("cond", f.cond)?;
+    out.set_item("sigma_offset", f.sigma_offset)?;
+    out.set_item("sigma_soft_iron", f.sigma_soft_iron)?;
+    out.set_item("residual_rms", f.residual_rms)?;
+    Ok(out)
+}
+
+/// Level ellipsoid calibration of a vehicle that hardly tilts: raw field samples m (n, 3) uT
+/// against the Earth field, field: N, E, D (3,) or H, D (2,) uT. No attitude is used.
+///
+/// refine: Gauss-Newton on the field-norm residual after the closed form. Other keywords override
+/// the core's defaults (vertical_weight 1, k_mad 5, max_iter 10, max_outlier_fraction 0.4,
+/// min_spread 0.2, min_sectors 8, max_gap_deg 90, min_sector_weight 3, max_axis_ratio 3,
+/// max_rms_pct 10, max_tilt_deg 10).
+/// Returns a dict: offset (3,), soft_iron (3, 3), correction (3, 3), horizontal, down,
+/// field_strength (uT), before / after {rms_pct, std_pct, max_pct}, n_samples, n_inliers, sectors,
+/// max_gap_deg, spread_major, spread_minor (of m_xy over H), tilt_p90_deg, refinement ("closed
+/// form" or "gauss-newton"), residual_rms (uT). Raises ValueError explaining a refusal.
+#[pyfunction]
+#[pyo3(signature = (m, field, *, refine=true, vertical_weight=None, k_mad=None, max_iter=None, max_outlier_fraction=None, min_spread=None, min_sectors=None, max_gap_deg=None, min_sector_weight=None, max_axis_ratio=None, max_rms_pct=None, max_tilt_deg=None))]
+#[allow(clippy::too_many_arguments)]
+fn ellipsoid_level_fit<'py>(
+    py: Python<'py>,
+    m: PyReadonlyArray2<'py, f64>,
+    field: PyReadonlyArray1<'py, f64>,
+    refine: bool,
+    vertical_weight: Option<f64>,
+    k_mad: Option<f64>,
+    max_iter: Option<usize>,
+    max_outlier_fraction: Option<f64>,
+    min_spread: Option<f64>,
+    min_sectors: Option<usize>,
+    max_gap_deg: Option<f64>,
+    min_sector_weight: Option<f64>,
+    max_axis_ratio: Option<f64>,
+    max_rms_pct: Option<f64>,
+    max_tilt_deg: Option<f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let raw = rows3("m", &m)?;
+    let (h, dn) = match vec1(&field).as_slice() {
+        [n, e, d] => (n.hypot(*e), *d),
+        [h, d] => (*h, *d),
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "the field must be N,E,D or H,D in uT, got {} values",
+                other.len()
+            )))
+        }
+    };
+    let d = LevelOptions::default();
+    let opts = LevelOptions {
+        refine,
+        vertical_weight: vertical_weight.unwrap_or(d.vertical_weight),
+        robust: robust_from(d.robust, k_mad, max_iter, max_outlier_fraction),
+        min_spread: min_spread.unwrap_or(d.min_spread),
+        min_sectors: min_sectors.unwrap_or(d.min_sectors),
+        max_gap_deg: max_gap_deg.unwrap_or(d.max_gap_deg),
+        min_sector_weight: min_sector_weight.unwrap_or(d.min_sector_weight),
+        max_axis_ratio: max_axis_ratio.unwrap_or(d.max_axis_ratio),
+        max_rms_pct: max_rms_pct.unwrap_or(d.max_rms_pct),
+        max_tilt_deg: max_tilt_deg.unwrap_or(d.max_tilt_deg),
+    };
+    let f = py
+        .allow_threads(|| fit_ellipsoid_level(&raw, h, dn, &opts))
+        .map_err(|e| match e {
+            CalError::InvalidParameter(what) => PyValueError::new_err(format!("{what}, got H {h}, D {dn}")),
+            e => cal_err("level ellipsoid calibration refused", e),
+        })?;
+    let out = field_dict(py, &f.field)?;
+    out.set_item("horizontal", f.horizontal)?;
+    out.set_item("down", f.down)?;
+    out.set_item("sectors", f.sectors)?;
+    out.set_item("max_gap_deg", f.max_gap_deg)?;
+    out.set_item("spread_major", f.spread_major)?;
+    out.set_item("spread_minor", f.spread_minor)?;
+    out.set_item("tilt_p90_deg", f.tilt_p90_deg)?;
+    out.set_item("refinement", if f.refined { "gauss-newton" } else { "closed form" })?;
+    out.set_item("residual_rms", f.residual_rms)?;
+    Ok(out)
+}
+
 /// Registers the calibration functions and classes in the extension module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("CoverageError", m.py().get_type::<CoverageError>())?;
@@ -396,5 +549,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ellipsoid_fit, m)?)?;
     m.add_function(wrap_pyfunction!(ellipsoid_choose_model, m)?)?;
     m.add_function(wrap_pyfunction!(ellipsoid_spread_ratio, m)?)?;
+    m.add_function(wrap_pyfunction!(vector_fit, m)?)?;
+    m.add_function(wrap_pyfunction!(ellipsoid_level_fit, m)?)?;
     Ok(())
 }

@@ -80,7 +80,7 @@ pub struct NormStats {
 }
 
 impl NormStats {
-    fn of(norms: impl Iterator<Item = f64>, strength: f64) -> Self {
+    pub(super) fn of(norms: impl Iterator<Item = f64>, strength: f64) -> Self {
         let (mut n, mut s1, mut s2, mut mx) = (0.0, 0.0, 0.0, 0.0_f64);
         for v in norms {
             let e = (v - strength) / strength;
@@ -160,15 +160,15 @@ impl Default for EllipsoidOptions {
     }
 }
 
-/// Result of [`fit_ellipsoid`]: `h = W (m − b)`, `|h| ≈ B`.
+/// What every field calibration (ellipsoid, level, vector) gives: raw samples `m = S h + b`,
+/// calibrated field `h = W (m − b)`, `|h| ≈ B`.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct EllipsoidFit {
-    pub model: EllipsoidModel,
+pub struct FieldCalibration {
     /// Hard-iron offset `b` (uT, sensor frame).
     pub offset: Vector3<f64>,
-    /// Soft-iron matrix `S = W^-1`, symmetric positive definite.
+    /// Soft-iron matrix `S = W^-1`.
     pub soft_iron: Matrix3<f64>,
-    /// Correction `W`, symmetric positive definite (no arbitrary rotation).
+    /// Correction `W`.
     pub correction: Matrix3<f64>,
     /// Field strength `B` (uT).
     pub field_strength: f64,
@@ -180,6 +180,42 @@ pub struct EllipsoidFit {
     pub n_samples: usize,
     /// Samples kept by the outlier test.
     pub n_inliers: usize,
+}
+
+impl FieldCalibration {
+    /// Calibrated field `W (m − b)` (uT).
+    pub fn apply(&self, m: &Vector3<f64>) -> Vector3<f64> {
+        self.correction * (m - self.offset)
+    }
+
+    /// The calibration `(S, b)` of the `inliers` of `n` samples against the strength `B`, with its
+    /// norm figures; `None` when `S` is singular.
+    pub(super) fn of<'a>(
+        soft_iron: Matrix3<f64>,
+        offset: Vector3<f64>,
+        field_strength: f64,
+        inliers: impl Iterator<Item = &'a Vector3<f64>> + Clone,
+        n_samples: usize,
+    ) -> Option<Self> {
+        let correction = soft_iron.try_inverse()?;
+        Some(Self {
+            offset,
+            soft_iron,
+            correction,
+            field_strength,
+            before: NormStats::of(inliers.clone().map(|m| m.norm()), field_strength),
+            after: NormStats::of(inliers.clone().map(|m| (correction * (m - offset)).norm()), field_strength),
+            n_samples,
+            n_inliers: inliers.count(),
+        })
+    }
+}
+
+/// Result of [`fit_ellipsoid`]: `S` and `W` symmetric positive definite (no arbitrary rotation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EllipsoidFit {
+    pub model: EllipsoidModel,
+    pub field: FieldCalibration,
     /// Spread ratio of the samples (see [`EllipsoidOptions::min_spread`]).
     pub spread_ratio: f64,
     /// Coverage of the calibrated samples (see [`EllipsoidOptions::min_coverage`]).
@@ -189,13 +225,6 @@ pub struct EllipsoidFit {
     pub cond: f64,
     /// Reject-and-refit rounds performed.
     pub robust_iterations: usize,
-}
-
-impl EllipsoidFit {
-    /// Calibrated field `W (m − b)` (uT).
-    pub fn apply(&self, m: &Vector3<f64>) -> Vector3<f64> {
-        self.correction * (m - self.offset)
-    }
 }
 
 /// Spread ratio sqrt(λ_min/λ_max) of the covariance of the samples (0 for fewer than 2).
@@ -220,7 +249,7 @@ fn min_variance(pts: &[Vector3<f64>]) -> f64 {
 }
 
 /// Eigenvalues of the covariance of the points (zeros for fewer than two).
-fn covariance_eigenvalues<'a>(pts: impl Iterator<Item = &'a Vector3<f64>> + Clone) -> Vector3<f64> {
+pub(super) fn covariance_eigenvalues<'a>(pts: impl Iterator<Item = &'a Vector3<f64>> + Clone) -> Vector3<f64> {
     let (n, sum) = pts
         .clone()
         .fold((0.0, Vector3::zeros()), |(n, s), p| (n + 1.0, s + p));
@@ -743,14 +772,16 @@ pub fn fit_ellipsoid(
     }
     Ok(EllipsoidFit {
         model,
-        offset,
-        soft_iron,
-        correction,
-        field_strength: strength,
-        before,
-        after,
-        n_samples: n,
-        n_inliers: mask.iter().filter(|&&k| k).count(),
+        field: FieldCalibration {
+            offset,
+            soft_iron,
+            correction,
+            field_strength: strength,
+            before,
+            after,
+            n_samples: n,
+            n_inliers: mask.iter().filter(|&&k| k).count(),
+        },
         spread_ratio: spread,
         coverage,
         cond,

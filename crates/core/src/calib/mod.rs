@@ -27,26 +27,7 @@ use core::fmt;
 
 const TWO_PI: f64 = 2.0 * PI;
 
-/// Wrap an angle (rad) to (−π, π].
-pub fn wrap_pi(a: f64) -> f64 {
-    let x = wrap_2pi(a);
-    if x > PI {
-        x - TWO_PI
-    } else {
-        x
-    }
-}
-
-/// Wrap an angle (rad) to [0, 2π).
-pub fn wrap_2pi(a: f64) -> f64 {
-    let x = a - TWO_PI * libm::floor(a / TWO_PI);
-    // Rounding can give exactly 2π for tiny negative inputs.
-    if x >= TWO_PI {
-        0.0
-    } else {
-        x
-    }
-}
+use crate::math::rotation::{wrap_2pi, wrap_pi};
 
 // ---------------------------------------------------------------------------------------------
 // Errors
@@ -86,6 +67,28 @@ pub enum CalError {
     NotPositiveDefinite,
     /// Ellipsoid fit: the soft-iron correction's axis ratio exceeds the plausibility limit.
     ImplausibleSoftIron { axis_ratio: f64 },
+    /// Vector fit: the expected field does not spread enough in its second (`direction` 2: the
+    /// vehicle did not turn) or third principal direction (3: no tilt), `spread` and `needed` in uT.
+    ExpectedFieldSpread { direction: usize, spread: f64, needed: f64 },
+    /// Vector fit: the predicted 1-σ of the offset, `sigma` (uT), exceeds `limit`; `cond` is the
+    /// condition number of the column-normalised regression matrix.
+    UndeterminedOffset { sigma: f64, limit: f64, cond: f64 },
+    /// Vector and level fits: the soft-iron matrix `S` has condition number `cond` above the limit
+    /// or determinant `det` ≤ 0 (a reflection).
+    ImplausibleSoftIronMatrix { cond: f64, det: f64 },
+    /// Robust fits: `outliers` of `samples` rejected, more than `max_fraction` (or too few left).
+    TooManyOutliers { outliers: usize, samples: usize, max_fraction: f64 },
+    /// Level fit: the horizontal field spreads only `spread` uT in its second direction, `needed`
+    /// uT needed (a straight drive, a stuck sensor).
+    HorizontalSpread { spread: f64, needed: f64 },
+    /// Level fit: the horizontal field does not trace an ellipse.
+    NotAnEllipse,
+    /// Level fit: the calibrated headings occupy `sectors` of the 30° sectors with a largest empty
+    /// arc of `largest_gap_deg`, against `min_sectors` and `max_gap_deg`.
+    HeadingSectors { sectors: usize, largest_gap_deg: f64, min_sectors: usize, max_gap_deg: f64 },
+    /// Level fit: the vertical field departs from `D` by `vertical_p90` uT (90th percentile),
+    /// about `tilt_deg` of tilt, above `limit_deg`.
+    TooMuchTilt { vertical_p90: f64, tilt_deg: f64, limit_deg: f64 },
     /// A parameter outside its documented range.
     InvalidParameter(&'static str),
 }
@@ -131,6 +134,54 @@ impl fmt::Display for CalError {
                 f,
                 "implausible soft-iron correction: axis ratio {axis_ratio:.3} exceeds the limit"
             ),
+            CalError::ExpectedFieldSpread { direction: 2, spread, needed } => write!(
+                f,
+                "insufficient excitation: the expected field spreads {spread:.2} uT in its second \
+                 direction, {needed:.2} uT needed (turn through more headings)"
+            ),
+            CalError::ExpectedFieldSpread { spread, needed, .. } => write!(
+                f,
+                "insufficient excitation: the expected field spreads {spread:.3} uT in its third \
+                 direction, {needed} uT needed (the data must include some tilt; for a vehicle that \
+                 hardly tilts use model 'level')"
+            ),
+            CalError::UndeterminedOffset { sigma, limit, cond } => write!(
+                f,
+                "the offset is undetermined (predicted 1-sigma {sigma:.2} uT > {limit} uT; condition \
+                 number {cond:.3e})"
+            ),
+            CalError::ImplausibleSoftIronMatrix { cond, det } => write!(
+                f,
+                "implausible soft-iron matrix (condition number {cond:.3}, determinant {det:.3})"
+            ),
+            CalError::TooManyOutliers { outliers, samples, max_fraction } => write!(
+                f,
+                "{outliers} of {samples} samples are outliers (more than {:.0} %)",
+                100.0 * max_fraction
+            ),
+            CalError::HorizontalSpread { spread, needed } => write!(
+                f,
+                "insufficient heading coverage: the horizontal field spreads {spread:.2} uT in its \
+                 second direction, {needed:.2} uT needed (turn through more headings)"
+            ),
+            CalError::NotAnEllipse => write!(
+                f,
+                "insufficient heading coverage: the horizontal field does not trace an ellipse \
+                 (turn through more headings)"
+            ),
+            CalError::HeadingSectors { sectors, largest_gap_deg, min_sectors, max_gap_deg } => write!(
+                f,
+                "insufficient heading coverage: {sectors} of {} sectors, largest empty arc \
+                 {largest_gap_deg:.0} deg (at least {min_sectors} sectors and at most {max_gap_deg:.0} \
+                 deg needed)",
+                harmonic::N_SECTORS
+            ),
+            CalError::TooMuchTilt { vertical_p90, tilt_deg, limit_deg } => write!(
+                f,
+                "the vehicle tilts too much for the level model: the vertical field departs from D \
+                 by up to {vertical_p90:.2} uT (90th percentile), about {tilt_deg:.1} deg of tilt \
+                 (limit {limit_deg} deg; use the 3-D ellipsoid or the vector calibration)"
+            ),
             CalError::InvalidParameter(what) => write!(f, "invalid parameter: {what}"),
         }
     }
@@ -144,5 +195,11 @@ pub mod harmonic;
 pub mod online;
 #[cfg(feature = "alloc")]
 pub mod ellipsoid;
+#[cfg(feature = "alloc")]
+pub mod level;
+#[cfg(feature = "alloc")]
+pub mod robust;
+#[cfg(feature = "alloc")]
+pub mod vector;
 #[cfg(all(test, feature = "alloc"))]
 mod tests;

@@ -421,27 +421,27 @@ fn ellipsoid_sym_recovers_hard_and_soft_iron() {
             &EllipsoidOptions { refine, ..known },
         )
         .unwrap();
-        assert!(rel_err_v(&fit.offset, &b) < 1e-8, "{}", fit.offset);
-        assert!(rel_err_m(&fit.soft_iron, &s) < 1e-8, "{}", fit.soft_iron);
-        assert!((fit.correction * fit.soft_iron - Matrix3::identity()).norm() < 1e-10);
-        assert!(fit.after.max_pct < 1e-6);
-        assert_eq!(fit.n_inliers, 300);
+        assert!(rel_err_v(&fit.field.offset, &b) < 1e-8, "{}", fit.field.offset);
+        assert!(rel_err_m(&fit.field.soft_iron, &s) < 1e-8, "{}", fit.field.soft_iron);
+        assert!((fit.field.correction * fit.field.soft_iron - Matrix3::identity()).norm() < 1e-10);
+        assert!(fit.field.after.max_pct < 1e-6);
+        assert_eq!(fit.field.n_inliers, 300);
     }
     // Noise 0.125 uT (the scenario's magnetometer): errors far inside 5 %.
     let data = cloud(&mut rng, 2000, &s, &b, 0.125);
     let fit = fit_ellipsoid(&data, EllipsoidModel::Sym, &known).unwrap();
-    let (eb, es) = (rel_err_v(&fit.offset, &b), rel_err_m(&fit.soft_iron, &s));
+    let (eb, es) = (rel_err_v(&fit.field.offset, &b), rel_err_m(&fit.field.soft_iron, &s));
     std::println!("sym fit, 0.125 uT noise: offset error {eb:.2e}, soft-iron error {es:.2e}");
     assert!(eb < 0.005 && es < 0.005);
     // The residual norm spread is the noise; before calibration it is the distortion.
     let noise_pct = 100.0 * 0.125 / strength();
-    assert!(fit.after.rms_pct < 1.3 * noise_pct && fit.after.rms_pct > 0.7 * noise_pct);
-    assert!(fit.before.std_pct > 10.0);
-    assert!(fit.n_inliers > 1950);
+    assert!(fit.field.after.rms_pct < 1.3 * noise_pct && fit.field.after.rms_pct > 0.7 * noise_pct);
+    assert!(fit.field.before.std_pct > 10.0);
+    assert!(fit.field.n_inliers > 1950);
     // The calibrated field has the known norm.
     let mean_norm = data
         .iter()
-        .map(|m| fit.apply(&Vector3::from(*m)).norm())
+        .map(|m| fit.field.apply(&Vector3::from(*m)).norm())
         .sum::<f64>()
         / data.len() as f64;
     assert!((mean_norm / strength() - 1.0).abs() < 1e-3);
@@ -455,10 +455,10 @@ fn ellipsoid_scale_without_known_strength() {
     let data = cloud(&mut rng, 500, &s, &b, 0.0);
     let fit = fit_ellipsoid(&data, EllipsoidModel::Sym, &EllipsoidOptions::default()).unwrap();
     let k = libm::cbrt(s.determinant());
-    assert!((fit.correction.determinant() - 1.0).abs() < 1e-10);
-    assert!((fit.field_strength / (k * strength()) - 1.0).abs() < 1e-8);
-    assert!(rel_err_m(&(fit.soft_iron * k), &s) < 1e-8);
-    assert!(rel_err_v(&fit.offset, &b) < 1e-8);
+    assert!((fit.field.correction.determinant() - 1.0).abs() < 1e-10);
+    assert!((fit.field.field_strength / (k * strength()) - 1.0).abs() < 1e-8);
+    assert!(rel_err_m(&(fit.field.soft_iron * k), &s) < 1e-8);
+    assert!(rel_err_v(&fit.field.offset, &b) < 1e-8);
 }
 
 #[test]
@@ -468,9 +468,9 @@ fn ellipsoid_reduced_models() {
     // Sphere: offset and radius, W = I.
     let data = cloud(&mut rng, 50, &Matrix3::identity(), &b, 0.0);
     let fit = fit_ellipsoid(&data, EllipsoidModel::Eye, &EllipsoidOptions::default()).unwrap();
-    assert!(rel_err_v(&fit.offset, &b) < 1e-10);
-    assert!((fit.field_strength - strength()).abs() < 1e-8);
-    assert_eq!(fit.correction, Matrix3::identity());
+    assert!(rel_err_v(&fit.field.offset, &b) < 1e-10);
+    assert!((fit.field.field_strength - strength()).abs() < 1e-8);
+    assert_eq!(fit.field.correction, Matrix3::identity());
     // Axis-aligned ellipsoid.
     let sd = Matrix3::from_diagonal(&Vector3::new(1.07, 0.94, 1.01));
     let known = EllipsoidOptions {
@@ -479,16 +479,16 @@ fn ellipsoid_reduced_models() {
     };
     let data = cloud(&mut rng, 100, &sd, &b, 0.0);
     let fit = fit_ellipsoid(&data, EllipsoidModel::Diag, &known).unwrap();
-    assert!(rel_err_v(&fit.offset, &b) < 1e-10);
-    assert!(rel_err_m(&fit.soft_iron, &sd) < 1e-10);
-    assert_eq!(fit.correction[(0, 1)], 0.0);
+    assert!(rel_err_v(&fit.field.offset, &b) < 1e-10);
+    assert!(rel_err_m(&fit.field.soft_iron, &sd) < 1e-10);
+    assert_eq!(fit.field.correction[(0, 1)], 0.0);
     // A reduced model on fully distorted data leaves a residual the full one removes.
     let data = cloud(&mut rng, 500, &soft_iron_true(), &b, 0.0);
     let eye = fit_ellipsoid(&data, EllipsoidModel::Eye, &known).unwrap();
     let diag = fit_ellipsoid(&data, EllipsoidModel::Diag, &known).unwrap();
     let sym = fit_ellipsoid(&data, EllipsoidModel::Sym, &known).unwrap();
     assert!(
-        eye.after.rms_pct > diag.after.rms_pct && diag.after.rms_pct > 1e3 * sym.after.rms_pct
+        eye.field.after.rms_pct > diag.field.after.rms_pct && diag.field.after.rms_pct > 1e3 * sym.field.after.rms_pct
     );
     // Minimum sample counts per model.
     for (model, need) in [
@@ -581,9 +581,9 @@ fn ellipsoid_from_a_band_of_attitudes_with_a_disturbed_block() {
         ..Default::default()
     };
     let fit = fit_ellipsoid(&data, EllipsoidModel::Sym, &opts).unwrap();
-    assert!(rel_err_v(&fit.offset, &b) < 0.02, "offset {:?}", fit.offset);
-    assert!(rel_err_m(&fit.soft_iron, &s) < 0.005, "soft iron {}", fit.soft_iron);
-    assert!(fit.n_inliers <= n - 500, "the disturbed block is rejected: {} inliers", fit.n_inliers);
+    assert!(rel_err_v(&fit.field.offset, &b) < 0.02, "offset {:?}", fit.field.offset);
+    assert!(rel_err_m(&fit.field.soft_iron, &s) < 0.005, "soft iron {}", fit.field.soft_iron);
+    assert!(fit.field.n_inliers <= n - 500, "the disturbed block is rejected: {} inliers", fit.field.n_inliers);
 }
 
 #[test]
@@ -619,22 +619,22 @@ fn ellipsoid_robust_to_outliers() {
     for (name, d) in [("disturbed", &data), ("disturbed+spikes", &spiked)] {
         let robust = fit_ellipsoid(d, EllipsoidModel::Sym, &known).unwrap();
         let (eb, es) = (
-            rel_err_v(&robust.offset, &b),
-            rel_err_m(&robust.soft_iron, &s),
+            rel_err_v(&robust.field.offset, &b),
+            rel_err_m(&robust.field.soft_iron, &s),
         );
         let (pb, ps) = (
-            rel_err_v(&plain.offset, &b),
-            rel_err_m(&plain.soft_iron, &s),
+            rel_err_v(&plain.field.offset, &b),
+            rel_err_m(&plain.field.soft_iron, &s),
         );
         std::println!(
             "5 % outliers ({name}): robust offset {eb:.2e} soft {es:.2e} ({} inliers, {} \
              rounds); plain (no spikes) offset {pb:.2e} soft {ps:.2e}",
-            robust.n_inliers,
+            robust.field.n_inliers,
             robust.robust_iterations
         );
         assert!(eb < 0.01 && es < 0.01);
         assert!(pb > 3.0 * eb && ps > 3.0 * es);
-        assert!(robust.n_inliers <= 2000 - 100 && robust.n_inliers > 1850);
+        assert!(robust.field.n_inliers <= 2000 - 100 && robust.field.n_inliers > 1850);
     }
 }
 
@@ -750,8 +750,8 @@ fn automatic_model_choice() {
         assert_eq!(choose_model(&car), EllipsoidModel::Sym);
         let fit = fit_ellipsoid_auto(&car, &known).unwrap();
         assert_eq!(fit.model, EllipsoidModel::Sym);
-        assert!(fit.coverage >= 0.1 && fit.after.rms_pct < fit.before.rms_pct);
-        assert!(rel_err_v(&fit.offset, &b) < 1e-3 && rel_err_m(&fit.soft_iron, &s) < 1e-4, "{:?} {}", fit.offset, fit.soft_iron);
+        assert!(fit.coverage >= 0.1 && fit.field.after.rms_pct < fit.field.before.rms_pct);
+        assert!(rel_err_v(&fit.field.offset, &b) < 1e-3 && rel_err_m(&fit.field.soft_iron, &s) < 1e-4, "{:?} {}", fit.field.offset, fit.field.soft_iron);
     }
     // A stationary sensor: an isotropic noise blob has spread ratio near 1, and a small
     // sphere through it fits badly.
@@ -770,4 +770,74 @@ fn automatic_model_choice() {
         fit_ellipsoid_auto(&blob, &EllipsoidOptions::default()),
         Err(CalError::PoorFit { rms_pct }) if rms_pct > 20.0
     ));
+}
+
+// ---------------------------------------------------------------- vector and level fits
+
+#[test]
+fn vector_fit_recovers_a_general_distortion_and_drops_a_held_disturbance() {
+    use super::vector::*;
+    let mut rng = ChaCha8Rng::seed_from_u64(40);
+    // A mounting rotation makes S general (not symmetric).
+    let s = Rotation3::from_euler_angles(0.02, -0.03, 0.05).matrix() * soft_iron_true();
+    let b = hard_iron_true();
+    let h = Vector3::from(EARTH);
+    let (mut m, mut p) = (Vec::new(), Vec::new());
+    for i in 0..3000 {
+        let c_nb = random_rotation(&mut rng).inverse();
+        let e = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.1;
+        // 20 % of the samples carry a switched load of 8 uT (body frame).
+        let load = if i % 5 == 0 { Vector3::new(8.0, 0.0, -3.0) } else { Vector3::zeros() };
+        p.push(<[f64; 3]>::from(c_nb * h));
+        m.push(<[f64; 3]>::from(s * (c_nb * h) + b + e + load));
+    }
+    let fit = fit_vector(&m, &p, &VectorOptions::default()).unwrap();
+    assert!((fit.field.offset - b).norm() < 0.02, "{}", fit.field.offset);
+    assert!((fit.field.soft_iron - s).norm() < 1e-3);
+    assert_eq!(fit.field.n_inliers, 2400);
+    assert!((fit.field.correction * fit.field.soft_iron - Matrix3::identity()).norm() < 1e-12);
+    // The residual of the inliers is the noise, 0.1 uT per axis.
+    assert!((fit.residual_rms - 0.1 * libm::sqrt(3.0)).abs() < 0.01, "{}", fit.residual_rms);
+    assert!(fit.sigma_offset > 0.0 && fit.sigma_offset < 0.01);
+    // A vehicle that only yaws: the general model needs tilt, the level model does not.
+    let yaw_only: Vec<[f64; 3]> = (0..600)
+        .map(|k| (Rotation3::from_axis_angle(&Vector3::z_axis(), k as f64 * 0.02).inverse() * h).into())
+        .collect();
+    let m_level: Vec<[f64; 3]> = yaw_only.iter().map(|q| (s * Vector3::from(*q) + b).into()).collect();
+    match fit_vector(&m_level, &yaw_only, &VectorOptions::default()) {
+        Err(CalError::ExpectedFieldSpread { direction: 3, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    let level = VectorOptions { model: VectorModel::Level, ..VectorOptions::default() };
+    assert!(fit_vector(&m_level, &yaw_only, &level).is_ok());
+}
+
+#[test]
+fn level_closed_form_is_exact_on_a_level_drive() {
+    use super::level::*;
+    // Symmetric S, turning level: m = S [H cos psi, -H sin psi, D] + b.
+    let s = soft_iron_true();
+    let b = hard_iron_true();
+    let (hh, d) = (libm::hypot(EARTH[0], EARTH[1]), EARTH[2]);
+    let m: Vec<[f64; 3]> = (0..2000)
+        .map(|k| {
+            let psi = k as f64 * 0.01 + 0.3 * libm::sin(k as f64 * 0.007);
+            (s * Vector3::new(hh * libm::cos(psi), -hh * libm::sin(psi), d) + b).into()
+        })
+        .collect();
+    let opts = LevelOptions { refine: false, ..LevelOptions::default() };
+    let fit = fit_ellipsoid_level(&m, hh, d, &opts).unwrap();
+    // What a level vehicle determines: S with S_zz = 1, b_z the effective vertical offset.
+    let mut s_level = s;
+    s_level[(2, 2)] = 1.0;
+    let b_level = b + Vector3::new(0.0, 0.0, (s[(2, 2)] - 1.0) * d);
+    assert!((fit.field.soft_iron - s_level).norm() < 1e-9, "{}", fit.field.soft_iron);
+    assert!((fit.field.offset - b_level).norm() < 1e-8, "{}", fit.field.offset);
+    assert_eq!((fit.sectors, fit.field.n_inliers), (12, 2000));
+    // Gauss-Newton from there stays on the exact solution.
+    let refined = fit_ellipsoid_level(&m, hh, d, &LevelOptions::default()).unwrap();
+    assert!((refined.field.offset - b_level).norm() < 1e-8 && refined.refined);
+    // A straight drive is refused before any fit.
+    let straight = alloc::vec![m[0]; 100];
+    assert!(matches!(fit_ellipsoid_level(&straight, hh, d, &opts), Err(CalError::HorizontalSpread { .. })));
 }

@@ -14,7 +14,20 @@ macro_rules! unary {
     )*};
 }
 
-unary!(sin, cos, sqrt, floor, ceil, exp, log2);
+unary!(sin, cos, sqrt, floor, ceil, exp, log2, asin);
+
+/// `sqrt(x² + y²)` without overflow or underflow on the way.
+#[inline(always)]
+pub fn hypot(x: f64, y: f64) -> f64 {
+    #[cfg(feature = "std")]
+    {
+        x.hypot(y)
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        libm::hypot(x, y)
+    }
+}
 
 /// Natural logarithm.
 #[inline(always)]
