@@ -1,6 +1,6 @@
 """Streaming a long log: peak memory and time of ``estimate_file``, and streamed == in memory.
 
-    python bench/stream_memory.py [--hours 24] [--chunk 1000000] [--dir /tmp] [--json out.json]
+    python bench/studies/stream_memory.py [--hours 24] [--chunk 1000000] [--dir /tmp] [--json out.json]
 
 1. Writes a synthetic log chunk by chunk with ``mpo_ahrs.io.LogWriter`` (HDF5, never the whole
    log in memory): IMU at ``--rate`` Hz (default 1 kHz, so 86.4 million samples in 24 h), a
@@ -99,7 +99,7 @@ def synthetic_block(start_s: float, stop_s: float, rate: float, mag_rate: float,
 
 def write_synthetic(path: Path, hours: float, rate: float, mag_rate: float, block_s: float, seed: int) -> dict[str, int]:
     """Writes the log block by block; returns the sample count per stream."""
-    meta = {"source": f"bench/stream_memory.py synthetic, seed {seed}", "vehicle": "unknown"}
+    meta = {"source": f"bench/studies/stream_memory.py synthetic, seed {seed}", "vehicle": "unknown"}
     counts = {"imu": 0, "mag": 0, "gps": 0}
     end = hours * 3600.0
     with LogWriter(path, list(counts), meta) as writer:
