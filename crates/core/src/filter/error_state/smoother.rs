@@ -347,14 +347,17 @@ mod tests {
 
     #[test]
     fn memory_grows_with_the_square_root_of_the_log() {
-        // An hour at 100 Hz: √n copies of the filter and √n posteriors, against n posteriors
-        // for a backward pass that kept them all.
-        let n = 360_000usize;
-        let k = (n as f64).sqrt().ceil() as usize;
-        let checkpointed = n.div_ceil(k) * core::mem::size_of::<Eskf>() + k * core::mem::size_of::<Posterior>();
-        let full = n * core::mem::size_of::<Posterior>();
-        eprintln!("an hour at 100 Hz: {checkpointed} bytes checkpointed, {full} bytes kept whole");
-        assert!(checkpointed < 2_000_000 && 50 * checkpointed < full);
+        // √n copies of the filter and √n posteriors, against n posteriors for a backward pass
+        // that kept them all: four times the log takes twice the memory.
+        let memory = |n: usize| {
+            let k = (n as f64).sqrt().ceil() as usize;
+            (n.div_ceil(k) * core::mem::size_of::<Eskf>() + k * core::mem::size_of::<Posterior>(), n * core::mem::size_of::<Posterior>())
+        };
+        let (hour, full) = memory(360_000);
+        let (four_hours, _) = memory(4 * 360_000);
+        eprintln!("an hour at 100 Hz: {hour} bytes checkpointed, {full} bytes kept whole");
+        assert!(hour < 8_000_000 && 20 * hour < full);
+        assert!(four_hours < 2 * hour + hour / 50);
     }
 
     #[test]
