@@ -110,7 +110,7 @@
 #define MPO_AHRS_FLAG_GPS_REJECTED (1 << 19)
 
 // Size of `MpoAhrs` and `MpoAhrsState` in 8-byte words.
-#define MPO_AHRS_STORAGE_WORDS 512
+#define MPO_AHRS_STORAGE_WORDS 1536
 
 // The settings an application sets; every other setting keeps the core's default. Fill it
 // with `mpo_ahrs_settings_default`, then change what differs.

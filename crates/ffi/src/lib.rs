@@ -137,7 +137,7 @@ const _: () = {
 };
 
 /// Size of `MpoAhrs` and `MpoAhrsState` in 8-byte words.
-pub const MPO_AHRS_STORAGE_WORDS: usize = 512;
+pub const MPO_AHRS_STORAGE_WORDS: usize = 1536;
 
 /// An estimator, in storage the caller provides. Opaque: set up by `mpo_ahrs_init`. An MPO
 /// (std build) keeps heap memory referenced from here: do not copy it, release it.

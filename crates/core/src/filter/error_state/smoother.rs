@@ -26,6 +26,7 @@ use super::eskf::{propagate_covariance, transition, Eskf};
 use super::{output_row, EsSettings};
 use crate::driver::{run, run_with, Estimator, Output, Streams};
 use crate::flags;
+use crate::math::fmath::{ceil, sqrt};
 use crate::math::kinematics::propagate_quat;
 use crate::math::rotation::{dcm_from_quat, quat_exp, quat_log, EulerReference};
 
@@ -151,7 +152,7 @@ pub fn smooth(settings: EsSettings, streams: &Streams<'_>, segment: usize, out: 
     if n == 0 {
         return Ok(SmoothStats::default());
     }
-    let segment = if segment == 0 { ((n as f64).sqrt().ceil() as usize).max(1) } else { segment.min(n) };
+    let segment = if segment == 0 { (ceil(sqrt(n as f64)) as usize).max(1) } else { segment.min(n) };
     let t_last = streams.t_imu[n - 1];
     // Segment `c` holds the IMU rows [a, b) and the other samples processed between the
     // prediction of row a and that of row b: exactly those of one uninterrupted run.
