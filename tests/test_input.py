@@ -186,9 +186,11 @@ def test_acceptance_user_csv_pair_matches_the_native_format(tmp_path):
     `estimate --mapping` gives the estimates of the same data in the native format to 1e-9 rad."""
     sim = simulate("car", 5, duration_s=120.0)
     files = write_user_files(tmp_path, sim)
-    # The native file: the same numbers in SI units, the GPS velocity by central differences.
+    # The native file: the same numbers in SI units, the GPS velocity by central differences (for
+    # display) and, as the mapping's reader says of a GPS without velocity, marked position-only:
+    # the estimators derive the velocity from the positions in the core on both routes.
     imu_t = np.round(sim["imu"].t * 1000.0, 6) * 1e-3
-    native = SensorLog(meta={"vehicle": "car"})
+    native = SensorLog(meta={"vehicle": "car", "gps_position_only": True})
     native.add("imu", imu_t, np.hstack([(sim["imu"].data[:, :3] / DEG) * DEG, (sim["imu"].data[:, 3:] / G0) * G0]))
     native.add("mag", imu_t, (sim["mag"].data / 100.0) * 100.0)
     gt = (sim["gps"].t + 1.7e9) - 1.7e9
