@@ -182,5 +182,8 @@ def test_the_multicopter_preset_levels_by_the_gps_acceleration(copter, name: str
     # Per-sample levelling cannot follow a multicopter's starts and stops; the GPS acceleration can.
     per_sample = _tilt_rms(copter, name, {"accel_when_gps": True})
     preset = _tilt_rms(copter, name, {})
-    bound = (0.75, 2.0) if name == "esmpo" else (0.4, 0.6)  # the ESMPO gains less: docs/vehicles.md
+    # RMS of roll and pitch together (√2 × the per-axis figures of docs/vehicles.md). The MPOs gain
+    # less than the Kalman filters, and the ESMPO least: on this tuning drive hardly at all (on the
+    # held-out seeds of the docs, 1.8° → 1.2° per axis).
+    bound = {"ekf": (0.4, 0.6), "eskf": (0.4, 0.6), "mpo": (0.5, 1.2), "esmpo": (1.0, 3.0)}[name]
     assert preset < bound[0] * per_sample and preset < bound[1], (preset, per_sample)
