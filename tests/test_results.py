@@ -121,8 +121,8 @@ def test_speed_file_missing_an_algorithm_is_stale(tmp_path: Path) -> None:
     doc = json.loads((RESULTS / "speed.json").read_text())
     del doc["results"]["esmpo 6D"]
     _write(tmp_path, "speed.json", doc)
-    with pytest.raises(ResultsError, match=r"speed.json is stale: it has no esmpo 6D; regenerate it with "
-                                           r"`mpo-ahrs bench speed --reps 7`"):
+    command = re.escape(doc["provenance"]["command"])
+    with pytest.raises(ResultsError, match=rf"speed.json is stale: it has no esmpo 6D; regenerate it with `{command}`"):
         render("speed", "speed.json", tmp_path, "page.md")
 
 
@@ -155,7 +155,7 @@ def test_readme_headline_table_agrees_with_the_results_files() -> None:
                "x-io Fusion": ("broad-cv.json", "fusion"), "offline VQF (non-causal)": ("broad-cv.json", "vqf-offline")}
     names = [c.strip() for c in header.strip("|").split("|")][1:]
     assert names == list(columns)
-    docs = {f: json.loads((RESULTS / f).read_text()) for f in ("broad-cv.json", "broad-cv-quick.json")}
+    docs = {f: json.loads((RESULTS / f).read_text()) for f in ("broad-cv.json", "broad-cv-quick.json", "broad-defaults.json")}
     speed = json.loads((RESULTS / "speed.json").read_text())["results"]
 
     def broad(f: str, alg: str, config: str, dim: str, metric: str) -> float:
@@ -164,7 +164,9 @@ def test_readme_headline_table_agrees_with_the_results_files() -> None:
 
     rows = {
         "9D mean total RMSE, cross-validated (deg)": lambda f, a: broad(f, a, "cv", "9D", "total"),
-        "9D, defaults (deg)": lambda f, a: broad(f, a, "default", "9D", "total"),
+        # Our defaults are this version's (a run after the cross-validation); the peers' are unchanged.
+        "9D, defaults (deg)": lambda f, a: broad("broad-defaults.json" if a in ("eskf", "esmpo", "ekf") else f, a,
+                                                 "default", "9D", "total"),
         "6D inclination RMSE, cross-validated (deg)": lambda f, a: broad(f, a, "cv", "6D", "inclination"),
         "M samples/s, 9D": lambda f, a: speed[f"{a} 9D"]["samples_per_s_cpu"] / 1e6,
     }
