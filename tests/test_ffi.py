@@ -1,6 +1,7 @@
 """The C interface (crates/ffi) as firmware uses it: the static library built without std and
-without an allocator, its generated header, and the C example compiled with the system C
-compiler, replaying a simulated car drive sample by sample as the Python estimators do."""
+without an allocator, its generated header (the committed one equal to what the build
+generates), and the C example compiled with the system C compiler, replaying recorded logs
+sample by sample with each vehicle preset as the Python estimators do."""
 
 from __future__ import annotations
 
@@ -12,15 +13,18 @@ import numpy as np
 import pytest
 
 from mpo_ahrs import _core
-from mpo_ahrs.estimate import ESTIMATORS
+from mpo_ahrs.estimate import make_estimator
 from mpo_ahrs.estimators import stream_order
+from mpo_ahrs.readers import read_thor, read_ulog, read_xio_csv
 from mpo_ahrs.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 FFI = ROOT / "crates" / "ffi"
 LIB = ROOT / "target" / "firmware" / "libmpo_ahrs.a"
 STD_LIB = ROOT / "target" / "release" / "libmpo_ahrs.a"
+DATA = Path(__import__("os").environ.get("MPO_AHRS_SHARED", ROOT.parent / "shared")) / "data"
 DECLINATION = 0.05  # rad, to show the settings reach the filter
+STREAMS = ("imu", "mag", "gps")
 
 
 def build_replay(out_dir: Path, cargo_args: list[str], lib: Path, libs: list[str]) -> Path:
@@ -53,10 +57,17 @@ def car_log():
     return simulate("car", 0, duration_s=60.0)
 
 
+def streams(log) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Times and rows of each stream, empty where the log has none."""
+    width = {"imu": 6, "mag": 3, "gps": 6}
+    t = {k: log[k].t if k in log else np.zeros(0) for k in STREAMS}
+    data = {k: log[k].data if k in log else np.zeros((0, width[k])) for k in STREAMS}
+    return t, data
+
+
 def write_events(log, path: Path) -> None:
     """The log as the example reads it: one event per line in the order the core's driver uses."""
-    t = {k: log[k].t for k in ("imu", "mag", "gps")}
-    data = {k: log[k].data for k in ("imu", "mag", "gps")}
+    t, data = streams(log)
     with path.open("w") as f:
         for kind, i in stream_order(t["imu"], t["mag"], t["gps"]):
             if kind == "output":
@@ -65,13 +76,26 @@ def write_events(log, path: Path) -> None:
                 f.write(",".join([kind, repr(float(t[kind][i]))] + [repr(float(x)) for x in data[kind][i]]) + "\n")
 
 
+@pytest.mark.parametrize("library", ["replay", "replay_std"])
+def test_committed_header_is_the_generated_one(library: str, request) -> None:
+    """The build writes the header it generates beside the library (build.rs); the committed one
+    must equal it, or a change of the library or of the core's settings was not regenerated."""
+    request.getfixturevalue(library)  # builds the library
+    generated = (LIB if library == "replay" else STD_LIB).parent / "mpo_ahrs.h"
+    committed = FFI / "include" / "mpo_ahrs.h"
+    assert generated.read_text() == committed.read_text(), (
+        f"{committed.relative_to(ROOT)} is not what the build generates: cp {generated.relative_to(ROOT)} "
+        f"{committed.relative_to(ROOT)}")
+
+
 def test_static_library_needs_no_std(replay: Path) -> None:
     """The archive links into a C program with libc and libm only, and exports the header's calls."""
     header = (FFI / "include" / "mpo_ahrs.h").read_text()
     symbols = subprocess.run(["nm", "-g", "--defined-only", str(LIB)], capture_output=True, text=True, check=True).stdout
     for call in ("mpo_ahrs_init", "mpo_ahrs_update_imu", "mpo_ahrs_update_imu_dt", "mpo_ahrs_update_mag",
                  "mpo_ahrs_update_gps", "mpo_ahrs_output", "mpo_ahrs_reset", "mpo_ahrs_set_heading",
-                 "mpo_ahrs_get_state", "mpo_ahrs_set_state", "mpo_ahrs_settings_default", "mpo_ahrs_release"):
+                 "mpo_ahrs_get_state", "mpo_ahrs_set_state", "mpo_ahrs_state_release", "mpo_ahrs_settings_default",
+                 "mpo_ahrs_settings_aiding", "mpo_ahrs_settings_noise", "mpo_ahrs_release"):
         assert f" {call}(" in header, call
         assert f" T {call}\n" in symbols, call
     # No std: nothing of Rust's standard library (its allocator, threads, I/O) is in the archive.
@@ -79,41 +103,65 @@ def test_static_library_needs_no_std(replay: Path) -> None:
         ["nm", "-C", str(LIB)], capture_output=True, text=True, check=True).stdout
 
 
-def run_and_compare(exe: Path, log, tmp_path: Path, name: str, extra: list[str]) -> str:
-    """Runs the example on ``log`` with the car preset and compares every row with Python's."""
+def run_and_compare(exe: Path, log, tmp_path: Path, name: str, preset: str, used: tuple[str, ...]) -> str:
+    """Runs the example on ``log`` with ``preset`` and compares every row with the Python
+    estimator made for that vehicle (``make_estimator`` with the log's vehicle, as the command
+    line makes it); checks the state copied at the middle continued bit for bit, and that the
+    run used the updates flagged ``used``."""
     events, rows = tmp_path / "events.csv", tmp_path / "out.csv"
     write_events(log, events)
-    done = subprocess.run([str(exe), name, "car", repr(DECLINATION), str(events), str(rows), *extra],
-                          capture_output=True, text=True, timeout=600)
+    n = len(log["imu"].t)
+    done = subprocess.run([str(exe), name, preset, repr(DECLINATION), str(events), str(rows), str(n // 2)],
+                          capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr
     c = np.loadtxt(rows, delimiter=",")
-    n = len(log["imu"].t)
     assert c.shape == (n, 14)
-    est = ESTIMATORS[name](check_units=False, **_core.vehicle_preset("car", name), declination=DECLINATION)
-    imu, mag, gps = log["imu"], log["mag"], log["gps"]
-    py = est.process(imu.t, imu.data, mag.t, mag.data, gps.t, gps.data)
+    est = make_estimator(name, {"vehicle": preset}, {"declination": DECLINATION}, check_units=False)
+    t, data = streams(log)
+    py = est.process(t["imu"], data["imu"], t["mag"], data["mag"], t["gps"], data["gps"])
     expected = np.hstack([py["quat"], py["euler"], py["gyro_bias"], py["sigma"]])
     worst = np.max(np.abs(c[:, :13] - expected))
-    print(f"{name}: C against Python, largest difference {worst:.3g}")
+    print(f"{name} {preset}: C against Python, largest difference {worst:.3g}")
     assert worst <= 1e-12, f"C against Python: {worst:.3g}"
     assert np.array_equal(c[:, 13].astype(np.uint32), py["flags"])
-    # The drive used every sensor, so the comparison covers every update.
-    for flag in ("ACCEL_USED", "MAG_USED", "COURSE_USED", "GPS_ACCEL_USED"):
+    for flag in used:
         assert np.any(py["flags"] & _core.FLAGS[flag]), flag
+    # The state copied at the middle continued bit for bit in the second estimator.
+    assert f"state round trip: {n - n // 2 - 1} rows compared, 0 differ" in done.stdout
     return done.stdout
 
 
+#: Recorded logs, each with the preset of its vehicle, and the updates each run must use (so that
+#: the comparison covers them).
+CAR_USES = ("ACCEL_USED", "MAG_USED", "COURSE_USED", "GPS_ACCEL_USED")
+PRESET_LOGS = {
+    "car": (lambda: simulate("car", 0, duration_s=60.0), CAR_USES),
+    # The UMN Thor flight, taxi, take-off and landing included.
+    "aircraft": (lambda: read_thor(DATA / "umn_thor" / "thor_flight75.mat"),
+                 ("MAG_USED", "GPS_ACCEL_USED")),
+    "multicopter": (lambda: read_ulog(DATA / "px4" / "sitl_with_groundtruth.ulg"), ("ACCEL_USED", "MAG_USED")),
+    "handheld": (lambda: read_xio_csv(DATA / "xio_fusion" / "sensor_data.csv"), ("ACCEL_USED", "MAG_USED")),
+}
+
+
+@pytest.fixture(scope="module", params=list(PRESET_LOGS))
+def preset_log(request):
+    make, used = PRESET_LOGS[request.param]
+    return request.param, make(), used
+
+
 @pytest.mark.parametrize("name", ["ekf", "eskf"])
-def test_c_example_matches_python(replay: Path, car_log, tmp_path: Path, name: str) -> None:
-    n = len(car_log["imu"].t)
-    out = run_and_compare(replay, car_log, tmp_path, name, [str(n // 2)])
-    # The state copied at the middle continued bit for bit in the second estimator.
-    assert f"state round trip: {n - n // 2 - 1} rows compared, 0 differ" in out
+def test_c_example_matches_python(replay: Path, preset_log, tmp_path: Path, name: str) -> None:
+    preset, log, used = preset_log
+    run_and_compare(replay, log, tmp_path, name, preset, used)
 
 
+@pytest.mark.parametrize("preset", ["car", "aircraft"])
 @pytest.mark.parametrize("name", ["mpo", "esmpo"])
-def test_c_example_runs_the_mpos_with_std(replay: Path, replay_std: Path, car_log, tmp_path: Path, name: str) -> None:
-    run_and_compare(replay_std, car_log, tmp_path, name, [])
+def test_c_example_runs_the_mpos_with_std(replay: Path, replay_std: Path, tmp_path: Path, name: str, preset: str) -> None:
+    make, used = PRESET_LOGS[preset]
+    # The MPOs' state holds their gain design: it too continues bit for bit.
+    run_and_compare(replay_std, make(), tmp_path, name, preset, used)
     # Without std the MPOs are not in the library, and the example says so.
     events = tmp_path / "events.csv"
     done = subprocess.run([str(replay), name, "car", "0", str(events), str(tmp_path / "x.csv")],

@@ -32,11 +32,30 @@ int main(void) {
 
     /* A setting out of range is named. */
     check(mpo_ahrs_settings_default(&s, MPO_AHRS_EKF, "car") == MPO_AHRS_OK, "defaults");
-    check(s.gps_course_is_heading && s.body_velocity_forward, "the car preset: course is heading, forward velocity");
-    s.gyro_noise = -1.0;
+    check(s.kind == MPO_AHRS_EKF && s.of.ekf.aiding.gps_course_is_heading &&
+              s.of.ekf.aiding.body_velocity == MPO_AHRS_BODY_VELOCITY_FORWARD,
+          "the car preset: course is heading, forward velocity");
+    check(mpo_ahrs_settings_noise(&s) == &s.of.ekf.noise && mpo_ahrs_settings_aiding(&s) == &s.of.ekf.aiding,
+          "the parts every kind has");
+    s.of.ekf.noise.gyro_noise = -1.0;
     check(mpo_ahrs_init(&ekf, &s) == MPO_AHRS_ERR_SETTINGS, "negative gyro_noise refused");
     check(strstr(mpo_ahrs_last_error(&ekf), "gyro_noise") != NULL, "the message names gyro_noise");
     check(mpo_ahrs_update_imu(&ekf, 0.0, gyro, accel) == MPO_AHRS_ERR_UNINITIALISED, "no updates after a failed init");
+
+    /* An enumeration holding a value the core does not have is refused, not read. */
+    check(mpo_ahrs_settings_default(&s, MPO_AHRS_EKF, "car") == MPO_AHRS_OK, "defaults");
+    s.of.ekf.aiding.body_velocity = 7;
+    check(mpo_ahrs_init(&ekf, &s) == MPO_AHRS_ERR_SETTINGS, "body_velocity 7 refused");
+    check(strstr(mpo_ahrs_last_error(&ekf), "body_velocity") != NULL, "the message names body_velocity");
+
+    /* Presets beyond the aiding: the hand-held error-state settings. */
+    check(mpo_ahrs_settings_default(&s, MPO_AHRS_ESKF, "hand-held") == MPO_AHRS_OK, "hand-held ESKF");
+    check(s.of.eskf.aiding.accel_soft == 4.0 && s.of.eskf.noise.gyro_noise == 0.002 &&
+              s.of.eskf.disturbance.rest_gyro == 0.02,
+          "the hand-held preset's accel_soft, gyro_noise and rest_gyro");
+    s.kind = 99;
+    check(mpo_ahrs_settings_aiding(&s) == NULL && mpo_ahrs_settings_noise(NULL) == NULL, "no parts of an unknown kind");
+    check(mpo_ahrs_init(&ekf, &s) == MPO_AHRS_ERR_KIND, "unknown kind refused by init");
 
     check(mpo_ahrs_settings_default(&s, MPO_AHRS_EKF, "car") == MPO_AHRS_OK, "defaults");
     check(mpo_ahrs_init(&ekf, &s) == MPO_AHRS_OK, "EKF init");
@@ -82,6 +101,8 @@ int main(void) {
     mpo_ahrs_output(&ekf, &after);
     check(fabs(after.euler[2] - 1.0) < 1e-12, "the state's heading restored");
 
+    mpo_ahrs_state_release(&state);
+    check(mpo_ahrs_set_state(&ekf, &state) == MPO_AHRS_ERR_STATE, "a released state is no longer one");
     mpo_ahrs_release(&ekf);
     mpo_ahrs_release(&eskf);
     check(mpo_ahrs_update_imu(&ekf, 9.0, gyro, accel) == MPO_AHRS_ERR_UNINITIALISED, "released");

@@ -11,9 +11,8 @@
  *   out                         (write the current estimate as a row of OUT.csv)
  * OUT.csv gets q0,q1,q2,q3,roll,pitch,yaw,bx,by,bz,sroll,spitch,syaw,flags per "out" line.
  *
- * With STATE_AT (EKF and ESKF), the state after output row STATE_AT is copied into a second
- * estimator, which from then on is fed the same samples: its output must equal the first one's
- * bit for bit.
+ * With STATE_AT, the state after output row STATE_AT is copied into a second estimator, which
+ * from then on is fed the same samples: its output must equal the first one's bit for bit.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -49,7 +48,8 @@ int main(int argc, char **argv) {
         fprintf(stderr, "replay: unknown preset %s (%d)\n", argv[2], st);
         return 2;
     }
-    settings.declination = strtod(argv[3], NULL);
+    /* Every setting of the kind is in settings.of; the aiding and noise parts every kind has. */
+    mpo_ahrs_settings_aiding(&settings)->declination = strtod(argv[3], NULL);
     if ((st = mpo_ahrs_init(&ahrs, &settings)) != MPO_AHRS_OK) return fail("init", &ahrs, st);
 
     FILE *in = fopen(argv[4], "r"), *out = fopen(argv[5], "w");
@@ -60,6 +60,9 @@ int main(int argc, char **argv) {
     char line[512];
     long line_no = 0, rows = 0, compared = 0, differ = 0;
     int twin_live = 0;
+    /* An EKF's or ESKF's state is a plain struct (it could as well go to flash and back); an
+     * MPO's holds its gain design on the heap until mpo_ahrs_state_release. */
+    static MpoAhrsState saved;
     while (fgets(line, sizeof line, in)) {
         line_no++;
         double v[7];
@@ -78,8 +81,6 @@ int main(int argc, char **argv) {
                 differ += memcmp(&o, &p, offsetof(MpoAhrsOutput, flags) + sizeof o.flags) != 0;
             }
             if (rows++ == state_at) {
-                /* The state is a plain struct: it could as well go to flash and back. */
-                static MpoAhrsState saved;
                 if ((st = mpo_ahrs_get_state(&ahrs, &saved)) != MPO_AHRS_OK) return fail("get_state", &ahrs, st);
                 if ((st = mpo_ahrs_init(&twin, &settings)) != MPO_AHRS_OK) return fail("init", &twin, st);
                 if ((st = mpo_ahrs_set_state(&twin, &saved)) != MPO_AHRS_OK) return fail("set_state", &twin, st);
@@ -106,6 +107,7 @@ int main(int argc, char **argv) {
     fclose(out);
     mpo_ahrs_release(&ahrs);
     mpo_ahrs_release(&twin);
+    mpo_ahrs_state_release(&saved);
     if (state_at >= 0) {
         printf("state round trip: %ld rows compared, %ld differ\n", compared, differ);
         if (compared == 0 || differ) return 1;

@@ -9,7 +9,8 @@
 //! Call order: `mpo_ahrs_settings_default` (kind and vehicle preset), change settings,
 //! `mpo_ahrs_init`; then per sample `mpo_ahrs_update_imu` (or `_imu_dt`), `mpo_ahrs_update_mag`,
 //! `mpo_ahrs_update_gps` in time order and `mpo_ahrs_output` after each IMU sample;
-//! `mpo_ahrs_release` at the end (it frees the MPOs' heap memory; a no-op otherwise).
+//! `mpo_ahrs_release` at the end (it frees the MPOs' heap memory; a no-op otherwise), and
+//! `mpo_ahrs_state_release` for a state taken from an MPO.
 //!
 //! Conventions as in the core: NED navigation frame, FRD body frame, Z-Y-X Euler angles,
 //! Hamilton quaternions scalar first, body-to-NED; SI units (rad, rad/s, m/s^2, m/s, s).
@@ -24,7 +25,8 @@ use mpo_ahrs_core::aiding::gps::{AidingSettings, BodyVelocity};
 use mpo_ahrs_core::driver::{Estimator, Output};
 use mpo_ahrs_core::filter::error_state::eskf::Eskf;
 use mpo_ahrs_core::filter::error_state::EsSettings;
-use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::filter::euler::ekf::Ekf;
+use mpo_ahrs_core::filter::euler::FilterSettings;
 use mpo_ahrs_core::filter::lifecycle::State;
 use mpo_ahrs_core::flags;
 use mpo_ahrs_core::model::noise::NoiseSettings;
@@ -61,7 +63,7 @@ pub const MPO_AHRS_ERR_INPUT: i32 = -6;
 /// The estimator has not started (no accelerometer sample levelled yet): no heading to set.
 pub const MPO_AHRS_ERR_NOT_STARTED: i32 = -7;
 /// The state is not one taken by `mpo_ahrs_get_state` from an estimator of the same kind and
-/// settings, or the kind has no copyable state (the MPOs).
+/// settings.
 pub const MPO_AHRS_ERR_STATE: i32 = -8;
 
 // Status flag bits of `Output::flags` (`MpoAhrsOutput` in C) (the core's `flags`; checked equal below).
@@ -146,196 +148,128 @@ pub struct MpoAhrs {
     _opaque: [u64; MPO_AHRS_STORAGE_WORDS],
 }
 
-/// The whole state of an EKF or ESKF (`mpo_ahrs_get_state`), opaque: a plain copy, which may be
-/// stored (in the same build of the library) and given back with `mpo_ahrs_set_state`.
+/// The whole state of an estimator (`mpo_ahrs_get_state`), opaque. An EKF's or ESKF's is a plain
+/// copy, which may be stored (in the same build of the library) and given back with
+/// `mpo_ahrs_set_state`. An MPO's (std build) also holds its gain design on the heap: give it
+/// back as often as needed, but do not copy its bytes, and free it with `mpo_ahrs_state_release`.
 #[repr(C)]
 pub struct MpoAhrsState {
     _opaque: [u64; MPO_AHRS_STORAGE_WORDS],
 }
 
-/// The settings an application sets; every other setting keeps the core's default. Fill it
-/// with `mpo_ahrs_settings_default`, then change what differs.
+/// The settings of one estimator kind: the core's own settings structs, every setting the
+/// Python and Rust faces have, with the core's documentation. Read the member of
+/// `MpoAhrsSettings::kind` only. The MPOs' members are present in every build, so that one
+/// header serves both (the library without `std` refuses their kinds).
+#[repr(C)]
+#[derive(Clone, Copy)]
+pub union MpoAhrsKindSettings {
+    /// `MPO_AHRS_EKF`.
+    pub ekf: FilterSettings,
+    /// `MPO_AHRS_ESKF`.
+    pub eskf: EsSettings,
+    /// `MPO_AHRS_MPO`: the EKF's settings as its weights (`filter`) and the gain design's.
+    #[cfg(feature = "std")]
+    pub mpo: MpoSettings,
+    /// `MPO_AHRS_ESMPO`: the ESKF's settings as its weights (`filter`) and the gain design's.
+    #[cfg(feature = "std")]
+    pub esmpo: EsmpoSettings,
+}
+
+/// An estimator's settings. Fill it with `mpo_ahrs_settings_default` (kind and vehicle preset),
+/// then change what differs (`mpo_ahrs_settings_aiding` and `mpo_ahrs_settings_noise` give the
+/// parts every kind has).
 #[repr(C)]
 #[derive(Clone, Copy)]
 pub struct MpoAhrsSettings {
-    /// `MPO_AHRS_EKF`, `MPO_AHRS_ESKF`, `MPO_AHRS_MPO` or `MPO_AHRS_ESMPO`.
+    /// `MPO_AHRS_EKF`, `MPO_AHRS_ESKF`, `MPO_AHRS_MPO` or `MPO_AHRS_ESMPO`: which member of `of`.
     pub kind: u32,
-    /// Gravity, m/s^2.
-    pub gravity: f64,
-    /// Magnetic declination, rad east of true north.
-    pub declination: f64,
-    /// Harmonic heading correction `[A, B, C, D, E]` of the magnetometer (rad).
-    pub heading_correction: [f64; 5],
-    /// Use the magnetometer.
-    pub use_mag: bool,
-    /// The GPS course over ground is the vehicle's heading (a car).
-    pub gps_course_is_heading: bool,
-    /// The body velocity is along the body x axis (a car); otherwise it is the GPS velocity.
-    pub body_velocity_forward: bool,
-    /// Level on the accelerometer while GPS is fresh (an aircraft: no, GPS acceleration only).
-    pub accel_when_gps: bool,
-    /// Use the GPS acceleration (velocity change between fixes) as a tilt measurement.
-    pub gps_accel_update: bool,
-    /// Accelerometer samples whose norm differs from g by more than this (m/s^2) are not used.
-    pub accel_reject: f64,
-    /// GPS older than this (s) no longer aids.
-    pub gps_timeout: f64,
-    /// The course is used above this speed, m/s.
-    pub gps_min_speed: f64,
-    /// Estimate the gyroscope bias.
-    pub gyro_bias: bool,
-    /// Gyroscope noise density, rad/s/√Hz.
-    pub gyro_noise: f64,
-    /// Gyroscope bias random walk, rad/s/√s.
-    pub bias_walk: f64,
-    /// Levelled-tilt noise, rad.
-    pub tilt_noise: f64,
-    /// Magnetic heading noise, rad.
-    pub heading_noise: f64,
-    /// GPS velocity noise, m/s.
-    pub course_noise: f64,
-    /// Accelerometer noise in the GPS acceleration update, m/s^2.
-    pub accel_meas_noise: f64,
-    /// Innovation gate, sigmas (0: off).
-    pub gate_sigma: f64,
-    /// Initial tilt uncertainty, rad.
-    pub init_tilt_sigma: f64,
-    /// Initial heading uncertainty, rad (also that of a heading set by `mpo_ahrs_set_heading`).
-    pub init_heading_sigma: f64,
-    /// Initial gyroscope-bias uncertainty, rad/s.
-    pub init_bias_sigma: f64,
-    /// An IMU interval longer than this (s) restarts the attitude.
-    pub max_imu_gap: f64,
-    /// MPOs: multiplier of the process weight in the gain design (ignored by the Kalman filters).
-    pub q_scale: f64,
+    pub of: MpoAhrsKindSettings,
 }
 
-/// Copies between the flat C settings and a core settings struct, one field list for both ways.
-macro_rules! mirror {
-    ($out:ident, $in:ident, $ty:ty, [$($f:ident),* $(,)?]) => {
-        fn $out(c: &$ty, s: &mut MpoAhrsSettings) {
-            $(s.$f = c.$f;)*
-        }
-        fn $in(s: &MpoAhrsSettings, c: &mut $ty) {
-            $(c.$f = s.$f;)*
-        }
-    };
-}
-
-mirror!(noise_out, noise_in, NoiseSettings, [
-    gyro_bias, gyro_noise, bias_walk, tilt_noise, heading_noise, course_noise, accel_meas_noise, gate_sigma,
-    init_tilt_sigma, init_heading_sigma, init_bias_sigma,
-]);
-mirror!(aiding_out, aiding_in, AidingSettings, [
-    gravity, declination, heading_correction, use_mag, gps_course_is_heading, accel_when_gps, gps_accel_update,
-    accel_reject, gps_timeout, gps_min_speed,
-]);
-
-/// The core settings of one estimator kind.
+/// When an MPO recomputes its gain (`MpoAhrsMpoSettings::policy`): `tag` is
+/// `MPO_AHRS_GAIN_EVERY_STEP`, `MPO_AHRS_GAIN_PERIODIC` (every `param` s) or
+/// `MPO_AHRS_GAIN_ON_CHANGE` (relative tolerance `param`). The core's `GainPolicy` is an enum
+/// with data, which cbindgen would spell with C11 anonymous unions: this is its C99 spelling
+/// (`MpoAhrsGainPolicy` in C), under the core's name so that the settings that hold one refer to
+/// it, and with the core's layout (checked in crates/ffi/src/lib.rs).
+#[repr(C)]
 #[derive(Clone, Copy)]
-enum CoreSettings {
-    Ekf(EkfSettings),
-    Eskf(EsSettings),
-    #[cfg(feature = "std")]
-    Mpo(MpoSettings),
-    #[cfg(feature = "std")]
-    Esmpo(EsmpoSettings),
+pub struct GainPolicy {
+    pub tag: u32,
+    pub param: f64,
 }
 
-impl CoreSettings {
-    /// The core's defaults of `kind`.
-    fn default_of(kind: u32) -> Option<Self> {
-        match kind {
-            MPO_AHRS_EKF => Some(Self::Ekf(EkfSettings::default())),
-            MPO_AHRS_ESKF => Some(Self::Eskf(EsSettings::default())),
-            #[cfg(feature = "std")]
-            MPO_AHRS_MPO => Some(Self::Mpo(MpoSettings::default())),
-            #[cfg(feature = "std")]
-            MPO_AHRS_ESMPO => Some(Self::Esmpo(EsmpoSettings::default())),
-            _ => None,
+/// `MpoAhrsGainPolicy::tag`: at every IMU sample (the paper).
+pub const MPO_AHRS_GAIN_EVERY_STEP: u32 = 0;
+/// `MpoAhrsGainPolicy::tag`: at most once per `param` s.
+pub const MPO_AHRS_GAIN_PERIODIC: u32 = 1;
+/// `MpoAhrsGainPolicy::tag`: when the model or the measurements changed by more than `param`.
+pub const MPO_AHRS_GAIN_ON_CHANGE: u32 = 2;
+
+#[cfg(feature = "std")]
+const _: () = {
+    use mpo_ahrs_core::observer::design::GainPolicy as Core;
+    /// The tag of `p` and the parameter after it, read where C reads them.
+    const fn tag(p: &Core) -> u32 {
+        unsafe { *(p as *const Core).cast::<u32>() }
+    }
+    const fn param(p: &Core) -> f64 {
+        unsafe { *(p as *const Core).cast::<u8>().add(core::mem::offset_of!(GainPolicy, param)).cast::<f64>() }
+    }
+    assert!(size_of::<Core>() == size_of::<GainPolicy>() && align_of::<Core>() == align_of::<GainPolicy>());
+    let (every, periodic, on_change) = (Core::EveryStep, Core::Periodic(0.25), Core::OnChange(0.5));
+    assert!(
+        tag(&every) == MPO_AHRS_GAIN_EVERY_STEP && tag(&periodic) == MPO_AHRS_GAIN_PERIODIC && tag(&on_change) == MPO_AHRS_GAIN_ON_CHANGE,
+        "a gain policy tag differs from the core's"
+    );
+    assert!(param(&periodic) == 0.25 && param(&on_change) == 0.5, "the gain policy parameter is not where C reads it");
+};
+
+/// `MpoAhrsAidingSettings::body_velocity` as C may have written it: the core's values only.
+const BODY_VELOCITY_VALUES: [u32; 2] = [BodyVelocity::Forward as u32, BodyVelocity::FromGps as u32];
+
+/// Why the settings C wrote at `s` cannot be read as the core's: an enumeration holding a value
+/// the core does not have (reading it as the core's type would be undefined behaviour).
+///
+/// # Safety
+/// `s` points to `MpoAhrsSettings` whose `kind` is known to this build.
+unsafe fn check_enums(s: *const MpoAhrsSettings) -> Result<(), &'static str> {
+    let u = ptr::addr_of!((*s).of);
+    let (aiding, policy): (*const AidingSettings, Option<*const GainPolicy>) = match (*s).kind {
+        MPO_AHRS_EKF => (ptr::addr_of!((*u).ekf.aiding), None),
+        MPO_AHRS_ESKF => (ptr::addr_of!((*u).eskf.aiding), None),
+        #[cfg(feature = "std")]
+        MPO_AHRS_MPO => (ptr::addr_of!((*u).mpo.filter.aiding), Some(ptr::addr_of!((*u).mpo.policy).cast())),
+        #[cfg(feature = "std")]
+        MPO_AHRS_ESMPO => (ptr::addr_of!((*u).esmpo.filter.aiding), Some(ptr::addr_of!((*u).esmpo.policy).cast())),
+        _ => return Err("unknown estimator kind"),
+    };
+    if !BODY_VELOCITY_VALUES.contains(&ptr::read(ptr::addr_of!((*aiding).body_velocity).cast::<u32>())) {
+        return Err("body_velocity must be MPO_AHRS_BODY_VELOCITY_FORWARD or MPO_AHRS_BODY_VELOCITY_FROM_GPS");
+    }
+    if let Some(p) = policy {
+        if ptr::read(ptr::addr_of!((*p).tag)) > MPO_AHRS_GAIN_ON_CHANGE {
+            return Err("policy.tag must be MPO_AHRS_GAIN_EVERY_STEP, _PERIODIC or _ON_CHANGE");
         }
     }
+    Ok(())
+}
 
-    /// The parts the C settings carry: aiding, noise, the IMU gap, the MPO's `q_scale`.
-    fn parts(&mut self) -> (&mut AidingSettings, &mut NoiseSettings, &mut f64, Option<&mut f64>) {
-        match self {
-            Self::Ekf(s) => (&mut s.aiding, &mut s.noise, &mut s.max_imu_gap, None),
-            Self::Eskf(s) => (&mut s.aiding, &mut s.noise, &mut s.max_imu_gap, None),
-            #[cfg(feature = "std")]
-            Self::Mpo(s) => (&mut s.filter.aiding, &mut s.filter.noise, &mut s.filter.max_imu_gap, Some(&mut s.q_scale)),
-            #[cfg(feature = "std")]
-            Self::Esmpo(s) => (&mut s.filter.aiding, &mut s.filter.noise, &mut s.filter.max_imu_gap, Some(&mut s.q_scale)),
-        }
-    }
-
-    /// The preset's changes: the vehicle's aiding, and the Euler MPO's `q_scale`.
-    fn apply_preset(&mut self, v: Vehicle) {
-        let is_mpo = matches!(self.kind(), MPO_AHRS_MPO);
-        let (aiding, _, _, q_scale) = self.parts();
-        *aiding = v.aiding(*aiding);
-        if let (true, Some(q), Some(vq)) = (is_mpo, q_scale, v.mpo_q_scale()) {
-            *q = vq;
-        }
-    }
-
-    fn kind(&self) -> u32 {
-        match self {
-            Self::Ekf(_) => MPO_AHRS_EKF,
-            Self::Eskf(_) => MPO_AHRS_ESKF,
-            #[cfg(feature = "std")]
-            Self::Mpo(_) => MPO_AHRS_MPO,
-            #[cfg(feature = "std")]
-            Self::Esmpo(_) => MPO_AHRS_ESMPO,
-        }
-    }
-
-    fn to_c(mut self) -> MpoAhrsSettings {
-        let kind = self.kind();
-        let (aiding, noise, gap, q_scale) = self.parts();
-        let mut s = MpoAhrsSettings {
-            kind,
-            gravity: 0.0,
-            declination: 0.0,
-            heading_correction: [0.0; 5],
-            use_mag: false,
-            gps_course_is_heading: false,
-            body_velocity_forward: aiding.body_velocity == BodyVelocity::Forward,
-            accel_when_gps: false,
-            gps_accel_update: false,
-            accel_reject: 0.0,
-            gps_timeout: 0.0,
-            gps_min_speed: 0.0,
-            gyro_bias: false,
-            gyro_noise: 0.0,
-            bias_walk: 0.0,
-            tilt_noise: 0.0,
-            heading_noise: 0.0,
-            course_noise: 0.0,
-            accel_meas_noise: 0.0,
-            gate_sigma: 0.0,
-            init_tilt_sigma: 0.0,
-            init_heading_sigma: 0.0,
-            init_bias_sigma: 0.0,
-            max_imu_gap: *gap,
-            q_scale: q_scale.map_or(1.0, |q| *q),
-        };
-        aiding_out(aiding, &mut s);
-        noise_out(noise, &mut s);
-        s
-    }
-
-    fn from_c(s: &MpoAhrsSettings) -> Option<Self> {
-        let mut c = Self::default_of(s.kind)?;
-        let (aiding, noise, gap, q_scale) = c.parts();
-        aiding_in(s, aiding);
-        aiding.body_velocity = if s.body_velocity_forward { BodyVelocity::Forward } else { BodyVelocity::FromGps };
-        noise_in(s, noise);
-        *gap = s.max_imu_gap;
-        if let Some(q) = q_scale {
-            *q = s.q_scale;
-        }
-        Some(c)
-    }
+/// The preset's settings of estimator `kind`, exactly those the Python estimators and the
+/// command line take for that vehicle (the core's `Vehicle` presets).
+fn preset_settings(kind: u32, v: Vehicle) -> Option<MpoAhrsKindSettings> {
+    Some(match kind {
+        MPO_AHRS_EKF => MpoAhrsKindSettings { ekf: v.filter(FilterSettings::default()) },
+        MPO_AHRS_ESKF => MpoAhrsKindSettings { eskf: v.error_state(EsSettings::default()) },
+        // Without a harmonic calibration: with one, the aircraft MPO weighs the heading less
+        // (`heading_noise` of the preset; the Python `calibration_settings` sets it).
+        #[cfg(feature = "std")]
+        MPO_AHRS_MPO => MpoAhrsKindSettings { mpo: v.mpo(MpoSettings::default(), false) },
+        #[cfg(feature = "std")]
+        MPO_AHRS_ESMPO => MpoAhrsKindSettings { esmpo: v.esmpo(EsmpoSettings::default()) },
+        _ => return None,
+    })
 }
 
 /// The estimator itself.
@@ -362,11 +296,15 @@ macro_rules! with_filter {
     };
 }
 
-/// The copyable state of the Kalman filters.
-#[derive(Clone, Copy)]
+/// The state of each kind: a plain copy for the Kalman filters, the MPOs' with their gain design
+/// (matrices on the heap).
 enum FilterState {
     Ekf(State<Ekf>),
     Eskf(State<Eskf>),
+    #[cfg(feature = "std")]
+    Mpo(Box<State<Mpo>>),
+    #[cfg(feature = "std")]
+    Esmpo(Box<State<Esmpo>>),
 }
 
 /// Time of the last sample of each stream, s (for the ordering checks).
@@ -472,9 +410,8 @@ pub unsafe extern "C" fn mpo_ahrs_settings_default(out: *mut MpoAhrsSettings, ki
             return Err(MPO_AHRS_ERR_NULL);
         }
         let v = vehicle(preset)?;
-        let mut c = CoreSettings::default_of(kind).ok_or(MPO_AHRS_ERR_KIND)?;
-        c.apply_preset(v);
-        ptr::write(out, c.to_c());
+        let of = preset_settings(kind, v).ok_or(MPO_AHRS_ERR_KIND)?;
+        ptr::write(out, MpoAhrsSettings { kind, of });
         Ok(())
     })())
 }
@@ -495,6 +432,46 @@ pub unsafe extern "C" fn mpo_ahrs_preset_name(index: usize, buf: *mut c_char, le
     name.len()
 }
 
+/// The aiding settings of `s` (its kind's member; NULL for a kind unknown to this build): the
+/// part every kind has (gravity, declination, magnetometer and GPS use, ...).
+///
+/// # Safety
+/// `s` is NULL or points to `MpoAhrsSettings`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_settings_aiding(s: *mut MpoAhrsSettings) -> *mut AidingSettings {
+    parts(s).map_or(ptr::null_mut(), |p| p.0)
+}
+
+/// The noise settings of `s` (its kind's member; NULL for a kind unknown to this build): the
+/// part every kind has.
+///
+/// # Safety
+/// `s` is NULL or points to `MpoAhrsSettings`.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_settings_noise(s: *mut MpoAhrsSettings) -> *mut NoiseSettings {
+    parts(s).map_or(ptr::null_mut(), |p| p.1)
+}
+
+/// Where the aiding and noise settings of `s`'s kind are (no value is read but the kind).
+///
+/// # Safety
+/// `s` is NULL or points to `MpoAhrsSettings`.
+unsafe fn parts(s: *mut MpoAhrsSettings) -> Option<(*mut AidingSettings, *mut NoiseSettings)> {
+    if s.is_null() {
+        return None;
+    }
+    let u = ptr::addr_of_mut!((*s).of);
+    Some(match ptr::read(ptr::addr_of!((*s).kind)) {
+        MPO_AHRS_EKF => (ptr::addr_of_mut!((*u).ekf.aiding), ptr::addr_of_mut!((*u).ekf.noise)),
+        MPO_AHRS_ESKF => (ptr::addr_of_mut!((*u).eskf.aiding), ptr::addr_of_mut!((*u).eskf.noise)),
+        #[cfg(feature = "std")]
+        MPO_AHRS_MPO => (ptr::addr_of_mut!((*u).mpo.filter.aiding), ptr::addr_of_mut!((*u).mpo.filter.noise)),
+        #[cfg(feature = "std")]
+        MPO_AHRS_ESMPO => (ptr::addr_of_mut!((*u).esmpo.filter.aiding), ptr::addr_of_mut!((*u).esmpo.filter.noise)),
+        _ => return None,
+    })
+}
+
 /// Sets up an estimator in `ahrs` with `settings`. On `MPO_AHRS_ERR_SETTINGS`,
 /// `mpo_ahrs_last_error(ahrs)` names the setting. An `ahrs` set up before is released first.
 ///
@@ -509,18 +486,26 @@ pub unsafe extern "C" fn mpo_ahrs_init(ahrs: *mut MpoAhrs, settings: *const MpoA
     let h = ahrs.cast::<Handle>();
     ptr::write(ptr::addr_of_mut!((*h).magic), MAGIC_FAILED);
     let message = &mut *ptr::addr_of_mut!((*h).message);
-    let s = &*settings;
-    let Some(core) = CoreSettings::from_c(s) else {
-        set_message(message, format_args!("unknown estimator kind {} (or not in this build)", s.kind));
+    let kind = ptr::read(ptr::addr_of!((*settings).kind));
+    if preset_settings(kind, Vehicle::Unknown).is_none() {
+        set_message(message, format_args!("unknown estimator kind {kind} (or not in this build)"));
         return MPO_AHRS_ERR_KIND;
-    };
-    let filter = match core {
-        CoreSettings::Ekf(c) => Ekf::new(c).map(Filter::Ekf),
-        CoreSettings::Eskf(c) => Eskf::new(c).map(Filter::Eskf),
+    }
+    if let Err(e) = check_enums(settings) {
+        set_message(message, format_args!("invalid settings: {e}"));
+        return MPO_AHRS_ERR_SETTINGS;
+    }
+    // The kind is known and its enumerations hold the core's values: its member is the core's
+    // settings struct.
+    let of = ptr::read(ptr::addr_of!((*settings).of));
+    let filter = match kind {
+        MPO_AHRS_EKF => Ekf::new(of.ekf).map(Filter::Ekf),
+        MPO_AHRS_ESKF => Eskf::new(of.eskf).map(Filter::Eskf),
         #[cfg(feature = "std")]
-        CoreSettings::Mpo(c) => Mpo::new(c).map(|f| Filter::Mpo(Box::new(f))),
+        MPO_AHRS_MPO => Mpo::new(of.mpo).map(|f| Filter::Mpo(Box::new(f))),
         #[cfg(feature = "std")]
-        CoreSettings::Esmpo(c) => Esmpo::new(c).map(|f| Filter::Esmpo(Box::new(f))),
+        MPO_AHRS_ESMPO => Esmpo::new(of.esmpo).map(|f| Filter::Esmpo(Box::new(f))),
+        _ => unreachable!("kinds checked above"),
     };
     match filter {
         Ok(f) => {
@@ -711,7 +696,8 @@ pub unsafe extern "C" fn mpo_ahrs_set_heading(ahrs: *mut MpoAhrs, yaw: f64) -> i
     })())
 }
 
-/// Copies the whole state of an EKF or ESKF into `state` (`MPO_AHRS_ERR_STATE` for the MPOs).
+/// Copies the whole state of `ahrs` into `state` (released first if it holds an MPO's state
+/// taken before).
 ///
 /// # Safety
 /// `ahrs` points to a set-up `MpoAhrs`; `state` to writable `MpoAhrsState`.
@@ -726,18 +712,19 @@ pub unsafe extern "C" fn mpo_ahrs_get_state(ahrs: *mut MpoAhrs, state: *mut MpoA
             Filter::Ekf(f) => FilterState::Ekf(f.state()),
             Filter::Eskf(f) => FilterState::Eskf(f.state()),
             #[cfg(feature = "std")]
-            _ => {
-                set_message(&mut h.message, format_args!("get_state: the MPOs' state is not a plain copy"));
-                return Err(MPO_AHRS_ERR_STATE);
-            }
+            Filter::Mpo(f) => FilterState::Mpo(Box::new(f.state())),
+            #[cfg(feature = "std")]
+            Filter::Esmpo(f) => FilterState::Esmpo(Box::new(f.state())),
         };
+        mpo_ahrs_state_release(state);
         ptr::write(state.cast::<StateInner>(), StateInner { magic: MAGIC_STATE, clock: h.clock, state: st });
         Ok(())
     })())
 }
 
 /// Restores a state taken by `mpo_ahrs_get_state` from an estimator of the same kind and
-/// settings: given the same samples, `ahrs` then gives exactly that estimator's output.
+/// settings: given the same samples, `ahrs` then gives exactly that estimator's output. The state
+/// stays valid (it may be given back again).
 ///
 /// # Safety
 /// `ahrs` points to a set-up `MpoAhrs`; `state` to `MpoAhrsState` filled by `mpo_ahrs_get_state`.
@@ -756,6 +743,10 @@ pub unsafe extern "C" fn mpo_ahrs_set_state(ahrs: *mut MpoAhrs, state: *const Mp
         let r = match (&mut h.filter, &st.state) {
             (Filter::Ekf(f), FilterState::Ekf(s)) => f.set_state(s),
             (Filter::Eskf(f), FilterState::Eskf(s)) => f.set_state(s),
+            #[cfg(feature = "std")]
+            (Filter::Mpo(f), FilterState::Mpo(s)) => f.set_state(s),
+            #[cfg(feature = "std")]
+            (Filter::Esmpo(f), FilterState::Esmpo(s)) => f.set_state(s),
             _ => Err("the state is of another estimator kind"),
         };
         r.map_err(|e| {
@@ -765,6 +756,20 @@ pub unsafe extern "C" fn mpo_ahrs_set_state(ahrs: *mut MpoAhrs, state: *const Mp
         h.clock = st.clock;
         Ok(())
     })())
+}
+
+/// Frees what a state holds (an MPO's gain design; nothing otherwise); the state is then no
+/// longer one. Harmless on storage that holds no state.
+///
+/// # Safety
+/// `state` is NULL or points to `MpoAhrsState` storage.
+#[no_mangle]
+pub unsafe extern "C" fn mpo_ahrs_state_release(state: *mut MpoAhrsState) {
+    if !state.is_null() && ptr::read(state.cast::<u64>()) == MAGIC_STATE {
+        let st = state.cast::<StateInner>();
+        ptr::write(ptr::addr_of_mut!((*st).magic), 0);
+        ptr::drop_in_place(ptr::addr_of_mut!((*st).state));
+    }
 }
 
 /// Without std there is no unwinding: a panic (an invariant broken inside the library, which

@@ -9,6 +9,8 @@ use nalgebra::Vector3;
 use crate::math::fmath::{fabs, sqrt};
 
 /// Thresholds and time constants of the disturbance handling.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DisturbanceSettings {
     /// Detect rest and then measure the gyro bias directly.

@@ -12,6 +12,8 @@ use crate::model::measurement::{gps_course, kinematic_accel, magnetic_heading_si
 use crate::math::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
 
 /// How the body-frame velocity used for acceleration compensation is formed from GPS.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(u32)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BodyVelocity {
     /// `v_b = (V, 0, 0)` with `V` the GPS ground speed: a car without side slip. Insensitive to
@@ -28,6 +30,8 @@ pub enum BodyVelocity {
 pub const TRACK_AS_HEADING_SIGMA: f64 = 0.5;
 
 /// Settings shared by all estimators for forming measurements. Units in the field names' docs.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AidingSettings {
     /// Local gravity magnitude, m/s^2.

@@ -16,6 +16,8 @@ use crate::math::fmath::{atan2, exp, sqrt};
 use crate::math::rotation::wrap_pi;
 
 /// Settings of the magnetometer-against-course judgement and of the online harmonic calibration.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HeadingSourceSettings {
     /// Judge the magnetometer against the GPS course where the course is a heading.

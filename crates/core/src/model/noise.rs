@@ -11,6 +11,8 @@
 /// default is the Euler-angle filters'; the error-state filters change four entries. The
 /// accelerometer's and magnetometer's noises are densities, converted to each sample's own
 /// interval ([`per_sample_variance`]); the GPS's are per fix.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NoiseSettings {
     /// Estimate gyroscope biases (false: the paper's 3-state filter).

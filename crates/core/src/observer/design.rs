@@ -19,6 +19,8 @@ use crate::math::fmath::{exp, fabs, sqrt};
 use crate::observer::mpc::{MpcDesign, MpcError, ObserverWorkspace};
 
 /// When the gain is recomputed.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C, u32)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum GainPolicy {
     /// At every IMU step (the paper). In this AHRS the accelerometer is a measurement at every

@@ -19,6 +19,8 @@ use crate::filter::kalman::forget_heading;
 use crate::observer::mpc::{MpcDesign, PoleChoice};
 use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
 
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EsmpoSettings {
     pub filter: EsSettings,

@@ -59,6 +59,8 @@ use crate::math::rotation::{atan2_near, dcm_from_quat, euler_from_dcm, euler_fro
 
 /// Noise model and measurement handling of the error-state estimators. For the EKF these are
 /// noise statistics; for the MPO the weights `Q` and `R` of its design, in the same units.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EsSettings {
     pub aiding: AidingSettings,

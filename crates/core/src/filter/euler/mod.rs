@@ -36,6 +36,8 @@ use crate::model::noise::{per_sample_variance, NoiseSettings, SampleInterval};
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
 /// dual predictive-control design, in the same units.
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterSettings {
     pub aiding: AidingSettings,

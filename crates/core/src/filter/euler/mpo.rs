@@ -48,6 +48,8 @@ use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
 use crate::observer::mpc::MpcDesign;
 use crate::math::rotation::Euler;
 
+// The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MpoSettings {
     pub filter: FilterSettings,
