@@ -404,6 +404,7 @@ fn robust_from(
 ) -> RobustOptions {
     RobustOptions {
         k_mad: k_mad.unwrap_or(d.k_mad),
+        min_sigma: d.min_sigma,
         max_iter: max_iter.unwrap_or(d.max_iter),
         max_outlier_fraction: max_outlier_fraction.unwrap_or(d.max_outlier_fraction),
         min_inliers: d.min_inliers,

@@ -44,7 +44,7 @@ impl Default for LevelOptions {
         Self {
             refine: true,
             vertical_weight: 1.0,
-            robust: RobustOptions { k_mad: 5.0, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 },
+            robust: RobustOptions { k_mad: 5.0, min_sigma: 1e-9, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 },
             min_spread: 0.2,
             min_sectors: 8,
             max_gap_deg: 90.0,
@@ -251,7 +251,7 @@ pub fn fit_ellipsoid_level(m: &[[f64; 3]], horizontal: f64, down: f64, opts: &Le
             None => alloc::vec![f64::INFINITY; n],
         }
     };
-    let (mut x, mut keep) = robust_fit(|k: &[bool]| closed_form(&pts, k, h, d), level_residual, n, &opts.robust)?;
+    let (mut x, mut keep, _) = robust_fit(|k: &[bool], _: Option<&Params>| closed_form(&pts, k, h, d), level_residual, n, &opts.robust)?;
     if opts.refine {
         let x0 = x;
         let vw = opts.vertical_weight;
@@ -261,12 +261,13 @@ pub fn fit_ellipsoid_level(m: &[[f64; 3]], horizontal: f64, down: f64, opts: &Le
                 None => alloc::vec![f64::INFINITY; n],
             }
         };
-        (x, keep) = mad_reject(
-            &mut |k: &[bool]| level_gauss_newton(&pts, k, &x0, h, d, vw),
+        // Every Gauss-Newton refit starts from the closed form.
+        (x, keep, _) = mad_reject(
+            &mut |k: &[bool], _: Option<&Params>| level_gauss_newton(&pts, k, &x0, h, d, vw),
             &mut stacked,
+            None,
             keep,
-            opts.robust.k_mad,
-            opts.robust.max_iter,
+            &opts.robust,
         )?;
         check_outliers(&keep, &opts.robust)?;
     }

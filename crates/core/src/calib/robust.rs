@@ -1,6 +1,8 @@
-//! Robust least squares of the attitude-aided vector fit and the level ellipsoid fit: two starts
-//! (all samples, and a trimmed fit), each followed by reject-and-refit on a one-sided MAD test,
-//! the start with the smaller median residual winning.
+//! Robust least squares of the field calibrations (the attitude-aided vector fit, the level
+//! ellipsoid and the 3-D ellipsoid): two starts (all samples, and a trimmed fit), each followed by
+//! reject-and-refit on a one-sided MAD test, the start with the smaller median residual winning.
+//! Each refit is given the previous solution of its start, which an iterative fit (the
+//! ellipsoid's refinement) starts from.
 //!
 //! A disturbance held during a steady attitude (an aircraft's electrical load in a long turn) is
 //! partly absorbed by a fit started from all samples, and its residuals no longer stand out; the
@@ -42,8 +44,11 @@ pub fn quantile(v: &[f64], q: f64) -> f64 {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RobustOptions {
     /// A sample is rejected when its residual exceeds the median of the kept ones by more than
-    /// `k_mad` robust σ (1.4826 MAD, floored at 1e-9).
+    /// `k_mad` robust σ (1.4826 MAD, floored at `min_sigma`).
     pub k_mad: f64,
+    /// Floor of the robust σ, in the residual's unit: nearly noise-free data then do not reject
+    /// good samples for rounding.
+    pub min_sigma: f64,
     /// Reject-and-refit rounds at most (the trimmed start takes twice as many).
     pub max_iter: usize,
     /// Refused when more of the samples than this are rejected; the trimmed start keeps the best
@@ -56,39 +61,44 @@ pub struct RobustOptions {
 /// Samples kept by trimmed least squares: refit on the `fraction` smallest residuals until the
 /// set no longer changes (concentration steps).
 fn trimmed<S>(
-    solve: &mut impl FnMut(&[bool]) -> Result<S, CalError>,
+    solve: &mut impl FnMut(&[bool], Option<&S>) -> Result<S, CalError>,
     residual: &mut impl FnMut(&S) -> Vec<f64>,
     n: usize,
     fraction: f64,
     max_iter: usize,
-) -> Result<Vec<bool>, CalError> {
+) -> Result<(S, Vec<bool>), CalError> {
     let mut keep = alloc::vec![true; n];
+    let mut sol = solve(&keep, None)?;
     for _ in 0..2 * max_iter {
-        let r = residual(&solve(&keep)?);
+        let r = residual(&sol);
         let limit = quantile(&r, fraction);
         let new: Vec<bool> = r.iter().map(|&v| v <= limit).collect();
         if new == keep {
             break;
         }
         keep = new;
+        sol = solve(&keep, Some(&sol))?;
     }
-    Ok(keep)
+    Ok((sol, keep))
 }
 
-/// Least squares on `keep`, then reject the residuals above median + `k_mad` MAD (of the kept
-/// samples) and refit until the set is stable, at most `max_iter` rounds. Returns the solution
-/// and the samples kept.
+/// Least squares on `keep` (from `start`, a solution near it), then reject the residuals above
+/// median + `k_mad` MAD (of the kept samples, the robust σ floored at `min_sigma`) and refit until
+/// the set is stable, at most `max_iter` rounds. Returns the solution, the samples kept and the
+/// refits after the first.
 pub fn mad_reject<S>(
-    solve: &mut impl FnMut(&[bool]) -> Result<S, CalError>,
+    solve: &mut impl FnMut(&[bool], Option<&S>) -> Result<S, CalError>,
     residual: &mut impl FnMut(&S) -> Vec<f64>,
+    start: Option<&S>,
     mut keep: Vec<bool>,
-    k_mad: f64,
-    max_iter: usize,
-) -> Result<(S, Vec<bool>), CalError> {
-    let mut sol = solve(&keep)?;
-    for round in 0..max_iter.max(1) {
+    opts: &RobustOptions,
+) -> Result<(S, Vec<bool>, usize), CalError> {
+    let mut sol = solve(&keep, start)?;
+    let mut rounds = 0;
+    for round in 0..opts.max_iter.max(1) {
         if round > 0 {
-            sol = solve(&keep)?;
+            sol = solve(&keep, Some(&sol))?;
+            rounds = round;
         }
         let r = residual(&sol);
         let kept: Vec<f64> = r.iter().zip(&keep).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
@@ -97,14 +107,14 @@ pub fn mad_reject<S>(
         }
         let med = median(&kept);
         let dev: Vec<f64> = kept.iter().map(|v| crate::math::fmath::fabs(v - med)).collect();
-        let limit = med + k_mad * (1.4826 * median(&dev)).max(1e-9);
+        let limit = med + opts.k_mad * (1.4826 * median(&dev)).max(opts.min_sigma);
         let new: Vec<bool> = r.iter().map(|&v| v <= limit).collect();
         if new == keep {
             break;
         }
         keep = new;
     }
-    Ok((sol, keep))
+    Ok((sol, keep, rounds))
 }
 
 /// Refuses ([`CalError::TooManyOutliers`]) when the kept samples are fewer than
@@ -122,28 +132,28 @@ pub fn check_outliers(keep: &[bool], opts: &RobustOptions) -> Result<(), CalErro
 }
 
 /// Robust least squares of `n` samples from two starts (see the module documentation).
-/// `solve(keep)` fits the kept samples, `residual(solution)` gives every sample's residual (n).
-/// Returns the solution and the samples kept, or [`CalError::TooManyOutliers`].
+/// `solve(keep, near)` fits the kept samples (an iterative fit from `near`, the previous solution
+/// of the same start, where there is one), `residual(solution)` gives every sample's residual
+/// (n). A trimmed start whose fit fails leaves the start from all samples. Returns the solution,
+/// the samples kept and the winning start's reject-and-refit rounds, or
+/// [`CalError::TooManyOutliers`].
 pub fn robust_fit<S>(
-    mut solve: impl FnMut(&[bool]) -> Result<S, CalError>,
+    mut solve: impl FnMut(&[bool], Option<&S>) -> Result<S, CalError>,
     mut residual: impl FnMut(&S) -> Vec<f64>,
     n: usize,
     opts: &RobustOptions,
-) -> Result<(S, Vec<bool>), CalError> {
+) -> Result<(S, Vec<bool>, usize), CalError> {
     let fraction = (1.0 - opts.max_outlier_fraction).max(0.5);
-    let trim = trimmed(&mut solve, &mut residual, n, fraction, opts.max_iter)?;
-    let mut best: Option<(f64, S, Vec<bool>)> = None;
-    for start in [alloc::vec![true; n], trim] {
-        let (sol, keep) = mad_reject(&mut solve, &mut residual, start, opts.k_mad, opts.max_iter)?;
-        let score = median(&residual(&sol));
-        // Ties keep the first start (all samples).
-        if best.as_ref().map_or(true, |(s, _, _)| score < *s) {
-            best = Some((score, sol, keep));
-        }
-    }
-    let (_, sol, keep) = best.expect("two starts");
-    check_outliers(&keep, opts)?;
-    Ok((sol, keep))
+    let trim = trimmed(&mut solve, &mut residual, n, fraction, opts.max_iter);
+    let all = mad_reject(&mut solve, &mut residual, None, alloc::vec![true; n], opts)?;
+    let from_trim = trim.and_then(|(near, keep)| mad_reject(&mut solve, &mut residual, Some(&near), keep, opts));
+    let best = match from_trim {
+        // Ties keep the start from all samples.
+        Ok(t) if median(&residual(&t.0)) < median(&residual(&all.0)) => t,
+        _ => all,
+    };
+    check_outliers(&best.1, opts)?;
+    Ok(best)
 }
 
 #[cfg(test)]
@@ -181,13 +191,13 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(31);
         let n = 1000;
         let y: Vec<f64> = (0..n).map(|i| if i % 10 < 3 { 1.6 } else { 1.0 } + rng.gen_range(-0.01..0.01)).collect();
-        let solve = |keep: &[bool]| {
+        let solve = |keep: &[bool], _: Option<&f64>| {
             let (s, c) = y.iter().zip(keep).filter(|(_, &k)| k).fold((0.0, 0.0), |(s, c), (v, _)| (s + v, c + 1.0));
             Ok(s / c)
         };
         let residual = |x: &f64| y.iter().map(|v| (v - x).abs()).collect::<Vec<f64>>();
-        let opts = RobustOptions { k_mad: 5.0, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 };
-        let (level, keep) = robust_fit(solve, residual, n, &opts).unwrap();
+        let opts = RobustOptions { k_mad: 5.0, min_sigma: 1e-9, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 };
+        let (level, keep, _) = robust_fit(solve, residual, n, &opts).unwrap();
         assert!((level - 1.0).abs() < 2e-3, "{level}");
         assert!(keep.iter().enumerate().all(|(i, &k)| k == (i % 10 >= 3)));
         // More outliers than allowed: refused, naming the count.

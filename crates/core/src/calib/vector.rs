@@ -124,7 +124,7 @@ impl Default for VectorOptions {
     fn default() -> Self {
         Self {
             model: VectorModel::General,
-            robust: RobustOptions { k_mad: 5.0, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 },
+            robust: RobustOptions { k_mad: 5.0, min_sigma: 1e-9, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 },
             min_spread: 0.2,
             min_vertical_spread: 0.1,
             max_sigma_offset: 0.5,
@@ -228,8 +228,8 @@ fn fit_vector_p<const P: usize>(
             .map(|r| libm::sqrt(r.iter().map(|(a, y)| (y - a.dot(x)) * (y - a.dot(x))).sum::<f64>()))
             .collect()
     };
-    let solve = |keep: &[bool]| info(keep).solve(0.0).ok_or(CalError::IllConditioned { cond });
-    let (x, keep) = robust_fit(solve, residual, n, &opts.robust)?;
+    let solve = |keep: &[bool], _: Option<&SVector<f64, P>>| info(keep).solve(0.0).ok_or(CalError::IllConditioned { cond });
+    let (x, keep, _) = robust_fit(solve, residual, n, &opts.robust)?;
     let n_in = keep.iter().filter(|&&k| k).count();
     let rss: f64 = residual(&x).iter().zip(&keep).filter(|(_, &k)| k).map(|(r, _)| r * r).sum();
     // Covariance of the unknowns per unit variance: (R^T R)^-1 = R^-1 R^-T.
