@@ -780,7 +780,7 @@ settings_table!(
 
 settings_table!(
     ES_NAMES, set_es, es_to_dict, EsSettings,
-    [accel_lp_tau, mag_vector, gate_timeout, output_lead, max_imu_gap],
+    [accel_lp_tau, accel_lp_order, mag_vector, gate_timeout, output_lead, max_imu_gap],
     |s: &mut EsSettings, k: &str, v: &Bound<'_, PyAny>| {
         if set_noise(&mut s.noise, k, v)? || set_disturbance(&mut s.disturbance, k, v)? {
             Ok(true)

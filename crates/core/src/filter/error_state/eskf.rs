@@ -586,6 +586,42 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn second_order_low_pass_averages_motion_better_at_the_same_lag() {
+        // A level, still sensor shaken north at 1 Hz (2 m/s², zero-mean velocity) after 20 s
+        // at rest: the tilt error the shaking leaves is several times smaller with two stages.
+        // A gyro glitch (0.05 rad about the pitch axis in 0.1 s) is corrected by the
+        // accelerometer with about the same integrated error: the same lag. At 100 and 400 Hz
+        // alike (time constants).
+        let g = 9.80665;
+        let run = |order: u32, hz: f64, shake: bool| {
+            let dt = 1.0 / hz;
+            let n = (60.0 * hz) as usize;
+            let s = EsSettings { accel_lp_order: order, ..Default::default() }.with_disturbance(|d| d.rest_detection = false);
+            let mut f = Eskf::new(s).unwrap();
+            let (mut worst, mut integral) = (0.0f64, 0.0);
+            for k in 0..n {
+                let t = k as f64 * dt;
+                let a = if shake && t > 20.0 { 2.0 * (2.0 * core::f64::consts::PI * (t - 20.0)).cos() } else { 0.0 };
+                let w = if !shake && (20.0..20.1).contains(&t) { 0.5 } else { 0.0 };
+                f.update_imu(t, &Vector3::new(0.0, w, 0.0), &Vector3::new(a, 0.0, -g));
+                let o = f.take_output();
+                if t > 20.0 {
+                    worst = worst.max(o.euler[1].abs());
+                    integral += o.euler[1].abs() * dt;
+                }
+            }
+            (worst, integral)
+        };
+        for hz in [100.0, 400.0] {
+            let (one, two) = (run(1, hz, true).0, run(2, hz, true).0);
+            assert!(two < 0.4 * one, "{hz} Hz: shaking leaves {two} rad with two stages, {one} with one");
+            let (one, two) = (run(1, hz, false).1, run(2, hz, false).1);
+            assert!((two / one - 1.0).abs() < 0.2, "{hz} Hz: integrated glitch error {two} against {one}");
+        }
+        assert!(Eskf::new(EsSettings { accel_lp_order: 3, ..Default::default() }).is_err());
+    }
+
+    #[test]
     fn invalid_settings_are_refused() {
         let mut s0 = EsSettings::default();
         s0.noise.tilt_noise = 0.0;

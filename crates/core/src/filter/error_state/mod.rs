@@ -15,8 +15,9 @@
 //!   NED to straight up is an exact measurement of the tilt part `(φ_N, φ_E)` at any attitude.
 //!   The specific force is levelled by [`Aiding::tilt`] when GPS is fresh (kinematic
 //!   acceleration removed), rotated into NED with the estimate and low-passed there
-//!   (`accel_lp_tau`): it averages to gravity when the velocity is bounded. The filter's state
-//!   is rotated with every attitude correction, so it always refers to the current estimate.
+//!   (`accel_lp_tau`, in one or two stages, `accel_lp_order`): it averages to gravity when the
+//!   velocity is bounded. The filter's state is rotated with every attitude correction, so it
+//!   always refers to the current estimate.
 //!   The noise is inflated with the deviation of the filtered norm from `g`; beyond
 //!   `accel_reject` the update is skipped until `accel_recover_time` has passed
 //!   ([`crate::aiding::disturbance`]);
@@ -69,6 +70,12 @@ pub struct EsSettings {
     /// whenever the velocity stays bounded (hand-held motion, vibration), so the filtered
     /// direction measures the tilt without the acceleration that corrupts single samples.
     pub accel_lp_tau: f64,
+    /// Order of that low-pass: 1, one stage of `accel_lp_tau`; 2, two stages of `accel_lp_tau / 2`
+    /// each, the same delay of a slowly turning direction (`accel_lp_tau`) with the attenuation
+    /// of a motion at `f` Hz falling as `f⁻²` instead of `f⁻¹` (at 1 Hz and 3 s, 0.011 instead of
+    /// 0.053): hand-held motion's accelerations of a second or so are averaged out five times
+    /// better at no extra lag.
+    pub accel_lp_order: u32,
     /// Use the whole magnetic field direction (tilt and heading) instead of the heading alone.
     pub mag_vector: bool,
     /// A channel rejected by the gate for this long, s, is accepted again.
@@ -91,6 +98,7 @@ impl Default for EsSettings {
             // Tilt and heading: 0.08 and 0.2 rad per sample at 100 Hz.
             noise: NoiseSettings { gyro_noise: 0.005, tilt_noise: 0.008, heading_noise: 0.02, gate_sigma: 0.0, ..Default::default() },
             accel_lp_tau: 3.0,
+            accel_lp_order: 1,
             mag_vector: false,
             gate_timeout: 2.0,
             output_lead: 0.0,
@@ -111,6 +119,9 @@ impl EsSettings {
         self.aiding.validate()?;
         self.disturbance.validate()?;
         self.noise.validate()?;
+        if !(1..=2).contains(&self.accel_lp_order) {
+            return Err("accel_lp_order must be 1 or 2");
+        }
         crate::ranges::check_ranges(
             &[(self.max_imu_gap, "max_imu_gap must be positive (s)")],
             &[
@@ -241,6 +252,8 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     rest: RestDetector,
     /// Low-passed specific force in the estimated NED frame, m/s^2.
     f_n_lp: Vector3<f64>,
+    /// The first stage of that low-pass when it has two (`accel_lp_order`), m/s^2.
+    f_n_lp1: Vector3<f64>,
     /// Latest bias-corrected body rate, rad/s.
     rate: Vector3<f64>,
     accel_rejection: AccelRejection,
@@ -275,6 +288,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
             gates: [TimeoutGate::default(); 4],
             rest: RestDetector::default(),
             f_n_lp: Vector3::zeros(),
+            f_n_lp1: Vector3::zeros(),
             rate: Vector3::zeros(),
             accel_rejection: AccelRejection::default(),
             mag_monitor: MagMonitor::default(),
@@ -327,6 +341,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         let p0 = initial_covariance(&self.s.noise, self.s.aiding.gravity, gyro, accel);
         self.set_quat(quat_from_euler(&Euler::new(roll, pitch, 0.0)));
         self.f_n_lp = self.c_bn * accel;
+        self.f_n_lp1 = self.f_n_lp;
         self.corr.init(&self.s, &p0);
         self.t = t;
         self.life.initialised = true;
@@ -367,8 +382,14 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         self.set_quat(r * self.q);
         // v' = v + 2w (u × v) + 2 u × (u × v) for the unit quaternion (w, u).
         let u = Vector3::new(r.i, r.j, r.k);
-        let uv = u.cross(&self.f_n_lp);
-        self.f_n_lp += uv * (2.0 * r.w) + u.cross(&uv) * 2.0;
+        let turn = |v: &mut Vector3<f64>| {
+            let uv = u.cross(v);
+            *v += uv * (2.0 * r.w) + u.cross(&uv) * 2.0;
+        };
+        turn(&mut self.f_n_lp);
+        if self.s.accel_lp_order == 2 {
+            turn(&mut self.f_n_lp1);
+        }
     }
 
     fn apply(&mut self, dx: &Vector6<f64>) {
@@ -571,8 +592,14 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         };
         match f_n {
             Some(f_n) => {
-                let k = dt_lp / (self.s.accel_lp_tau + dt_lp);
-                self.f_n_lp += (f_n - self.f_n_lp) * k;
+                if self.s.accel_lp_order == 2 {
+                    let k = dt_lp / (0.5 * self.s.accel_lp_tau + dt_lp);
+                    self.f_n_lp1 += (f_n - self.f_n_lp1) * k;
+                    self.f_n_lp += (self.f_n_lp1 - self.f_n_lp) * k;
+                } else {
+                    let k = dt_lp / (self.s.accel_lp_tau + dt_lp);
+                    self.f_n_lp += (f_n - self.f_n_lp) * k;
+                }
                 let norm = self.f_n_lp.norm();
                 let dev = fabs(norm - self.s.aiding.gravity);
                 if norm > 0.0 && self.accel_rejection.accept(&self.s.disturbance, t, dev, self.s.aiding.accel_reject) {
