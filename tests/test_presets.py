@@ -20,7 +20,8 @@ from mpo_ahrs.sim import simulate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "vehicles.md"
 KINDS = ["car", "aircraft", "multicopter", "handheld", "unknown"]
-HANDHELD_ES = {"accel_soft": 4.0, "gyro_noise": 0.002, "rest_gyro": 0.02}
+HANDHELD_ES = {"accel_soft": 4.0, "gyro_noise": 0.002, "rest_gyro": 0.02, "accel_lp_order": 2, "tilt_noise": 0.003,
+               "bias_walk": 1e-4, "rest_bias_noise": 0.01}
 
 
 def test_presets_follow_the_vehicle():

@@ -65,7 +65,8 @@ pub struct Behaviour {
 }
 
 /// ESKF and ESMPO settings of hand-held motion (and of an unknown vehicle), chosen by
-/// leave-one-trial-out cross-validation on 22 hand-held recordings (every fold chose them).
+/// leave-one-trial-out cross-validation on 22 hand-held recordings at 286 Hz: each fold chose
+/// them on the other 21 recordings. Each is a density or a time constant, the same at any rate.
 pub mod handheld {
     /// Tilt-noise inflation scale under acceleration, m/s²: hand-held motion keeps the specific
     /// force within a few m/s² of g for long stretches, whose low-passed direction is still a
@@ -76,6 +77,22 @@ pub mod handheld {
     /// Rest threshold of the low-passed gyro norm, rad/s: a hand held still trembles below it,
     /// where the core's 0.05 rad/s also takes slow turns for rest.
     pub const REST_GYRO: f64 = 0.02;
+    /// Two stages in the low-pass of the specific force: the accelerations of hand-held motion,
+    /// a second or so each, averaged out five times better than by one stage at the same lag.
+    pub const ACCEL_LP_ORDER: u32 = 2;
+    /// Tilt noise, rad·√s: with `GYRO_NOISE` the accelerometer's correction follows the
+    /// low-passed direction with a time constant of about 1.5 s (`TILT_NOISE / GYRO_NOISE`), on
+    /// top of the low-pass's 3 s: a hand turns fast enough that the gyro's errors outgrow the
+    /// core's 4 s.
+    pub const TILT_NOISE: f64 = 0.003;
+    /// Gyro-bias random walk, rad/s/√s: a handled MEMS gyro warms and its bias moves by about
+    /// 0.06°/s in 100 s, ten times the core's vehicle-grade 1e-5.
+    pub const BIAS_WALK: f64 = 1e-4;
+    /// Noise density of the bias measured at rest, rad/s·√s: a still hand is not a still
+    /// table. With `BIAS_WALK` the bias at rest is known to about 0.06°/s (`√(BIAS_WALK ·
+    /// REST_BIAS_NOISE)`), not the core's 0.006°/s, so a slow turn below `REST_GYRO` taken for
+    /// rest cannot pin it to the turn rate.
+    pub const REST_BIAS_NOISE: f64 = 0.01;
 }
 
 impl Vehicle {
@@ -153,6 +170,10 @@ impl Vehicle {
             s.aiding.accel_soft = handheld::ACCEL_SOFT;
             s.noise.gyro_noise = handheld::GYRO_NOISE;
             s.disturbance.rest_gyro = handheld::REST_GYRO;
+            s.accel_lp_order = handheld::ACCEL_LP_ORDER;
+            s.noise.tilt_noise = handheld::TILT_NOISE;
+            s.noise.bias_walk = handheld::BIAS_WALK;
+            s.disturbance.rest_bias_noise = handheld::REST_BIAS_NOISE;
         }
         s
     }
@@ -231,9 +252,10 @@ mod tests {
         let base = EsSettings::default();
         let hand = Vehicle::Handheld.error_state(base);
         assert_eq!((hand.aiding.accel_soft, hand.noise.gyro_noise, hand.disturbance.rest_gyro), (4.0, 0.002, 0.02));
+        assert_eq!((hand.accel_lp_order, hand.noise.tilt_noise, hand.noise.bias_walk, hand.disturbance.rest_bias_noise), (2, 0.003, 1e-4, 0.01));
         assert_eq!(Vehicle::Unknown.error_state(base), hand);
         let car = Vehicle::Car.error_state(base);
-        assert_eq!((car.aiding.accel_soft, car.noise, car.disturbance), (base.aiding.accel_soft, base.noise, base.disturbance));
+        assert_eq!((car.aiding.accel_soft, car.noise, car.disturbance, car.accel_lp_order), (base.aiding.accel_soft, base.noise, base.disturbance, base.accel_lp_order));
         assert!(hand.validate().is_ok() && car.validate().is_ok());
     }
 }
