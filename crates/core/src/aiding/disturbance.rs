@@ -7,6 +7,7 @@
 use nalgebra::Vector3;
 
 use crate::math::fmath::{fabs, sqrt};
+use crate::model::noise::SampleBlock;
 
 /// Thresholds and time constants of the disturbance handling.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -15,7 +16,8 @@ pub struct DisturbanceSettings {
     pub rest_detection: bool,
     /// At rest the low-passed gyro reading stays below this norm, rad/s.
     pub rest_gyro: f64,
-    /// ... and the specific force within this distance of its low-passed value, m/s^2.
+    /// ... and the specific force, averaged over [`crate::model::noise::JUDGED_SPAN`], within
+    /// this distance of its low-passed value, m/s^2.
     pub rest_accel: f64,
     /// ... for at least this long, s.
     pub rest_time: f64,
@@ -114,6 +116,10 @@ pub struct RestDetector {
     started: bool,
     /// Start of the current still period, s (NaN while moving).
     still_since: f64,
+    /// The specific force gathered over the judged span, and whether the last span's mean was
+    /// within `rest_accel` of the low-passed value.
+    accel_block: SampleBlock,
+    accel_still: bool,
 }
 
 impl RestDetector {
@@ -122,13 +128,15 @@ impl RestDetector {
     /// `rest_time`.
     pub fn update(&mut self, s: &DisturbanceSettings, t: f64, dt: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) -> Option<Vector3<f64>> {
         if !self.started {
-            *self = Self { gyro_lp: *gyro, accel_lp: *accel, started: true, still_since: t };
+            *self = Self { gyro_lp: *gyro, accel_lp: *accel, started: true, still_since: t, accel_block: SampleBlock::default(), accel_still: true };
         }
         let k = lowpass_weight(dt, s.rest_filter_tau);
         self.gyro_lp += (gyro - self.gyro_lp) * k;
         self.accel_lp += (accel - self.accel_lp) * k;
-        let still = self.gyro_lp.norm_squared() < s.rest_gyro * s.rest_gyro
-            && (accel - self.accel_lp).norm_squared() < s.rest_accel * s.rest_accel;
+        if let Some((mean, _)) = self.accel_block.add([accel[0], accel[1], accel[2]], dt) {
+            self.accel_still = (Vector3::from(mean) - self.accel_lp).norm_squared() < s.rest_accel * s.rest_accel;
+        }
+        let still = self.gyro_lp.norm_squared() < s.rest_gyro * s.rest_gyro && self.accel_still;
         if !still {
             self.still_since = f64::NAN;
             return None;
@@ -279,6 +287,34 @@ impl MagMonitor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rest_is_detected_at_the_same_time_at_every_rate() {
+        // A still sensor whose accelerometer noise density (0.01 m/s^2·√s) puts a 1 kHz
+        // sample's deviation (0.32 m/s^2 per axis) beyond `rest_accel` about every other
+        // sample, and a 100 Hz sample's (0.1) within it.
+        use rand::{Rng, SeedableRng};
+        let s = DisturbanceSettings::default();
+        let density = 0.01;
+        for hz in [100.0, 1000.0] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+            let mut normal = || {
+                let (u1, u2): (f64, f64) = (rng.gen_range(f64::EPSILON..1.0), rng.gen());
+                (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
+            };
+            let (dt, mut r, mut first) = (1.0 / hz, RestDetector::default(), None);
+            let sd = density / dt.sqrt();
+            for k in 0..(4.0 * hz) as usize {
+                let f = Vector3::new(normal() * sd, normal() * sd, -9.81 + normal() * sd);
+                let t = k as f64 * dt;
+                if r.update(&s, t, dt, &Vector3::zeros(), &f).is_some() && first.is_none() {
+                    first = Some(t);
+                }
+            }
+            let first = first.unwrap_or_else(|| panic!("{hz} Hz: no rest"));
+            assert!((first - s.rest_time).abs() < 0.3, "{hz} Hz: rest from {first} s");
+        }
+    }
 
     #[test]
     fn rest_is_detected_after_the_minimum_time_only() {

@@ -134,6 +134,41 @@ impl SampleInterval {
     }
 }
 
+/// The shortest span, s, over which a per-sample test judges a sensor (the accelerometer's
+/// deviation at rest, the Euler filters' tilt gate): the interval of a 100 Hz stream, at which
+/// the tests' thresholds were set. A faster stream's samples are averaged over this span first,
+/// so that its white noise, larger per sample, and the number of samples a threshold is tried on
+/// do not change the verdict; at 100 Hz and below each sample is judged alone.
+pub const JUDGED_SPAN: f64 = 0.01;
+
+/// Sums of consecutive samples of a 3-vector until they span [`JUDGED_SPAN`].
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SampleBlock {
+    sum: [f64; 3],
+    n: u32,
+    span: f64,
+}
+
+impl SampleBlock {
+    /// Adds the sample `x` standing for the interval `dt` (s); once the samples gathered span
+    /// [`JUDGED_SPAN`] (to half an interval), returns their mean and span (s) and starts afresh.
+    #[inline]
+    pub fn add(&mut self, x: [f64; 3], dt: f64) -> Option<([f64; 3], f64)> {
+        for (s, v) in self.sum.iter_mut().zip(x) {
+            *s += v;
+        }
+        self.n += 1;
+        self.span += dt;
+        if self.span + 0.5 * dt < JUDGED_SPAN {
+            return None;
+        }
+        let k = 1.0 / f64::from(self.n);
+        let out = ([self.sum[0] * k, self.sum[1] * k, self.sum[2] * k], self.span);
+        *self = Self::default();
+        Some(out)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -184,5 +219,27 @@ mod tests {
         assert!((iv.get() - 1.0).abs() < 0.01, "{}", iv.get());
         // Repeated or backward stamps leave it alone.
         assert_eq!(iv.tick(t), iv.get());
+    }
+
+    /// Each sample alone at 100 Hz and below; ten at 1 kHz, three at 286 Hz.
+    #[test]
+    fn samples_are_judged_over_the_same_span_at_every_rate() {
+        for (hz, n) in [(50.0, 1), (100.0, 1), (286.0, 3), (1000.0, 10)] {
+            let mut b = SampleBlock::default();
+            let dt = 1.0 / hz;
+            let mut got = Vec::new();
+            for k in 0..(3 * n) {
+                if let Some((m, span)) = b.add([k as f64, 1.0, -2.0], dt) {
+                    got.push((k, m, span));
+                }
+            }
+            assert_eq!(got.len(), 3, "{hz} Hz: {got:?}");
+            for (j, (k, m, span)) in got.iter().enumerate() {
+                assert_eq!(*k, (j + 1) * n - 1, "{hz} Hz");
+                let mean = (j * n) as f64 + (n as f64 - 1.0) / 2.0;
+                assert!((m[0] - mean).abs() < 1e-12 && m[1] == 1.0 && m[2] == -2.0, "{hz} Hz: {m:?}");
+                assert!((span - n as f64 * dt).abs() < 1e-12);
+            }
+        }
     }
 }
