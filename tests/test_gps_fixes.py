@@ -5,6 +5,7 @@ runs on tuning seeds (0-99); the held-out figures are `mpo-ahrs bench road`'s.""
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -74,3 +75,39 @@ def test_a_late_fix_is_compared_with_the_estimate_at_its_time() -> None:
     known = _errors(log, "eskf")["yaw"]
     ignored = _errors(log, "eskf", {"gps_latency": 0.0})["yaw"]
     assert known < 0.7 * ignored, (known, ignored)
+
+
+def _excursion(log, name: str, event: dict) -> float:
+    """The largest |roll| or |pitch| error (deg) from the start of ``event`` to 30 s after its end."""
+    _, res = estimate(log, name)
+    err = attitude_errors(res.t, res.quat, log["ref"].t, log["ref"].data, skip_s=0)
+    w = (err.t >= event["start_s"]) & (err.t <= event["end_s"] + 30.0)
+    return float(max(np.abs(err.roll[w]).max(), np.abs(err.pitch[w]).max()))
+
+
+def _with_and_without(kind: str, seed: int):
+    imp = Impairments(gps_velocity=False, gps_position_white_m=1.0, gps_latency_s=0.3,
+                      gps_speed_glitches=int(kind == "glitch"), gps_position_jumps=int(kind == "jump"),
+                      gps_glitch_speed=(50.0, 60.0), gps_glitch_s=(2.0, 3.0), first_event_s=60.0)
+    log = simulate("car", seed, duration_s=150, impairments=imp)
+    clean = simulate("car", seed, duration_s=150, impairments=replace(imp, gps_speed_glitches=0, gps_position_jumps=0))
+    return log, clean
+
+
+@pytest.fixture(scope="module")
+def jumped_drive():
+    return _with_and_without("jump", 3)
+
+
+@pytest.mark.parametrize("name", ["ekf", "mpo", "eskf", "esmpo"])
+def test_a_position_jump_moves_no_roll_or_pitch(jumped_drive, name: str) -> None:
+    # A multipath jump of 20-80 m for 5-30 s on a position-only receiver: the fixes at its edges
+    # are rejected and no velocity is derived across them, so the roll and pitch from its start
+    # to 30 s after its end are what they are without it. (Before: the positions after each edge
+    # were differenced from the edge itself and the GPS went stale meanwhile; the ESKF's
+    # excursion was 8.0 deg against 3.6 deg without the jump, the ESMPO's 5.9 against 2.2.)
+    log, clean = jumped_drive
+    event = log.meta["gps_events"][0]
+    assert event["kind"] == "jump"
+    got, without = _excursion(log, name, event), _excursion(clean, name, event)
+    assert got <= without + 0.5, f"{name}: {got:.2f} deg with the jump, {without:.2f} without"

@@ -63,7 +63,7 @@ def drives() -> dict[float, SensorLog]:
 
 
 @pytest.mark.parametrize("name, rates", [("ekf", (50.0, 250.0, 1000.0)), ("eskf", (50.0, 250.0, 1000.0)),
-                                         ("mpo", (50.0, 250.0)), ("esmpo", (50.0, 250.0))])
+                                         ("mpo", (50.0, 250.0, 1000.0)), ("esmpo", (50.0, 250.0, 1000.0))])
 def test_same_motion_at_every_rate_gives_the_same_estimate(drives, name, rates):
     base = _mean_abs(drives[100.0], name)
     # The offset is seen: the yaw settles off the truth, by the same amount at every rate.

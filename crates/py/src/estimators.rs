@@ -331,7 +331,7 @@ settings_table!(
     AIDING_PLAIN, set_aiding, aiding_to_dict, Aiding,
     [gravity, accel_reject, accel_soft, accel_compensation, gps_timeout, gps_min_speed,
      gps_course_is_heading, declination, use_mag, gps_accel_update, accel_when_gps, gps_max_accel_mismatch,
-     gps_glitch_recover, gps_latency, gps_velocity_from_positions, gps_position_noise, track_starts_heading],
+     gps_glitch_recover, gps_gate_sigma, gps_latency, gps_velocity_from_positions, gps_position_noise, track_starts_heading],
     |a: &mut Aiding, k: &str, v: &Bound<'_, PyAny>| {
         if set_heading_sources(&mut a.heading_sources, k, v)? { Ok(true) } else { set_aiding_special(a, k, v) }
     },

@@ -77,6 +77,15 @@ pub struct AidingSettings {
     /// which the GPS along-track acceleration, set aside for disagreeing with the accelerometer,
     /// is used again.
     pub gps_glitch_recover: f64,
+    /// A fix whose horizontal acceleration since the last accepted fix (its velocity change over
+    /// the interval) differs in magnitude from the accelerometer's, rotated into NED with the
+    /// estimate, by more than this many standard deviations (the GPS noise and the filter's tilt
+    /// uncertainty) is a glitch: set aside whole (`GPS_REJECTED`), for the compensation, the
+    /// course and the next fix's velocity change alike; a run of such fixes is accepted after
+    /// `gps_glitch_recover`. Also the allowance, in standard deviations of the position noise,
+    /// of the horizontal step test of a position-only receiver. 0 disables the first; the step
+    /// test then allows `gps_max_accel_mismatch` alone.
+    pub gps_gate_sigma: f64,
     /// Each fix describes the vehicle this long before its timestamp, s (the receiver's latency):
     /// the fix is compared with the estimate at its time of validity (the course with the heading
     /// then, the velocity change with the accelerometer over the same instants).
@@ -112,6 +121,7 @@ impl Default for AidingSettings {
             accel_when_gps: true,
             gps_max_accel_mismatch: 5.0,
             gps_glitch_recover: 3.0,
+            gps_gate_sigma: 4.0,
             gps_latency: 0.0,
             gps_velocity_from_positions: false,
             gps_position_noise: 1.0,
@@ -146,6 +156,7 @@ impl AidingSettings {
             (self.gps_min_speed, "gps_min_speed must be finite (m/s)"),
             (self.gps_max_accel_mismatch, "gps_max_accel_mismatch must be finite (m/s^2)"),
             (self.gps_glitch_recover, "gps_glitch_recover must be finite (s)"),
+            (self.gps_gate_sigma, "gps_gate_sigma must be finite"),
             (self.gps_latency, "gps_latency must be finite (s)"),
             (self.gps_position_noise, "gps_position_noise must be finite (m)"),
         ];
@@ -168,8 +179,8 @@ impl AidingSettings {
         if self.gps_timeout <= 0.0 || self.gps_min_speed < 0.0 {
             return Err("gps_timeout must be positive (s) and gps_min_speed non-negative (m/s)");
         }
-        if self.gps_max_accel_mismatch < 0.0 || self.gps_glitch_recover < 0.0 {
-            return Err("gps_max_accel_mismatch (m/s^2) and gps_glitch_recover (s) must be non-negative");
+        if self.gps_max_accel_mismatch < 0.0 || self.gps_glitch_recover < 0.0 || self.gps_gate_sigma < 0.0 {
+            return Err("gps_max_accel_mismatch (m/s^2), gps_glitch_recover (s) and gps_gate_sigma must be non-negative");
         }
         if self.gps_latency < 0.0 || self.gps_latency >= self.gps_timeout {
             return Err("gps_latency must be non-negative and below gps_timeout (s)");
@@ -405,6 +416,10 @@ pub struct Aiding {
     /// derived from positions, and how many of them there are since the last restart.
     positions: [(f64, Vector3<f64>); 2],
     n_positions: usize,
+    /// The last one or two positions refused by the step test since the last accepted one, in
+    /// the same layout: a lasting step's first positions.
+    candidates: [(f64, Vector3<f64>); 2],
+    n_candidates: usize,
     /// The GPS along-track acceleration against the accelerometer's.
     along_gate: TimeoutGate,
 }
@@ -421,6 +436,8 @@ impl Aiding {
             tail: (Vector3::zeros(), 0),
             positions: [(0.0, Vector3::zeros()); 2],
             n_positions: 0,
+            candidates: [(0.0, Vector3::zeros()); 2],
+            n_candidates: 0,
             along_gate: TimeoutGate::default(),
         }
     }
@@ -431,7 +448,31 @@ impl Aiding {
 
     /// Whether a GPS fix recent enough to aid at time `t` exists.
     pub fn gps_fresh(&self, t: f64) -> bool {
-        self.fix.is_some_and(|f| t >= f.t && t - f.t <= self.settings.gps_timeout)
+        self.fix.is_some_and(|f| t >= f.t && t - f.t <= self.reach())
+    }
+
+    /// How long an accepted fix stays fresh, s: `gps_timeout`, and through a run of rejected
+    /// fixes `gps_glitch_recover` longer, so that the next good fix is measured against the last
+    /// good one over the longer interval ([`accel_set_aside`](Self::accel_set_aside) says what
+    /// the levelling does meanwhile).
+    fn reach(&self) -> f64 {
+        let extra = if self.rejected_since.is_some() { self.settings.gps_glitch_recover } else { 0.0 };
+        self.settings.gps_timeout + extra
+    }
+
+    /// Sets aside the fix at `stamp` (s) that [`on_gps`](Self::on_gps) just took, the aiding
+    /// having been `before` before it: the filter found it a glitch (`gps_gate_sigma`). The fix
+    /// counts in the run of rejected ones. Returns false, and sets nothing aside, once that run
+    /// has lasted `gps_glitch_recover`: the fixes may then be the truth.
+    pub fn set_aside(&mut self, before: &Aiding, stamp: f64) -> bool {
+        let t = stamp - self.settings.gps_latency;
+        let since = before.rejected_since.unwrap_or(t);
+        if t - since >= self.settings.gps_glitch_recover {
+            return false;
+        }
+        *self = *before;
+        self.rejected_since = Some(since);
+        true
     }
 
     /// Whether [`record`](Self::record) wants the IMU samples (and so the attitude) now.
@@ -476,43 +517,75 @@ impl Aiding {
 
     /// The velocity of a position-only receiver from its position `lla` valid at `t` (s) and the
     /// two before: the central difference `(p_k − p_{k−2}) / (t_k − t_{k−2})`, the chord of a
-    /// constant-rate turn and so parallel to the velocity at the middle fix, valid then, its
-    /// horizontal noise `√2 σ / (t_k − t_{k−2})` (half that of `(p_k − p_{k−1}) / Δt`).
+    /// constant-rate turn and so parallel to the velocity at the middle of the span, valid then,
+    /// its horizontal noise `√2 σ / (t_k − t_{k−2})` (half that of `(p_k − p_{k−1}) / Δt`).
     ///
-    /// Before that, the position step is tested: the second difference of the positions, an
-    /// acceleration over the two intervals, must agree in norm with the accelerometer's over the
-    /// same span within `gps_max_accel_mismatch` (its vertical part taken from the accelerometer,
-    /// altitudes being too noisy). A step no vehicle can make (a multipath jump) is rejected and
-    /// the derivation starts again from the new position, so that the fixes after a lasting jump
-    /// are differenced among themselves and a single outlier is never differenced at all.
+    /// Before that, the position step is tested ([`Self::steps_as_no_vehicle`]). A position that
+    /// fails is not differenced with the accepted ones; it is held as a candidate, and the next
+    /// position is tested against the accepted ones again, so that a single outlier costs one
+    /// fix. Refused positions that agree among themselves (three of them, or two once the
+    /// accepted ones are older than `gps_timeout`) are a lasting step (multipath): they become
+    /// the positions differenced from then on. No velocity ever spans a step.
     fn derive_velocity(&mut self, t: f64, lla: &Vector3<f64>) -> Derived {
         let timeout = self.settings.gps_timeout;
-        if self.n_positions > 0 && !(t - self.positions[1].0 > 0.0 && t - self.positions[1].0 <= timeout) {
-            self.n_positions = 0;
+        let fresh = |newest: f64| t - newest > 0.0 && t - newest <= timeout;
+        if self.n_candidates > 0 && !fresh(self.candidates[1].0) {
+            self.n_candidates = 0;
+        }
+        if self.n_positions > 0 && !fresh(self.positions[1].0) {
+            self.positions = self.candidates;
+            self.n_positions = self.n_candidates;
+            self.n_candidates = 0;
         }
         if self.n_positions < 2 {
             self.positions = [self.positions[1], (t, *lla)];
             self.n_positions += 1;
             return Derived::NotYet;
         }
-        let [(t0, p0), (t1, p1)] = self.positions;
+        if self.steps_as_no_vehicle(&self.positions, t, lla) {
+            if !(self.n_candidates == 2 && !self.steps_as_no_vehicle(&self.candidates, t, lla)) {
+                self.candidates = [self.candidates[1], (t, *lla)];
+                self.n_candidates = (self.n_candidates + 1).min(2);
+                return Derived::Jump;
+            }
+            self.positions = self.candidates;
+        }
+        self.n_candidates = 0;
+        let [(t0, p0), (_, p1)] = self.positions;
+        self.positions = [self.positions[1], (t, *lla)];
+        let span = t - t0;
+        let chord = ned_displacement(&p0, &p1) + ned_displacement(&p1, lla);
+        Derived::Velocity(chord / span, t0 + 0.5 * span, core::f64::consts::SQRT_2 * self.settings.gps_position_noise / span)
+    }
+
+    /// Whether the position `lla` at `t` steps from the two positions `pts` (older first) as no
+    /// vehicle can: the second difference of the three, an acceleration over the two intervals,
+    /// disagrees in norm, or in the norm of its horizontal part, with the accelerometer's over
+    /// the same span by more than `gps_max_accel_mismatch` (the horizontal part by more than
+    /// `gps_gate_sigma` times the noise the positions give it, if larger; its vertical part is
+    /// taken from the accelerometer, altitudes being too noisy); never with the test off.
+    /// Norms, so that the test does not depend on the heading it protects.
+    fn steps_as_no_vehicle(&self, pts: &[(f64, Vector3<f64>); 2], t: f64, lla: &Vector3<f64>) -> bool {
+        let max = self.settings.gps_max_accel_mismatch;
+        if max <= 0.0 {
+            return false;
+        }
+        let [(t0, p0), (t1, p1)] = *pts;
         let (d1, d2) = (t1 - t0, t - t1);
         let (s1, s2) = (ned_displacement(&p0, &p1), ned_displacement(&p1, lla));
         let mut acc = (s2 / d2 - s1 / d1) * (2.0 / (d1 + d2));
-        let max = self.settings.gps_max_accel_mismatch;
-        if max > 0.0 {
-            let g = self.settings.gravity;
-            let f = self.history.mean_between(t0, t).unwrap_or(Vector3::new(0.0, 0.0, -g));
-            acc[2] = f[2] + g;
-            if fabs((acc - Vector3::new(0.0, 0.0, g)).norm() - f.norm()) > max {
-                self.positions[1] = (t, *lla);
-                self.n_positions = 1;
-                return Derived::Jump;
-            }
-        }
-        self.positions = [self.positions[1], (t, *lla)];
-        let span = t - t0;
-        Derived::Velocity((s1 + s2) / span, t1, core::f64::consts::SQRT_2 * self.settings.gps_position_noise / span)
+        let g = self.settings.gravity;
+        let f = self.history.mean_between(t0, t).unwrap_or(Vector3::new(0.0, 0.0, -g));
+        acc[2] = f[2] + g;
+        // The horizontal parts too: a horizontal step adds to the whole norm only at second order
+        // beside gravity, while the position noise adds to the horizontal part at first order;
+        // `gps_gate_sigma` standard deviations of it are allowed.
+        let horizontal = |v: &Vector3<f64>| sqrt(v[0] * v[0] + v[1] * v[1]);
+        let k = 2.0 / (d1 + d2);
+        let (a0, a2) = (1.0 / d1, 1.0 / d2);
+        let sd = self.settings.gps_position_noise * k * sqrt(a0 * a0 + (a0 + a2) * (a0 + a2) + a2 * a2);
+        let max_h = max.max(self.settings.gps_gate_sigma * sd);
+        fabs((acc - Vector3::new(0.0, 0.0, g)).norm() - f.norm()) > max || fabs(horizontal(&acc) - horizontal(&f)) > max_h
     }
 
     /// Records a GPS fix stamped `t` (s) with position `lla` (deg, deg, m) and NED velocity
@@ -522,11 +595,17 @@ impl Aiding {
     pub fn on_gps(&mut self, t: f64, lla: &Vector3<f64>, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> GpsMeasurements {
         let stamp = t;
         let t = t - self.settings.gps_latency;
+        // Runs of rejected fixes are timed by the fixes' stamps less the latency, whatever the
+        // time of validity of a velocity derived from positions.
+        let now = t;
         let (t, v_ned, derived_sigma) = if self.settings.gps_velocity_from_positions {
             match self.derive_velocity(t, lla) {
                 Derived::Velocity(v, t_valid, sigma) => (t_valid, v, Some(sigma)),
                 Derived::NotYet => return GpsMeasurements::default(),
-                Derived::Jump => return GpsMeasurements { rejected: true, ..Default::default() },
+                Derived::Jump => {
+                    self.rejected_since.get_or_insert(t);
+                    return GpsMeasurements { rejected: true, ..Default::default() };
+                }
             }
         } else {
             (t, *v_ned, None)
@@ -546,7 +625,8 @@ impl Aiding {
             (w.sum_f_n, w.n_f_n)
         };
         let max = self.settings.gps_max_accel_mismatch;
-        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && t - tp <= self.settings.gps_timeout && n_f_n > 0) {
+        let reach = self.reach();
+        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && t - tp <= reach && n_f_n > 0) {
             let mut a_gps = (v_ned - vp) / (t - tp) - g_n;
             let f_mean_n = sum_f_n / f64::from(n_f_n);
             if derived_sigma.is_some() {
@@ -554,8 +634,8 @@ impl Aiding {
                 a_gps[2] = f_mean_n[2];
             }
             if fabs(a_gps.norm() - f_mean_n.norm()) > max {
-                let since = *self.rejected_since.get_or_insert(t);
-                if t - since < self.settings.gps_glitch_recover {
+                let since = *self.rejected_since.get_or_insert(now);
+                if now - since < self.settings.gps_glitch_recover {
                     // The interval goes on to the next fix: keep what the accelerometer saw.
                     self.window = w;
                     return GpsMeasurements { rejected: true, ..Default::default() };
@@ -572,7 +652,7 @@ impl Aiding {
         self.rejected_since = None;
         self.tail = tail;
         let velocity_delta = match self.last_vel {
-            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= self.settings.gps_timeout && n_f_n > 0 && w.n_f_n > 0 => {
+            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= reach && n_f_n > 0 && w.n_f_n > 0 => {
                 let dt = t - tp;
                 let f_mean_n = sum_f_n / f64::from(n_f_n);
                 let mut nu = (v_ned - vp) / dt - g_n - f_mean_n;
@@ -593,7 +673,7 @@ impl Aiding {
         let speed = if derived_sigma.is_some() { sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1]) } else { speed };
         let (mut along_track, mean_f, mean_g, has_window, along_var) = match self.fix {
             // Fixes further apart than the timeout say nothing about the present acceleration.
-            Some(prev) if t - prev.t > 0.0 && t - prev.t <= self.settings.gps_timeout && w.n > 0 => {
+            Some(prev) if t - prev.t > 0.0 && t - prev.t <= reach && w.n > 0 => {
                 let n = f64::from(w.n);
                 let dt = t - prev.t;
                 let var = derived_sigma.map_or(0.0, |s| shared * s * s / (dt * dt));
@@ -656,9 +736,15 @@ impl Aiding {
     }
 
     /// Whether the accelerometer's tilt is set aside at `t` by design (`accel_when_gps` off while
-    /// GPS is fresh), rather than rejected for a disturbance.
+    /// GPS is fresh), rather than rejected for a disturbance; and through a run of rejected fixes
+    /// once the last good one is older than `gps_timeout` (for up to `gps_glitch_recover`): the
+    /// tilt then coasts on the gyro, neither levelled on the raw accelerometer in a turn while
+    /// the GPS is only wrong, not absent, nor compensated with a fix too old for it (a car's
+    /// compensation carried on from the last good fix drifted in pitch by several degrees over
+    /// a 3 s glitch).
     pub fn accel_set_aside(&self, t: f64) -> bool {
-        !self.settings.accel_when_gps && self.gps_fresh(t)
+        let glitch_gap = self.rejected_since.is_some() && self.fix.is_some_and(|f| t - f.t > self.settings.gps_timeout);
+        self.gps_fresh(t) && (!self.settings.accel_when_gps || glitch_gap)
     }
 
     fn tilt_with(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64, reference: Option<&EulerTrig>) -> Option<Tilt> {
@@ -670,7 +756,7 @@ impl Aiding {
         // Variance of the compensation from a velocity derived from positions, (m/s^2)^2.
         let mut comp_var = 0.0;
         if self.settings.accel_compensation {
-            if let Some(fix) = self.fix.filter(|x| t - x.t <= self.settings.gps_timeout && t >= x.t) {
+            if let Some(fix) = self.fix.filter(|x| t - x.t <= self.reach() && t >= x.t) {
                 let speed = fix.v_b.norm();
                 let mut along = fix.along_track;
                 if speed > 0.5 {
@@ -927,10 +1013,75 @@ mod tests {
                 derived.push(k);
             }
         }
-        // The step and the step back; the derivation starts again from each, so no velocity
-        // spans one.
-        assert_eq!(rejected, vec![5, 10]);
+        // The step and the step back, each with the fix after it: the positions after a lasting
+        // step are differenced among themselves once those before it are older than the
+        // timeout, so no velocity spans a step.
+        assert_eq!(rejected, vec![5, 6, 10, 11]);
         assert_eq!(derived, vec![2, 3, 4, 7, 8, 9, 12, 13, 14, 15]);
+    }
+
+    #[test]
+    fn a_single_position_outlier_costs_one_fix() {
+        // North at 10 m/s; one fix 30 m east. The next is differenced with the fixes before the
+        // outlier, valid at the middle of their span.
+        let s = AidingSettings { gps_velocity_from_positions: true, gps_course_is_heading: true, ..Default::default() };
+        let g = s.gravity;
+        let mut a = Aiding::new(s);
+        let c = Matrix3::identity();
+        let mut rejected = Vec::new();
+        for k in 0..10 {
+            let t = k as f64;
+            if k > 0 {
+                samples(&mut a, t - 1.0, t, &c, |_| Vector3::new(0.0, 0.0, -g));
+            }
+            let east = if k == 5 { 30.0 } else { 0.0 };
+            let m = a.on_gps(t, &offset(10.0 * t, east), &Vector3::zeros(), &c);
+            if m.rejected {
+                rejected.push(k);
+            } else if k >= 2 {
+                let course = m.course.unwrap_or_else(|| panic!("fix {k}: no course"));
+                assert!(course.yaw.min(2.0 * core::f64::consts::PI - course.yaw) < 1e-4 && (course.speed - 10.0).abs() < 1e-3, "fix {k}: {course:?}");
+                if k == 6 {
+                    // (p_6 − p_3) / 3 s: a third of √2 σ.
+                    assert!((course.velocity_sigma.unwrap() - s.gps_position_noise * 2f64.sqrt() / 3.0).abs() < 1e-12);
+                    assert!(a.gps_fresh(4.5 + s.gps_timeout) && !a.gps_fresh(4.6 + s.gps_timeout));
+                }
+            }
+        }
+        assert_eq!(rejected, vec![5]);
+    }
+
+    #[test]
+    fn a_fix_set_aside_is_undone_and_a_lasting_run_is_accepted() {
+        let g = 9.80665;
+        let mut a = Aiding::new(AidingSettings { gravity: g, ..Default::default() });
+        let f_b = Vector3::new(0.0, 0.0, -g);
+        let v = Vector3::new(10.0, 0.0, 0.0);
+        let fix = |a: &mut Aiding, t: f64, v: Vector3<f64>| {
+            for _ in 0..100 {
+                a.record(t, &f_b, &Matrix3::identity());
+            }
+            a.on_gps(t, &lla0(), &v, &Matrix3::identity())
+        };
+        fix(&mut a, 0.0, v);
+        fix(&mut a, 1.0, v);
+        let before = a;
+        assert!(!fix(&mut a, 2.0, v * 2.0).rejected);
+        assert!(a.set_aside(&before, 2.0));
+        // The next fix is measured against the one before the set-aside one.
+        let d = fix(&mut a, 3.0, v).velocity_delta.unwrap();
+        assert!((d.dt - 2.0).abs() < 1e-12 && d.nu.norm() < 1e-9, "{d:?}");
+        // Set aside from 4 s on: each fix until gps_glitch_recover has passed, then no more.
+        let recover = a.settings.gps_glitch_recover;
+        let mut kept = Vec::new();
+        for k in 4..10 {
+            let before = a;
+            fix(&mut a, k as f64, v * 2.0);
+            if !a.set_aside(&before, k as f64) {
+                kept.push(k);
+            }
+        }
+        assert_eq!(kept[0] as f64, 4.0 + recover);
     }
 
     #[test]

@@ -518,6 +518,10 @@ impl<C: EsCorrection> GpsAided for ErrorStateFilter<C> {
     fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
         self.velocity_delta_update(t, d)
     }
+    fn tilt_variance(&self) -> f64 {
+        let p = self.corr.covariance();
+        0.5 * (p[(0, 0)] + p[(1, 1)])
+    }
     fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
         // The course measures the heading of the body x axis.
         let h = heading_row(&self.c_bn.column(0).into_owned());
@@ -525,6 +529,9 @@ impl<C: EsCorrection> GpsAided for ErrorStateFilter<C> {
     }
     fn course_noise(&self) -> f64 {
         self.s.noise.course_noise
+    }
+    fn accel_meas_noise(&self) -> f64 {
+        self.s.noise.accel_meas_noise
     }
 }
 

@@ -322,11 +322,18 @@ impl<C: Correction> GpsAided for EulerFilter<C> {
     fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
         self.velocity_delta_update(t, d)
     }
+    fn tilt_variance(&self) -> f64 {
+        let p = self.corr.covariance();
+        0.5 * (p[(0, 0)] + p[(1, 1)])
+    }
     fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
         self.measure(t, 2, nu, r, dt, COURSE)
     }
     fn course_noise(&self) -> f64 {
         self.s.noise.course_noise
+    }
+    fn accel_meas_noise(&self) -> f64 {
+        self.s.noise.accel_meas_noise
     }
 }
 
