@@ -390,6 +390,12 @@ pub fn ned_displacement(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new((b[0] - a[0]) * deg * r_lat, dlon * r_lon, a[2] - b[2])
 }
 
+/// [`Aiding::fresh_at`] for a run of rejected fixes begun at `rejected_since`.
+fn fresh_within(s: &AidingSettings, rejected_since: Option<f64>, t_fix: f64, t: f64) -> bool {
+    let timeout = s.gps_timeout;
+    t - t_fix <= timeout || rejected_since.is_some_and(|r| r - t_fix <= timeout && t - r <= timeout + s.gps_glitch_recover)
+}
+
 /// What a GPS fix yields for the estimators.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct GpsMeasurements {
@@ -448,16 +454,16 @@ impl Aiding {
 
     /// Whether a GPS fix recent enough to aid at time `t` exists.
     pub fn gps_fresh(&self, t: f64) -> bool {
-        self.fix.is_some_and(|f| t >= f.t && t - f.t <= self.reach())
+        self.fix.is_some_and(|f| t >= f.t && self.fresh_at(f.t, t))
     }
 
-    /// How long an accepted fix stays fresh, s: `gps_timeout`, and through a run of rejected
-    /// fixes `gps_glitch_recover` longer, so that the next good fix is measured against the last
-    /// good one over the longer interval ([`accel_set_aside`](Self::accel_set_aside) says what
-    /// the levelling does meanwhile).
-    fn reach(&self) -> f64 {
-        let extra = if self.rejected_since.is_some() { self.settings.gps_glitch_recover } else { 0.0 };
-        self.settings.gps_timeout + extra
+    /// Whether a fix valid at `t_fix` is still fresh at `t` (s): for `gps_timeout`, and through a
+    /// run of rejected fixes that began while it was fresh, until `gps_timeout` plus
+    /// `gps_glitch_recover` after the run began, so that the next good fix is measured against
+    /// the last good one over the longer interval ([`accel_set_aside`](Self::accel_set_aside)
+    /// says what the levelling does meanwhile).
+    fn fresh_at(&self, t_fix: f64, t: f64) -> bool {
+        fresh_within(&self.settings, self.rejected_since, t_fix, t)
     }
 
     /// Sets aside the fix at `stamp` (s) that [`on_gps`](Self::on_gps) just took, the aiding
@@ -625,8 +631,7 @@ impl Aiding {
             (w.sum_f_n, w.n_f_n)
         };
         let max = self.settings.gps_max_accel_mismatch;
-        let reach = self.reach();
-        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && t - tp <= reach && n_f_n > 0) {
+        if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && self.fresh_at(tp, t) && n_f_n > 0) {
             let mut a_gps = (v_ned - vp) / (t - tp) - g_n;
             let f_mean_n = sum_f_n / f64::from(n_f_n);
             if derived_sigma.is_some() {
@@ -649,10 +654,12 @@ impl Aiding {
         // Two central differences apart share no position; across a rejected fix they share one,
         // and their difference has 3/2 the variance.
         let shared = if self.rejected_since.is_some() { 3.0 } else { 2.0 };
+        let (settings, since) = (self.settings, self.rejected_since);
+        let fresh = |t_fix: f64| fresh_within(&settings, since, t_fix, t);
         self.rejected_since = None;
         self.tail = tail;
         let velocity_delta = match self.last_vel {
-            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && t - tp <= reach && n_f_n > 0 && w.n_f_n > 0 => {
+            Some((tp, vp)) if self.settings.gps_accel_update && t > tp && fresh(tp) && n_f_n > 0 && w.n_f_n > 0 => {
                 let dt = t - tp;
                 let f_mean_n = sum_f_n / f64::from(n_f_n);
                 let mut nu = (v_ned - vp) / dt - g_n - f_mean_n;
@@ -673,7 +680,7 @@ impl Aiding {
         let speed = if derived_sigma.is_some() { sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1]) } else { speed };
         let (mut along_track, mean_f, mean_g, has_window, along_var) = match self.fix {
             // Fixes further apart than the timeout say nothing about the present acceleration.
-            Some(prev) if t - prev.t > 0.0 && t - prev.t <= reach && w.n > 0 => {
+            Some(prev) if t - prev.t > 0.0 && fresh(prev.t) && w.n > 0 => {
                 let n = f64::from(w.n);
                 let dt = t - prev.t;
                 let var = derived_sigma.map_or(0.0, |s| shared * s * s / (dt * dt));
@@ -756,7 +763,7 @@ impl Aiding {
         // Variance of the compensation from a velocity derived from positions, (m/s^2)^2.
         let mut comp_var = 0.0;
         if self.settings.accel_compensation {
-            if let Some(fix) = self.fix.filter(|x| t - x.t <= self.reach() && t >= x.t) {
+            if let Some(fix) = self.fix.filter(|x| t >= x.t && self.fresh_at(x.t, t)) {
                 let speed = fix.v_b.norm();
                 let mut along = fix.along_track;
                 if speed > 0.5 {
