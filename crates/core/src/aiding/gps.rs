@@ -7,7 +7,7 @@ use super::gate::TimeoutGate;
 use super::heading_sources::HeadingSourceSettings;
 use nalgebra::{Matrix3, Vector3};
 
-use crate::math::fmath::{atan2, cos, fabs, sin, sqrt};
+use crate::math::fmath::{cos, fabs, sin, sqrt};
 use crate::model::measurement::{gps_course, kinematic_accel, magnetic_heading_sin_cos, tilt_from_accel, tilt_from_accel_near};
 use crate::math::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
 
@@ -274,6 +274,16 @@ impl VelocityDelta {
     }
 }
 
+/// Rate of change (rad/s) of the heading `atan2(C₁₀, C₀₀)` of the body x axis of `c_bn` turning
+/// at the body rate `w`: `d(C e₁)/dt = C (w × e₁)`; 0 with the x axis (next to) vertical.
+fn heading_rate(c_bn: &Matrix3<f64>, w: &Vector3<f64>) -> f64 {
+    let (n, e) = (c_bn[(0, 0)], c_bn[(1, 0)]);
+    let dn = c_bn[(0, 1)] * w[2] - c_bn[(0, 2)] * w[1];
+    let de = c_bn[(1, 1)] * w[2] - c_bn[(1, 2)] * w[1];
+    let h2 = n * n + e * e;
+    if h2 > 1e-6 { (n * de - e * dn) / h2 } else { 0.0 }
+}
+
 /// A velocity derived from positions ([`Aiding::derive_velocity`]).
 enum Derived {
     /// Fewer than three positions since the start or the last restart.
@@ -294,7 +304,8 @@ struct Past {
     /// Running sums, since the start, of the specific force in NED and of the samples summed.
     sum_f_n: Vector3<f64>,
     n: u64,
-    /// Heading of the body x axis, rad.
+    /// Heading of the body x axis turned through by the estimate's own motion (the gyro), without
+    /// its corrections and resets, rad: what carries a late course to its stamp.
     heading: f64,
 }
 
@@ -401,6 +412,8 @@ pub struct Aiding {
     history: History,
     /// The accelerometer's sums over the latency before the last accepted fix's timestamp.
     tail: (Vector3<f64>, u64),
+    /// The heading turned through by the estimate's motion since the start (rad, wrapped).
+    motion_heading: f64,
     /// The last two fixes' times of validity and positions (the newest second), for velocities
     /// derived from positions, and how many of them there are since the last restart.
     positions: [(f64, Vector3<f64>); 2],
@@ -419,6 +432,7 @@ impl Aiding {
             rejected_since: None,
             history: History::default(),
             tail: (Vector3::zeros(), 0),
+            motion_heading: 0.0,
             positions: [(0.0, Vector3::zeros()); 2],
             n_positions: 0,
             along_gate: TimeoutGate::default(),
@@ -440,11 +454,13 @@ impl Aiding {
         (self.settings.gps_accel_update && self.has_gps()) || self.history_span() > 0.0
     }
 
-    /// Records one accelerometer sample `f` at `t` with the current estimate `c_bn`: rotated into
-    /// NED, it is added to the interval mean of the GPS acceleration measurement, and with a
-    /// latency the estimate is kept for the fixes valid before their timestamps.
+    /// Records one accelerometer sample `f` at `t` with the current estimate `c_bn`, reached by
+    /// turning at the body rate `w` (rad/s) over the `dt` s since the previous sample: rotated
+    /// into NED, the sample is added to the interval mean of the GPS acceleration measurement,
+    /// and with a latency the heading turned through is kept for the fixes valid before their
+    /// timestamps.
     #[inline]
-    pub fn record(&mut self, t: f64, f: &Vector3<f64>, c_bn: &Matrix3<f64>) {
+    pub fn record(&mut self, t: f64, f: &Vector3<f64>, c_bn: &Matrix3<f64>, w: &Vector3<f64>, dt: f64) {
         let summed = self.settings.gps_accel_update && self.has_gps();
         let f_n = summed.then(|| c_bn * f);
         if let Some(f_n) = f_n {
@@ -453,8 +469,11 @@ impl Aiding {
         }
         let span = self.history_span();
         if span > 0.0 {
-            let heading = atan2(c_bn[(1, 0)], c_bn[(0, 0)]);
-            self.history.push(t, f_n, heading, span / (HISTORY - 16) as f64);
+            // The motion alone, not the estimate's heading: a correction or a reset of the
+            // heading (a refuted magnetometer, a restart) since a fix's time of validity is no
+            // turn of the vehicle, and carried with the course it would be applied twice.
+            self.motion_heading = wrap_pi(self.motion_heading + heading_rate(c_bn, w) * dt.max(0.0));
+            self.history.push(t, f_n, self.motion_heading, span / (HISTORY - 16) as f64);
         }
     }
 
@@ -466,7 +485,7 @@ impl Aiding {
         self.settings.gps_latency + derived
     }
 
-    /// The heading change of the estimate since `t` (rad), from the history.
+    /// The heading change of the estimate by its motion since `t` (rad), from the history.
     fn heading_change_since(&self, t: f64) -> f64 {
         match (self.history.latest(), self.history.at_or_before(t)) {
             (Some(now), Some(then)) => wrap_pi(now.heading - then.heading),
@@ -735,7 +754,8 @@ impl Aiding {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::math::rotation::{dcm_from_euler, Euler};
+    use crate::math::kinematics::propagate_quat;
+    use crate::math::rotation::{dcm_from_euler, dcm_from_quat, Euler};
 
     fn lla0() -> Vector3<f64> {
         Vector3::new(47.4, 8.5, 400.0)
@@ -789,7 +809,7 @@ mod tests {
         let v0 = Vector3::new(10.0, 0.0, 0.0);
         assert!(a.on_gps(0.0, &lla0(), &v0, &truth.transpose()).velocity_delta.is_none());
         for _ in 0..100 {
-            a.record(0.0, &f_b, &est);
+            a.record(0.0, &f_b, &est, &Vector3::zeros(), 0.0);
         }
         let d = a.on_gps(1.0, &lla0(), &(v0 + a_n), &truth.transpose()).velocity_delta.unwrap();
         let expected = phi.cross(&d.f_mean_n);
@@ -818,7 +838,7 @@ mod tests {
         let still = Vector3::new(10.0, 0.0, 0.0);
         let fix = |a: &mut Aiding, t: f64, v: Vector3<f64>| {
             for _ in 0..100 {
-                a.record(t, &f_b, &Matrix3::identity());
+                a.record(t, &f_b, &Matrix3::identity(), &Vector3::zeros(), 0.01);
             }
             a.on_gps(t, &lla0(), &v, &Matrix3::identity())
         };
@@ -849,7 +869,7 @@ mod tests {
         let n = ((t1 - t0) * 100.0).round() as usize;
         for k in 1..=n {
             let t = t0 + k as f64 * 0.01;
-            a.record(t, &f_b(t), c_bn);
+            a.record(t, &f_b(t), c_bn, &Vector3::zeros(), 0.01);
         }
     }
 
@@ -942,7 +962,7 @@ mod tests {
             let mut a = Aiding::new(s);
             for k in 1..=300 {
                 let t = k as f64 * 0.01;
-                a.record(t, &Vector3::new(0.0, 0.0, -s.gravity), &dcm_from_euler(&Euler::new(0.0, 0.0, rate * t)));
+                a.record(t, &Vector3::new(0.0, 0.0, -s.gravity), &dcm_from_euler(&Euler::new(0.0, 0.0, rate * t)), &Vector3::new(0.0, 0.0, rate), 0.01);
             }
             let psi = rate * 2.5;
             a.on_gps(3.0, &lla0(), &(Vector3::new(psi.cos(), psi.sin(), 0.0) * 10.0), &Matrix3::identity()).course.unwrap().yaw
@@ -950,6 +970,33 @@ mod tests {
         // Carried to the stamp by the estimate's turn since: the heading at the stamp, 0.6 rad.
         assert!((course_at(0.5) - 0.6).abs() < 0.003, "{}", course_at(0.5));
         assert!((course_at(0.0) - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_heading_reset_since_a_late_course_is_not_carried_with_it() {
+        // Straight north; 0.2 s after the course's time of validity the estimate's heading is
+        // set 0.5 rad off (a refuted magnetometer's heading replaced, a restart): no turn.
+        let s = AidingSettings { gps_course_is_heading: true, gps_latency: 0.5, ..Default::default() };
+        let mut a = Aiding::new(s);
+        for k in 1..=300 {
+            let t = k as f64 * 0.01;
+            let yaw = if t > 2.7 { 0.5 } else { 0.0 };
+            a.record(t, &Vector3::new(0.0, 0.0, -s.gravity), &dcm_from_euler(&Euler::new(0.0, 0.0, yaw)), &Vector3::zeros(), 0.01);
+        }
+        let c = a.on_gps(3.0, &lla0(), &Vector3::new(10.0, 0.0, 0.0), &Matrix3::identity()).course.unwrap();
+        assert!(wrap_pi(c.yaw).abs() < 1e-12, "{}", c.yaw);
+    }
+
+    #[test]
+    fn the_heading_rate_is_that_of_the_body_x_axis() {
+        // Against the numerical derivative of atan2(C10, C00) along the exact rotation.
+        let w = Vector3::new(0.3, -0.2, 0.5);
+        let c0 = dcm_from_euler(&Euler::new(0.4, -0.3, 2.0));
+        let h = 1e-6;
+        let c1 = c0 * dcm_from_quat(&propagate_quat(&nalgebra::Quaternion::new(1.0, 0.0, 0.0, 0.0), &w, h));
+        let heading = |c: &Matrix3<f64>| c[(1, 0)].atan2(c[(0, 0)]);
+        let numeric = wrap_pi(heading(&c1) - heading(&c0)) / h;
+        assert!((heading_rate(&c0, &w) - numeric).abs() < 1e-5, "{} vs {numeric}", heading_rate(&c0, &w));
     }
 
     #[test]
@@ -991,7 +1038,7 @@ mod tests {
         let tilt_at = |a: &mut Aiding, t0: f64| {
             for k in 1..=100 {
                 let t = t0 + k as f64 * 0.01;
-                a.record(t, &f_b, &c);
+                a.record(t, &f_b, &c, &Vector3::zeros(), 0.01);
                 a.tilt(t, &omega, &f_b, 0.0, 0.0);
             }
         };

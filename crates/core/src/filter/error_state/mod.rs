@@ -605,7 +605,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         // Samples before the first fix would be dropped at that fix: not summed at all.
         if self.aiding.wants_record() {
-            self.aiding.record(t, accel, &self.c_bn);
+            self.aiding.record(t, accel, &self.c_bn, &w, dt);
         }
     }
 

@@ -386,7 +386,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         if self.aiding.wants_record() {
             let c_bn = self.trig().dcm();
-            self.aiding.record(t, accel, &c_bn);
+            self.aiding.record(t, accel, &c_bn, &w, dt);
         }
     }
 
