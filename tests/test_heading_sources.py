@@ -69,6 +69,19 @@ def test_after_an_imu_outage_the_course_restarts_the_heading(road_car, name: str
     assert np.count_nonzero(res.flags[after] & FLAGS["HEADING_UNINITIALISED"]) < 300
 
 
+def test_the_heading_restarted_from_the_course_holds() -> None:
+    # A tuning seed whose hard iron holds the EKF's heading 45 deg off until the course refutes
+    # it (42 s): the course restarts the heading, and with it the vertical gyro bias learned
+    # against the refuted magnetometer. The next (late, position-derived) course must not be
+    # carried over the restart as if the vehicle had turned through it, nor must that bias turn
+    # the heading away again: before, the yaw error grew back to 18 deg (4 deg on average).
+    log = simulate("car", 4, duration_s=180, impairments="road")
+    _, res = estimate(log, "ekf")
+    err = attitude_errors(res.t, res.quat, log["ref"].t, log["ref"].data, skip_s=60)
+    yaw = np.abs(err.angle("yaw"))
+    assert np.mean(yaw) < 1.5 and np.max(yaw) < 8.0, (np.mean(yaw), np.max(yaw))
+
+
 def test_gps_glitches_are_rejected_without_costing_clean_runs(road_car) -> None:
     # The road set's GPS speed glitches and position jumps: the ESKF, which trusted them, swung
     # its tilt by tens of degrees; a clean drive has no fix rejected.
@@ -139,3 +152,4 @@ def test_estimate_prints_the_online_calibration(distorted_car, tmp_path, capsys)
     out = capsys.readouterr().out
     assert re.search(r"online magnetometer calibration: stage (level|harmonic) \(in use\), \d+ course fixes, "
                      r"[\d.]+ turns, \d+ of 12 heading sectors, hard iron", out), out
+

@@ -7,14 +7,22 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 /// Index of the heading (yaw, or the vertical attitude error) in both families' states.
 pub const HEADING: usize = 2;
 
+/// Index of the gyro bias about the body z axis in both families' states.
+pub const BIAS_Z: usize = 5;
+
 /// Drops the correlations of the heading and sets its variance: after the heading was set
 /// outright it carries no relation to the other states.
 pub fn forget_heading(p: &mut Matrix6<f64>, var: f64) {
+    forget(p, HEADING, var);
+}
+
+/// Drops the correlations of state `i` and sets its variance to `var`.
+pub fn forget(p: &mut Matrix6<f64>, i: usize, var: f64) {
     for j in 0..6 {
-        p[(HEADING, j)] = 0.0;
-        p[(j, HEADING)] = 0.0;
+        p[(i, j)] = 0.0;
+        p[(j, i)] = 0.0;
     }
-    p[(HEADING, HEADING)] = var;
+    p[(i, i)] = var;
 }
 
 /// The Kalman update of covariance `p` by a three-row measurement `h` with innovation `nu` and

@@ -10,7 +10,7 @@
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
-use crate::filter::kalman::{forget_heading, vector_update};
+use crate::filter::kalman::{forget, forget_heading, vector_update, BIAS_Z};
 use crate::math::fmath::sqrt;
 use crate::math::kinematics::linearisation;
 use crate::math::rotation::Euler;
@@ -95,6 +95,10 @@ impl Correction for KalmanCorrection {
 
     fn reset_heading(&mut self, var: f64) {
         forget_heading(&mut self.p, var);
+    }
+
+    fn reset_heading_bias(&mut self, var: f64) {
+        forget(&mut self.p, BIAS_Z, var);
     }
 
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {

@@ -87,6 +87,10 @@ pub trait Correction {
     fn init(&mut self, s: &FilterSettings, p0: &Matrix6<f64>);
     /// The heading was set outright with variance `var`: forget its correlations.
     fn reset_heading(&mut self, var: f64);
+    /// The gyro bias about the body z axis is unknown again to the variance `var`: forget its
+    /// correlations. The EKF's; the MPO's gain is designed from its model, not from this
+    /// covariance, which would only widen its gates.
+    fn reset_heading_bias(&mut self, _var: f64) {}
     /// Time update over `dt` at the attitude `e` (before the step) with the bias-corrected body
     /// rate `w`; returns status flags (e.g. a failed gain computation).
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
@@ -308,7 +312,17 @@ impl<C: Correction> GpsAided for EulerFilter<C> {
         self.intervals[COURSE].tick(t)
     }
     fn set_heading_to(&mut self, yaw: f64) {
+        // A heading that was set and is set again from the course: the magnetometer that steered
+        // it is refuted. The bias about the vertical (a car's body z) was learned against that
+        // magnetometer's heading as well, by as much as its turn-dependent error asked for, and
+        // is as wrong: kept at its small variance it would turn the restarted heading away
+        // faster than the course (a few degrees per fix) pulls it back.
+        let refuted = self.life.heading_set && !self.sources.mag_usable();
         self.set_heading(yaw);
+        if refuted && self.s.noise.gyro_bias {
+            let sb = self.s.noise.init_bias_sigma;
+            self.corr.reset_heading_bias(sb * sb);
+        }
     }
     fn reset_heading_variance(&mut self, var: f64) {
         self.corr.reset_heading(var);
