@@ -153,3 +153,16 @@ def test_estimate_prints_the_online_calibration(distorted_car, tmp_path, capsys)
     assert re.search(r"online magnetometer calibration: stage (level|harmonic) \(in use\), \d+ course fixes, "
                      r"[\d.]+ turns, \d+ of 12 heading sectors, hard iron", out), out
 
+
+def test_a_road_field_too_disturbed_to_calibrate_says_why(road_car) -> None:
+    # The road's field anomalies are as strong as the horizontal field: with the headings driven,
+    # the level model stays unpublished, and the reason (its field against the scatter about the
+    # fit) is reported and printed.
+    from mpo_ahrs.cli import calibration_note
+
+    _, res = estimate(road_car, "ekf")
+    cal = res.calibration
+    assert cal["sectors"] >= 8 and cal["largest_gap_deg"] <= 90 and cal["turns"] > 2, cal
+    assert cal["stage"] == "collecting" and not cal["published"], cal
+    assert 1.0 < cal["field_to_scatter"] < cal["min_field_to_scatter"] == 3.0, cal
+    assert "not published: the field is" in calibration_note(cal)

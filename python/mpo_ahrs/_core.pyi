@@ -50,6 +50,8 @@ class CalibrationState(TypedDict):
     largest_gap_deg: float
     level_field: LevelFieldState | None
     harmonic: list[float] | None  # [A, B, C, D, E] rad
+    field_to_scatter: float | None
+    min_field_to_scatter: float
 
 class EstimatorState:
     """An estimator's whole state (``state()``), opaque; only ``set_state`` reads it."""

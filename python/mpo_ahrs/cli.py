@@ -175,6 +175,10 @@ def calibration_note(cal: dict[str, Any]) -> str | None:
         line += f", hard iron {off[0]:.1f}, {off[1]:.1f} (forward, right)"
     if cal["harmonic"] is not None:
         line += ", harmonic [" + ", ".join(f"{math.degrees(c):.2f}" for c in cal["harmonic"]) + "] deg"
+    ratio = cal["field_to_scatter"]
+    if cal["level_field"] is None and ratio is not None and ratio < cal["min_field_to_scatter"]:
+        line += (f"; not published: the field is {ratio:.1f} times the scatter of the samples about it "
+                 f"({cal['min_field_to_scatter']:g} needed), too disturbed to give a heading")
     return line
 
 

@@ -529,7 +529,9 @@ macro_rules! estimator_class {
             /// "level", "harmonic"), `published` (its heading replaces the configured one),
             /// `fixes`, `turns` (full turns of the course seen), `sectors` (of `sectors_total`
             /// 30° sectors occupied), `largest_gap_deg`, `level_field` (`field` and `offset`,
-            /// in the magnetometer's unit, or None) and `harmonic` ([A, B, C, D, E] rad or None).
+            /// in the magnetometer's unit, or None), `harmonic` ([A, B, C, D, E] rad or None) and
+            /// `field_to_scatter` (the level fit's horizontal field over the RMS scatter of the
+            /// samples about it, published from `min_field_to_scatter` on; None before a fit).
             fn calibration<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
                 calibration_dict(py, self.inner.heading_sources())
             }
@@ -568,6 +570,8 @@ fn calibration_dict<'py>(py: Python<'py>, src: &HeadingSources) -> PyResult<Boun
     };
     d.set_item("level_field", level)?;
     d.set_item("harmonic", state.and_then(|s| s.harmonic).map(|c| c.to_vec()))?;
+    d.set_item("field_to_scatter", state.and_then(|s| s.field_to_scatter))?;
+    d.set_item("min_field_to_scatter", mpo_ahrs_core::calib::online::MIN_FIELD_TO_SCATTER)?;
     Ok(d)
 }
 

@@ -310,6 +310,36 @@ mod tests {
     }
 
     #[test]
+    fn a_field_as_disturbed_as_it_is_strong_is_not_published() {
+        // Two circles with anomalies of the field's own size along the way (a deterministic
+        // scatter of up to H on each axis): every sector is driven, but each sample's heading
+        // would be tens of degrees off, so the level model stays unpublished and says why.
+        use crate::calib::online::MIN_FIELD_TO_SCATTER;
+        let b = [1.5 * H, 0.5 * H];
+        let mut src = HeadingSources::new(HeadingSourceSettings::default(), [0.0; 5], DECL);
+        for k in 0..1300 {
+            let t = k as f64 * 0.1;
+            let yaw = wrap_pi(0.1 * t);
+            let (hx, hy) = levelled(yaw, IDENTITY, b);
+            let kf = k as f64;
+            src.on_mag(t, hx + H * libm::sin(1.7 * kf), hy + H * libm::cos(2.3 * kf), yaw);
+            if k % 10 == 9 {
+                let later = wrap_pi(yaw + 0.1 * 0.05);
+                src.on_course(t + 0.05, later, later);
+            }
+        }
+        let st = src.online_state().unwrap();
+        let ratio = st.field_to_scatter.expect("a fit was made");
+        assert!(st.excitation.sectors == 12 && st.level_field.is_none(), "{st:?}");
+        assert!(ratio > 0.5 && ratio < MIN_FIELD_TO_SCATTER, "{ratio}");
+        // The same drive without the anomalies is published, its fit exact.
+        let mut clean = HeadingSources::new(HeadingSourceSettings::default(), [0.0; 5], DECL);
+        drive(&mut clean, 0.0, 130, 0.1, IDENTITY, b);
+        let st = clean.online_state().unwrap();
+        assert!(st.level_field.is_some() && st.field_to_scatter.unwrap() > 100.0, "{st:?}");
+    }
+
+    #[test]
     fn soft_iron_is_left_to_the_harmonic_stage() {
         let a = [[1.15, 0.08], [0.08, 0.9]];
         let b = [8.0, -5.0];

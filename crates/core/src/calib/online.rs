@@ -38,6 +38,12 @@ impl LevelField {
 /// Below this fraction of the learned horizontal field a corrected sample has no heading.
 const MIN_FIELD_FRACTION: f64 = 0.2;
 
+/// The level model is published only when its horizontal field is at least this many times the
+/// RMS scatter of the samples about it: a field of the size of the scatter leaves each sample's
+/// heading tens of degrees off, however well determined the fit is. Field anomalies along a road
+/// as strong as the horizontal field keep it unpublished, rightly.
+pub const MIN_FIELD_TO_SCATTER: f64 = 3.0;
+
 /// Online calibration of a vehicle's magnetometer against a reference heading (the GPS course): the level field model, then the harmonic deviation of
 /// its heading (soft iron), each published only once the headings driven determine it.
 #[derive(Clone, Copy, Debug)]
@@ -50,6 +56,7 @@ pub struct OnlineCalibration {
     fixes: u64,
     last_psi: Option<f64>,
     turned: f64,
+    field_to_scatter: Option<f64>,
 }
 
 /// How far the online calibration has come.
@@ -86,6 +93,9 @@ pub struct OnlineState {
     pub level_field: Option<LevelField>,
     /// The harmonic coefficients `[A, B, C, D, E]` (rad), once published.
     pub harmonic: Option<[f64; 5]>,
+    /// The latest level fit's horizontal field over the RMS scatter of the samples about it, once
+    /// the headings driven determine a fit: published from [`MIN_FIELD_TO_SCATTER`] on.
+    pub field_to_scatter: Option<f64>,
 }
 
 impl OnlineCalibration {
@@ -102,6 +112,7 @@ impl OnlineCalibration {
             fixes: 0,
             last_psi: None,
             turned: 0.0,
+            field_to_scatter: None,
         })
     }
 
@@ -125,7 +136,9 @@ impl OnlineCalibration {
                 let fit = LevelField { field: [x[0], x[1]], offset: [x[2], x[3]] };
                 // A field no larger than the scatter about the fit is not a field.
                 let rms = sqrt(self.level.rss.max(0.0) / self.level.weight.max(1.0));
-                if fit.field[0] * fit.field[0] + fit.field[1] * fit.field[1] > 9.0 * rms * rms {
+                let field = sqrt(fit.field[0] * fit.field[0] + fit.field[1] * fit.field[1]);
+                self.field_to_scatter = Some(if rms > 0.0 { field / rms } else { f64::INFINITY });
+                if field > MIN_FIELD_TO_SCATTER * rms {
                     self.level_fit = Some(fit);
                 }
             }
@@ -161,6 +174,7 @@ impl OnlineCalibration {
             excitation: self.excitation,
             level_field: self.level_fit,
             harmonic,
+            field_to_scatter: self.field_to_scatter,
         }
     }
 
