@@ -41,9 +41,10 @@ pub struct FilterSettings {
     pub aiding: AidingSettings,
     pub noise: NoiseSettings,
     /// A channel rejected by the gate for this long, s, is accepted again, so that a filter that
-    /// has drifted away cannot lock itself out for good. 4 s: against 2 s, as good or better on
-    /// the simulated car and flight (seeds 0-1, distorted: car EKF yaw 0.34° → 0.20°), and the
-    /// Euler filters' old 200 rejections at a 50 Hz IMU.
+    /// has drifted away cannot lock itself out for good. 4 s for every vehicle: the car's yaw on
+    /// the road impairments does not depend on it (tuning seeds 0-9, 400 s, EKF 0.356° / 0.357° /
+    /// 0.356° at 2 / 4 / 8 s, over 30 s GPS outages 0.572° / 0.568° / 0.573°, MPO 0.811° at all
+    /// three), while at 2 s the UMN Thor flight's MPO roll leaves its 2° bound (2.07° RMS).
     pub gate_timeout: f64,
     /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
     /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
