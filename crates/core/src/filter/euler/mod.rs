@@ -43,9 +43,10 @@ pub struct FilterSettings {
     pub aiding: AidingSettings,
     pub noise: NoiseSettings,
     /// A channel rejected by the gate for this long, s, is accepted again, so that a filter that
-    /// has drifted away cannot lock itself out for good. 4 s: against 2 s, as good or better on
-    /// the simulated car and flight (seeds 0-1, distorted: car EKF yaw 0.34° → 0.20°), and the
-    /// Euler filters' old 200 rejections at a 50 Hz IMU.
+    /// has drifted away cannot lock itself out for good. 4 s for every vehicle: the car's yaw on
+    /// the road impairments does not depend on it (tuning seeds 0-9, 400 s, EKF 0.356° / 0.357° /
+    /// 0.356° at 2 / 4 / 8 s, over 30 s GPS outages 0.572° / 0.568° / 0.573°, MPO 0.811° at all
+    /// three), while at 2 s the UMN Thor flight's MPO roll leaves its 2° bound (2.07° RMS).
     pub gate_timeout: f64,
     /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
     /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
@@ -89,6 +90,10 @@ pub trait Correction {
     fn init(&mut self, s: &FilterSettings, p0: &Matrix6<f64>);
     /// The heading was set outright with variance `var`: forget its correlations.
     fn reset_heading(&mut self, var: f64);
+    /// The gyro bias about the body z axis is unknown again to the variance `var`: forget its
+    /// correlations. The EKF's; the MPO's gain is designed from its model, not from this
+    /// covariance, which would only widen its gates.
+    fn reset_heading_bias(&mut self, _var: f64) {}
     /// Time update over `dt` at the attitude `e` (before the step) with the bias-corrected body
     /// rate `w`; returns status flags (e.g. a failed gain computation).
     fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
@@ -316,7 +321,17 @@ impl<C: Correction> GpsAided for EulerFilter<C> {
         self.intervals[COURSE].tick(t)
     }
     fn set_heading_to(&mut self, yaw: f64) {
+        // A heading that was set and is set again from the course: the magnetometer that steered
+        // it is refuted. The bias about the vertical (a car's body z) was learned against that
+        // magnetometer's heading as well, by as much as its turn-dependent error asked for, and
+        // is as wrong: kept at its small variance it would turn the restarted heading away
+        // faster than the course (a few degrees per fix) pulls it back.
+        let refuted = self.life.heading_set && !self.sources.mag_usable();
         self.set_heading(yaw);
+        if refuted && self.s.noise.gyro_bias {
+            let sb = self.s.noise.init_bias_sigma;
+            self.corr.reset_heading_bias(sb * sb);
+        }
     }
     fn reset_heading_variance(&mut self, var: f64) {
         self.corr.reset_heading(var);
@@ -407,7 +422,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         if self.aiding.wants_record() {
             let c_bn = self.trig().dcm();
-            self.aiding.record(t, accel, &c_bn);
+            self.aiding.record(t, accel, &c_bn, &w, dt);
         }
     }
 
