@@ -53,6 +53,8 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
     * a magnetometer the reader flags as uncalibrated (``mag_calibrated`` false) is not used;
     * the declination (degrees east in ``meta["declination_deg"]``) turns magnetic heading
       into true heading;
+    * the Earth field of the site (``meta["earth_field_ned_uT"]``, the simulator's) gives the
+      norm and dip a hard iron learned in flight must leave (``expected_field_norm``, ``_dip``);
     * a position-only receiver (``meta["gps_position_only"]``, set by the readers and the
       simulator) has its velocity derived from the positions inside the core
       (``gps_velocity_from_positions``), and a known GPS latency (``meta["gps_latency_s"]``) is
@@ -66,6 +68,10 @@ def vehicle_settings(meta: Mapping[str, Any], estimator: str = "ekf") -> dict[st
         # A reader that found the magnetometer uncalibrated (UMN Thor): heading then comes from
         # GPS, as in the onboard GPS/INS, unless the user passes a calibration.
         s["use_mag"] = False
+    if meta.get("earth_field_ned_uT") is not None:
+        # The field a learned hard iron must leave (norm and dip), where the log knows it.
+        n, e, d = (float(v) for v in meta["earth_field_ned_uT"])
+        s["expected_field_norm"], s["expected_field_dip"] = math.sqrt(n * n + e * e + d * d), math.atan2(d, math.hypot(n, e))
     if meta.get("gps_position_only"):
         s["gps_velocity_from_positions"] = True
     if float(meta.get("gps_latency_s") or 0.0) > 0.0:

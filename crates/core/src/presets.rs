@@ -60,6 +60,13 @@ pub struct Behaviour {
     /// within the crab angle refined by the GPS acceleration in turns (an aircraft). Where false,
     /// a log without a magnetometer leaves the yaw relative (`HEADING_UNINITIALISED`).
     pub heading_without_mag: bool,
+    /// Its magnetometer's hard iron is learned from its turns, without a heading reference
+    /// ([`crate::calib::hard_iron`]): a magnetometer mounted in a vehicle (an airframe, a
+    /// multicopter's frame and motors) whose course is not its heading, so that the course-based
+    /// calibration has nothing to learn against. Not a car (its course calibrates it), nor a
+    /// hand-held device, whose magnetometer the device calibrates itself and whose field indoors
+    /// changes with the place, not with its turns.
+    pub learns_hard_iron: bool,
     /// The estimator recommended for it.
     pub recommended: &'static str,
 }
@@ -112,12 +119,13 @@ impl Vehicle {
             turns_on_spot: false,
             points_up: false,
             heading_without_mag: false,
+            learns_hard_iron: false,
             recommended: "eskf",
         };
         match self {
             Vehicle::Car => Behaviour { course_is_heading: true, side_slip: false, heading_without_mag: true, recommended: "ekf", ..b },
-            Vehicle::Aircraft => Behaviour { heading_without_mag: true, recommended: "ekf", ..b },
-            Vehicle::Multicopter => Behaviour { hovers: true, turns_on_spot: true, ..b },
+            Vehicle::Aircraft => Behaviour { heading_without_mag: true, learns_hard_iron: true, recommended: "ekf", ..b },
+            Vehicle::Multicopter => Behaviour { hovers: true, turns_on_spot: true, learns_hard_iron: true, ..b },
             Vehicle::Handheld | Vehicle::Unknown => Behaviour { hovers: true, turns_on_spot: true, points_up: true, ..b },
         }
     }
@@ -131,7 +139,13 @@ impl Vehicle {
     /// change).
     pub fn aiding(self, base: AidingSettings) -> AidingSettings {
         let b = self.behaviour();
+        let mut sources = base.heading_sources;
+        sources.online_hard_iron = b.learns_hard_iron;
+        // Where GPS gives a heading meanwhile, an unknown hard iron (up to twice the horizontal
+        // field) would only pull it away.
+        sources.mag_wait_for_hard_iron = b.learns_hard_iron && b.heading_without_mag;
         AidingSettings {
+            heading_sources: sources,
             gps_course_is_heading: b.course_is_heading,
             body_velocity: if b.side_slip { BodyVelocity::FromGps } else { BodyVelocity::Forward },
             accel_when_gps: !matches!(self, Vehicle::Aircraft | Vehicle::Multicopter),

@@ -343,7 +343,8 @@ settings_table!(
 
 settings_table!(
     HEADING_SOURCE_NAMES, set_heading_sources, heading_sources_to_dict, HeadingSourceSettings,
-    [mag_course_check, mag_course_tau, mag_course_max_rms, mag_course_trust_rms, mag_course_min_fixes, online_harmonic],
+    [mag_course_check, mag_course_tau, mag_course_max_rms, mag_course_trust_rms, mag_course_min_fixes, online_harmonic,
+     online_hard_iron, mag_wait_for_hard_iron, expected_field_norm, expected_field_dip],
     |_s: &mut HeadingSourceSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
     |_d: &Bound<'_, PyDict>, _s: &HeadingSourceSettings| Ok(())
 );
@@ -529,7 +530,11 @@ macro_rules! estimator_class {
             /// "level", "harmonic"), `published` (its heading replaces the configured one),
             /// `fixes`, `turns` (full turns of the course seen), `sectors` (of `sectors_total`
             /// 30° sectors occupied), `largest_gap_deg`, `level_field` (`field` and `offset`,
-            /// in the magnetometer's unit, or None) and `harmonic` ([A, B, C, D, E] rad or None).
+            /// in the magnetometer's unit, or None), `harmonic` ([A, B, C, D, E] rad or None) and
+            /// `hard_iron` (the turn-based hard-iron fit, None when off: `stage` "collecting" or
+            /// "published", `samples`, `turns`, `sectors`, `largest_gap_deg`, `relative_sigma`,
+            /// and once published `offset`, `sigma` (body, magnetometer's unit), `norm`,
+            /// `vertical`, `rms`).
             fn calibration<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
                 calibration_dict(py, self.inner.heading_sources())
             }
@@ -568,7 +573,28 @@ fn calibration_dict<'py>(py: Python<'py>, src: &HeadingSources) -> PyResult<Boun
     };
     d.set_item("level_field", level)?;
     d.set_item("harmonic", state.and_then(|s| s.harmonic).map(|c| c.to_vec()))?;
+    d.set_item("hard_iron", hard_iron_dict(py, src)?)?;
     Ok(d)
+}
+
+/// The hard-iron fit's state as a dict, None when it is off.
+fn hard_iron_dict<'py>(py: Python<'py>, src: &HeadingSources) -> PyResult<Option<Bound<'py, PyDict>>> {
+    let Some(st) = src.hard_iron_state() else { return Ok(None) };
+    let d = PyDict::new(py);
+    d.set_item("stage", st.stage.name())?;
+    d.set_item("samples", st.samples)?;
+    d.set_item("turns", st.turns)?;
+    d.set_item("sectors", st.excitation.sectors)?;
+    d.set_item("largest_gap_deg", st.excitation.largest_gap_deg)?;
+    d.set_item("relative_sigma", st.relative_sigma)?;
+    if let Some(f) = st.fit {
+        d.set_item("offset", f.offset.to_vec())?;
+        d.set_item("sigma", f.sigma.to_vec())?;
+        d.set_item("norm", f.norm)?;
+        d.set_item("vertical", f.vertical)?;
+        d.set_item("rms", f.rms)?;
+    }
+    Ok(Some(d))
 }
 
 fn no_stats<'py, T>(py: Python<'py>, _e: &T) -> PyResult<Bound<'py, PyDict>> {

@@ -10,6 +10,9 @@
 //! Everything here is per sample, without allocation; the time constants are in seconds, so the
 //! judgement does not depend on the sensors' rates.
 
+use nalgebra::Vector3;
+
+use crate::calib::hard_iron::{ExpectedField, HardIronFit, HardIronState, OnlineHardIron};
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
 use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
 use crate::math::fmath::{atan2, exp, sqrt};
@@ -32,6 +35,17 @@ pub struct HeadingSourceSettings {
     /// Learn the magnetometer's calibration online against the GPS course: the level field model
     /// (horizontal hard iron and the field's direction), then the harmonic deviation of its heading.
     pub online_harmonic: bool,
+    /// Learn the magnetometer's hard iron from the turns, without a heading reference
+    /// ([`OnlineHardIron`]), and correct the field by it once published: for a vehicle whose
+    /// course is not its heading, where the course-based calibration has nothing to learn against.
+    pub online_hard_iron: bool,
+    /// With `online_hard_iron`: leave the magnetometer out of the heading until the hard iron is
+    /// published (a vehicle whose heading comes from GPS meanwhile, an aircraft's track).
+    pub mag_wait_for_hard_iron: bool,
+    /// The world model's field norm in the magnetometer's unit (0: unknown) and dip (rad, down
+    /// positive), against which a learned hard iron must leave a plausible field.
+    pub expected_field_norm: f64,
+    pub expected_field_dip: f64,
 }
 
 impl Default for HeadingSourceSettings {
@@ -44,6 +58,10 @@ impl Default for HeadingSourceSettings {
             mag_course_trust_rms: 8.0 * deg,
             mag_course_min_fixes: 10,
             online_harmonic: true,
+            online_hard_iron: false,
+            mag_wait_for_hard_iron: false,
+            expected_field_norm: 0.0,
+            expected_field_dip: 0.0,
         }
     }
 }
@@ -57,8 +75,11 @@ impl HeadingSourceSettings {
                 (self.mag_course_max_rms, "mag_course_max_rms must be positive (rad)"),
                 (self.mag_course_trust_rms, "mag_course_trust_rms must be positive (rad)"),
             ],
-            &[],
+            &[(self.expected_field_norm, "expected_field_norm must be non-negative (0: unknown)")],
         )?;
+        if !(self.expected_field_dip.abs() <= core::f64::consts::FRAC_PI_2) {
+            return Err("expected_field_dip must be within ±π/2 (rad)");
+        }
         if self.mag_course_trust_rms > self.mag_course_max_rms {
             return Err("mag_course_trust_rms must not exceed mag_course_max_rms (rad)");
         }
@@ -96,6 +117,7 @@ pub struct HeadingSources {
     configured: [f64; 5],
     declination: f64,
     online: Option<OnlineCalibration>,
+    hard_iron: Option<OnlineHardIron>,
     last_mag: Option<MagSample>,
     last_fix_t: f64,
     mean_sq: f64,
@@ -119,6 +141,9 @@ impl HeadingSources {
             configured,
             declination,
             online: if s.online_harmonic { OnlineCalibration::new() } else { None },
+            hard_iron: s.online_hard_iron.then(|| {
+                OnlineHardIron::new((s.expected_field_norm > 0.0).then_some(ExpectedField { norm: s.expected_field_norm, dip: s.expected_field_dip }))
+            }),
             last_mag: None,
             last_fix_t: f64::NAN,
             mean_sq: 0.0,
@@ -137,9 +162,43 @@ impl HeadingSources {
         self.trust
     }
 
-    /// Whether the magnetometer may be used for heading now.
+    /// Whether the magnetometer may be used for heading now: not refuted by the course, and not
+    /// waiting for its hard iron (`mag_wait_for_hard_iron`).
     pub fn mag_usable(&self) -> bool {
-        self.trust != MagTrust::Distrusted
+        self.trust != MagTrust::Distrusted && !self.waiting_for_hard_iron()
+    }
+
+    fn waiting_for_hard_iron(&self) -> bool {
+        self.s.mag_wait_for_hard_iron && self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none())
+    }
+
+    /// Takes a raw field sample `mag` (body) at `t` into the hard-iron fit, with the down
+    /// direction `down` (unit, body) and the filter's heading `yaw` (rad), and returns it
+    /// corrected by the published hard iron, with whether one has just been published for the
+    /// first time (the filter should then restart its heading from the corrected field).
+    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, yaw: f64) -> (Vector3<f64>, bool) {
+        match self.hard_iron.as_mut() {
+            Some(h) => {
+                let published = h.update(t, mag, down, yaw);
+                (h.correct(mag), published)
+            }
+            None => (*mag, false),
+        }
+    }
+
+    /// `mag` corrected by the published hard iron, without taking it into the fit.
+    pub fn corrected(&self, mag: &Vector3<f64>) -> Vector3<f64> {
+        self.hard_iron.as_ref().map_or(*mag, |h| h.correct(mag))
+    }
+
+    /// The published hard iron.
+    pub fn hard_iron(&self) -> Option<HardIronFit> {
+        self.hard_iron.as_ref().and_then(|h| h.fit())
+    }
+
+    /// What the hard-iron fit has seen and learned, `None` when it is off.
+    pub fn hard_iron_state(&self) -> Option<HardIronState> {
+        self.hard_iron.as_ref().map(|h| h.state())
     }
 
     /// The learned level field model, once published.

@@ -93,6 +93,29 @@ impl<const P: usize> SqrtInfo<P> {
         x.iter().all(|v| v.is_finite()).then_some(x)
     }
 
+    /// The diagonal of `(RᵀR)⁻¹` (the parameters' variances per unit residual variance): the
+    /// squared row norms of `R⁻¹`; `None` if singular.
+    pub(super) fn inverse_diag(&self) -> Option<SVector<f64, P>> {
+        let dmax = (0..P).map(|j| fabs(self.r[(j, j)])).fold(0.0, f64::max);
+        if (0..P).any(|j| !(fabs(self.r[(j, j)]) > 1e-13 * dmax)) {
+            return None;
+        }
+        // Column j of R⁻¹ by back substitution of the unit vector e_j.
+        let mut out = SVector::<f64, P>::zeros();
+        for j in 0..P {
+            let mut x = SVector::<f64, P>::zeros();
+            for i in (0..=j).rev() {
+                let mut acc = if i == j { 1.0 } else { 0.0 };
+                for k in i + 1..=j {
+                    acc -= self.r[(i, k)] * x[k];
+                }
+                x[i] = acc / self.r[(i, i)];
+                out[i] += x[i] * x[i];
+            }
+        }
+        out.iter().all(|v| v.is_finite()).then_some(out)
+    }
+
     /// Condition number of the regression matrix with its columns scaled to unit norm (∞ if a
     /// column is zero or the columns are dependent). Column scaling removes the arbitrary units of
     /// the regressors, so the figure measures only how well the data separate them.

@@ -193,6 +193,7 @@ impl std::error::Error for CalError {}
 mod lsq;
 pub mod harmonic;
 pub mod online;
+pub mod hard_iron;
 #[cfg(feature = "alloc")]
 pub mod ellipsoid;
 #[cfg(feature = "alloc")]

@@ -330,7 +330,8 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         self.corr.init(&self.s, &p0);
         self.t = t;
         self.life.initialised = true;
-        if let Some(m) = self.life.pending_mag.take() {
+        if let Some(m) = self.life.pending_mag.take().filter(|_| self.sources.mag_usable()) {
+            let m = self.sources.corrected(&m);
             let m_n = self.c_bn * m;
             if has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
                 let nu = self.mag_heading_innovation(&m, &m_n);
@@ -617,6 +618,12 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             return;
         }
         let dt = self.mag_interval.tick(t);
+        let (mag, published) = self.sources.correct_mag(t, mag, &self.c_bn.row(2).transpose(), heading_of(&self.c_bn));
+        let mag = &mag;
+        if published {
+            // The monitor's reference was the uncorrected field.
+            self.mag_monitor = MagMonitor::default();
+        }
         let m_n = self.c_bn * mag;
         if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
             self.flags |= flags::MAG_DISTURBED;
@@ -636,7 +643,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             Some(learned) => wrap_pi(learned - yaw),
             None => self.mag_heading_innovation(mag, &m_n),
         };
-        if !self.life.heading_set {
+        if !self.life.heading_set || published {
+            // A first heading, or the first from a field without its hard iron: set outright.
             self.set_heading(nu);
             return;
         }

@@ -199,7 +199,8 @@ impl<C: Correction> EulerFilter<C> {
         self.corr.init(&self.s, &p0);
         self.t = t;
         self.life.initialised = true;
-        if let Some(m) = self.life.pending_mag.take() {
+        if let Some(m) = self.life.pending_mag.take().filter(|_| self.sources.mag_usable()) {
+            let m = self.sources.corrected(&m);
             let (hx, hy) = horizontal_field(&m, roll, pitch);
             if has_heading(hx, hy, m.norm_squared()) {
                 self.set_heading(self.aiding.heading(&m, roll, pitch));
@@ -399,6 +400,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         let dt_mag = self.intervals[HEADING].tick(t);
         let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
+        let down = Vector3::new(-pitch.sin, roll.sin * pitch.cos, roll.cos * pitch.cos);
+        let (mag, published) = self.sources.correct_mag(t, mag, &down, self.x[2]);
+        let mag = &mag;
+        if published {
+            // The field gate's reference was the uncorrected field.
+            self.mag_monitor = MagMonitor::default();
+        }
         let (hx, hy) = horizontal_field_sin_cos(mag, roll, pitch);
         if !has_heading(hx, hy, mag.norm_squared()) {
             self.flags |= MagVerdict::Disturbed.flags().0;
@@ -420,7 +428,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         } else {
             MagVerdict::Accepted
         };
-        if !self.life.heading_set {
+        if !self.life.heading_set || published {
+            // A first heading, or the first from a field without its hard iron: set outright.
             self.set_heading(yaw);
             return;
         }

@@ -1,0 +1,335 @@
+//! Online estimate of a magnetometer's hard iron that needs no heading reference: as the vehicle
+//! turns, the raw field `m` (body) lies on a sphere centred on the hard iron `b`,
+//! `|m − b|² = B²`, and its component along the down direction `d` (body, from the filter's
+//! tilt) is the field's vertical part, `dᵀ(m − b) = V`. Both are linear in `θ = (b, c, V)` with
+//! `c = B² − |b|²`:
+//!
+//! * sphere: `2 mᵀb + c = |m|²`, scaled by `1 / (2|m|)` so that its residual is the radial
+//!   error of the field in the magnetometer's unit;
+//! * vertical: `dᵀb + V = dᵀm`.
+//!
+//! The sphere is only the start: a soft iron (the sensor's scale and cross-axis errors) turns it
+//! into an ellipsoid, and the vertical field's share of it, which varies with the heading by a
+//! few percent of the field, biases the sphere's centre by several µT (a tenth of the horizontal
+//! field). Once the sphere has a solution, a second fit takes over: the component of `m − b`
+//! along the levelled horizontal direction `g` of the corrected field (body) is the horizontal
+//! field `H`, whatever the heading, `gᵀb + H = gᵀm`, beside the vertical row `dᵀb + V = dᵀm`:
+//! the Gauss-Newton rows of the circle the levelled field traces, linearised at the latest
+//! estimate (`g` is taken with it), so that the vertical field does not enter the horizontal
+//! rows. Its horizontal hard iron is the centre of the levelled circle, the one the heading
+//! needs (with the soft iron's coupling of the vertical field included).
+//!
+//! Level turns determine the horizontal hard iron (the levelled field traces a circle round it);
+//! the vertical one and `V` only separate as the vehicle banks and pitches, where the vertical
+//! hard iron also starts to bend the levelled field, so a weak prior holds it at zero (and `V` at
+//! the world model's, when known) until the attitudes seen determine them. Square-root
+//! information form with exponential forgetting in time ([`SqrtInfo`]), fed at most every
+//! [`FEED_INTERVAL`] s so the result does not depend on the magnetometer's rate; per sample,
+//! without allocation. Published only once the headings turned through cover the circle and the
+//! horizontal hard iron is determined.
+
+use nalgebra::{SVector, Vector3};
+
+use super::harmonic::{sector_of, Excitation, N_SECTORS};
+use super::lsq::SqrtInfo;
+use crate::math::fmath::{exp, fabs, sin, sqrt};
+use crate::math::rotation::wrap_pi;
+
+/// Samples are taken into the fit at most this often, s.
+pub const FEED_INTERVAL: f64 = 0.1;
+/// Time constant of the exponential forgetting, s: long against a circuit of turns, short enough
+/// to follow a hard iron that changes (a load switched on for minutes).
+pub const FORGET_TAU: f64 = 300.0;
+/// The fit is solved (and published) at most this often, s.
+const SOLVE_INTERVAL: f64 = 1.0;
+/// A heading sector counts as occupied with this forgotten weight of samples (1 s of samples).
+const MIN_SECTOR_WEIGHT: f64 = 1.0 / FEED_INTERVAL;
+/// Occupied sectors (of 12) and largest empty arc (deg) before a fit is published.
+const MIN_SECTORS: usize = 10;
+const MAX_GAP_DEG: f64 = 60.0;
+/// Prior standard deviation of the vertical hard iron, as a fraction of the mean raw field norm.
+const PRIOR_VERTICAL_IRON: f64 = 0.5;
+/// Prior standard deviation of the vertical field about the world model's, as a fraction of its norm.
+const PRIOR_VERTICAL_FIELD: f64 = 0.1;
+/// Largest one-sigma of the horizontal hard iron, as a fraction of the fitted horizontal field.
+const MAX_SIGMA_FRACTION: f64 = 0.02;
+/// Largest RMS radial residual, as a fraction of the fitted field.
+const MAX_RMS_FRACTION: f64 = 0.15;
+/// Largest relative difference of the fitted field's norm from the world model's, when known.
+const MAX_NORM_MISMATCH: f64 = 0.25;
+
+/// The published hard iron and the field it leaves, in the magnetometer's unit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HardIronFit {
+    /// The hard iron, body frame.
+    pub offset: [f64; 3],
+    /// Its one-sigma, body frame.
+    pub sigma: [f64; 3],
+    /// Norm of the field without it.
+    pub norm: f64,
+    /// Vertical (down) part of that field.
+    pub vertical: f64,
+    /// RMS residual of the fit (radial and vertical).
+    pub rms: f64,
+}
+
+/// How far the hard-iron fit has come.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HardIronStage {
+    /// Collecting turns: no hard iron published yet.
+    Collecting,
+    /// A hard iron is published and corrects the magnetometer.
+    Published,
+}
+
+impl HardIronStage {
+    pub fn name(self) -> &'static str {
+        match self {
+            HardIronStage::Collecting => "collecting",
+            HardIronStage::Published => "published",
+        }
+    }
+}
+
+/// What the hard-iron fit has seen and learned.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HardIronState {
+    pub stage: HardIronStage,
+    /// Samples taken into the fit.
+    pub samples: u64,
+    /// Headings turned through, in full turns.
+    pub turns: f64,
+    /// Heading sectors occupied (with forgetting) and the largest empty arc; its `cond` is not
+    /// used (the information of level turns is rank deficient by design, see the module docs).
+    pub excitation: Excitation,
+    /// The horizontal hard iron's largest one-sigma over the fitted horizontal field at the last
+    /// solution (∞ before one).
+    pub relative_sigma: f64,
+    pub fit: Option<HardIronFit>,
+}
+
+/// The world model's field, where known: norm (magnetometer's unit) and dip (rad, down positive).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExpectedField {
+    pub norm: f64,
+    pub dip: f64,
+}
+
+/// One recursive fit of `θ` (five parameters) and the headings its data cover.
+#[derive(Clone, Copy, Debug)]
+struct Fit5 {
+    info: SqrtInfo<5>,
+    sectors: [f64; N_SECTORS],
+    /// Forgotten sum of raw field norms (one per sample).
+    norm_sum: f64,
+    samples: f64,
+}
+
+/// Which parameterisation a [`Fit5`] holds: `(b, c, V)` of the sphere or `(b, H, V)` of the
+/// field components.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Model {
+    Sphere,
+    Components,
+}
+
+/// A solution with what decides its publication.
+struct Solution {
+    fit: HardIronFit,
+    excitation: Excitation,
+    relative_sigma: f64,
+    publishable: bool,
+}
+
+impl Fit5 {
+    fn new() -> Self {
+        Self { info: SqrtInfo::new(), sectors: [0.0; N_SECTORS], norm_sum: 0.0, samples: 0.0 }
+    }
+
+    fn forget(&mut self, lambda: f64) {
+        self.info.forget(lambda);
+        self.norm_sum *= lambda;
+        self.samples *= lambda;
+        self.sectors.iter_mut().for_each(|w| *w *= lambda);
+    }
+
+    fn add(&mut self, rows: [(SVector<f64, 5>, f64); 2], norm: f64, yaw: f64) {
+        for (h, y) in rows {
+            self.info.add(&h, y);
+        }
+        self.norm_sum += norm;
+        self.samples += 1.0;
+        self.sectors[sector_of(yaw)] += 1.0;
+    }
+
+    /// The solution with the priors (module docs), `None` if there is none or it leaves no field.
+    fn solve(&self, model: Model, expected: Option<ExpectedField>) -> Option<Solution> {
+        if !(self.samples > 0.0) {
+            return None;
+        }
+        let rms = sqrt(self.info.rss.max(0.0) / self.info.weight);
+        let mean_norm = self.norm_sum / self.samples;
+        let mut a = self.info;
+        a.add(&SVector::from([0.0, 0.0, 1.0 / (PRIOR_VERTICAL_IRON * mean_norm), 0.0, 0.0]), 0.0);
+        if let Some(e) = expected {
+            let w = 1.0 / (PRIOR_VERTICAL_FIELD * e.norm);
+            a.add(&SVector::from([0.0, 0.0, 0.0, 0.0, w]), w * e.norm * sin(e.dip));
+        }
+        let (x, var) = (a.solve(0.0)?, a.inverse_diag()?);
+        let b = Vector3::new(x[0], x[1], x[2]);
+        let (norm, horizontal) = match model {
+            Model::Sphere => {
+                let b2 = x[3] + b.norm_squared();
+                let h2 = b2 - x[4] * x[4];
+                if !(b2 > 0.0 && h2 > 0.0) {
+                    return None;
+                }
+                (sqrt(b2), sqrt(h2))
+            }
+            Model::Components => {
+                if !(x[3] > 0.0) {
+                    return None;
+                }
+                (sqrt(x[3] * x[3] + x[4] * x[4]), x[3])
+            }
+        };
+        // The residual scale is at least the field's resolution, so a noiseless record still
+        // has a finite sigma to judge by.
+        let scale = rms.max(1e-6 * norm);
+        let sigma = [sqrt(var[0]) * scale, sqrt(var[1]) * scale, sqrt(var[2]) * scale];
+        let relative_sigma = sigma[0].max(sigma[1]) / horizontal;
+        let excitation = Excitation::from_parts(&self.sectors, MIN_SECTOR_WEIGHT, f64::INFINITY);
+        let covered = excitation.sectors >= MIN_SECTORS && excitation.largest_gap_deg <= MAX_GAP_DEG;
+        let determined = relative_sigma <= MAX_SIGMA_FRACTION && rms <= MAX_RMS_FRACTION * norm;
+        let plausible = expected.map_or(true, |e| fabs(norm / e.norm - 1.0) <= MAX_NORM_MISMATCH);
+        Some(Solution {
+            fit: HardIronFit { offset: [b[0], b[1], b[2]], sigma, norm, vertical: x[4], rms },
+            excitation,
+            relative_sigma,
+            publishable: covered && determined && plausible,
+        })
+    }
+}
+
+/// The online hard-iron fit (module docs).
+#[derive(Clone, Copy, Debug)]
+pub struct OnlineHardIron {
+    expected: Option<ExpectedField>,
+    sphere: Fit5,
+    components: Fit5,
+    /// The hard iron the component rows are linearised at: the latest solution, once there is one.
+    linearised_at: Option<Vector3<f64>>,
+    last_feed: f64,
+    last_solve: f64,
+    last_yaw: Option<f64>,
+    turned: f64,
+    samples: u64,
+    excitation: Excitation,
+    relative_sigma: f64,
+    fit: Option<HardIronFit>,
+}
+
+impl OnlineHardIron {
+    pub fn new(expected: Option<ExpectedField>) -> Self {
+        Self {
+            expected: expected.filter(|e| e.norm > 0.0 && e.norm.is_finite() && e.dip.is_finite()),
+            sphere: Fit5::new(),
+            components: Fit5::new(),
+            linearised_at: None,
+            last_feed: f64::NEG_INFINITY,
+            last_solve: f64::NEG_INFINITY,
+            last_yaw: None,
+            turned: 0.0,
+            samples: 0,
+            excitation: Excitation::from_parts(&[0.0; N_SECTORS], MIN_SECTOR_WEIGHT, f64::INFINITY),
+            relative_sigma: f64::INFINITY,
+            fit: None,
+        }
+    }
+
+    /// One raw field sample `m` at `t` (s) with the down direction `down` (unit, body) and the
+    /// filter's heading `yaw` (rad; only its changes count, for the heading coverage). Returns
+    /// true when a hard iron has just been published for the first time.
+    pub fn update(&mut self, t: f64, m: &Vector3<f64>, down: &Vector3<f64>, yaw: f64) -> bool {
+        if t - self.last_feed < FEED_INTERVAL || !m.iter().chain(down.iter()).all(|v| v.is_finite()) {
+            return false;
+        }
+        let norm = m.norm();
+        if !(norm > 0.0) {
+            return false;
+        }
+        let dt = if self.last_feed.is_finite() { t - self.last_feed } else { 0.0 };
+        self.last_feed = t;
+        let lambda = exp(-dt / FORGET_TAU);
+        self.sphere.forget(lambda);
+        self.components.forget(lambda);
+        let u = m / norm;
+        let vertical = (SVector::from([down[0], down[1], down[2], 0.0, 1.0]), down.dot(m));
+        self.sphere.add([(SVector::from([u[0], u[1], u[2], 0.5 / norm, 0.0]), 0.5 * norm), vertical], norm, yaw);
+        if let Some(b) = self.linearised_at {
+            // The levelled horizontal direction of the corrected field, in body axes.
+            let r = m - b;
+            let h = r - down * down.dot(&r);
+            let hn = h.norm();
+            if hn > 0.0 {
+                let g = h / hn;
+                self.components.add([(SVector::from([g[0], g[1], g[2], 1.0, 0.0]), g.dot(m)), vertical], norm, yaw);
+            }
+        }
+        self.turned += self.last_yaw.map_or(0.0, |last| fabs(wrap_pi(yaw - last)));
+        self.last_yaw = Some(yaw);
+        self.samples += 1;
+        if t - self.last_solve < SOLVE_INTERVAL {
+            return false;
+        }
+        self.last_solve = t;
+        let first = self.fit.is_none();
+        self.solve();
+        first && self.fit.is_some()
+    }
+
+    /// Solves both fits and publishes the better determined one: the component fit once its
+    /// own data pass, the sphere until then.
+    fn solve(&mut self) {
+        let sphere = self.sphere.solve(Model::Sphere, self.expected);
+        let components = self.components.solve(Model::Components, self.expected);
+        let best = match (components, sphere) {
+            (Some(c), _) if c.publishable => Some(c),
+            (_, Some(s)) if s.publishable => Some(s),
+            (c, s) => c.or(s),
+        };
+        let Some(best) = best else { return };
+        self.excitation = best.excitation;
+        self.relative_sigma = best.relative_sigma;
+        if best.publishable {
+            // Linearised only at a solution the turns determine: rows taken at a poor one
+            // would stay in the fit for its forgetting time.
+            self.linearised_at = Some(Vector3::from(best.fit.offset));
+            self.fit = Some(best.fit);
+        }
+    }
+
+    /// The published fit.
+    pub fn fit(&self) -> Option<HardIronFit> {
+        self.fit
+    }
+
+    /// `m` without the published hard iron (as it is before one is published).
+    pub fn correct(&self, m: &Vector3<f64>) -> Vector3<f64> {
+        match self.fit {
+            Some(f) => m - Vector3::from(f.offset),
+            None => *m,
+        }
+    }
+
+    pub fn state(&self) -> HardIronState {
+        HardIronState {
+            stage: if self.fit.is_some() { HardIronStage::Published } else { HardIronStage::Collecting },
+            samples: self.samples,
+            turns: self.turned / (2.0 * core::f64::consts::PI),
+            excitation: self.excitation,
+            relative_sigma: self.relative_sigma,
+            fit: self.fit,
+        }
+    }
+}
