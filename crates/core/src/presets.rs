@@ -71,6 +71,16 @@ pub struct Behaviour {
     pub recommended: &'static str,
 }
 
+/// The ESKF's `hard_iron_error_tau` (s) on a vehicle that learns its hard iron in flight: what
+/// the learned correction leaves (a switched electrical load, soft iron, anomalies near the
+/// ground) is weighted as an error correlated over this time, so that the GPS acceleration of
+/// the turns keeps the heading where the field is off. Simulated flight with the road
+/// impairments, seeds 0-4, yaw mean abs error after 120 s: ESKF 3.6° at 0 (the full weight),
+/// 2.6° at 30 s, 2.7° at 300 s. The Euler filters and the ESMPO keep the full weight, their
+/// heading without a magnetometer being the weaker one (MPO 6.2° at 0, 13° at 30 s; ESMPO 5.1°
+/// and 5.9°).
+pub const ESKF_HARD_IRON_ERROR_TAU: f64 = 30.0;
+
 /// ESKF and ESMPO settings of hand-held motion (and of an unknown vehicle), chosen by
 /// leave-one-trial-out cross-validation on 22 hand-held recordings (every fold chose them).
 pub mod handheld {
@@ -163,6 +173,9 @@ impl Vehicle {
     /// `base`.
     pub fn error_state(self, base: EsSettings) -> EsSettings {
         let mut s = EsSettings { aiding: self.aiding(base.aiding), ..base };
+        if self.behaviour().learns_hard_iron {
+            s.aiding.heading_sources.hard_iron_error_tau = ESKF_HARD_IRON_ERROR_TAU;
+        }
         if matches!(self, Vehicle::Handheld | Vehicle::Unknown) {
             s.aiding.accel_soft = handheld::ACCEL_SOFT;
             s.noise.gyro_noise = handheld::GYRO_NOISE;
@@ -207,9 +220,13 @@ mod design_presets {
             s
         }
 
-        /// The ESMPO's settings of this vehicle on top of `base`.
+        /// The ESMPO's settings of this vehicle on top of `base`: the error-state settings,
+        /// except that it keeps the learned hard iron's magnetometer at its full weight (see
+        /// [`ESKF_HARD_IRON_ERROR_TAU`](super::ESKF_HARD_IRON_ERROR_TAU)).
         pub fn esmpo(self, base: EsmpoSettings) -> EsmpoSettings {
-            EsmpoSettings { filter: self.error_state(base.filter), ..base }
+            let mut s = EsmpoSettings { filter: self.error_state(base.filter), ..base };
+            s.filter.aiding.heading_sources.hard_iron_error_tau = base.filter.aiding.heading_sources.hard_iron_error_tau;
+            s
         }
     }
 }

@@ -344,7 +344,7 @@ settings_table!(
 settings_table!(
     HEADING_SOURCE_NAMES, set_heading_sources, heading_sources_to_dict, HeadingSourceSettings,
     [mag_course_check, mag_course_tau, mag_course_max_rms, mag_course_trust_rms, mag_course_min_fixes, online_harmonic,
-     online_hard_iron, mag_wait_for_hard_iron, expected_field_norm, expected_field_dip],
+     online_hard_iron, mag_wait_for_hard_iron, expected_field_norm, expected_field_dip, hard_iron_error_tau],
     |_s: &mut HeadingSourceSettings, _k: &str, _v: &Bound<'_, PyAny>| Ok(false),
     |_d: &Bound<'_, PyDict>, _s: &HeadingSourceSettings| Ok(())
 );

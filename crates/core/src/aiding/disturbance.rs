@@ -218,6 +218,16 @@ impl MagVerdict {
 }
 
 impl MagMonitor {
+    /// Sets the reference to the field of norm `norm` and dip `dip` (rad), known from elsewhere
+    /// (the field a learned hard-iron correction leaves), in place of the one learned so far.
+    pub fn set_reference(&mut self, norm: f64, dip: f64) {
+        if self.reference.is_none() {
+            self.undisturbed_since = f64::NEG_INFINITY;
+        }
+        self.reference = Some(Field { norm, dip });
+        self.candidate = None;
+    }
+
     /// Judges a sample at `t` with field vector `m_n` in the estimated NED frame, taken while
     /// the sensor turns at `turn_rate` (rad/s).
     pub fn check(&mut self, s: &DisturbanceSettings, t: f64, m_n: &Vector3<f64>, turn_rate: f64) -> MagVerdict {

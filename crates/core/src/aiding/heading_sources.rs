@@ -12,7 +12,7 @@
 
 use nalgebra::Vector3;
 
-use crate::calib::hard_iron::{ExpectedField, HardIronFit, HardIronState, OnlineHardIron};
+use crate::calib::hard_iron::{ExpectedField, HardIronFit, HardIronState, OnlineHardIron, Publication};
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
 use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
 use crate::math::fmath::{atan2, exp, sqrt};
@@ -46,6 +46,11 @@ pub struct HeadingSourceSettings {
     /// positive), against which a learned hard iron must leave a plausible field.
     pub expected_field_norm: f64,
     pub expected_field_dip: f64,
+    /// Correlation time of what the hard-iron fit leaves in the field (a switched load, soft
+    /// iron, anomalies), s: the magnetic heading's noise density is at least the fit's RMS
+    /// residual over the horizontal field times `√(2 τ)`, so that a magnetometer corrected only
+    /// so far is weighted by what its correction leaves (0: by `heading_noise` alone).
+    pub hard_iron_error_tau: f64,
 }
 
 impl Default for HeadingSourceSettings {
@@ -62,6 +67,7 @@ impl Default for HeadingSourceSettings {
             mag_wait_for_hard_iron: false,
             expected_field_norm: 0.0,
             expected_field_dip: 0.0,
+            hard_iron_error_tau: 0.0,
         }
     }
 }
@@ -75,7 +81,10 @@ impl HeadingSourceSettings {
                 (self.mag_course_max_rms, "mag_course_max_rms must be positive (rad)"),
                 (self.mag_course_trust_rms, "mag_course_trust_rms must be positive (rad)"),
             ],
-            &[(self.expected_field_norm, "expected_field_norm must be non-negative (0: unknown)")],
+            &[
+                (self.expected_field_norm, "expected_field_norm must be non-negative (0: unknown)"),
+                (self.hard_iron_error_tau, "hard_iron_error_tau must be non-negative (s)"),
+            ],
         )?;
         if !(self.expected_field_dip.abs() <= core::f64::consts::FRAC_PI_2) {
             return Err("expected_field_dip must be within ±π/2 (rad)");
@@ -173,16 +182,17 @@ impl HeadingSources {
     }
 
     /// Takes a raw field sample `mag` (body) at `t` into the hard-iron fit, with the down
-    /// direction `down` (unit, body) and the filter's heading `yaw` (rad), and returns it
-    /// corrected by the published hard iron, with whether one has just been published for the
-    /// first time (the filter should then restart its heading from the corrected field).
-    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, yaw: f64) -> (Vector3<f64>, bool) {
+    /// direction `down` (unit, body) and the body rate `rate` (rad/s, bias-corrected), and returns it
+    /// corrected by the published hard iron, with whether one was published (the filter then
+    /// sets its field monitor's reference to the field it leaves, [`Self::hard_iron_field`], and
+    /// restarts its heading from the corrected field after the first).
+    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>) -> (Vector3<f64>, Publication) {
         match self.hard_iron.as_mut() {
             Some(h) => {
-                let published = h.update(t, mag, down, yaw);
+                let published = h.update(t, mag, down, down.dot(rate));
                 (h.correct(mag), published)
             }
-            None => (*mag, false),
+            None => (*mag, Publication::None),
         }
     }
 
@@ -194,6 +204,26 @@ impl HeadingSources {
     /// The published hard iron.
     pub fn hard_iron(&self) -> Option<HardIronFit> {
         self.hard_iron.as_ref().and_then(|h| h.fit())
+    }
+
+    /// The magnetic heading's noise density (rad·√s) to use, given the configured one: at least
+    /// what the published hard-iron correction leaves (`hard_iron_error_tau`).
+    pub fn mag_heading_noise(&self, configured: f64) -> f64 {
+        match self.hard_iron() {
+            Some(f) if self.s.hard_iron_error_tau > 0.0 => {
+                let horizontal = sqrt((f.norm * f.norm - f.vertical * f.vertical).max(0.0));
+                let floor = f.rms / horizontal.max(1e-9 * f.norm) * sqrt(2.0 * self.s.hard_iron_error_tau);
+                configured.max(floor)
+            }
+            _ => configured,
+        }
+    }
+
+    /// Norm and dip (rad) of the field the published hard iron leaves.
+    pub fn hard_iron_field(&self) -> Option<(f64, f64)> {
+        let f = self.hard_iron()?;
+        let horizontal = sqrt((f.norm * f.norm - f.vertical * f.vertical).max(0.0));
+        Some((f.norm, atan2(f.vertical, horizontal)))
     }
 
     /// What the hard-iron fit has seen and learned, `None` when it is off.

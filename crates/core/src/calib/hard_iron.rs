@@ -108,6 +108,16 @@ pub struct HardIronState {
     pub fit: Option<HardIronFit>,
 }
 
+/// What one sample did to the published hard iron.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Publication {
+    None,
+    /// The first hard iron was published.
+    First,
+    /// A new solution replaced the published one.
+    Updated,
+}
+
 /// The world model's field, where known: norm (magnetometer's unit) and dip (rad, down positive).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExpectedField {
@@ -221,6 +231,9 @@ pub struct OnlineHardIron {
     linearised_at: Option<Vector3<f64>>,
     last_feed: f64,
     last_solve: f64,
+    /// The heading integrated from the turn rate (rad, from zero) and its last sample time.
+    yaw: f64,
+    last_sample: Option<f64>,
     last_yaw: Option<f64>,
     turned: f64,
     samples: u64,
@@ -238,6 +251,8 @@ impl OnlineHardIron {
             linearised_at: None,
             last_feed: f64::NEG_INFINITY,
             last_solve: f64::NEG_INFINITY,
+            yaw: 0.0,
+            last_sample: None,
             last_yaw: None,
             turned: 0.0,
             samples: 0,
@@ -248,15 +263,21 @@ impl OnlineHardIron {
     }
 
     /// One raw field sample `m` at `t` (s) with the down direction `down` (unit, body) and the
-    /// filter's heading `yaw` (rad; only its changes count, for the heading coverage). Returns
-    /// true when a hard iron has just been published for the first time.
-    pub fn update(&mut self, t: f64, m: &Vector3<f64>, down: &Vector3<f64>, yaw: f64) -> bool {
+    /// rate of turn about it `turn_rate` (rad/s, the gyro's, bias-corrected): the headings
+    /// turned through are integrated from it, independent of any heading estimate. Returns
+    /// whether it published a hard iron.
+    pub fn update(&mut self, t: f64, m: &Vector3<f64>, down: &Vector3<f64>, turn_rate: f64) -> Publication {
+        if let Some(last) = self.last_sample.filter(|&l| t > l) {
+            self.yaw = wrap_pi(self.yaw + turn_rate * (t - last));
+        }
+        self.last_sample = Some(t);
+        let yaw = self.yaw;
         if t - self.last_feed < FEED_INTERVAL || !m.iter().chain(down.iter()).all(|v| v.is_finite()) {
-            return false;
+            return Publication::None;
         }
         let norm = m.norm();
         if !(norm > 0.0) {
-            return false;
+            return Publication::None;
         }
         let dt = if self.last_feed.is_finite() { t - self.last_feed } else { 0.0 };
         self.last_feed = t;
@@ -280,17 +301,20 @@ impl OnlineHardIron {
         self.last_yaw = Some(yaw);
         self.samples += 1;
         if t - self.last_solve < SOLVE_INTERVAL {
-            return false;
+            return Publication::None;
         }
         self.last_solve = t;
         let first = self.fit.is_none();
-        self.solve();
-        first && self.fit.is_some()
+        match (self.solve(), first) {
+            (false, _) => Publication::None,
+            (true, true) => Publication::First,
+            (true, false) => Publication::Updated,
+        }
     }
 
     /// Solves both fits and publishes the better determined one: the component fit once its
-    /// own data pass, the sphere until then.
-    fn solve(&mut self) {
+    /// own data pass, the sphere until then; whether it published one.
+    fn solve(&mut self) -> bool {
         let sphere = self.sphere.solve(Model::Sphere, self.expected);
         let components = self.components.solve(Model::Components, self.expected);
         let best = match (components, sphere) {
@@ -298,7 +322,7 @@ impl OnlineHardIron {
             (_, Some(s)) if s.publishable => Some(s),
             (c, s) => c.or(s),
         };
-        let Some(best) = best else { return };
+        let Some(best) = best else { return false };
         self.excitation = best.excitation;
         self.relative_sigma = best.relative_sigma;
         if best.publishable {
@@ -307,6 +331,7 @@ impl OnlineHardIron {
             self.linearised_at = Some(Vector3::from(best.fit.offset));
             self.fit = Some(best.fit);
         }
+        best.publishable
     }
 
     /// The published fit.
@@ -331,5 +356,139 @@ impl OnlineHardIron {
             relative_sigma: self.relative_sigma,
             fit: self.fit,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::rotation::{dcm_from_quat, quat_from_euler, Euler};
+    use nalgebra::{DMatrix, DVector, Matrix3};
+
+    /// Earth's field of the tests (uT, NED): 26 uT horizontal, dip 57 degrees.
+    const FIELD: [f64; 3] = [26.0, 3.0, 40.0];
+    const HARD: [f64; 3] = [38.0, -30.0, 4.0];
+
+    /// Deterministic pseudo-noise in [-1, 1].
+    fn wobble(k: usize, j: usize) -> f64 {
+        libm::sin(12.9898 * k as f64 + 78.233 * j as f64) * 0.5 + libm::sin(0.731 * (k * 7 + j * 3) as f64) * 0.5
+    }
+
+    /// A flight that turns at `rate` rad/s banked by `bank` (rad) with a slow pitch oscillation,
+    /// magnetometer at 50 Hz through the soft iron `s` plus `HARD`, with `noise` uT: (t, m, down,
+    /// turn rate about down, true attitude `C_b^n`).
+    fn flight(seconds: f64, rate: f64, bank: f64, s: Matrix3<f64>, noise: f64) -> Vec<(f64, Vector3<f64>, Vector3<f64>, f64, Matrix3<f64>)> {
+        let n = (seconds * 50.0) as usize;
+        (0..n)
+            .map(|k| {
+                let t = k as f64 * 0.02;
+                let e = Euler::new(bank * libm::sin(0.05 * t), 0.15 * libm::sin(0.13 * t), wrap_pi(0.4 + rate * t));
+                let c_bn = dcm_from_quat(&quat_from_euler(&e));
+                let noise_v = Vector3::new(wobble(k, 0), wobble(k, 1), wobble(k, 2)) * noise;
+                let m = s * (c_bn.transpose() * Vector3::from(FIELD)) + Vector3::from(HARD) + noise_v;
+                let down = c_bn.row(2).transpose();
+                (t, m, down, rate, c_bn)
+            })
+            .collect()
+    }
+
+    fn feed(fit: &mut OnlineHardIron, run: &[(f64, Vector3<f64>, Vector3<f64>, f64, Matrix3<f64>)]) -> Vec<(f64, Publication)> {
+        run.iter().map(|(t, m, d, w, _)| (*t, fit.update(*t, m, d, *w))).filter(|(_, p)| *p != Publication::None).collect()
+    }
+
+    fn horizontal_error(offset: [f64; 3], truth: Vector3<f64>) -> f64 {
+        libm::hypot(offset[0] - truth[0], offset[1] - truth[1])
+    }
+
+    #[test]
+    fn sphere_stage_matches_a_batch_least_squares_solve() {
+        // The sphere rows of the samples taken (every FEED_INTERVAL), weighted by their
+        // forgetting, with the same priors, solved by nalgebra's SVD.
+        let run = flight(200.0, 0.06, 0.5, Matrix3::identity(), 0.3);
+        let mut fit = OnlineHardIron::new(Some(ExpectedField { norm: Vector3::from(FIELD).norm(), dip: 1.0 }));
+        feed(&mut fit, &run);
+        let mut taken = vec![];
+        let mut last = f64::NEG_INFINITY;
+        for (t, m, d, _, _) in &run {
+            if t - last >= FEED_INTERVAL {
+                taken.push((*t, *m, *d));
+                last = *t;
+            }
+        }
+        let t_end = taken.last().unwrap().0;
+        let mut a = DMatrix::<f64>::zeros(2 * taken.len() + 2, 5);
+        let mut y = DVector::<f64>::zeros(2 * taken.len() + 2);
+        let mut norm_sum = (0.0, 0.0);
+        for (k, (t, m, d)) in taken.iter().enumerate() {
+            let w = libm::sqrt(libm::exp(-(t_end - t) / FORGET_TAU));
+            let n = m.norm();
+            let rows = [([m[0] / n, m[1] / n, m[2] / n, 0.5 / n, 0.0], 0.5 * n), ([d[0], d[1], d[2], 0.0, 1.0], d.dot(m))];
+            for (j, (h, yy)) in rows.iter().enumerate() {
+                for c in 0..5 {
+                    a[(2 * k + j, c)] = w * h[c];
+                }
+                y[2 * k + j] = w * yy;
+            }
+            norm_sum.0 += w * w * n;
+            norm_sum.1 += w * w;
+        }
+        let mean_norm = norm_sum.0 / norm_sum.1;
+        let p = 2 * taken.len();
+        a[(p, 2)] = 1.0 / (PRIOR_VERTICAL_IRON * mean_norm);
+        let e = fit.expected.unwrap();
+        let wv = 1.0 / (PRIOR_VERTICAL_FIELD * e.norm);
+        a[(p + 1, 4)] = wv;
+        y[p + 1] = wv * e.norm * libm::sin(e.dip);
+        let batch = a.svd(true, true).solve(&y, 1e-14).unwrap();
+        let online = fit.sphere.solve(Model::Sphere, fit.expected).unwrap().fit;
+        let b2 = batch[3] + batch[0] * batch[0] + batch[1] * batch[1] + batch[2] * batch[2];
+        for i in 0..3 {
+            assert!((online.offset[i] - batch[i]).abs() < 1e-7, "{i}: {:?} against {batch}", online.offset);
+        }
+        assert!((online.vertical - batch[4]).abs() < 1e-7 && (online.norm - libm::sqrt(b2)).abs() < 1e-7);
+    }
+
+    #[test]
+    fn a_hard_iron_twice_the_field_is_learned_from_banked_turns() {
+        let run = flight(400.0, 0.06, 0.5, Matrix3::identity(), 0.3);
+        let mut fit = OnlineHardIron::new(None);
+        let events = feed(&mut fit, &run);
+        let f = fit.fit().expect("published");
+        assert!((f.offset.iter().zip(HARD).map(|(a, b)| (a - b).powi(2)).sum::<f64>()).sqrt() < 0.3, "{f:?}");
+        assert!((f.norm - Vector3::from(FIELD).norm()).abs() < 0.3 && (f.vertical - FIELD[2]).abs() < 0.3, "{f:?}");
+        // Published once the headings cover the circle (10 of 12 sectors occupied: nine sectors
+        // turned through and one second into the tenth at 0.06 rad/s, 80 s), not before.
+        let (t_first, first) = events[0];
+        assert_eq!(first, Publication::First);
+        assert!((79.0..82.0).contains(&t_first), "first published at {t_first} s");
+        assert!(events[1..].iter().all(|(_, p)| *p == Publication::Updated));
+    }
+
+    #[test]
+    fn the_component_fit_removes_the_soft_iron_bias_of_the_sphere() {
+        // A soft iron whose cross-axis terms couple the vertical field into the horizontal axes
+        // (as a sensor's misalignment does): the levelled circle is centred on HARD plus the
+        // coupled vertical field, the offset the heading needs in level flight.
+        let s = Matrix3::new(0.97, 0.035, 0.06, 0.035, 1.03, -0.07, 0.06, -0.07, 0.95);
+        let run = flight(900.0, 0.06, 0.3, s, 0.3);
+        let centre = Vector3::from(HARD) + s.column(2) * FIELD[2];
+        let mut fit = OnlineHardIron::new(None);
+        feed(&mut fit, &run);
+        let sphere = fit.sphere.solve(Model::Sphere, None).unwrap().fit;
+        let published = fit.fit().unwrap();
+        let (e_sphere, e_fit) = (horizontal_error(sphere.offset, centre), horizontal_error(published.offset, centre));
+        assert!(e_sphere > 1.0 && e_fit < 0.3 * e_sphere && e_fit < 0.6, "sphere {e_sphere}, published {e_fit}");
+    }
+
+    #[test]
+    fn straight_flight_or_half_a_turn_publishes_nothing() {
+        let mut straight = OnlineHardIron::new(None);
+        assert!(feed(&mut straight, &flight(300.0, 0.0, 0.0, Matrix3::identity(), 0.3)).is_empty());
+        let mut half = OnlineHardIron::new(None);
+        assert!(feed(&mut half, &flight(52.0, 0.06, 0.3, Matrix3::identity(), 0.3)).is_empty());
+        let st = half.state();
+        assert_eq!(st.stage, HardIronStage::Collecting);
+        assert!((st.turns - 0.5).abs() < 0.02 && st.excitation.sectors <= 7, "{st:?}");
+        assert!(half.fit().is_none() && half.correct(&Vector3::new(1.0, 2.0, 3.0)) == Vector3::new(1.0, 2.0, 3.0));
     }
 }

@@ -47,6 +47,7 @@ use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
 use crate::aiding::gate::TimeoutGate;
 use crate::aiding::heading_sources::HeadingSources;
+use crate::calib::hard_iron::Publication;
 use crate::driver::{Estimator, Output};
 use crate::filter::gps_update::{update_gps, GpsAided};
 use crate::filter::lifecycle::{self, initial_covariance, Lifecycle};
@@ -468,7 +469,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         let reference = Vector3::new(cos(dip) * cos(dec), cos(dip) * sin(dec), sin(dip));
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&u)));
-        let r = per_sample_variance(self.s.noise.heading_noise, dt);
+        let r = per_sample_variance(self.sources.mag_heading_noise(self.s.noise.heading_noise), dt);
         self.measure_vector(t, &h, &(reference - u), r, dt, MAG_GATE)
     }
 }
@@ -618,12 +619,13 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             return;
         }
         let dt = self.mag_interval.tick(t);
-        let (mag, published) = self.sources.correct_mag(t, mag, &self.c_bn.row(2).transpose(), heading_of(&self.c_bn));
+        let (mag, published) = self.sources.correct_mag(t, mag, &self.c_bn.row(2).transpose(), &self.rate);
         let mag = &mag;
-        if published {
-            // The monitor's reference was the uncorrected field.
-            self.mag_monitor = MagMonitor::default();
+        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| published != Publication::None) {
+            // The field the learned hard iron leaves, not the uncorrected one.
+            self.mag_monitor.set_reference(norm, dip);
         }
+        let published = published == Publication::First;
         let m_n = self.c_bn * mag;
         if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
             self.flags |= flags::MAG_DISTURBED;
@@ -655,7 +657,10 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
         let used = match self.mag_monitor.reference_dip().filter(|_| self.s.mag_vector) {
             Some(dip) => self.measure_mag_vector(t, mag, dip, dt),
-            None => self.measure_heading(t, nu, &heading_row(&m_n), per_sample_variance(self.s.noise.heading_noise, dt), dt, MAG_GATE),
+            None => {
+                let r = per_sample_variance(self.sources.mag_heading_noise(self.s.noise.heading_noise), dt);
+                self.measure_heading(t, nu, &heading_row(&m_n), r, dt, MAG_GATE)
+            }
         };
         self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
     }

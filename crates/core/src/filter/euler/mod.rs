@@ -19,6 +19,7 @@ pub mod mpo;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::heading_sources::HeadingSources;
+use crate::calib::hard_iron::Publication;
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::TimeoutGate;
@@ -401,12 +402,13 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let dt_mag = self.intervals[HEADING].tick(t);
         let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
         let down = Vector3::new(-pitch.sin, roll.sin * pitch.cos, roll.cos * pitch.cos);
-        let (mag, published) = self.sources.correct_mag(t, mag, &down, self.x[2]);
+        let (mag, published) = self.sources.correct_mag(t, mag, &down, &self.rate);
         let mag = &mag;
-        if published {
-            // The field gate's reference was the uncorrected field.
-            self.mag_monitor = MagMonitor::default();
+        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| published != Publication::None) {
+            // The field the learned hard iron leaves, not the uncorrected one.
+            self.mag_monitor.set_reference(norm, dip);
         }
+        let published = published == Publication::First;
         let (hx, hy) = horizontal_field_sin_cos(mag, roll, pitch);
         if !has_heading(hx, hy, mag.norm_squared()) {
             self.flags |= MagVerdict::Disturbed.flags().0;
@@ -439,7 +441,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.corr.withheld(2, dt_mag);
             return;
         }
-        let r = per_sample_variance(self.s.noise.heading_noise, dt_mag);
+        let r = per_sample_variance(self.sources.mag_heading_noise(self.s.noise.heading_noise), dt_mag);
         if self.measure(t, 2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
             self.flags |= flags::MAG_USED;
         } else {
