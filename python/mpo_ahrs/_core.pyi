@@ -37,6 +37,19 @@ class LevelFieldState(TypedDict):
     field: list[float]  # earth's horizontal field, north and east (magnetometer unit)
     offset: list[float]  # horizontal hard iron, forward and right (magnetometer unit)
 
+class HardIronState(TypedDict, total=False):
+    stage: Literal["collecting", "published"]
+    samples: int
+    turns: float
+    sectors: int
+    largest_gap_deg: float
+    relative_sigma: float
+    offset: list[float]  # body x, y, z, uT (once published)
+    sigma: list[float]
+    norm: float
+    vertical: float
+    rms: float
+
 class CalibrationState(TypedDict):
     trust: Literal["unproven", "trusted", "distrusted"]
     disagreement_rms: float | None  # rad
@@ -50,6 +63,7 @@ class CalibrationState(TypedDict):
     largest_gap_deg: float
     level_field: LevelFieldState | None
     harmonic: list[float] | None  # [A, B, C, D, E] rad
+    hard_iron: HardIronState | None
 
 class EstimatorState:
     """An estimator's whole state (``state()``), opaque; only ``set_state`` reads it."""

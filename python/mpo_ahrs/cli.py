@@ -122,11 +122,15 @@ def _cmd_estimate(a: argparse.Namespace) -> int:
             counts = run(estimator)
     used = {k: v for k, v in counts.items() if v}
     print(f"wrote {a.output} ({estimator}); status counts: {used}")
-    if used.get("MAG_INCONSISTENT"):
+    if used.get("MAG_INCONSISTENT") and details["calibration"].get("hard_iron") is not None:
+        print(f"the magnetometer waited for its hard iron to be learned from the turns and was not used on "
+              f"{used['MAG_INCONSISTENT']} samples: the heading came from the GPS and the gyro there")
+    elif used.get("MAG_INCONSISTENT"):
         print(f"the magnetometer disagreed with the GPS course and was not used on {used['MAG_INCONSISTENT']} samples: "
               "the heading came from the course and the gyro there (calibrate it, e.g. `mpo-ahrs calibrate harmonic "
               "--centre level`, or set use_mag=false)")
-    for line in (heading_note(used, details), calibration_note(details["calibration"])):
+    for line in (heading_note(used, details), calibration_note(details["calibration"]),
+                 hard_iron_note(details["calibration"])):
         if line:
             print(line)
     return 0
@@ -175,6 +179,20 @@ def calibration_note(cal: dict[str, Any]) -> str | None:
         line += f", hard iron {off[0]:.1f}, {off[1]:.1f} (forward, right)"
     if cal["harmonic"] is not None:
         line += ", harmonic [" + ", ".join(f"{math.degrees(c):.2f}" for c in cal["harmonic"]) + "] deg"
+    return line
+
+
+def hard_iron_note(cal: dict[str, Any]) -> str | None:
+    """One line on the hard iron learned from the turns, where the vehicle kind learns it."""
+    hi = cal.get("hard_iron")
+    if hi is None or not hi["samples"]:
+        return None
+    line = (f"hard iron learned from the turns: stage {hi['stage']}, {hi['turns']:.1f} turns, "
+            f"{hi['sectors']} of {cal['sectors_total']} heading sectors")
+    if "offset" in hi:
+        b, sd = hi["offset"], max(hi["sigma"])
+        line += (f", hard iron {b[0]:.1f}, {b[1]:.1f}, {b[2]:.1f} (body x, y, z; sigma {sd:.1f}), field {hi['norm']:.1f} "
+                 f"(vertical {hi['vertical']:.1f}, fit RMS {hi['rms']:.1f})")
     return line
 
 

@@ -255,21 +255,27 @@ def site_declination(log: SensorLog, date: Any = None) -> tuple[float | None, st
     ``meta["declination_deg"]``; else the world magnetic model at the log's median GPS position
     on ``date`` (else ``meta["date"]``, else today: the declination changes by a few tenths of a
     degree per year); else ``None`` (no GPS)."""
-    import datetime
-
-    from .geomag import decimal_year, earth_field
-
     if log.meta.get("declination_deg") is not None:
         return float(log.meta["declination_deg"]), str(log.meta.get("declination_source", "the log's metadata"))
     if "gps" not in log or len(log["gps"]) == 0:
         return None, "unknown (no GPS position and no declination in the log)"
+    field, source = _site_field(log, date)
+    return field.declination_deg, source
+
+
+def _site_field(log: SensorLog, date: Any = None) -> tuple[Any, str]:
+    """The world magnetic model's field at the log's median GPS position on ``date`` (else
+    ``meta["date"]``, else today) and a description of where it comes from."""
+    import datetime
+
+    from .geomag import decimal_year, earth_field
+
     when = date if date is not None else log.meta.get("date")
     year = decimal_year(when if when is not None else datetime.date.today())
     lat, lon, alt = np.median(log["gps"].data[:, :3], axis=0)
     field = earth_field(float(lat), float(lon), float(alt), year, allow_extrapolation=True)
     dated = "" if when is not None else " (the log has no date: today's)"
-    return field.declination_deg, (f"world magnetic model at the median GPS position {lat:.4f}, {lon:.4f} deg, "
-                                   f"{year:.1f}{dated}")
+    return field, f"world magnetic model at the median GPS position {lat:.4f}, {lon:.4f} deg, {year:.1f}{dated}"
 
 
 def run_settings(log: SensorLog, estimator: str, settings: Mapping[str, Any] | None, cal: Any
@@ -291,7 +297,11 @@ def run_settings(log: SensorLog, estimator: str, settings: Mapping[str, Any] | N
                           "true headings", DeclinationWarning, stacklevel=3)
         else:
             meta["declination_deg"], meta["declination_source"] = dec, source
+        if meta.get("earth_field_ned_uT") is None and has_gps:
+            # The field a hard iron learned in flight must leave (``vehicle_settings``).
+            meta["earth_field_ned_uT"] = [float(v) for v in _site_field(log)[0].field_ned]
     return extra, meta
+
 
 
 def _load_cal(mag_cal: Any) -> Any:

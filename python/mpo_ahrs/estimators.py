@@ -171,7 +171,12 @@ class Estimator:
         learned from), ``turns`` (full turns of the course seen), ``sectors`` of
         ``sectors_total`` 30° sectors occupied and ``largest_gap_deg``, ``level_field``
         (``field`` north/east and ``offset`` forward/right, in the magnetometer's unit, or None)
-        and ``harmonic`` (``[A, B, C, D, E]`` rad, or None)."""
+        and ``harmonic`` (``[A, B, C, D, E]`` rad, or None); ``hard_iron``: the hard iron
+        learned from the turns where the vehicle kind learns it (setting ``online_hard_iron``,
+        else None): ``stage`` ("collecting", "published"), ``samples``, ``turns``, ``sectors``,
+        ``largest_gap_deg``, ``relative_sigma`` and once published ``offset`` and ``sigma``
+        (body x, y, z), ``norm`` and ``vertical`` of the field it leaves and the fit's ``rms``,
+        in the magnetometer's unit."""
         return dict(self._core.calibration())
 
     # --------------------------------------------------------------------------------- batch

@@ -49,8 +49,10 @@ pub const MAG_NEW_FIELD: u32 = 1 << 16;
 /// is unknown, so the attitude restarted from this sample (levelled tilt, heading from the
 /// next magnetometer or course sample), keeping the gyro bias.
 pub const IMU_GAP: u32 = 1 << 17;
-/// The magnetometer disagreed with the GPS course (where the course is a heading) by more than
-/// `mag_course_max_rms` and was not used: the heading comes from the course and the gyro.
+/// The magnetometer was not used for heading: it disagreed with the GPS course (where the course
+/// is a heading) by more than `mag_course_max_rms`, or, on a vehicle that waits for the hard iron
+/// it learns from its turns (`mag_wait_for_hard_iron`, an aircraft), that hard iron is not learned
+/// yet. The heading comes from the GPS and the gyro.
 pub const MAG_INCONSISTENT: u32 = 1 << 18;
 /// A GPS fix was a glitch (its velocity change disagreed with the accelerometer by more than
 /// `gps_max_accel_mismatch`; for a position-only receiver, a position step no vehicle can make)

@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 use crate::calib::hard_iron::{ExpectedField, HardIronFit, HardIronState, OnlineHardIron, Publication};
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
 use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
-use crate::math::fmath::{atan2, exp, sqrt};
+use crate::math::fmath::{asin, atan2, exp, sqrt};
 use crate::math::rotation::wrap_pi;
 
 /// Settings of the magnetometer-against-course judgement and of the online harmonic calibration.
@@ -42,9 +42,10 @@ pub struct HeadingSourceSettings {
     /// With `online_hard_iron`: leave the magnetometer out of the heading until the hard iron is
     /// published (a vehicle whose heading comes from GPS meanwhile, an aircraft's track).
     pub mag_wait_for_hard_iron: bool,
-    /// The world model's field norm in the magnetometer's unit (0: unknown) and dip (rad, down
-    /// positive), against which a learned hard iron must leave a plausible field.
+    /// The world model's field norm in the magnetometer's unit (0: unknown): a learned hard iron
+    /// must leave a field within a quarter of it, and its vertical part is the fit's prior.
     pub expected_field_norm: f64,
+    /// The world model's dip, rad (down positive), with `expected_field_norm`.
     pub expected_field_dip: f64,
     /// Correlation time of what the hard-iron fit leaves in the field (a switched load, soft
     /// iron, anomalies), s: the magnetic heading's noise density is at least the fit's RMS
@@ -127,6 +128,11 @@ pub struct HeadingSources {
     declination: f64,
     online: Option<OnlineCalibration>,
     hard_iron: Option<OnlineHardIron>,
+    /// The raw field against the world model while no hard iron is published: running mean
+    /// squares of the relative norm error and of the dip error (rad²), the time they cover (s),
+    /// and the last sample's time.
+    raw_check: [f64; 3],
+    raw_check_t: f64,
     last_mag: Option<MagSample>,
     last_fix_t: f64,
     mean_sq: f64,
@@ -135,6 +141,14 @@ pub struct HeadingSources {
     /// Whether the disagreement statistics describe the learned heading (not the configured one).
     judging_learned: bool,
 }
+
+/// While waiting for its hard iron, a magnetometer whose raw field agrees with the world
+/// model over the last this many seconds (s; since the first sample, until then), in RMS within [`RAW_NORM_TOL`] in relative norm and [`RAW_DIP_TOL`]
+/// (rad) in dip, is used as it is: a hard iron of a tenth of the field or more shows in the norm
+/// as the vehicle turns.
+const RAW_CHECK_TAU: f64 = 10.0;
+const RAW_NORM_TOL: f64 = 0.05;
+const RAW_DIP_TOL: f64 = 0.05;
 
 /// A magnetometer sample older than this (s) at a course fix is not compared with it: the yaw
 /// carried over the interval would add the gyro's drift to the disagreement.
@@ -153,6 +167,8 @@ impl HeadingSources {
             hard_iron: s.online_hard_iron.then(|| {
                 OnlineHardIron::new((s.expected_field_norm > 0.0).then_some(ExpectedField { norm: s.expected_field_norm, dip: s.expected_field_dip }))
             }),
+            raw_check: [0.0; 3],
+            raw_check_t: f64::NAN,
             last_mag: None,
             last_fix_t: f64::NAN,
             mean_sq: 0.0,
@@ -178,22 +194,59 @@ impl HeadingSources {
     }
 
     fn waiting_for_hard_iron(&self) -> bool {
-        self.s.mag_wait_for_hard_iron && self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none())
+        self.s.mag_wait_for_hard_iron && self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none()) && !self.raw_field_agrees()
+    }
+
+    /// Whether the raw field has agreed with the world model's (norm and dip) over the last
+    /// [`RAW_CHECK_TAU`] s: a magnetometer without a hard iron to speak of, usable as it is.
+    fn raw_field_agrees(&self) -> bool {
+        let [norm_sq, dip_sq, _] = self.raw_check;
+        self.s.expected_field_norm > 0.0 && self.raw_check_t.is_finite() && norm_sq < RAW_NORM_TOL * RAW_NORM_TOL && dip_sq < RAW_DIP_TOL * RAW_DIP_TOL
+    }
+
+    /// Takes a raw field sample into the world-model check.
+    fn check_raw(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>) {
+        let norm = mag.norm();
+        if !(self.s.expected_field_norm > 0.0 && norm > 0.0) {
+            return;
+        }
+        let dt = if t > self.raw_check_t { t - self.raw_check_t } else { 0.0 };
+        self.raw_check_t = t;
+        let e_norm = norm / self.s.expected_field_norm - 1.0;
+        let e_dip = asin((down.dot(mag) / norm).clamp(-1.0, 1.0)) - self.s.expected_field_dip;
+        let seen = self.raw_check[2];
+        // Evenly averaged over the first RAW_CHECK_TAU s (from the first sample on, so that a
+        // field that agrees at once starts the heading at once), exponentially after.
+        let w = if seen + dt > 0.0 { (dt / (seen + dt)).max(dt / (RAW_CHECK_TAU + dt)) } else { 1.0 };
+        self.raw_check[0] += w * (e_norm * e_norm - self.raw_check[0]);
+        self.raw_check[1] += w * (e_dip * e_dip - self.raw_check[1]);
+        self.raw_check[2] = seen + dt;
     }
 
     /// Takes a raw field sample `mag` (body) at `t` into the hard-iron fit, with the down
     /// direction `down` (unit, body) and the body rate `rate` (rad/s, bias-corrected), and returns it
     /// corrected by the published hard iron, with whether one was published (the filter then
-    /// sets its field monitor's reference to the field it leaves, [`Self::hard_iron_field`], and
-    /// restarts its heading from the corrected field after the first).
+    /// sets its field monitor's reference to the field it leaves, [`Self::hard_iron_field`]; after
+    /// the first, where the magnetometer waited for it, it restarts its heading from the
+    /// corrected field), or [`Publication::Refuted`] when the raw field, used meanwhile, has just
+    /// stopped agreeing with the world model (the filter then restarts its heading from GPS).
     pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>) -> (Vector3<f64>, Publication) {
-        match self.hard_iron.as_mut() {
-            Some(h) => {
-                let published = h.update(t, mag, down, down.dot(rate));
-                (h.correct(mag), published)
-            }
-            None => (*mag, Publication::None),
+        let was_waiting = self.waiting_for_hard_iron();
+        if self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none()) {
+            self.check_raw(t, mag, down);
         }
+        let Some(h) = self.hard_iron.as_mut() else { return (*mag, Publication::None) };
+        let published = h.update(t, mag, down, down.dot(rate));
+        let corrected = h.correct(mag);
+        let published = match published {
+            // A magnetometer in use meanwhile keeps its heading.
+            Publication::First if !was_waiting => Publication::Updated,
+            // The raw field stopped agreeing with the world model as the vehicle turned: the
+            // heading it gave is refuted.
+            Publication::None if !was_waiting && self.waiting_for_hard_iron() => Publication::Refuted,
+            p => p,
+        };
+        (corrected, published)
     }
 
     /// `mag` corrected by the published hard iron, without taking it into the fit.

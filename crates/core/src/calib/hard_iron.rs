@@ -116,6 +116,9 @@ pub enum Publication {
     First,
     /// A new solution replaced the published one.
     Updated,
+    /// No hard iron yet, and the raw field used meanwhile has just been refuted
+    /// ([`crate::aiding::heading_sources::HeadingSources::correct_mag`]).
+    Refuted,
 }
 
 /// The world model's field, where known: norm (magnetometer's unit) and dip (rad, down positive).

@@ -621,7 +621,11 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         let dt = self.mag_interval.tick(t);
         let (mag, published) = self.sources.correct_mag(t, mag, &self.c_bn.row(2).transpose(), &self.rate);
         let mag = &mag;
-        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| published != Publication::None) {
+        if published == Publication::Refuted {
+            // The next GPS fix restarts the heading (the track).
+            self.life.heading_set = false;
+        }
+        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| matches!(published, Publication::First | Publication::Updated)) {
             // The field the learned hard iron leaves, not the uncorrected one.
             self.mag_monitor.set_reference(norm, dip);
         }

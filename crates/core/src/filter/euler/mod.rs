@@ -404,7 +404,11 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let down = Vector3::new(-pitch.sin, roll.sin * pitch.cos, roll.cos * pitch.cos);
         let (mag, published) = self.sources.correct_mag(t, mag, &down, &self.rate);
         let mag = &mag;
-        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| published != Publication::None) {
+        if published == Publication::Refuted {
+            // The next GPS fix restarts the heading (the track).
+            self.life.heading_set = false;
+        }
+        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| matches!(published, Publication::First | Publication::Updated)) {
             // The field the learned hard iron leaves, not the uncorrected one.
             self.mag_monitor.set_reference(norm, dip);
         }
