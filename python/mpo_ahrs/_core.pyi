@@ -37,6 +37,19 @@ class LevelFieldState(TypedDict):
     field: list[float]  # earth's horizontal field, north and east (magnetometer unit)
     offset: list[float]  # horizontal hard iron, forward and right (magnetometer unit)
 
+class HardIronState(TypedDict, total=False):
+    stage: Literal["collecting", "published"]
+    samples: int
+    turns: float
+    sectors: int
+    largest_gap_deg: float
+    relative_sigma: float
+    offset: list[float]  # body x, y, z, uT (once published)
+    sigma: list[float]
+    norm: float
+    vertical: float
+    rms: float
+
 class CalibrationState(TypedDict):
     trust: Literal["unproven", "trusted", "distrusted"]
     disagreement_rms: float | None  # rad
@@ -52,6 +65,7 @@ class CalibrationState(TypedDict):
     harmonic: list[float] | None  # [A, B, C, D, E] rad
     field_to_scatter: float | None
     min_field_to_scatter: float
+    hard_iron: HardIronState | None
 
 class EstimatorState:
     """An estimator's whole state (``state()``), opaque; only ``set_state`` reads it."""

@@ -60,9 +60,26 @@ pub struct Behaviour {
     /// within the crab angle refined by the GPS acceleration in turns (an aircraft). Where false,
     /// a log without a magnetometer leaves the yaw relative (`HEADING_UNINITIALISED`).
     pub heading_without_mag: bool,
+    /// Its magnetometer's hard iron is learned from its turns, without a heading reference
+    /// ([`crate::calib::hard_iron`]): a magnetometer mounted in a vehicle (an airframe, a
+    /// multicopter's frame and motors) whose course is not its heading, so that the course-based
+    /// calibration has nothing to learn against. Not a car (its course calibrates it), nor a
+    /// hand-held device, whose magnetometer the device calibrates itself and whose field indoors
+    /// changes with the place, not with its turns.
+    pub learns_hard_iron: bool,
     /// The estimator recommended for it.
     pub recommended: &'static str,
 }
+
+/// The ESKF's `hard_iron_error_tau` (s) on a vehicle that learns its hard iron in flight: what
+/// the learned correction leaves (a switched electrical load, soft iron, anomalies near the
+/// ground) is weighted as an error correlated over this time, so that the GPS acceleration of
+/// the turns keeps the heading where the field is off. Simulated flight with the road
+/// impairments, seeds 0-4, yaw mean abs error after 120 s: ESKF 3.6° at 0 (the full weight),
+/// 2.6° at 30 s, 2.7° at 300 s. The Euler filters and the ESMPO keep the full weight, their
+/// heading without a magnetometer being the weaker one (MPO 6.2° at 0, 13° at 30 s; ESMPO 5.1°
+/// and 5.9°).
+pub const ESKF_HARD_IRON_ERROR_TAU: f64 = 30.0;
 
 /// ESKF and ESMPO settings of hand-held motion (and of an unknown vehicle), chosen by
 /// leave-one-trial-out cross-validation on 22 hand-held recordings at 286 Hz: each fold chose
@@ -129,12 +146,13 @@ impl Vehicle {
             turns_on_spot: false,
             points_up: false,
             heading_without_mag: false,
+            learns_hard_iron: false,
             recommended: "eskf",
         };
         match self {
             Vehicle::Car => Behaviour { course_is_heading: true, side_slip: false, heading_without_mag: true, recommended: "ekf", ..b },
-            Vehicle::Aircraft => Behaviour { heading_without_mag: true, recommended: "ekf", ..b },
-            Vehicle::Multicopter => Behaviour { hovers: true, turns_on_spot: true, ..b },
+            Vehicle::Aircraft => Behaviour { heading_without_mag: true, learns_hard_iron: true, recommended: "ekf", ..b },
+            Vehicle::Multicopter => Behaviour { hovers: true, turns_on_spot: true, learns_hard_iron: true, ..b },
             Vehicle::Handheld | Vehicle::Unknown => Behaviour { hovers: true, turns_on_spot: true, points_up: true, ..b },
         }
     }
@@ -148,7 +166,13 @@ impl Vehicle {
     /// change).
     pub fn aiding(self, base: AidingSettings) -> AidingSettings {
         let b = self.behaviour();
+        let mut sources = base.heading_sources;
+        sources.online_hard_iron = b.learns_hard_iron;
+        // Where GPS gives a heading meanwhile, an unknown hard iron (up to twice the horizontal
+        // field) would only pull it away.
+        sources.mag_wait_for_hard_iron = b.learns_hard_iron && b.heading_without_mag;
         AidingSettings {
+            heading_sources: sources,
             gps_course_is_heading: b.course_is_heading,
             body_velocity: if b.side_slip { BodyVelocity::FromGps } else { BodyVelocity::Forward },
             accel_when_gps: !matches!(self, Vehicle::Aircraft | Vehicle::Multicopter),
@@ -166,6 +190,9 @@ impl Vehicle {
     /// `base`.
     pub fn error_state(self, base: EsSettings) -> EsSettings {
         let mut s = EsSettings { aiding: self.aiding(base.aiding), ..base };
+        if self.behaviour().learns_hard_iron {
+            s.aiding.heading_sources.hard_iron_error_tau = ESKF_HARD_IRON_ERROR_TAU;
+        }
         if matches!(self, Vehicle::Handheld | Vehicle::Unknown) {
             s.aiding.accel_soft = handheld::ACCEL_SOFT;
             s.noise.gyro_noise = handheld::GYRO_NOISE;
@@ -214,9 +241,13 @@ mod design_presets {
             s
         }
 
-        /// The ESMPO's settings of this vehicle on top of `base`.
+        /// The ESMPO's settings of this vehicle on top of `base`: the error-state settings,
+        /// except that it keeps the learned hard iron's magnetometer at its full weight (see
+        /// [`ESKF_HARD_IRON_ERROR_TAU`](super::ESKF_HARD_IRON_ERROR_TAU)).
         pub fn esmpo(self, base: EsmpoSettings) -> EsmpoSettings {
-            EsmpoSettings { filter: self.error_state(base.filter), ..base }
+            let mut s = EsmpoSettings { filter: self.error_state(base.filter), ..base };
+            s.filter.aiding.heading_sources.hard_iron_error_tau = base.filter.aiding.heading_sources.hard_iron_error_tau;
+            s
         }
     }
 }

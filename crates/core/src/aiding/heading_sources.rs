@@ -10,9 +10,12 @@
 //! Everything here is per sample, without allocation; the time constants are in seconds, so the
 //! judgement does not depend on the sensors' rates.
 
+use nalgebra::Vector3;
+
+use crate::calib::hard_iron::{ExpectedField, HardIronFit, HardIronState, OnlineHardIron, Publication};
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
 use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
-use crate::math::fmath::{atan2, exp, sqrt};
+use crate::math::fmath::{asin, atan2, exp, sqrt};
 use crate::math::rotation::wrap_pi;
 
 /// Settings of the magnetometer-against-course judgement and of the online harmonic calibration.
@@ -34,6 +37,23 @@ pub struct HeadingSourceSettings {
     /// Learn the magnetometer's calibration online against the GPS course: the level field model
     /// (horizontal hard iron and the field's direction), then the harmonic deviation of its heading.
     pub online_harmonic: bool,
+    /// Learn the magnetometer's hard iron from the turns, without a heading reference
+    /// ([`OnlineHardIron`]), and correct the field by it once published: for a vehicle whose
+    /// course is not its heading, where the course-based calibration has nothing to learn against.
+    pub online_hard_iron: bool,
+    /// With `online_hard_iron`: leave the magnetometer out of the heading until the hard iron is
+    /// published (a vehicle whose heading comes from GPS meanwhile, an aircraft's track).
+    pub mag_wait_for_hard_iron: bool,
+    /// The world model's field norm in the magnetometer's unit (0: unknown): a learned hard iron
+    /// must leave a field within a quarter of it, and its vertical part is the fit's prior.
+    pub expected_field_norm: f64,
+    /// The world model's dip, rad (down positive), with `expected_field_norm`.
+    pub expected_field_dip: f64,
+    /// Correlation time of what the hard-iron fit leaves in the field (a switched load, soft
+    /// iron, anomalies), s: the magnetic heading's noise density is at least the fit's RMS
+    /// residual over the horizontal field times `√(2 τ)`, so that a magnetometer corrected only
+    /// so far is weighted by what its correction leaves (0: by `heading_noise` alone).
+    pub hard_iron_error_tau: f64,
 }
 
 impl Default for HeadingSourceSettings {
@@ -46,6 +66,11 @@ impl Default for HeadingSourceSettings {
             mag_course_trust_rms: 8.0 * deg,
             mag_course_min_fixes: 10,
             online_harmonic: true,
+            online_hard_iron: false,
+            mag_wait_for_hard_iron: false,
+            expected_field_norm: 0.0,
+            expected_field_dip: 0.0,
+            hard_iron_error_tau: 0.0,
         }
     }
 }
@@ -59,8 +84,14 @@ impl HeadingSourceSettings {
                 (self.mag_course_max_rms, "mag_course_max_rms must be positive (rad)"),
                 (self.mag_course_trust_rms, "mag_course_trust_rms must be positive (rad)"),
             ],
-            &[],
+            &[
+                (self.expected_field_norm, "expected_field_norm must be non-negative (0: unknown)"),
+                (self.hard_iron_error_tau, "hard_iron_error_tau must be non-negative (s)"),
+            ],
         )?;
+        if !(self.expected_field_dip.abs() <= core::f64::consts::FRAC_PI_2) {
+            return Err("expected_field_dip must be within ±π/2 (rad)");
+        }
         if self.mag_course_trust_rms > self.mag_course_max_rms {
             return Err("mag_course_trust_rms must not exceed mag_course_max_rms (rad)");
         }
@@ -98,6 +129,12 @@ pub struct HeadingSources {
     configured: [f64; 5],
     declination: f64,
     online: Option<OnlineCalibration>,
+    hard_iron: Option<OnlineHardIron>,
+    /// The raw field against the world model while no hard iron is published: running mean
+    /// squares of the relative norm error and of the dip error (rad²), the time they cover (s),
+    /// and the last sample's time.
+    raw_check: [f64; 3],
+    raw_check_t: f64,
     last_mag: Option<MagSample>,
     last_fix_t: f64,
     mean_sq: f64,
@@ -106,6 +143,14 @@ pub struct HeadingSources {
     /// Whether the disagreement statistics describe the learned heading (not the configured one).
     judging_learned: bool,
 }
+
+/// While waiting for its hard iron, a magnetometer whose raw field agrees with the world
+/// model over the last this many seconds (s; since the first sample, until then), in RMS within [`RAW_NORM_TOL`] in relative norm and [`RAW_DIP_TOL`]
+/// (rad) in dip, is used as it is: a hard iron of a tenth of the field or more shows in the norm
+/// as the vehicle turns.
+const RAW_CHECK_TAU: f64 = 10.0;
+const RAW_NORM_TOL: f64 = 0.05;
+const RAW_DIP_TOL: f64 = 0.05;
 
 /// A magnetometer sample older than this (s) at a course fix is not compared with it: the yaw
 /// carried over the interval would add the gyro's drift to the disagreement.
@@ -121,6 +166,11 @@ impl HeadingSources {
             configured,
             declination,
             online: if s.online_harmonic { OnlineCalibration::new() } else { None },
+            hard_iron: s.online_hard_iron.then(|| {
+                OnlineHardIron::new((s.expected_field_norm > 0.0).then_some(ExpectedField { norm: s.expected_field_norm, dip: s.expected_field_dip }))
+            }),
+            raw_check: [0.0; 3],
+            raw_check_t: f64::NAN,
             last_mag: None,
             last_fix_t: f64::NAN,
             mean_sq: 0.0,
@@ -139,9 +189,101 @@ impl HeadingSources {
         self.trust
     }
 
-    /// Whether the magnetometer may be used for heading now.
+    /// Whether the magnetometer may be used for heading now: not refuted by the course, and not
+    /// waiting for its hard iron (`mag_wait_for_hard_iron`).
     pub fn mag_usable(&self) -> bool {
-        self.trust != MagTrust::Distrusted
+        self.trust != MagTrust::Distrusted && !self.waiting_for_hard_iron()
+    }
+
+    fn waiting_for_hard_iron(&self) -> bool {
+        self.s.mag_wait_for_hard_iron && self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none()) && !self.raw_field_agrees()
+    }
+
+    /// Whether the raw field has agreed with the world model's (norm and dip) over the last
+    /// [`RAW_CHECK_TAU`] s: a magnetometer without a hard iron to speak of, usable as it is.
+    fn raw_field_agrees(&self) -> bool {
+        let [norm_sq, dip_sq, _] = self.raw_check;
+        self.s.expected_field_norm > 0.0 && self.raw_check_t.is_finite() && norm_sq < RAW_NORM_TOL * RAW_NORM_TOL && dip_sq < RAW_DIP_TOL * RAW_DIP_TOL
+    }
+
+    /// Takes a raw field sample into the world-model check.
+    fn check_raw(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>) {
+        let norm = mag.norm();
+        if !(self.s.expected_field_norm > 0.0 && norm > 0.0) {
+            return;
+        }
+        let dt = if t > self.raw_check_t { t - self.raw_check_t } else { 0.0 };
+        self.raw_check_t = t;
+        let e_norm = norm / self.s.expected_field_norm - 1.0;
+        let e_dip = asin((down.dot(mag) / norm).clamp(-1.0, 1.0)) - self.s.expected_field_dip;
+        let seen = self.raw_check[2];
+        // Evenly averaged over the first RAW_CHECK_TAU s (from the first sample on, so that a
+        // field that agrees at once starts the heading at once), exponentially after.
+        let w = if seen + dt > 0.0 { (dt / (seen + dt)).max(dt / (RAW_CHECK_TAU + dt)) } else { 1.0 };
+        self.raw_check[0] += w * (e_norm * e_norm - self.raw_check[0]);
+        self.raw_check[1] += w * (e_dip * e_dip - self.raw_check[1]);
+        self.raw_check[2] = seen + dt;
+    }
+
+    /// Takes a raw field sample `mag` (body) at `t` into the hard-iron fit, with the down
+    /// direction `down` (unit, body) and the body rate `rate` (rad/s, bias-corrected), and returns it
+    /// corrected by the published hard iron, with whether one was published (the filter then
+    /// sets its field monitor's reference to the field it leaves, [`Self::hard_iron_field`]; after
+    /// the first, where the magnetometer waited for it, it restarts its heading from the
+    /// corrected field), or [`Publication::Refuted`] when the raw field, used meanwhile, has just
+    /// stopped agreeing with the world model (the filter then restarts its heading from GPS).
+    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>) -> (Vector3<f64>, Publication) {
+        let was_waiting = self.waiting_for_hard_iron();
+        if self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none()) {
+            self.check_raw(t, mag, down);
+        }
+        let Some(h) = self.hard_iron.as_mut() else { return (*mag, Publication::None) };
+        let published = h.update(t, mag, down, down.dot(rate));
+        let corrected = h.correct(mag);
+        let published = match published {
+            // A magnetometer in use meanwhile keeps its heading.
+            Publication::First if !was_waiting => Publication::Updated,
+            // The raw field stopped agreeing with the world model as the vehicle turned: the
+            // heading it gave is refuted.
+            Publication::None if !was_waiting && self.waiting_for_hard_iron() => Publication::Refuted,
+            p => p,
+        };
+        (corrected, published)
+    }
+
+    /// `mag` corrected by the published hard iron, without taking it into the fit.
+    pub fn corrected(&self, mag: &Vector3<f64>) -> Vector3<f64> {
+        self.hard_iron.as_ref().map_or(*mag, |h| h.correct(mag))
+    }
+
+    /// The published hard iron.
+    pub fn hard_iron(&self) -> Option<HardIronFit> {
+        self.hard_iron.as_ref().and_then(|h| h.fit())
+    }
+
+    /// The magnetic heading's noise density (rad·√s) to use, given the configured one: at least
+    /// what the published hard-iron correction leaves (`hard_iron_error_tau`).
+    pub fn mag_heading_noise(&self, configured: f64) -> f64 {
+        match self.hard_iron() {
+            Some(f) if self.s.hard_iron_error_tau > 0.0 => {
+                let horizontal = sqrt((f.norm * f.norm - f.vertical * f.vertical).max(0.0));
+                let floor = f.rms / horizontal.max(1e-9 * f.norm) * sqrt(2.0 * self.s.hard_iron_error_tau);
+                configured.max(floor)
+            }
+            _ => configured,
+        }
+    }
+
+    /// Norm and dip (rad) of the field the published hard iron leaves.
+    pub fn hard_iron_field(&self) -> Option<(f64, f64)> {
+        let f = self.hard_iron()?;
+        let horizontal = sqrt((f.norm * f.norm - f.vertical * f.vertical).max(0.0));
+        Some((f.norm, atan2(f.vertical, horizontal)))
+    }
+
+    /// What the hard-iron fit has seen and learned, `None` when it is off.
+    pub fn hard_iron_state(&self) -> Option<HardIronState> {
+        self.hard_iron.as_ref().map(|h| h.state())
     }
 
     /// The learned level field model, once published.

@@ -19,6 +19,7 @@ pub mod mpo;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::heading_sources::HeadingSources;
+use crate::calib::hard_iron::Publication;
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::TimeoutGate;
@@ -212,7 +213,8 @@ impl<C: Correction> EulerFilter<C> {
         self.corr.init(&self.s, &p0);
         self.t = t;
         self.life.initialised = true;
-        if let Some(m) = self.life.pending_mag.take() {
+        if let Some(m) = self.life.pending_mag.take().filter(|_| self.sources.mag_usable()) {
+            let m = self.sources.corrected(&m);
             let (hx, hy) = horizontal_field(&m, roll, pitch);
             if has_heading(hx, hy, m.norm_squared()) {
                 self.set_heading(self.aiding.heading(&m, roll, pitch));
@@ -435,6 +437,18 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
         let dt_mag = self.intervals[HEADING].tick(t);
         let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
+        let down = Vector3::new(-pitch.sin, roll.sin * pitch.cos, roll.cos * pitch.cos);
+        let (mag, published) = self.sources.correct_mag(t, mag, &down, &self.rate);
+        let mag = &mag;
+        if published == Publication::Refuted {
+            // The next GPS fix restarts the heading (the track).
+            self.life.heading_set = false;
+        }
+        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| matches!(published, Publication::First | Publication::Updated)) {
+            // The field the learned hard iron leaves, not the uncorrected one.
+            self.mag_monitor.set_reference(norm, dip);
+        }
+        let published = published == Publication::First;
         let (hx, hy) = horizontal_field_sin_cos(mag, roll, pitch);
         if !has_heading(hx, hy, mag.norm_squared()) {
             self.flags |= MagVerdict::Disturbed.flags().0;
@@ -456,7 +470,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         } else {
             MagVerdict::Accepted
         };
-        if !self.life.heading_set {
+        if !self.life.heading_set || published {
+            // A first heading, or the first from a field without its hard iron: set outright.
             self.set_heading(yaw);
             return;
         }
@@ -466,7 +481,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
             self.corr.withheld(2, dt_mag);
             return;
         }
-        let r = per_sample_variance(self.s.noise.heading_noise, dt_mag);
+        let r = per_sample_variance(self.sources.mag_heading_noise(self.s.noise.heading_noise), dt_mag);
         if self.measure(t, 2, wrap_pi(yaw - self.x[2]), r, dt_mag, HEADING) {
             self.flags |= flags::MAG_USED;
         } else {
