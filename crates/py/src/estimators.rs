@@ -530,7 +530,7 @@ macro_rules! estimator_class {
             /// "level", "harmonic"), `published` (its heading replaces the configured one),
             /// `fixes`, `turns` (full turns of the course seen), `sectors` (of `sectors_total`
             /// 30° sectors occupied), `largest_gap_deg`, `level_field` (`field` and `offset`,
-            /// in the magnetometer's unit, or None), `harmonic` ([A, B, C, D, E] rad or None) and
+            /// in the magnetometer's unit, or None), `harmonic` ([A, B, C, D, E] rad or None),
             /// `field_to_scatter` (the level fit's horizontal field over the RMS scatter of the
             /// samples about it, published from `min_field_to_scatter` on; None before a fit) and
             /// `hard_iron` (the turn-based hard-iron fit, None when off: `stage` "collecting" or
