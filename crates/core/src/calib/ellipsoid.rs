@@ -1,10 +1,11 @@
-//! Ellipsoid (attitude-independent) calibration of the field vector, with its robust two-start
-//! fit and automatic model choice.
+//! Ellipsoid (attitude-independent) calibration of the field vector, fitted robustly by the
+//! scheme of every field calibration ([`robust_fit`]), with automatic model choice.
 
 use alloc::vec::Vec;
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
 
 use super::lsq::*;
+use super::robust::{median, robust_fit, RobustOptions};
 use crate::math::fmath::fabs;
 use super::*;
 
@@ -103,12 +104,13 @@ impl NormStats {
 pub struct EllipsoidOptions {
     /// Reject outliers by the norm residual (default true).
     pub robust: bool,
-    /// Outlier threshold: a sample is rejected when its relative norm residual `|W(m−b)|/B − 1`
-    /// departs from the median by more than `k_mad · max(1.4826 MAD, min_sigma)` (default 3.5,
-    /// i.e. 3.5 σ for Gaussian noise).
+    /// Outlier threshold: a sample is rejected when its distance to the ellipsoid (relative to
+    /// the samples' RMS spread, about the radius) exceeds the median by more than
+    /// `k_mad · max(1.4826 MAD, min_sigma)` (default 3.5, i.e. 3.5 σ for Gaussian noise).
     pub k_mad: f64,
-    /// Floor of the robust σ (relative, default 0.002 = 0.2 %, about the noise of a good MEMS
-    /// magnetometer), so that nearly noise-free data do not reject good samples for rounding.
+    /// Floor of the robust σ (relative to the radius, default 0.002 = 0.2 %, about the noise of a
+    /// good MEMS magnetometer), so that nearly noise-free data do not reject good samples for
+    /// rounding.
     pub min_sigma: f64,
     /// Maximum number of reject-and-refit rounds (default 8).
     pub max_robust_iter: usize,
@@ -284,16 +286,10 @@ fn masked_mean(pts: &[Vector3<f64>], mask: &[bool]) -> (f64, Vector3<f64>) {
 /// of the centre; the coordinate-wise median stands in for the unknown centre, and the factor
 /// `2R` leaves room for its bias under partial coverage.
 fn screen_gross(pts: &[Vector3<f64>], max_axis_ratio: f64) -> Vec<bool> {
-    let mut work: Vec<f64> = Vec::with_capacity(pts.len());
-    let centre = Vector3::from_fn(|i, _| {
-        work.clear();
-        work.extend(pts.iter().map(|p| p[i]));
-        median(&mut work)
-    });
-    work.clear();
-    work.extend(pts.iter().map(|p| (p - centre).norm()));
-    let limit = 2.0 * max_axis_ratio * median(&mut work.clone());
-    work.iter().map(|&d| d <= limit).collect()
+    let centre = Vector3::from_fn(|i, _| median(&pts.iter().map(|p| p[i]).collect::<Vec<f64>>()));
+    let distance: Vec<f64> = pts.iter().map(|p| (p - centre).norm()).collect();
+    let limit = 2.0 * max_axis_ratio * median(&distance);
+    distance.iter().map(|&d| d <= limit).collect()
 }
 
 /// Parameter maps of the three models onto the full symmetric parametrisation.
@@ -567,11 +563,6 @@ fn lm_refine<const P: usize>(
     (u, b)
 }
 
-/// Relative norm residuals `|U(p − b)| − 1` of all points.
-fn residuals(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f64> {
-    pts.iter().map(|p| (u * (p - b)).norm() - 1.0).collect()
-}
-
 /// Coverage of the masked points calibrated by `(u, b)` (see [`EllipsoidOptions::min_coverage`]):
 /// the smallest principal standard deviation of `U(p − b)`, whose norm is 1 on the ellipsoid.
 fn coverage_of(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
@@ -584,15 +575,9 @@ fn distances(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f6
     pts.iter().map(|p| distance_row(u, b, p).map_or(f64::INFINITY, |(d, _)| fabs(d))).collect()
 }
 
-/// Fraction of the samples the trimmed start of the robust ellipsoid fit keeps: up to 40 %
-/// disturbed samples leave it on undisturbed ones.
-const TRIM_KEEP: f64 = 0.6;
-
-fn median(v: &mut [f64]) -> f64 {
-    let mid = v.len() / 2;
-    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
-}
+/// Largest fraction of outliers of the robust ellipsoid fit: its trimmed start keeps the nearest
+/// 60 % of the samples, so that up to 40 % disturbed samples leave it on undisturbed ones.
+const MAX_OUTLIER_FRACTION: f64 = 0.4;
 
 /// Ellipsoid (hard- and soft-iron) calibration of raw field samples `m` (uT, sensor frame).
 ///
@@ -605,9 +590,13 @@ fn median(v: &mut [f64]) -> f64 {
 ///    `det W₁ = 1`, `ρ` the ellipsoid's mean radius (about the distance to the ellipsoid, uT),
 ///    parametrised as `ρ (|U(m − b)| − 1)`, `U = W₁/ρ`; the overall scale of `W` and `B` is not
 ///    observable from the samples alone.
-/// 4. Robust mode: reject samples whose relative norm residual departs from the median by more
-///    than `k_mad` robust σ (MAD), refit from the previous solution, until the inlier set is
-///    stable or `max_robust_iter` rounds.
+/// 4. Robust mode ([`robust_fit`], on the distance to the ellipsoid): from two starts, all
+///    samples and the nearest 60 % (a disturbance held through a long steady stretch, an
+///    aircraft's switched load in a turn, is partly absorbed by a fit of all samples, and its
+///    distances no longer stand out), reject samples farther than the median by `k_mad` robust σ
+///    (MAD, at least `min_sigma`) and refit from the previous solution, until the inlier set is
+///    stable or `max_robust_iter` rounds; the start with the smaller median distance wins, and
+///    more than 40 % outliers are refused.
 /// 5. Scale: `B = expected_strength` if given, else `det W = 1`; `Eye` has `W = I`, `B` the
 ///    radius.
 /// 6. Acceptance: refused unless the calibrated samples explore all three dimensions of the
@@ -676,61 +665,34 @@ pub fn fit_ellipsoid(
         EllipsoidModel::Diag => fit_once::<6>(model, &pts, mask, opts, start),
         EllipsoidModel::Sym => fit_once::<9>(model, &pts, mask, opts, start),
     };
-    let screened = mask.clone();
     let (u1, b1, first_cond) = fit(&mask, None)?;
     let cond = first_cond.unwrap_or(f64::NAN);
-    // Reject samples whose relative residual departs from the median by more than `k_mad`
-    // robust σ and refit, until the inlier set settles.
-    let reject = |(mut u, mut b): (Matrix3<f64>, Vector3<f64>), mut mask: Vec<bool>| -> Result<_, CalError> {
-        let mut rounds = 0;
-        while rounds < opts.max_robust_iter {
-            let res = residuals(&u, &b, &pts);
-            let mut work = res.clone();
-            let med = median(&mut work);
-            work.iter_mut()
-                .zip(&res)
-                .for_each(|(w, r)| *w = fabs(r - med));
-            let sigma = (1.4826 * median(&mut work)).max(opts.min_sigma);
-            let new_mask: Vec<bool> = res
-                .iter()
-                .map(|r| fabs(r - med) <= opts.k_mad * sigma)
-                .collect();
-            if new_mask == mask || new_mask.iter().filter(|&&k| k).count() < model.min_samples() {
-                break;
-            }
-            mask = new_mask;
-            rounds += 1;
-            (u, b, _) = fit(&mask, Some((u, b)))?;
-        }
-        Ok((u, b, mask, rounds))
-    };
     let (u, b, mask, rounds) = if opts.robust {
-        // Two starts, the one with the smaller median distance wins: the robust first fit, and a
-        // trimmed fit (the nearest TRIM_KEEP of the samples, iterated). A disturbance held through
-        // a long steady stretch (an aircraft's switched load in a turn) is partly absorbed by the
-        // first fit, and its residuals no longer stand out.
-        let from_first = reject((u1, b1), mask)?;
-        // Distances of all samples to the ellipsoid, and the `q`-quantile of the screened ones.
-        let quantile = |(u, b): (Matrix3<f64>, Vector3<f64>), q: f64| {
-            let d = distances(&u, &b, &pts);
-            let mut work: Vec<f64> = d.iter().zip(&screened).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
-            let k = ((work.len() as f64 * q) as usize).min(work.len() - 1);
-            let (_, &mut v, _) = work.select_nth_unstable_by(k, f64::total_cmp);
-            (d, v)
+        // The screened samples; the fit of all of them is the one above.
+        let index: Vec<usize> = (0..n).filter(|&i| mask[i]).collect();
+        let sub: Vec<Vector3<f64>> = index.iter().map(|&i| pts[i]).collect();
+        let solve = |keep: &[bool], near: Option<&(Matrix3<f64>, Vector3<f64>)>| match near {
+            None if keep.iter().all(|&k| k) => Ok((u1, b1)),
+            _ => {
+                let (u, b, _) = match model {
+                    EllipsoidModel::Eye => fit_once::<4>(model, &sub, keep, opts, near.copied()),
+                    EllipsoidModel::Diag => fit_once::<6>(model, &sub, keep, opts, near.copied()),
+                    EllipsoidModel::Sym => fit_once::<9>(model, &sub, keep, opts, near.copied()),
+                }?;
+                Ok((u, b))
+            }
         };
-        let mut trimmed = Some(((u1, b1), screened.clone()));
-        for _ in 0..opts.max_robust_iter {
-            let Some((start, _)) = trimmed else { break };
-            let (d, limit) = quantile(start, TRIM_KEEP);
-            let tmask: Vec<bool> = d.iter().zip(&screened).map(|(v, &s)| s && *v <= limit).collect();
-            trimmed = fit(&tmask, Some(start)).ok().map(|(u, b, _)| ((u, b), tmask));
-        }
-        let from_trimmed = trimmed.and_then(|(start, tmask)| reject(start, tmask).ok());
-        let median_distance = |c: &(Matrix3<f64>, Vector3<f64>, Vec<bool>, usize)| quantile((c.0, c.1), 0.5).1;
-        match from_trimmed {
-            Some(t) if median_distance(&t) < median_distance(&from_first) => t,
-            _ => from_first,
-        }
+        let robust = RobustOptions {
+            k_mad: opts.k_mad,
+            min_sigma: opts.min_sigma,
+            max_iter: opts.max_robust_iter,
+            max_outlier_fraction: MAX_OUTLIER_FRACTION,
+            min_inliers: model.min_samples(),
+        };
+        let ((u, b), keep, rounds) = robust_fit(solve, |(u, b): &(Matrix3<f64>, Vector3<f64>)| distances(u, b, &sub), sub.len(), &robust)?;
+        let mut full = alloc::vec![false; n];
+        index.iter().zip(&keep).for_each(|(&i, &k)| full[i] = k);
+        (u, b, full, rounds)
     } else {
         (u1, b1, mask, 0)
     };
