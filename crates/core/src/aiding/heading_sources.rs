@@ -12,6 +12,7 @@
 
 use nalgebra::Vector3;
 
+use crate::aiding::disturbance::MagMonitor;
 use crate::calib::hard_iron::{ExpectedField, HardIronFit, HardIronState, OnlineHardIron, Publication};
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
 use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
@@ -230,7 +231,7 @@ impl HeadingSources {
     /// the first, where the magnetometer waited for it, it restarts its heading from the
     /// corrected field), or [`Publication::Refuted`] when the raw field, used meanwhile, has just
     /// stopped agreeing with the world model (the filter then restarts its heading from GPS).
-    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>) -> (Vector3<f64>, Publication) {
+    fn take_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>) -> (Vector3<f64>, Publication) {
         let was_waiting = self.waiting_for_hard_iron();
         if self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none()) {
             self.check_raw(t, mag, down);
@@ -247,6 +248,22 @@ impl HeadingSources {
             p => p,
         };
         (corrected, published)
+    }
+
+    /// [`Self::take_mag`] with what a filter does about a publication: the field `monitor`'s
+    /// reference becomes the field the learned hard iron leaves (not the uncorrected one), a
+    /// refuted raw field clears `heading_set` (the next GPS fix restarts the heading from the
+    /// track). Returns the corrected field and whether the filter is to restart its heading from
+    /// it (the first hard iron, which the magnetometer waited for).
+    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>, monitor: &mut MagMonitor, heading_set: &mut bool) -> (Vector3<f64>, bool) {
+        let (corrected, published) = self.take_mag(t, mag, down, rate);
+        if published == Publication::Refuted {
+            *heading_set = false;
+        }
+        if let Some((norm, dip)) = self.hard_iron_field().filter(|_| matches!(published, Publication::First | Publication::Updated)) {
+            monitor.set_reference(norm, dip);
+        }
+        (corrected, published == Publication::First)
     }
 
     /// `mag` corrected by the published hard iron, without taking it into the fit.

@@ -47,7 +47,6 @@ use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
 use crate::aiding::gate::TimeoutGate;
 use crate::aiding::heading_sources::HeadingSources;
-use crate::calib::hard_iron::Publication;
 use crate::driver::{Estimator, Output};
 use crate::filter::gps_update::{update_gps, GpsAided};
 use crate::filter::lifecycle::{self, initial_covariance, Lifecycle};
@@ -619,17 +618,8 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             return;
         }
         let dt = self.mag_interval.tick(t);
-        let (mag, published) = self.sources.correct_mag(t, mag, &self.c_bn.row(2).transpose(), &self.rate);
+        let (mag, published) = self.sources.correct_mag(t, mag, &self.c_bn.row(2).transpose(), &self.rate, &mut self.mag_monitor, &mut self.life.heading_set);
         let mag = &mag;
-        if published == Publication::Refuted {
-            // The next GPS fix restarts the heading (the track).
-            self.life.heading_set = false;
-        }
-        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| matches!(published, Publication::First | Publication::Updated)) {
-            // The field the learned hard iron leaves, not the uncorrected one.
-            self.mag_monitor.set_reference(norm, dip);
-        }
-        let published = published == Publication::First;
         let m_n = self.c_bn * mag;
         if !has_heading(m_n[0], m_n[1], m_n.norm_squared()) {
             self.flags |= flags::MAG_DISTURBED;

@@ -19,7 +19,6 @@ pub mod mpo;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::heading_sources::HeadingSources;
-use crate::calib::hard_iron::Publication;
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{DisturbanceSettings, MagMonitor, MagVerdict};
 use crate::aiding::gate::TimeoutGate;
@@ -402,17 +401,8 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         let dt_mag = self.intervals[HEADING].tick(t);
         let (roll, pitch) = (self.trig().roll(), self.trig.pitch());
         let down = Vector3::new(-pitch.sin, roll.sin * pitch.cos, roll.cos * pitch.cos);
-        let (mag, published) = self.sources.correct_mag(t, mag, &down, &self.rate);
+        let (mag, published) = self.sources.correct_mag(t, mag, &down, &self.rate, &mut self.mag_monitor, &mut self.life.heading_set);
         let mag = &mag;
-        if published == Publication::Refuted {
-            // The next GPS fix restarts the heading (the track).
-            self.life.heading_set = false;
-        }
-        if let Some((norm, dip)) = self.sources.hard_iron_field().filter(|_| matches!(published, Publication::First | Publication::Updated)) {
-            // The field the learned hard iron leaves, not the uncorrected one.
-            self.mag_monitor.set_reference(norm, dip);
-        }
-        let published = published == Publication::First;
         let (hx, hy) = horizontal_field_sin_cos(mag, roll, pitch);
         if !has_heading(hx, hy, mag.norm_squared()) {
             self.flags |= MagVerdict::Disturbed.flags().0;
