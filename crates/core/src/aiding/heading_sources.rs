@@ -12,7 +12,7 @@
 
 use crate::calib::harmonic::{harmonic_apply, RlsStatus};
 use crate::calib::online::{LevelField, OnlineCalibration, OnlineState};
-use crate::math::fmath::{atan2, exp, sqrt};
+use crate::math::fmath::{atan2, cos, exp, sin, sqrt};
 use crate::math::rotation::wrap_pi;
 
 /// Settings of the magnetometer-against-course judgement and of the online harmonic calibration.
@@ -81,11 +81,39 @@ pub enum MagTrust {
 #[derive(Clone, Copy, Debug)]
 struct MagSample {
     t: f64,
-    /// Levelled (tilt-compensated) field, forward and right.
-    hx: f64,
-    hy: f64,
-    /// The filter's yaw when it was measured, rad: carries the course back to the sample's time.
-    yaw: f64,
+    field: MagField,
+}
+
+/// A magnetometer sample's field as a filter has it.
+#[derive(Clone, Copy, Debug)]
+enum MagField {
+    /// Levelled (tilt-compensated), forward and right, with the filter's yaw when it was
+    /// measured (rad), which carries the course back to the sample's time.
+    Levelled { hx: f64, hy: f64, yaw: f64 },
+    /// North and east in the estimated NED frame, with the north and east components of the body
+    /// x axis then: levelled only if a course fix comes to compare it with
+    /// ([`level_into_heading`]), which saves a filter without GPS an arctangent, a sine and a
+    /// cosine per sample.
+    Ned { n: f64, e: f64, x_n: f64, x_e: f64 },
+}
+
+impl MagField {
+    /// `(hx, hy, yaw)`: the levelled field and the yaw.
+    fn levelled(self) -> (f64, f64, f64) {
+        match self {
+            MagField::Levelled { hx, hy, yaw } => (hx, hy, yaw),
+            MagField::Ned { n, e, x_n, x_e } => level_into_heading(n, e, x_n, x_e),
+        }
+    }
+}
+
+/// The horizontal field `(n, e)` (NED) in the heading frame (forward, right) of a body whose x
+/// axis has the north and east components `(x_n, x_e)`: `(hx, hy, yaw)`, the yaw that heading (rad).
+#[inline]
+pub fn level_into_heading(n: f64, e: f64, x_n: f64, x_e: f64) -> (f64, f64, f64) {
+    let yaw = atan2(x_e, x_n);
+    let (sy, cy) = (sin(yaw), cos(yaw));
+    (n * cy + e * sy, -n * sy + e * cy, yaw)
 }
 
 /// Verdict on the magnetometer and its online calibration; one per filter.
@@ -195,7 +223,13 @@ impl HeadingSources {
 
     /// Records a magnetometer sample at `t`: its levelled field and the filter's yaw then.
     pub fn on_mag(&mut self, t: f64, hx: f64, hy: f64, yaw: f64) {
-        self.last_mag = Some(MagSample { t, hx, hy, yaw });
+        self.last_mag = Some(MagSample { t, field: MagField::Levelled { hx, hy, yaw } });
+    }
+
+    /// [`on_mag`](Self::on_mag) of the field `(n, e)` in the estimated NED frame, the body x axis
+    /// then having the north and east components `(x_n, x_e)` ([`level_into_heading`]).
+    pub fn on_mag_ned(&mut self, t: f64, n: f64, e: f64, x_n: f64, x_e: f64) {
+        self.last_mag = Some(MagSample { t, field: MagField::Ned { n, e, x_n, x_e } });
     }
 
     /// A GPS course fix at `t` that is a heading (rad, true), with the filter's yaw now. Updates
@@ -205,10 +239,11 @@ impl HeadingSources {
         let dt_fix = t - self.last_fix_t;
         self.last_fix_t = t;
         let Some(m) = self.last_mag.filter(|m| t >= m.t && t - m.t <= MAX_MAG_AGE) else { return false };
+        let (hx, hy, mag_yaw) = m.field.levelled();
         // The course carried back to the sample's time by the filter's own yaw change.
-        let psi = wrap_pi(course - wrap_pi(yaw - m.yaw));
+        let psi = wrap_pi(course - wrap_pi(yaw - mag_yaw));
         if let Some(o) = self.online.as_mut() {
-            o.update(m.hx, m.hy, psi);
+            o.update(hx, hy, psi);
         }
         if !self.s.mag_course_check {
             return false;
@@ -220,7 +255,7 @@ impl HeadingSources {
             self.fixes = 0;
             self.mean_sq = 0.0;
         }
-        let Some(h) = self.heading(m.hx, m.hy) else { return false };
+        let Some(h) = self.heading(hx, hy) else { return false };
         let d = wrap_pi(h - psi);
         // Exponential window in time, not in fixes, so that the verdict does not depend on the
         // GPS rate; the first fixes are averaged evenly.

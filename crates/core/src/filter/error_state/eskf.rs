@@ -5,6 +5,9 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 use super::{ErrorStateFilter, EsCorrection, EsSettings, BIAS, HEADING, MAX_HEADING_VAR};
 use crate::filter::kalman::{forget_heading, vector_update};
 
+/// The tilt states `φ_N, φ_E` come first.
+const TILT_STATES: usize = 2;
+
 /// The error-state Kalman filter.
 pub type Eskf = ErrorStateFilter<KalmanCorrection>;
 
@@ -100,11 +103,17 @@ impl EsCorrection for KalmanCorrection {
         k.fixed_rows_mut::<3>(BIAS).copy_from(&(up * up.dot(&kb)));
         // Joseph form, the gain being no longer the optimal one:
         // (I − K h) P (I − K h)ᵀ + K r Kᵀ = P − K cᵀ − c Kᵀ + S K Kᵀ = P + K (S K − c)ᵀ − c Kᵀ,
-        // in one pass in place.
+        // in one pass in place. With the tilt gains zero the terms with `k[0]` or `k[1]` vanish
+        // (the tilt block keeps its value), so they are not formed.
         let u = k * s - c;
         for col in 0..6 {
             for row in 0..6 {
-                self.p[(row, col)] += k[row] * u[col] - c[row] * k[col];
+                match (row < TILT_STATES, col < TILT_STATES) {
+                    (true, true) => {}
+                    (true, false) => self.p[(row, col)] -= c[row] * k[col],
+                    (false, true) => self.p[(row, col)] += k[row] * u[col],
+                    (false, false) => self.p[(row, col)] += k[row] * u[col] - c[row] * k[col],
+                }
             }
         }
         k * nu
@@ -215,6 +224,45 @@ pub(crate) mod tests {
     /// second, the same at 50, 100 and 1000 Hz (with per-sample noise the steady-state sigma of a
     /// measured angle goes as the fourth root of the interval: 0.56 times the 100 Hz one at 1 kHz),
     /// for the Euler EKF and the ESKF (whose gyro at rest measures the bias, `rest_bias_noise`).
+    #[test]
+    fn heading_update_equals_the_full_joseph_form() {
+        // The Joseph update over all 36 entries, the terms of the zero tilt gains included: the
+        // update that leaves them out must give the same covariance, bit for bit.
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let s = EsSettings::default();
+        for _ in 0..2000 {
+            let a = Matrix6::from_fn(|_, _| normal(&mut rng));
+            let p0 = a * a.transpose() * 1e-3 + Matrix6::identity() * 1e-6;
+            let c_bn = dcm_from_quat(&quat_from_euler(&Euler::new(
+                rng.gen_range(-3.1..3.1),
+                rng.gen_range(-1.5..1.5),
+                rng.gen_range(-3.1..3.1),
+            )));
+            let h = Vector3::new(normal(&mut rng), normal(&mut rng), 1.0);
+            let (nu, r) = (normal(&mut rng) * 0.1, rng.gen_range(1e-4..1.0));
+            let mut kc = KalmanCorrection { p: p0 };
+            let dx = kc.heading(&s, &c_bn, &h, nu, r, 0.01);
+            // The same gain, then every entry of (I − K h) P (I − K h)ᵀ + K r Kᵀ in one pass.
+            let c: Vector6<f64> = p0.fixed_columns::<3>(0) * h;
+            let sv = h.dot(&c.fixed_rows::<3>(0)) + r;
+            let mut k = c / sv;
+            k[0] = 0.0;
+            k[1] = 0.0;
+            let up = c_bn.row(2).transpose();
+            let kb = Vector3::new(k[3], k[4], k[5]);
+            k.fixed_rows_mut::<3>(BIAS).copy_from(&(up * up.dot(&kb)));
+            let u = k * sv - c;
+            let mut p = p0;
+            for col in 0..6 {
+                for row in 0..6 {
+                    p[(row, col)] += k[row] * u[col] - c[row] * k[col];
+                }
+            }
+            assert_eq!(kc.p, p);
+            assert_eq!(dx, k * nu);
+        }
+    }
+
     #[test]
     fn uncertainty_is_independent_of_the_sample_rate() {
         use crate::filter::euler::ekf::{Ekf, EkfSettings};

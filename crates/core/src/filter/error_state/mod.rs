@@ -46,7 +46,7 @@ use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
 use crate::aiding::disturbance::{AccelRejection, DisturbanceSettings, MagMonitor, RestDetector};
 use crate::aiding::gate::TimeoutGate;
-use crate::aiding::heading_sources::HeadingSources;
+use crate::aiding::heading_sources::{level_into_heading, HeadingSources};
 use crate::driver::{Estimator, Output};
 use crate::filter::gps_update::{update_gps, GpsAided};
 use crate::filter::lifecycle::{self, initial_covariance, Lifecycle};
@@ -622,18 +622,20 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
             self.flags |= flags::MAG_DISTURBED;
             return;
         }
-        // The field levelled into the heading frame (forward, right): what the course judges.
-        let yaw = heading_of(&self.c_bn);
-        let (sy, cy) = (sin(yaw), cos(yaw));
-        let (hx, hy) = (m_n[0] * cy + m_n[1] * sy, -m_n[0] * sy + m_n[1] * cy);
-        self.sources.on_mag(t, hx, hy, yaw);
+        // The field levelled into the heading frame (forward, right) is what the course judges
+        // and the online calibration's heading reads: levelled only where one of them needs it.
+        let (x_n, x_e) = (self.c_bn[(0, 0)], self.c_bn[(1, 0)]);
+        self.sources.on_mag_ned(t, m_n[0], m_n[1], x_n, x_e);
         if !self.sources.mag_usable() {
             self.flags |= flags::MAG_INCONSISTENT;
             return;
         }
         let verdict = self.mag_monitor.check(&self.s.disturbance, t, &m_n, self.rate.norm());
-        let nu = match self.sources.learned_heading(hx, hy) {
-            Some(learned) => wrap_pi(learned - yaw),
+        let learned = self.sources.learned_in_use().then(|| level_into_heading(m_n[0], m_n[1], x_n, x_e)).and_then(
+            |(hx, hy, yaw)| self.sources.learned_heading(hx, hy).map(|learned| wrap_pi(learned - yaw)),
+        );
+        let nu = match learned {
+            Some(nu) => nu,
             None => self.mag_heading_innovation(mag, &m_n),
         };
         if !self.life.heading_set {

@@ -36,16 +36,60 @@ pub(crate) fn propagate_covariance(p: &mut Matrix6<f64>, s: &FilterSettings, e: 
 }
 
 /// [`propagate_covariance`] given the linearisation `(E, J)` of the Euler kinematics.
+///
+/// `F P Fᵀ` with `F = [[Φ, Γ], [0, I]]`, `Φ = I + J dt`, `Γ = −E dt`, blockwise, and with the
+/// entries of `J` and `E` that are zero or one by construction
+/// ([`crate::math::kinematics::linearisation_sin_cos`]: `E₀₀ = 1`, `E₁₀ = E₂₀ = 0`, `J`'s last
+/// column and `J₁₁` zero) left out of the products: the terms they would add are exact zeros,
+/// so the sums are the full products' in the same order.
 pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSettings, em: &Matrix3<f64>, j: &Matrix3<f64>, dt: f64) {
-    let phi = Matrix3::identity() + j * dt;
-    let gam = -em * dt;
+    // Φ = [[φ00, φ01, 0], [φ10, 1, 0], [φ20, φ21, 1]].
+    let (f00, f01, f10, f20, f21) = (1.0 + j[(0, 0)] * dt, j[(0, 1)] * dt, j[(1, 0)] * dt, j[(2, 0)] * dt, j[(2, 1)] * dt);
+    // Γ = [[−dt, γ01, γ02], [0, γ11, γ12], [0, γ21, γ22]].
+    let g00 = -dt;
+    let (g01, g02) = (-em[(0, 1)] * dt, -em[(0, 2)] * dt);
+    let (g11, g12) = (-em[(1, 1)] * dt, -em[(1, 2)] * dt);
+    let (g21, g22) = (-em[(2, 1)] * dt, -em[(2, 2)] * dt);
     let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
     let pab = p.fixed_view::<3, 3>(0, 3).into_owned();
     let pbb = p.fixed_view::<3, 3>(3, 3).into_owned();
-    // F P F^T with F = [[Φ, Γ], [0, I]], done blockwise (half the work of 6×6 products).
-    let top = phi * pab + gam * pbb;
-    let q_angles = em * em.transpose() * (s.noise.gyro_noise * s.noise.gyro_noise * dt);
-    let new_paa = (phi * paa + gam * pab.transpose()) * phi.transpose() + top * gam.transpose() + q_angles;
+    // Φ M and Γ M, column by column.
+    let phi_mul = |m: &Matrix3<f64>| {
+        Matrix3::from_fn(|r, c| match r {
+            0 => f00 * m[(0, c)] + f01 * m[(1, c)],
+            1 => f10 * m[(0, c)] + m[(1, c)],
+            _ => f20 * m[(0, c)] + f21 * m[(1, c)] + m[(2, c)],
+        })
+    };
+    let gam_mul = |m: &Matrix3<f64>| {
+        Matrix3::from_fn(|r, c| match r {
+            0 => g00 * m[(0, c)] + g01 * m[(1, c)] + g02 * m[(2, c)],
+            1 => g11 * m[(1, c)] + g12 * m[(2, c)],
+            _ => g21 * m[(1, c)] + g22 * m[(2, c)],
+        })
+    };
+    let top = phi_mul(&pab) + gam_mul(&pbb);
+    let a = phi_mul(&paa) + gam_mul(&pab.transpose());
+    // A Φᵀ + top Γᵀ.
+    let a_phi_t = Matrix3::from_fn(|r, c| match c {
+        0 => a[(r, 0)] * f00 + a[(r, 1)] * f01,
+        1 => a[(r, 0)] * f10 + a[(r, 1)],
+        _ => a[(r, 0)] * f20 + a[(r, 1)] * f21 + a[(r, 2)],
+    });
+    let top_gam_t = Matrix3::from_fn(|r, c| match c {
+        0 => top[(r, 0)] * g00 + top[(r, 1)] * g01 + top[(r, 2)] * g02,
+        1 => top[(r, 1)] * g11 + top[(r, 2)] * g12,
+        _ => top[(r, 1)] * g21 + top[(r, 2)] * g22,
+    });
+    // E Eᵀ, symmetric (its products commute).
+    let e_et = |r: usize, c: usize| match (r, c) {
+        (0, 0) => 1.0 + em[(0, 1)] * em[(0, 1)] + em[(0, 2)] * em[(0, 2)],
+        (0, _) => em[(0, 1)] * em[(c, 1)] + em[(0, 2)] * em[(c, 2)],
+        (_, 0) => em[(r, 1)] * em[(0, 1)] + em[(r, 2)] * em[(0, 2)],
+        _ => em[(r, 1)] * em[(c, 1)] + em[(r, 2)] * em[(c, 2)],
+    };
+    let qg = s.noise.gyro_noise * s.noise.gyro_noise * dt;
+    let new_paa = a_phi_t + top_gam_t + Matrix3::from_fn(|r, c| e_et(r, c) * qg);
     let new_paa = (new_paa + new_paa.transpose()) * 0.5;
     p.fixed_view_mut::<3, 3>(0, 0).copy_from(&new_paa);
     p.fixed_view_mut::<3, 3>(0, 3).copy_from(&top);
@@ -142,7 +186,7 @@ mod tests {
     use crate::math::kinematics::propagate_quat;
     use crate::math::rotation::{dcm_from_quat, euler_from_quat};
     use nalgebra::Quaternion;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use rand_distr_free::normal;
 
@@ -280,6 +324,44 @@ mod tests {
         run(&mut ekf, &Streams { t_imu: &t, imu: &imu, t_mag: &t, mag: &mag, t_gps: &[], gps: &[] }, &mut out);
         let worst = out.iter().zip(&truth).skip(100).map(|(o, q)| wrap_pi(o.euler[2] - euler_from_quat(q).yaw).abs()).fold(0.0, f64::max);
         assert!(worst < 2f64.to_radians(), "worst yaw error {} deg", worst.to_degrees());
+    }
+
+    /// A random symmetric positive definite covariance.
+    fn random_covariance(rng: &mut ChaCha8Rng) -> Matrix6<f64> {
+        let a = Matrix6::from_fn(|_, _| normal(rng));
+        a * a.transpose() * 1e-3 + Matrix6::identity() * 1e-6
+    }
+
+    #[test]
+    fn structured_propagation_equals_the_full_products() {
+        // The blockwise F P Fᵀ + Q with full 3×3 products, the zeros and ones of Φ, Γ and E
+        // multiplied out: the structured form must give the same numbers, bit for bit.
+        let full = |p: &Matrix6<f64>, s: &FilterSettings, em: &Matrix3<f64>, j: &Matrix3<f64>, dt: f64| {
+            let phi = Matrix3::identity() + j * dt;
+            let gam = -em * dt;
+            let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
+            let pab = p.fixed_view::<3, 3>(0, 3).into_owned();
+            let pbb = p.fixed_view::<3, 3>(3, 3).into_owned();
+            let top = phi * pab + gam * pbb;
+            let q = em * em.transpose() * (s.noise.gyro_noise * s.noise.gyro_noise * dt);
+            let paa = (phi * paa + gam * pab.transpose()) * phi.transpose() + top * gam.transpose() + q;
+            ((paa + paa.transpose()) * 0.5, top)
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let s = EkfSettings::default();
+        for _ in 0..2000 {
+            let e = Euler::new(rng.gen_range(-3.1..3.1), rng.gen_range(-1.5..1.5), rng.gen_range(-3.1..3.1));
+            let w = Vector3::new(normal(&mut rng), normal(&mut rng), normal(&mut rng));
+            let dt = rng.gen_range(1e-4..0.1);
+            let p0 = random_covariance(&mut rng);
+            let (em, j, _) = linearisation(&e, &w);
+            let (paa, top) = full(&p0, &s, &em, &j, dt);
+            let mut p = p0;
+            propagate_covariance_linearised(&mut p, &s, &em, &j, dt);
+            assert_eq!(p.fixed_view::<3, 3>(0, 0).into_owned(), paa);
+            assert_eq!(p.fixed_view::<3, 3>(0, 3).into_owned(), top);
+            assert_eq!(p.fixed_view::<3, 3>(3, 0).into_owned(), top.transpose());
+        }
     }
 
     #[test]
