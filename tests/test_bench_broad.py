@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from mpo_ahrs.bench import algorithms, conventions
 from mpo_ahrs.bench.metric import errors_deg, group_table, objective, trial_rmse
 from mpo_ahrs.bench.runner import Executor, Job
-from mpo_ahrs.bench.speed import measure, speed_table
+from mpo_ahrs.bench.speed import STREAMING, measure, speed_table, synthetic_trial
 from mpo_ahrs.bench.tagp import search, sweep_for
 from mpo_ahrs.bench.trials import Trial, find_trials, load_trial, select_trials
 from mpo_ahrs.cli import main
@@ -294,7 +294,7 @@ def test_missing_peer_is_skipped(monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 
 
 def test_speed_ratios(tmp_path: Path) -> None:
-    table = speed_table(measure(["eskf", "vqf", "madgwick"], [True], samples=3000, reps=1))
+    table = speed_table(measure(["eskf", "vqf", "madgwick"], [True], samples=3000, reps=1, stream_samples=0))
     assert set(table) == {"eskf 9D", "vqf 9D", "madgwick 9D"}
     fastest = table["eskf 9D"]["fastest_peer"]
     assert fastest in ("vqf 9D", "madgwick 9D") and table[fastest]["ratio_to_fastest_peer"] == 1.0
@@ -302,8 +302,23 @@ def test_speed_ratios(tmp_path: Path) -> None:
         assert r["samples_per_s_cpu"] == pytest.approx(r["samples"] / r["cpu_s"])
         assert r["ratio_to_fastest_peer"] == pytest.approx(r["samples_per_s_cpu"] / table[fastest]["samples_per_s_cpu"])
     assert main(["bench", "speed", "--algorithms", "vqf", "eskf", "--dims", "6D", "--samples", "2000", "--reps", "1",
-                 "--json", str(tmp_path / "s.json"), "--csv", str(tmp_path / "s.csv"), "-q"]) == 0
-    assert set(json.loads((tmp_path / "s.json").read_text())["results"]) == {"vqf 6D", "eskf 6D"}
+                 "--stream-samples", "100", "--json", str(tmp_path / "s.json"), "--csv", str(tmp_path / "s.csv"),
+                 "-q"]) == 0
+    results = json.loads((tmp_path / "s.json").read_text())["results"]
+    assert set(results) == {"vqf 6D", "eskf 6D", "vqf-stream 6D", "eskf-stream 6D"}
+    assert results["eskf-stream 6D"]["samples"] == 100 and results["eskf 6D"]["samples"] == 2000
+
+
+def test_streaming_cases_feed_the_filters_sample_by_sample() -> None:
+    """The streaming runners give what the batch calls give: ours bit for bit (batch equals
+    streaming), VQF's per-sample update its updateBatch."""
+    tr = synthetic_trial(500)
+    for nine_d in (True, False):
+        batch, _ = algorithms.ALGORITHMS["eskf"].runner(tr, nine_d, {})
+        assert np.array_equal(STREAMING["eskf"](tr, nine_d)["quat"], batch[-1])
+        if algorithms.available("vqf"):
+            batch, _ = algorithms.ALGORITHMS["vqf"].runner(tr, nine_d, {})
+            assert np.allclose(STREAMING["vqf"](tr, nine_d), batch[-1], atol=1e-12)
 
 
 def test_euler_mpo_keeps_its_tilt_through_fast_translation(broad_paths: list[Path]) -> None:

@@ -20,10 +20,10 @@ class BatchOutput(TypedDict):
     flags: NDArray[np.uint32]  # (n,)
 
 class SampleOutput(TypedDict):
-    quat: list[float]
-    euler: list[float]
-    gyro_bias: list[float]
-    sigma: list[float]
+    quat: NDArray[np.float64]
+    euler: NDArray[np.float64]
+    gyro_bias: NDArray[np.float64]
+    sigma: NDArray[np.float64]
     flags: int
 
 #: Status flag bits by name.

@@ -62,10 +62,13 @@ def _triple(name: str, value: ArrayLike) -> tuple[float, float, float]:
     if isinstance(value, (str, bytes)):
         raise TypeError(f"{name} must be 3 numbers, got {value!r}")
     try:
-        x, y, z = (float(v) for v in value)  # type: ignore[union-attr]
+        # A real 1-D array converts to Python numbers in one call (iterating it makes a numpy
+        # scalar of each element: the most of a streamed sample's cost).
+        fast = isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "fiub"
+        x, y, z = value.tolist() if fast else value  # type: ignore[union-attr,misc]
+        return float(x), float(y), float(z)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be 3 numbers, got {value!r}") from None
-    return x, y, z
 
 
 def _streams(
@@ -261,9 +264,8 @@ class Estimator:
             ``gyro_bias`` (3,) rad/s, ``sigma`` (3,) rad as numpy float64 arrays, and ``flags`` (numpy uint32:
             what happened since the previous call).
         """
-        o = self._core.output()
-        out: dict[str, Any] = {k: np.array(o[k], dtype=np.float64) for k in ("quat", "euler", "gyro_bias", "sigma")}
-        out["flags"] = np.uint32(o["flags"])
+        out: dict[str, Any] = dict(self._core.output())  # float64 arrays made by the core
+        out["flags"] = np.uint32(out["flags"])
         return out
 
     # ------------------------------------------------------------------------------ lifecycle

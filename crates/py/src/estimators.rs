@@ -230,12 +230,14 @@ fn check_time(name: &str, t: f64, last: &mut f64) -> PyResult<()> {
     Ok(())
 }
 
+/// One output row as a dict of numpy arrays (and the flags as an int): the arrays are made here,
+/// not from lists in Python, which was most of a streamed sample's cost.
 fn output_to_dict<'py>(py: Python<'py>, o: &Output) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    d.set_item("quat", o.quat.to_vec())?;
-    d.set_item("euler", o.euler.to_vec())?;
-    d.set_item("gyro_bias", o.gyro_bias.to_vec())?;
-    d.set_item("sigma", o.sigma.to_vec())?;
+    d.set_item("quat", PyArray1::from_slice(py, &o.quat))?;
+    d.set_item("euler", PyArray1::from_slice(py, &o.euler))?;
+    d.set_item("gyro_bias", PyArray1::from_slice(py, &o.gyro_bias))?;
+    d.set_item("sigma", PyArray1::from_slice(py, &o.sigma))?;
     d.set_item("flags", o.flags)?;
     Ok(d)
 }

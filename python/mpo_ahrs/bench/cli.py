@@ -18,7 +18,7 @@ from .report import (format_groups, format_markdown, format_speed, format_speed_
                      format_tagp, plot_groups, plot_trial_errors, run_name, write_csv, write_json, write_speed_csv)
 from .results import FORMAT_VERSION, FORMATS, provenance
 from .runner import Executor, Job, default_cache_dir
-from .speed import machine_info, measure, speed_table
+from .speed import STREAM_SAMPLES, machine_info, measure, speed_table
 from .cv import cross_validate, make_folds, parse_folds
 from .tagp import Evaluator, Sweep, search, sweep_for
 from .trials import describe_trials, find_trials, load_trial, select_trials, trial_groups
@@ -224,8 +224,8 @@ def _cmd_broad(a: argparse.Namespace) -> int:
 
 
 def _cmd_speed(a: argparse.Namespace) -> int:
-    if a.samples < 1000 or a.reps < 1:
-        raise LogError("--samples must be at least 1000 and --reps at least 1")
+    if a.samples < 1000 or a.reps < 1 or a.stream_samples < 0:
+        raise LogError("--samples must be at least 1000, --reps at least 1 and --stream-samples at least 0")
     names, skipped = _algorithms(a.algorithms)
     for msg in skipped:
         print(msg)
@@ -234,7 +234,7 @@ def _cmd_speed(a: argparse.Namespace) -> int:
     try:
         info = machine_info(names)
         table = speed_table(measure(names, [_DIMS[d] for d in a.dims], a.samples, a.reps,
-                                    None if a.quiet else print))
+                                    None if a.quiet else print, a.stream_samples))
     finally:
         os.sched_setaffinity(0, before)  # a caller in the same process (tests) keeps its cores
     print(f"synthetic {a.samples} samples at 100 Hz, median of {a.reps} interleaved repetitions, CPU time, "
@@ -318,7 +318,8 @@ def register_cli(subparsers: Any) -> None:
         description="Throughput on one core, all algorithms in one run on the same synthetic arrays (100 Hz, "
         "hand-held-like motion): ours through the batch `process`, VQF through updateBatch and offlineVQF, Fusion "
         "through its per-sample update loop (it has no batch API), the ahrs filters through their array "
-        "constructors (pure Python: they get the first 10^4-2*10^5 samples only). Reported: median CPU time over "
+        "constructors (pure Python: they get the first 10^4-2*10^5 samples only); beside them, ours and VQF fed one "
+        "sample per call from Python (<name>-stream cases). Reported: median CPU time over "
         "interleaved repetitions as samples/s, wall-clock beside, and the ratio to the fastest peer.")
     s.add_argument("--algorithms", nargs="+", default=all_algs, choices=all_algs, metavar="ALG", help=alg_help)
     s.add_argument("--dims", nargs="+", default=["9D", "6D"], choices=["9D", "6D"],
@@ -326,6 +327,9 @@ def register_cli(subparsers: Any) -> None:
     s.add_argument("--samples", type=int, default=1_000_000,
                    help="synthetic samples per case (default 10^6; at most 2*10^5 for Fusion, 2*10^4 for ahrs "
                    "Madgwick and Mahony, 10^4 for the ahrs EKF)")
+    s.add_argument("--stream-samples", type=int, default=STREAM_SAMPLES,
+                   help="samples of the streaming cases (<name>-stream: ours and VQF fed one sample per call from "
+                   "Python, through update_imu/update_mag/output and VQF's update; default %(default)s, 0: none)")
     s.add_argument("--reps", type=int, default=5, help="repetitions per case, median reported (default 5)")
     s.add_argument("--cpu", type=int, default=0, help="core to pin the process to (default 0)")
     s.add_argument("--json", metavar="FILE", help="write the results and the machine description as JSON")

@@ -7,6 +7,11 @@ are outside the timing. Repetitions of all cases are interleaved so that a chang
 shared machine affects them alike, and the process is pinned to one core; the figure to trust
 is CPU time (median over repetitions), wall-clock is reported beside it. The pure-Python peers
 run on the first ``SLOW_SAMPLES`` samples only (their cost per sample is constant).
+
+Beside the batch calls, the streaming per-sample call from Python (``<name>-stream`` cases, on the
+first ``STREAM_SAMPLES`` samples): ours through the public ``update_imu``, ``update_mag`` and
+``output``, VQF through its ``update`` and ``getQuat9D``/``getQuat6D``, one call of each per
+sample, as a loop feeding a filter sample by sample would make them.
 """
 
 from __future__ import annotations
@@ -26,10 +31,13 @@ from . import algorithms
 from .trials import Trial
 
 __all__ = ["synthetic", "synthetic_trial", "time_calls", "pin_one_core", "measure", "speed_table", "machine_info",
-           "SLOW_SAMPLES"]
+           "SLOW_SAMPLES", "STREAM_SAMPLES", "STREAMING"]
 
 #: Samples given to the algorithms without a compiled batch path (a full run would take minutes).
 SLOW_SAMPLES = {"fusion": 200_000, "madgwick": 20_000, "mahony": 20_000, "ahrs-ekf": 10_000}
+
+#: Samples of the streaming cases (a Python loop: its cost per sample is constant).
+STREAM_SAMPLES = 20_000
 
 
 def synthetic(n: int, rate: float = 100.0, seed: int = 0) -> dict[str, np.ndarray]:
@@ -63,6 +71,48 @@ def synthetic_trial(n: int, rate: float = 100.0) -> Trial:
 def _truncate(tr: Trial, n: int) -> Trial:
     return Trial(tr.name, tr.path, tr.groups, tr.rate, tr.t[:n].copy(), np.ascontiguousarray(tr.imu[:n]),
                  np.ascontiguousarray(tr.mag[:n]), tr.ref[:n], tr.scored[:n])
+
+
+def _stream_ours(name: str) -> Callable[[Trial, bool], object]:
+    """Our estimator ``name`` fed sample by sample through its public streaming calls."""
+
+    def run(tr: Trial, nine_d: bool) -> object:
+        from ..estimate import make_estimator
+
+        est = make_estimator(name, algorithms.BROAD_META, check_units=False)
+        gyr, acc, mag = list(tr.imu[:, :3]), list(tr.imu[:, 3:]), list(tr.mag)
+        out = None
+        for k, t in enumerate(tr.t.tolist()):
+            est.update_imu(t, gyr[k], acc[k])
+            if nine_d:
+                est.update_mag(t, mag[k])
+            out = est.output()
+        return out
+
+    return run
+
+
+def _stream_vqf(tr: Trial, nine_d: bool) -> object:
+    """VQF fed sample by sample through its ``update``."""
+    import vqf
+
+    f = vqf.VQF(1.0 / tr.rate)
+    gyr, acc = list(np.ascontiguousarray(tr.imu[:, :3])), list(np.ascontiguousarray(tr.imu[:, 3:]))
+    mag = list(np.ascontiguousarray(tr.mag))
+    out = None
+    for k in range(len(tr.t)):
+        if nine_d:
+            f.update(gyr[k], acc[k], mag[k])
+            out = f.getQuat9D()
+        else:
+            f.update(gyr[k], acc[k])
+            out = f.getQuat6D()
+    return out
+
+
+#: The streaming runners, by algorithm: ``run(trial, nine_d)``.
+STREAMING: dict[str, Callable[[Trial, bool], object]] = {
+    **{n: _stream_ours(n) for n in algorithms.OURS}, "vqf": _stream_vqf}
 
 
 #: A case of :func:`time_calls`: a call, or ``(setup, run)`` with ``run(setup())`` timed and the
@@ -114,9 +164,12 @@ def pin_one_core(cpu: int | None = None) -> int:
 
 
 def measure(names: Sequence[str], dims: Sequence[bool], samples: int, reps: int,
-            progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
+            progress: Callable[[str], None] | None = None,
+            stream_samples: int = STREAM_SAMPLES) -> dict[str, dict[str, Any]]:
     """Median CPU and wall seconds of each (algorithm, 9D/6D) case (:func:`time_calls`); keys
-    ``"vqf 9D"`` etc. Each case records its sample count."""
+    ``"vqf 9D"`` etc., and ``"vqf-stream 9D"`` etc. for the algorithms of ``STREAMING`` fed
+    sample by sample on ``stream_samples`` samples (0: no streaming cases). Each case records its
+    sample count."""
     full = synthetic_trial(samples)
     cases: dict[str, Callable[[], object]] = {}
     counts: dict[str, int] = {}
@@ -127,6 +180,14 @@ def measure(names: Sequence[str], dims: Sequence[bool], samples: int, reps: int,
         for nine_d in dims:
             key = f"{name} {'9D' if nine_d else '6D'}"
             cases[key] = lambda r=runner, t=tr, d=nine_d: r(t, d, {})
+            counts[key] = n
+    n = min(samples, stream_samples)
+    streamed = [name for name in names if name in STREAMING] if n > 0 else []
+    tr = _truncate(full, n) if streamed else full
+    for name in streamed:
+        for nine_d in dims:
+            key = f"{name}-stream {'9D' if nine_d else '6D'}"
+            cases[key] = lambda r=STREAMING[name], d=nine_d: r(tr, d)
             counts[key] = n
     out = {}
     for key, t in time_calls(cases, reps, progress=progress).items():
