@@ -302,7 +302,7 @@ mod tests {
                 let (u1, u2): (f64, f64) = (rng.gen_range(f64::EPSILON..1.0), rng.gen());
                 (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
             };
-            let (dt, mut r, mut first) = (1.0 / hz, RestDetector::default(), None);
+            let (dt, mut r, mut first): (f64, _, Option<f64>) = (1.0 / hz, RestDetector::default(), None);
             let sd = density / dt.sqrt();
             for k in 0..(4.0 * hz) as usize {
                 let f = Vector3::new(normal() * sd, normal() * sd, -9.81 + normal() * sd);
