@@ -78,7 +78,7 @@ def test_gps_glitches_are_rejected_without_costing_clean_runs(road_car) -> None:
         tilt = max(np.max(np.abs(err.angle("roll"))), np.max(np.abs(err.angle("pitch"))))
         return float(tilt), int(np.count_nonzero(res.flags & FLAGS["GPS_REJECTED"]))
 
-    trusting, none = worst_tilt({"gps_max_accel_mismatch": 0.0})
+    trusting, none = worst_tilt({"gps_max_accel_mismatch": 0.0, "gps_gate_sigma": 0.0})
     screened, rejected = worst_tilt({})
     assert none == 0 and rejected > 0
     assert screened < trusting, (screened, trusting)
