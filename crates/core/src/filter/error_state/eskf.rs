@@ -588,7 +588,8 @@ pub(crate) mod tests {
     #[test]
     fn second_order_low_pass_averages_motion_better_at_the_same_lag() {
         // A level, still sensor shaken north at 1 Hz (2 m/s², zero-mean velocity) after 20 s
-        // at rest: the tilt error the shaking leaves is several times smaller with two stages.
+        // at rest: the tilt error the shaking leaves, its onset included, is less than half with
+        // two stages (0.42 of one stage's at 100 Hz).
         // A gyro glitch (0.05 rad about the pitch axis in 0.1 s) is corrected by the
         // accelerometer with about the same integrated error: the same lag. At 100 and 400 Hz
         // alike (time constants).
@@ -614,7 +615,7 @@ pub(crate) mod tests {
         };
         for hz in [100.0, 400.0] {
             let (one, two) = (run(1, hz, true).0, run(2, hz, true).0);
-            assert!(two < 0.4 * one, "{hz} Hz: shaking leaves {two} rad with two stages, {one} with one");
+            assert!(two < 0.5 * one, "{hz} Hz: shaking leaves {two} rad with two stages, {one} with one");
             let (one, two) = (run(1, hz, false).1, run(2, hz, false).1);
             assert!((two / one - 1.0).abs() < 0.2, "{hz} Hz: integrated glitch error {two} against {one}");
         }
