@@ -6,6 +6,7 @@
 //! the magnetometer and GPS samples stamped exactly `t_k`, then the output row `k`. Feeding the
 //! same samples in consecutive chunks therefore gives exactly the result of one call.
 
+use crate::math::real::Real;
 use nalgebra::{Quaternion, Vector3};
 
 /// One output row (C layout: the C interface hands it out as it is).
@@ -13,13 +14,13 @@ use nalgebra::{Quaternion, Vector3};
 #[repr(C)]
 pub struct Output {
     /// Body-to-NED attitude, scalar first.
-    pub quat: [f64; 4],
+    pub quat: [Real; 4],
     /// Roll, pitch, yaw (rad); yaw in (−π, π].
-    pub euler: [f64; 3],
+    pub euler: [Real; 3],
     /// Gyroscope bias estimate (rad/s, body).
-    pub gyro_bias: [f64; 3],
+    pub gyro_bias: [Real; 3],
     /// One-sigma uncertainty of roll, pitch, yaw (rad) as the estimator sees it.
-    pub sigma: [f64; 3],
+    pub sigma: [Real; 3],
     /// [`crate::flags`] bits.
     pub flags: u32,
 }
@@ -27,17 +28,17 @@ pub struct Output {
 /// What the driver needs from an attitude estimator. Samples arrive in time order.
 pub trait Estimator {
     /// Gyroscope `omega` (rad/s) averaged over `(t_prev, t]` and specific force (m/s^2).
-    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>);
+    fn update_imu(&mut self, t: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>);
     /// Magnetic field, body frame, any consistent unit.
-    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>);
+    fn update_mag(&mut self, t: Real, mag: &Vector3<Real>);
     /// GPS fix: latitude (deg), longitude (deg), altitude (m), NED velocity (m/s).
-    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>);
+    fn update_gps(&mut self, t: Real, lla: &Vector3<Real>, vel_ned: &Vector3<Real>);
     /// The current estimate, with the flags gathered since the last call, which clears them.
     fn take_output(&mut self) -> Output;
 }
 
 /// Output attitude as a quaternion (for tests and bindings).
-pub fn output_quat(o: &Output) -> Quaternion<f64> {
+pub fn output_quat(o: &Output) -> Quaternion<Real> {
     Quaternion::new(o.quat[0], o.quat[1], o.quat[2], o.quat[3])
 }
 
@@ -45,12 +46,12 @@ pub fn output_quat(o: &Output) -> Quaternion<f64> {
 /// lat, lon, alt, vel N, E, D.
 #[derive(Clone, Copy, Debug)]
 pub struct Streams<'a> {
-    pub t_imu: &'a [f64],
-    pub imu: &'a [[f64; 6]],
-    pub t_mag: &'a [f64],
-    pub mag: &'a [[f64; 3]],
-    pub t_gps: &'a [f64],
-    pub gps: &'a [[f64; 6]],
+    pub t_imu: &'a [Real],
+    pub imu: &'a [[Real; 6]],
+    pub t_mag: &'a [Real],
+    pub mag: &'a [[Real; 3]],
+    pub t_gps: &'a [Real],
+    pub gps: &'a [[Real; 6]],
 }
 
 /// Runs `est` over the streams, writing one output row per IMU sample into `out`
@@ -72,8 +73,8 @@ pub fn run_with<E: Estimator>(est: &mut E, s: &Streams<'_>, mut sink: impl FnMut
     assert_eq!(s.t_mag.len(), s.mag.len());
     assert_eq!(s.t_gps.len(), s.gps.len());
     let (mut im, mut ig) = (0usize, 0usize);
-    let aux_until = |est: &mut E, t: f64, inclusive: bool, im: &mut usize, ig: &mut usize| loop {
-        let due = |x: f64| if inclusive { x <= t } else { x < t };
+    let aux_until = |est: &mut E, t: Real, inclusive: bool, im: &mut usize, ig: &mut usize| loop {
+        let due = |x: Real| if inclusive { x <= t } else { x < t };
         let mag_due = *im < s.t_mag.len() && due(s.t_mag[*im]);
         let gps_due = *ig < s.t_gps.len() && due(s.t_gps[*ig]);
         if mag_due && !(gps_due && s.t_gps[*ig] < s.t_mag[*im]) {
@@ -93,6 +94,6 @@ pub fn run_with<E: Estimator>(est: &mut E, s: &Streams<'_>, mut sink: impl FnMut
         aux_until(est, t, true, &mut im, &mut ig);
         sink(est.take_output());
     }
-    aux_until(est, f64::INFINITY, true, &mut im, &mut ig);
+    aux_until(est, Real::INFINITY, true, &mut im, &mut ig);
     s.t_imu.len()
 }

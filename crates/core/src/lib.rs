@@ -19,6 +19,7 @@
 extern crate alloc;
 
 pub mod math;
+pub use math::real::Real;
 pub mod ranges;
 pub mod model;
 pub mod aiding;

@@ -29,6 +29,7 @@
 //! vertical hard iron that banked turns expose, and the quick gain that follows the GPS tilt
 //! would follow that residual just as quickly.
 
+use crate::math::real::Real;
 use crate::aiding::gps::{AidingSettings, BodyVelocity};
 use crate::filter::error_state::EsSettings;
 use crate::filter::euler::FilterSettings;
@@ -79,21 +80,22 @@ pub struct Behaviour {
 /// 2.6° at 30 s, 2.7° at 300 s. The Euler filters and the ESMPO keep the full weight, their
 /// heading without a magnetometer being the weaker one (MPO 6.2° at 0, 13° at 30 s; ESMPO 5.1°
 /// and 5.9°).
-pub const ESKF_HARD_IRON_ERROR_TAU: f64 = 30.0;
+pub const ESKF_HARD_IRON_ERROR_TAU: Real = 30.0;
 
 /// ESKF and ESMPO settings of hand-held motion (and of an unknown vehicle), chosen by
 /// leave-one-trial-out cross-validation on 22 hand-held recordings at 286 Hz: each fold chose
 /// them on the other 21 recordings. Each is a density or a time constant, the same at any rate.
 pub mod handheld {
+    use crate::math::real::Real;
     /// Tilt-noise inflation scale under acceleration, m/s²: hand-held motion keeps the specific
     /// force within a few m/s² of g for long stretches, whose low-passed direction is still a
     /// good tilt measurement; the core's 0.5 m/s² discards most of it.
-    pub const ACCEL_SOFT: f64 = 4.0;
+    pub const ACCEL_SOFT: Real = 4.0;
     /// Gyro noise, rad/s/√Hz: a MEMS gyro held still, below the core's vehicle-grade 0.005.
-    pub const GYRO_NOISE: f64 = 0.002;
+    pub const GYRO_NOISE: Real = 0.002;
     /// Rest threshold of the low-passed gyro norm, rad/s: a hand held still trembles below it,
     /// where the core's 0.05 rad/s also takes slow turns for rest.
-    pub const REST_GYRO: f64 = 0.02;
+    pub const REST_GYRO: Real = 0.02;
     /// Two stages in the low-pass of the specific force: the accelerations of hand-held motion,
     /// a second or so each, averaged out five times better than by one stage at the same lag.
     pub const ACCEL_LP_ORDER: u32 = 2;
@@ -101,15 +103,15 @@ pub mod handheld {
     /// low-passed direction with a time constant of about 1.5 s (`TILT_NOISE / GYRO_NOISE`), on
     /// top of the low-pass's 3 s: a hand turns fast enough that the gyro's errors outgrow the
     /// core's 4 s.
-    pub const TILT_NOISE: f64 = 0.003;
+    pub const TILT_NOISE: Real = 0.003;
     /// Gyro-bias random walk, rad/s/√s: a handled MEMS gyro warms and its bias moves by about
     /// 0.06°/s in 100 s, ten times the core's vehicle-grade 1e-5.
-    pub const BIAS_WALK: f64 = 1e-4;
+    pub const BIAS_WALK: Real = 1e-4;
     /// Noise density of the bias measured at rest, rad/s·√s: a still hand is not a still
     /// table. With `BIAS_WALK` the bias at rest is known to about 0.06°/s (`√(BIAS_WALK ·
     /// REST_BIAS_NOISE)`), not the core's 0.006°/s, so a slow turn below `REST_GYRO` taken for
     /// rest cannot pin it to the turn rate.
-    pub const REST_BIAS_NOISE: f64 = 0.01;
+    pub const REST_BIAS_NOISE: Real = 0.01;
 }
 
 impl Vehicle {
@@ -206,7 +208,7 @@ impl Vehicle {
     }
 
     /// The MPO's `q_scale` for this vehicle (None: the MPO's default).
-    pub fn mpo_q_scale(self) -> Option<f64> {
+    pub fn mpo_q_scale(self) -> Option<Real> {
         match self {
             Vehicle::Car => Some(3.0),
             Vehicle::Aircraft => Some(100.0),
@@ -217,7 +219,7 @@ impl Vehicle {
     /// The MPO's heading weight (`heading_noise`, rad·√s) with a harmonic magnetometer
     /// calibration (None: the default weight, which a field calibration or an undistorted
     /// magnetometer keeps).
-    pub fn mpo_harmonic_heading_noise(self) -> Option<f64> {
+    pub fn mpo_harmonic_heading_noise(self) -> Option<Real> {
         // 5 rad per sample at 100 Hz.
         (self == Vehicle::Aircraft).then_some(0.5)
     }

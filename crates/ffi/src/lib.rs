@@ -16,6 +16,7 @@
 //! Hamilton quaternions scalar first, body-to-NED; SI units (rad, rad/s, m/s^2, m/s, s).
 #![cfg_attr(not(feature = "std"), no_std)]
 
+use mpo_ahrs_core::math::real::Real;
 use core::ffi::{c_char, CStr};
 use core::fmt::Write;
 use core::mem::{align_of, size_of};
@@ -197,7 +198,7 @@ pub struct MpoAhrsSettings {
 #[derive(Clone, Copy)]
 pub struct GainPolicy {
     pub tag: u32,
-    pub param: f64,
+    pub param: Real,
 }
 
 /// `MpoAhrsGainPolicy::tag`: at every IMU sample (the paper).
@@ -214,8 +215,8 @@ const _: () = {
     const fn tag(p: &Core) -> u32 {
         unsafe { *(p as *const Core).cast::<u32>() }
     }
-    const fn param(p: &Core) -> f64 {
-        unsafe { *(p as *const Core).cast::<u8>().add(core::mem::offset_of!(GainPolicy, param)).cast::<f64>() }
+    const fn param(p: &Core) -> Real {
+        unsafe { *(p as *const Core).cast::<u8>().add(core::mem::offset_of!(GainPolicy, param)).cast::<Real>() }
     }
     assert!(size_of::<Core>() == size_of::<GainPolicy>() && align_of::<Core>() == align_of::<GainPolicy>());
     let (every, periodic, on_change) = (Core::EveryStep, Core::Periodic(0.25), Core::OnChange(0.5));
@@ -310,12 +311,12 @@ enum FilterState {
 /// Time of the last sample of each stream, s (for the ordering checks).
 #[derive(Clone, Copy)]
 struct Clock {
-    imu: f64,
-    mag: f64,
-    gps: f64,
+    imu: Real,
+    mag: Real,
+    gps: Real,
 }
 
-const CLOCK_START: Clock = Clock { imu: f64::NEG_INFINITY, mag: f64::NEG_INFINITY, gps: f64::NEG_INFINITY };
+const CLOCK_START: Clock = Clock { imu: Real::NEG_INFINITY, mag: Real::NEG_INFINITY, gps: Real::NEG_INFINITY };
 
 const MESSAGE_LEN: usize = 200;
 /// Marks a set-up `MpoAhrs`, a failed `mpo_ahrs_init` (message only) and a taken state.
@@ -553,7 +554,7 @@ pub unsafe extern "C" fn mpo_ahrs_last_error(ahrs: *const MpoAhrs) -> *const c_c
 }
 
 /// Checks a sample's time against the stream's last and its values for finiteness.
-fn check_sample(msg: &mut [u8; MESSAGE_LEN], stream: &str, t: f64, last: &mut f64, values: &[&[f64; 3]]) -> Result<(), i32> {
+fn check_sample(msg: &mut [u8; MESSAGE_LEN], stream: &str, t: Real, last: &mut Real, values: &[&[Real; 3]]) -> Result<(), i32> {
     if !t.is_finite() || t <= *last {
         set_message(msg, format_args!("{stream}: time {t} s does not increase (previous {} s); sample not used", *last));
         return Err(MPO_AHRS_ERR_INPUT);
@@ -568,11 +569,11 @@ fn check_sample(msg: &mut [u8; MESSAGE_LEN], stream: &str, t: f64, last: &mut f6
 
 /// # Safety
 /// `p` is NULL or points to 3 doubles.
-unsafe fn vec3<'a>(p: *const f64) -> Result<&'a [f64; 3], i32> {
+unsafe fn vec3<'a>(p: *const Real) -> Result<&'a [Real; 3], i32> {
     if p.is_null() {
         return Err(MPO_AHRS_ERR_NULL);
     }
-    Ok(&*p.cast::<[f64; 3]>())
+    Ok(&*p.cast::<[Real; 3]>())
 }
 
 /// One IMU sample at time `t` (s): `gyro` (rad/s, the mean rate over the interval ending at `t`)
@@ -581,7 +582,7 @@ unsafe fn vec3<'a>(p: *const f64) -> Result<&'a [f64; 3], i32> {
 /// # Safety
 /// `ahrs` points to a set-up `MpoAhrs`; `gyro` and `accel` to 3 doubles each.
 #[no_mangle]
-pub unsafe extern "C" fn mpo_ahrs_update_imu(ahrs: *mut MpoAhrs, t: f64, gyro: *const f64, accel: *const f64) -> i32 {
+pub unsafe extern "C" fn mpo_ahrs_update_imu(ahrs: *mut MpoAhrs, t: Real, gyro: *const Real, accel: *const Real) -> i32 {
     status((|| {
         let h = handle(ahrs)?;
         let (g, a) = (vec3(gyro)?, vec3(accel)?);
@@ -597,7 +598,7 @@ pub unsafe extern "C" fn mpo_ahrs_update_imu(ahrs: *mut MpoAhrs, t: f64, gyro: *
 /// # Safety
 /// As `mpo_ahrs_update_imu`.
 #[no_mangle]
-pub unsafe extern "C" fn mpo_ahrs_update_imu_dt(ahrs: *mut MpoAhrs, dt: f64, gyro: *const f64, accel: *const f64) -> i32 {
+pub unsafe extern "C" fn mpo_ahrs_update_imu_dt(ahrs: *mut MpoAhrs, dt: Real, gyro: *const Real, accel: *const Real) -> i32 {
     let last = match handle(ahrs) {
         Ok(h) => h.clock.imu,
         Err(e) => return e,
@@ -610,7 +611,7 @@ pub unsafe extern "C" fn mpo_ahrs_update_imu_dt(ahrs: *mut MpoAhrs, dt: f64, gyr
 /// # Safety
 /// `ahrs` points to a set-up `MpoAhrs`; `mag` to 3 doubles.
 #[no_mangle]
-pub unsafe extern "C" fn mpo_ahrs_update_mag(ahrs: *mut MpoAhrs, t: f64, mag: *const f64) -> i32 {
+pub unsafe extern "C" fn mpo_ahrs_update_mag(ahrs: *mut MpoAhrs, t: Real, mag: *const Real) -> i32 {
     status((|| {
         let h = handle(ahrs)?;
         let m = vec3(mag)?;
@@ -626,7 +627,7 @@ pub unsafe extern "C" fn mpo_ahrs_update_mag(ahrs: *mut MpoAhrs, t: f64, mag: *c
 /// # Safety
 /// `ahrs` points to a set-up `MpoAhrs`; `lla` and `vel_ned` to 3 doubles each.
 #[no_mangle]
-pub unsafe extern "C" fn mpo_ahrs_update_gps(ahrs: *mut MpoAhrs, t: f64, lla: *const f64, vel_ned: *const f64) -> i32 {
+pub unsafe extern "C" fn mpo_ahrs_update_gps(ahrs: *mut MpoAhrs, t: Real, lla: *const Real, vel_ned: *const Real) -> i32 {
     status((|| {
         let h = handle(ahrs)?;
         let (p, v) = (vec3(lla)?, vec3(vel_ned)?);
@@ -676,7 +677,7 @@ pub unsafe extern "C" fn mpo_ahrs_reset(ahrs: *mut MpoAhrs) -> i32 {
 /// # Safety
 /// `ahrs` points to a set-up `MpoAhrs`.
 #[no_mangle]
-pub unsafe extern "C" fn mpo_ahrs_set_heading(ahrs: *mut MpoAhrs, yaw: f64) -> i32 {
+pub unsafe extern "C" fn mpo_ahrs_set_heading(ahrs: *mut MpoAhrs, yaw: Real) -> i32 {
     status((|| {
         let h = handle(ahrs)?;
         if !yaw.is_finite() {

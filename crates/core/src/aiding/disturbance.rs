@@ -4,6 +4,7 @@
 //! timeout. Every threshold is a setting of [`DisturbanceSettings`] with its unit; all state is
 //! fixed-size, nothing allocates.
 
+use crate::math::real::Real;
 use nalgebra::Vector3;
 
 use crate::math::fmath::{fabs, sqrt};
@@ -17,45 +18,45 @@ pub struct DisturbanceSettings {
     /// Detect rest and then measure the gyro bias directly.
     pub rest_detection: bool,
     /// At rest the low-passed gyro reading stays below this norm, rad/s.
-    pub rest_gyro: f64,
+    pub rest_gyro: Real,
     /// ... and the specific force, averaged over [`crate::model::noise::JUDGED_SPAN`], within
     /// this distance of its low-passed value, m/s^2.
-    pub rest_accel: f64,
+    pub rest_accel: Real,
     /// ... for at least this long, s.
-    pub rest_time: f64,
+    pub rest_time: Real,
     /// Time constant of the low-pass filters of rest detection, s.
-    pub rest_filter_tau: f64,
+    pub rest_filter_tau: Real,
     /// Noise density of the bias measurement at rest (the low-passed gyro, one per IMU sample),
     /// rad/s·√s: a sample `Δ` s after the previous has the standard deviation
     /// `rest_bias_noise / √Δ`.
-    pub rest_bias_noise: f64,
+    pub rest_bias_noise: Real,
     /// After the accelerometer has been rejected (`| |f| − g |` above `accel_reject`) for this
     /// long, s, it is used again (with its inflated noise): a sustained acceleration must not
     /// leave the tilt to the gyro for ever.
-    pub accel_recover_time: f64,
+    pub accel_recover_time: Real,
     /// Reject magnetometer samples whose norm or dip angle disagrees with the learned field.
     pub mag_rejection: bool,
     /// Largest relative deviation of the field norm from the reference, dimensionless.
-    pub mag_norm_tol: f64,
+    pub mag_norm_tol: Real,
     /// Largest deviation of the dip angle from the reference, rad.
-    pub mag_dip_tol: f64,
+    pub mag_dip_tol: Real,
     /// Time constant with which the reference follows accepted samples, s.
-    pub mag_ref_tau: f64,
+    pub mag_ref_tau: Real,
     /// A different field that stays consistent (within the same tolerances) for this long
     /// while the sensor turns faster than `mag_new_min_gyro`, s, becomes the new reference (a
     /// changed homogeneous environment). Counting only turning time tests the new field over
     /// many orientations: a magnet attached to the sensor, whose sum with the earth's field
     /// changes norm and dip as the sensor turns, is never accepted.
-    pub mag_accept_time: f64,
+    pub mag_accept_time: Real,
     /// Turn rate above which the time of a candidate field counts, rad/s.
-    pub mag_new_min_gyro: f64,
+    pub mag_new_min_gyro: Real,
     /// After a disturbance the field must agree with the reference for this long, s, before
     /// it is used again: samples that agree by chance amid a disturbance are not used.
-    pub mag_undisturbed_time: f64,
+    pub mag_undisturbed_time: Real,
     /// Time constant of a low-pass of the NED field before its norm and dip are judged, s (0:
     /// each sample alone). The NED field of an undisturbed sensor is constant however it turns,
     /// so averaging removes the sensor noise and lets the tolerances be a few times tighter.
-    pub mag_lp_tau: f64,
+    pub mag_lp_tau: Real,
 }
 
 impl Default for DisturbanceSettings {
@@ -106,18 +107,18 @@ impl DisturbanceSettings {
 
 /// Weight of a new sample in a first-order low-pass with time constant `tau` after `dt`.
 #[inline]
-fn lowpass_weight(dt: f64, tau: f64) -> f64 {
+fn lowpass_weight(dt: Real, tau: Real) -> Real {
     (dt / (tau + dt)).clamp(0.0, 1.0)
 }
 
 /// Rest detection on low-passed gyro and accelerometer readings.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct RestDetector {
-    gyro_lp: Vector3<f64>,
-    accel_lp: Vector3<f64>,
+    gyro_lp: Vector3<Real>,
+    accel_lp: Vector3<Real>,
     started: bool,
     /// Start of the current still period, s (NaN while moving).
-    still_since: f64,
+    still_since: Real,
     /// The specific force gathered over the judged span, and whether the last span's mean was
     /// within `rest_accel` of the low-passed value.
     accel_block: SampleBlock,
@@ -128,7 +129,7 @@ impl RestDetector {
     /// Adds one IMU sample (rad/s, m/s^2) taken `dt` s after the previous one; returns the
     /// low-passed gyro reading (rad/s, the bias plus noise) once the sensor has been still for
     /// `rest_time`.
-    pub fn update(&mut self, s: &DisturbanceSettings, t: f64, dt: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) -> Option<Vector3<f64>> {
+    pub fn update(&mut self, s: &DisturbanceSettings, t: Real, dt: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) -> Option<Vector3<Real>> {
         if !self.started {
             *self = Self { gyro_lp: *gyro, accel_lp: *accel, started: true, still_since: t, accel_block: SampleBlock::default(), accel_still: true };
         }
@@ -140,7 +141,7 @@ impl RestDetector {
         }
         let still = self.gyro_lp.norm_squared() < s.rest_gyro * s.rest_gyro && self.accel_still;
         if !still {
-            self.still_since = f64::NAN;
+            self.still_since = Real::NAN;
             return None;
         }
         if self.still_since.is_nan() {
@@ -154,12 +155,12 @@ impl RestDetector {
 /// above the bound, unless that has lasted `accel_recover_time`.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct AccelRejection {
-    rejected_since: Option<f64>,
+    rejected_since: Option<Real>,
 }
 
 impl AccelRejection {
     /// Whether a sample at `t` whose `| |f| − g |` is `dev` (m/s^2) is used.
-    pub fn accept(&mut self, s: &DisturbanceSettings, t: f64, dev: f64, bound: f64) -> bool {
+    pub fn accept(&mut self, s: &DisturbanceSettings, t: Real, dev: Real, bound: Real) -> bool {
         if dev <= bound {
             self.rejected_since = None;
             return true;
@@ -172,8 +173,8 @@ impl AccelRejection {
 /// A field reference: norm (any consistent unit) and dip angle (rad, positive down).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 struct Field {
-    norm: f64,
-    dip: f64,
+    norm: Real,
+    dip: Real,
 }
 
 impl Field {
@@ -181,7 +182,7 @@ impl Field {
         fabs(other.norm / self.norm - 1.0) <= s.mag_norm_tol && fabs(other.dip - self.dip) <= s.mag_dip_tol
     }
 
-    fn follow(&mut self, other: &Field, k: f64) {
+    fn follow(&mut self, other: &Field, k: Real) {
         self.norm += (other.norm - self.norm) * k;
         self.dip += (other.dip - self.dip) * k;
     }
@@ -195,12 +196,12 @@ pub struct MagMonitor {
     reference: Option<Field>,
     /// A differing field: its running mean, the turning time it has been seen for (s), and
     /// its sample count.
-    candidate: Option<(Field, f64, u32)>,
+    candidate: Option<(Field, Real, u32)>,
     /// Since when the field has agreed with the reference, s.
-    undisturbed_since: f64,
-    last_t: Option<f64>,
+    undisturbed_since: Real,
+    last_t: Option<Real>,
     /// The low-passed NED field (`mag_lp_tau`), uT.
-    lp: Option<Vector3<f64>>,
+    lp: Option<Vector3<Real>>,
 }
 
 /// What the monitor decided about one magnetometer sample.
@@ -230,9 +231,9 @@ impl MagVerdict {
 impl MagMonitor {
     /// Sets the reference to the field of norm `norm` and dip `dip` (rad), known from elsewhere
     /// (the field a learned hard-iron correction leaves), in place of the one learned so far.
-    pub fn set_reference(&mut self, norm: f64, dip: f64) {
+    pub fn set_reference(&mut self, norm: Real, dip: Real) {
         if self.reference.is_none() {
-            self.undisturbed_since = f64::NEG_INFINITY;
+            self.undisturbed_since = Real::NEG_INFINITY;
         }
         self.reference = Some(Field { norm, dip });
         self.candidate = None;
@@ -240,7 +241,7 @@ impl MagMonitor {
 
     /// Judges a sample at `t` with field vector `m_n` in the estimated NED frame, taken while
     /// the sensor turns at `turn_rate` (rad/s).
-    pub fn check(&mut self, s: &DisturbanceSettings, t: f64, m_n: &Vector3<f64>, turn_rate: f64) -> MagVerdict {
+    pub fn check(&mut self, s: &DisturbanceSettings, t: Real, m_n: &Vector3<Real>, turn_rate: Real) -> MagVerdict {
         let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
         self.last_t = Some(t);
         let m_n = &if s.mag_lp_tau > 0.0 && m_n.iter().all(|v| v.is_finite()) {
@@ -259,7 +260,7 @@ impl MagMonitor {
         let Some(reference) = self.reference.as_mut() else {
             // The first field is taken as undisturbed.
             self.reference = Some(f);
-            self.undisturbed_since = f64::NEG_INFINITY;
+            self.undisturbed_since = Real::NEG_INFINITY;
             return MagVerdict::Accepted;
         };
         if !s.mag_rejection {
@@ -274,14 +275,14 @@ impl MagMonitor {
         match self.candidate.as_mut() {
             Some((c, turning, n)) if c.matches(s, &f) => {
                 *n += 1;
-                c.follow(&f, 1.0 / f64::from(*n));
+                c.follow(&f, 1.0 / (*n as Real));
                 if turn_rate >= s.mag_new_min_gyro {
                     *turning += dt;
                 }
                 if *turning >= s.mag_accept_time {
                     self.reference = Some(*c);
                     self.candidate = None;
-                    self.undisturbed_since = f64::NEG_INFINITY;
+                    self.undisturbed_since = Real::NEG_INFINITY;
                     return MagVerdict::NewField;
                 }
             }
@@ -291,7 +292,7 @@ impl MagMonitor {
     }
 
     /// The reference dip angle (rad), once learned.
-    pub fn reference_dip(&self) -> Option<f64> {
+    pub fn reference_dip(&self) -> Option<Real> {
         self.reference.map(|r| r.dip)
     }
 }
@@ -311,14 +312,14 @@ mod tests {
         for hz in [100.0, 1000.0] {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
             let mut normal = || {
-                let (u1, u2): (f64, f64) = (rng.gen_range(f64::EPSILON..1.0), rng.gen());
-                (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
+                let (u1, u2): (Real, Real) = (rng.gen_range(Real::EPSILON..1.0), rng.gen());
+                (-2.0 * u1.ln()).sqrt() * (2.0 * crate::math::real::consts::PI * u2).cos()
             };
-            let (dt, mut r, mut first): (f64, _, Option<f64>) = (1.0 / hz, RestDetector::default(), None);
+            let (dt, mut r, mut first): (Real, _, Option<Real>) = (1.0 / hz, RestDetector::default(), None);
             let sd = density / dt.sqrt();
             for k in 0..(4.0 * hz) as usize {
                 let f = Vector3::new(normal() * sd, normal() * sd, -9.81 + normal() * sd);
-                let t = k as f64 * dt;
+                let t = k as Real * dt;
                 if r.update(&s, t, dt, &Vector3::zeros(), &f).is_some() && first.is_none() {
                     first = Some(t);
                 }
@@ -337,7 +338,7 @@ mod tests {
         let dt = 0.01;
         let mut first = None;
         for k in 0..400 {
-            let t = k as f64 * dt;
+            let t = k as Real * dt;
             if r.update(&s, t, dt, &bias, &f).is_some() && first.is_none() {
                 first = Some(t);
             }
@@ -364,10 +365,10 @@ mod tests {
     fn magnetic_disturbance_is_rejected_and_a_stable_new_field_accepted() {
         let s = DisturbanceSettings { mag_accept_time: 5.0, ..Default::default() };
         let mut m = MagMonitor::default();
-        let dip: f64 = 1.1;
+        let dip: Real = 1.1;
         let earth = Vector3::new(dip.cos(), 0.0, dip.sin()) * 50.0;
         for k in 0..100 {
-            assert_eq!(m.check(&s, k as f64 * 0.1, &earth, 0.0), MagVerdict::Accepted);
+            assert_eq!(m.check(&s, k as Real * 0.1, &earth, 0.0), MagVerdict::Accepted);
         }
         // 20 % stronger: rejected; the dip alone off by 0.2 rad: rejected.
         assert_eq!(m.check(&s, 10.0, &(earth * 1.2), 0.0), MagVerdict::Disturbed);
@@ -384,7 +385,7 @@ mod tests {
         let magnet = earth * 1.5;
         let mut verdicts = vec![];
         for k in 0..100 {
-            let t = 11.0 + k as f64 * 0.1;
+            let t = 11.0 + k as Real * 0.1;
             let rate = if t < 13.0 { 0.0 } else { 1.0 };
             verdicts.push((t, m.check(&s, t, &magnet, rate)));
         }
@@ -405,7 +406,7 @@ mod tests {
         let mut raw_rejected = 0;
         for k in 0..200 {
             let x = earth * if k == 0 { 1.0 } else if k % 2 == 0 { 1.015 } else { 0.985 };
-            let t = k as f64 * 0.01;
+            let t = k as Real * 0.01;
             assert_ne!(m.check(&s, t, &x, 0.0), MagVerdict::Disturbed, "sample {k}");
             raw_rejected += usize::from(m_raw.check(&raw, t, &x, 0.0) == MagVerdict::Disturbed);
         }
@@ -413,7 +414,7 @@ mod tests {
         // A 5 % step shows after ln(5 / 4) tau ~ 0.11 s of the average (1 % of 5 %).
         let mut first = None;
         for k in 0..100 {
-            let t = 2.0 + k as f64 * 0.01;
+            let t = 2.0 + k as Real * 0.01;
             if m.check(&s, t, &(earth * 1.05), 0.0) == MagVerdict::Disturbed && first.is_none() {
                 first = Some(t - 2.0);
             }

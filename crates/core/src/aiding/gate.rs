@@ -3,17 +3,19 @@
 //! time is in seconds, not a count of samples, so that a channel recovers after the same time
 //! whatever its rate (a 1 Hz course and a 100 Hz accelerometer alike).
 
+use crate::math::real::Real;
+
 /// Chi-square gate of one measurement channel that stops rejecting after `timeout` s of
 /// consecutive rejections.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct TimeoutGate {
-    rejected_since: Option<f64>,
+    rejected_since: Option<Real>,
 }
 
 impl TimeoutGate {
     /// Whether a squared Mahalanobis distance `m2` passes `sigma` standard deviations at `t`
     /// (`sigma` 0 disables the gate).
-    pub fn pass(&mut self, t: f64, m2: f64, sigma: f64, timeout: f64) -> bool {
+    pub fn pass(&mut self, t: Real, m2: Real, sigma: Real, timeout: Real) -> bool {
         if sigma <= 0.0 || m2 <= sigma * sigma {
             self.rejected_since = None;
             return true;
@@ -46,8 +48,8 @@ mod tests {
         // 2 s, then rejected again for the next 2 s.
         for rate in [1.0, 100.0] {
             let mut g = TimeoutGate::default();
-            let passed: Vec<f64> = (0..(10.0 * rate) as usize)
-                .map(|k| k as f64 / rate)
+            let passed: Vec<Real> = (0..(10.0 * rate) as usize)
+                .map(|k| k as Real / rate)
                 .filter(|&t| g.pass(t, 1e6, 5.0, 2.0))
                 .collect();
             assert!(passed.len() >= 3, "rate {rate}: {passed:?}");

@@ -3,6 +3,7 @@
 //! calibrated true heading, and GPS course. Shared by the EKF and the MPO so that they see the
 //! same measurements and differ only in how they weigh them.
 
+use crate::math::real::Real;
 use super::gate::TimeoutGate;
 use super::heading_sources::HeadingSourceSettings;
 use nalgebra::{Matrix3, Vector3};
@@ -27,7 +28,7 @@ pub enum BodyVelocity {
 /// Heading uncertainty (rad) when an aircraft's track starts the heading of a filter without a
 /// magnetometer (crab up to ~15°, and more while taxiing); its GPS acceleration updates then
 /// refine it.
-pub const TRACK_AS_HEADING_SIGMA: f64 = 0.5;
+pub const TRACK_AS_HEADING_SIGMA: Real = 0.5;
 
 /// Settings shared by all estimators for forming measurements. Units in the field names' docs.
 // The C interface (crates/ffi) hands this type to C as it is: hence a C layout.
@@ -35,11 +36,11 @@ pub const TRACK_AS_HEADING_SIGMA: f64 = 0.5;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AidingSettings {
     /// Local gravity magnitude, m/s^2.
-    pub gravity: f64,
+    pub gravity: Real,
     /// Skip the accelerometer update when `| |f_c| − g |` exceeds this, m/s^2.
-    pub accel_reject: f64,
+    pub accel_reject: Real,
     /// Below the rejection bound the tilt noise is inflated by `1 + (dev / accel_soft)^2`, m/s^2.
-    pub accel_soft: f64,
+    pub accel_soft: Real,
     /// Remove the kinematic acceleration estimated from GPS before levelling.
     pub accel_compensation: bool,
     /// The body velocity for the kinematic acceleration: "forward", `(V, 0, 0)` with `V` the GPS
@@ -47,13 +48,13 @@ pub struct AidingSettings {
     /// each fix and held until the next (keeps an aircraft's crab and climb).
     pub body_velocity: BodyVelocity,
     /// GPS data older than this no longer aids (compensation and course), s.
-    pub gps_timeout: f64,
+    pub gps_timeout: Real,
     /// GPS course is used only above this ground speed, m/s.
-    pub gps_min_speed: f64,
+    pub gps_min_speed: Real,
     /// The course over ground is the heading (a car); false for an aircraft in wind.
     pub gps_course_is_heading: bool,
     /// Magnetic declination added to the magnetic heading, rad (east positive).
-    pub declination: f64,
+    pub declination: Real,
     /// Without a magnetometer heading, the GPS track (the course over ground, above
     /// `gps_min_speed`) starts the heading within [`TRACK_AS_HEADING_SIGMA`], where the course is
     /// not a heading: an aircraft's track is its heading up to the crab angle, and its GPS
@@ -62,7 +63,7 @@ pub struct AidingSettings {
     pub track_starts_heading: bool,
     /// Harmonic (swinging) calibration `[A, B, C, D, E]`, rad, added to the magnetic heading ψ as
     /// `A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`; zeros for none.
-    pub heading_correction: [f64; 5],
+    pub heading_correction: [Real; 5],
     /// Use the magnetometer at all.
     pub use_mag: bool,
     /// Form the GPS acceleration measurement ([`VelocityDelta`]) at each fix.
@@ -75,12 +76,12 @@ pub struct AidingSettings {
     /// norm from the accelerometer's over the same interval by more than this is a glitch and is
     /// not used (levelling, compensation, course, GPS acceleration), m/s^2; 0 disables the check.
     /// Norms, so that the test does not depend on the attitude estimate it protects.
-    pub gps_max_accel_mismatch: f64,
+    pub gps_max_accel_mismatch: Real,
     /// After fixes have been rejected for this long, s, the next one starts afresh: the rejected
     /// run may have been the truth and the accepted fix before it the glitch. Also the time after
     /// which the GPS along-track acceleration, set aside for disagreeing with the accelerometer,
     /// is used again.
-    pub gps_glitch_recover: f64,
+    pub gps_glitch_recover: Real,
     /// A fix whose horizontal acceleration since the last accepted fix (its velocity change over
     /// the interval) differs in magnitude from the accelerometer's, rotated into NED with the
     /// estimate, by more than this many standard deviations (the GPS noise and the filter's tilt
@@ -89,11 +90,11 @@ pub struct AidingSettings {
     /// `gps_glitch_recover`. Also the allowance, in standard deviations of the position noise,
     /// of the horizontal step test of a position-only receiver. 0 disables the first; the step
     /// test then allows `gps_max_accel_mismatch` alone.
-    pub gps_gate_sigma: f64,
+    pub gps_gate_sigma: Real,
     /// Each fix describes the vehicle this long before its timestamp, s (the receiver's latency):
     /// the fix is compared with the estimate at its time of validity (the course with the heading
     /// then, the velocity change with the accelerometer over the same instants).
-    pub gps_latency: f64,
+    pub gps_latency: Real,
     /// The receiver reports positions only (NMEA GGA): the velocity columns are ignored and the
     /// velocity is derived from successive positions, `(p_k − p_{k−1}) / Δt`, valid at the middle
     /// of the interval, its noise `√2 gps_position_noise / Δt`; its vertical part is not used.
@@ -101,7 +102,7 @@ pub struct AidingSettings {
     /// Fix-to-fix (white) horizontal position noise of a position-only receiver, m: sets the
     /// weight of the velocity derived from positions (course and GPS acceleration) and of the
     /// levelling it compensates.
-    pub gps_position_noise: f64,
+    pub gps_position_noise: Real,
     /// Whether to believe the magnetometer against the GPS course, and its online calibration.
     pub heading_sources: HeadingSourceSettings,
 }
@@ -138,7 +139,7 @@ impl AidingSettings {
     /// Whether the specific force `f` (m/s^2) can be levelled on: its norm within
     /// `accel_reject` of gravity. Roll and pitch from a sample in free fall or a shock are
     /// arbitrary (a zero reading gives roll 180°), so the estimators do not start from one.
-    pub fn can_level(&self, f: &Vector3<f64>) -> bool {
+    pub fn can_level(&self, f: &Vector3<Real>) -> bool {
         fabs(f.norm() - self.gravity) <= self.accel_reject
     }
 
@@ -171,7 +172,7 @@ impl AidingSettings {
             return Err("heading_correction must be 5 finite numbers (rad)");
         }
         // A declination beyond ±π rad is not an angle east of north but one given in degrees.
-        if !(fabs(self.declination) <= core::f64::consts::PI) {
+        if !(fabs(self.declination) <= crate::math::real::consts::PI) {
             return Err("declination must be within ±π rad (east positive; was it given in degrees?)");
         }
         if self.gravity <= 0.0 {
@@ -199,10 +200,10 @@ impl AidingSettings {
 /// A roll/pitch measurement from the accelerometer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Tilt {
-    pub roll: f64,
-    pub pitch: f64,
+    pub roll: Real,
+    pub pitch: Real,
     /// Multiplier of the nominal tilt noise variance (≥ 1).
-    pub variance_scale: f64,
+    pub variance_scale: Real,
     /// Whether GPS compensation was applied.
     pub compensated: bool,
 }
@@ -210,42 +211,42 @@ pub struct Tilt {
 /// A heading measurement from the GPS course, with its standard deviation scale `1/speed`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Course {
-    pub yaw: f64,
-    pub speed: f64,
+    pub yaw: Real,
+    pub speed: Real,
     /// Noise of the velocity it comes from, m/s, when derived from positions; `None` for the
     /// receiver's velocity (the filters' `course_noise`).
-    pub velocity_sigma: Option<f64>,
+    pub velocity_sigma: Option<Real>,
 }
 
 /// The GPS-derived state needed between fixes.
 #[derive(Clone, Copy, Debug, Default)]
 struct Fix {
-    t: f64,
-    speed: f64,
-    course: Option<f64>,
-    v_b: Vector3<f64>,
+    t: Real,
+    speed: Real,
+    course: Option<Real>,
+    v_b: Vector3<Real>,
     /// Along-track acceleration averaged over the interval that ended at this fix, m/s^2.
-    along_track: f64,
+    along_track: Real,
     /// Means over that interval of the along-track specific force and of the along-track
     /// component of the estimated gravity, m/s^2 (see [`Aiding::tilt`]).
-    mean_f: f64,
-    mean_g: f64,
+    mean_f: Real,
+    mean_g: Real,
     /// Whether the interval means exist (false at the first fix and after a GPS gap).
     has_window: bool,
     /// Noise of a velocity derived from positions, m/s (`None`: the receiver's).
-    derived_sigma: Option<f64>,
+    derived_sigma: Option<Real>,
     /// Variance of `along_track` from derived speeds, (m/s^2)^2 (0 for the receiver's).
-    along_var: f64,
+    along_var: Real,
 }
 
 /// Sums over the current GPS interval, for the interval means of [`Fix`].
 #[derive(Clone, Copy, Debug, Default)]
 struct Window {
-    sum_f: f64,
-    sum_g: f64,
+    sum_f: Real,
+    sum_g: Real,
     n: u32,
     /// Sum of the specific force rotated into NED with the running estimate, m/s^2.
-    sum_f_n: Vector3<f64>,
+    sum_f_n: Vector3<Real>,
     n_f_n: u32,
 }
 
@@ -259,25 +260,25 @@ struct Window {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VelocityDelta {
     /// Residual, m/s^2 (NED).
-    pub nu: Vector3<f64>,
+    pub nu: Vector3<Real>,
     /// Mean specific force in NED over the interval, m/s^2.
-    pub f_mean_n: Vector3<f64>,
+    pub f_mean_n: Vector3<Real>,
     /// Interval length, s.
-    pub dt: f64,
+    pub dt: Real,
     /// Variance of each row's GPS part, m^2/s^4, when the velocities are derived from positions;
     /// `None` for the receiver's velocity (`2 (course_noise / dt)^2`).
-    pub derived_var: Option<f64>,
+    pub derived_var: Option<Real>,
     /// The weight of the vertical row, by which its residual is scaled and its row of the
     /// measurement matrix is to be: 1 for the receiver's velocity, 1/2 for velocities derived
     /// from positions, whose altitudes jitter twice as much as their horizontal positions (the
     /// row then carries four times the variance of the others).
-    pub vertical_weight: f64,
+    pub vertical_weight: Real,
 }
 
 impl VelocityDelta {
     /// The variance of each row, m^2/s^4, given the receiver's velocity noise `course_noise`
     /// (m/s) and the extra `accel_meas_noise` (m/s^2).
-    pub fn variance(&self, course_noise: f64, accel_meas_noise: f64) -> f64 {
+    pub fn variance(&self, course_noise: Real, accel_meas_noise: Real) -> Real {
         let gps = match self.derived_var {
             Some(v) => v,
             None => {
@@ -291,7 +292,7 @@ impl VelocityDelta {
 
 /// Rate of change (rad/s) of the heading `atan2(C₁₀, C₀₀)` of the body x axis of `c_bn` turning
 /// at the body rate `w`: `d(C e₁)/dt = C (w × e₁)`; 0 with the x axis (next to) vertical.
-fn heading_rate(c_bn: &Matrix3<f64>, w: &Vector3<f64>) -> f64 {
+fn heading_rate(c_bn: &Matrix3<Real>, w: &Vector3<Real>) -> Real {
     let (n, e) = (c_bn[(0, 0)], c_bn[(1, 0)]);
     let dn = c_bn[(0, 1)] * w[2] - c_bn[(0, 2)] * w[1];
     let de = c_bn[(1, 1)] * w[2] - c_bn[(1, 2)] * w[1];
@@ -306,7 +307,7 @@ enum Derived {
     /// The position stepped as no vehicle can.
     Jump,
     /// The velocity (m/s, NED), its time of validity (s) and noise (m/s).
-    Velocity(Vector3<f64>, f64, f64),
+    Velocity(Vector3<Real>, Real, Real),
 }
 
 /// Entries of the history kept for the fixes valid before their stamps (6 KB).
@@ -315,13 +316,13 @@ const HISTORY: usize = 128;
 /// The estimate at one past instant, for a fix valid then.
 #[derive(Clone, Copy, Debug, Default)]
 struct Past {
-    t: f64,
+    t: Real,
     /// Running sums, since the start, of the specific force in NED and of the samples summed.
-    sum_f_n: Vector3<f64>,
+    sum_f_n: Vector3<Real>,
     n: u64,
     /// Heading of the body x axis turned through by the estimate's own motion (the gyro), without
     /// its corrections and resets, rad: what carries a late course to its stamp.
-    heading: f64,
+    heading: Real,
 }
 
 /// A fixed-size ring of [`Past`] entries, one at most every `span / (HISTORY − 16)` s
@@ -331,7 +332,7 @@ struct History {
     at: [Past; HISTORY],
     next: usize,
     len: usize,
-    sum_f_n: Vector3<f64>,
+    sum_f_n: Vector3<Real>,
     n: u64,
 }
 
@@ -346,7 +347,7 @@ impl History {
         (self.len > 0).then(|| &self.at[(self.next + HISTORY - 1) % HISTORY])
     }
 
-    fn push(&mut self, t: f64, f_n: Option<Vector3<f64>>, heading: f64, spacing: f64) {
+    fn push(&mut self, t: Real, f_n: Option<Vector3<Real>>, heading: Real, spacing: Real) {
         if let Some(f) = f_n {
             self.sum_f_n += f;
             self.n += 1;
@@ -363,7 +364,7 @@ impl History {
     }
 
     /// The newest entry at or before `t` (the oldest kept if none is that old).
-    fn at_or_before(&self, t: f64) -> Option<&Past> {
+    fn at_or_before(&self, t: Real) -> Option<&Past> {
         let mut found = None;
         for k in 1..=self.len {
             let p = &self.at[(self.next + HISTORY - k) % HISTORY];
@@ -376,14 +377,14 @@ impl History {
     }
 
     /// The mean specific force in NED over `(t0, t1]`, if samples were summed then.
-    fn mean_between(&self, t0: f64, t1: f64) -> Option<Vector3<f64>> {
+    fn mean_between(&self, t0: Real, t1: Real) -> Option<Vector3<Real>> {
         let (a, b) = (self.at_or_before(t0)?, self.at_or_before(t1)?);
-        (b.n > a.n).then(|| (b.sum_f_n - a.sum_f_n) / (b.n - a.n) as f64)
+        (b.n > a.n).then(|| (b.sum_f_n - a.sum_f_n) / (b.n - a.n) as Real)
     }
 
     /// The sums over `(t − lag, t]` with `t` the newest entry: what the accelerometer measured in
     /// the last `lag` s.
-    fn tail(&self, lag: f64) -> (Vector3<f64>, u64) {
+    fn tail(&self, lag: Real) -> (Vector3<Real>, u64) {
         match (self.latest(), self.latest().and_then(|p| self.at_or_before(p.t - lag))) {
             (Some(now), Some(then)) => (now.sum_f_n - then.sum_f_n, now.n - then.n),
             _ => (Vector3::zeros(), 0),
@@ -394,10 +395,10 @@ impl History {
 /// The NED displacement (m) from `a` to `b` (latitude, longitude in degrees, altitude in m), on
 /// the WGS-84 ellipsoid's radii of curvature at `a`: exact to a few millimetres over the metres
 /// between two fixes.
-pub fn ned_displacement(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
-    const A: f64 = 6_378_137.0;
-    const E2: f64 = 6.694_379_990_14e-3;
-    let deg = core::f64::consts::PI / 180.0;
+pub fn ned_displacement(a: &Vector3<Real>, b: &Vector3<Real>) -> Vector3<Real> {
+    const A: Real = 6_378_137.0;
+    const E2: Real = 6.694_379_990_14e-3;
+    let deg = crate::math::real::consts::PI / 180.0;
     let s = sin(a[0] * deg);
     let w = sqrt(1.0 - E2 * s * s);
     let (r_lat, r_lon) = (A * (1.0 - E2) / (w * w * w) + a[2], (A / w + a[2]) * cos(a[0] * deg));
@@ -406,7 +407,7 @@ pub fn ned_displacement(a: &Vector3<f64>, b: &Vector3<f64>) -> Vector3<f64> {
 }
 
 /// [`Aiding::fresh_at`] for a run of rejected fixes begun at `rejected_since`.
-fn fresh_within(s: &AidingSettings, rejected_since: Option<f64>, t_fix: f64, t: f64) -> bool {
+fn fresh_within(s: &AidingSettings, rejected_since: Option<Real>, t_fix: Real, t: Real) -> bool {
     let timeout = s.gps_timeout;
     t - t_fix <= timeout || rejected_since.is_some_and(|r| r - t_fix <= timeout && t - r <= timeout + s.gps_glitch_recover)
 }
@@ -426,22 +427,22 @@ pub struct Aiding {
     pub settings: AidingSettings,
     fix: Option<Fix>,
     window: Window,
-    last_vel: Option<(f64, Vector3<f64>)>,
+    last_vel: Option<(Real, Vector3<Real>)>,
     /// Time of the first fix of the current run of rejected ones.
-    rejected_since: Option<f64>,
+    rejected_since: Option<Real>,
     /// The estimate's recent past, for fixes valid before their timestamp (`gps_latency`).
     history: History,
     /// The accelerometer's sums over the latency before the last accepted fix's timestamp.
-    tail: (Vector3<f64>, u64),
+    tail: (Vector3<Real>, u64),
     /// The heading turned through by the estimate's motion since the start (rad, wrapped).
-    motion_heading: f64,
+    motion_heading: Real,
     /// The last two fixes' times of validity and positions (the newest second), for velocities
     /// derived from positions, and how many of them there are since the last restart.
-    positions: [(f64, Vector3<f64>); 2],
+    positions: [(Real, Vector3<Real>); 2],
     n_positions: usize,
     /// The last one or two positions refused by the step test since the last accepted one, in
     /// the same layout: a lasting step's first positions.
-    candidates: [(f64, Vector3<f64>); 2],
+    candidates: [(Real, Vector3<Real>); 2],
     n_candidates: usize,
     /// The GPS along-track acceleration against the accelerometer's.
     along_gate: TimeoutGate,
@@ -471,7 +472,7 @@ impl Aiding {
     }
 
     /// Whether a GPS fix recent enough to aid at time `t` exists.
-    pub fn gps_fresh(&self, t: f64) -> bool {
+    pub fn gps_fresh(&self, t: Real) -> bool {
         self.fix.is_some_and(|f| t >= f.t && self.fresh_at(f.t, t))
     }
 
@@ -480,7 +481,7 @@ impl Aiding {
     /// `gps_glitch_recover` after the run began, so that the next good fix is measured against
     /// the last good one over the longer interval ([`accel_set_aside`](Self::accel_set_aside)
     /// says what the levelling does meanwhile).
-    fn fresh_at(&self, t_fix: f64, t: f64) -> bool {
+    fn fresh_at(&self, t_fix: Real, t: Real) -> bool {
         fresh_within(&self.settings, self.rejected_since, t_fix, t)
     }
 
@@ -488,7 +489,7 @@ impl Aiding {
     /// having been `before` before it: the filter found it a glitch (`gps_gate_sigma`). The fix
     /// counts in the run of rejected ones. Returns false, and sets nothing aside, once that run
     /// has lasted `gps_glitch_recover`: the fixes may then be the truth.
-    pub fn set_aside(&mut self, before: &Aiding, stamp: f64) -> bool {
+    pub fn set_aside(&mut self, before: &Aiding, stamp: Real) -> bool {
         let t = stamp - self.settings.gps_latency;
         let since = before.rejected_since.unwrap_or(t);
         if t - since >= self.settings.gps_glitch_recover {
@@ -511,7 +512,7 @@ impl Aiding {
     /// and with a latency the heading turned through is kept for the fixes valid before their
     /// timestamps.
     #[inline]
-    pub fn record(&mut self, t: f64, f: &Vector3<f64>, c_bn: &Matrix3<f64>, w: &Vector3<f64>, dt: f64) {
+    pub fn record(&mut self, t: Real, f: &Vector3<Real>, c_bn: &Matrix3<Real>, w: &Vector3<Real>, dt: Real) {
         let summed = self.settings.gps_accel_update && self.has_gps();
         let f_n = summed.then(|| c_bn * f);
         if let Some(f_n) = f_n {
@@ -524,20 +525,20 @@ impl Aiding {
             // heading (a refuted magnetometer, a restart) since a fix's time of validity is no
             // turn of the vehicle, and carried with the course it would be applied twice.
             self.motion_heading = wrap_pi(self.motion_heading + heading_rate(c_bn, w) * dt.max(0.0));
-            self.history.push(t, f_n, self.motion_heading, span / (HISTORY - 16) as f64);
+            self.history.push(t, f_n, self.motion_heading, span / (HISTORY - 16) as Real);
         }
     }
 
     /// How far back the history must reach, s: the latency, and for a velocity derived from
     /// positions the two fix intervals (each up to the timeout) its position test spans; 0 when
     /// every fix is valid at its stamp.
-    fn history_span(&self) -> f64 {
+    fn history_span(&self) -> Real {
         let derived = if self.settings.gps_velocity_from_positions { 2.0 * self.settings.gps_timeout } else { 0.0 };
         self.settings.gps_latency + derived
     }
 
     /// The heading change of the estimate by its motion since `t` (rad), from the history.
-    fn heading_change_since(&self, t: f64) -> f64 {
+    fn heading_change_since(&self, t: Real) -> Real {
         match (self.history.latest(), self.history.at_or_before(t)) {
             (Some(now), Some(then)) => wrap_pi(now.heading - then.heading),
             _ => 0.0,
@@ -555,9 +556,9 @@ impl Aiding {
     /// fix. Refused positions that agree among themselves (three of them, or two once the
     /// accepted ones are older than `gps_timeout`) are a lasting step (multipath): they become
     /// the positions differenced from then on. No velocity ever spans a step.
-    fn derive_velocity(&mut self, t: f64, lla: &Vector3<f64>) -> Derived {
+    fn derive_velocity(&mut self, t: Real, lla: &Vector3<Real>) -> Derived {
         let timeout = self.settings.gps_timeout;
-        let fresh = |newest: f64| t - newest > 0.0 && t - newest <= timeout;
+        let fresh = |newest: Real| t - newest > 0.0 && t - newest <= timeout;
         if self.n_candidates > 0 && !fresh(self.candidates[1].0) {
             self.n_candidates = 0;
         }
@@ -584,7 +585,7 @@ impl Aiding {
         self.positions = [self.positions[1], (t, *lla)];
         let span = t - t0;
         let chord = ned_displacement(&p0, &p1) + ned_displacement(&p1, lla);
-        Derived::Velocity(chord / span, t0 + 0.5 * span, core::f64::consts::SQRT_2 * self.settings.gps_position_noise / span)
+        Derived::Velocity(chord / span, t0 + 0.5 * span, crate::math::real::consts::SQRT_2 * self.settings.gps_position_noise / span)
     }
 
     /// Whether the position `lla` at `t` steps from the two positions `pts` (older first) as no
@@ -594,7 +595,7 @@ impl Aiding {
     /// `gps_gate_sigma` times the noise the positions give it, if larger; its vertical part is
     /// taken from the accelerometer, altitudes being too noisy); never with the test off.
     /// Norms, so that the test does not depend on the heading it protects.
-    fn steps_as_no_vehicle(&self, pts: &[(f64, Vector3<f64>); 2], t: f64, lla: &Vector3<f64>) -> bool {
+    fn steps_as_no_vehicle(&self, pts: &[(Real, Vector3<Real>); 2], t: Real, lla: &Vector3<Real>) -> bool {
         let max = self.settings.gps_max_accel_mismatch;
         if max <= 0.0 {
             return false;
@@ -609,7 +610,7 @@ impl Aiding {
         // The horizontal parts too: a horizontal step adds to the whole norm only at second order
         // beside gravity, while the position noise adds to the horizontal part at first order;
         // `gps_gate_sigma` standard deviations of it are allowed.
-        let horizontal = |v: &Vector3<f64>| sqrt(v[0] * v[0] + v[1] * v[1]);
+        let horizontal = |v: &Vector3<Real>| sqrt(v[0] * v[0] + v[1] * v[1]);
         let k = 2.0 / (d1 + d2);
         let (a0, a2) = (1.0 / d1, 1.0 / d2);
         let sd = self.settings.gps_position_noise * k * sqrt(a0 * a0 + (a0 + a2) * (a0 + a2) + a2 * a2);
@@ -621,7 +622,7 @@ impl Aiding {
     /// (m/s); `c_nb` is the current estimate of `C_n^b`. Returns the course (when the course is a
     /// heading and valid) and the GPS acceleration measurement (when the previous fix is recent
     /// and the interval has samples).
-    pub fn on_gps(&mut self, t: f64, lla: &Vector3<f64>, v_ned: &Vector3<f64>, c_nb: &Matrix3<f64>) -> GpsMeasurements {
+    pub fn on_gps(&mut self, t: Real, lla: &Vector3<Real>, v_ned: &Vector3<Real>, c_nb: &Matrix3<Real>) -> GpsMeasurements {
         let stamp = t;
         let t = t - self.settings.gps_latency;
         // Runs of rejected fixes are timed by the fixes' stamps less the latency, whatever the
@@ -656,7 +657,7 @@ impl Aiding {
         let max = self.settings.gps_max_accel_mismatch;
         if let Some((tp, vp)) = self.last_vel.filter(|&(tp, _)| max > 0.0 && t > tp && self.fresh_at(tp, t) && n_f_n > 0) {
             let mut a_gps = (v_ned - vp) / (t - tp) - g_n;
-            let f_mean_n = sum_f_n / f64::from(n_f_n);
+            let f_mean_n = sum_f_n / (n_f_n as Real);
             if derived_sigma.is_some() {
                 // No vertical velocity from positions: the vertical as the accelerometer's.
                 a_gps[2] = f_mean_n[2];
@@ -678,13 +679,13 @@ impl Aiding {
         // and their difference has 3/2 the variance.
         let shared = if self.rejected_since.is_some() { 3.0 } else { 2.0 };
         let (settings, since) = (self.settings, self.rejected_since);
-        let fresh = |t_fix: f64| fresh_within(&settings, since, t_fix, t);
+        let fresh = |t_fix: Real| fresh_within(&settings, since, t_fix, t);
         self.rejected_since = None;
         self.tail = tail;
         let velocity_delta = match self.last_vel {
             Some((tp, vp)) if self.settings.gps_accel_update && t > tp && fresh(tp) && n_f_n > 0 && w.n_f_n > 0 => {
                 let dt = t - tp;
-                let f_mean_n = sum_f_n / f64::from(n_f_n);
+                let f_mean_n = sum_f_n / (n_f_n as Real);
                 let mut nu = (v_ned - vp) / dt - g_n - f_mean_n;
                 let derived_var = derived_sigma.map(|s| shared * s * s / (dt * dt));
                 let vertical_weight = if derived_sigma.is_some() { 0.5 } else { 1.0 };
@@ -704,7 +705,7 @@ impl Aiding {
         let (mut along_track, mean_f, mean_g, has_window, along_var) = match self.fix {
             // Fixes further apart than the timeout say nothing about the present acceleration.
             Some(prev) if t - prev.t > 0.0 && fresh(prev.t) && w.n > 0 => {
-                let n = f64::from(w.n);
+                let n = w.n as Real;
                 let dt = t - prev.t;
                 let var = derived_sigma.map_or(0.0, |s| shared * s * s / (dt * dt));
                 ((speed - prev.speed) / dt, w.sum_f / n, w.sum_g / n, true, var)
@@ -739,7 +740,7 @@ impl Aiding {
     }
 
     /// The latest valid GPS course (rad), whether or not it is a heading; for initialisation.
-    pub fn latest_course(&self, t: f64) -> Option<f64> {
+    pub fn latest_course(&self, t: Real) -> Option<Real> {
         self.fix.filter(|f| t - f.t <= self.settings.gps_timeout).and_then(|f| f.course)
     }
 
@@ -754,14 +755,14 @@ impl Aiding {
     /// the track `a_u = f_u + g_u` (`g_u` the estimated gravity component), hence
     /// `a_u(t) = ā_u(GPS) + (f_u(t) − f̄_u) + (g_u(t) − ḡ_u)` over the same interval. The
     /// resulting measurement carries the interval-averaged pitch error, free of lag.
-    pub fn tilt(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64) -> Option<Tilt> {
+    pub fn tilt(&mut self, t: Real, omega: &Vector3<Real>, f: &Vector3<Real>, roll: Real, pitch: Real) -> Option<Tilt> {
         self.tilt_with(t, omega, f, roll, pitch, None)
     }
 
     /// [`tilt`](Self::tilt) with the levelled angles computed relative to `reference`, an
     /// attitude close to them (the estimate before the step): the same result to rounding,
     /// cheaper ([`tilt_from_accel_near`]).
-    pub fn tilt_near(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64, reference: &EulerTrig) -> Option<Tilt> {
+    pub fn tilt_near(&mut self, t: Real, omega: &Vector3<Real>, f: &Vector3<Real>, roll: Real, pitch: Real, reference: &EulerTrig) -> Option<Tilt> {
         self.tilt_with(t, omega, f, roll, pitch, Some(reference))
     }
 
@@ -772,12 +773,12 @@ impl Aiding {
     /// the GPS is only wrong, not absent, nor compensated with a fix too old for it (a car's
     /// compensation carried on from the last good fix drifted in pitch by several degrees over
     /// a 3 s glitch).
-    pub fn accel_set_aside(&self, t: f64) -> bool {
+    pub fn accel_set_aside(&self, t: Real) -> bool {
         let glitch_gap = self.rejected_since.is_some() && self.fix.is_some_and(|f| t - f.t > self.settings.gps_timeout);
         self.gps_fresh(t) && (!self.settings.accel_when_gps || glitch_gap)
     }
 
-    fn tilt_with(&mut self, t: f64, omega: &Vector3<f64>, f: &Vector3<f64>, roll: f64, pitch: f64, reference: Option<&EulerTrig>) -> Option<Tilt> {
+    fn tilt_with(&mut self, t: Real, omega: &Vector3<Real>, f: &Vector3<Real>, roll: Real, pitch: Real, reference: Option<&EulerTrig>) -> Option<Tilt> {
         if self.accel_set_aside(t) {
             return None;
         }
@@ -830,13 +831,13 @@ impl Aiding {
     }
 
     /// Calibrated true heading (rad, [0, 2π)) of the field `m` at the given roll and pitch.
-    pub fn heading(&self, m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
+    pub fn heading(&self, m: &Vector3<Real>, roll: Real, pitch: Real) -> Real {
         self.heading_sin_cos(m, SinCos::of(roll), SinCos::of(pitch))
     }
 
     /// [`heading`](Self::heading) from the sines and cosines of roll and pitch.
     #[inline]
-    pub fn heading_sin_cos(&self, m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -> f64 {
+    pub fn heading_sin_cos(&self, m: &Vector3<Real>, roll: SinCos, pitch: SinCos) -> Real {
         let psi = magnetic_heading_sin_cos(m, roll, pitch);
         if self.settings.heading_correction == [0.0; 5] {
             return wrap_2pi(psi + self.settings.declination);
@@ -854,7 +855,7 @@ mod tests {
     use crate::math::kinematics::propagate_quat;
     use crate::math::rotation::{dcm_from_euler, dcm_from_quat, Euler};
 
-    fn lla0() -> Vector3<f64> {
+    fn lla0() -> Vector3<Real> {
         Vector3::new(47.4, 8.5, 400.0)
     }
 
@@ -886,7 +887,7 @@ mod tests {
         let a = Aiding::new(s);
         let e = Euler::new(0.0, 0.0, 1.0);
         let m = dcm_from_euler(&e).transpose() * Vector3::new(20.0, 0.0, 40.0);
-        let psi: f64 = 1.0;
+        let psi: Real = 1.0;
         let expected = psi + 0.01 + 0.02 * psi.sin() + 0.03 * psi.cos() + 0.04 * (2.0 * psi).sin()
             + 0.05 * (2.0 * psi).cos() + 0.1;
         assert!((a.heading(&m, 0.0, 0.0) - expected).abs() < 1e-12);
@@ -919,7 +920,7 @@ mod tests {
         let v = Vector3::new(10.0, 10.0, 0.0);
         let mut car = Aiding::new(AidingSettings { gps_course_is_heading: true, ..Default::default() });
         let c = car.on_gps(0.0, &lla0(), &v, &Matrix3::identity()).course.unwrap();
-        assert!((c.yaw - core::f64::consts::FRAC_PI_4).abs() < 1e-12);
+        assert!((c.yaw - crate::math::real::consts::FRAC_PI_4).abs() < 1e-12);
         let mut plane = Aiding::new(AidingSettings::default());
         assert!(plane.on_gps(0.0, &lla0(), &v, &Matrix3::identity()).course.is_none());
         assert!(plane.latest_course(0.5).is_some());
@@ -933,7 +934,7 @@ mod tests {
         let mut a = Aiding::new(AidingSettings { gravity: g, gps_timeout: 10.0, ..Default::default() });
         let f_b = Vector3::new(0.0, 0.0, -g);
         let still = Vector3::new(10.0, 0.0, 0.0);
-        let fix = |a: &mut Aiding, t: f64, v: Vector3<f64>| {
+        let fix = |a: &mut Aiding, t: Real, v: Vector3<Real>| {
             for _ in 0..100 {
                 a.record(t, &f_b, &Matrix3::identity(), &Vector3::zeros(), 0.01);
             }
@@ -962,16 +963,16 @@ mod tests {
 
     /// Accelerometer samples at 100 Hz over `(t0, t1]`, the vehicle level with attitude `c_bn`
     /// and specific force `f_b(t)`.
-    fn samples(a: &mut Aiding, t0: f64, t1: f64, c_bn: &Matrix3<f64>, f_b: impl Fn(f64) -> Vector3<f64>) {
+    fn samples(a: &mut Aiding, t0: Real, t1: Real, c_bn: &Matrix3<Real>, f_b: impl Fn(Real) -> Vector3<Real>) {
         let n = ((t1 - t0) * 100.0).round() as usize;
         for k in 1..=n {
-            let t = t0 + k as f64 * 0.01;
+            let t = t0 + k as Real * 0.01;
             a.record(t, &f_b(t), c_bn, &Vector3::zeros(), 0.01);
         }
     }
 
     /// The position `n` m north and `e` m east of [`lla0`].
-    fn offset(n: f64, e: f64) -> Vector3<f64> {
+    fn offset(n: Real, e: Real) -> Vector3<Real> {
         let p0 = lla0();
         let unit = ned_displacement(&p0, &Vector3::new(p0[0] + 1e-4, p0[1] + 1e-4, p0[2]));
         Vector3::new(p0[0] + 1e-4 * n / unit[0], p0[1] + 1e-4 * e / unit[1], p0[2])
@@ -993,11 +994,11 @@ mod tests {
         let g = s.gravity;
         let mut a = Aiding::new(s);
         let c = Matrix3::identity();
-        let level = |_t: f64| Vector3::new(0.0, 0.0, -g);
+        let level = |_t: Real| Vector3::new(0.0, 0.0, -g);
         // The velocity columns are ignored: 6 m/s north, 8 m/s east from the positions.
         let junk = Vector3::new(99.0, -99.0, 99.0);
         let fix = |a: &mut Aiding, k: usize| {
-            let t = k as f64;
+            let t = k as Real;
             if k > 0 {
                 samples(a, t - 1.0, t, &c, level);
             }
@@ -1009,9 +1010,9 @@ mod tests {
             assert!(m.course.is_none() && m.velocity_delta.is_none() && !m.rejected);
         }
         let course = fix(&mut a, 2).course.unwrap();
-        assert!((course.yaw - 8.0f64.atan2(6.0)).abs() < 1e-5 && (course.speed - 10.0).abs() < 1e-3, "{course:?}");
+        assert!((course.yaw - (8.0 as Real).atan2(6.0)).abs() < 1e-5 && (course.speed - 10.0).abs() < 1e-3, "{course:?}");
         // Over two intervals: half the noise of one.
-        assert!((course.velocity_sigma.unwrap() - s.gps_position_noise / 2f64.sqrt()).abs() < 1e-12);
+        assert!((course.velocity_sigma.unwrap() - s.gps_position_noise / (2 as Real).sqrt()).abs() < 1e-12);
         // Valid one interval back: the fix is as fresh as that.
         assert!(a.gps_fresh(1.0 + s.gps_timeout) && !a.gps_fresh(1.1 + s.gps_timeout));
         let d = fix(&mut a, 3).velocity_delta.unwrap();
@@ -1030,7 +1031,7 @@ mod tests {
         let c = Matrix3::identity();
         let (mut rejected, mut derived) = (Vec::new(), Vec::new());
         for k in 0..16 {
-            let t = k as f64;
+            let t = k as Real;
             if k > 0 {
                 samples(&mut a, t - 1.0, t, &c, |_| Vector3::new(0.0, 0.0, -g));
             }
@@ -1040,7 +1041,7 @@ mod tests {
                 rejected.push(k);
             } else if let Some(c) = m.course {
                 // Every velocity derived sees the true course, north.
-                assert!(c.yaw.min(2.0 * core::f64::consts::PI - c.yaw) < 1e-4, "fix {k}: course {}", c.yaw);
+                assert!(c.yaw.min(2.0 * crate::math::real::consts::PI - c.yaw) < 1e-4, "fix {k}: course {}", c.yaw);
                 derived.push(k);
             }
         }
@@ -1061,7 +1062,7 @@ mod tests {
         let c = Matrix3::identity();
         let mut rejected = Vec::new();
         for k in 0..10 {
-            let t = k as f64;
+            let t = k as Real;
             if k > 0 {
                 samples(&mut a, t - 1.0, t, &c, |_| Vector3::new(0.0, 0.0, -g));
             }
@@ -1071,10 +1072,10 @@ mod tests {
                 rejected.push(k);
             } else if k >= 2 {
                 let course = m.course.unwrap_or_else(|| panic!("fix {k}: no course"));
-                assert!(course.yaw.min(2.0 * core::f64::consts::PI - course.yaw) < 1e-4 && (course.speed - 10.0).abs() < 1e-3, "fix {k}: {course:?}");
+                assert!(course.yaw.min(2.0 * crate::math::real::consts::PI - course.yaw) < 1e-4 && (course.speed - 10.0).abs() < 1e-3, "fix {k}: {course:?}");
                 if k == 6 {
                     // (p_6 − p_3) / 3 s: a third of √2 σ.
-                    assert!((course.velocity_sigma.unwrap() - s.gps_position_noise * 2f64.sqrt() / 3.0).abs() < 1e-12);
+                    assert!((course.velocity_sigma.unwrap() - s.gps_position_noise * (2 as Real).sqrt() / 3.0).abs() < 1e-12);
                     assert!(a.gps_fresh(4.5 + s.gps_timeout) && !a.gps_fresh(4.6 + s.gps_timeout));
                 }
             }
@@ -1088,7 +1089,7 @@ mod tests {
         let mut a = Aiding::new(AidingSettings { gravity: g, ..Default::default() });
         let f_b = Vector3::new(0.0, 0.0, -g);
         let v = Vector3::new(10.0, 0.0, 0.0);
-        let fix = |a: &mut Aiding, t: f64, v: Vector3<f64>| {
+        let fix = |a: &mut Aiding, t: Real, v: Vector3<Real>| {
             for _ in 0..100 {
                 a.record(t, &f_b, &Matrix3::identity());
             }
@@ -1107,23 +1108,23 @@ mod tests {
         let mut kept = Vec::new();
         for k in 4..10 {
             let before = a;
-            fix(&mut a, k as f64, v * 2.0);
-            if !a.set_aside(&before, k as f64) {
+            fix(&mut a, k as Real, v * 2.0);
+            if !a.set_aside(&before, k as Real) {
                 kept.push(k);
             }
         }
-        assert_eq!(kept[0] as f64, 4.0 + recover);
+        assert_eq!(kept[0] as Real, 4.0 + recover);
     }
 
     #[test]
     fn a_late_course_is_compared_with_the_heading_at_its_time() {
         // Turning at 0.2 rad/s; each fix describes the vehicle 0.5 s before its stamp.
         let rate = 0.2;
-        let course_at = |latency: f64| {
+        let course_at = |latency: Real| {
             let s = AidingSettings { gps_course_is_heading: true, gps_latency: latency, ..Default::default() };
             let mut a = Aiding::new(s);
             for k in 1..=300 {
-                let t = k as f64 * 0.01;
+                let t = k as Real * 0.01;
                 a.record(t, &Vector3::new(0.0, 0.0, -s.gravity), &dcm_from_euler(&Euler::new(0.0, 0.0, rate * t)), &Vector3::new(0.0, 0.0, rate), 0.01);
             }
             let psi = rate * 2.5;
@@ -1141,7 +1142,7 @@ mod tests {
         let s = AidingSettings { gps_course_is_heading: true, gps_latency: 0.5, ..Default::default() };
         let mut a = Aiding::new(s);
         for k in 1..=300 {
-            let t = k as f64 * 0.01;
+            let t = k as Real * 0.01;
             let yaw = if t > 2.7 { 0.5 } else { 0.0 };
             a.record(t, &Vector3::new(0.0, 0.0, -s.gravity), &dcm_from_euler(&Euler::new(0.0, 0.0, yaw)), &Vector3::zeros(), 0.01);
         }
@@ -1156,7 +1157,7 @@ mod tests {
         let c0 = dcm_from_euler(&Euler::new(0.4, -0.3, 2.0));
         let h = 1e-6;
         let c1 = c0 * dcm_from_quat(&propagate_quat(&nalgebra::Quaternion::new(1.0, 0.0, 0.0, 0.0), &w, h));
-        let heading = |c: &Matrix3<f64>| c[(1, 0)].atan2(c[(0, 0)]);
+        let heading = |c: &Matrix3<Real>| c[(1, 0)].atan2(c[(0, 0)]);
         let numeric = wrap_pi(heading(&c1) - heading(&c0)) / h;
         assert!((heading_rate(&c0, &w) - numeric).abs() < 1e-5, "{} vs {numeric}", heading_rate(&c0, &w));
     }
@@ -1165,15 +1166,15 @@ mod tests {
     fn a_late_velocity_change_is_compared_with_the_accelerometer_at_its_time() {
         // Level, accelerating north at 2 m/s^2 from t = 1.75 s; fixes 0.5 s late.
         let g = 9.80665;
-        let accel = |t: f64| if t > 1.75 { 2.0 } else { 0.0 };
-        let v_at = |t: f64| Vector3::new(2.0 * (t - 1.75).max(0.0), 0.0, 0.0);
-        let residual = |latency: f64| {
+        let accel = |t: Real| if t > 1.75 { 2.0 } else { 0.0 };
+        let v_at = |t: Real| Vector3::new(2.0 * (t - 1.75).max(0.0), 0.0, 0.0);
+        let residual = |latency: Real| {
             let s = AidingSettings { gravity: g, gps_latency: latency, ..Default::default() };
             let mut a = Aiding::new(s);
             let c = Matrix3::identity();
             let mut nu = Vector3::zeros();
             for k in 1..=3 {
-                let t = k as f64;
+                let t = k as Real;
                 samples(&mut a, t - 1.0, t, &c, |t| Vector3::new(accel(t), 0.0, -g));
                 if let Some(d) = a.on_gps(t, &lla0(), &v_at(t - 0.5), &c).velocity_delta {
                     nu = d.nu;
@@ -1197,9 +1198,9 @@ mod tests {
         let c = Matrix3::identity();
         let f_b = Vector3::new(0.0, 0.0, -g);
         let omega = Vector3::zeros();
-        let tilt_at = |a: &mut Aiding, t0: f64| {
+        let tilt_at = |a: &mut Aiding, t0: Real| {
             for k in 1..=100 {
-                let t = t0 + k as f64 * 0.01;
+                let t = t0 + k as Real * 0.01;
                 a.record(t, &f_b, &c, &Vector3::zeros(), 0.01);
                 a.tilt(t, &omega, &f_b, 0.0, 0.0);
             }

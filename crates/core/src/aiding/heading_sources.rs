@@ -10,6 +10,7 @@
 //! Everything here is per sample, without allocation; the time constants are in seconds, so the
 //! judgement does not depend on the sensors' rates.
 
+use crate::math::real::Real;
 use nalgebra::Vector3;
 
 use crate::aiding::disturbance::MagMonitor;
@@ -27,12 +28,12 @@ pub struct HeadingSourceSettings {
     /// Judge the magnetometer against the GPS course where the course is a heading.
     pub mag_course_check: bool,
     /// Time constant of the running mean square of the magnetic-minus-course heading, s.
-    pub mag_course_tau: f64,
+    pub mag_course_tau: Real,
     /// The magnetometer is distrusted when the RMS magnetic-minus-course heading exceeds this, rad.
-    pub mag_course_max_rms: f64,
+    pub mag_course_max_rms: Real,
     /// A distrusted magnetometer is trusted again when the RMS falls below this, rad (below
     /// `mag_course_max_rms`: the gap keeps a borderline magnetometer from switching on every fix).
-    pub mag_course_trust_rms: f64,
+    pub mag_course_trust_rms: Real,
     /// Course fixes compared before a first verdict (and again after the correction changes).
     pub mag_course_min_fixes: u32,
     /// Learn the magnetometer's calibration online against the GPS course: the level field model
@@ -47,19 +48,19 @@ pub struct HeadingSourceSettings {
     pub mag_wait_for_hard_iron: bool,
     /// The world model's field norm in the magnetometer's unit (0: unknown): a learned hard iron
     /// must leave a field within a quarter of it, and its vertical part is the fit's prior.
-    pub expected_field_norm: f64,
+    pub expected_field_norm: Real,
     /// The world model's dip, rad (down positive), with `expected_field_norm`.
-    pub expected_field_dip: f64,
+    pub expected_field_dip: Real,
     /// Correlation time of what the hard-iron fit leaves in the field (a switched load, soft
     /// iron, anomalies), s: the magnetic heading's noise density is at least the fit's RMS
     /// residual over the horizontal field times `√(2 τ)`, so that a magnetometer corrected only
     /// so far is weighted by what its correction leaves (0: by `heading_noise` alone).
-    pub hard_iron_error_tau: f64,
+    pub hard_iron_error_tau: Real,
 }
 
 impl Default for HeadingSourceSettings {
     fn default() -> Self {
-        let deg = core::f64::consts::PI / 180.0;
+        let deg = crate::math::real::consts::PI / 180.0;
         Self {
             mag_course_check: true,
             mag_course_tau: 30.0,
@@ -90,7 +91,7 @@ impl HeadingSourceSettings {
                 (self.hard_iron_error_tau, "hard_iron_error_tau must be non-negative (s)"),
             ],
         )?;
-        if !(self.expected_field_dip.abs() <= core::f64::consts::FRAC_PI_2) {
+        if !(self.expected_field_dip.abs() <= crate::math::real::consts::FRAC_PI_2) {
             return Err("expected_field_dip must be within ±π/2 (rad)");
         }
         if self.mag_course_trust_rms > self.mag_course_max_rms {
@@ -114,7 +115,7 @@ pub enum MagTrust {
 /// The latest magnetometer sample, kept until the next course fix.
 #[derive(Clone, Copy, Debug)]
 struct MagSample {
-    t: f64,
+    t: Real,
     field: MagField,
 }
 
@@ -123,17 +124,17 @@ struct MagSample {
 enum MagField {
     /// Levelled (tilt-compensated), forward and right, with the filter's yaw when it was
     /// measured (rad), which carries the course back to the sample's time.
-    Levelled { hx: f64, hy: f64, yaw: f64 },
+    Levelled { hx: Real, hy: Real, yaw: Real },
     /// North and east in the estimated NED frame, with the north and east components of the body
     /// x axis then: levelled only if a course fix comes to compare it with
     /// ([`level_into_heading`]), which saves a filter without GPS an arctangent, a sine and a
     /// cosine per sample.
-    Ned { n: f64, e: f64, x_n: f64, x_e: f64 },
+    Ned { n: Real, e: Real, x_n: Real, x_e: Real },
 }
 
 impl MagField {
     /// `(hx, hy, yaw)`: the levelled field and the yaw.
-    fn levelled(self) -> (f64, f64, f64) {
+    fn levelled(self) -> (Real, Real, Real) {
         match self {
             MagField::Levelled { hx, hy, yaw } => (hx, hy, yaw),
             MagField::Ned { n, e, x_n, x_e } => level_into_heading(n, e, x_n, x_e),
@@ -144,7 +145,7 @@ impl MagField {
 /// The horizontal field `(n, e)` (NED) in the heading frame (forward, right) of a body whose x
 /// axis has the north and east components `(x_n, x_e)`: `(hx, hy, yaw)`, the yaw that heading (rad).
 #[inline]
-pub fn level_into_heading(n: f64, e: f64, x_n: f64, x_e: f64) -> (f64, f64, f64) {
+pub fn level_into_heading(n: Real, e: Real, x_n: Real, x_e: Real) -> (Real, Real, Real) {
     let yaw = atan2(x_e, x_n);
     let (sy, cy) = (sin(yaw), cos(yaw));
     (n * cy + e * sy, -n * sy + e * cy, yaw)
@@ -155,18 +156,18 @@ pub fn level_into_heading(n: f64, e: f64, x_n: f64, x_e: f64) -> (f64, f64, f64)
 pub struct HeadingSources {
     s: HeadingSourceSettings,
     /// The heading correction and declination configured by the user, rad.
-    configured: [f64; 5],
-    declination: f64,
+    configured: [Real; 5],
+    declination: Real,
     online: Option<OnlineCalibration>,
     hard_iron: Option<OnlineHardIron>,
     /// The raw field against the world model while no hard iron is published: running mean
     /// squares of the relative norm error and of the dip error (rad²), the time they cover (s),
     /// and the last sample's time.
-    raw_check: [f64; 3],
-    raw_check_t: f64,
+    raw_check: [Real; 3],
+    raw_check_t: Real,
     last_mag: Option<MagSample>,
-    last_fix_t: f64,
-    mean_sq: f64,
+    last_fix_t: Real,
+    mean_sq: Real,
     fixes: u32,
     trust: MagTrust,
     /// Whether the disagreement statistics describe the learned heading (not the configured one).
@@ -177,19 +178,19 @@ pub struct HeadingSources {
 /// model over the last this many seconds (s; since the first sample, until then), in RMS within [`RAW_NORM_TOL`] in relative norm and [`RAW_DIP_TOL`]
 /// (rad) in dip, is used as it is: a hard iron of a tenth of the field or more shows in the norm
 /// as the vehicle turns.
-const RAW_CHECK_TAU: f64 = 10.0;
-const RAW_NORM_TOL: f64 = 0.05;
-const RAW_DIP_TOL: f64 = 0.05;
+const RAW_CHECK_TAU: Real = 10.0;
+const RAW_NORM_TOL: Real = 0.05;
+const RAW_DIP_TOL: Real = 0.05;
 
 /// A magnetometer sample older than this (s) at a course fix is not compared with it: the yaw
 /// carried over the interval would add the gyro's drift to the disagreement.
-const MAX_MAG_AGE: f64 = 1.0;
+const MAX_MAG_AGE: Real = 1.0;
 
 impl HeadingSources {
     /// `configured` is the harmonic correction set by the user (zeros for none) and `declination`
     /// (rad, east positive) the one that turns magnetic into true heading; both are used until the
     /// online calibration has learned its own.
-    pub fn new(s: HeadingSourceSettings, configured: [f64; 5], declination: f64) -> Self {
+    pub fn new(s: HeadingSourceSettings, configured: [Real; 5], declination: Real) -> Self {
         Self {
             s,
             configured,
@@ -199,9 +200,9 @@ impl HeadingSources {
                 OnlineHardIron::new((s.expected_field_norm > 0.0).then_some(ExpectedField { norm: s.expected_field_norm, dip: s.expected_field_dip }))
             }),
             raw_check: [0.0; 3],
-            raw_check_t: f64::NAN,
+            raw_check_t: Real::NAN,
             last_mag: None,
-            last_fix_t: f64::NAN,
+            last_fix_t: Real::NAN,
             mean_sq: 0.0,
             fixes: 0,
             trust: MagTrust::Unproven,
@@ -236,7 +237,7 @@ impl HeadingSources {
     }
 
     /// Takes a raw field sample into the world-model check.
-    fn check_raw(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>) {
+    fn check_raw(&mut self, t: Real, mag: &Vector3<Real>, down: &Vector3<Real>) {
         let norm = mag.norm();
         if !(self.s.expected_field_norm > 0.0 && norm > 0.0) {
             return;
@@ -261,7 +262,7 @@ impl HeadingSources {
     /// the first, where the magnetometer waited for it, it restarts its heading from the
     /// corrected field), or [`Publication::Refuted`] when the raw field, used meanwhile, has just
     /// stopped agreeing with the world model (the filter then restarts its heading from GPS).
-    fn take_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>) -> (Vector3<f64>, Publication) {
+    fn take_mag(&mut self, t: Real, mag: &Vector3<Real>, down: &Vector3<Real>, rate: &Vector3<Real>) -> (Vector3<Real>, Publication) {
         let was_waiting = self.waiting_for_hard_iron();
         if self.hard_iron.as_ref().is_some_and(|h| h.fit().is_none()) {
             self.check_raw(t, mag, down);
@@ -285,7 +286,7 @@ impl HeadingSources {
     /// refuted raw field clears `heading_set` (the next GPS fix restarts the heading from the
     /// track). Returns the corrected field and whether the filter is to restart its heading from
     /// it (the first hard iron, which the magnetometer waited for).
-    pub fn correct_mag(&mut self, t: f64, mag: &Vector3<f64>, down: &Vector3<f64>, rate: &Vector3<f64>, monitor: &mut MagMonitor, heading_set: &mut bool) -> (Vector3<f64>, bool) {
+    pub fn correct_mag(&mut self, t: Real, mag: &Vector3<Real>, down: &Vector3<Real>, rate: &Vector3<Real>, monitor: &mut MagMonitor, heading_set: &mut bool) -> (Vector3<Real>, bool) {
         let (corrected, published) = self.take_mag(t, mag, down, rate);
         if published == Publication::Refuted {
             *heading_set = false;
@@ -297,7 +298,7 @@ impl HeadingSources {
     }
 
     /// `mag` corrected by the published hard iron, without taking it into the fit.
-    pub fn corrected(&self, mag: &Vector3<f64>) -> Vector3<f64> {
+    pub fn corrected(&self, mag: &Vector3<Real>) -> Vector3<Real> {
         self.hard_iron.as_ref().map_or(*mag, |h| h.correct(mag))
     }
 
@@ -308,7 +309,7 @@ impl HeadingSources {
 
     /// The magnetic heading's noise density (rad·√s) to use, given the configured one: at least
     /// what the published hard-iron correction leaves (`hard_iron_error_tau`).
-    pub fn mag_heading_noise(&self, configured: f64) -> f64 {
+    pub fn mag_heading_noise(&self, configured: Real) -> Real {
         match self.hard_iron() {
             Some(f) if self.s.hard_iron_error_tau > 0.0 => {
                 let horizontal = sqrt((f.norm * f.norm - f.vertical * f.vertical).max(0.0));
@@ -320,7 +321,7 @@ impl HeadingSources {
     }
 
     /// Norm and dip (rad) of the field the published hard iron leaves.
-    pub fn hard_iron_field(&self) -> Option<(f64, f64)> {
+    pub fn hard_iron_field(&self) -> Option<(Real, Real)> {
         let f = self.hard_iron()?;
         let horizontal = sqrt((f.norm * f.norm - f.vertical * f.vertical).max(0.0));
         Some((f.norm, atan2(f.vertical, horizontal)))
@@ -337,7 +338,7 @@ impl HeadingSources {
     }
 
     /// The learned harmonic coefficients `[A, B, C, D, E]` (rad) of the level model's heading.
-    pub fn harmonic(&self) -> Option<[f64; 5]> {
+    pub fn harmonic(&self) -> Option<[Real; 5]> {
         self.online.as_ref().and_then(|o| o.harmonic().coefficients())
     }
 
@@ -358,14 +359,14 @@ impl HeadingSources {
     }
 
     /// Running RMS of the magnetic heading in use minus the course (rad), once compared.
-    pub fn disagreement_rms(&self) -> Option<f64> {
+    pub fn disagreement_rms(&self) -> Option<Real> {
         (self.fixes > 0).then(|| sqrt(self.mean_sq))
     }
 
     /// True heading (rad) of the levelled field `(hx, hy)`: the online calibration's once it has
     /// one, else the configured correction and declination; `None` when the learned model leaves
     /// no field to point with.
-    pub fn heading(&self, hx: f64, hy: f64) -> Option<f64> {
+    pub fn heading(&self, hx: Real, hy: Real) -> Option<Real> {
         match self.online.as_ref().filter(|o| o.level_field().is_some() && self.configured == [0.0; 5]) {
             Some(o) => o.heading(hx, hy),
             None => Some(wrap_pi(harmonic_apply(&self.configured, atan2(-hy, hx)) + self.declination)),
@@ -375,7 +376,7 @@ impl HeadingSources {
     /// The online calibration's heading (rad) of the levelled field, where it replaces the
     /// configured one: once learned, and only when the user configured no harmonic correction (a
     /// calibration given explicitly is kept). `None` means: use the configured heading.
-    pub fn learned_heading(&self, hx: f64, hy: f64) -> Option<f64> {
+    pub fn learned_heading(&self, hx: Real, hy: Real) -> Option<Real> {
         if self.configured != [0.0; 5] {
             return None;
         }
@@ -383,20 +384,20 @@ impl HeadingSources {
     }
 
     /// Records a magnetometer sample at `t`: its levelled field and the filter's yaw then.
-    pub fn on_mag(&mut self, t: f64, hx: f64, hy: f64, yaw: f64) {
+    pub fn on_mag(&mut self, t: Real, hx: Real, hy: Real, yaw: Real) {
         self.last_mag = Some(MagSample { t, field: MagField::Levelled { hx, hy, yaw } });
     }
 
     /// [`on_mag`](Self::on_mag) of the field `(n, e)` in the estimated NED frame, the body x axis
     /// then having the north and east components `(x_n, x_e)` ([`level_into_heading`]).
-    pub fn on_mag_ned(&mut self, t: f64, n: f64, e: f64, x_n: f64, x_e: f64) {
+    pub fn on_mag_ned(&mut self, t: Real, n: Real, e: Real, x_n: Real, x_e: Real) {
         self.last_mag = Some(MagSample { t, field: MagField::Ned { n, e, x_n, x_e } });
     }
 
     /// A GPS course fix at `t` that is a heading (rad, true), with the filter's yaw now. Updates
     /// the online calibration and the verdict; returns true when the magnetometer has just become
     /// distrusted (the filter should then take its heading from the course).
-    pub fn on_course(&mut self, t: f64, course: f64, yaw: f64) -> bool {
+    pub fn on_course(&mut self, t: Real, course: Real, yaw: Real) -> bool {
         let dt_fix = t - self.last_fix_t;
         self.last_fix_t = t;
         let Some(m) = self.last_mag.filter(|m| t >= m.t && t - m.t <= MAX_MAG_AGE) else { return false };
@@ -422,7 +423,7 @@ impl HeadingSources {
         // GPS rate; the first fixes are averaged evenly.
         let decay = if dt_fix.is_finite() && dt_fix > 0.0 { exp(-dt_fix / self.s.mag_course_tau) } else { 1.0 };
         self.fixes = self.fixes.saturating_add(1);
-        let w = (1.0 / f64::from(self.fixes)).max(1.0 - decay);
+        let w = (1.0 / (self.fixes as Real)).max(1.0 - decay);
         self.mean_sq += w * (d * d - self.mean_sq);
         if self.fixes < self.s.mag_course_min_fixes {
             return false;
@@ -442,32 +443,32 @@ impl HeadingSources {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use core::f64::consts::PI;
+    use crate::math::real::consts::PI;
 
-    const DEG: f64 = PI / 180.0;
+    const DEG: Real = PI / 180.0;
     /// Earth's horizontal field (uT) and declination of the tests.
-    const H: f64 = 20.0;
-    const DECL: f64 = 5.0 * DEG;
+    const H: Real = 20.0;
+    const DECL: Real = 5.0 * DEG;
 
     /// A level vehicle's magnetometer: the earth's horizontal field at heading `psi` through a
     /// soft-iron matrix `a` plus the hard iron `b`, in the levelled body frame.
-    fn levelled(psi: f64, a: [[f64; 2]; 2], b: [f64; 2]) -> (f64, f64) {
-        let (x, y) = (H * libm::cos(DECL), H * libm::sin(DECL));
-        let (c, s) = (libm::cos(psi), libm::sin(psi));
+    fn levelled(psi: Real, a: [[Real; 2]; 2], b: [Real; 2]) -> (Real, Real) {
+        let (x, y) = (H * libm::Libm::<Real>::cos(DECL), H * libm::Libm::<Real>::sin(DECL));
+        let (c, s) = (libm::Libm::<Real>::cos(psi), libm::Libm::<Real>::sin(psi));
         let (u, v) = (x * c + y * s, -x * s + y * c);
         (a[0][0] * u + a[0][1] * v + b[0], a[1][0] * u + a[1][1] * v + b[1])
     }
 
-    const IDENTITY: [[f64; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
+    const IDENTITY: [[Real; 2]; 2] = [[1.0, 0.0], [0.0, 1.0]];
 
     /// Drives for `seconds` from heading `psi0` turning at `rate` rad/s: magnetometer at 10 Hz,
     /// a course fix (the true heading) every second. Returns the heading at the end and how many
     /// times the magnetometer became distrusted.
-    fn drive(src: &mut HeadingSources, psi0: f64, seconds: usize, rate: f64, a: [[f64; 2]; 2], b: [f64; 2]) -> (f64, usize) {
+    fn drive(src: &mut HeadingSources, psi0: Real, seconds: usize, rate: Real, a: [[Real; 2]; 2], b: [Real; 2]) -> (Real, usize) {
         let mut events = 0;
         let mut yaw = psi0;
         for k in 0..seconds * 10 {
-            let t = k as f64 * 0.1;
+            let t = k as Real * 0.1;
             yaw = wrap_pi(psi0 + rate * t);
             let (hx, hy) = levelled(yaw, a, b);
             src.on_mag(t, hx, hy, yaw);
@@ -479,14 +480,14 @@ mod tests {
         (yaw, events)
     }
 
-    fn max_heading_error(src: &HeadingSources, a: [[f64; 2]; 2], b: [f64; 2]) -> f64 {
+    fn max_heading_error(src: &HeadingSources, a: [[Real; 2]; 2], b: [Real; 2]) -> Real {
         (0..72)
             .map(|k| {
-                let psi = wrap_pi(k as f64 * 5.0 * DEG);
+                let psi = wrap_pi(k as Real * 5.0 * DEG);
                 let (hx, hy) = levelled(psi, a, b);
                 wrap_pi(src.heading(hx, hy).unwrap() - psi).abs()
             })
-            .fold(0.0, f64::max)
+            .fold(0.0, Real::max)
     }
 
     #[test]
@@ -514,11 +515,11 @@ mod tests {
         let b = [1.5 * H, 0.5 * H];
         let mut src = HeadingSources::new(HeadingSourceSettings::default(), [0.0; 5], DECL);
         for k in 0..1300 {
-            let t = k as f64 * 0.1;
+            let t = k as Real * 0.1;
             let yaw = wrap_pi(0.1 * t);
             let (hx, hy) = levelled(yaw, IDENTITY, b);
-            let kf = k as f64;
-            src.on_mag(t, hx + H * libm::sin(1.7 * kf), hy + H * libm::cos(2.3 * kf), yaw);
+            let kf = k as Real;
+            src.on_mag(t, hx + H * libm::Libm::<Real>::sin(1.7 * kf), hy + H * libm::Libm::<Real>::cos(2.3 * kf), yaw);
             if k % 10 == 9 {
                 let later = wrap_pi(yaw + 0.1 * 0.05);
                 src.on_course(t + 0.05, later, later);
@@ -567,7 +568,7 @@ mod tests {
         let mut stale = HeadingSources::new(s, [0.0; 5], 0.0);
         stale.on_mag(0.0, H, 0.0, 0.0);
         for k in 0..30 {
-            assert!(!stale.on_course(2.0 + k as f64, 1.0, 0.0));
+            assert!(!stale.on_course(2.0 + k as Real, 1.0, 0.0));
         }
         assert_eq!((stale.trust(), stale.disagreement_rms()), (MagTrust::Unproven, None));
     }
@@ -575,19 +576,19 @@ mod tests {
     #[test]
     fn the_verdict_does_not_depend_on_the_gps_rate() {
         // A disagreement growing from 10° by 1° every 10 s, fixes at 1 Hz and at 5 Hz.
-        let verdict_time = |fix_dt: f64| {
+        let verdict_time = |fix_dt: Real| {
             let s = HeadingSourceSettings { online_harmonic: false, mag_course_min_fixes: 3, ..Default::default() };
             let mut src = HeadingSources::new(s, [0.0; 5], 0.0);
             let mut t = 0.0;
             while t < 600.0 {
                 let err = (10.0 + t / 10.0) * DEG;
-                src.on_mag(t, H * libm::cos(err), -H * libm::sin(err), 0.0);
+                src.on_mag(t, H * libm::Libm::<Real>::cos(err), -H * libm::Libm::<Real>::sin(err), 0.0);
                 if src.on_course(t, 0.0, 0.0) {
                     return t;
                 }
                 t += fix_dt;
             }
-            f64::INFINITY
+            Real::INFINITY
         };
         let (slow, fast) = (verdict_time(1.0), verdict_time(0.2));
         assert!(slow.is_finite() && (slow - fast).abs() < 3.0, "{slow} s at 1 Hz, {fast} s at 5 Hz");

@@ -1,6 +1,7 @@
 //! Ellipsoid (attitude-independent) calibration of the field vector, fitted robustly by the
 //! scheme of every field calibration ([`robust_fit`]), with automatic model choice.
 
+use crate::math::real::Real;
 use alloc::vec::Vec;
 use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, SymmetricEigen, Vector3};
 
@@ -73,16 +74,16 @@ impl core::str::FromStr for EllipsoidModel {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NormStats {
     /// RMS of `(|h| − B)/B` (%).
-    pub rms_pct: f64,
+    pub rms_pct: Real,
     /// Standard deviation of `|h|/B` (%).
-    pub std_pct: f64,
+    pub std_pct: Real,
     /// Maximum of `||h| − B|/B` (%).
-    pub max_pct: f64,
+    pub max_pct: Real,
 }
 
 impl NormStats {
-    pub(super) fn of(norms: impl Iterator<Item = f64>, strength: f64) -> Self {
-        let (mut n, mut s1, mut s2, mut mx) = (0.0, 0.0, 0.0, 0.0_f64);
+    pub(super) fn of(norms: impl Iterator<Item = Real>, strength: Real) -> Self {
+        let (mut n, mut s1, mut s2, mut mx) = (0.0, 0.0, 0.0, 0.0 as Real);
         for v in norms {
             let e = (v - strength) / strength;
             n += 1.0;
@@ -92,8 +93,8 @@ impl NormStats {
         }
         let mean = s1 / n;
         Self {
-            rms_pct: 100.0 * libm::sqrt(s2 / n),
-            std_pct: 100.0 * libm::sqrt((s2 / n - mean * mean).max(0.0)),
+            rms_pct: 100.0 * libm::Libm::<Real>::sqrt(s2 / n),
+            std_pct: 100.0 * libm::Libm::<Real>::sqrt((s2 / n - mean * mean).max(0.0)),
             max_pct: 100.0 * mx,
         }
     }
@@ -107,11 +108,11 @@ pub struct EllipsoidOptions {
     /// Outlier threshold: a sample is rejected when its distance to the ellipsoid (relative to
     /// the samples' RMS spread, about the radius) exceeds the median by more than
     /// `k_mad · max(1.4826 MAD, min_sigma)` (default 3.5, i.e. 3.5 σ for Gaussian noise).
-    pub k_mad: f64,
+    pub k_mad: Real,
     /// Floor of the robust σ (relative to the radius, default 0.002 = 0.2 %, about the noise of a
     /// good MEMS magnetometer), so that nearly noise-free data do not reject good samples for
     /// rounding.
-    pub min_sigma: f64,
+    pub min_sigma: Real,
     /// Maximum number of reject-and-refit rounds (default 8).
     pub max_robust_iter: usize,
     /// Refine the algebraic fit by Levenberg-Marquardt on the norm residual (default true).
@@ -120,11 +121,11 @@ pub struct EllipsoidOptions {
     /// calibrated field has this norm, which makes `S` physically meaningful. `None` (default):
     /// `det W = 1` (a volume-preserving correction) and `B` is the ellipsoid's geometric-mean
     /// radius. Ignored by the `Eye` model, whose `W` is `I` by definition.
-    pub expected_strength: Option<f64>,
+    pub expected_strength: Option<Real>,
     /// Minimum spread ratio sqrt(λ_min/λ_max) of the raw sample covariance (default 0.02): a cheap
     /// test, before fitting, for samples on a plane or a line (a flat circle of samples with 0.3 %
     /// noise has about 0.005).
-    pub min_spread: f64,
+    pub min_spread: Real,
     /// Minimum coverage after the fit (default 0.1): the smallest principal standard deviation of
     /// the calibrated samples over the field strength, 0.577 for a full sphere. A scale-free
     /// spread ratio cannot tell a sphere from a noise blob (a stationary sensor) or a small cap of
@@ -133,15 +134,15 @@ pub struct EllipsoidOptions {
     /// yawing, field 47.9 uT with 56° dip) the coverage is about 0.01 / 0.03 / 0.05 / 0.08 / 0.13
     /// / 0.18 for A = 2 / 5 / 10 / 15 / 25 / 40°, and the 'sym' fit's offset error 38 / 10 / 15 /
     /// 4.4 / 0.36 / 0.06 uT.
-    pub min_coverage: f64,
+    pub min_coverage: Real,
     /// Maximum RMS of the calibrated field norm about the strength over the inliers (%, default
     /// 10; good calibrations leave 0.3-3 %).
-    pub max_rms_pct: f64,
+    pub max_rms_pct: Real,
     /// Maximum condition number of the column-normalised algebraic design matrix (default 1e4).
-    pub max_cond: f64,
+    pub max_cond: Real,
     /// Maximum ratio of the largest to smallest principal axis of `W` (default 3; vehicle soft
     /// iron distorts by tens of percent, not by factors).
-    pub max_axis_ratio: f64,
+    pub max_axis_ratio: Real,
 }
 
 impl Default for EllipsoidOptions {
@@ -167,13 +168,13 @@ impl Default for EllipsoidOptions {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FieldCalibration {
     /// Hard-iron offset `b` (uT, sensor frame).
-    pub offset: Vector3<f64>,
+    pub offset: Vector3<Real>,
     /// Soft-iron matrix `S = W^-1`.
-    pub soft_iron: Matrix3<f64>,
+    pub soft_iron: Matrix3<Real>,
     /// Correction `W`.
-    pub correction: Matrix3<f64>,
+    pub correction: Matrix3<Real>,
     /// Field strength `B` (uT).
-    pub field_strength: f64,
+    pub field_strength: Real,
     /// Raw norms `|m|` against `B`, over the inliers.
     pub before: NormStats,
     /// Calibrated norms `|W(m − b)|` against `B`, over the inliers.
@@ -186,17 +187,17 @@ pub struct FieldCalibration {
 
 impl FieldCalibration {
     /// Calibrated field `W (m − b)` (uT).
-    pub fn apply(&self, m: &Vector3<f64>) -> Vector3<f64> {
+    pub fn apply(&self, m: &Vector3<Real>) -> Vector3<Real> {
         self.correction * (m - self.offset)
     }
 
     /// The calibration `(S, b)` of the `inliers` of `n` samples against the strength `B`, with its
     /// norm figures; `None` when `S` is singular.
     pub(super) fn of<'a>(
-        soft_iron: Matrix3<f64>,
-        offset: Vector3<f64>,
-        field_strength: f64,
-        inliers: impl Iterator<Item = &'a Vector3<f64>> + Clone,
+        soft_iron: Matrix3<Real>,
+        offset: Vector3<Real>,
+        field_strength: Real,
+        inliers: impl Iterator<Item = &'a Vector3<Real>> + Clone,
         n_samples: usize,
     ) -> Option<Self> {
         let correction = soft_iron.try_inverse()?;
@@ -219,39 +220,39 @@ pub struct EllipsoidFit {
     pub model: EllipsoidModel,
     pub field: FieldCalibration,
     /// Spread ratio of the samples (see [`EllipsoidOptions::min_spread`]).
-    pub spread_ratio: f64,
+    pub spread_ratio: Real,
     /// Coverage of the calibrated samples (see [`EllipsoidOptions::min_coverage`]).
-    pub coverage: f64,
+    pub coverage: Real,
     /// Normalised condition number of the algebraic fit's design matrix (see
     /// [`EllipsoidOptions::max_cond`]).
-    pub cond: f64,
+    pub cond: Real,
     /// Reject-and-refit rounds performed.
     pub robust_iterations: usize,
 }
 
 /// Spread ratio sqrt(λ_min/λ_max) of the covariance of the samples (0 for fewer than 2).
-pub fn spread_ratio(samples: &[[f64; 3]]) -> f64 {
-    let pts: Vec<Vector3<f64>> = samples.iter().map(|s| Vector3::from(*s)).collect();
+pub fn spread_ratio(samples: &[[Real; 3]]) -> Real {
+    let pts: Vec<Vector3<Real>> = samples.iter().map(|s| Vector3::from(*s)).collect();
     spread_of(&pts, &alloc::vec![true; pts.len()])
 }
 
-fn spread_of(pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
+fn spread_of(pts: &[Vector3<Real>], mask: &[bool]) -> Real {
     let ev = covariance_eigenvalues(masked(pts, mask));
     let (lmin, lmax) = (ev.min().max(0.0), ev.max());
     if lmax > 0.0 {
-        libm::sqrt(lmin / lmax)
+        libm::Libm::<Real>::sqrt(lmin / lmax)
     } else {
         0.0
     }
 }
 
 /// Smallest eigenvalue of the covariance of the points (≥ 0).
-fn min_variance(pts: &[Vector3<f64>]) -> f64 {
+fn min_variance(pts: &[Vector3<Real>]) -> Real {
     covariance_eigenvalues(pts.iter()).min().max(0.0)
 }
 
 /// Eigenvalues of the covariance of the points (zeros for fewer than two).
-pub(super) fn covariance_eigenvalues<'a>(pts: impl Iterator<Item = &'a Vector3<f64>> + Clone) -> Vector3<f64> {
+pub(super) fn covariance_eigenvalues<'a>(pts: impl Iterator<Item = &'a Vector3<Real>> + Clone) -> Vector3<Real> {
     let (n, sum) = pts
         .clone()
         .fold((0.0, Vector3::zeros()), |(n, s), p| (n + 1.0, s + p));
@@ -264,30 +265,30 @@ pub(super) fn covariance_eigenvalues<'a>(pts: impl Iterator<Item = &'a Vector3<f
             let d = p - mean;
             d * d.transpose()
         })
-        .sum::<Matrix3<f64>>()
+        .sum::<Matrix3<Real>>()
         / n;
     SymmetricEigen::new(cov).eigenvalues
 }
 
 fn masked<'a>(
-    pts: &'a [Vector3<f64>],
+    pts: &'a [Vector3<Real>],
     mask: &'a [bool],
-) -> impl Iterator<Item = &'a Vector3<f64>> + Clone {
+) -> impl Iterator<Item = &'a Vector3<Real>> + Clone {
     pts.iter().zip(mask).filter(|(_, &k)| k).map(|(p, _)| p)
 }
 
-fn masked_mean(pts: &[Vector3<f64>], mask: &[bool]) -> (f64, Vector3<f64>) {
-    let n = mask.iter().filter(|&&k| k).count() as f64;
-    (n, masked(pts, mask).sum::<Vector3<f64>>() / n.max(1.0))
+fn masked_mean(pts: &[Vector3<Real>], mask: &[bool]) -> (Real, Vector3<Real>) {
+    let n = mask.iter().filter(|&&k| k).count() as Real;
+    (n, masked(pts, mask).sum::<Vector3<Real>>() / n.max(1.0))
 }
 
 /// Gross-outlier screen before the first fit, whose least squares a single spike can ruin: on an
 /// ellipsoid with axis ratio at most `R` every sample lies within `R` times the median distance
 /// of the centre; the coordinate-wise median stands in for the unknown centre, and the factor
 /// `2R` leaves room for its bias under partial coverage.
-fn screen_gross(pts: &[Vector3<f64>], max_axis_ratio: f64) -> Vec<bool> {
-    let centre = Vector3::from_fn(|i, _| median(&pts.iter().map(|p| p[i]).collect::<Vec<f64>>()));
-    let distance: Vec<f64> = pts.iter().map(|p| (p - centre).norm()).collect();
+fn screen_gross(pts: &[Vector3<Real>], max_axis_ratio: Real) -> Vec<bool> {
+    let centre = Vector3::from_fn(|i, _| median(&pts.iter().map(|p| p[i]).collect::<Vec<Real>>()));
+    let distance: Vec<Real> = pts.iter().map(|p| (p - centre).norm()).collect();
     let limit = 2.0 * max_axis_ratio * median(&distance);
     distance.iter().map(|&d| d <= limit).collect()
 }
@@ -299,7 +300,7 @@ fn screen_gross(pts: &[Vector3<f64>], max_axis_ratio: f64) -> Vec<bool> {
 /// `[d1, d2, d3, d4, d5, g1, g2, g3, c]`, `Δ = [[d1, d3, d4], [d3, d2, d5], [d4, d5, −d1−d2]]`.
 /// Refinement: `[u11, u22, u33, u12, u13, u23, b1, b2, b3]` of the symmetric `U` and centre `b`.
 /// Each model's parameters are `T ·` the full ones.
-fn alg_map<const P: usize>(model: EllipsoidModel) -> SMatrix<f64, P, 9> {
+fn alg_map<const P: usize>(model: EllipsoidModel) -> SMatrix<Real, P, 9> {
     let keep: &[usize] = match model {
         EllipsoidModel::Eye => &[5, 6, 7, 8],
         EllipsoidModel::Diag => &[0, 1, 5, 6, 7, 8],
@@ -308,7 +309,7 @@ fn alg_map<const P: usize>(model: EllipsoidModel) -> SMatrix<f64, P, 9> {
     SMatrix::from_fn(|i, j| if keep[i] == j { 1.0 } else { 0.0 })
 }
 
-fn lm_map<const P: usize>(model: EllipsoidModel) -> SMatrix<f64, P, 9> {
+fn lm_map<const P: usize>(model: EllipsoidModel) -> SMatrix<Real, P, 9> {
     SMatrix::from_fn(|i, j| match model {
         // One scale u tied to u11 = u22 = u33.
         EllipsoidModel::Eye => match (i, j) {
@@ -331,13 +332,13 @@ fn lm_map<const P: usize>(model: EllipsoidModel) -> SMatrix<f64, P, 9> {
     })
 }
 
-pub(super) fn unpack(theta9: &SVector<f64, 9>) -> (Matrix3<f64>, Vector3<f64>) {
+pub(super) fn unpack(theta9: &SVector<Real, 9>) -> (Matrix3<Real>, Vector3<Real>) {
     let t = theta9;
     let u = Matrix3::new(t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2]);
     (u, Vector3::new(t[6], t[7], t[8]))
 }
 
-pub(super) fn pack(u: &Matrix3<f64>, b: &Vector3<f64>) -> SVector<f64, 9> {
+pub(super) fn pack(u: &Matrix3<Real>, b: &Vector3<Real>) -> SVector<Real, 9> {
     SVector::from([
         u[(0, 0)],
         u[(1, 1)],
@@ -352,22 +353,22 @@ pub(super) fn pack(u: &Matrix3<f64>, b: &Vector3<f64>) -> SVector<f64, 9> {
 }
 
 /// Least-squares inverse of a parameter map `T` (its rows are orthogonal): `(T Tᵀ)^-1 T`.
-fn map_pinv<const P: usize>(t: &SMatrix<f64, P, 9>, theta9: &SVector<f64, 9>) -> SVector<f64, P> {
+fn map_pinv<const P: usize>(t: &SMatrix<Real, P, 9>, theta9: &SVector<Real, 9>) -> SVector<Real, P> {
     SVector::from_fn(|i, _| t.row(i).transpose().dot(theta9) / t.row(i).norm_squared())
 }
 
 /// Symmetric square root of a symmetric positive-definite matrix, or the reason it is not one.
-fn sqrtm_spd(m: &Matrix3<f64>, max_axis_ratio: f64) -> Result<Matrix3<f64>, CalError> {
+fn sqrtm_spd(m: &Matrix3<Real>, max_axis_ratio: Real) -> Result<Matrix3<Real>, CalError> {
     let eig = SymmetricEigen::new(*m);
     let (lmin, lmax) = (eig.eigenvalues.min(), eig.eigenvalues.max());
     if !(lmin > 0.0) || !lmax.is_finite() {
         return Err(CalError::NotPositiveDefinite);
     }
-    let axis_ratio = libm::sqrt(lmax / lmin);
+    let axis_ratio = libm::Libm::<Real>::sqrt(lmax / lmin);
     if !(axis_ratio <= max_axis_ratio) {
         return Err(CalError::ImplausibleSoftIron { axis_ratio });
     }
-    let d = Matrix3::from_diagonal(&eig.eigenvalues.map(libm::sqrt));
+    let d = Matrix3::from_diagonal(&eig.eigenvalues.map(libm::Libm::<Real>::sqrt));
     let s = eig.eigenvectors * d * eig.eigenvectors.transpose();
     Ok((s + s.transpose()) * 0.5)
 }
@@ -376,15 +377,15 @@ fn sqrtm_spd(m: &Matrix3<f64>, max_axis_ratio: f64) -> Result<Matrix3<f64>, CalE
 /// `|U (p − b)| = 1` on the fitted ellipsoid, and the design's normalised condition number.
 fn algebraic_fit<const P: usize>(
     model: EllipsoidModel,
-    pts: &[Vector3<f64>],
+    pts: &[Vector3<Real>],
     mask: &[bool],
     opts: &EllipsoidOptions,
-) -> Result<(Matrix3<f64>, Vector3<f64>, f64), CalError> {
+) -> Result<(Matrix3<Real>, Vector3<Real>, Real), CalError> {
     let t = alg_map::<P>(model);
     let mut info = SqrtInfo::<P>::new();
     for p in masked(pts, mask) {
         let (x, y, z) = (p[0], p[1], p[2]);
-        let row9 = SVector::<f64, 9>::from([
+        let row9 = SVector::<Real, 9>::from([
             x * x - z * z,
             y * y - z * z,
             2.0 * x * y,
@@ -427,7 +428,7 @@ fn algebraic_fit<const P: usize>(
 
 /// `xᵀ E_k y` for the six symmetric basis matrices `E_k` of `U` (diagonal, then the pairs 12,
 /// 13, 23), the order of the full parameters.
-fn sym_bilinear(x: &Vector3<f64>, y: &Vector3<f64>) -> [f64; 6] {
+fn sym_bilinear(x: &Vector3<Real>, y: &Vector3<Real>) -> [Real; 6] {
     [
         x[0] * y[0],
         x[1] * y[1],
@@ -447,7 +448,7 @@ fn sym_bilinear(x: &Vector3<f64>, y: &Vector3<f64>) -> [f64; 6] {
 /// ellipsoids: on weakly constrained data (a band of headings) it drifts to huge, distant ones.
 /// The distance weighs every direction of an ellipsoid correctly, which is what determines the
 /// offset from an aircraft's band of attitudes.
-pub(super) fn distance_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> Option<(f64, SVector<f64, 9>)> {
+pub(super) fn distance_row(u: &Matrix3<Real>, b: &Vector3<Real>, p: &Vector3<Real>) -> Option<(Real, SVector<Real, 9>)> {
     let d = p - b;
     let v = u * d;
     let n = v.norm();
@@ -464,7 +465,7 @@ pub(super) fn distance_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>)
     let ua = u * a;
     let delta = (n - 1.0) / g;
     let (dr, dg1, dg2) = (sym_bilinear(&e, &d), sym_bilinear(&qh, &e), sym_bilinear(&a, &d));
-    let row = SVector::<f64, 9>::from_fn(|k, _| {
+    let row = SVector::<Real, 9>::from_fn(|k, _| {
         let (r_k, g_k) = match k {
             0..=5 => (dr[k], dg1[k] + dg2[k]),
             _ => (-q[k - 6], -ua[k - 6]),
@@ -477,14 +478,14 @@ pub(super) fn distance_row(u: &Matrix3<f64>, b: &Vector3<f64>, p: &Vector3<f64>)
 /// Robust cost `Σ ρ_H(δ_i)` of the distances of the masked points ([`distance_row`]): least
 /// squares, or Huber's with threshold `huber` (quadratic within, linear beyond). ∞ unless `U` is
 /// positive definite.
-fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool], huber: Option<f64>) -> f64 {
+fn cost(u: &Matrix3<Real>, b: &Vector3<Real>, pts: &[Vector3<Real>], mask: &[bool], huber: Option<Real>) -> Real {
     if Cholesky::new(*u).is_none() {
-        return f64::INFINITY;
+        return Real::INFINITY;
     }
     let mut sum = 0.0;
     for p in masked(pts, mask) {
         let Some((d, _)) = distance_row(u, b, p) else {
-            return f64::INFINITY;
+            return Real::INFINITY;
         };
         let d = fabs(d);
         sum += match huber {
@@ -501,12 +502,12 @@ fn cost(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool],
 /// cannot pull a first fit far enough for the outlier test to keep them. At most `max_iter` steps.
 fn lm_refine<const P: usize>(
     model: EllipsoidModel,
-    pts: &[Vector3<f64>],
+    pts: &[Vector3<Real>],
     mask: &[bool],
-    (u0, b0): (Matrix3<f64>, Vector3<f64>),
-    huber: Option<f64>,
+    (u0, b0): (Matrix3<Real>, Vector3<Real>),
+    huber: Option<Real>,
     max_iter: usize,
-) -> (Matrix3<f64>, Vector3<f64>) {
+) -> (Matrix3<Real>, Vector3<Real>) {
     let t = lm_map::<P>(model);
     let mut theta = map_pinv(&t, &pack(&u0, &b0));
     let (mut u, mut b) = unpack(&(t.transpose() * theta));
@@ -516,8 +517,8 @@ fn lm_refine<const P: usize>(
         if !c.is_finite() {
             break;
         }
-        let mut jtj = SMatrix::<f64, P, P>::zeros();
-        let mut jtr = SVector::<f64, P>::zeros();
+        let mut jtj = SMatrix::<Real, P, P>::zeros();
+        let mut jtr = SVector::<Real, P>::zeros();
         for p in masked(pts, mask) {
             let Some((d, row9)) = distance_row(&u, &b, p) else {
                 continue;
@@ -545,7 +546,7 @@ fn lm_refine<const P: usize>(
             let cc = cost(&uc, &bc, pts, mask, huber);
             if cc < c {
                 let step = (cand - theta).norm();
-                let gain = (c - cc) / c.max(f64::MIN_POSITIVE);
+                let gain = (c - cc) / c.max(Real::MIN_POSITIVE);
                 (theta, u, b, c) = (cand, uc, bc, cc);
                 mu = (mu * 0.3).max(1e-12);
                 accepted = true;
@@ -565,19 +566,19 @@ fn lm_refine<const P: usize>(
 
 /// Coverage of the masked points calibrated by `(u, b)` (see [`EllipsoidOptions::min_coverage`]):
 /// the smallest principal standard deviation of `U(p − b)`, whose norm is 1 on the ellipsoid.
-fn coverage_of(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>], mask: &[bool]) -> f64 {
-    let calibrated: Vec<Vector3<f64>> = masked(pts, mask).map(|p| u * (p - b)).collect();
-    libm::sqrt(min_variance(&calibrated))
+fn coverage_of(u: &Matrix3<Real>, b: &Vector3<Real>, pts: &[Vector3<Real>], mask: &[bool]) -> Real {
+    let calibrated: Vec<Vector3<Real>> = masked(pts, mask).map(|p| u * (p - b)).collect();
+    libm::Libm::<Real>::sqrt(min_variance(&calibrated))
 }
 
 /// Absolute distances of all points to the ellipsoid ([`distance_row`]; ∞ at the centre).
-fn distances(u: &Matrix3<f64>, b: &Vector3<f64>, pts: &[Vector3<f64>]) -> Vec<f64> {
-    pts.iter().map(|p| distance_row(u, b, p).map_or(f64::INFINITY, |(d, _)| fabs(d))).collect()
+fn distances(u: &Matrix3<Real>, b: &Vector3<Real>, pts: &[Vector3<Real>]) -> Vec<Real> {
+    pts.iter().map(|p| distance_row(u, b, p).map_or(Real::INFINITY, |(d, _)| fabs(d))).collect()
 }
 
 /// Largest fraction of outliers of the robust ellipsoid fit: its trimmed start keeps the nearest
 /// 60 % of the samples, so that up to 40 % disturbed samples leave it on undisturbed ones.
-const MAX_OUTLIER_FRACTION: f64 = 0.4;
+const MAX_OUTLIER_FRACTION: Real = 0.4;
 
 /// Ellipsoid (hard- and soft-iron) calibration of raw field samples `m` (uT, sensor frame).
 ///
@@ -603,7 +604,7 @@ const MAX_OUTLIER_FRACTION: f64 = 0.4;
 ///    sphere (`min_coverage`, which also rejects huge spheres fitted to a small cap) and lie on
 ///    it (`max_rms_pct`, which rejects small spheres fitted to a noise blob).
 pub fn fit_ellipsoid(
-    samples: &[[f64; 3]],
+    samples: &[[Real; 3]],
     model: EllipsoidModel,
     opts: &EllipsoidOptions,
 ) -> Result<EllipsoidFit, CalError> {
@@ -632,7 +633,7 @@ pub fn fit_ellipsoid(
             "k_mad must be positive, min_sigma non-negative, max_axis_ratio at least 1",
         ));
     }
-    let raw: Vec<Vector3<f64>> = samples.iter().map(|s| Vector3::from(*s)).collect();
+    let raw: Vec<Vector3<Real>> = samples.iter().map(|s| Vector3::from(*s)).collect();
     let mask = match opts.robust {
         true => screen_gross(&raw, opts.max_axis_ratio),
         false => alloc::vec![true; n],
@@ -652,26 +653,26 @@ pub fn fit_ellipsoid(
     }
     // Centre and scale for conditioning: all parameters become O(1).
     let (_, mean) = masked_mean(&raw, &mask);
-    let scale = libm::sqrt(
+    let scale = libm::Libm::<Real>::sqrt(
         masked(&raw, &mask)
             .map(|m| (m - mean).norm_squared())
-            .sum::<f64>()
-            / kept as f64,
+            .sum::<Real>()
+            / kept as Real,
     );
-    let pts: Vec<Vector3<f64>> = raw.iter().map(|m| (m - mean) / scale).collect();
+    let pts: Vec<Vector3<Real>> = raw.iter().map(|m| (m - mean) / scale).collect();
 
-    let fit = |mask: &[bool], start: Option<(Matrix3<f64>, Vector3<f64>)>| match model {
+    let fit = |mask: &[bool], start: Option<(Matrix3<Real>, Vector3<Real>)>| match model {
         EllipsoidModel::Eye => fit_once::<4>(model, &pts, mask, opts, start),
         EllipsoidModel::Diag => fit_once::<6>(model, &pts, mask, opts, start),
         EllipsoidModel::Sym => fit_once::<9>(model, &pts, mask, opts, start),
     };
     let (u1, b1, first_cond) = fit(&mask, None)?;
-    let cond = first_cond.unwrap_or(f64::NAN);
+    let cond = first_cond.unwrap_or(Real::NAN);
     let (u, b, mask, rounds) = if opts.robust {
         // The screened samples; the fit of all of them is the one above.
         let index: Vec<usize> = (0..n).filter(|&i| mask[i]).collect();
-        let sub: Vec<Vector3<f64>> = index.iter().map(|&i| pts[i]).collect();
-        let solve = |keep: &[bool], near: Option<&(Matrix3<f64>, Vector3<f64>)>| match near {
+        let sub: Vec<Vector3<Real>> = index.iter().map(|&i| pts[i]).collect();
+        let solve = |keep: &[bool], near: Option<&(Matrix3<Real>, Vector3<Real>)>| match near {
             None if keep.iter().all(|&k| k) => Ok((u1, b1)),
             _ => {
                 let (u, b, _) = match model {
@@ -689,7 +690,7 @@ pub fn fit_ellipsoid(
             max_outlier_fraction: MAX_OUTLIER_FRACTION,
             min_inliers: model.min_samples(),
         };
-        let ((u, b), keep, rounds) = robust_fit(solve, |(u, b): &(Matrix3<f64>, Vector3<f64>)| distances(u, b, &sub), sub.len(), &robust)?;
+        let ((u, b), keep, rounds) = robust_fit(solve, |(u, b): &(Matrix3<Real>, Vector3<Real>)| distances(u, b, &sub), sub.len(), &robust)?;
         let mut full = alloc::vec![false; n];
         index.iter().zip(&keep).for_each(|(&i, &k)| full[i] = k);
         (u, b, full, rounds)
@@ -705,7 +706,7 @@ pub fn fit_ellipsoid(
         _ => {
             let strength = opts
                 .expected_strength
-                .unwrap_or_else(|| libm::cbrt(1.0 / u_m.determinant()));
+                .unwrap_or_else(|| libm::Libm::<Real>::cbrt(1.0 / u_m.determinant()));
             (u_m * strength, strength)
         }
     };
@@ -714,7 +715,7 @@ pub fn fit_ellipsoid(
         .inverse();
     let soft_iron = (soft_iron + soft_iron.transpose()) * 0.5;
     let inliers = || masked(&raw, &mask);
-    let calibrated: Vec<Vector3<f64>> = inliers().map(|m| correction * (m - offset)).collect();
+    let calibrated: Vec<Vector3<Real>> = inliers().map(|m| correction * (m - offset)).collect();
     let coverage = coverage_of(&u, &b, &pts, &mask);
     if !(coverage >= opts.min_coverage) {
         return Err(CalError::PoorCoverage { coverage });
@@ -752,7 +753,7 @@ pub fn fit_ellipsoid(
 }
 
 /// `U`, `b` in normalised coordinates and, when the algebraic fit ran, its condition number.
-type FitOnce = Result<(Matrix3<f64>, Vector3<f64>, Option<f64>), CalError>;
+type FitOnce = Result<(Matrix3<Real>, Vector3<Real>, Option<Real>), CalError>;
 
 /// One fit on the masked points: algebraic (or warm start), then the optional refinement; the
 /// refined `U` is checked again so refinement cannot produce an implausible correction.
@@ -763,10 +764,10 @@ type FitOnce = Result<(Matrix3<f64>, Vector3<f64>, Option<f64>), CalError>;
 /// instead: the distance refinement, unlike the algebraic fit, recovers the ellipsoid from there.
 fn fit_once<const P: usize>(
     model: EllipsoidModel,
-    pts: &[Vector3<f64>],
+    pts: &[Vector3<Real>],
     mask: &[bool],
     opts: &EllipsoidOptions,
-    start: Option<(Matrix3<f64>, Vector3<f64>)>,
+    start: Option<(Matrix3<Real>, Vector3<Real>)>,
 ) -> FitOnce {
     let (u0, b0, cond) = match (start, opts.refine) {
         (Some((u, b)), true) => (u, b, None),
@@ -785,7 +786,7 @@ fn fit_once<const P: usize>(
         return Ok((u0, b0, cond));
     }
     let huber = match start {
-        None if opts.robust => Some(opts.k_mad * opts.min_sigma * libm::cbrt(1.0 / u0.determinant())),
+        None if opts.robust => Some(opts.k_mad * opts.min_sigma * libm::Libm::<Real>::cbrt(1.0 / u0.determinant())),
         _ => None,
     };
     // A warm start is near its optimum unless the data leave a flat valley (a car's ring), where
@@ -803,7 +804,7 @@ fn fit_once<const P: usize>(
 /// full distortion), `Diag` if `n ≥ 50` and `ρ ≥ 0.3`; otherwise `Eye`, the sphere fit, whose 4
 /// parameters need the least data (and which still refuses `ρ` below
 /// [`EllipsoidOptions::min_spread`]).
-pub fn choose_model(samples: &[[f64; 3]]) -> EllipsoidModel {
+pub fn choose_model(samples: &[[Real; 3]]) -> EllipsoidModel {
     let (n, rho) = (samples.len(), spread_ratio(samples));
     if n >= 100 && rho >= 0.2 {
         EllipsoidModel::Sym
@@ -818,7 +819,7 @@ pub fn choose_model(samples: &[[f64; 3]]) -> EllipsoidModel {
 /// or implausible, fall back to the next simpler model. Input errors (too few samples, non-finite,
 /// degenerate spread) are returned at once.
 pub fn fit_ellipsoid_auto(
-    samples: &[[f64; 3]],
+    samples: &[[Real; 3]],
     opts: &EllipsoidOptions,
 ) -> Result<EllipsoidFit, CalError> {
     let mut model = choose_model(samples);

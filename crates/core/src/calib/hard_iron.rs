@@ -28,6 +28,7 @@
 //! without allocation. Published only once the headings turned through cover the circle and the
 //! horizontal hard iron is determined.
 
+use crate::math::real::Real;
 use nalgebra::{SVector, Vector3};
 
 use super::harmonic::{sector_of, Excitation, N_SECTORS};
@@ -36,41 +37,41 @@ use crate::math::fmath::{exp, fabs, sin, sqrt};
 use crate::math::rotation::wrap_pi;
 
 /// Samples are taken into the fit at most this often, s.
-pub const FEED_INTERVAL: f64 = 0.1;
+pub const FEED_INTERVAL: Real = 0.1;
 /// Time constant of the exponential forgetting, s: long against a circuit of turns, short enough
 /// to follow a hard iron that changes (a load switched on for minutes).
-pub const FORGET_TAU: f64 = 300.0;
+pub const FORGET_TAU: Real = 300.0;
 /// The fit is solved (and published) at most this often, s.
-const SOLVE_INTERVAL: f64 = 1.0;
+const SOLVE_INTERVAL: Real = 1.0;
 /// A heading sector counts as occupied with this forgotten weight of samples (1 s of samples).
-const MIN_SECTOR_WEIGHT: f64 = 1.0 / FEED_INTERVAL;
+const MIN_SECTOR_WEIGHT: Real = 1.0 / FEED_INTERVAL;
 /// Occupied sectors (of 12) and largest empty arc (deg) before a fit is published.
 const MIN_SECTORS: usize = 10;
-const MAX_GAP_DEG: f64 = 60.0;
+const MAX_GAP_DEG: Real = 60.0;
 /// Prior standard deviation of the vertical hard iron, as a fraction of the mean raw field norm.
-const PRIOR_VERTICAL_IRON: f64 = 0.5;
+const PRIOR_VERTICAL_IRON: Real = 0.5;
 /// Prior standard deviation of the vertical field about the world model's, as a fraction of its norm.
-const PRIOR_VERTICAL_FIELD: f64 = 0.1;
+const PRIOR_VERTICAL_FIELD: Real = 0.1;
 /// Largest one-sigma of the horizontal hard iron, as a fraction of the fitted horizontal field.
-const MAX_SIGMA_FRACTION: f64 = 0.02;
+const MAX_SIGMA_FRACTION: Real = 0.02;
 /// Largest RMS radial residual, as a fraction of the fitted field.
-const MAX_RMS_FRACTION: f64 = 0.15;
+const MAX_RMS_FRACTION: Real = 0.15;
 /// Largest relative difference of the fitted field's norm from the world model's, when known.
-const MAX_NORM_MISMATCH: f64 = 0.25;
+const MAX_NORM_MISMATCH: Real = 0.25;
 
 /// The published hard iron and the field it leaves, in the magnetometer's unit.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HardIronFit {
     /// The hard iron, body frame.
-    pub offset: [f64; 3],
+    pub offset: [Real; 3],
     /// Its one-sigma, body frame.
-    pub sigma: [f64; 3],
+    pub sigma: [Real; 3],
     /// Norm of the field without it.
-    pub norm: f64,
+    pub norm: Real,
     /// Vertical (down) part of that field.
-    pub vertical: f64,
+    pub vertical: Real,
     /// RMS residual of the fit (radial and vertical).
-    pub rms: f64,
+    pub rms: Real,
 }
 
 /// How far the hard-iron fit has come.
@@ -98,13 +99,13 @@ pub struct HardIronState {
     /// Samples taken into the fit.
     pub samples: u64,
     /// Headings turned through, in full turns.
-    pub turns: f64,
+    pub turns: Real,
     /// Heading sectors occupied (with forgetting) and the largest empty arc; its `cond` is not
     /// used (the information of level turns is rank deficient by design, see the module docs).
     pub excitation: Excitation,
     /// The horizontal hard iron's largest one-sigma over the fitted horizontal field at the last
     /// solution (∞ before one).
-    pub relative_sigma: f64,
+    pub relative_sigma: Real,
     pub fit: Option<HardIronFit>,
 }
 
@@ -124,18 +125,18 @@ pub enum Publication {
 /// The world model's field, where known: norm (magnetometer's unit) and dip (rad, down positive).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExpectedField {
-    pub norm: f64,
-    pub dip: f64,
+    pub norm: Real,
+    pub dip: Real,
 }
 
 /// One recursive fit of `θ` (five parameters) and the headings its data cover.
 #[derive(Clone, Copy, Debug)]
 struct Fit5 {
     info: SqrtInfo<5>,
-    sectors: [f64; N_SECTORS],
+    sectors: [Real; N_SECTORS],
     /// Forgotten sum of raw field norms (one per sample).
-    norm_sum: f64,
-    samples: f64,
+    norm_sum: Real,
+    samples: Real,
 }
 
 /// Which parameterisation a [`Fit5`] holds: `(b, c, V)` of the sphere or `(b, H, V)` of the
@@ -150,7 +151,7 @@ enum Model {
 struct Solution {
     fit: HardIronFit,
     excitation: Excitation,
-    relative_sigma: f64,
+    relative_sigma: Real,
     publishable: bool,
 }
 
@@ -159,14 +160,14 @@ impl Fit5 {
         Self { info: SqrtInfo::new(), sectors: [0.0; N_SECTORS], norm_sum: 0.0, samples: 0.0 }
     }
 
-    fn forget(&mut self, lambda: f64) {
+    fn forget(&mut self, lambda: Real) {
         self.info.forget(lambda);
         self.norm_sum *= lambda;
         self.samples *= lambda;
         self.sectors.iter_mut().for_each(|w| *w *= lambda);
     }
 
-    fn add(&mut self, rows: [(SVector<f64, 5>, f64); 2], norm: f64, yaw: f64) {
+    fn add(&mut self, rows: [(SVector<Real, 5>, Real); 2], norm: Real, yaw: Real) {
         for (h, y) in rows {
             self.info.add(&h, y);
         }
@@ -211,7 +212,7 @@ impl Fit5 {
         let scale = rms.max(1e-6 * norm);
         let sigma = [sqrt(var[0]) * scale, sqrt(var[1]) * scale, sqrt(var[2]) * scale];
         let relative_sigma = sigma[0].max(sigma[1]) / horizontal;
-        let excitation = Excitation::from_parts(&self.sectors, MIN_SECTOR_WEIGHT, f64::INFINITY);
+        let excitation = Excitation::from_parts(&self.sectors, MIN_SECTOR_WEIGHT, Real::INFINITY);
         let covered = excitation.sectors >= MIN_SECTORS && excitation.largest_gap_deg <= MAX_GAP_DEG;
         let determined = relative_sigma <= MAX_SIGMA_FRACTION && rms <= MAX_RMS_FRACTION * norm;
         let plausible = expected.map_or(true, |e| fabs(norm / e.norm - 1.0) <= MAX_NORM_MISMATCH);
@@ -231,17 +232,17 @@ pub struct OnlineHardIron {
     sphere: Fit5,
     components: Fit5,
     /// The hard iron the component rows are linearised at: the latest solution, once there is one.
-    linearised_at: Option<Vector3<f64>>,
-    last_feed: f64,
-    last_solve: f64,
+    linearised_at: Option<Vector3<Real>>,
+    last_feed: Real,
+    last_solve: Real,
     /// The heading integrated from the turn rate (rad, from zero) and its last sample time.
-    yaw: f64,
-    last_sample: Option<f64>,
-    last_yaw: Option<f64>,
-    turned: f64,
+    yaw: Real,
+    last_sample: Option<Real>,
+    last_yaw: Option<Real>,
+    turned: Real,
     samples: u64,
     excitation: Excitation,
-    relative_sigma: f64,
+    relative_sigma: Real,
     fit: Option<HardIronFit>,
 }
 
@@ -252,15 +253,15 @@ impl OnlineHardIron {
             sphere: Fit5::new(),
             components: Fit5::new(),
             linearised_at: None,
-            last_feed: f64::NEG_INFINITY,
-            last_solve: f64::NEG_INFINITY,
+            last_feed: Real::NEG_INFINITY,
+            last_solve: Real::NEG_INFINITY,
             yaw: 0.0,
             last_sample: None,
             last_yaw: None,
             turned: 0.0,
             samples: 0,
-            excitation: Excitation::from_parts(&[0.0; N_SECTORS], MIN_SECTOR_WEIGHT, f64::INFINITY),
-            relative_sigma: f64::INFINITY,
+            excitation: Excitation::from_parts(&[0.0; N_SECTORS], MIN_SECTOR_WEIGHT, Real::INFINITY),
+            relative_sigma: Real::INFINITY,
             fit: None,
         }
     }
@@ -269,7 +270,7 @@ impl OnlineHardIron {
     /// rate of turn about it `turn_rate` (rad/s, the gyro's, bias-corrected): the headings
     /// turned through are integrated from it, independent of any heading estimate. Returns
     /// whether it published a hard iron.
-    pub fn update(&mut self, t: f64, m: &Vector3<f64>, down: &Vector3<f64>, turn_rate: f64) -> Publication {
+    pub fn update(&mut self, t: Real, m: &Vector3<Real>, down: &Vector3<Real>, turn_rate: Real) -> Publication {
         if let Some(last) = self.last_sample.filter(|&l| t > l) {
             self.yaw = wrap_pi(self.yaw + turn_rate * (t - last));
         }
@@ -343,7 +344,7 @@ impl OnlineHardIron {
     }
 
     /// `m` without the published hard iron (as it is before one is published).
-    pub fn correct(&self, m: &Vector3<f64>) -> Vector3<f64> {
+    pub fn correct(&self, m: &Vector3<Real>) -> Vector3<Real> {
         match self.fit {
             Some(f) => m - Vector3::from(f.offset),
             None => *m,
@@ -354,7 +355,7 @@ impl OnlineHardIron {
         HardIronState {
             stage: if self.fit.is_some() { HardIronStage::Published } else { HardIronStage::Collecting },
             samples: self.samples,
-            turns: self.turned / (2.0 * core::f64::consts::PI),
+            turns: self.turned / (2.0 * crate::math::real::consts::PI),
             excitation: self.excitation,
             relative_sigma: self.relative_sigma,
             fit: self.fit,
@@ -369,23 +370,23 @@ mod tests {
     use nalgebra::{DMatrix, DVector, Matrix3};
 
     /// Earth's field of the tests (uT, NED): 26 uT horizontal, dip 57 degrees.
-    const FIELD: [f64; 3] = [26.0, 3.0, 40.0];
-    const HARD: [f64; 3] = [38.0, -30.0, 4.0];
+    const FIELD: [Real; 3] = [26.0, 3.0, 40.0];
+    const HARD: [Real; 3] = [38.0, -30.0, 4.0];
 
     /// Deterministic pseudo-noise in [-1, 1].
-    fn wobble(k: usize, j: usize) -> f64 {
-        libm::sin(12.9898 * k as f64 + 78.233 * j as f64) * 0.5 + libm::sin(0.731 * (k * 7 + j * 3) as f64) * 0.5
+    fn wobble(k: usize, j: usize) -> Real {
+        libm::Libm::<Real>::sin(12.9898 * k as Real + 78.233 * j as Real) * 0.5 + libm::Libm::<Real>::sin(0.731 * (k * 7 + j * 3) as Real) * 0.5
     }
 
     /// A flight that turns at `rate` rad/s banked by `bank` (rad) with a slow pitch oscillation,
     /// magnetometer at 50 Hz through the soft iron `s` plus `HARD`, with `noise` uT: (t, m, down,
     /// turn rate about down, true attitude `C_b^n`).
-    fn flight(seconds: f64, rate: f64, bank: f64, s: Matrix3<f64>, noise: f64) -> Vec<(f64, Vector3<f64>, Vector3<f64>, f64, Matrix3<f64>)> {
+    fn flight(seconds: Real, rate: Real, bank: Real, s: Matrix3<Real>, noise: Real) -> Vec<(Real, Vector3<Real>, Vector3<Real>, Real, Matrix3<Real>)> {
         let n = (seconds * 50.0) as usize;
         (0..n)
             .map(|k| {
-                let t = k as f64 * 0.02;
-                let e = Euler::new(bank * libm::sin(0.05 * t), 0.15 * libm::sin(0.13 * t), wrap_pi(0.4 + rate * t));
+                let t = k as Real * 0.02;
+                let e = Euler::new(bank * libm::Libm::<Real>::sin(0.05 * t), 0.15 * libm::Libm::<Real>::sin(0.13 * t), wrap_pi(0.4 + rate * t));
                 let c_bn = dcm_from_quat(&quat_from_euler(&e));
                 let noise_v = Vector3::new(wobble(k, 0), wobble(k, 1), wobble(k, 2)) * noise;
                 let m = s * (c_bn.transpose() * Vector3::from(FIELD)) + Vector3::from(HARD) + noise_v;
@@ -395,12 +396,12 @@ mod tests {
             .collect()
     }
 
-    fn feed(fit: &mut OnlineHardIron, run: &[(f64, Vector3<f64>, Vector3<f64>, f64, Matrix3<f64>)]) -> Vec<(f64, Publication)> {
+    fn feed(fit: &mut OnlineHardIron, run: &[(Real, Vector3<Real>, Vector3<Real>, Real, Matrix3<Real>)]) -> Vec<(Real, Publication)> {
         run.iter().map(|(t, m, d, w, _)| (*t, fit.update(*t, m, d, *w))).filter(|(_, p)| *p != Publication::None).collect()
     }
 
-    fn horizontal_error(offset: [f64; 3], truth: Vector3<f64>) -> f64 {
-        libm::hypot(offset[0] - truth[0], offset[1] - truth[1])
+    fn horizontal_error(offset: [Real; 3], truth: Vector3<Real>) -> Real {
+        libm::Libm::<Real>::hypot(offset[0] - truth[0], offset[1] - truth[1])
     }
 
     #[test]
@@ -411,7 +412,7 @@ mod tests {
         let mut fit = OnlineHardIron::new(Some(ExpectedField { norm: Vector3::from(FIELD).norm(), dip: 1.0 }));
         feed(&mut fit, &run);
         let mut taken = vec![];
-        let mut last = f64::NEG_INFINITY;
+        let mut last = Real::NEG_INFINITY;
         for (t, m, d, _, _) in &run {
             if t - last >= FEED_INTERVAL {
                 taken.push((*t, *m, *d));
@@ -419,11 +420,11 @@ mod tests {
             }
         }
         let t_end = taken.last().unwrap().0;
-        let mut a = DMatrix::<f64>::zeros(2 * taken.len() + 2, 5);
-        let mut y = DVector::<f64>::zeros(2 * taken.len() + 2);
+        let mut a = DMatrix::<Real>::zeros(2 * taken.len() + 2, 5);
+        let mut y = DVector::<Real>::zeros(2 * taken.len() + 2);
         let mut norm_sum = (0.0, 0.0);
         for (k, (t, m, d)) in taken.iter().enumerate() {
-            let w = libm::sqrt(libm::exp(-(t_end - t) / FORGET_TAU));
+            let w = libm::Libm::<Real>::sqrt(libm::Libm::<Real>::exp(-(t_end - t) / FORGET_TAU));
             let n = m.norm();
             let rows = [([m[0] / n, m[1] / n, m[2] / n, 0.5 / n, 0.0], 0.5 * n), ([d[0], d[1], d[2], 0.0, 1.0], d.dot(m))];
             for (j, (h, yy)) in rows.iter().enumerate() {
@@ -441,14 +442,14 @@ mod tests {
         let e = fit.expected.unwrap();
         let wv = 1.0 / (PRIOR_VERTICAL_FIELD * e.norm);
         a[(p + 1, 4)] = wv;
-        y[p + 1] = wv * e.norm * libm::sin(e.dip);
+        y[p + 1] = wv * e.norm * libm::Libm::<Real>::sin(e.dip);
         let batch = a.svd(true, true).solve(&y, 1e-14).unwrap();
         let online = fit.sphere.solve(Model::Sphere, fit.expected).unwrap().fit;
         let b2 = batch[3] + batch[0] * batch[0] + batch[1] * batch[1] + batch[2] * batch[2];
         for i in 0..3 {
             assert!((online.offset[i] - batch[i]).abs() < 1e-7, "{i}: {:?} against {batch}", online.offset);
         }
-        assert!((online.vertical - batch[4]).abs() < 1e-7 && (online.norm - libm::sqrt(b2)).abs() < 1e-7);
+        assert!((online.vertical - batch[4]).abs() < 1e-7 && (online.norm - libm::Libm::<Real>::sqrt(b2)).abs() < 1e-7);
     }
 
     #[test]
@@ -457,7 +458,7 @@ mod tests {
         let mut fit = OnlineHardIron::new(None);
         let events = feed(&mut fit, &run);
         let f = fit.fit().expect("published");
-        assert!((f.offset.iter().zip(HARD).map(|(a, b)| (a - b).powi(2)).sum::<f64>()).sqrt() < 0.3, "{f:?}");
+        assert!((f.offset.iter().zip(HARD).map(|(a, b)| (a - b).powi(2)).sum::<Real>()).sqrt() < 0.3, "{f:?}");
         assert!((f.norm - Vector3::from(FIELD).norm()).abs() < 0.3 && (f.vertical - FIELD[2]).abs() < 0.3, "{f:?}");
         // Published once the headings cover the circle (10 of 12 sectors occupied: nine sectors
         // turned through and one second into the tenth at 0.06 rad/s, 80 s), not before.

@@ -1,7 +1,8 @@
 //! Harmonic ("swinging") calibration of the heading: the five-term model, its batch and
 //! recursive fits and the heading-coverage test they share.
 
-use core::f64::consts::PI;
+use crate::math::real::Real;
+use crate::math::real::consts::PI;
 use nalgebra::SVector;
 
 use super::lsq::*;
@@ -14,7 +15,7 @@ use super::*;
 /// Number of heading sectors of the coverage test.
 pub const N_SECTORS: usize = 12;
 /// Width of one heading sector (deg).
-pub const SECTOR_WIDTH_DEG: f64 = 360.0 / N_SECTORS as f64;
+pub const SECTOR_WIDTH_DEG: Real = 360.0 / N_SECTORS as Real;
 
 /// Thresholds of the excitation test that must pass before the five harmonic coefficients are
 /// fitted or published.
@@ -31,12 +32,12 @@ pub struct ExcitationLimits {
     /// Minimum number of occupied 30° sectors of `psi_hat` (default 8 of 12).
     pub min_sectors: usize,
     /// Maximum largest run of empty sectors (deg, default 90).
-    pub max_gap_deg: f64,
+    pub max_gap_deg: Real,
     /// Maximum condition number of the column-normalised regression matrix (default 10).
-    pub max_cond: f64,
+    pub max_cond: Real,
     /// A sector counts as occupied when it holds at least this (forgotten) weight of samples
     /// (default 3, so a single stray heading does not count).
-    pub min_sector_weight: f64,
+    pub min_sector_weight: Real,
 }
 
 impl Default for ExcitationLimits {
@@ -56,13 +57,13 @@ pub struct Excitation {
     /// Occupied 30° sectors of `psi_hat`.
     pub sectors: usize,
     /// Largest run of empty sectors (deg; 360 when no sector is occupied).
-    pub largest_gap_deg: f64,
+    pub largest_gap_deg: Real,
     /// Condition number of the column-normalised regression matrix (∞ if rank deficient).
-    pub cond: f64,
+    pub cond: Real,
 }
 
 impl Excitation {
-    pub(super) fn from_parts(weights: &[f64; N_SECTORS], min_weight: f64, cond: f64) -> Self {
+    pub(super) fn from_parts(weights: &[Real; N_SECTORS], min_weight: Real, cond: Real) -> Self {
         let occupied = |k: usize| weights[k % N_SECTORS] >= min_weight;
         let sectors = (0..N_SECTORS).filter(|&k| occupied(k)).count();
         let gap = if sectors == 0 {
@@ -78,7 +79,7 @@ impl Excitation {
         };
         Self {
             sectors,
-            largest_gap_deg: gap as f64 * SECTOR_WIDTH_DEG,
+            largest_gap_deg: gap as Real * SECTOR_WIDTH_DEG,
             cond,
         }
     }
@@ -99,8 +100,8 @@ impl Excitation {
     }
 }
 
-pub(super) fn sector_of(psi: f64) -> usize {
-    let k = (wrap_2pi(psi) / (TWO_PI / N_SECTORS as f64)) as usize;
+pub(super) fn sector_of(psi: Real) -> usize {
+    let k = (wrap_2pi(psi) / (TWO_PI / N_SECTORS as Real)) as usize;
     k.min(N_SECTORS - 1)
 }
 
@@ -108,7 +109,7 @@ pub(super) fn sector_of(psi: f64) -> usize {
 /// at least `min_sector_weight` samples) and the largest circular run of empty ones (deg), the
 /// sector rule of the harmonic fit's excitation test, for other fits that need headings round the
 /// circle.
-pub fn heading_coverage(psi: &[f64], min_sector_weight: f64) -> (usize, f64) {
+pub fn heading_coverage(psi: &[Real], min_sector_weight: Real) -> (usize, Real) {
     let mut weights = [0.0; N_SECTORS];
     for &p in psi {
         weights[sector_of(p)] += 1.0;
@@ -118,20 +119,20 @@ pub fn heading_coverage(psi: &[f64], min_sector_weight: f64) -> (usize, f64) {
 }
 
 /// Regression row (10): `[1, sin ψ̂, cos ψ̂, sin 2ψ̂, cos 2ψ̂]`.
-pub fn harmonic_regressor(psi_hat: f64) -> [f64; 5] {
-    let (s, c) = (libm::sin(psi_hat), libm::cos(psi_hat));
+pub fn harmonic_regressor(psi_hat: Real) -> [Real; 5] {
+    let (s, c) = (libm::Libm::<Real>::sin(psi_hat), libm::Libm::<Real>::cos(psi_hat));
     [1.0, s, c, 2.0 * s * c, c * c - s * s]
 }
 
 /// Heading correction (8) `A + B sin ψ̂ + C cos ψ̂ + D sin 2ψ̂ + E cos 2ψ̂` (rad) for coefficients
 /// `[A, B, C, D, E]` (rad).
-pub fn harmonic_correction(coefficients: &[f64; 5], psi_hat: f64) -> f64 {
+pub fn harmonic_correction(coefficients: &[Real; 5], psi_hat: Real) -> Real {
     let h = harmonic_regressor(psi_hat);
     h.iter().zip(coefficients).map(|(a, b)| a * b).sum()
 }
 
 /// Calibrated heading (15), wrapped to [0, 2π).
-pub fn harmonic_apply(coefficients: &[f64; 5], psi_hat: f64) -> f64 {
+pub fn harmonic_apply(coefficients: &[Real; 5], psi_hat: Real) -> Real {
     wrap_2pi(psi_hat + harmonic_correction(coefficients, psi_hat))
 }
 
@@ -139,11 +140,11 @@ pub fn harmonic_apply(coefficients: &[f64; 5], psi_hat: f64) -> f64 {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HarmonicFit {
     /// `[A, B, C, D, E]` of (8), rad.
-    pub coefficients: [f64; 5],
+    pub coefficients: [Real; 5],
     /// RMS of the heading error after calibration on the fitted data (rad).
-    pub rms_residual: f64,
+    pub rms_residual: Real,
     /// RMS of the uncalibrated heading error `wrap(psi_ref − psi_hat)` (rad).
-    pub rms_before: f64,
+    pub rms_before: Real,
     /// Number of samples fitted.
     pub n: usize,
     /// Excitation of the fitted data.
@@ -152,12 +153,12 @@ pub struct HarmonicFit {
 
 impl HarmonicFit {
     /// Heading correction (8) at `psi_hat` (rad).
-    pub fn correction(&self, psi_hat: f64) -> f64 {
+    pub fn correction(&self, psi_hat: Real) -> Real {
         harmonic_correction(&self.coefficients, psi_hat)
     }
 
     /// Calibrated heading (15) in [0, 2π) (rad).
-    pub fn apply(&self, psi_hat: f64) -> f64 {
+    pub fn apply(&self, psi_hat: Real) -> Real {
         harmonic_apply(&self.coefficients, psi_hat)
     }
 }
@@ -166,8 +167,8 @@ impl HarmonicFit {
 /// `psi_ref` the reference heading (rad), paired sample by sample. The excitation test runs before
 /// the fit; the least-squares problem is solved by QR (Givens), not by the normal equations.
 pub fn fit_harmonic(
-    psi_hat: &[f64],
-    psi_ref: &[f64],
+    psi_hat: &[Real],
+    psi_ref: &[Real],
     limits: &ExcitationLimits,
 ) -> Result<HarmonicFit, CalError> {
     if psi_ref.len() != psi_hat.len() {
@@ -200,8 +201,8 @@ pub fn fit_harmonic(
     let x = info.solve(0.0).ok_or(excitation.error())?;
     Ok(HarmonicFit {
         coefficients: x.into(),
-        rms_residual: libm::sqrt(info.rss.max(0.0) / n as f64),
-        rms_before: libm::sqrt(sum_sq / n as f64),
+        rms_residual: libm::Libm::<Real>::sqrt(info.rss.max(0.0) / n as Real),
+        rms_before: libm::Libm::<Real>::sqrt(sum_sq / n as Real),
         n,
         excitation,
     })
@@ -215,16 +216,16 @@ pub struct RlsConfig {
     /// is constant over a drive, so the memory must be much longer than the time needed to drive
     /// through all headings on a road network (several minutes); forgetting only follows slow
     /// changes (loads, ageing) and keeps the information bounded.
-    pub lambda: f64,
+    pub lambda: Real,
     /// Tikhonov regularisation (rad⁻² information units) added at every solve and never forgotten:
     /// equivalent to `P0 = I/ridge` without the windup of `P` under forgetting. Each row adds
     /// about 1-3 units, so the default 1e-3 is negligible once the coverage test passes.
-    pub ridge: f64,
+    pub ridge: Real,
     /// Excitation test (shared with the batch fit).
     pub limits: ExcitationLimits,
     /// `Converged` when the 1-σ bound of the heading-correction uncertainty, over all headings, is
     /// at most this (rad; default 0.2°).
-    pub converged_sigma: f64,
+    pub converged_sigma: Real,
 }
 
 impl Default for RlsConfig {
@@ -247,8 +248,8 @@ pub enum RlsStatus {
     /// (or the last published ones are held, see [`HarmonicRls::coefficients`]).
     InsufficientExcitation {
         sectors: usize,
-        largest_gap_deg: f64,
-        cond: f64,
+        largest_gap_deg: Real,
+        cond: Real,
     },
     /// Excitation sufficient, estimate published, uncertainty above `converged_sigma`.
     Updating,
@@ -264,9 +265,9 @@ pub enum RlsStatus {
 pub struct HarmonicRls {
     cfg: RlsConfig,
     info: SqrtInfo<5>,
-    sector_weights: [f64; N_SECTORS],
-    published: Option<[f64; 5]>,
-    sigma: Option<f64>,
+    sector_weights: [Real; N_SECTORS],
+    published: Option<[Real; 5]>,
+    sigma: Option<Real>,
     excitation: Excitation,
     status: RlsStatus,
     updates: u64,
@@ -289,7 +290,7 @@ impl HarmonicRls {
                 "converged_sigma must be positive and max_cond at least 1",
             ));
         }
-        let excitation = Excitation::from_parts(&[0.0; N_SECTORS], 1.0, f64::INFINITY);
+        let excitation = Excitation::from_parts(&[0.0; N_SECTORS], 1.0, Real::INFINITY);
         Ok(Self {
             cfg,
             info: SqrtInfo::new(),
@@ -304,7 +305,7 @@ impl HarmonicRls {
 
     /// Add one pair (rad). Non-finite input is refused with [`RlsStatus::NonFinite`] and leaves the
     /// state unchanged.
-    pub fn update(&mut self, psi_hat: f64, psi_ref: f64) -> RlsStatus {
+    pub fn update(&mut self, psi_hat: Real, psi_ref: Real) -> RlsStatus {
         if !(psi_hat.is_finite() && psi_ref.is_finite()) {
             return RlsStatus::NonFinite;
         }
@@ -346,26 +347,26 @@ impl HarmonicRls {
     /// 1-σ bound of the heading-correction uncertainty over all headings (rad):
     /// `σ̂ sqrt(max_ψ h(ψ)ᵀ P h(ψ)) ≤ σ̂ sqrt(|h|² λ_max(P))`, `|h|² = 3`, with `P = (RᵀR)^-1` and
     /// `σ̂² = rss / (n_eff − 5)` the weighted residual variance.
-    fn correction_sigma_now(&self) -> f64 {
+    fn correction_sigma_now(&self) -> Real {
         let dof = self.info.weight - 5.0;
         let smin = self.info.sigma_min();
         if !(dof > 0.0 && smin > 0.0) {
-            return f64::INFINITY;
+            return Real::INFINITY;
         }
         let var = self.info.rss.max(0.0) / dof;
-        libm::sqrt(3.0 * var) / smin
+        libm::Libm::<Real>::sqrt(3.0 * var) / smin
     }
 
     /// The coefficients `[A, B, C, D, E]` (rad): `None` until the excitation test has passed once.
     /// When the excitation later lapses (a long straight drive forgets the other headings), the
     /// last coefficients published under sufficient excitation are held, never a poorly
     /// determined update.
-    pub fn coefficients(&self) -> Option<[f64; 5]> {
+    pub fn coefficients(&self) -> Option<[Real; 5]> {
         self.published
     }
 
     /// Calibrated heading (15) with the published coefficients, `None` before excitation.
-    pub fn apply(&self, psi_hat: f64) -> Option<f64> {
+    pub fn apply(&self, psi_hat: Real) -> Option<Real> {
         self.published.map(|c| harmonic_apply(&c, psi_hat))
     }
 
@@ -380,7 +381,7 @@ impl HarmonicRls {
     }
 
     /// 1-σ bound of the heading correction (rad) at the last publication.
-    pub fn correction_sigma(&self) -> Option<f64> {
+    pub fn correction_sigma(&self) -> Option<Real> {
         self.sigma
     }
 
@@ -390,13 +391,13 @@ impl HarmonicRls {
     }
 
     /// Effective (forgotten) number of samples `Σ λ^(n−i)`.
-    pub fn effective_samples(&self) -> f64 {
+    pub fn effective_samples(&self) -> Real {
         self.info.weight
     }
 
     /// Weighted RMS residual of the current least-squares solution (rad), `None` before any data.
-    pub fn rms_residual(&self) -> Option<f64> {
-        (self.info.weight > 0.0).then(|| libm::sqrt(self.info.rss.max(0.0) / self.info.weight))
+    pub fn rms_residual(&self) -> Option<Real> {
+        (self.info.weight > 0.0).then(|| libm::Libm::<Real>::sqrt(self.info.rss.max(0.0) / self.info.weight))
     }
 
     /// The configuration in use.

@@ -2,6 +2,7 @@
 //! the Earth field's horizontal and vertical strengths `H` and `D`: a level sensor at magnetic
 //! heading ψ measures `m = S [H cos ψ, −H sin ψ, D] + b`.
 
+use crate::math::real::Real;
 use alloc::vec::Vec;
 use nalgebra::{Matrix2, SMatrix, SVector, SymmetricEigen, Vector2, Vector3};
 
@@ -19,24 +20,24 @@ pub struct LevelOptions {
     /// Refine the closed form by Gauss-Newton on the field-norm residual (default true).
     pub refine: bool,
     /// Weight of the vertical residual against the field-norm one in the refinement (default 1).
-    pub vertical_weight: f64,
+    pub vertical_weight: Real,
     /// Outlier test and refusal (default `k_mad` 5, 10 rounds, at most 40 % outliers, 12 inliers).
     pub robust: RobustOptions,
     /// The horizontal field must turn: minor principal standard deviation of `m_xy` at least this
     /// fraction of `H` (default 0.2).
-    pub min_spread: f64,
+    pub min_spread: Real,
     /// Calibrated headings must occupy this many of the 12 sectors (default 8) ...
     pub min_sectors: usize,
     /// ... leave no empty arc above this (deg, default 90) ...
-    pub max_gap_deg: f64,
+    pub max_gap_deg: Real,
     /// ... a sector counting with this many samples (default 3).
-    pub min_sector_weight: f64,
+    pub min_sector_weight: Real,
     /// Largest condition number of `S` (default 3; a reflection is refused too).
-    pub max_axis_ratio: f64,
+    pub max_axis_ratio: Real,
     /// Largest RMS scatter of the calibrated norm over the inliers (% of the strength, default 10).
-    pub max_rms_pct: f64,
+    pub max_rms_pct: Real,
     /// Largest tilt (deg, default 10) estimated from the vertical residual (see [`LevelFit::tilt_p90_deg`]).
-    pub max_tilt_deg: f64,
+    pub max_tilt_deg: Real,
 }
 
 impl Default for LevelOptions {
@@ -64,29 +65,29 @@ pub struct LevelFit {
     /// The strength is `sqrt(H² + D²)`.
     pub field: FieldCalibration,
     /// `H` and `D` (uT).
-    pub horizontal: f64,
-    pub down: f64,
+    pub horizontal: Real,
+    pub down: Real,
     /// Occupied sectors and largest empty arc (deg) of the calibrated headings.
     pub sectors: usize,
-    pub max_gap_deg: f64,
+    pub max_gap_deg: Real,
     /// Principal standard deviations of the raw `m_xy` over `H`.
-    pub spread_major: f64,
-    pub spread_minor: f64,
+    pub spread_major: Real,
+    pub spread_minor: Real,
     /// About the vehicle's tilt (deg): `asin(|h_z − D| / H)` at the 90th percentile over the
     /// samples whose field norm is as good as the inliers' (`h_z − D` is about `H sin(tilt)
     /// cos(heading)`).
-    pub tilt_p90_deg: f64,
+    pub tilt_p90_deg: Real,
     /// Whether the Gauss-Newton refinement ran (else the closed form).
     pub refined: bool,
     /// RMS of the field-norm residual `|h| − sqrt(H² + D²)` of the inliers (uT).
-    pub residual_rms: f64,
+    pub residual_rms: Real,
 }
 
-type Params = SVector<f64, 8>;
+type Params = SVector<Real, 8>;
 
 /// Calibrated field `W (m − b)` of the level parametrisation `x` at every sample, or `None` for
 /// a singular `S`.
-fn apply(pts: &[Vector3<f64>], x: &Params) -> Option<Vec<Vector3<f64>>> {
+fn apply(pts: &[Vector3<Real>], x: &Params) -> Option<Vec<Vector3<Real>>> {
     let (s, b) = level_unpack(x.as_slice());
     let w = s.try_inverse()?;
     Some(pts.iter().map(|p| w * (p - b)).collect())
@@ -100,17 +101,17 @@ fn apply(pts: &[Vector3<f64>], x: &Params) -> Option<Vec<Vector3<f64>>> {
 ///    rotation an ellipse leaves free);
 /// 2. `m_z = c_z + p · (m_xy − c)` with `p = S_2x2^-1 [S_zx, S_zy]`: a plane fit;
 /// 3. `b_xy = c − [S_xz, S_yz] D`, `S_zz = 1` and the effective `b_z = c_z − D`.
-fn closed_form(pts: &[Vector3<f64>], keep: &[bool], h: f64, d: f64) -> Result<Params, CalError> {
-    let kept: Vec<&Vector3<f64>> = pts.iter().zip(keep).filter(|(_, &k)| k).map(|(p, _)| p).collect();
-    let nk = kept.len().max(1) as f64;
+fn closed_form(pts: &[Vector3<Real>], keep: &[bool], h: Real, d: Real) -> Result<Params, CalError> {
+    let kept: Vec<&Vector3<Real>> = pts.iter().zip(keep).filter(|(_, &k)| k).map(|(p, _)| p).collect();
+    let nk = kept.len().max(1) as Real;
     let c0 = kept.iter().fold(Vector2::zeros(), |s, p| s + p.xy()) / nk;
-    let s0 = libm::sqrt(kept.iter().map(|p| (p.xy() - c0).norm_squared()).sum::<f64>() / nk);
+    let s0 = libm::Libm::<Real>::sqrt(kept.iter().map(|p| (p.xy() - c0).norm_squared()).sum::<Real>() / nk);
     // a u² + b uv + (1 − a) v² + e u + f v + g = 0
     let mut conic_ls = SqrtInfo::<5>::new();
     for p in &kept {
         let uv = (p.xy() - c0) / s0;
         let (u, v) = (uv[0], uv[1]);
-        conic_ls.add(&SVector::<f64, 5>::new(u * u - v * v, u * v, u, v, 1.0), -v * v);
+        conic_ls.add(&SVector::<Real, 5>::new(u * u - v * v, u * v, u, v, 1.0), -v * v);
     }
     let not_an_ellipse = CalError::NotAnEllipse;
     let k5 = conic_ls.solve(0.0).ok_or(not_an_ellipse)?;
@@ -126,13 +127,13 @@ fn closed_form(pts: &[Vector3<f64>], keep: &[bool], h: f64, d: f64) -> Result<Pa
         return Err(not_an_ellipse);
     }
     // Q = conic / (k s0²) in uT; Q^-1/2 = s0 (conic / k)^-1/2.
-    let inv_sqrt = Matrix2::from_diagonal(&eig.eigenvalues.map(|l| 1.0 / libm::sqrt(l)));
+    let inv_sqrt = Matrix2::from_diagonal(&eig.eigenvalues.map(|l| 1.0 / libm::Libm::<Real>::sqrt(l)));
     let s2 = eig.eigenvectors * inv_sqrt * eig.eigenvectors.transpose() * (s0 / h);
     let c = c0 + centre * s0;
     let mut plane_ls = SqrtInfo::<3>::new();
     for p in &kept {
         let r = p.xy() - c;
-        plane_ls.add(&SVector::<f64, 3>::new(1.0, r[0], r[1]), p[2]);
+        plane_ls.add(&SVector::<Real, 3>::new(1.0, r[0], r[1]), p[2]);
     }
     let plane = plane_ls.solve(0.0).ok_or(not_an_ellipse)?;
     let s_zxy = s2 * Vector2::new(plane[1], plane[2]);
@@ -151,7 +152,7 @@ fn closed_form(pts: &[Vector3<f64>], keep: &[bool], h: f64, d: f64) -> Result<Pa
 
 /// Field-norm residual `|W (m − b)| − F` (F = sqrt(H² + D²); independent of the attitude) and
 /// vertical residual `(W (m − b))_z − D` (zero only at level) of every sample.
-fn residuals(pts: &[Vector3<f64>], x: &Params, h: f64, d: f64) -> Option<(Vec<f64>, Vec<f64>)> {
+fn residuals(pts: &[Vector3<Real>], x: &Params, h: Real, d: Real) -> Option<(Vec<Real>, Vec<Real>)> {
     let f = hypot(h, d);
     let cal = apply(pts, x)?;
     Some((cal.iter().map(|c| c.norm() - f).collect(), cal.iter().map(|c| c[2] - d).collect()))
@@ -165,17 +166,17 @@ fn residuals(pts: &[Vector3<f64>], x: &Params, h: f64, d: f64) -> Option<(Vec<f6
 /// With `W = S^-1` and `c = W (m − b)`: `dc = −W (dS c + db)`, so `d|c| = −(Wᵀ c)ᵀ (dS c + db) /
 /// |c|` and `dc_z = −W_z (dS c + db)`, `dS` one of the symmetric unit perturbations.
 pub fn level_gauss_newton(
-    pts: &[Vector3<f64>],
+    pts: &[Vector3<Real>],
     keep: &[bool],
     x0: &Params,
-    h: f64,
-    d: f64,
-    vertical_weight: f64,
+    h: Real,
+    d: Real,
+    vertical_weight: Real,
 ) -> Result<Params, CalError> {
     const MAX_ITER: usize = 20;
     let f = hypot(h, d);
     // −gᵀ dS c for dS = E_xx, E_xy + E_yx, E_xz + E_zx, E_yy, E_yz + E_zy, then −gᵀ db.
-    let along = |g: &Vector3<f64>, c: &Vector3<f64>| {
+    let along = |g: &Vector3<Real>, c: &Vector3<Real>| {
         -Params::from_column_slice(&[
             g[0] * c[0],
             g[0] * c[1] + g[1] * c[0],
@@ -192,7 +193,7 @@ pub fn level_gauss_newton(
         let (s, b) = level_unpack(x.as_slice());
         let w = s.try_inverse().ok_or(CalError::NotPositiveDefinite)?;
         let wz = w.row(2).transpose();
-        let mut jtj = SMatrix::<f64, 8, 8>::zeros();
+        let mut jtj = SMatrix::<Real, 8, 8>::zeros();
         let mut jtr = Params::zeros();
         for p in pts.iter().zip(keep).filter(|(_, &k)| k).map(|(p, _)| p) {
             let c = w * (p - b);
@@ -226,7 +227,7 @@ pub fn level_gauss_newton(
 /// go round, an implausible `S`, too many outliers, a calibrated norm that still scatters (the
 /// samples do not lie on an ellipsoid), and a vehicle that tilts too much (an aircraft banking in
 /// its turns is no level vehicle, a car on an 8 % grade is).
-pub fn fit_ellipsoid_level(m: &[[f64; 3]], horizontal: f64, down: f64, opts: &LevelOptions) -> Result<LevelFit, CalError> {
+pub fn fit_ellipsoid_level(m: &[[Real; 3]], horizontal: Real, down: Real, opts: &LevelOptions) -> Result<LevelFit, CalError> {
     let (h, d) = (horizontal, down);
     if !(h.is_finite() && d.is_finite() && h > 0.0) {
         return Err(CalError::InvalidParameter("the field's horizontal strength must be positive and finite"));
@@ -239,26 +240,26 @@ pub fn fit_ellipsoid_level(m: &[[f64; 3]], horizontal: f64, down: f64, opts: &Le
     if let Some(index) = m.iter().position(|s| !s.iter().all(|v| v.is_finite())) {
         return Err(CalError::NonFinite { index });
     }
-    let pts: Vec<Vector3<f64>> = m.iter().map(|s| Vector3::from(*s)).collect();
-    let horizontal_pts: Vec<Vector3<f64>> = pts.iter().map(|p| Vector3::new(p[0], p[1], 0.0)).collect();
+    let pts: Vec<Vector3<Real>> = m.iter().map(|s| Vector3::from(*s)).collect();
+    let horizontal_pts: Vec<Vector3<Real>> = pts.iter().map(|p| Vector3::new(p[0], p[1], 0.0)).collect();
     let spread = principal_spreads(&horizontal_pts);
     if !(spread[1] >= opts.min_spread * h) {
         return Err(CalError::HorizontalSpread { spread: spread[1], needed: opts.min_spread * h });
     }
-    let level_residual = |x: &Params| -> Vec<f64> {
+    let level_residual = |x: &Params| -> Vec<Real> {
         match apply(&pts, x) {
             Some(cal) => cal.iter().map(|c| hypot(hypot(c[0], c[1]) - h, c[2] - d)).collect(),
-            None => alloc::vec![f64::INFINITY; n],
+            None => alloc::vec![Real::INFINITY; n],
         }
     };
     let (mut x, mut keep, _) = robust_fit(|k: &[bool], _: Option<&Params>| closed_form(&pts, k, h, d), level_residual, n, &opts.robust)?;
     if opts.refine {
         let x0 = x;
         let vw = opts.vertical_weight;
-        let mut stacked = |x: &Params| -> Vec<f64> {
+        let mut stacked = |x: &Params| -> Vec<Real> {
             match residuals(&pts, x, h, d) {
                 Some((r_n, r_z)) => r_n.iter().zip(&r_z).map(|(a, b)| hypot(*a, vw * b)).collect(),
-                None => alloc::vec![f64::INFINITY; n],
+                None => alloc::vec![Real::INFINITY; n],
             }
         };
         // Every Gauss-Newton refit starts from the closed form.
@@ -278,7 +279,7 @@ pub fn fit_ellipsoid_level(m: &[[f64; 3]], horizontal: f64, down: f64, opts: &Le
         Some(field) if det > 0.0 && s_cond <= opts.max_axis_ratio => field,
         _ => return Err(CalError::ImplausibleSoftIronMatrix { cond: s_cond, det }),
     };
-    let headings: Vec<f64> = inliers.map(|p| field.apply(p)).map(|c| atan2(-c[1], c[0])).collect();
+    let headings: Vec<Real> = inliers.map(|p| field.apply(p)).map(|c| atan2(-c[1], c[0])).collect();
     let (sectors, gap) = heading_coverage(&headings, opts.min_sector_weight);
     if sectors < opts.min_sectors || gap > opts.max_gap_deg {
         return Err(CalError::HeadingSectors {
@@ -294,17 +295,17 @@ pub fn fit_ellipsoid_level(m: &[[f64; 3]], horizontal: f64, down: f64, opts: &Le
     // Over all samples whose field norm is as consistent as the inliers' (the norm does not depend
     // on the attitude): the rejection drops a banked aircraft's turns, but their norm is fine.
     let (r_n, r_z) = residuals(&pts, &x, h, d).ok_or(CalError::NotPositiveDefinite)?;
-    let worst_inlier = r_n.iter().zip(&keep).filter(|(_, &k)| k).fold(0.0_f64, |a, (r, _)| a.max(fabs(*r)));
-    let vertical: Vec<f64> =
+    let worst_inlier = r_n.iter().zip(&keep).filter(|(_, &k)| k).fold(0.0 as Real, |a, (r, _)| a.max(fabs(*r)));
+    let vertical: Vec<Real> =
         r_n.iter().zip(&r_z).filter(|(r, _)| fabs(**r) <= worst_inlier).map(|(_, z)| fabs(*z)).collect();
     let r_z90 = quantile(&vertical, 0.9);
     let tilt_p90_deg = asin((r_z90 / h).min(1.0)).to_degrees();
     if tilt_p90_deg > opts.max_tilt_deg {
         return Err(CalError::TooMuchTilt { vertical_p90: r_z90, tilt_deg: tilt_p90_deg, limit_deg: opts.max_tilt_deg });
     }
-    let rss: f64 = r_n.iter().zip(&keep).filter(|(_, &k)| k).map(|(r, _)| r * r).sum();
+    let rss: Real = r_n.iter().zip(&keep).filter(|(_, &k)| k).map(|(r, _)| r * r).sum();
     Ok(LevelFit {
-        residual_rms: libm::sqrt(rss / field.n_inliers as f64),
+        residual_rms: libm::Libm::<Real>::sqrt(rss / field.n_inliers as Real),
         field,
         horizontal: h,
         down: d,

@@ -1,5 +1,6 @@
 //! Fixed-size least squares of the calibration fits (no allocation, any `P`).
 
+use crate::math::real::Real;
 use nalgebra::{SMatrix, SVector};
 
 use crate::math::fmath::fabs;
@@ -14,12 +15,12 @@ use crate::math::fmath::fabs;
 /// the condition number is that of the regression matrix itself, not its square.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct SqrtInfo<const P: usize> {
-    pub(super) r: SMatrix<f64, P, P>,
-    pub(super) z: SVector<f64, P>,
+    pub(super) r: SMatrix<Real, P, P>,
+    pub(super) z: SVector<Real, P>,
     /// Weighted residual sum of squares at the least-squares solution.
-    pub(super) rss: f64,
+    pub(super) rss: Real,
     /// Sum of weights (the effective sample count).
-    pub(super) weight: f64,
+    pub(super) weight: Real,
 }
 
 impl<const P: usize> SqrtInfo<P> {
@@ -33,8 +34,8 @@ impl<const P: usize> SqrtInfo<P> {
     }
 
     /// Multiply all past information by `lambda` (exponential forgetting).
-    pub(super) fn forget(&mut self, lambda: f64) {
-        let s = libm::sqrt(lambda);
+    pub(super) fn forget(&mut self, lambda: Real) {
+        let s = libm::Libm::<Real>::sqrt(lambda);
         self.r *= s;
         self.z *= s;
         self.rss *= lambda;
@@ -42,7 +43,7 @@ impl<const P: usize> SqrtInfo<P> {
     }
 
     /// Add one row `h`, observation `y`, unit weight.
-    pub(super) fn add(&mut self, h: &SVector<f64, P>, y: f64) {
+    pub(super) fn add(&mut self, h: &SVector<Real, P>, y: Real) {
         let mut x = *h;
         let mut yy = y;
         for j in 0..P {
@@ -50,7 +51,7 @@ impl<const P: usize> SqrtInfo<P> {
                 continue;
             }
             let rjj = self.r[(j, j)];
-            let rho = libm::hypot(rjj, x[j]);
+            let rho = libm::Libm::<Real>::hypot(rjj, x[j]);
             let (c, s) = (rjj / rho, x[j] / rho);
             self.r[(j, j)] = rho;
             for k in j + 1..P {
@@ -67,18 +68,18 @@ impl<const P: usize> SqrtInfo<P> {
     }
 
     /// Least-squares solution of `min |R x − z|² + ridge |x|²`, or `None` if singular.
-    pub(super) fn solve(&self, ridge: f64) -> Option<SVector<f64, P>> {
+    pub(super) fn solve(&self, ridge: Real) -> Option<SVector<Real, P>> {
         let mut a = self.clone();
         if ridge > 0.0 {
-            let s = libm::sqrt(ridge);
+            let s = libm::Libm::<Real>::sqrt(ridge);
             for j in 0..P {
-                let mut e = SVector::<f64, P>::zeros();
+                let mut e = SVector::<Real, P>::zeros();
                 e[j] = s;
                 a.add(&e, 0.0);
             }
         }
-        let dmax = (0..P).map(|j| fabs(a.r[(j, j)])).fold(0.0, f64::max);
-        let mut x = SVector::<f64, P>::zeros();
+        let dmax = (0..P).map(|j| fabs(a.r[(j, j)])).fold(0.0, Real::max);
+        let mut x = SVector::<Real, P>::zeros();
         for i in (0..P).rev() {
             let d = a.r[(i, i)];
             if !(fabs(d) > 1e-13 * dmax) {
@@ -95,15 +96,15 @@ impl<const P: usize> SqrtInfo<P> {
 
     /// The diagonal of `(RᵀR)⁻¹` (the parameters' variances per unit residual variance): the
     /// squared row norms of `R⁻¹`; `None` if singular.
-    pub(super) fn inverse_diag(&self) -> Option<SVector<f64, P>> {
-        let dmax = (0..P).map(|j| fabs(self.r[(j, j)])).fold(0.0, f64::max);
+    pub(super) fn inverse_diag(&self) -> Option<SVector<Real, P>> {
+        let dmax = (0..P).map(|j| fabs(self.r[(j, j)])).fold(0.0, Real::max);
         if (0..P).any(|j| !(fabs(self.r[(j, j)]) > 1e-13 * dmax)) {
             return None;
         }
         // Column j of R⁻¹ by back substitution of the unit vector e_j.
-        let mut out = SVector::<f64, P>::zeros();
+        let mut out = SVector::<Real, P>::zeros();
         for j in 0..P {
-            let mut x = SVector::<f64, P>::zeros();
+            let mut x = SVector::<Real, P>::zeros();
             for i in (0..=j).rev() {
                 let mut acc = if i == j { 1.0 } else { 0.0 };
                 for k in i + 1..=j {
@@ -119,27 +120,27 @@ impl<const P: usize> SqrtInfo<P> {
     /// Condition number of the regression matrix with its columns scaled to unit norm (∞ if a
     /// column is zero or the columns are dependent). Column scaling removes the arbitrary units of
     /// the regressors, so the figure measures only how well the data separate them.
-    pub(super) fn cond_normalised(&self) -> f64 {
-        let norms: SVector<f64, P> = SVector::from_fn(|j, _| self.r.column(j).norm());
+    pub(super) fn cond_normalised(&self) -> Real {
+        let norms: SVector<Real, P> = SVector::from_fn(|j, _| self.r.column(j).norm());
         let nmax = norms.max();
         if !(nmax > 0.0) || norms.iter().any(|&c| !(c > 1e-12 * nmax)) {
-            return f64::INFINITY;
+            return Real::INFINITY;
         }
-        let a = SMatrix::<f64, P, P>::from_fn(|i, j| self.r[(i, j)] / norms[j]);
+        let a = SMatrix::<Real, P, P>::from_fn(|i, j| self.r[(i, j)] / norms[j]);
         cond_of(&a)
     }
 
     /// Smallest singular value of `R` (of the weighted regression matrix).
-    pub(super) fn sigma_min(&self) -> f64 {
+    pub(super) fn sigma_min(&self) -> Real {
         singular_values(self.r).min()
     }
 }
 
 /// Singular values by one-sided (Hestenes) Jacobi rotations: accurate for small dense matrices and
 /// free of the dimension trait bounds nalgebra's SVD needs in generic code.
-pub(super) fn singular_values<const P: usize>(mut a: SMatrix<f64, P, P>) -> SVector<f64, P> {
+pub(super) fn singular_values<const P: usize>(mut a: SMatrix<Real, P, P>) -> SVector<Real, P> {
     for _sweep in 0..60 {
-        let mut off = 0.0_f64;
+        let mut off = 0.0 as Real;
         for p in 0..P {
             for q in p + 1..P {
                 let (mut alpha, mut beta, mut gamma) = (0.0, 0.0, 0.0);
@@ -148,14 +149,14 @@ pub(super) fn singular_values<const P: usize>(mut a: SMatrix<f64, P, P>) -> SVec
                     beta += a[(i, q)] * a[(i, q)];
                     gamma += a[(i, p)] * a[(i, q)];
                 }
-                let scale = libm::sqrt(alpha * beta);
+                let scale = libm::Libm::<Real>::sqrt(alpha * beta);
                 if !(scale > 0.0) || fabs(gamma) <= 1e-15 * scale {
                     continue;
                 }
                 off = off.max(fabs(gamma) / scale);
                 let zeta = (beta - alpha) / (2.0 * gamma);
-                let t = zeta.signum() / (fabs(zeta) + libm::sqrt(1.0 + zeta * zeta));
-                let c = 1.0 / libm::sqrt(1.0 + t * t);
+                let t = zeta.signum() / (fabs(zeta) + libm::Libm::<Real>::sqrt(1.0 + zeta * zeta));
+                let c = 1.0 / libm::Libm::<Real>::sqrt(1.0 + t * t);
                 let s = c * t;
                 for i in 0..P {
                     let (x, y) = (a[(i, p)], a[(i, q)]);
@@ -171,12 +172,12 @@ pub(super) fn singular_values<const P: usize>(mut a: SMatrix<f64, P, P>) -> SVec
     SVector::from_fn(|j, _| a.column(j).norm())
 }
 
-pub(super) fn cond_of<const P: usize>(a: &SMatrix<f64, P, P>) -> f64 {
+pub(super) fn cond_of<const P: usize>(a: &SMatrix<Real, P, P>) -> Real {
     let s = singular_values(*a);
     let (smax, smin) = (s.max(), s.min());
     if smin > 0.0 {
         smax / smin
     } else {
-        f64::INFINITY
+        Real::INFINITY
     }
 }

@@ -22,10 +22,11 @@
 // refused rather than passed.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use core::f64::consts::PI;
+use crate::math::real::Real;
+use crate::math::real::consts::PI;
 use core::fmt;
 
-const TWO_PI: f64 = 2.0 * PI;
+const TWO_PI: Real = 2.0 * PI;
 
 use crate::math::rotation::{wrap_2pi, wrap_pi};
 
@@ -47,48 +48,48 @@ pub enum CalError {
     /// the condition number of the column-normalised regression matrix (∞ if rank deficient).
     InsufficientExcitation {
         sectors: usize,
-        largest_gap_deg: f64,
-        cond: f64,
+        largest_gap_deg: Real,
+        cond: Real,
     },
     /// Ellipsoid fit: the samples span (nearly) a plane or a line. `spread_ratio` is
     /// sqrt(λ_min/λ_max) of the sample covariance (1 for a full sphere, 0 for a plane).
-    Degenerate { spread_ratio: f64 },
+    Degenerate { spread_ratio: Real },
     /// Ellipsoid fit: the calibrated samples cover too little of the sphere. `coverage` is the
     /// smallest principal standard deviation of the calibrated field over the field strength
     /// (0.577 for a full sphere, 0.29 for a hemisphere, about 0 for a ring or a stationary sensor).
-    PoorCoverage { coverage: f64 },
+    PoorCoverage { coverage: Real },
     /// Ellipsoid fit: the calibrated field norm still scatters by `rms_pct` % of the strength (RMS
     /// over the inliers), more than any real calibration leaves: the samples do not lie on an
     /// ellipsoid (a noise blob, a sensor that is not a magnetometer, heavy disturbance).
-    PoorFit { rms_pct: f64 },
+    PoorFit { rms_pct: Real },
     /// Ellipsoid fit: the column-normalised design matrix is too ill-conditioned.
-    IllConditioned { cond: f64 },
+    IllConditioned { cond: Real },
     /// Ellipsoid fit: the fitted quadric is not an ellipsoid.
     NotPositiveDefinite,
     /// Ellipsoid fit: the soft-iron correction's axis ratio exceeds the plausibility limit.
-    ImplausibleSoftIron { axis_ratio: f64 },
+    ImplausibleSoftIron { axis_ratio: Real },
     /// Vector fit: the expected field does not spread enough in its second (`direction` 2: the
     /// vehicle did not turn) or third principal direction (3: no tilt), `spread` and `needed` in uT.
-    ExpectedFieldSpread { direction: usize, spread: f64, needed: f64 },
+    ExpectedFieldSpread { direction: usize, spread: Real, needed: Real },
     /// Vector fit: the predicted 1-σ of the offset, `sigma` (uT), exceeds `limit`; `cond` is the
     /// condition number of the column-normalised regression matrix.
-    UndeterminedOffset { sigma: f64, limit: f64, cond: f64 },
+    UndeterminedOffset { sigma: Real, limit: Real, cond: Real },
     /// Vector and level fits: the soft-iron matrix `S` has condition number `cond` above the limit
     /// or determinant `det` ≤ 0 (a reflection).
-    ImplausibleSoftIronMatrix { cond: f64, det: f64 },
+    ImplausibleSoftIronMatrix { cond: Real, det: Real },
     /// Robust fits: `outliers` of `samples` rejected, more than `max_fraction` (or too few left).
-    TooManyOutliers { outliers: usize, samples: usize, max_fraction: f64 },
+    TooManyOutliers { outliers: usize, samples: usize, max_fraction: Real },
     /// Level fit: the horizontal field spreads only `spread` uT in its second direction, `needed`
     /// uT needed (a straight drive, a stuck sensor).
-    HorizontalSpread { spread: f64, needed: f64 },
+    HorizontalSpread { spread: Real, needed: Real },
     /// Level fit: the horizontal field does not trace an ellipse.
     NotAnEllipse,
     /// Level fit: the calibrated headings occupy `sectors` of the 30° sectors with a largest empty
     /// arc of `largest_gap_deg`, against `min_sectors` and `max_gap_deg`.
-    HeadingSectors { sectors: usize, largest_gap_deg: f64, min_sectors: usize, max_gap_deg: f64 },
+    HeadingSectors { sectors: usize, largest_gap_deg: Real, min_sectors: usize, max_gap_deg: Real },
     /// Level fit: the vertical field departs from `D` by `vertical_p90` uT (90th percentile),
     /// about `tilt_deg` of tilt, above `limit_deg`.
-    TooMuchTilt { vertical_p90: f64, tilt_deg: f64, limit_deg: f64 },
+    TooMuchTilt { vertical_p90: Real, tilt_deg: Real, limit_deg: Real },
     /// A parameter outside its documented range.
     InvalidParameter(&'static str),
 }

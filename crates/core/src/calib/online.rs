@@ -2,6 +2,7 @@
 //! a car), sample by sample without allocation: the level field model first, which holds for a
 //! hard iron of any size, then the paper's harmonic deviation of its heading (soft iron).
 
+use crate::math::real::Real;
 use nalgebra::SVector;
 
 use super::harmonic::{sector_of, Excitation, HarmonicRls, RlsConfig, N_SECTORS};
@@ -19,15 +20,15 @@ use crate::math::rotation::wrap_pi;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LevelField {
     /// Earth's horizontal field, north and east, in the magnetometer's unit.
-    pub field: [f64; 2],
+    pub field: [Real; 2],
     /// Offset in the levelled body frame, forward and right, in the magnetometer's unit.
-    pub offset: [f64; 2],
+    pub offset: [Real; 2],
 }
 
 impl LevelField {
     /// True heading (rad) of the levelled field `(hx, hy)`, `None` when what is left after the
     /// offset is too small to point anywhere.
-    pub fn heading(&self, hx: f64, hy: f64) -> Option<f64> {
+    pub fn heading(&self, hx: Real, hy: Real) -> Option<Real> {
         let (u, v) = (hx - self.offset[0], hy - self.offset[1]);
         let h2 = self.field[0] * self.field[0] + self.field[1] * self.field[1];
         (u * u + v * v > MIN_FIELD_FRACTION * MIN_FIELD_FRACTION * h2)
@@ -36,27 +37,27 @@ impl LevelField {
 }
 
 /// Below this fraction of the learned horizontal field a corrected sample has no heading.
-const MIN_FIELD_FRACTION: f64 = 0.2;
+const MIN_FIELD_FRACTION: Real = 0.2;
 
 /// The level model is published only when its horizontal field is at least this many times the
 /// RMS scatter of the samples about it: a field of the size of the scatter leaves each sample's
 /// heading tens of degrees off, however well determined the fit is. Field anomalies along a road
 /// as strong as the horizontal field keep it unpublished, rightly.
-pub const MIN_FIELD_TO_SCATTER: f64 = 3.0;
+pub const MIN_FIELD_TO_SCATTER: Real = 3.0;
 
 /// Online calibration of a vehicle's magnetometer against a reference heading (the GPS course): the level field model, then the harmonic deviation of
 /// its heading (soft iron), each published only once the headings driven determine it.
 #[derive(Clone, Copy, Debug)]
 pub struct OnlineCalibration {
     level: SqrtInfo<4>,
-    sectors: [f64; N_SECTORS],
+    sectors: [Real; N_SECTORS],
     excitation: Excitation,
     level_fit: Option<LevelField>,
     harmonic: HarmonicRls,
     fixes: u64,
-    last_psi: Option<f64>,
-    turned: f64,
-    field_to_scatter: Option<f64>,
+    last_psi: Option<Real>,
+    turned: Real,
+    field_to_scatter: Option<Real>,
 }
 
 /// How far the online calibration has come.
@@ -87,22 +88,22 @@ pub struct OnlineState {
     /// Course fixes learned from.
     pub fixes: u64,
     /// Headings turned through while learning, in full turns.
-    pub turns: f64,
+    pub turns: Real,
     /// Excitation of the level model's data (sectors of the course occupied, with forgetting).
     pub excitation: Excitation,
     pub level_field: Option<LevelField>,
     /// The harmonic coefficients `[A, B, C, D, E]` (rad), once published.
-    pub harmonic: Option<[f64; 5]>,
+    pub harmonic: Option<[Real; 5]>,
     /// The latest level fit's horizontal field over the RMS scatter of the samples about it, once
     /// the headings driven determine a fit: published from [`MIN_FIELD_TO_SCATTER`] on.
-    pub field_to_scatter: Option<f64>,
+    pub field_to_scatter: Option<Real>,
 }
 
 impl OnlineCalibration {
     /// New, empty; `None` only if the default recursive-fit settings were refused.
     pub fn new() -> Option<Self> {
         let harmonic = HarmonicRls::new(RlsConfig::default()).ok()?;
-        let excitation = Excitation::from_parts(&[0.0; N_SECTORS], 1.0, f64::INFINITY);
+        let excitation = Excitation::from_parts(&[0.0; N_SECTORS], 1.0, Real::INFINITY);
         Some(Self {
             level: SqrtInfo::new(),
             sectors: [0.0; N_SECTORS],
@@ -117,7 +118,7 @@ impl OnlineCalibration {
     }
 
     /// One pair of levelled field and true heading `psi` (the course at the sample's time).
-    pub fn update(&mut self, hx: f64, hy: f64, psi: f64) {
+    pub fn update(&mut self, hx: Real, hy: Real, psi: Real) {
         let lambda = self.harmonic.config().lambda;
         let limits = self.harmonic.config().limits;
         let (s, c) = (sin(psi), cos(psi));
@@ -137,7 +138,7 @@ impl OnlineCalibration {
                 // A field no larger than the scatter about the fit is not a field.
                 let rms = sqrt(self.level.rss.max(0.0) / self.level.weight.max(1.0));
                 let field = sqrt(fit.field[0] * fit.field[0] + fit.field[1] * fit.field[1]);
-                self.field_to_scatter = Some(if rms > 0.0 { field / rms } else { f64::INFINITY });
+                self.field_to_scatter = Some(if rms > 0.0 { field / rms } else { Real::INFINITY });
                 if field > MIN_FIELD_TO_SCATTER * rms {
                     self.level_fit = Some(fit);
                 }
@@ -149,7 +150,7 @@ impl OnlineCalibration {
     }
 
     /// Learned true heading of a levelled field, `None` before the level model is published.
-    pub fn heading(&self, hx: f64, hy: f64) -> Option<f64> {
+    pub fn heading(&self, hx: Real, hy: Real) -> Option<Real> {
         let psi = self.level_fit?.heading(hx, hy)?;
         Some(wrap_pi(self.harmonic.apply(psi).unwrap_or(psi)))
     }
@@ -170,7 +171,7 @@ impl OnlineCalibration {
         OnlineState {
             stage,
             fixes: self.fixes,
-            turns: self.turned / (2.0 * core::f64::consts::PI),
+            turns: self.turned / (2.0 * crate::math::real::consts::PI),
             excitation: self.excitation,
             level_field: self.level_fit,
             harmonic,

@@ -8,30 +8,31 @@
 //! partly absorbed by a fit started from all samples, and its residuals no longer stand out; the
 //! trimmed start, fitted to the best part of the residuals only, keeps it out.
 
+use crate::math::real::Real;
 use alloc::vec::Vec;
 
 use super::CalError;
 
 /// Median of `v` (the mean of the two middle values for an even count; NaN when empty).
-pub fn median(v: &[f64]) -> f64 {
+pub fn median(v: &[Real]) -> Real {
     quantile(v, 0.5)
 }
 
 /// The `q`-quantile of `v` (0 ≤ q ≤ 1), linear interpolation between the order statistics at
 /// `(n − 1) q` (NaN when empty).
-pub fn quantile(v: &[f64], q: f64) -> f64 {
+pub fn quantile(v: &[Real], q: Real) -> Real {
     if v.is_empty() {
-        return f64::NAN;
+        return Real::NAN;
     }
     let mut work = v.to_vec();
-    let h = (work.len() - 1) as f64 * q;
+    let h = (work.len() - 1) as Real * q;
     let lo = (h as usize).min(work.len() - 1);
-    let (_, &mut a, upper) = work.select_nth_unstable_by(lo, f64::total_cmp);
-    let t = h - lo as f64;
+    let (_, &mut a, upper) = work.select_nth_unstable_by(lo, Real::total_cmp);
+    let t = h - lo as Real;
     if t == 0.0 || upper.is_empty() {
         return a;
     }
-    let b = upper.iter().copied().fold(f64::INFINITY, f64::min);
+    let b = upper.iter().copied().fold(Real::INFINITY, Real::min);
     // numpy's form of the interpolation, exact at both ends.
     if t >= 0.5 {
         b - (b - a) * (1.0 - t)
@@ -45,15 +46,15 @@ pub fn quantile(v: &[f64], q: f64) -> f64 {
 pub struct RobustOptions {
     /// A sample is rejected when its residual exceeds the median of the kept ones by more than
     /// `k_mad` robust σ (1.4826 MAD, floored at `min_sigma`).
-    pub k_mad: f64,
+    pub k_mad: Real,
     /// Floor of the robust σ, in the residual's unit: nearly noise-free data then do not reject
     /// good samples for rounding.
-    pub min_sigma: f64,
+    pub min_sigma: Real,
     /// Reject-and-refit rounds at most (the trimmed start takes twice as many).
     pub max_iter: usize,
     /// Refused when more of the samples than this are rejected; the trimmed start keeps the best
     /// `1 − max_outlier_fraction` of them (at least half).
-    pub max_outlier_fraction: f64,
+    pub max_outlier_fraction: Real,
     /// Refused when fewer samples than this are kept.
     pub min_inliers: usize,
 }
@@ -62,9 +63,9 @@ pub struct RobustOptions {
 /// set no longer changes (concentration steps).
 fn trimmed<S>(
     solve: &mut impl FnMut(&[bool], Option<&S>) -> Result<S, CalError>,
-    residual: &mut impl FnMut(&S) -> Vec<f64>,
+    residual: &mut impl FnMut(&S) -> Vec<Real>,
     n: usize,
-    fraction: f64,
+    fraction: Real,
     max_iter: usize,
 ) -> Result<(S, Vec<bool>), CalError> {
     let mut keep = alloc::vec![true; n];
@@ -88,7 +89,7 @@ fn trimmed<S>(
 /// refits after the first.
 pub fn mad_reject<S>(
     solve: &mut impl FnMut(&[bool], Option<&S>) -> Result<S, CalError>,
-    residual: &mut impl FnMut(&S) -> Vec<f64>,
+    residual: &mut impl FnMut(&S) -> Vec<Real>,
     start: Option<&S>,
     mut keep: Vec<bool>,
     opts: &RobustOptions,
@@ -101,12 +102,12 @@ pub fn mad_reject<S>(
             rounds = round;
         }
         let r = residual(&sol);
-        let kept: Vec<f64> = r.iter().zip(&keep).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
+        let kept: Vec<Real> = r.iter().zip(&keep).filter(|(_, &k)| k).map(|(v, _)| *v).collect();
         if kept.is_empty() {
             break;
         }
         let med = median(&kept);
-        let dev: Vec<f64> = kept.iter().map(|v| crate::math::fmath::fabs(v - med)).collect();
+        let dev: Vec<Real> = kept.iter().map(|v| crate::math::fmath::fabs(v - med)).collect();
         let limit = med + opts.k_mad * (1.4826 * median(&dev)).max(opts.min_sigma);
         let new: Vec<bool> = r.iter().map(|&v| v <= limit).collect();
         if new == keep {
@@ -121,7 +122,7 @@ pub fn mad_reject<S>(
 /// `1 − max_outlier_fraction` of all or fewer than `min_inliers`.
 pub fn check_outliers(keep: &[bool], opts: &RobustOptions) -> Result<(), CalError> {
     let (n, n_in) = (keep.len(), keep.iter().filter(|&&k| k).count());
-    if (n_in as f64) < (1.0 - opts.max_outlier_fraction) * n as f64 || n_in < opts.min_inliers {
+    if (n_in as Real) < (1.0 - opts.max_outlier_fraction) * n as Real || n_in < opts.min_inliers {
         return Err(CalError::TooManyOutliers {
             outliers: n - n_in,
             samples: n,
@@ -139,7 +140,7 @@ pub fn check_outliers(keep: &[bool], opts: &RobustOptions) -> Result<(), CalErro
 /// [`CalError::TooManyOutliers`].
 pub fn robust_fit<S>(
     mut solve: impl FnMut(&[bool], Option<&S>) -> Result<S, CalError>,
-    mut residual: impl FnMut(&S) -> Vec<f64>,
+    mut residual: impl FnMut(&S) -> Vec<Real>,
     n: usize,
     opts: &RobustOptions,
 ) -> Result<(S, Vec<bool>, usize), CalError> {
@@ -163,19 +164,19 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// The quantile from a full sort, written independently of the selection above.
-    fn sorted_quantile(v: &[f64], q: f64) -> f64 {
+    fn sorted_quantile(v: &[Real], q: Real) -> Real {
         let mut s = v.to_vec();
-        s.sort_by(f64::total_cmp);
-        let h = (s.len() - 1) as f64 * q;
+        s.sort_by(Real::total_cmp);
+        let h = (s.len() - 1) as Real * q;
         let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
-        s[lo] + (s[hi] - s[lo]) * (h - lo as f64)
+        s[lo] + (s[hi] - s[lo]) * (h - lo as Real)
     }
 
     #[test]
     fn quantiles_match_a_full_sort() {
         let mut rng = ChaCha8Rng::seed_from_u64(30);
         for n in 1..60 {
-            let v: Vec<f64> = (0..n).map(|_| rng.gen_range(-5.0..5.0)).collect();
+            let v: Vec<Real> = (0..n).map(|_| rng.gen_range(-5.0..5.0)).collect();
             for &q in &[0.0, 0.1, 0.5, 0.6, 0.9, 1.0] {
                 assert!((quantile(&v, q) - sorted_quantile(&v, q)).abs() < 1e-12, "n {n} q {q}");
             }
@@ -190,12 +191,12 @@ mod tests {
         // sits between the two; the MAD test drops the held samples and the refit finds the level.
         let mut rng = ChaCha8Rng::seed_from_u64(31);
         let n = 1000;
-        let y: Vec<f64> = (0..n).map(|i| if i % 10 < 3 { 1.6 } else { 1.0 } + rng.gen_range(-0.01..0.01)).collect();
-        let solve = |keep: &[bool], _: Option<&f64>| {
+        let y: Vec<Real> = (0..n).map(|i| if i % 10 < 3 { 1.6 } else { 1.0 } + rng.gen_range(-0.01..0.01)).collect();
+        let solve = |keep: &[bool], _: Option<&Real>| {
             let (s, c) = y.iter().zip(keep).filter(|(_, &k)| k).fold((0.0, 0.0), |(s, c), (v, _)| (s + v, c + 1.0));
             Ok(s / c)
         };
-        let residual = |x: &f64| y.iter().map(|v| (v - x).abs()).collect::<Vec<f64>>();
+        let residual = |x: &Real| y.iter().map(|v| (v - x).abs()).collect::<Vec<Real>>();
         let opts = RobustOptions { k_mad: 5.0, min_sigma: 1e-9, max_iter: 10, max_outlier_fraction: 0.4, min_inliers: 12 };
         let (level, keep, _) = robust_fit(solve, residual, n, &opts).unwrap();
         assert!((level - 1.0).abs() < 2e-3, "{level}");

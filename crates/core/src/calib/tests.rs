@@ -1,5 +1,6 @@
 //! Tests of the calibration fits against known distortions.
 
+use crate::math::real::Real;
 use super::ellipsoid::*;
 use super::harmonic::*;
 use super::*;
@@ -7,23 +8,23 @@ use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const DEG: f64 = PI / 180.0;
+const DEG: Real = PI / 180.0;
 /// The paper's car fit (56) A, B, C, D plus an E, rad.
-const TRUE_COEF: [f64; 5] = [0.2153, 0.1001, -0.2616, 0.0725, -0.0400];
+const TRUE_COEF: [Real; 5] = [0.2153, 0.1001, -0.2616, 0.0725, -0.0400];
 
-fn gauss(rng: &mut ChaCha8Rng) -> f64 {
+fn gauss(rng: &mut ChaCha8Rng) -> Real {
     // Box-Muller; 1 − u keeps the logarithm finite.
-    let (u, v): (f64, f64) = (rng.gen(), rng.gen());
-    libm::sqrt(-2.0 * libm::log(1.0 - u)) * libm::cos(TWO_PI * v)
+    let (u, v): (Real, Real) = (rng.gen(), rng.gen());
+    libm::Libm::<Real>::sqrt(-2.0 * libm::Libm::<Real>::log(1.0 - u)) * libm::Libm::<Real>::cos(TWO_PI * v)
 }
 
 /// Headings `psi_hat` turning `turns` times at an uneven rate, and the reference heading
 /// `psi_ref = psi_hat + dpsi(psi_hat) + noise` (the model (8)-(9) read backwards).
-fn swing(rng: &mut ChaCha8Rng, n: usize, turns: f64, noise: f64) -> (Vec<f64>, Vec<f64>) {
-    let psi_hat: Vec<f64> = (0..n)
+fn swing(rng: &mut ChaCha8Rng, n: usize, turns: Real, noise: Real) -> (Vec<Real>, Vec<Real>) {
+    let psi_hat: Vec<Real> = (0..n)
         .map(|k| {
-            let s = k as f64 / n as f64;
-            wrap_2pi(TWO_PI * turns * s + 0.7 * libm::sin(TWO_PI * 5.0 * s) + 1.0)
+            let s = k as Real / n as Real;
+            wrap_2pi(TWO_PI * turns * s + 0.7 * libm::Libm::<Real>::sin(TWO_PI * 5.0 * s) + 1.0)
         })
         .collect();
     let psi_ref = psi_hat
@@ -34,13 +35,13 @@ fn swing(rng: &mut ChaCha8Rng, n: usize, turns: f64, noise: f64) -> (Vec<f64>, V
 }
 
 /// Largest difference of two corrections over a 1° grid of headings (rad).
-fn grid_diff(a: &[f64; 5], b: &[f64; 5]) -> f64 {
+fn grid_diff(a: &[Real; 5], b: &[Real; 5]) -> Real {
     (0..360)
         .map(|k| {
-            let p = k as f64 * DEG;
+            let p = k as Real * DEG;
             (harmonic_correction(a, p) - harmonic_correction(b, p)).abs()
         })
-        .fold(0.0, f64::max)
+        .fold(0.0, Real::max)
 }
 
 #[test]
@@ -50,11 +51,11 @@ fn wrap_ranges() {
     assert!((wrap_pi(359.0 * DEG - 1.0 * DEG) - (-2.0 * DEG)).abs() < 1e-12);
     assert!((wrap_pi(1.0 * DEG - 359.0 * DEG) - 2.0 * DEG).abs() < 1e-12);
     for k in -50..50 {
-        let a = k as f64 * 0.37;
+        let a = k as Real * 0.37;
         let w = wrap_2pi(a);
         assert!((0.0..TWO_PI).contains(&w));
-        assert!((libm::sin(w) - libm::sin(a)).abs() < 1e-12);
-        assert!((libm::cos(w) - libm::cos(a)).abs() < 1e-12);
+        assert!((libm::Libm::<Real>::sin(w) - libm::Libm::<Real>::sin(a)).abs() < 1e-12);
+        assert!((libm::Libm::<Real>::cos(w) - libm::Libm::<Real>::cos(a)).abs() < 1e-12);
     }
 }
 
@@ -80,8 +81,8 @@ fn batch_recovers_coefficients() {
     let sigma = 1.0 * DEG;
     let (ph, pr) = swing(&mut rng, 2000, 3.3, sigma);
     let fit = fit_harmonic(&ph, &pr, &ExcitationLimits::default()).unwrap();
-    let tol = 4.0 * sigma * libm::sqrt(2.0 / 2000.0);
-    let err: Vec<f64> = fit
+    let tol = 4.0 * sigma * libm::Libm::<Real>::sqrt(2.0 / 2000.0);
+    let err: Vec<Real> = fit
         .coefficients
         .iter()
         .zip(TRUE_COEF)
@@ -91,13 +92,13 @@ fn batch_recovers_coefficients() {
     assert!(err.iter().all(|e| e.abs() < tol));
     // The residual is the noise, the uncalibrated error is the distortion.
     assert!((fit.rms_residual / sigma - 1.0).abs() < 0.1);
-    let rms_model = libm::sqrt(
+    let rms_model = libm::Libm::<Real>::sqrt(
         ph.iter()
             .map(|&p| harmonic_correction(&TRUE_COEF, p).powi(2))
-            .sum::<f64>()
+            .sum::<Real>()
             / 2000.0,
     );
-    assert!((fit.rms_before - libm::hypot(rms_model, sigma)).abs() < 0.05 * rms_model);
+    assert!((fit.rms_before - libm::Libm::<Real>::hypot(rms_model, sigma)).abs() < 0.05 * rms_model);
 }
 
 #[test]
@@ -105,8 +106,8 @@ fn batch_refuses_poor_data() {
     let lim = ExcitationLimits::default();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     // Straight drive: one heading with noise.
-    let ph: Vec<f64> = (0..500).map(|_| 0.8 + 0.01 * gauss(&mut rng)).collect();
-    let pr: Vec<f64> = ph.iter().map(|p| p + 0.1).collect();
+    let ph: Vec<Real> = (0..500).map(|_| 0.8 + 0.01 * gauss(&mut rng)).collect();
+    let pr: Vec<Real> = ph.iter().map(|p| p + 0.1).collect();
     match fit_harmonic(&ph, &pr, &lim) {
         Err(CalError::InsufficientExcitation {
             sectors,
@@ -120,8 +121,8 @@ fn batch_refuses_poor_data() {
         other => panic!("{other:?}"),
     }
     // Four distinct headings, many samples each: rank deficient (sin 2ψ = 0 at all of them).
-    let ph: Vec<f64> = (0..400).map(|k| (k % 4) as f64 * PI / 2.0).collect();
-    let pr: Vec<f64> = ph.iter().map(|p| p + 0.1).collect();
+    let ph: Vec<Real> = (0..400).map(|k| (k % 4) as Real * PI / 2.0).collect();
+    let pr: Vec<Real> = ph.iter().map(|p| p + 0.1).collect();
     assert!(matches!(
         fit_harmonic(&ph, &pr, &lim),
         Err(CalError::InsufficientExcitation { sectors: 4, .. })
@@ -137,8 +138,8 @@ fn batch_refuses_poor_data() {
         other => panic!("{other:?}"),
     }
     // Half the circle, densely sampled: coverage fails (6 sectors, 180° gap).
-    let ph: Vec<f64> = (0..600).map(|k| k as f64 / 600.0 * PI).collect();
-    let pr: Vec<f64> = ph.clone();
+    let ph: Vec<Real> = (0..600).map(|k| k as Real / 600.0 * PI).collect();
+    let pr: Vec<Real> = ph.clone();
     assert!(matches!(
         fit_harmonic(&ph, &pr, &lim),
         Err(CalError::InsufficientExcitation { sectors: 6, largest_gap_deg, .. })
@@ -146,14 +147,14 @@ fn batch_refuses_poor_data() {
     ));
     // Constant field (a stuck magnetometer): psi_hat constant while the vehicle turns.
     let ph = std::vec![1.2; 300];
-    let pr: Vec<f64> = (0..300).map(|k| k as f64 * 0.05).collect();
+    let pr: Vec<Real> = (0..300).map(|k| k as Real * 0.05).collect();
     assert!(matches!(
         fit_harmonic(&ph, &pr, &lim),
         Err(CalError::InsufficientExcitation { sectors: 1, .. })
     ));
     // NaN, length, size.
     let (mut ph, pr) = swing(&mut rng, 300, 2.0, 0.01);
-    ph[17] = f64::NAN;
+    ph[17] = Real::NAN;
     assert_eq!(
         fit_harmonic(&ph, &pr, &lim),
         Err(CalError::NonFinite { index: 17 })
@@ -198,22 +199,22 @@ fn rls_converges_to_batch_after_coverage() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     // 400 samples driving straight (heading 40° ± 1°), then 3000 turning 4 times; reference
     // noise 1.5°, magnetic heading noise 0.5°.
-    let mut ph: Vec<f64> = (0..400)
+    let mut ph: Vec<Real> = (0..400)
         .map(|_| 40.0 * DEG + 1.0 * DEG * gauss(&mut rng))
         .collect();
     let (turn_h, _) = swing(&mut rng, 3000, 4.0, 0.0);
     ph.extend(turn_h.iter().map(|p| p + 40.0 * DEG - 1.0));
-    let pr: Vec<f64> = ph
+    let pr: Vec<Real> = ph
         .iter()
         .map(|&p| p + harmonic_correction(&TRUE_COEF, p) + 1.5 * DEG * gauss(&mut rng))
         .collect();
-    let ph: Vec<f64> = ph.iter().map(|p| p + 0.5 * DEG * gauss(&mut rng)).collect();
+    let ph: Vec<Real> = ph.iter().map(|p| p + 0.5 * DEG * gauss(&mut rng)).collect();
     let batch = fit_harmonic(&ph, &pr, &ExcitationLimits::default()).unwrap();
 
     let mut rls = HarmonicRls::new(RlsConfig::default()).unwrap();
     let mut visited = [0usize; N_SECTORS];
     let (mut first_pass, mut converged_at, mut within_at) = (None, None, None);
-    let (mut worst_after_pass, mut worst_after_converged) = (0.0_f64, 0.0_f64);
+    let (mut worst_after_pass, mut worst_after_converged) = (0.0 as Real, 0.0 as Real);
     for (k, (&h, &r)) in ph.iter().zip(&pr).enumerate() {
         let st = rls.update(h, r);
         visited[sector_of(h)] += 1;
@@ -285,14 +286,14 @@ fn rls_refuses_nan_and_holds_through_straight_drive() {
     let (ph, pr) = swing(&mut rng, 2000, 3.0, 1.0 * DEG);
     let mut rls = HarmonicRls::new(RlsConfig::default()).unwrap();
     // NaN before any data: refused, still no coefficients.
-    assert_eq!(rls.update(f64::NAN, 0.0), RlsStatus::NonFinite);
+    assert_eq!(rls.update(Real::NAN, 0.0), RlsStatus::NonFinite);
     assert_eq!(rls.updates(), 0);
     ph.iter().zip(&pr).for_each(|(&h, &r)| {
         rls.update(h, r);
     });
     let before = rls.clone();
-    assert_eq!(rls.update(0.3, f64::INFINITY), RlsStatus::NonFinite);
-    assert_eq!(rls.update(f64::NAN, 0.3), RlsStatus::NonFinite);
+    assert_eq!(rls.update(0.3, Real::INFINITY), RlsStatus::NonFinite);
+    assert_eq!(rls.update(Real::NAN, 0.3), RlsStatus::NonFinite);
     assert_eq!(rls.coefficients(), before.coefficients());
     assert_eq!(rls.updates(), before.updates());
     assert_eq!(rls.effective_samples(), before.effective_samples());
@@ -338,7 +339,7 @@ fn rls_straight_drive_and_few_headings_never_publish() {
     // Four headings visited in turn, many times.
     let mut rls = HarmonicRls::new(RlsConfig::default()).unwrap();
     for k in 0..3000 {
-        let h = (k / 50 % 4) as f64 * PI / 2.0 + 0.2;
+        let h = (k / 50 % 4) as Real * PI / 2.0 + 0.2;
         assert!(matches!(
             rls.update(h, h + 0.1),
             RlsStatus::InsufficientExcitation { sectors, .. } if sectors <= 4
@@ -360,18 +361,18 @@ fn rls_straight_drive_and_few_headings_never_publish() {
 // ---------------------------------------------------------------- ellipsoid
 
 /// Earth field at the Tabriz site, NED (uT), docs/simulator.md.
-const EARTH: [f64; 3] = [26.4, 2.7, 39.9];
+const EARTH: [Real; 3] = [26.4, 2.7, 39.9];
 
-fn random_rotation(rng: &mut ChaCha8Rng) -> Rotation3<f64> {
+fn random_rotation(rng: &mut ChaCha8Rng) -> Rotation3<Real> {
     let q = Quaternion::new(gauss(rng), gauss(rng), gauss(rng), gauss(rng));
     UnitQuaternion::from_quaternion(q).to_rotation_matrix()
 }
 
-fn soft_iron_true() -> Matrix3<f64> {
+fn soft_iron_true() -> Matrix3<Real> {
     Matrix3::new(1.06, 0.05, -0.03, 0.05, 0.95, 0.07, -0.03, 0.07, 1.02)
 }
 
-fn hard_iron_true() -> Vector3<f64> {
+fn hard_iron_true() -> Vector3<Real> {
     Vector3::new(12.0, -8.5, 17.0)
 }
 
@@ -379,10 +380,10 @@ fn hard_iron_true() -> Vector3<f64> {
 fn cloud(
     rng: &mut ChaCha8Rng,
     n: usize,
-    s: &Matrix3<f64>,
-    b: &Vector3<f64>,
-    noise: f64,
-) -> Vec<[f64; 3]> {
+    s: &Matrix3<Real>,
+    b: &Vector3<Real>,
+    noise: Real,
+) -> Vec<[Real; 3]> {
     let h = Vector3::from(EARTH);
     (0..n)
         .map(|_| {
@@ -392,15 +393,15 @@ fn cloud(
         .collect()
 }
 
-fn rel_err_v(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+fn rel_err_v(a: &Vector3<Real>, b: &Vector3<Real>) -> Real {
     (a - b).norm() / b.norm()
 }
 
-fn rel_err_m(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+fn rel_err_m(a: &Matrix3<Real>, b: &Matrix3<Real>) -> Real {
     (a - b).norm() / b.norm()
 }
 
-fn strength() -> f64 {
+fn strength() -> Real {
     Vector3::from(EARTH).norm()
 }
 
@@ -442,8 +443,8 @@ fn ellipsoid_sym_recovers_hard_and_soft_iron() {
     let mean_norm = data
         .iter()
         .map(|m| fit.field.apply(&Vector3::from(*m)).norm())
-        .sum::<f64>()
-        / data.len() as f64;
+        .sum::<Real>()
+        / data.len() as Real;
     assert!((mean_norm / strength() - 1.0).abs() < 1e-3);
 }
 
@@ -454,7 +455,7 @@ fn ellipsoid_scale_without_known_strength() {
     let (s, b) = (soft_iron_true(), hard_iron_true());
     let data = cloud(&mut rng, 500, &s, &b, 0.0);
     let fit = fit_ellipsoid(&data, EllipsoidModel::Sym, &EllipsoidOptions::default()).unwrap();
-    let k = libm::cbrt(s.determinant());
+    let k = libm::Libm::<Real>::cbrt(s.determinant());
     assert!((fit.field.correction.determinant() - 1.0).abs() < 1e-10);
     assert!((fit.field.field_strength / (k * strength()) - 1.0).abs() < 1e-8);
     assert!(rel_err_m(&(fit.field.soft_iron * k), &s) < 1e-8);
@@ -517,14 +518,14 @@ fn ellipsoid_reduced_models() {
 
 #[test]
 fn heading_coverage_counts_sectors_and_the_widest_gap() {
-    let deg = core::f64::consts::PI / 180.0;
+    let deg = crate::math::real::consts::PI / 180.0;
     // Sectors 0, 1 and 6 with 3 samples each, sector 9 with 2 (below the weight): the widest
     // empty run is sectors 7-11 (5 sectors, 150°).
-    let mut psi: Vec<f64> = [5.0, 35.0, 185.0].iter().flat_map(|&a| [a * deg; 3]).collect();
+    let mut psi: Vec<Real> = [5.0, 35.0, 185.0].iter().flat_map(|&a| [a * deg; 3]).collect();
     psi.extend([275.0 * deg, 276.0 * deg, -355.0 * deg]);
     assert_eq!(heading_coverage(&psi, 3.0), (3, 150.0));
     // With the same rule as the batch fit's excitation test.
-    let turn: Vec<f64> = (0..360).map(|k| k as f64 * deg).collect();
+    let turn: Vec<Real> = (0..360).map(|k| k as Real * deg).collect();
     let fit = fit_harmonic(&turn, &turn, &ExcitationLimits::default()).unwrap();
     assert_eq!(heading_coverage(&turn, 3.0), (fit.excitation.sectors, fit.excitation.largest_gap_deg));
     assert_eq!(heading_coverage(&[], 1.0), (0, 360.0));
@@ -565,10 +566,10 @@ fn ellipsoid_from_a_band_of_attitudes_with_a_disturbed_block() {
     let (s, b) = (soft_iron_true(), hard_iron_true());
     let h = Vector3::from(EARTH);
     let n = 6000;
-    let data: Vec<[f64; 3]> = (0..n)
+    let data: Vec<[Real; 3]> = (0..n)
         .map(|k| {
-            let yaw = TWO_PI * k as f64 / 750.0;
-            let (roll, pitch) = (0.44 * libm::sin(k as f64 * 0.013), 0.3 * libm::sin(k as f64 * 0.0071 + 1.0));
+            let yaw = TWO_PI * k as Real / 750.0;
+            let (roll, pitch) = (0.44 * libm::Libm::<Real>::sin(k as Real * 0.013), 0.3 * libm::Libm::<Real>::sin(k as Real * 0.0071 + 1.0));
             let c_bn = Rotation3::from_euler_angles(roll, pitch, yaw);
             let load = if (2000..2600).contains(&k) { Vector3::new(3.0, -4.0, 0.0) } else { Vector3::zeros() };
             let e = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.125;
@@ -645,9 +646,9 @@ fn ellipsoid_refuses_degenerate_data() {
     let opts = EllipsoidOptions::default();
     // Level driving: the body yaws only, so the samples lie on a circle in a plane.
     let h = Vector3::from(EARTH);
-    let planar: Vec<[f64; 3]> = (0..500)
+    let planar: Vec<[Real; 3]> = (0..500)
         .map(|k| {
-            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), k as f64 * 0.05);
+            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), k as Real * 0.05);
             let e = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.125;
             (r.inverse() * h + b + e).into()
         })
@@ -674,17 +675,17 @@ fn ellipsoid_refuses_degenerate_data() {
     ));
     // Non-finite.
     let mut data = cloud(&mut rng, 100, &soft_iron_true(), &b, 0.1);
-    data[42][1] = f64::NAN;
+    data[42][1] = Real::NAN;
     assert_eq!(
         fit_ellipsoid(&data, EllipsoidModel::Sym, &opts),
         Err(CalError::NonFinite { index: 42 })
     );
     // A hyperboloid x² + y² − z²/4 = 1 is not an ellipsoid.
-    let hyper: Vec<[f64; 3]> = (0..400)
+    let hyper: Vec<[Real; 3]> = (0..400)
         .map(|k| {
-            let (a, t) = (k as f64 * 0.7, -1.0 + 2.0 * (k as f64 / 400.0));
-            let r = libm::sqrt(1.0 + t * t);
-            [30.0 * r * libm::cos(a), 30.0 * r * libm::sin(a), 60.0 * t]
+            let (a, t) = (k as Real * 0.7, -1.0 + 2.0 * (k as Real / 400.0));
+            let r = libm::Libm::<Real>::sqrt(1.0 + t * t);
+            [30.0 * r * libm::Libm::<Real>::cos(a), 30.0 * r * libm::Libm::<Real>::sin(a), 60.0 * t]
         })
         .collect();
     let r = fit_ellipsoid(
@@ -719,13 +720,13 @@ fn automatic_model_choice() {
     assert_eq!(fit.model, EllipsoidModel::Sym);
     // A vehicle yawing through all headings with ±A° of pitch and roll.
     let h = Vector3::from(EARTH);
-    let drive = |amp: f64| -> Vec<[f64; 3]> {
+    let drive = |amp: Real| -> Vec<[Real; 3]> {
         (0..2000)
             .map(|k| {
-                let t = k as f64;
+                let t = k as Real;
                 let r = Rotation3::from_euler_angles(
-                    amp * DEG * libm::sin(t * 0.013),
-                    amp * DEG * libm::sin(t * 0.0071),
+                    amp * DEG * libm::Libm::<Real>::sin(t * 0.013),
+                    amp * DEG * libm::Libm::<Real>::sin(t * 0.0071),
                     t * 0.01,
                 );
                 (s * (r.inverse() * h) + b).into()
@@ -756,7 +757,7 @@ fn automatic_model_choice() {
     // A stationary sensor: an isotropic noise blob has spread ratio near 1, and a small
     // sphere through it fits badly.
     let mut rng = ChaCha8Rng::seed_from_u64(16);
-    let blob: Vec<[f64; 3]> = (0..500)
+    let blob: Vec<[Real; 3]> = (0..500)
         .map(|_| {
             [
                 20.0 + gauss(&mut rng),
@@ -788,8 +789,8 @@ fn vector_fit_recovers_a_general_distortion_and_drops_a_held_disturbance() {
         let e = Vector3::new(gauss(&mut rng), gauss(&mut rng), gauss(&mut rng)) * 0.1;
         // 20 % of the samples carry a switched load of 8 uT (body frame).
         let load = if i % 5 == 0 { Vector3::new(8.0, 0.0, -3.0) } else { Vector3::zeros() };
-        p.push(<[f64; 3]>::from(c_nb * h));
-        m.push(<[f64; 3]>::from(s * (c_nb * h) + b + e + load));
+        p.push(<[Real; 3]>::from(c_nb * h));
+        m.push(<[Real; 3]>::from(s * (c_nb * h) + b + e + load));
     }
     let fit = fit_vector(&m, &p, &VectorOptions::default()).unwrap();
     assert!((fit.field.offset - b).norm() < 0.02, "{}", fit.field.offset);
@@ -797,13 +798,13 @@ fn vector_fit_recovers_a_general_distortion_and_drops_a_held_disturbance() {
     assert_eq!(fit.field.n_inliers, 2400);
     assert!((fit.field.correction * fit.field.soft_iron - Matrix3::identity()).norm() < 1e-12);
     // The residual of the inliers is the noise, 0.1 uT per axis.
-    assert!((fit.residual_rms - 0.1 * libm::sqrt(3.0)).abs() < 0.01, "{}", fit.residual_rms);
+    assert!((fit.residual_rms - 0.1 * libm::Libm::<Real>::sqrt(3.0)).abs() < 0.01, "{}", fit.residual_rms);
     assert!(fit.sigma_offset > 0.0 && fit.sigma_offset < 0.01);
     // A vehicle that only yaws: the general model needs tilt, the level model does not.
-    let yaw_only: Vec<[f64; 3]> = (0..600)
-        .map(|k| (Rotation3::from_axis_angle(&Vector3::z_axis(), k as f64 * 0.02).inverse() * h).into())
+    let yaw_only: Vec<[Real; 3]> = (0..600)
+        .map(|k| (Rotation3::from_axis_angle(&Vector3::z_axis(), k as Real * 0.02).inverse() * h).into())
         .collect();
-    let m_level: Vec<[f64; 3]> = yaw_only.iter().map(|q| (s * Vector3::from(*q) + b).into()).collect();
+    let m_level: Vec<[Real; 3]> = yaw_only.iter().map(|q| (s * Vector3::from(*q) + b).into()).collect();
     match fit_vector(&m_level, &yaw_only, &VectorOptions::default()) {
         Err(CalError::ExpectedFieldSpread { direction: 3, .. }) => {}
         other => panic!("{other:?}"),
@@ -818,11 +819,11 @@ fn level_closed_form_is_exact_on_a_level_drive() {
     // Symmetric S, turning level: m = S [H cos psi, -H sin psi, D] + b.
     let s = soft_iron_true();
     let b = hard_iron_true();
-    let (hh, d) = (libm::hypot(EARTH[0], EARTH[1]), EARTH[2]);
-    let m: Vec<[f64; 3]> = (0..2000)
+    let (hh, d) = (libm::Libm::<Real>::hypot(EARTH[0], EARTH[1]), EARTH[2]);
+    let m: Vec<[Real; 3]> = (0..2000)
         .map(|k| {
-            let psi = k as f64 * 0.01 + 0.3 * libm::sin(k as f64 * 0.007);
-            (s * Vector3::new(hh * libm::cos(psi), -hh * libm::sin(psi), d) + b).into()
+            let psi = k as Real * 0.01 + 0.3 * libm::Libm::<Real>::sin(k as Real * 0.007);
+            (s * Vector3::new(hh * libm::Libm::<Real>::cos(psi), -hh * libm::Libm::<Real>::sin(psi), d) + b).into()
         })
         .collect();
     let opts = LevelOptions { refine: false, ..LevelOptions::default() };

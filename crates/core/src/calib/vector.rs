@@ -1,6 +1,7 @@
 //! Attitude-aided vector calibration `m = S (C_n^b m_n) + b`: raw field samples against the field a
 //! known attitude predicts in the sensor frame, by robust linear least squares.
 
+use crate::math::real::Real;
 use alloc::vec::Vec;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -34,7 +35,7 @@ impl VectorModel {
 
     /// Row of the design matrix for `axis` of a sample whose expected field is `p`, padded to 12,
     /// and the part of the measurement fixed by the model (`S_zz p_z` of the level model).
-    fn row(self, p: &Vector3<f64>, axis: usize) -> ([f64; 12], f64) {
+    fn row(self, p: &Vector3<Real>, axis: usize) -> ([Real; 12], Real) {
         let mut a = [0.0; 12];
         match self {
             VectorModel::General => {
@@ -57,7 +58,7 @@ impl VectorModel {
     }
 
     /// `(S, b)` of the unknowns `x`.
-    fn unpack(self, x: &[f64]) -> (Matrix3<f64>, Vector3<f64>) {
+    fn unpack(self, x: &[Real]) -> (Matrix3<Real>, Vector3<Real>) {
         match self {
             VectorModel::General => (
                 Matrix3::from_row_slice(&x[..9]),
@@ -69,7 +70,7 @@ impl VectorModel {
 
     /// Indices of `b` among the unknowns, and the weight of each `S` unknown in the Frobenius
     /// norm of `S` (a symmetric off-diagonal unknown stands for two entries).
-    fn parts(self) -> ([usize; 3], &'static [(usize, f64)]) {
+    fn parts(self) -> ([usize; 3], &'static [(usize, Real)]) {
         match self {
             VectorModel::General => (
                 [9, 10, 11],
@@ -94,7 +95,7 @@ impl core::str::FromStr for VectorModel {
 
 /// `(S, b)` of the level parametrisation `x = [S_xx, S_xy, S_xz, S_yy, S_yz, b_x, b_y, b_z]`:
 /// `S` symmetric with `S_zz = 1`, `b_z` the effective vertical offset.
-pub fn level_unpack(x: &[f64]) -> (Matrix3<f64>, Vector3<f64>) {
+pub fn level_unpack(x: &[Real]) -> (Matrix3<Real>, Vector3<Real>) {
     (
         Matrix3::new(x[0], x[1], x[2], x[1], x[3], x[4], x[2], x[4], 1.0),
         Vector3::new(x[5], x[6], x[7]),
@@ -110,14 +111,14 @@ pub struct VectorOptions {
     pub robust: RobustOptions,
     /// The expected field must spread over two directions: principal standard deviation at least
     /// this fraction of its strength (default 0.2: the vehicle turned).
-    pub min_spread: f64,
+    pub min_spread: Real,
     /// General model: the third principal spread of the expected field at least this (uT,
     /// default 0.1: some tilt).
-    pub min_vertical_spread: f64,
+    pub min_vertical_spread: Real,
     /// Largest predicted 1-σ of `|b|` (uT, default 0.5).
-    pub max_sigma_offset: f64,
+    pub max_sigma_offset: Real,
     /// Largest condition number of `S` (default 3; a reflection is refused too).
-    pub max_axis_ratio: f64,
+    pub max_axis_ratio: Real,
 }
 
 impl Default for VectorOptions {
@@ -141,21 +142,21 @@ pub struct VectorFit {
     /// is the median norm of the expected field.
     pub field: FieldCalibration,
     /// Principal standard deviations of the expected field, largest first (uT).
-    pub spread: [f64; 3],
+    pub spread: [Real; 3],
     /// Condition number of the column-normalised regression matrix (all samples).
-    pub cond: f64,
+    pub cond: Real,
     /// Predicted 1-σ of `|b|` (uT) and of the Frobenius norm of `S`, from the residual
     /// (white-noise assumption, so optimistic for correlated errors).
-    pub sigma_offset: f64,
-    pub sigma_soft_iron: f64,
+    pub sigma_offset: Real,
+    pub sigma_soft_iron: Real,
     /// RMS vector residual of the inliers (uT).
-    pub residual_rms: f64,
+    pub residual_rms: Real,
 }
 
 /// Principal standard deviations of the points, largest first.
-pub(super) fn principal_spreads(pts: &[Vector3<f64>]) -> [f64; 3] {
+pub(super) fn principal_spreads(pts: &[Vector3<Real>]) -> [Real; 3] {
     let ev = covariance_eigenvalues(pts.iter());
-    let mut s = [ev[0], ev[1], ev[2]].map(|v| libm::sqrt(v.max(0.0)));
+    let mut s = [ev[0], ev[1], ev[2]].map(|v| libm::Libm::<Real>::sqrt(v.max(0.0)));
     s.sort_by(|a, b| b.total_cmp(a));
     s
 }
@@ -169,7 +170,7 @@ pub(super) fn principal_spreads(pts: &[Vector3<f64>]) -> [f64; 3] {
 /// predicted 1-σ of the offset is at most `max_sigma_offset` and `S` is a plausible distortion
 /// (no reflection, condition number at most `max_axis_ratio`); also non-finite input, fewer than
 /// 12 samples and too many outliers.
-pub fn fit_vector(m: &[[f64; 3]], expected: &[[f64; 3]], opts: &VectorOptions) -> Result<VectorFit, CalError> {
+pub fn fit_vector(m: &[[Real; 3]], expected: &[[Real; 3]], opts: &VectorOptions) -> Result<VectorFit, CalError> {
     match opts.model {
         VectorModel::General => fit_vector_p::<12>(m, expected, opts),
         VectorModel::Level => fit_vector_p::<8>(m, expected, opts),
@@ -177,8 +178,8 @@ pub fn fit_vector(m: &[[f64; 3]], expected: &[[f64; 3]], opts: &VectorOptions) -
 }
 
 fn fit_vector_p<const P: usize>(
-    m: &[[f64; 3]],
-    expected: &[[f64; 3]],
+    m: &[[Real; 3]],
+    expected: &[[Real; 3]],
     opts: &VectorOptions,
 ) -> Result<VectorFit, CalError> {
     let n = m.len();
@@ -188,19 +189,19 @@ fn fit_vector_p<const P: usize>(
     if n < 12 {
         return Err(CalError::TooFewSamples { needed: 12, got: n });
     }
-    let finite = |s: &[f64; 3]| s.iter().all(|v| v.is_finite());
+    let finite = |s: &[Real; 3]| s.iter().all(|v| v.is_finite());
     if let Some(index) = (0..n).position(|i| !(finite(&m[i]) && finite(&expected[i]))) {
         return Err(CalError::NonFinite { index });
     }
     let model = opts.model;
-    let meas: Vec<Vector3<f64>> = m.iter().map(|s| Vector3::from(*s)).collect();
-    let p: Vec<Vector3<f64>> = expected.iter().map(|s| Vector3::from(*s)).collect();
+    let meas: Vec<Vector3<Real>> = m.iter().map(|s| Vector3::from(*s)).collect();
+    let p: Vec<Vector3<Real>> = expected.iter().map(|s| Vector3::from(*s)).collect();
     // Rows and right-hand sides of the three axes of every sample.
-    let rows: Vec<[(SVector<f64, P>, f64); 3]> = (0..n)
+    let rows: Vec<[(SVector<Real, P>, Real); 3]> = (0..n)
         .map(|i| {
             core::array::from_fn(|axis| {
                 let (a, fixed) = model.row(&p[i], axis);
-                (SVector::<f64, P>::from_fn(|j, _| a[j]), meas[i][axis] - fixed)
+                (SVector::<Real, P>::from_fn(|j, _| a[j]), meas[i][axis] - fixed)
             })
         })
         .collect();
@@ -213,7 +214,7 @@ fn fit_vector_p<const P: usize>(
         }
         info
     };
-    let norms: Vec<f64> = p.iter().map(|v| v.norm()).collect();
+    let norms: Vec<Real> = p.iter().map(|v| v.norm()).collect();
     let strength = median(&norms);
     let spread = principal_spreads(&p);
     let cond = info(&alloc::vec![true; n]).cond_normalised();
@@ -223,25 +224,25 @@ fn fit_vector_p<const P: usize>(
     if model == VectorModel::General && !(spread[2] >= opts.min_vertical_spread) {
         return Err(CalError::ExpectedFieldSpread { direction: 3, spread: spread[2], needed: opts.min_vertical_spread });
     }
-    let residual = |x: &SVector<f64, P>| -> Vec<f64> {
+    let residual = |x: &SVector<Real, P>| -> Vec<Real> {
         rows.iter()
-            .map(|r| libm::sqrt(r.iter().map(|(a, y)| (y - a.dot(x)) * (y - a.dot(x))).sum::<f64>()))
+            .map(|r| libm::Libm::<Real>::sqrt(r.iter().map(|(a, y)| (y - a.dot(x)) * (y - a.dot(x))).sum::<Real>()))
             .collect()
     };
-    let solve = |keep: &[bool], _: Option<&SVector<f64, P>>| info(keep).solve(0.0).ok_or(CalError::IllConditioned { cond });
+    let solve = |keep: &[bool], _: Option<&SVector<Real, P>>| info(keep).solve(0.0).ok_or(CalError::IllConditioned { cond });
     let (x, keep, _) = robust_fit(solve, residual, n, &opts.robust)?;
     let n_in = keep.iter().filter(|&&k| k).count();
-    let rss: f64 = residual(&x).iter().zip(&keep).filter(|(_, &k)| k).map(|(r, _)| r * r).sum();
+    let rss: Real = residual(&x).iter().zip(&keep).filter(|(_, &k)| k).map(|(r, _)| r * r).sum();
     // Covariance of the unknowns per unit variance: (R^T R)^-1 = R^-1 R^-T.
-    let var = rss / (3 * n_in).saturating_sub(P).max(1) as f64;
+    let var = rss / (3 * n_in).saturating_sub(P).max(1) as Real;
     let r_inv = info(&keep)
         .r
-        .solve_upper_triangular(&SMatrix::<f64, P, P>::identity())
+        .solve_upper_triangular(&SMatrix::<Real, P, P>::identity())
         .ok_or(CalError::IllConditioned { cond })?;
     let cov_diag = |i: usize| r_inv.row(i).norm_squared();
     let (b_idx, s_weights) = model.parts();
-    let sigma_offset = libm::sqrt(var * b_idx.iter().map(|&i| cov_diag(i)).sum::<f64>());
-    let sigma_soft_iron = libm::sqrt(var * s_weights.iter().map(|&(i, w)| w * cov_diag(i)).sum::<f64>());
+    let sigma_offset = libm::Libm::<Real>::sqrt(var * b_idx.iter().map(|&i| cov_diag(i)).sum::<Real>());
+    let sigma_soft_iron = libm::Libm::<Real>::sqrt(var * s_weights.iter().map(|&(i, w)| w * cov_diag(i)).sum::<Real>());
     if !(sigma_offset <= opts.max_sigma_offset) {
         return Err(CalError::UndeterminedOffset { sigma: sigma_offset, limit: opts.max_sigma_offset, cond });
     }
@@ -259,6 +260,6 @@ fn fit_vector_p<const P: usize>(
         cond,
         sigma_offset,
         sigma_soft_iron,
-        residual_rms: libm::sqrt(rss / n_in as f64),
+        residual_rms: libm::Libm::<Real>::sqrt(rss / n_in as Real),
     })
 }

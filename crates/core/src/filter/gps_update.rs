@@ -5,6 +5,7 @@
 //! refuted. The families differ only in how the attitude is held and corrected
 //! ([`GpsAided`]).
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::aiding::gps::{Aiding, VelocityDelta, TRACK_AS_HEADING_SIGMA};
@@ -16,7 +17,7 @@ use crate::math::rotation::wrap_pi;
 
 /// The body x axis has a heading only when it is not (nearly) vertical: `|C_b^n[2, 0]|`, the sine
 /// of the pitch, below this.
-pub const MAX_VERTICAL_X: f64 = 0.95;
+pub const MAX_VERTICAL_X: Real = 0.95;
 
 /// What the shared GPS handling needs of a filter.
 pub trait GpsAided {
@@ -25,29 +26,29 @@ pub trait GpsAided {
     fn heading_sources(&mut self) -> &mut HeadingSources;
     fn add_flags(&mut self, f: u32);
     /// The current attitude `C_b^n`.
-    fn attitude(&mut self) -> Matrix3<f64>;
+    fn attitude(&mut self) -> Matrix3<Real>;
     /// The heading of the body x axis that the course is compared with, rad.
-    fn heading(&mut self) -> f64;
+    fn heading(&mut self) -> Real;
     /// The interval between course fixes to weigh a fix with, s (called once per fix used).
-    fn gps_interval(&mut self, t: f64) -> f64;
+    fn gps_interval(&mut self, t: Real) -> Real;
     /// Sets the heading outright to `yaw` (rad), with the initial heading uncertainty.
-    fn set_heading_to(&mut self, yaw: f64);
+    fn set_heading_to(&mut self, yaw: Real);
     /// Replaces the heading's variance (rad²), dropping its correlations.
-    fn reset_heading_variance(&mut self, var: f64);
+    fn reset_heading_variance(&mut self, var: Real);
     /// The gated GPS acceleration update; whether it was used.
-    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool;
+    fn measure_velocity_delta(&mut self, t: Real, d: &VelocityDelta) -> bool;
     /// The mean variance of the two tilt errors (roll and pitch, or north and east), rad².
-    fn tilt_variance(&self) -> f64;
+    fn tilt_variance(&self) -> Real;
     /// The gated heading update by the course innovation `nu` (rad) of variance `r` (rad²).
-    fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool;
+    fn measure_course(&mut self, t: Real, nu: Real, r: Real, dt: Real) -> bool;
     /// The receiver's GPS velocity noise, m/s.
-    fn course_noise(&self) -> f64;
+    fn course_noise(&self) -> Real;
     /// The extra noise of the GPS acceleration measurement, m/s^2.
-    fn accel_meas_noise(&self) -> f64;
+    fn accel_meas_noise(&self) -> Real;
 }
 
 /// Whether the body x axis of `c_bn` has a heading.
-fn has_heading_axis(c_bn: &Matrix3<f64>) -> bool {
+fn has_heading_axis(c_bn: &Matrix3<Real>) -> bool {
     fabs(c_bn[(2, 0)]) < MAX_VERTICAL_X
 }
 
@@ -57,7 +58,7 @@ fn has_heading_axis(c_bn: &Matrix3<f64>) -> bool {
 /// so that a filter whose heading is wrong (a magnetometer the course has yet to refute) does not
 /// take good fixes for glitches; a tilt error shows in the accelerometer's horizontal part as
 /// `|f̄| δθ`, so the tilt's variance counts in the test's with the GPS noise.
-fn glitch_sigmas<F: GpsAided>(f: &mut F, d: &VelocityDelta) -> f64 {
+fn glitch_sigmas<F: GpsAided>(f: &mut F, d: &VelocityDelta) -> Real {
     let fh = Vector3::new(d.f_mean_n[0], d.f_mean_n[1], 0.0);
     // `nu = Δv/Δt − g_n − f̄_n`, and gravity has no horizontal part.
     let gps_h = Vector3::new(d.nu[0], d.nu[1], 0.0) + fh;
@@ -66,7 +67,7 @@ fn glitch_sigmas<F: GpsAided>(f: &mut F, d: &VelocityDelta) -> f64 {
 }
 
 /// One GPS fix stamped `t` (s) with position `lla` (deg, deg, m) and NED velocity `vel_ned` (m/s).
-pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+pub fn update_gps<F: GpsAided>(f: &mut F, t: Real, lla: &Vector3<Real>, vel_ned: &Vector3<Real>) {
     let c_nb = f.attitude().transpose();
     let before = *f.aiding();
     let gm = f.aiding().on_gps(t, lla, vel_ned, &c_nb);
@@ -131,6 +132,7 @@ pub fn update_gps<F: GpsAided>(f: &mut F, t: f64, lla: &Vector3<f64>, vel_ned: &
 
 #[cfg(test)]
 mod tests {
+    use crate::math::real::Real;
     use crate::aiding::gps::{AidingSettings, BodyVelocity};
     use crate::driver::Estimator;
     use crate::filter::error_state::eskf::Eskf;
@@ -144,12 +146,12 @@ mod tests {
     /// velocity; the fix at 10 s says 6 m/s east as well (a glitch whose acceleration norm,
     /// |(0, 6, −g)| − g = 1.7 m/s^2, passes `gps_max_accel_mismatch`). Returns the largest
     /// |roll| and |pitch| (rad) and the flags of the glitch's row.
-    fn drive<E: Estimator>(est: &mut E) -> (f64, u32) {
+    fn drive<E: Estimator>(est: &mut E) -> (Real, u32) {
         let g = AidingSettings::default().gravity;
         let lla = Vector3::new(47.4, 8.5, 400.0);
-        let (mut worst, mut glitch_flags) = (0.0f64, 0);
+        let (mut worst, mut glitch_flags) = (0.0 as Real, 0);
         for k in 1..=2000 {
-            let t = k as f64 * 0.01;
+            let t = k as Real * 0.01;
             est.update_imu(t, &Vector3::zeros(), &Vector3::new(0.0, 0.0, -g));
             if k % 100 == 0 {
                 let east = if k == 1000 { 6.0 } else { 0.0 };

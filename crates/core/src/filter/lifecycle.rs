@@ -3,6 +3,7 @@
 //! heading from the first heading source after it, and restarts the same way after an IMU
 //! outage (the motion during the outage is unknown), keeping the gyro bias.
 
+use crate::math::real::Real;
 use nalgebra::{Matrix6, Vector3, Vector6};
 
 use crate::math::fmath::fabs;
@@ -11,7 +12,7 @@ use crate::model::noise::NoiseSettings;
 /// Initial tilt uncertainty (rad) when the first samples show motion: the levelled attitude may
 /// then be off by the acceleration's tilt, so it must not be trusted enough to gate out the
 /// measurements that correct it.
-pub const MOVING_START_TILT_SIGMA: f64 = 0.5;
+pub const MOVING_START_TILT_SIGMA: Real = 0.5;
 
 /// Where a filter is in its life.
 #[derive(Clone, Copy, Debug, Default)]
@@ -21,13 +22,13 @@ pub struct Lifecycle {
     /// The heading was set by a magnetometer or course sample since the (re)start.
     pub heading_set: bool,
     /// A magnetometer sample that arrived before the start, used at the start.
-    pub pending_mag: Option<Vector3<f64>>,
+    pub pending_mag: Option<Vector3<Real>>,
 }
 
 impl Lifecycle {
     /// Whether an IMU interval `dt` (s) longer than `max_gap` ends the run so far; if so the
     /// filter is to start afresh from the next sample that can be levelled.
-    pub fn restart_after_gap(&mut self, dt: f64, max_gap: f64) -> bool {
+    pub fn restart_after_gap(&mut self, dt: Real, max_gap: Real) -> bool {
         if self.initialised && dt > max_gap {
             self.initialised = false;
             self.heading_set = false;
@@ -38,7 +39,7 @@ impl Lifecycle {
 
     /// Keeps a magnetometer sample that arrived before the start (the latest one); true if it
     /// was kept, i.e. the filter cannot use it yet.
-    pub fn hold_mag(&mut self, mag: &Vector3<f64>) -> bool {
+    pub fn hold_mag(&mut self, mag: &Vector3<Real>) -> bool {
         if self.initialised {
             return false;
         }
@@ -51,7 +52,7 @@ impl Lifecycle {
 /// uncertainties, with the tilt's at least [`MOVING_START_TILT_SIGMA`] when the first sample
 /// shows motion (specific force off gravity by more than 0.5 m/s^2 or a turn rate above
 /// 0.1 rad/s).
-pub fn initial_covariance(noise: &NoiseSettings, gravity: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) -> Matrix6<f64> {
+pub fn initial_covariance(noise: &NoiseSettings, gravity: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) -> Matrix6<Real> {
     let (mut ti, hi, bi) = (noise.init_tilt_sigma, noise.init_heading_sigma, noise.init_bias_sigma);
     if fabs(accel.norm() - gravity) > 0.5 || gyro.norm() > 0.1 {
         ti = ti.max(MOVING_START_TILT_SIGMA);
@@ -81,7 +82,7 @@ pub const OTHER_SETTINGS: &str = "the state was taken from a filter with other s
 pub const NOT_STARTED: &str = "the filter has not started (no accelerometer sample levelled yet): there is no attitude to set the heading of";
 
 /// Refuses a heading that is not finite, or one set before the start.
-pub(crate) fn check_yaw(yaw: f64, life: &Lifecycle) -> Result<(), &'static str> {
+pub(crate) fn check_yaw(yaw: Real, life: &Lifecycle) -> Result<(), &'static str> {
     if !yaw.is_finite() {
         return Err("the heading must be finite (rad)");
     }

@@ -2,7 +2,7 @@
 //! the matrix exponential, Sylvester/Lyapunov solvers, the continuous algebraic Riccati equation
 //! (CARE) and the exact horizon integral `∫_0^T e^{M^T τ} W e^{M τ} dτ`.
 //!
-//! Everything works on `nalgebra::DMatrix<f64>`. The routines that run at every observer step
+//! Everything works on `nalgebra::DMatrix<Real>`. The routines that run at every observer step
 //! (`Expm`, `HorizonIntegral`, `CareWorkspace`) hold their buffers in reusable workspaces so that a
 //! recomputation allocates as little as possible; the free functions are allocating conveniences
 //! built on them.
@@ -13,6 +13,7 @@
 //!
 //! Part of the gain design (feature `design`: dynamically sized matrices need an allocator).
 
+use crate::math::real::Real;
 use alloc::vec;
 use alloc::vec::Vec;
 use core::fmt;
@@ -58,25 +59,25 @@ impl fmt::Display for LinalgError {
 impl std::error::Error for LinalgError {}
 
 /// `dst += alpha · src` (same shapes).
-fn add_scaled(dst: &mut DMatrix<f64>, alpha: f64, src: &DMatrix<f64>) {
+fn add_scaled(dst: &mut DMatrix<Real>, alpha: Real, src: &DMatrix<Real>) {
     for (d, s) in dst.as_mut_slice().iter_mut().zip(src.as_slice()) {
         *d += alpha * s;
     }
 }
 
 /// `true` if every entry of `a` is finite.
-pub fn all_finite(a: &DMatrix<f64>) -> bool {
+pub fn all_finite(a: &DMatrix<Real>) -> bool {
     a.iter().all(|v| v.is_finite())
 }
 
 /// Matrix 1-norm (maximum absolute column sum).
-pub fn norm1(a: &DMatrix<f64>) -> f64 {
+pub fn norm1(a: &DMatrix<Real>) -> Real {
     a.column_iter()
-        .map(|c| c.iter().map(|v| fabs(*v)).sum::<f64>())
-        .fold(0.0, f64::max)
+        .map(|c| c.iter().map(|v| fabs(*v)).sum::<Real>())
+        .fold(0.0, Real::max)
 }
 
-fn check_square(a: &DMatrix<f64>) -> Result<usize, LinalgError> {
+fn check_square(a: &DMatrix<Real>) -> Result<usize, LinalgError> {
     if a.nrows() == a.ncols() {
         Ok(a.nrows())
     } else {
@@ -85,7 +86,7 @@ fn check_square(a: &DMatrix<f64>) -> Result<usize, LinalgError> {
 }
 
 /// Replaces `a` by its symmetric part `(a + a^T)/2` (removes rounding asymmetry).
-pub fn symmetrize(a: &mut DMatrix<f64>) {
+pub fn symmetrize(a: &mut DMatrix<Real>) {
     let n = a.nrows();
     for j in 0..n {
         for i in (j + 1)..n {
@@ -103,7 +104,7 @@ pub fn symmetrize(a: &mut DMatrix<f64>) {
 /// In-place LU factorisation with partial pivoting, `P a = L U` (unit lower `L` below the
 /// diagonal, `U` on and above). `piv[k]` is the row exchanged with row `k` at step `k`.
 /// Returns the base-e logarithm of `|det a|`.
-pub fn lu_factor(a: &mut DMatrix<f64>, piv: &mut [usize]) -> Result<f64, LinalgError> {
+pub fn lu_factor(a: &mut DMatrix<Real>, piv: &mut [usize]) -> Result<Real, LinalgError> {
     let n = check_square(a)?;
     if piv.len() < n {
         return Err(LinalgError::Dimension);
@@ -153,7 +154,7 @@ pub fn lu_factor(a: &mut DMatrix<f64>, piv: &mut [usize]) -> Result<f64, LinalgE
 
 /// Solves `a x = b` in place (`b` becomes `x`, any number of columns) from the factors of
 /// [`lu_factor`].
-pub fn lu_solve(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64>) {
+pub fn lu_solve(lu: &DMatrix<Real>, piv: &[usize], b: &mut DMatrix<Real>) {
     let n = lu.nrows();
     debug_assert_eq!(b.nrows(), n);
     let l = lu.as_slice();
@@ -186,7 +187,7 @@ pub fn lu_solve(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64>) {
 }
 
 /// Solves `a^T x = b` in place from the factors of [`lu_factor`] (`a^T = U^T L^T P`).
-pub fn lu_solve_transposed(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64>) {
+pub fn lu_solve_transposed(lu: &DMatrix<Real>, piv: &[usize], b: &mut DMatrix<Real>) {
     let n = lu.nrows();
     debug_assert_eq!(b.nrows(), n);
     let l = lu.as_slice();
@@ -194,13 +195,13 @@ pub fn lu_solve_transposed(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64
         // U^T y = b: row i of U^T is column i of U above the diagonal.
         for i in 0..n {
             let ui = &l[i * n..i * n + i];
-            let dot: f64 = ui.iter().zip(col[..i].iter()).map(|(u, y)| u * y).sum();
+            let dot: Real = ui.iter().zip(col[..i].iter()).map(|(u, y)| u * y).sum();
             col[i] = (col[i] - dot) / l[i * n + i];
         }
         // L^T z = y (unit diagonal): row i of L^T is column i of L below the diagonal.
         for i in (0..n).rev() {
             let li = &l[i * n + i + 1..(i + 1) * n];
-            let dot: f64 = li.iter().zip(col[i + 1..].iter()).map(|(l, z)| l * z).sum();
+            let dot: Real = li.iter().zip(col[i + 1..].iter()).map(|(l, z)| l * z).sum();
             col[i] -= dot;
         }
         for k in (0..n).rev() {
@@ -211,7 +212,7 @@ pub fn lu_solve_transposed(lu: &DMatrix<f64>, piv: &[usize], b: &mut DMatrix<f64
 
 /// In-place Cholesky factorisation `a = L L^T` of a symmetric positive definite matrix; the
 /// lower triangle of `a` receives `L` (the strict upper triangle is left untouched).
-pub fn cholesky_factor(a: &mut DMatrix<f64>) -> Result<(), LinalgError> {
+pub fn cholesky_factor(a: &mut DMatrix<Real>) -> Result<(), LinalgError> {
     let n = check_square(a)?;
     for j in 0..n {
         let mut d = a[(j, j)];
@@ -238,7 +239,7 @@ pub fn cholesky_factor(a: &mut DMatrix<f64>) -> Result<(), LinalgError> {
 }
 
 /// Solves `a x = b` in place from the factor of [`cholesky_factor`].
-pub fn cholesky_solve(l: &DMatrix<f64>, b: &mut DMatrix<f64>) {
+pub fn cholesky_solve(l: &DMatrix<Real>, b: &mut DMatrix<Real>) {
     let n = l.nrows();
     for c in 0..b.ncols() {
         for i in 0..n {
@@ -264,7 +265,7 @@ pub fn cholesky_solve(l: &DMatrix<f64>, b: &mut DMatrix<f64>) {
 
 /// Largest 1-norms for which the Padé approximants of degree 3, 5, 7, 9, 13 are accurate to
 /// double precision (Higham 2005, Table 2.3).
-const PADE_THETA: [(usize, f64); 5] = [
+const PADE_THETA: [(usize, Real); 5] = [
     (3, 1.495585217958292e-2),
     (5, 2.539_398_330_063_23e-1),
     (7, 9.504178996162932e-1),
@@ -273,12 +274,12 @@ const PADE_THETA: [(usize, f64); 5] = [
 ];
 
 /// 1-norm up to which [`Expm`] needs no squaring (degree 13 Padé).
-pub const EXPM_THETA13: f64 = 5.371920351148152e0;
+pub const EXPM_THETA13: Real = 5.371920351148152e0;
 
-const PADE3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
-const PADE5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
-const PADE7: [f64; 8] = [17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0];
-const PADE9: [f64; 10] = [
+const PADE3: [Real; 4] = [120.0, 60.0, 12.0, 1.0];
+const PADE5: [Real; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
+const PADE7: [Real; 8] = [17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0];
+const PADE9: [Real; 10] = [
     17643225600.0,
     8821612800.0,
     2075673600.0,
@@ -290,7 +291,7 @@ const PADE9: [f64; 10] = [
     90.0,
     1.0,
 ];
-const PADE13: [f64; 14] = [
+const PADE13: [Real; 14] = [
     64764752532480000.0,
     32382376266240000.0,
     7771770303897600.0,
@@ -312,13 +313,13 @@ const PADE13: [f64; 14] = [
 #[derive(Debug, Clone)]
 pub struct Expm {
     n: usize,
-    a: DMatrix<f64>,
-    a2: DMatrix<f64>,
-    a4: DMatrix<f64>,
-    a6: DMatrix<f64>,
-    u: DMatrix<f64>,
-    v: DMatrix<f64>,
-    tmp: DMatrix<f64>,
+    a: DMatrix<Real>,
+    a2: DMatrix<Real>,
+    a4: DMatrix<Real>,
+    a6: DMatrix<Real>,
+    u: DMatrix<Real>,
+    v: DMatrix<Real>,
+    tmp: DMatrix<Real>,
     piv: Vec<usize>,
 }
 
@@ -347,9 +348,9 @@ impl Expm {
     /// `out = e^{scale · a}`; `a` and `out` must be `n × n`.
     pub fn compute(
         &mut self,
-        a: &DMatrix<f64>,
-        scale: f64,
-        out: &mut DMatrix<f64>,
+        a: &DMatrix<Real>,
+        scale: Real,
+        out: &mut DMatrix<Real>,
     ) -> Result<(), LinalgError> {
         let n = self.n;
         if a.shape() != (n, n) || out.shape() != (n, n) {
@@ -367,7 +368,7 @@ impl Expm {
             None => {
                 let s = ceil(log2(norm / EXPM_THETA13)).max(0.0);
                 squarings = s as u32;
-                self.a *= powi(0.5f64, squarings as i32);
+                self.a *= powi(0.5 as Real, squarings as i32);
                 13
             }
         };
@@ -399,7 +400,7 @@ impl Expm {
     }
 
     fn pade_low_parts(&mut self, m: usize) {
-        let b: &[f64] = match m {
+        let b: &[Real] = match m {
             3 => &PADE3,
             5 => &PADE5,
             7 => &PADE7,
@@ -457,7 +458,7 @@ impl Expm {
 }
 
 /// Matrix exponential `e^a` (allocating convenience over [`Expm`]).
-pub fn expm(a: &DMatrix<f64>) -> Result<DMatrix<f64>, LinalgError> {
+pub fn expm(a: &DMatrix<Real>) -> Result<DMatrix<Real>, LinalgError> {
     let n = check_square(a)?;
     let mut out = DMatrix::zeros(n, n);
     Expm::new(n).compute(a, 1.0, &mut out)?;
@@ -472,10 +473,10 @@ pub fn expm(a: &DMatrix<f64>) -> Result<DMatrix<f64>, LinalgError> {
 /// Kronecker form `(I_q ⊗ a + b^T ⊗ I_p) vec x = vec c`: meant for small sizes (p·q up to a few
 /// hundred). Fails with `Singular` when `a` and `−b` share an eigenvalue.
 pub fn solve_sylvester(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    c: &DMatrix<f64>,
-) -> Result<DMatrix<f64>, LinalgError> {
+    a: &DMatrix<Real>,
+    b: &DMatrix<Real>,
+    c: &DMatrix<Real>,
+) -> Result<DMatrix<Real>, LinalgError> {
     let p = check_square(a)?;
     let q = check_square(b)?;
     if c.shape() != (p, q) {
@@ -491,11 +492,11 @@ pub fn solve_sylvester(
 /// Kernel of [`solve_sylvester`] on caller-provided buffers: `rhs` holds `vec c` on entry and
 /// `vec x` on return.
 fn sylvester_into(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    kron: &mut DMatrix<f64>,
+    a: &DMatrix<Real>,
+    b: &DMatrix<Real>,
+    kron: &mut DMatrix<Real>,
     piv: &mut [usize],
-    rhs: &mut DMatrix<f64>,
+    rhs: &mut DMatrix<Real>,
 ) -> Result<(), LinalgError> {
     let p = a.nrows();
     let q = b.nrows();
@@ -530,7 +531,7 @@ fn sylvester_into(
 /// Solves the continuous Lyapunov equation `a x + x a^T = q` (scipy's
 /// `solve_continuous_lyapunov` convention). For stable `a` and `q = −B B^T`, `x` is the
 /// controllability Gramian `∫_0^∞ e^{a t} B B^T e^{a^T t} dt`.
-pub fn solve_lyapunov(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>, LinalgError> {
+pub fn solve_lyapunov(a: &DMatrix<Real>, q: &DMatrix<Real>) -> Result<DMatrix<Real>, LinalgError> {
     let at = a.transpose();
     let mut x = solve_sylvester(a, &at, q)?;
     symmetrize(&mut x);
@@ -545,15 +546,15 @@ pub fn solve_lyapunov(a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<DMatrix<f64>
 #[derive(Debug, Clone, PartialEq)]
 pub struct CareSolution {
     /// Symmetric positive semidefinite solution `P` (n×n).
-    pub p: DMatrix<f64>,
+    pub p: DMatrix<Real>,
     /// LQR gain `K = R^{-1} B^T P` (m×n); the optimal feedback is `u = −K x`.
-    pub k: DMatrix<f64>,
+    pub k: DMatrix<Real>,
     /// Real parts of the eigenvalues of `A − B K` (all negative), sorted ascending by
     /// `|real part|` (slowest first); a complex pair appears as two consecutive entries with
     /// the positive imaginary part first.
-    pub eig_re: Vec<f64>,
+    pub eig_re: Vec<Real>,
     /// Imaginary parts matching `eig_re`.
-    pub eig_im: Vec<f64>,
+    pub eig_im: Vec<Real>,
 }
 
 impl CareSolution {
@@ -588,20 +589,20 @@ const NEWTON_KLEINMAN_STEPS: usize = 2;
 pub struct CareWorkspace {
     n: usize,
     m: usize,
-    rchol: DMatrix<f64>,
-    rinv_bt: DMatrix<f64>,
-    g: DMatrix<f64>,
-    z: DMatrix<f64>,
-    zlu: DMatrix<f64>,
-    zinv: DMatrix<f64>,
+    rchol: DMatrix<Real>,
+    rinv_bt: DMatrix<Real>,
+    g: DMatrix<Real>,
+    z: DMatrix<Real>,
+    zlu: DMatrix<Real>,
+    zinv: DMatrix<Real>,
     piv: Vec<usize>,
-    acl: DMatrix<f64>,
-    nn: DMatrix<f64>,
-    nn2: DMatrix<f64>,
-    cand: DMatrix<f64>,
-    kron: DMatrix<f64>,
+    acl: DMatrix<Real>,
+    nn: DMatrix<Real>,
+    nn2: DMatrix<Real>,
+    cand: DMatrix<Real>,
+    kron: DMatrix<Real>,
     kpiv: Vec<usize>,
-    vec_rhs: DMatrix<f64>,
+    vec_rhs: DMatrix<Real>,
 }
 
 impl CareWorkspace {
@@ -631,10 +632,10 @@ impl CareWorkspace {
     /// into `sol` (made by [`CareSolution::zeros`]).
     pub fn solve(
         &mut self,
-        a: &DMatrix<f64>,
-        b: &DMatrix<f64>,
-        q: &DMatrix<f64>,
-        r: &DMatrix<f64>,
+        a: &DMatrix<Real>,
+        b: &DMatrix<Real>,
+        q: &DMatrix<Real>,
+        r: &DMatrix<Real>,
         sol: &mut CareSolution,
     ) -> Result<(), LinalgError> {
         let (n, m) = (self.n, self.m);
@@ -672,7 +673,7 @@ impl CareWorkspace {
     }
 
     /// `z := sign(H)`.
-    fn sign_of_hamiltonian(&mut self, a: &DMatrix<f64>, q: &DMatrix<f64>) -> Result<(), LinalgError> {
+    fn sign_of_hamiltonian(&mut self, a: &DMatrix<Real>, q: &DMatrix<Real>) -> Result<(), LinalgError> {
         let n = self.n;
         let n2 = 2 * n;
         for j in 0..n {
@@ -684,7 +685,7 @@ impl CareWorkspace {
             }
         }
         let mut scaling = true;
-        let mut prev_diff = f64::INFINITY;
+        let mut prev_diff = Real::INFINITY;
         for _ in 0..SIGN_MAX_ITER {
             self.zlu.copy_from(&self.z);
             let log_det = lu_factor(&mut self.zlu, &mut self.piv)
@@ -694,9 +695,9 @@ impl CareWorkspace {
             lu_solve(&self.zlu, &self.piv, &mut self.zinv);
             // Determinant scaling speeds up the early iterations; near convergence c → 1 and it
             // is switched off to keep the quadratic convergence of the plain Newton iteration.
-            let c = if scaling { exp(log_det / n2 as f64) } else { 1.0 };
-            let mut diff = 0.0f64;
-            let mut size = 0.0f64;
+            let c = if scaling { exp(log_det / n2 as Real) } else { 1.0 };
+            let mut diff = 0.0 as Real;
+            let mut size = 0.0 as Real;
             for j in 0..n2 {
                 let mut cd = 0.0;
                 let mut cs = 0.0;
@@ -731,7 +732,7 @@ impl CareWorkspace {
     }
 
     /// Solves `[S12; S22 + I] P = −[S11 + I; S21]` in the least-squares sense.
-    fn subspace_solution(&mut self, p: &mut DMatrix<f64>) -> Result<(), LinalgError> {
+    fn subspace_solution(&mut self, p: &mut DMatrix<Real>) -> Result<(), LinalgError> {
         let n = self.n;
         let mut lhs = DMatrix::zeros(2 * n, n);
         let mut rhs = DMatrix::zeros(2 * n, n);
@@ -766,19 +767,19 @@ impl CareWorkspace {
     /// with the returned `P`, and checks the final residual.
     fn refine(
         &mut self,
-        a: &DMatrix<f64>,
-        b: &DMatrix<f64>,
-        q: &DMatrix<f64>,
+        a: &DMatrix<Real>,
+        b: &DMatrix<Real>,
+        q: &DMatrix<Real>,
         sol: &mut CareSolution,
     ) -> Result<(), LinalgError> {
         let mut best_res = care_residual(a, q, &self.g, &sol.p, &mut self.nn, &mut self.nn2);
-        let residual_scale = |p: &DMatrix<f64>, g: &DMatrix<f64>| {
+        let residual_scale = |p: &DMatrix<Real>, g: &DMatrix<Real>| {
             let np = norm1(p);
             norm1(q) + 2.0 * norm1(a) * np + norm1(g) * np * np
         };
         for _ in 0..NEWTON_KLEINMAN_STEPS {
             // Stop at rounding level (the first step usually gets there).
-            if best_res <= 16.0 * f64::EPSILON * residual_scale(&sol.p, &self.g) {
+            if best_res <= 16.0 * Real::EPSILON * residual_scale(&sol.p, &self.g) {
                 break;
             }
             self.gain_and_closed_loop(a, b, &sol.p, &mut sol.k);
@@ -819,7 +820,7 @@ impl CareWorkspace {
         }
     }
 
-    fn gain_and_closed_loop(&mut self, a: &DMatrix<f64>, b: &DMatrix<f64>, p: &DMatrix<f64>, k: &mut DMatrix<f64>) {
+    fn gain_and_closed_loop(&mut self, a: &DMatrix<Real>, b: &DMatrix<Real>, p: &DMatrix<Real>, k: &mut DMatrix<Real>) {
         k.gemm(1.0, &self.rinv_bt, p, 0.0);
         self.acl.copy_from(a);
         self.acl.gemm(-1.0, b, k, 1.0);
@@ -828,13 +829,13 @@ impl CareWorkspace {
 
 /// 1-norm of the CARE residual `A^T P + P A − P G P + Q` (`s1`, `s2`: n×n scratch).
 fn care_residual(
-    a: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    g: &DMatrix<f64>,
-    p: &DMatrix<f64>,
-    s1: &mut DMatrix<f64>,
-    s2: &mut DMatrix<f64>,
-) -> f64 {
+    a: &DMatrix<Real>,
+    q: &DMatrix<Real>,
+    g: &DMatrix<Real>,
+    p: &DMatrix<Real>,
+    s1: &mut DMatrix<Real>,
+    s2: &mut DMatrix<Real>,
+) -> Real {
     s1.gemm(1.0, p, a, 0.0);
     s1.gemm_tr(1.0, a, p, 1.0);
     *s1 += q;
@@ -844,25 +845,25 @@ fn care_residual(
     if r.is_finite() {
         r
     } else {
-        f64::INFINITY
+        Real::INFINITY
     }
 }
 
 /// Eigenvalues of `a` (real Schur form), sorted slowest first (ascending `|Re|`), complex pairs
 /// adjacent with the positive imaginary part first.
 pub fn closed_loop_eigenvalues(
-    a: &DMatrix<f64>,
-    re: &mut [f64],
-    im: &mut [f64],
+    a: &DMatrix<Real>,
+    re: &mut [Real],
+    im: &mut [Real],
 ) -> Result<(), LinalgError> {
     let n = check_square(a)?;
     if re.len() != n || im.len() != n {
         return Err(LinalgError::Dimension);
     }
-    let schur = nalgebra::linalg::Schur::try_new(a.clone(), f64::EPSILON, 10_000)
+    let schur = nalgebra::linalg::Schur::try_new(a.clone(), Real::EPSILON, 10_000)
         .ok_or(LinalgError::NoConvergence)?;
     let ev = schur.complex_eigenvalues();
-    let mut v: Vec<(f64, f64)> = ev.iter().map(|c| (c.re, c.im)).collect();
+    let mut v: Vec<(Real, Real)> = ev.iter().map(|c| (c.re, c.im)).collect();
     // Exact conjugate symmetry: pair each eigenvalue of positive imaginary part with its mate.
     v.sort_by(|x, y| {
         fabs(x.0)
@@ -895,10 +896,10 @@ pub fn closed_loop_eigenvalues(
 
 /// Solves the CARE (allocating convenience over [`CareWorkspace`]).
 pub fn care(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
+    a: &DMatrix<Real>,
+    b: &DMatrix<Real>,
+    q: &DMatrix<Real>,
+    r: &DMatrix<Real>,
 ) -> Result<CareSolution, LinalgError> {
     let (n, m) = (a.nrows(), b.ncols());
     let mut sol = CareSolution::zeros(n, m);
@@ -929,24 +930,24 @@ pub fn care(
 #[derive(Debug, Clone)]
 pub struct HorizonIntegral {
     d: usize,
-    x: DMatrix<f64>,
-    y: DMatrix<f64>,
-    d2: DMatrix<f64>,
-    u2: DMatrix<f64>,
-    d4: DMatrix<f64>,
-    u4: DMatrix<f64>,
-    d6: DMatrix<f64>,
-    u6: DMatrix<f64>,
-    td: DMatrix<f64>,
-    tu: DMatrix<f64>,
-    wd: DMatrix<f64>,
-    wu: DMatrix<f64>,
-    dn: DMatrix<f64>,
-    un: DMatrix<f64>,
-    trans: DMatrix<f64>,
+    x: DMatrix<Real>,
+    y: DMatrix<Real>,
+    d2: DMatrix<Real>,
+    u2: DMatrix<Real>,
+    d4: DMatrix<Real>,
+    u4: DMatrix<Real>,
+    d6: DMatrix<Real>,
+    u6: DMatrix<Real>,
+    td: DMatrix<Real>,
+    tu: DMatrix<Real>,
+    wd: DMatrix<Real>,
+    wu: DMatrix<Real>,
+    dn: DMatrix<Real>,
+    un: DMatrix<Real>,
+    trans: DMatrix<Real>,
     piv: Vec<usize>,
-    e: DMatrix<f64>,
-    i: DMatrix<f64>,
+    e: DMatrix<Real>,
+    i: DMatrix<Real>,
     doublings: u32,
 }
 
@@ -954,14 +955,14 @@ pub struct HorizonIntegral {
 /// algebra: `(out, out_u) = (A B, σ A^T Bu + Au B)`.
 #[allow(clippy::too_many_arguments)]
 fn van_loan_mul(
-    sign: f64,
-    a: &DMatrix<f64>,
-    au: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    bu: &DMatrix<f64>,
-    out: &mut DMatrix<f64>,
-    out_u: &mut DMatrix<f64>,
-    trans: &mut DMatrix<f64>,
+    sign: Real,
+    a: &DMatrix<Real>,
+    au: &DMatrix<Real>,
+    b: &DMatrix<Real>,
+    bu: &DMatrix<Real>,
+    out: &mut DMatrix<Real>,
+    out_u: &mut DMatrix<Real>,
+    trans: &mut DMatrix<Real>,
 ) {
     out.gemm(1.0, a, b, 0.0);
     a.transpose_to(trans);
@@ -998,7 +999,7 @@ impl HorizonIntegral {
     }
 
     /// Computes `I(T)` and `E(T)` for `T = horizon ≥ 0` (seconds, or whatever unit `M` is per).
-    pub fn compute(&mut self, m: &DMatrix<f64>, w: &DMatrix<f64>, horizon: f64) -> Result<(), LinalgError> {
+    pub fn compute(&mut self, m: &DMatrix<Real>, w: &DMatrix<Real>, horizon: Real) -> Result<(), LinalgError> {
         let d = self.d;
         if m.shape() != (d, d) || w.shape() != (d, d) {
             return Err(LinalgError::Dimension);
@@ -1015,7 +1016,7 @@ impl HorizonIntegral {
             1.0
         };
         // 1-norm of the Van Loan matrix [[−M^T, sW], [0, M]]: max over its columns.
-        let norm_rows_m = m.row_iter().map(|r| r.iter().map(|v| fabs(*v)).sum::<f64>()).fold(0.0, f64::max);
+        let norm_rows_m = m.row_iter().map(|r| r.iter().map(|v| fabs(*v)).sum::<Real>()).fold(0.0, Real::max);
         let norm_vl = norm_rows_m.max(w_scale * norm_w + norm_m) * horizon;
         let k = if norm_vl > EXPM_THETA13 {
             ceil(log2(norm_vl / EXPM_THETA13)) as u32
@@ -1026,7 +1027,7 @@ impl HorizonIntegral {
             return Err(LinalgError::NonFinite);
         }
         self.doublings = k;
-        let h = horizon * powi(0.5f64, k as i32);
+        let h = horizon * powi(0.5 as Real, k as i32);
         self.x.copy_from(m);
         self.x *= h;
         self.y.copy_from(w);
@@ -1084,7 +1085,7 @@ impl HorizonIntegral {
     }
 
     /// `(td, tu) := c6 V6 + c4 V4 + c2 V2`.
-    fn combine(&mut self, c6: f64, c4: f64, c2: f64) {
+    fn combine(&mut self, c6: Real, c4: Real, c2: Real) {
         self.td.copy_from(&self.d6);
         self.td *= c6;
         add_scaled(&mut self.td, c4, &self.d4);
@@ -1096,7 +1097,7 @@ impl HorizonIntegral {
     }
 
     /// `(wd, wu) += c6 V6 + c4 V4 + c2 V2 + c0 I`.
-    fn add_even(&mut self, c6: f64, c4: f64, c2: f64, c0: f64) {
+    fn add_even(&mut self, c6: Real, c4: Real, c2: Real, c0: Real) {
         add_scaled(&mut self.wd, c6, &self.d6);
         add_scaled(&mut self.wd, c4, &self.d4);
         add_scaled(&mut self.wd, c2, &self.d2);
@@ -1109,12 +1110,12 @@ impl HorizonIntegral {
     }
 
     /// `I(T)` of the last [`compute`](Self::compute).
-    pub fn integral(&self) -> &DMatrix<f64> {
+    pub fn integral(&self) -> &DMatrix<Real> {
         &self.i
     }
 
     /// `E(T) = e^{M T}` of the last [`compute`](Self::compute).
-    pub fn transition(&self) -> &DMatrix<f64> {
+    pub fn transition(&self) -> &DMatrix<Real> {
         &self.e
     }
 
@@ -1126,10 +1127,10 @@ impl HorizonIntegral {
 
 /// `(I(T), E(T))` of [`HorizonIntegral`] (allocating convenience).
 pub fn horizon_integral(
-    m: &DMatrix<f64>,
-    w: &DMatrix<f64>,
-    horizon: f64,
-) -> Result<(DMatrix<f64>, DMatrix<f64>), LinalgError> {
+    m: &DMatrix<Real>,
+    w: &DMatrix<Real>,
+    horizon: Real,
+) -> Result<(DMatrix<Real>, DMatrix<Real>), LinalgError> {
     let d = check_square(m)?;
     let mut hi = HorizonIntegral::new(d);
     hi.compute(m, w, horizon)?;
@@ -1139,34 +1140,35 @@ pub fn horizon_integral(
 #[cfg(test)]
 pub(crate) mod testutil {
     //! Helpers shared by the tests of linalg, kautz and mpc.
+    use crate::math::real::Real;
     use nalgebra::DMatrix;
     use rand::Rng;
     use rand_chacha::ChaCha8Rng;
 
     /// Gauss-Legendre nodes and weights on [−1, 1] (Newton on the Legendre recurrence).
-    pub fn gauss_legendre(n: usize) -> (Vec<f64>, Vec<f64>) {
+    pub fn gauss_legendre(n: usize) -> (Vec<Real>, Vec<Real>) {
         let mut x = vec![0.0; n];
         let mut w = vec![0.0; n];
         for i in 0..n {
-            let mut z = (core::f64::consts::PI * (i as f64 + 0.75) / (n as f64 + 0.5)).cos();
+            let mut z = (crate::math::real::consts::PI * (i as Real + 0.75) / (n as Real + 0.5)).cos();
             for _ in 0..100 {
                 let (mut p0, mut p1) = (1.0, z);
                 for k in 2..=n {
-                    let p2 = ((2 * k - 1) as f64 * z * p1 - (k - 1) as f64 * p0) / k as f64;
+                    let p2 = ((2 * k - 1) as Real * z * p1 - (k - 1) as Real * p0) / k as Real;
                     p0 = p1;
                     p1 = p2;
                 }
-                let dp = n as f64 * (z * p1 - p0) / (z * z - 1.0);
+                let dp = n as Real * (z * p1 - p0) / (z * z - 1.0);
                 let dz = p1 / dp;
                 z -= dz;
                 if dz.abs() < 1e-16 {
                     let (mut q0, mut q1) = (1.0, z);
                     for k in 2..=n {
-                        let q2 = ((2 * k - 1) as f64 * z * q1 - (k - 1) as f64 * q0) / k as f64;
+                        let q2 = ((2 * k - 1) as Real * z * q1 - (k - 1) as Real * q0) / k as Real;
                         q0 = q1;
                         q1 = q2;
                     }
-                    let dq = n as f64 * (z * q1 - q0) / (z * z - 1.0);
+                    let dq = n as Real * (z * q1 - q0) / (z * z - 1.0);
                     x[i] = z;
                     w[i] = 2.0 / ((1.0 - z * z) * dq * dq);
                     break;
@@ -1177,12 +1179,12 @@ pub(crate) mod testutil {
     }
 
     /// Composite Gauss-Legendre rule on `[a, b]` with `panels` panels of `order` nodes.
-    pub fn composite_rule(a: f64, b: f64, panels: usize, order: usize) -> Vec<(f64, f64)> {
+    pub fn composite_rule(a: Real, b: Real, panels: usize, order: usize) -> Vec<(Real, Real)> {
         let (x, w) = gauss_legendre(order);
-        let h = (b - a) / panels as f64;
+        let h = (b - a) / panels as Real;
         let mut out = Vec::with_capacity(panels * order);
         for p in 0..panels {
-            let c = a + (p as f64 + 0.5) * h;
+            let c = a + (p as Real + 0.5) * h;
             for (xi, wi) in x.iter().zip(w.iter()) {
                 out.push((c + 0.5 * h * xi, 0.5 * h * wi));
             }
@@ -1190,21 +1192,21 @@ pub(crate) mod testutil {
         out
     }
 
-    pub fn random_matrix(rng: &mut ChaCha8Rng, r: usize, c: usize) -> DMatrix<f64> {
+    pub fn random_matrix(rng: &mut ChaCha8Rng, r: usize, c: usize) -> DMatrix<Real> {
         DMatrix::from_fn(r, c, |_, _| rng.gen_range(-1.0..1.0))
     }
 
     /// Random symmetric positive definite matrix with eigenvalues roughly in [0.1, 2].
-    pub fn random_spd(rng: &mut ChaCha8Rng, n: usize) -> DMatrix<f64> {
+    pub fn random_spd(rng: &mut ChaCha8Rng, n: usize) -> DMatrix<Real> {
         let x = random_matrix(rng, n, n);
-        let mut s = &x * x.transpose() * (1.0 / n as f64);
+        let mut s = &x * x.transpose() * (1.0 / n as Real);
         for i in 0..n {
             s[(i, i)] += 0.1;
         }
         s
     }
 
-    pub fn rel_diff(a: &DMatrix<f64>, b: &DMatrix<f64>) -> f64 {
+    pub fn rel_diff(a: &DMatrix<Real>, b: &DMatrix<Real>) -> Real {
         (a - b).norm() / b.norm()
     }
 }
@@ -1267,7 +1269,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         for n in [3, 6, 9] {
             let v = random_matrix(&mut rng, n, n) + DMatrix::identity(n, n) * 2.0;
-            let d: Vec<f64> = (0..n).map(|_| rng.gen_range(-4.0..2.0)).collect();
+            let d: Vec<Real> = (0..n).map(|_| rng.gen_range(-4.0..2.0)).collect();
             let a = &v * DMatrix::from_diagonal(&DVector::from_column_slice(&d)) * v.clone().try_inverse().unwrap();
             let ed = DMatrix::from_diagonal(&DVector::from_iterator(n, d.iter().map(|x| x.exp())));
             let expect = &v * ed * v.clone().try_inverse().unwrap();
@@ -1283,11 +1285,11 @@ mod tests {
             let e = expm(&a).unwrap();
             assert!(rel_diff(&e, &a.clone().exp()) < 1e-11, "scale={scale}");
             let em = expm(&(-&a)).unwrap();
-            let id = DMatrix::<f64>::identity(7, 7);
+            let id = DMatrix::<Real>::identity(7, 7);
             assert!((&e * &em - &id).amax() < 1e-10 * e.norm() * em.norm());
         }
         let mut bad = DMatrix::zeros(2, 2);
-        bad[(0, 1)] = f64::NAN;
+        bad[(0, 1)] = Real::NAN;
         assert_eq!(expm(&bad), Err(LinalgError::NonFinite));
     }
 
@@ -1331,7 +1333,7 @@ mod tests {
         let a = DMatrix::from_row_slice(2, 2, &[0.0, 1.0, 0.0, 0.0]);
         let b = DMatrix::from_row_slice(2, 1, &[0.0, 1.0]);
         let sol = care(&a, &b, &DMatrix::identity(2, 2), &DMatrix::identity(1, 1)).unwrap();
-        let s3 = 3f64.sqrt();
+        let s3 = (3 as Real).sqrt();
         let p = DMatrix::from_row_slice(2, 2, &[s3, 1.0, 1.0, s3]);
         assert!((&sol.p - p).amax() < 1e-13);
         assert!((sol.k[(0, 0)] - 1.0).abs() < 1e-13 && (sol.k[(0, 1)] - s3).abs() < 1e-13);
@@ -1365,8 +1367,8 @@ mod tests {
             let ev = acl.complex_eigenvalues();
             assert!(ev.iter().all(|e| e.re < 0.0));
             // The reported eigenvalues are those of A − B K.
-            let mut ours: Vec<f64> = sol.eig_re.clone();
-            let mut theirs: Vec<f64> = ev.iter().map(|e| e.re).collect();
+            let mut ours: Vec<Real> = sol.eig_re.clone();
+            let mut theirs: Vec<Real> = ev.iter().map(|e| e.re).collect();
             ours.sort_by(|x, y| x.partial_cmp(y).unwrap());
             theirs.sort_by(|x, y| x.partial_cmp(y).unwrap());
             for (o, t) in ours.iter().zip(theirs.iter()) {
@@ -1385,7 +1387,7 @@ mod tests {
         let r = DMatrix::identity(1, 1);
         assert!(care(&a, &b, &q, &r).is_err());
         let mut an = a.clone();
-        an[(0, 0)] = f64::INFINITY;
+        an[(0, 0)] = Real::INFINITY;
         assert_eq!(care(&an, &b, &q, &r), Err(LinalgError::NonFinite));
     }
 

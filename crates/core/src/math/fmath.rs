@@ -2,10 +2,12 @@
 //! sine and cosine of small angles by their series (faster than libm on the per-sample path,
 //! where the angles are a sample's rotation or correction).
 
+use crate::math::real::Real;
+
 macro_rules! unary {
     ($($name:ident),*) => {$(
         #[inline(always)]
-        pub fn $name(x: f64) -> f64 {
+        pub fn $name(x: Real) -> Real {
             #[cfg(feature = "std")]
             { x.$name() }
             #[cfg(not(feature = "std"))]
@@ -18,67 +20,67 @@ unary!(sin, cos, sqrt, floor, ceil, exp, log2, asin);
 
 /// `sqrt(x² + y²)` without overflow or underflow on the way.
 #[inline(always)]
-pub fn hypot(x: f64, y: f64) -> f64 {
+pub fn hypot(x: Real, y: Real) -> Real {
     #[cfg(feature = "std")]
     {
         x.hypot(y)
     }
     #[cfg(not(feature = "std"))]
     {
-        libm::hypot(x, y)
+        libm::Libm::<Real>::hypot(x, y)
     }
 }
 
 /// Natural logarithm.
 #[inline(always)]
-pub fn ln(x: f64) -> f64 {
+pub fn ln(x: Real) -> Real {
     #[cfg(feature = "std")]
     {
         x.ln()
     }
     #[cfg(not(feature = "std"))]
     {
-        libm::log(x)
+        libm::Libm::<Real>::log(x)
     }
 }
 
 /// `x` to the integer power `n`.
 #[inline(always)]
-pub fn powi(x: f64, n: i32) -> f64 {
+pub fn powi(x: Real, n: i32) -> Real {
     #[cfg(feature = "std")]
     {
         x.powi(n)
     }
     #[cfg(not(feature = "std"))]
     {
-        libm::pow(x, n as f64)
+        libm::Libm::<Real>::pow(x, n as Real)
     }
 }
 
 #[inline(always)]
-pub fn atan2(y: f64, x: f64) -> f64 {
+pub fn atan2(y: Real, x: Real) -> Real {
     #[cfg(feature = "std")]
     {
         y.atan2(x)
     }
     #[cfg(not(feature = "std"))]
     {
-        libm::atan2(y, x)
+        libm::Libm::<Real>::atan2(y, x)
     }
 }
 
 /// Largest `|x|` (rad) for which [`sin_cos`] uses its series.
-pub const SMALL_ANGLE: f64 = 0.0625;
+pub const SMALL_ANGLE: Real = 0.0625;
 
 /// Below this `|x|` the series of [`sin_cos`] and [`sinc_small`] are cut two terms earlier
 /// (the first omitted terms are below `5e-17` relative): the usual per-sample angles are this
 /// small, and without FMA instructions every term adds to the latency.
-pub const TINY_ANGLE: f64 = 1.0 / 128.0;
+pub const TINY_ANGLE: Real = 1.0 / 128.0;
 
 /// `(sin x, cos x)`: Taylor series for `|x| ≤` [`SMALL_ANGLE`] (to `x⁹` and `x⁸`; the first
 /// omitted terms are below `3e-19` relative), libm beyond.
 #[inline]
-pub fn sin_cos(x: f64) -> (f64, f64) {
+pub fn sin_cos(x: Real) -> (Real, Real) {
     if x.abs() <= TINY_ANGLE {
         let x2 = x * x;
         (x + x * x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0)), 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0))))
@@ -94,7 +96,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 
 /// `sin(x)/x` for `|x| ≤` [`SMALL_ANGLE`], by the series of [`sin_cos`] (finite at 0).
 #[inline]
-pub fn sinc_small(x: f64) -> f64 {
+pub fn sinc_small(x: Real) -> Real {
     let x2 = x * x;
     if x.abs() <= TINY_ANGLE {
         return 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0));
@@ -103,7 +105,7 @@ pub fn sinc_small(x: f64) -> f64 {
 }
 
 #[inline(always)]
-pub fn fabs(x: f64) -> f64 {
+pub fn fabs(x: Real) -> Real {
     x.abs()
 }
 
@@ -114,15 +116,15 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// Distance in units in the last place.
-    fn ulps(a: f64, b: f64) -> f64 {
-        (a - b).abs() / (f64::EPSILON * a.abs().max(b.abs()).max(f64::MIN_POSITIVE))
+    fn ulps(a: Real, b: Real) -> Real {
+        (a - b).abs() / (Real::EPSILON * a.abs().max(b.abs()).max(Real::MIN_POSITIVE))
     }
 
     #[test]
     fn small_angle_sine_and_cosine_agree_with_libm() {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
         for _ in 0..100_000 {
-            let x = rng.gen_range(-SMALL_ANGLE..SMALL_ANGLE) * 10f64.powi(-rng.gen_range(0..8));
+            let x = rng.gen_range(-SMALL_ANGLE..SMALL_ANGLE) * (10 as Real).powi(-rng.gen_range(0..8));
             let (s, c) = sin_cos(x);
             assert!(ulps(s, sin(x)) <= 1.0 && ulps(c, cos(x)) <= 1.0, "{x}");
             assert!(ulps(sinc_small(x) * x, sin(x)) <= 2.0 || x == 0.0);

@@ -1,6 +1,7 @@
 //! Attitude kinematics: the Euler-angle rates of the paper's (4) with their Jacobians, and exact
 //! strapdown propagation by the exponential map.
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
 use crate::math::fmath::{cos, fabs};
@@ -9,17 +10,17 @@ use crate::math::rotation::{euler_from_quat, quat_exp, quat_from_euler, Euler, S
 /// Smallest |cos(pitch)| used in the Euler rates: below it (|pitch| within about 0.06° of 90°)
 /// the rates and Jacobians are evaluated at this bound and flagged as saturated, so that they
 /// stay finite and bounded (about 1000× the body rate) instead of exploding.
-pub const MIN_COS_PITCH: f64 = 1e-3;
+pub const MIN_COS_PITCH: Real = 1e-3;
 
 /// Euler rates with the flag saying whether the pitch bound was applied.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EulerRates {
-    pub rates: Vector3<f64>,
+    pub rates: Vector3<Real>,
     pub saturated: bool,
 }
 
 #[inline]
-fn safe_cos_pitch(c: f64) -> (f64, bool) {
+fn safe_cos_pitch(c: Real) -> (Real, bool) {
     if fabs(c) < MIN_COS_PITCH {
         (MIN_COS_PITCH.copysign(c), true)
     } else {
@@ -28,31 +29,31 @@ fn safe_cos_pitch(c: f64) -> (f64, bool) {
 }
 
 /// The matrix `E(phi, theta)` with `[phi_dot, theta_dot, psi_dot] = E * omega` (the paper's (4)).
-pub fn rate_matrix(e: &Euler) -> (Matrix3<f64>, bool) {
+pub fn rate_matrix(e: &Euler) -> (Matrix3<Real>, bool) {
     let (em, _, sat) = linearisation(e, &Vector3::zeros());
     (em, sat)
 }
 
 /// Euler angle rates (rad/s) for body rates `omega = (p, q, r)` (rad/s, FRD).
-pub fn euler_rates(e: &Euler, omega: &Vector3<f64>) -> EulerRates {
+pub fn euler_rates(e: &Euler, omega: &Vector3<Real>) -> EulerRates {
     let (m, saturated) = rate_matrix(e);
     EulerRates { rates: m * omega, saturated }
 }
 
 /// Jacobian `∂(euler rates)/∂(phi, theta, psi)` at fixed body rates; the yaw column is zero.
-pub fn euler_rates_jacobian(e: &Euler, omega: &Vector3<f64>) -> Matrix3<f64> {
+pub fn euler_rates_jacobian(e: &Euler, omega: &Vector3<Real>) -> Matrix3<Real> {
     linearisation(e, omega).1
 }
 
 /// The rate matrix `E` and the Jacobian of the Euler rates together, sharing their sines and
 /// cosines (the estimators need both at every step): `(E, J, saturated)`.
-pub fn linearisation(e: &Euler, omega: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, bool) {
+pub fn linearisation(e: &Euler, omega: &Vector3<Real>) -> (Matrix3<Real>, Matrix3<Real>, bool) {
     linearisation_sin_cos(SinCos::of(e.roll), SinCos::of(e.pitch), omega)
 }
 
 /// [`linearisation`] from the sines and cosines of roll and pitch.
 #[inline]
-pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f64>, bool) {
+pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<Real>) -> (Matrix3<Real>, Matrix3<Real>, bool) {
     let (sf, cf) = (roll.sin, roll.cos);
     let (ct, sat) = safe_cos_pitch(pitch.cos);
     let st = pitch.sin;
@@ -70,21 +71,21 @@ pub fn linearisation_sin_cos(roll: SinCos, pitch: SinCos, omega: &Vector3<f64>) 
 
 /// Whether `pitch` is within the band next to ±90° where the Euler rates are saturated.
 #[inline]
-pub fn pitch_saturated(pitch: f64) -> bool {
+pub fn pitch_saturated(pitch: Real) -> bool {
     fabs(cos(pitch)) < MIN_COS_PITCH
 }
 
 /// Exact strapdown step: `q ⊗ exp(omega dt / 2)` for a body rate constant over `dt`,
 /// renormalised so that the unit norm does not drift over millions of steps.
 #[inline]
-pub fn propagate_quat(q: &Quaternion<f64>, omega: &Vector3<f64>, dt: f64) -> Quaternion<f64> {
+pub fn propagate_quat(q: &Quaternion<Real>, omega: &Vector3<Real>, dt: Real) -> Quaternion<Real> {
     let q = q * quat_exp(&(omega * dt));
     q * (1.0 / q.norm())
 }
 
 /// Exact propagation of Euler angles through the quaternion form: free of the forward-Euler
 /// error at high rates and of the singularity at pitch ±90°. Yaw is returned in (−π, π].
-pub fn propagate_euler(e: &Euler, omega: &Vector3<f64>, dt: f64) -> Euler {
+pub fn propagate_euler(e: &Euler, omega: &Vector3<Real>, dt: Real) -> Euler {
     euler_from_quat(&propagate_quat(&quat_from_euler(e), omega, dt))
 }
 
@@ -137,7 +138,7 @@ mod tests {
     #[test]
     fn safe_next_to_gimbal_lock() {
         let w = Vector3::new(0.3, -0.2, 0.5);
-        for &p in &[core::f64::consts::FRAC_PI_2, -core::f64::consts::FRAC_PI_2, 1.5707963, 1.5707964] {
+        for &p in &[crate::math::real::consts::FRAC_PI_2, -crate::math::real::consts::FRAC_PI_2, 1.5707963, 1.5707964] {
             let e = Euler::new(0.4, p, 1.0);
             let r = euler_rates(&e, &w);
             assert!(r.saturated);

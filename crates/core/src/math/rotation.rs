@@ -4,36 +4,37 @@
 //! (the paper's (3)); quaternions are Hamilton, scalar first, body-to-navigation, so
 //! `v_n = q ⊗ v_b ⊗ q*`.
 
+use crate::math::real::Real;
 use crate::math::fmath::{atan2, cos, fabs, floor, sin, sin_cos, sinc_small, sqrt, SMALL_ANGLE, TINY_ANGLE};
 use nalgebra::{Matrix3, Quaternion, Vector3};
 
-use core::f64::consts::{PI, TAU};
+use crate::math::real::consts::{PI, TAU};
 
 /// Z-Y-X Euler angles in radians: roll `phi` about x, pitch `theta` about y, yaw `psi` about z.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Euler {
-    pub roll: f64,
-    pub pitch: f64,
-    pub yaw: f64,
+    pub roll: Real,
+    pub pitch: Real,
+    pub yaw: Real,
 }
 
 impl Euler {
-    pub const fn new(roll: f64, pitch: f64, yaw: f64) -> Self {
+    pub const fn new(roll: Real, pitch: Real, yaw: Real) -> Self {
         Self { roll, pitch, yaw }
     }
 
-    pub fn as_vector(&self) -> Vector3<f64> {
+    pub fn as_vector(&self) -> Vector3<Real> {
         Vector3::new(self.roll, self.pitch, self.yaw)
     }
 
-    pub fn from_vector(v: &Vector3<f64>) -> Self {
+    pub fn from_vector(v: &Vector3<Real>) -> Self {
         Self::new(v[0], v[1], v[2])
     }
 }
 
 /// Wrap an angle to (−π, π].
 #[inline]
-pub fn wrap_pi(a: f64) -> f64 {
+pub fn wrap_pi(a: Real) -> Real {
     // Already in range (nearly always): returned as it is, which is what the formula gives,
     // without its floor (a libm call on baseline x86-64).
     if a > -PI && a <= PI {
@@ -50,7 +51,7 @@ pub fn wrap_pi(a: f64) -> f64 {
 
 /// Wrap an angle to [0, 2π), the range in which yaw is reported.
 #[inline]
-pub fn wrap_2pi(a: f64) -> f64 {
+pub fn wrap_2pi(a: Real) -> Real {
     // The formula's own results for the usual cases (floor 0 and −1), without the floor.
     if (0.0..TAU).contains(&a) {
         return a;
@@ -70,14 +71,14 @@ pub fn wrap_2pi(a: f64) -> f64 {
 /// The sine and cosine of one angle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SinCos {
-    pub sin: f64,
-    pub cos: f64,
+    pub sin: Real,
+    pub cos: Real,
 }
 
 impl SinCos {
     /// Of the angle `x` (rad).
     #[inline]
-    pub fn of(x: f64) -> Self {
+    pub fn of(x: Real) -> Self {
         Self { sin: sin(x), cos: cos(x) }
     }
 
@@ -95,13 +96,13 @@ impl SinCos {
 }
 
 /// `C_b^n` of the paper's (3).
-pub fn dcm_from_euler(e: &Euler) -> Matrix3<f64> {
+pub fn dcm_from_euler(e: &Euler) -> Matrix3<Real> {
     dcm_from_sin_cos(SinCos::of(e.roll), SinCos::of(e.pitch), SinCos::of(e.yaw))
 }
 
 /// `C_b^n` of the paper's (3) from the sines and cosines of roll, pitch and yaw.
 #[inline]
-pub fn dcm_from_sin_cos(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Matrix3<f64> {
+pub fn dcm_from_sin_cos(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Matrix3<Real> {
     let (sf, cf) = (roll.sin, roll.cos);
     let (st, ct) = (pitch.sin, pitch.cos);
     let (sp, cp) = (yaw.sin, yaw.cos);
@@ -120,16 +121,16 @@ pub fn dcm_from_sin_cos(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Matrix3<f64
 
 /// Euler angles of `C_b^n`; yaw in (−π, π]. Pitch uses atan2 rather than asin so that it stays
 /// accurate next to ±90°, where asin loses half the digits.
-pub fn euler_from_dcm(c: &Matrix3<f64>) -> Euler {
+pub fn euler_from_dcm(c: &Matrix3<Real>) -> Euler {
     euler_from_elements(c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)], c[(0, 1)], c[(1, 1)])
 }
 
 /// Below this |cos(pitch)| roll and yaw are individually ill conditioned (the elements they are
 /// read from are O(cos pitch) while their rounding errors are not), so roll is recovered from the
 /// combination `roll ∓ yaw`, which stays well defined at gimbal lock.
-const GIMBAL_COS: f64 = 1e-4;
+const GIMBAL_COS: Real = 1e-4;
 
-fn euler_from_elements(c00: f64, c10: f64, c20: f64, c21: f64, c22: f64, c01: f64, c11: f64) -> Euler {
+fn euler_from_elements(c00: Real, c10: Real, c20: Real, c21: Real, c22: Real, c01: Real, c11: Real) -> Euler {
     let horiz = sqrt(c21 * c21 + c22 * c22);
     let pitch = atan2(-c20, horiz);
     let yaw = atan2(c10, c00);
@@ -148,13 +149,13 @@ fn euler_from_elements(c00: f64, c10: f64, c20: f64, c21: f64, c22: f64, c01: f6
 }
 
 /// Body-to-navigation quaternion of Euler angles.
-pub fn quat_from_euler(e: &Euler) -> Quaternion<f64> {
+pub fn quat_from_euler(e: &Euler) -> Quaternion<Real> {
     quat_from_half_angles(SinCos::of(0.5 * e.roll), SinCos::of(0.5 * e.pitch), SinCos::of(0.5 * e.yaw))
 }
 
 /// Body-to-navigation quaternion from the sines and cosines of half the roll, pitch and yaw.
 #[inline]
-fn quat_from_half_angles(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Quaternion<f64> {
+fn quat_from_half_angles(roll: SinCos, pitch: SinCos, yaw: SinCos) -> Quaternion<Real> {
     let (sf, cf) = (roll.sin, roll.cos);
     let (st, ct) = (pitch.sin, pitch.cos);
     let (sp, cp) = (yaw.sin, yaw.cos);
@@ -180,7 +181,7 @@ const TRIG_REFRESH: u32 = 128;
 /// [`quat_from_euler`] (angles in (−π, π]).
 #[derive(Clone, Copy, Debug)]
 pub struct EulerTrig {
-    angles: [f64; 3],
+    angles: [Real; 3],
     half: [SinCos; 3],
     full: [SinCos; 3],
     updates: u32,
@@ -235,34 +236,34 @@ impl EulerTrig {
 
     /// [`quat_from_euler`] of the angles.
     #[inline]
-    pub fn quat(&self) -> Quaternion<f64> {
+    pub fn quat(&self) -> Quaternion<Real> {
         quat_from_half_angles(self.half[0], self.half[1], self.half[2])
     }
 
     /// `atan2(y, x)` for a direction whose angle is close to angle `i` (0 roll, 1 pitch, 2 yaw):
     /// that angle plus the small difference, by a series (libm beyond 0.0625 rad). Not wrapped.
     #[inline]
-    pub fn atan2_near(&self, i: usize, y: f64, x: f64) -> f64 {
+    pub fn atan2_near(&self, i: usize, y: Real, x: Real) -> Real {
         atan2_near(y, x, self.angles[i], self.full[i])
     }
 
     /// [`dcm_from_euler`] of the angles.
     #[inline]
-    pub fn dcm(&self) -> Matrix3<f64> {
+    pub fn dcm(&self) -> Matrix3<Real> {
         dcm_from_sin_cos(self.full[0], self.full[1], self.full[2])
     }
 }
 
-impl From<(f64, f64)> for SinCos {
+impl From<(Real, Real)> for SinCos {
     /// From `(sin, cos)`, the order of [`sin_cos`].
     #[inline]
-    fn from((sin, cos): (f64, f64)) -> Self {
+    fn from((sin, cos): (Real, Real)) -> Self {
         Self { sin, cos }
     }
 }
 
 /// Euler angles of a unit body-to-navigation quaternion; yaw in (−π, π].
-pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
+pub fn euler_from_quat(q: &Quaternion<Real>) -> Euler {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     euler_from_elements(
         w * w + x * x - y * y - z * z,
@@ -278,7 +279,7 @@ pub fn euler_from_quat(q: &Quaternion<f64>) -> Euler {
 /// `atan(r)` for `|r| ≤` [`SMALL_ANGLE`] by its alternating series to `r¹³/13` (to `r⁷/7` below
 /// [`TINY_ANGLE`]; the first omitted term is below `2e-17 |r|`).
 #[inline]
-fn atan_small(r: f64) -> f64 {
+fn atan_small(r: Real) -> Real {
     let r2 = r * r;
     if fabs(r) <= TINY_ANGLE {
         return r + r * r2 * (-1.0 / 3.0 + r2 * (1.0 / 5.0 + r2 * (-1.0 / 7.0)));
@@ -290,7 +291,7 @@ fn atan_small(r: f64) -> f64 {
 /// them) close to it: `a` plus the angle from `a` to the direction `(x, y)`, by the series of
 /// [`atan_small`] when it is below [`SMALL_ANGLE`], libm's `atan2` otherwise. Not wrapped.
 #[inline]
-pub fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
+pub fn atan2_near(y: Real, x: Real, a: Real, sc: SinCos) -> Real {
     let dy = y * sc.cos - x * sc.sin;
     let dx = x * sc.cos + y * sc.sin;
     if dx > 0.0 && fabs(dy) <= SMALL_ANGLE * dx {
@@ -302,17 +303,17 @@ pub fn atan2_near(y: f64, x: f64, a: f64, sc: SinCos) -> f64 {
 
 /// Below this cos(pitch) [`euler_from_quat_near`] leaves the angles to [`euler_from_quat`], whose
 /// roll and yaw need its special handling next to gimbal lock.
-const NEAR_GIMBAL_COS: f64 = 1e-2;
+const NEAR_GIMBAL_COS: Real = 1e-2;
 
 /// [`euler_from_quat`] of a unit quaternion `q` close to the attitude whose sines and cosines
 /// `trig` holds (the attitude one propagation step earlier): each angle is the previous one
 /// plus the small change, whose arctangent is a series, so no libm call is needed. Equal to
 /// [`euler_from_quat`] to rounding (both are `atan2` of the same elements); yaw in (−π, π].
-pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
+pub fn euler_from_quat_near(q: &Quaternion<Real>, trig: &EulerTrig) -> Euler {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     let (c00, c10, c20) = (w * w + x * x - y * y - z * z, 2.0 * (x * y + w * z), 2.0 * (x * z - w * y));
     let (c21, c22) = (2.0 * (y * z + w * x), w * w - x * x - y * y + z * z);
-    let near = |i: usize, y: f64, x: f64| trig.atan2_near(i, y, x);
+    let near = |i: usize, y: Real, x: Real| trig.atan2_near(i, y, x);
     euler_near_from_elements([c00, c10, c20, c21, c22], near).unwrap_or_else(|| euler_from_quat(q))
 }
 
@@ -321,7 +322,7 @@ pub fn euler_from_quat_near(q: &Quaternion<f64>, trig: &EulerTrig) -> Euler {
 #[derive(Clone, Copy, Debug)]
 pub struct EulerReference {
     /// Roll, pitch, yaw (rad) and the direction `(cos, sin)` of each, at any positive scale.
-    angles: [(f64, SinCos); 3],
+    angles: [(Real, SinCos); 3],
 }
 
 impl Default for EulerReference {
@@ -334,13 +335,13 @@ impl Default for EulerReference {
 /// [`euler_from_dcm`] of `C_b^n` close to the attitude of `reference` (updated to this one), as
 /// [`euler_from_quat_near`]; the reference needs no sines and cosines: the DCM elements
 /// themselves are the directions of the angles.
-pub fn euler_from_dcm_near(c: &Matrix3<f64>, reference: &mut EulerReference) -> Euler {
+pub fn euler_from_dcm_near(c: &Matrix3<Real>, reference: &mut EulerReference) -> Euler {
     let (c00, c10, c20, c21, c22) = (c[(0, 0)], c[(1, 0)], c[(2, 0)], c[(2, 1)], c[(2, 2)]);
     let refs = reference.angles;
-    let near = |i: usize, y: f64, x: f64| atan2_near(y, x, refs[i].0, refs[i].1);
+    let near = |i: usize, y: Real, x: Real| atan2_near(y, x, refs[i].0, refs[i].1);
     let e = euler_near_from_elements([c00, c10, c20, c21, c22], near).unwrap_or_else(|| euler_from_dcm(c));
     let horiz = sqrt(c21 * c21 + c22 * c22);
-    let dir = |sin: f64, cos: f64| SinCos { sin, cos };
+    let dir = |sin: Real, cos: Real| SinCos { sin, cos };
     reference.angles = [(e.roll, dir(c21, c22)), (e.pitch, dir(-c20, horiz)), (e.yaw, dir(c10, c00))];
     e
 }
@@ -348,7 +349,7 @@ pub fn euler_from_dcm_near(c: &Matrix3<f64>, reference: &mut EulerReference) -> 
 /// The angles from the DCM elements `C₀₀, C₁₀, C₂₀, C₂₁, C₂₂` by `near(i, y, x)` (the atan2
 /// of angle `i` relative to a reference), or `None` next to gimbal lock.
 #[inline]
-fn euler_near_from_elements([c00, c10, c20, c21, c22]: [f64; 5], near: impl Fn(usize, f64, f64) -> f64) -> Option<Euler> {
+fn euler_near_from_elements([c00, c10, c20, c21, c22]: [Real; 5], near: impl Fn(usize, Real, Real) -> Real) -> Option<Euler> {
     let horiz = sqrt(c21 * c21 + c22 * c22);
     if horiz < NEAR_GIMBAL_COS {
         return None;
@@ -357,7 +358,7 @@ fn euler_near_from_elements([c00, c10, c20, c21, c22]: [f64; 5], near: impl Fn(u
 }
 
 /// `C_b^n` of a unit body-to-navigation quaternion.
-pub fn dcm_from_quat(q: &Quaternion<f64>) -> Matrix3<f64> {
+pub fn dcm_from_quat(q: &Quaternion<Real>) -> Matrix3<Real> {
     let (w, x, y, z) = (q.w, q.i, q.j, q.k);
     Matrix3::new(
         w * w + x * x - y * y - z * z,
@@ -374,7 +375,7 @@ pub fn dcm_from_quat(q: &Quaternion<f64>) -> Matrix3<f64> {
 
 /// Unit quaternion of a rotation matrix (Shepperd's method: the largest diagonal term picks the
 /// division that is well conditioned). The sign is chosen with a non-negative scalar part.
-pub fn quat_from_dcm(c: &Matrix3<f64>) -> Quaternion<f64> {
+pub fn quat_from_dcm(c: &Matrix3<Real>) -> Quaternion<Real> {
     let tr = c[(0, 0)] + c[(1, 1)] + c[(2, 2)];
     let q = if tr >= c[(0, 0)] && tr >= c[(1, 1)] && tr >= c[(2, 2)] {
         let s = 2.0 * sqrt(1.0 + tr);
@@ -419,7 +420,7 @@ pub fn quat_from_dcm(c: &Matrix3<f64>) -> Quaternion<f64> {
 
 /// Rotation angle (rad, in [0, π]) between two unit quaternions: `2 acos|<q1, q2>|`, computed
 /// through atan2 so that small angles keep their digits.
-pub fn quat_angle_between(q1: &Quaternion<f64>, q2: &Quaternion<f64>) -> f64 {
+pub fn quat_angle_between(q1: &Quaternion<Real>, q2: &Quaternion<Real>) -> Real {
     let d = q1.conjugate() * q2;
     let v = sqrt(d.i * d.i + d.j * d.j + d.k * d.k);
     2.0 * atan2(v, fabs(d.w))
@@ -428,7 +429,7 @@ pub fn quat_angle_between(q1: &Quaternion<f64>, q2: &Quaternion<f64>) -> f64 {
 /// Quaternion of the rotation vector `phi` (rad): `exp(phi/2)`. Exact for any angle; the
 /// series branch (angles up to 0.125 rad) keeps full precision for tiny rotations.
 #[inline]
-pub fn quat_exp(phi: &Vector3<f64>) -> Quaternion<f64> {
+pub fn quat_exp(phi: &Vector3<Real>) -> Quaternion<Real> {
     let a = sqrt(phi.norm_squared());
     let h = 0.5 * a;
     let (s, c) = if h <= SMALL_ANGLE {
@@ -441,7 +442,7 @@ pub fn quat_exp(phi: &Vector3<f64>) -> Quaternion<f64> {
 }
 
 /// Rotation vector (rad) of a unit quaternion: the inverse of [`quat_exp`], angle in [0, π].
-pub fn quat_log(q: &Quaternion<f64>) -> Vector3<f64> {
+pub fn quat_log(q: &Quaternion<Real>) -> Vector3<Real> {
     let q = if q.w < 0.0 { -*q } else { *q };
     let v = Vector3::new(q.i, q.j, q.k);
     let s = v.norm();
@@ -454,7 +455,7 @@ pub fn quat_log(q: &Quaternion<f64>) -> Vector3<f64> {
 
 /// Skew-symmetric matrix of `v`: `skew(v) * u = v × u`.
 #[inline]
-pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+pub fn skew(v: &Vector3<Real>) -> Matrix3<Real> {
     Matrix3::new(0.0, -v[2], v[1], v[2], 0.0, -v[0], -v[1], v[0], 0.0)
 }
 
@@ -464,7 +465,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn dcm_dist(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+    fn dcm_dist(a: &Matrix3<Real>, b: &Matrix3<Real>) -> Real {
         (a - b).abs().max()
     }
 
@@ -543,7 +544,7 @@ mod tests {
         let mut e = random_euler(&mut rng);
         let mut trig = EulerTrig::new(&e);
         for _ in 0..20_000 {
-            let step = 10f64.powi(-rng.gen_range(0..10)) * 0.5;
+            let step = (10 as Real).powi(-rng.gen_range(0..10)) * 0.5;
             e = Euler::new(
                 wrap_pi(e.roll + rng.gen_range(-step..step)),
                 (e.pitch + rng.gen_range(-step..step)).clamp(-1.5, 1.5),
@@ -611,7 +612,7 @@ mod tests {
         assert!((wrap_2pi(-0.1) - (TAU - 0.1)).abs() < 1e-15);
         assert_eq!(wrap_2pi(TAU), 0.0);
         for k in -50..50 {
-            let a = 0.3 + k as f64 * TAU;
+            let a = 0.3 + k as Real * TAU;
             assert!((wrap_pi(a) - 0.3).abs() < 1e-12);
             assert!((wrap_2pi(a) - 0.3).abs() < 1e-12);
         }

@@ -2,6 +2,7 @@
 //! magnetic heading (6)-(7), GPS course over ground, and the kinematic acceleration that GPS
 //! aiding removes from the accelerometer.
 
+use crate::math::real::Real;
 use nalgebra::Vector3;
 
 use crate::math::fmath::{atan2, sqrt};
@@ -10,26 +11,26 @@ use crate::math::rotation::{wrap_2pi, wrap_pi, EulerTrig, SinCos};
 /// Roll and pitch (rad) of the specific force `f` (m/s^2, FRD) when it is gravity alone:
 /// `phi = atan2(−f_y, −f_z)`, `theta = atan2(f_x, sqrt(f_y² + f_z²))`.
 #[inline]
-pub fn tilt_from_accel(f: &Vector3<f64>) -> (f64, f64) {
+pub fn tilt_from_accel(f: &Vector3<Real>) -> (Real, Real) {
     (atan2(-f[1], -f[2]), atan2(f[0], sqrt(f[1] * f[1] + f[2] * f[2])))
 }
 
 /// [`tilt_from_accel`] when roll and pitch are close to those of `trig` (the current estimate):
 /// the same angles to rounding, without libm's `atan2` ([`EulerTrig::atan2_near`]).
 #[inline]
-pub fn tilt_from_accel_near(f: &Vector3<f64>, trig: &EulerTrig) -> (f64, f64) {
+pub fn tilt_from_accel_near(f: &Vector3<Real>, trig: &EulerTrig) -> (Real, Real) {
     (wrap_pi(trig.atan2_near(0, -f[1], -f[2])), trig.atan2_near(1, f[0], sqrt(f[1] * f[1] + f[2] * f[2])))
 }
 
 /// The magnetic field projected on the local horizontal plane, `(M_h_x, M_h_y)` of (6).
 #[inline]
-pub fn horizontal_field(m: &Vector3<f64>, roll: f64, pitch: f64) -> (f64, f64) {
+pub fn horizontal_field(m: &Vector3<Real>, roll: Real, pitch: Real) -> (Real, Real) {
     horizontal_field_sin_cos(m, SinCos::of(roll), SinCos::of(pitch))
 }
 
 /// [`horizontal_field`] from the sines and cosines of roll and pitch.
 #[inline]
-pub fn horizontal_field_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -> (f64, f64) {
+pub fn horizontal_field_sin_cos(m: &Vector3<Real>, roll: SinCos, pitch: SinCos) -> (Real, Real) {
     let (sf, cf) = (roll.sin, roll.cos);
     let (st, ct) = (pitch.sin, pitch.cos);
     (ct * m[0] + st * sf * m[1] + cf * st * m[2], cf * m[1] - sf * m[2])
@@ -38,24 +39,24 @@ pub fn horizontal_field_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -
 /// Smallest horizontal part of the magnetic field, as a fraction of its norm, that carries a
 /// heading. Below it (a zero reading, a field along gravity, a dip beyond 88.9°) a tilt error of
 /// 1° alone moves the heading by 40° or more, and a zero field gives `atan2(0, 0)`: north.
-pub const MIN_HORIZONTAL_FIELD: f64 = 0.02;
+pub const MIN_HORIZONTAL_FIELD: Real = 0.02;
 
 /// Whether a field with horizontal components `(hx, hy)` and squared norm `norm_sq` carries a
 /// heading ([`MIN_HORIZONTAL_FIELD`]).
 #[inline]
-pub fn has_heading(hx: f64, hy: f64, norm_sq: f64) -> bool {
+pub fn has_heading(hx: Real, hy: Real, norm_sq: Real) -> bool {
     hx * hx + hy * hy > MIN_HORIZONTAL_FIELD * MIN_HORIZONTAL_FIELD * norm_sq
 }
 
 /// Tilt-compensated magnetic heading (rad, [0, 2π)): `atan2(−M_h_y, M_h_x)` of (6)-(7).
 #[inline]
-pub fn magnetic_heading(m: &Vector3<f64>, roll: f64, pitch: f64) -> f64 {
+pub fn magnetic_heading(m: &Vector3<Real>, roll: Real, pitch: Real) -> Real {
     magnetic_heading_sin_cos(m, SinCos::of(roll), SinCos::of(pitch))
 }
 
 /// [`magnetic_heading`] from the sines and cosines of roll and pitch.
 #[inline]
-pub fn magnetic_heading_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -> f64 {
+pub fn magnetic_heading_sin_cos(m: &Vector3<Real>, roll: SinCos, pitch: SinCos) -> Real {
     let (hx, hy) = horizontal_field_sin_cos(m, roll, pitch);
     wrap_2pi(atan2(-hy, hx))
 }
@@ -63,7 +64,7 @@ pub fn magnetic_heading_sin_cos(m: &Vector3<f64>, roll: SinCos, pitch: SinCos) -
 /// GPS course over ground (rad, [0, 2π)) of the NED velocity, or `None` below `min_speed` (m/s),
 /// where the direction of a noisy small velocity means nothing.
 #[inline]
-pub fn gps_course(v_ned: &Vector3<f64>, min_speed: f64) -> Option<f64> {
+pub fn gps_course(v_ned: &Vector3<Real>, min_speed: Real) -> Option<Real> {
     let speed = sqrt(v_ned[0] * v_ned[0] + v_ned[1] * v_ned[1]);
     if speed >= min_speed && speed > 0.0 {
         Some(wrap_2pi(atan2(v_ned[1], v_ned[0])))
@@ -77,7 +78,7 @@ pub fn gps_course(v_ned: &Vector3<f64>, min_speed: f64) -> Option<f64> {
 /// aircraft in a steady turn) plus the along-track acceleration `a_t` (m/s^2). The accelerometer
 /// measures `f = a_b − g_b`, so `f − a_b` is gravity alone.
 #[inline]
-pub fn kinematic_accel(omega: &Vector3<f64>, v_b: &Vector3<f64>, along_track: f64) -> Vector3<f64> {
+pub fn kinematic_accel(omega: &Vector3<Real>, v_b: &Vector3<Real>, along_track: Real) -> Vector3<Real> {
     let speed = v_b.norm();
     let mut a = omega.cross(v_b);
     if speed > 1e-6 {
@@ -90,12 +91,12 @@ pub fn kinematic_accel(omega: &Vector3<f64>, v_b: &Vector3<f64>, along_track: f6
 mod tests {
     use super::*;
     use crate::math::rotation::{dcm_from_euler, Euler};
-    use core::f64::consts::PI;
+    use crate::math::real::consts::PI;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
     /// The paper's piecewise heading (7), written independently of the atan2 form.
-    fn heading_piecewise_deg(hx: f64, hy: f64) -> f64 {
+    fn heading_piecewise_deg(hx: Real, hy: Real) -> Real {
         let deg = 180.0 / PI;
         if hx == 0.0 {
             if hy < 0.0 {
@@ -118,8 +119,8 @@ mod tests {
         for i in 0..=72 {
             for j in -12..=12 {
                 // Field directions on a grid of azimuths and elevations, plus attitudes.
-                let az = i as f64 * 5.0 * PI / 180.0;
-                let el = j as f64 * 7.0 * PI / 180.0;
+                let az = i as Real * 5.0 * PI / 180.0;
+                let el = j as Real * 7.0 * PI / 180.0;
                 let m_dir = Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin());
                 for &(roll, pitch) in &[(0.0, 0.0), (0.3, -0.2), (-0.5, 0.4)] {
                     let (hx, hy) = horizontal_field(&m_dir, roll, pitch);

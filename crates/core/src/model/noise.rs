@@ -5,6 +5,8 @@
 //! is the same at every rate. The defaults were chosen per sample at the simulator's 100 Hz and are
 //! those values times `√0.01 s`, so at 100 Hz the estimates are what they were.
 
+use crate::math::real::Real;
+
 /// The noise model and innovation gating that the Euler-angle filters (EKF, MPO) and the
 /// error-state filters (ESKF, ESMPO) share. For the EKFs these are noise statistics; for the MPOs
 /// the weights `Q` and `R` of their dual predictive-control design, in the same units. The
@@ -18,37 +20,37 @@ pub struct NoiseSettings {
     /// Estimate gyroscope biases (false: the paper's 3-state filter).
     pub gyro_bias: bool,
     /// Gyroscope white-noise density, rad/s/√Hz (angle random walk).
-    pub gyro_noise: f64,
+    pub gyro_noise: Real,
     /// Gyroscope bias random-walk density, rad/s/√s.
-    pub bias_walk: f64,
+    pub bias_walk: Real,
     /// Noise density of the gravity direction (roll/pitch) from the accelerometer, rad·√s: one
     /// sample `Δ` s after the previous has the standard deviation `tilt_noise / √Δ`.
-    pub tilt_noise: f64,
+    pub tilt_noise: Real,
     /// Noise density of the heading (or field direction) from the magnetometer, rad·√s: one sample
     /// `Δ` s after the previous magnetometer sample (its own rate) has the standard deviation
     /// `heading_noise / √Δ`. Large for the Euler filters: the error of a calibrated magnetometer is
     /// mostly slow (residual distortion, disturbances), not white, so it must not outvote the GPS
     /// course (car) or the GPS acceleration in turns (aircraft); chosen on seeds 0-3 of both
     /// scenarios, distorted and calibrated as in `mpo-ahrs paper`, and undistorted (`bench/tune.py`).
-    pub heading_noise: f64,
+    pub heading_noise: Real,
     /// GPS velocity noise per fix, m/s: the course's standard deviation is this over the ground
     /// speed, and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
-    pub course_noise: f64,
+    pub course_noise: Real,
     /// Extra standard deviation of the GPS acceleration measurement, m/s^2 (vibration, model).
-    pub accel_meas_noise: f64,
+    pub accel_meas_noise: Real,
     /// Innovations beyond this many standard deviations are rejected (0 disables gating).
-    pub gate_sigma: f64,
+    pub gate_sigma: Real,
     /// Initial one-sigma uncertainty of roll and pitch, rad.
-    pub init_tilt_sigma: f64,
+    pub init_tilt_sigma: Real,
     /// Initial one-sigma uncertainty of the heading, rad.
-    pub init_heading_sigma: f64,
+    pub init_heading_sigma: Real,
     /// Initial one-sigma uncertainty of each gyro bias, rad/s.
-    pub init_bias_sigma: f64,
+    pub init_bias_sigma: Real,
 }
 
 impl Default for NoiseSettings {
     fn default() -> Self {
-        let deg = core::f64::consts::PI / 180.0;
+        let deg = crate::math::real::consts::PI / 180.0;
         Self {
             gyro_bias: true,
             gyro_noise: 2.0 * deg / 60.0, // 2 °/√h
@@ -92,7 +94,7 @@ impl NoiseSettings {
 /// for its interval, so a sensor twice as fast gets twice the samples at twice the variance, and
 /// the same information per second.
 #[inline]
-pub fn per_sample_variance(density: f64, dt: f64) -> f64 {
+pub fn per_sample_variance(density: Real, dt: Real) -> Real {
     density * density / dt
 }
 
@@ -102,19 +104,19 @@ pub fn per_sample_variance(density: f64, dt: f64) -> f64 {
 /// rate (a magnetometer slower than the IMU) is measured from its second sample on.
 #[derive(Clone, Copy, Debug)]
 pub struct SampleInterval {
-    last: f64,
-    dt: f64,
+    last: Real,
+    dt: Real,
     measured: bool,
 }
 
 impl SampleInterval {
     /// `guess` (s) is used until a second sample gives an interval.
-    pub fn new(guess: f64) -> Self {
-        Self { last: f64::NAN, dt: guess, measured: false }
+    pub fn new(guess: Real) -> Self {
+        Self { last: Real::NAN, dt: guess, measured: false }
     }
 
     /// Records a sample at `t` (s); returns the typical interval (s).
-    pub fn tick(&mut self, t: f64) -> f64 {
+    pub fn tick(&mut self, t: Real) -> Real {
         let d = t - self.last;
         if d.is_finite() && d > 0.0 {
             if self.measured {
@@ -131,7 +133,7 @@ impl SampleInterval {
     }
 
     /// The typical interval so far (s).
-    pub fn get(&self) -> f64 {
+    pub fn get(&self) -> Real {
         self.dt
     }
 }
@@ -141,21 +143,21 @@ impl SampleInterval {
 /// the tests' thresholds were set. A faster stream's samples are averaged over this span first,
 /// so that its white noise, larger per sample, and the number of samples a threshold is tried on
 /// do not change the verdict; at 100 Hz and below each sample is judged alone.
-pub const JUDGED_SPAN: f64 = 0.01;
+pub const JUDGED_SPAN: Real = 0.01;
 
 /// Sums of consecutive samples of a 3-vector until they span [`JUDGED_SPAN`].
 #[derive(Clone, Copy, Debug, Default)]
 pub struct SampleBlock {
-    sum: [f64; 3],
+    sum: [Real; 3],
     n: u32,
-    span: f64,
+    span: Real,
 }
 
 impl SampleBlock {
     /// Adds the sample `x` standing for the interval `dt` (s); once the samples gathered span
     /// [`JUDGED_SPAN`] (to half an interval), returns their mean and span (s) and starts afresh.
     #[inline]
-    pub fn add(&mut self, x: [f64; 3], dt: f64) -> Option<([f64; 3], f64)> {
+    pub fn add(&mut self, x: [Real; 3], dt: Real) -> Option<([Real; 3], Real)> {
         for (s, v) in self.sum.iter_mut().zip(x) {
             *s += v;
         }
@@ -164,7 +166,7 @@ impl SampleBlock {
         if self.span + 0.5 * dt < JUDGED_SPAN {
             return None;
         }
-        let k = 1.0 / f64::from(self.n);
+        let k = 1.0 / (self.n as Real);
         let out = ([self.sum[0] * k, self.sum[1] * k, self.sum[2] * k], self.span);
         *self = Self::default();
         Some(out)
@@ -184,7 +186,7 @@ mod tests {
             let mut iv = SampleInterval::new(0.01);
             let mut info = 0.0;
             for k in 0..=(hz as usize) {
-                let dt = iv.tick(k as f64 / hz);
+                let dt = iv.tick(k as Real / hz);
                 if k > 0 {
                     info += 1.0 / per_sample_variance(density, dt);
                 }
@@ -194,7 +196,7 @@ mod tests {
         }
         // The defaults' conversion: the density times √0.01 s is the per-sample deviation at 100 Hz.
         let s = NoiseSettings::default();
-        assert!((per_sample_variance(s.tilt_noise, 0.01).sqrt() - 2f64.to_radians()).abs() < 1e-15);
+        assert!((per_sample_variance(s.tilt_noise, 0.01).sqrt() - (2 as Real).to_radians()).abs() < 1e-15);
         assert!((per_sample_variance(s.heading_noise, 0.01).sqrt() - 0.5).abs() < 1e-15);
     }
 
@@ -231,16 +233,16 @@ mod tests {
             let dt = 1.0 / hz;
             let mut got = Vec::new();
             for k in 0..(3 * n) {
-                if let Some((m, span)) = b.add([k as f64, 1.0, -2.0], dt) {
+                if let Some((m, span)) = b.add([k as Real, 1.0, -2.0], dt) {
                     got.push((k, m, span));
                 }
             }
             assert_eq!(got.len(), 3, "{hz} Hz: {got:?}");
             for (j, (k, m, span)) in got.iter().enumerate() {
                 assert_eq!(*k, (j + 1) * n - 1, "{hz} Hz");
-                let mean = (j * n) as f64 + (n as f64 - 1.0) / 2.0;
+                let mean = (j * n) as Real + (n as Real - 1.0) / 2.0;
                 assert!((m[0] - mean).abs() < 1e-12 && m[1] == 1.0 && m[2] == -2.0, "{hz} Hz: {m:?}");
-                assert!((span - n as f64 * dt).abs() < 1e-12);
+                assert!((span - n as Real * dt).abs() < 1e-12);
             }
         }
     }

@@ -12,6 +12,7 @@
 //! the attitude through `−[f̄×]`) has the same exact solution in matrix form
 //! ([`vector_gain`](ModelMpo::vector_gain)). Buffers are allocated once; a gain computation
 //! reuses them.
+use crate::math::real::Real;
 use nalgebra::DMatrix;
 
 use crate::math::fmath::{exp, fabs, sqrt};
@@ -27,12 +28,12 @@ pub enum GainPolicy {
     /// IMU sample, so "at each measurement" is this policy.
     EveryStep,
     /// At most once per period (s), e.g. once per GPS epoch.
-    Periodic(f64),
+    Periodic(Real),
     /// When the linearisation `F` (or a measurement interval) has changed by more than this
     /// relative Frobenius norm since the last computation, or, for a new `H`, the measurements'
     /// information by more than this relative amount, weighted by the design's covariance
     /// (`ModelMpo`'s on-change test).
-    OnChange(f64),
+    OnChange(Real),
 }
 
 /// Gain statistics of a run.
@@ -46,7 +47,7 @@ pub struct GainStats {
 /// directions of the GPS acceleration ([`gps_plane`]).
 /// Checks the MPO design settings shared by the Euler-angle and error-state MPOs: horizon `T_p`
 /// (s), Kautz terms `N`, exponential weight `alpha` (1/s), `q_scale` and the gain policy.
-pub fn validate_design(horizon: f64, terms: usize, alpha: f64, q_scale: f64, policy: GainPolicy) -> Result<(), &'static str> {
+pub fn validate_design(horizon: Real, terms: usize, alpha: Real, q_scale: Real, policy: GainPolicy) -> Result<(), &'static str> {
     if terms == 0 || terms > 40 {
         return Err("terms must be between 1 and 40");
     }
@@ -69,25 +70,25 @@ pub struct ModelMpo {
     ws: ObserverWorkspace,
     /// `F` (n×n), `G` (n×w), `Q_c` (w×w), `H` (p×n), `R` (p×p, diagonal): set by the owner
     /// before each [`refresh`](Self::refresh).
-    pub f: DMatrix<f64>,
-    pub g: DMatrix<f64>,
-    pub qc: DMatrix<f64>,
-    pub h: DMatrix<f64>,
-    pub r: DMatrix<f64>,
-    q: DMatrix<f64>,
-    gq: DMatrix<f64>,
-    f_last: DMatrix<f64>,
-    h_last: DMatrix<f64>,
-    r_last: DMatrix<f64>,
+    pub f: DMatrix<Real>,
+    pub g: DMatrix<Real>,
+    pub qc: DMatrix<Real>,
+    pub h: DMatrix<Real>,
+    pub r: DMatrix<Real>,
+    q: DMatrix<Real>,
+    gq: DMatrix<Real>,
+    f_last: DMatrix<Real>,
+    h_last: DMatrix<Real>,
+    r_last: DMatrix<Real>,
     /// The `H`, `R` whose information change was last evaluated, and that change: between
     /// measurement epochs they stay as they are, so it is evaluated once per epoch.
-    h_seen: DMatrix<f64>,
-    r_seen: DMatrix<f64>,
-    change_seen: f64,
-    l: DMatrix<f64>,
-    p: DMatrix<f64>,
+    h_seen: DMatrix<Real>,
+    r_seen: DMatrix<Real>,
+    change_seen: Real,
+    l: DMatrix<Real>,
+    p: DMatrix<Real>,
     have_gain: bool,
-    since: f64,
+    since: Real,
     stats: GainStats,
 }
 
@@ -130,7 +131,7 @@ impl ModelMpo {
     /// of `R` (a measurement interval, a channel leaving the design), or, when `H` changed (a
     /// vector measurement's direction), the relative change of the measurements' information
     /// ([`information_change`](Self::information_change)), above `tol`.
-    fn due(&mut self, dt: f64) -> bool {
+    fn due(&mut self, dt: Real) -> bool {
         if !self.have_gain {
             return true;
         }
@@ -139,10 +140,10 @@ impl ModelMpo {
             GainPolicy::Periodic(period) => self.since + dt >= period,
             GainPolicy::OnChange(tol) => {
                 // Without a temporary matrix.
-                let diff = |a: &DMatrix<f64>, b: &DMatrix<f64>| sqrt(a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<f64>());
+                let diff = |a: &DMatrix<Real>, b: &DMatrix<Real>| sqrt(a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum::<Real>());
                 let dr = (0..self.r.nrows())
                     .map(|i| fabs(self.r[(i, i)] / self.r_last[(i, i)] - 1.0))
-                    .fold(0.0, f64::max);
+                    .fold(0.0, Real::max);
                 if diff(&self.f, &self.f_last) > tol * self.f_last.norm().max(1e-9) || dr > tol {
                     return true;
                 }
@@ -166,18 +167,18 @@ impl ModelMpo {
     /// variance is large, counts; the noise of a well-observed tilt does not. (A plain relative
     /// change of `H` is dominated by gravity and sees neither.) Zero when `H` and `R` are those
     /// of the last design, the case at all but measurement epochs.
-    fn information_change(&self) -> f64 {
+    fn information_change(&self) -> Real {
         if self.h == self.h_last && self.r == self.r_last {
             return 0.0;
         }
-        let info = |h: &DMatrix<f64>, r: &DMatrix<f64>| {
+        let info = |h: &DMatrix<Real>, r: &DMatrix<Real>| {
             let w = DMatrix::from_diagonal(&r.diagonal().map(|v| 1.0 / v));
             h.transpose() * w * h
         };
         let last = info(&self.h_last, &self.r_last);
         let delta = info(&self.h, &self.r) - &last;
         // ‖P^½ X P^½‖² = tr(P X P X) for symmetric X, without the square root of P.
-        let weighted = |x: &DMatrix<f64>| {
+        let weighted = |x: &DMatrix<Real>| {
             let px = &self.p * x;
             sqrt((&px * &px).trace().max(0.0))
         };
@@ -185,13 +186,13 @@ impl ModelMpo {
         if base > 0.0 {
             weighted(&delta) / base
         } else {
-            f64::INFINITY
+            Real::INFINITY
         }
     }
 
     /// Recomputes the gain if the policy asks for it, `dt` s after the previous call;
     /// `Ok(true)` when it did. On failure the previous gain stays in force.
-    pub fn refresh(&mut self, dt: f64) -> Result<bool, MpcError> {
+    pub fn refresh(&mut self, dt: Real) -> Result<bool, MpcError> {
         let result = if self.due(dt) { self.compute().map(|_| true) } else { Ok(false) };
         self.since += dt;
         result
@@ -236,7 +237,7 @@ impl ModelMpo {
     }
 
     /// The gain `L` (n×p) in force.
-    pub fn gain(&self) -> &DMatrix<f64> {
+    pub fn gain(&self) -> &DMatrix<Real> {
         &self.l
     }
 
@@ -245,7 +246,7 @@ impl ModelMpo {
     }
 
     /// The dual Riccati solution of the last design: the Kalman-Bucy covariance of the weights.
-    pub fn covariance(&self) -> &DMatrix<f64> {
+    pub fn covariance(&self) -> &DMatrix<Real> {
         &self.p
     }
 
@@ -265,7 +266,7 @@ impl ModelMpo {
     /// Writes into `out` (n) the state increment of channel `j`, which measures state `i`,
     /// for the innovation `nu` held over `dt` s; `scale` is the design's continuous-time
     /// weight over this measurement's. Zero before the first gain.
-    pub fn increment(&self, j: usize, i: usize, nu: f64, scale: f64, dt: f64, out: &mut [f64]) {
+    pub fn increment(&self, j: usize, i: usize, nu: Real, scale: Real, dt: Real, out: &mut [Real]) {
         if !self.have_gain {
             out.fill(0.0);
             return;
@@ -284,7 +285,7 @@ impl ModelMpo {
     /// [`increment`](Self::increment)); `scale` as there. The integral is the top-right block
     /// of `exp([[−A, I], [0, 0]] dt)`. Zero before the first gain; `None` if the exponential
     /// fails (non-finite input).
-    pub fn vector_gain(&self, rows: core::ops::Range<usize>, scale: f64, dt: f64) -> Option<DMatrix<f64>> {
+    pub fn vector_gain(&self, rows: core::ops::Range<usize>, scale: Real, dt: Real) -> Option<DMatrix<Real>> {
         let (n, m) = (self.l.nrows(), rows.len());
         if !self.have_gain {
             return Some(DMatrix::zeros(n, m));
@@ -337,7 +338,7 @@ mod tests {
         let n = 200_000;
         for _ in 0..n {
             let e = &nu - &m.h * &x;
-            x += &l * e * (dt / n as f64);
+            x += &l * e * (dt / n as Real);
         }
         assert!((&k2 * &nu - &x).norm() < 1e-5 * x.norm(), "{} vs {}", &k2 * &nu, x);
     }
@@ -366,7 +367,7 @@ mod tests {
         assert!((&m.h - &h0).norm() > 1.0);
         assert!(m.information_change() < 1e-12);
         assert!(!m.refresh(0.01).unwrap());
-        m.h.scale_mut(2f64.sqrt());
+        m.h.scale_mut((2 as Real).sqrt());
         assert!((m.information_change() - 1.0).abs() < 1e-12, "{}", m.information_change());
         assert!(m.refresh(0.01).unwrap());
         assert_eq!(m.stats().computed, 2);

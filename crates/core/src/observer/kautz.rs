@@ -22,6 +22,7 @@
 //!
 //! Available with the `std` feature only (dynamically sized matrices need an allocator).
 
+use crate::math::real::Real;
 use alloc::vec;
 use alloc::vec::Vec;
 
@@ -34,9 +35,9 @@ use nalgebra::{Complex, DMatrix, DVector};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Pole {
     /// Real pole at `s = −a`, `a > 0` (1/s).
-    Real(f64),
+    Real(Real),
     /// Complex-conjugate pair `s = −alpha ± j beta`, `alpha > 0`, `beta ≥ 0` (1/s, rad/s).
-    Pair { alpha: f64, beta: f64 },
+    Pair { alpha: Real, beta: Real },
 }
 
 impl Pole {
@@ -101,7 +102,7 @@ pub fn total_terms(poles: &[Pole]) -> usize {
 
 /// Writes the network matrix `A_k` (N×N) and `K(0)` (N) of `poles` into caller buffers of size
 /// `N = total_terms(poles)` (allocation free; used at every MPC gain computation).
-pub fn build_network_into(poles: &[Pole], a: &mut DMatrix<f64>, k0: &mut DVector<f64>) -> Result<(), KautzError> {
+pub fn build_network_into(poles: &[Pole], a: &mut DMatrix<Real>, k0: &mut DVector<Real>) -> Result<(), KautzError> {
     if poles.is_empty() {
         return Err(KautzError::NoPoles);
     }
@@ -142,8 +143,8 @@ pub fn build_network_into(poles: &[Pole], a: &mut DMatrix<f64>, k0: &mut DVector
 /// An orthonormal Kautz network `K(t) = e^{A_k t} K(0)`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KautzNetwork {
-    a: DMatrix<f64>,
-    k0: DVector<f64>,
+    a: DMatrix<Real>,
+    k0: DVector<Real>,
 }
 
 impl KautzNetwork {
@@ -159,7 +160,7 @@ impl KautzNetwork {
 
     /// Wang's Laguerre network: `n` functions of the real pole `−p` (`−p` on the diagonal,
     /// `−2p` below, `K(0) = √(2p)·1`), i.e. `√(2p) (s−p)^{i−1}/(s+p)^i`.
-    pub fn laguerre(p: f64, n: usize) -> Result<Self, KautzError> {
+    pub fn laguerre(p: Real, n: usize) -> Result<Self, KautzError> {
         Self::new(&vec![Pole::Real(p); n])
     }
 
@@ -174,17 +175,17 @@ impl KautzNetwork {
     }
 
     /// The network matrix `A_k` (N×N, block lower triangular).
-    pub fn a(&self) -> &DMatrix<f64> {
+    pub fn a(&self) -> &DMatrix<Real> {
         &self.a
     }
 
     /// `K(0)` (N).
-    pub fn k0(&self) -> &DVector<f64> {
+    pub fn k0(&self) -> &DVector<Real> {
         &self.k0
     }
 
     /// `K(t) = e^{A_k t} K(0)` at `t ≥ 0` seconds.
-    pub fn eval(&self, t: f64) -> Result<DVector<f64>, KautzError> {
+    pub fn eval(&self, t: Real) -> Result<DVector<Real>, KautzError> {
         let n = self.len();
         let mut e = DMatrix::zeros(n, n);
         Expm::new(n).compute(&self.a, t, &mut e)?;
@@ -193,13 +194,13 @@ impl KautzNetwork {
 
     /// Gram matrix `∫_0^∞ K K^T dt`, from `A_k W + W A_k^T + K(0) K(0)^T = 0` (the identity for
     /// a correct network).
-    pub fn gram(&self) -> Result<DMatrix<f64>, KautzError> {
+    pub fn gram(&self) -> Result<DMatrix<Real>, KautzError> {
         let rhs = -(&self.k0 * self.k0.transpose());
         Ok(linalg::solve_lyapunov(&self.a, &rhs)?)
     }
 
     /// Laplace transform `K(s) = (sI − A_k)^{-1} K(0)` at a complex `s` (not a pole).
-    pub fn laplace(&self, s: Complex<f64>) -> Result<DVector<Complex<f64>>, KautzError> {
+    pub fn laplace(&self, s: Complex<Real>) -> Result<DVector<Complex<Real>>, KautzError> {
         let n = self.len();
         let m = DMatrix::from_fn(n, n, |i, j| {
             Complex::new(if i == j { 1.0 } else { 0.0 }, 0.0) * s - Complex::new(self.a[(i, j)], 0.0)
@@ -214,10 +215,10 @@ impl KautzNetwork {
     /// `A X + X A_k^T + b K(0)^T = 0`, `θ = X^T c`.
     pub fn project_impulse_response(
         &self,
-        a: &DMatrix<f64>,
-        b: &DVector<f64>,
-        c: &DVector<f64>,
-    ) -> Result<DVector<f64>, KautzError> {
+        a: &DMatrix<Real>,
+        b: &DVector<Real>,
+        c: &DVector<Real>,
+    ) -> Result<DVector<Real>, KautzError> {
         let n = a.nrows();
         if a.ncols() != n || b.len() != n || c.len() != n {
             return Err(KautzError::Dimension);
@@ -231,11 +232,11 @@ impl KautzNetwork {
 /// A real rational function `num(s)/den(s)`, coefficients in ascending powers of `s`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rational {
-    pub num: Vec<f64>,
-    pub den: Vec<f64>,
+    pub num: Vec<Real>,
+    pub den: Vec<Real>,
 }
 
-fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
+fn poly_mul(a: &[Real], b: &[Real]) -> Vec<Real> {
     let mut out = vec![0.0; a.len() + b.len() - 1];
     for (i, x) in a.iter().enumerate() {
         for (j, y) in b.iter().enumerate() {
@@ -245,17 +246,17 @@ fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
     out
 }
 
-fn poly_eval(p: &[f64], s: Complex<f64>) -> Complex<f64> {
+fn poly_eval(p: &[Real], s: Complex<Real>) -> Complex<Real> {
     p.iter().rev().fold(Complex::new(0.0, 0.0), |acc, &c| acc * s + c)
 }
 
 impl Rational {
     /// Value at the complex frequency `s`.
-    pub fn eval(&self, s: Complex<f64>) -> Complex<f64> {
+    pub fn eval(&self, s: Complex<Real>) -> Complex<Real> {
         poly_eval(&self.num, s) / poly_eval(&self.den, s)
     }
 
-    fn times(&self, num: &[f64], den: &[f64]) -> Rational {
+    fn times(&self, num: &[Real], den: &[Real]) -> Rational {
         Rational { num: poly_mul(&self.num, num), den: poly_mul(&self.den, den) }
     }
 }
@@ -290,7 +291,7 @@ fn kautz_functions(poles: &[Pole], all_pass_numerator: bool) -> Result<Vec<Ratio
         match *pole {
             Pole::Real(p) => {
                 out.push(prefix.times(&[sqrt(2.0 * p)], &[p, 1.0]));
-                let num: &[f64] = if all_pass_numerator { &[-p, 1.0] } else { &[1.0] };
+                let num: &[Real] = if all_pass_numerator { &[-p, 1.0] } else { &[1.0] };
                 prefix = prefix.times(num, &[p, 1.0]);
             }
             Pole::Pair { alpha, beta } => {
@@ -300,7 +301,7 @@ fn kautz_functions(poles: &[Pole], all_pass_numerator: bool) -> Result<Vec<Ratio
                 let den = [c, 2.0 * alpha, 1.0];
                 out.push(prefix.times(&[k * gamma, k], &den));
                 out.push(prefix.times(&[-k * gamma, k], &den));
-                let num: &[f64] = if all_pass_numerator { &[c, -2.0 * alpha, 1.0] } else { &[1.0] };
+                let num: &[Real] = if all_pass_numerator { &[c, -2.0 * alpha, 1.0] } else { &[1.0] };
                 prefix = prefix.times(num, &den);
             }
         }
@@ -317,26 +318,26 @@ mod tests {
 
     /// Gram matrix `(1/π) ∫_0^∞ Re(F_i(jω) conj(F_j(jω))) dω` (Parseval) by Gauss-Legendre
     /// quadrature after `ω = ω0 tan θ`: independent of any state-space realisation.
-    fn frequency_gram(funcs: &dyn Fn(Complex<f64>) -> Vec<Complex<f64>>, n: usize, w0: f64) -> DMatrix<f64> {
+    fn frequency_gram(funcs: &dyn Fn(Complex<Real>) -> Vec<Complex<Real>>, n: usize, w0: Real) -> DMatrix<Real> {
         let mut g = DMatrix::zeros(n, n);
-        for (theta, wt) in composite_rule(0.0, core::f64::consts::FRAC_PI_2, 200, 12) {
+        for (theta, wt) in composite_rule(0.0, crate::math::real::consts::FRAC_PI_2, 200, 12) {
             let w = w0 * theta.tan();
             let jac = w0 / theta.cos().powi(2);
             let f = funcs(Complex::new(0.0, w));
             for i in 0..n {
                 for j in 0..n {
-                    g[(i, j)] += (f[i] * f[j].conj()).re * jac * wt / core::f64::consts::PI;
+                    g[(i, j)] += (f[i] * f[j].conj()).re * jac * wt / crate::math::real::consts::PI;
                 }
             }
         }
         g
     }
 
-    fn identity_error(g: &DMatrix<f64>) -> f64 {
+    fn identity_error(g: &DMatrix<Real>) -> Real {
         (g - DMatrix::identity(g.nrows(), g.ncols())).amax()
     }
 
-    fn random_poles(rng: &mut ChaCha8Rng, count: usize, real_fraction: f64) -> Vec<Pole> {
+    fn random_poles(rng: &mut ChaCha8Rng, count: usize, real_fraction: Real) -> Vec<Pole> {
         (0..count)
             .map(|_| {
                 if rng.gen_bool(real_fraction) {
@@ -432,8 +433,8 @@ mod tests {
         let net = KautzNetwork::new(&poles).unwrap();
         let f = classical_kautz(&poles).unwrap();
         let n = net.len();
-        let both = |s: Complex<f64>| {
-            let mut v: Vec<Complex<f64>> = net.laplace(s).unwrap().iter().copied().collect();
+        let both = |s: Complex<Real>| {
+            let mut v: Vec<Complex<Real>> = net.laplace(s).unwrap().iter().copied().collect();
             v.extend(f.iter().map(|fi| fi.eval(s)));
             v
         };
@@ -442,9 +443,9 @@ mod tests {
         assert!(identity_error(&(&u * u.transpose())) < 1e-10);
         for s in [Complex::new(0.3, 1.1), Complex::new(2.0, -0.5), Complex::new(0.0, 7.0)] {
             let kn = net.laplace(s).unwrap();
-            let fs: Vec<Complex<f64>> = f.iter().map(|fi| fi.eval(s)).collect();
+            let fs: Vec<Complex<Real>> = f.iter().map(|fi| fi.eval(s)).collect();
             for i in 0..n {
-                let mapped: Complex<f64> = (0..n).map(|j| fs[j] * u[(i, j)]).sum();
+                let mapped: Complex<Real> = (0..n).map(|j| fs[j] * u[(i, j)]).sum();
                 assert!((mapped - kn[i]).norm() < 1e-9);
             }
         }
@@ -467,7 +468,7 @@ mod tests {
                 let expect = (2.0 * p).sqrt() * (-p * t).exp() * li;
                 assert!((k[i] - expect).abs() < 1e-12, "t={t} i={i}");
                 if i >= 1 {
-                    let l2 = ((2 * i + 1) as f64 - x) * l1 / (i + 1) as f64 - i as f64 * l0 / (i + 1) as f64;
+                    let l2 = ((2 * i + 1) as Real - x) * l1 / (i + 1) as Real - i as Real * l0 / (i + 1) as Real;
                     l0 = l1;
                     l1 = l2;
                 }
@@ -515,7 +516,7 @@ mod tests {
         assert_eq!(KautzNetwork::new(&[]).unwrap_err(), KautzError::NoPoles);
         assert_eq!(KautzNetwork::new(&[Pole::Real(0.0)]).unwrap_err(), KautzError::UnstablePole);
         assert_eq!(KautzNetwork::new(&[Pole::Pair { alpha: -1.0, beta: 1.0 }]).unwrap_err(), KautzError::UnstablePole);
-        assert_eq!(KautzNetwork::new(&[Pole::Real(f64::NAN)]).unwrap_err(), KautzError::UnstablePole);
+        assert_eq!(KautzNetwork::new(&[Pole::Real(Real::NAN)]).unwrap_err(), KautzError::UnstablePole);
         let mut a = DMatrix::zeros(2, 2);
         let mut k0 = DVector::zeros(2);
         assert_eq!(build_network_into(&[Pole::Real(1.0)], &mut a, &mut k0), Err(KautzError::Dimension));

@@ -30,6 +30,7 @@
 //!
 //! Available with the `std` feature only (dynamically sized matrices need an allocator).
 
+use crate::math::real::Real;
 use alloc::vec::Vec;
 
 use crate::observer::kautz::{self, KautzError, Pole};
@@ -52,19 +53,19 @@ pub enum PoleChoice {
 #[derive(Debug, Clone, PartialEq)]
 pub struct MpcDesign {
     /// Prediction horizon `T_p` (s), > 0.
-    pub horizon: f64,
+    pub horizon: Real,
     /// Number of basis functions per input `N` ≥ 1.
     pub terms: usize,
     /// Exponential weighting rate `α ≥ 0` (1/s); choose `α` above the largest real part of
     /// `A`'s eigenvalues for unstable plants and long horizons.
-    pub alpha: f64,
+    pub alpha: Real,
     /// Kautz pole choice.
     pub poles: PoleChoice,
 }
 
 impl MpcDesign {
     /// Design with LQR poles and no exponential weighting.
-    pub fn new(horizon: f64, terms: usize) -> Self {
+    pub fn new(horizon: Real, terms: usize) -> Self {
         MpcDesign { horizon, terms, alpha: 0.0, poles: PoleChoice::Lqr }
     }
 }
@@ -115,7 +116,7 @@ impl From<KautzError> for MpcError {
 
 /// Fills `out` with `terms` Kautz poles from the sorted closed-loop eigenvalues (`re`, `im` as
 /// in [`CareSolution`]) shifted by `−shift`, following the rule of the module docs.
-pub fn poles_from_eigenvalues(re: &[f64], im: &[f64], shift: f64, terms: usize, out: &mut Vec<Pole>) {
+pub fn poles_from_eigenvalues(re: &[Real], im: &[Real], shift: Real, terms: usize, out: &mut Vec<Pole>) {
     out.clear();
     let mut filled = 0;
     let mut i = 0;
@@ -148,19 +149,19 @@ pub struct MpcWorkspace {
     care: CareWorkspace,
     lqr: CareSolution,
     lqr_valid: bool,
-    a_w: DMatrix<f64>,
-    q_w: DMatrix<f64>,
+    a_w: DMatrix<Real>,
+    q_w: DMatrix<Real>,
     poles: Vec<Pole>,
-    ap: DMatrix<f64>,
-    k0: DVector<f64>,
-    big_m: DMatrix<f64>,
-    w: DMatrix<f64>,
+    ap: DMatrix<Real>,
+    k0: DVector<Real>,
+    big_m: DMatrix<Real>,
+    w: DMatrix<Real>,
     integral: HorizonIntegral,
-    omega: DMatrix<f64>,
-    psi: DMatrix<f64>,
-    chol: DMatrix<f64>,
-    omega_inv_psi: DMatrix<f64>,
-    gain: DMatrix<f64>,
+    omega: DMatrix<Real>,
+    psi: DMatrix<Real>,
+    chol: DMatrix<Real>,
+    omega_inv_psi: DMatrix<Real>,
+    gain: DMatrix<Real>,
 }
 
 impl MpcWorkspace {
@@ -201,11 +202,11 @@ impl MpcWorkspace {
     pub fn gain(
         &mut self,
         design: &MpcDesign,
-        a: &DMatrix<f64>,
-        b: &DMatrix<f64>,
-        q: &DMatrix<f64>,
-        r: &DMatrix<f64>,
-    ) -> Result<&DMatrix<f64>, MpcError> {
+        a: &DMatrix<Real>,
+        b: &DMatrix<Real>,
+        q: &DMatrix<Real>,
+        r: &DMatrix<Real>,
+    ) -> Result<&DMatrix<Real>, MpcError> {
         self.lqr_valid = false;
         self.check_inputs(design, a, b, q, r)?;
         let (n, m, nt) = (self.n, self.m, self.terms);
@@ -299,10 +300,10 @@ impl MpcWorkspace {
     fn check_inputs(
         &self,
         design: &MpcDesign,
-        a: &DMatrix<f64>,
-        b: &DMatrix<f64>,
-        q: &DMatrix<f64>,
-        r: &DMatrix<f64>,
+        a: &DMatrix<Real>,
+        b: &DMatrix<Real>,
+        q: &DMatrix<Real>,
+        r: &DMatrix<Real>,
     ) -> Result<(), MpcError> {
         let (n, m) = (self.n, self.m);
         if a.shape() != (n, n) || b.shape() != (n, m) || q.shape() != (n, n) || r.shape() != (m, m) || design.terms != self.terms {
@@ -326,27 +327,27 @@ impl MpcWorkspace {
     }
 
     /// The gain of the last successful [`gain`](Self::gain) call.
-    pub fn last_gain(&self) -> &DMatrix<f64> {
+    pub fn last_gain(&self) -> &DMatrix<Real> {
         &self.gain
     }
 
     /// `Ω` (mN×mN) of the last computation.
-    pub fn omega(&self) -> &DMatrix<f64> {
+    pub fn omega(&self) -> &DMatrix<Real> {
         &self.omega
     }
 
     /// `Ψ` (mN×n) of the last computation.
-    pub fn psi(&self) -> &DMatrix<f64> {
+    pub fn psi(&self) -> &DMatrix<Real> {
         &self.psi
     }
 
     /// Optimal coefficients `η = −Ω^{-1} Ψ xd(0)` (mN) of the last computation.
-    pub fn coefficients(&self, x0: &DVector<f64>) -> DVector<f64> {
+    pub fn coefficients(&self, x0: &DVector<Real>) -> DVector<Real> {
         -(&self.omega_inv_psi * x0)
     }
 
     /// The per-input network `(A_p, k(0))` of the last computation.
-    pub fn basis(&self) -> (&DMatrix<f64>, &DVector<f64>) {
+    pub fn basis(&self) -> (&DMatrix<Real>, &DVector<Real>) {
         (&self.ap, &self.k0)
     }
 
@@ -370,11 +371,11 @@ impl MpcWorkspace {
 /// `K_mpc` for one system (allocating convenience over [`MpcWorkspace`]).
 pub fn mpc_gain(
     design: &MpcDesign,
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<DMatrix<f64>, MpcError> {
+    a: &DMatrix<Real>,
+    b: &DMatrix<Real>,
+    q: &DMatrix<Real>,
+    r: &DMatrix<Real>,
+) -> Result<DMatrix<Real>, MpcError> {
     let mut ws = MpcWorkspace::new(a.nrows(), b.ncols(), design.terms);
     ws.gain(design, a, b, q, r).cloned()
 }
@@ -383,9 +384,9 @@ pub fn mpc_gain(
 #[derive(Debug, Clone)]
 pub struct ObserverWorkspace {
     mpc: MpcWorkspace,
-    ft: DMatrix<f64>,
-    ht: DMatrix<f64>,
-    l: DMatrix<f64>,
+    ft: DMatrix<Real>,
+    ht: DMatrix<Real>,
+    l: DMatrix<Real>,
 }
 
 impl ObserverWorkspace {
@@ -405,11 +406,11 @@ impl ObserverWorkspace {
     pub fn gain(
         &mut self,
         design: &MpcDesign,
-        f: &DMatrix<f64>,
-        h: &DMatrix<f64>,
-        q: &DMatrix<f64>,
-        r: &DMatrix<f64>,
-    ) -> Result<&DMatrix<f64>, MpcError> {
+        f: &DMatrix<Real>,
+        h: &DMatrix<Real>,
+        q: &DMatrix<Real>,
+        r: &DMatrix<Real>,
+    ) -> Result<&DMatrix<Real>, MpcError> {
         let (n, p, terms) = self.mpc.dims();
         if f.shape() != (n, n) || h.shape() != (p, n) {
             return Err(MpcError::Dimension { n, m: p, terms });
@@ -430,12 +431,12 @@ impl ObserverWorkspace {
 /// Observer gain `L` (n×p) for one linearisation (allocating convenience over
 /// [`ObserverWorkspace`]).
 pub fn observer_gain(
-    f: &DMatrix<f64>,
-    h: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
+    f: &DMatrix<Real>,
+    h: &DMatrix<Real>,
+    q: &DMatrix<Real>,
+    r: &DMatrix<Real>,
     design: &MpcDesign,
-) -> Result<DMatrix<f64>, MpcError> {
+) -> Result<DMatrix<Real>, MpcError> {
     let mut ws = ObserverWorkspace::new(f.nrows(), h.nrows(), design.terms);
     ws.gain(design, f, h, q, r).cloned()
 }
@@ -455,11 +456,11 @@ mod tests {
     }
 
     struct System {
-        a: DMatrix<f64>,
-        b: DMatrix<f64>,
-        q: DMatrix<f64>,
-        r: DMatrix<f64>,
-        alpha: f64,
+        a: DMatrix<Real>,
+        b: DMatrix<Real>,
+        q: DMatrix<Real>,
+        r: DMatrix<Real>,
+        alpha: Real,
     }
 
     /// Random system `A = T D T^{-1}` with a prescribed eigenvalue structure: stable, marginal
@@ -468,7 +469,7 @@ mod tests {
     fn random_system(rng: &mut ChaCha8Rng, kind: Kind, n: usize, m: usize) -> System {
         let mut d = DMatrix::zeros(n, n);
         let mut i = 0;
-        let mut max_re = f64::NEG_INFINITY;
+        let mut max_re = Real::NEG_INFINITY;
         if kind == Kind::Marginal {
             let zeros = if n >= 3 { rng.gen_range(1..=2) } else { 1 };
             // Two semisimple zero eigenvalues are unreachable from a single input: use the
@@ -509,8 +510,8 @@ mod tests {
         }
     }
 
-    fn slowest_time_constant(lqr: &CareSolution) -> f64 {
-        1.0 / lqr.eig_re.iter().map(|r| r.abs()).fold(f64::INFINITY, f64::min)
+    fn slowest_time_constant(lqr: &CareSolution) -> Real {
+        1.0 / lqr.eig_re.iter().map(|r| r.abs()).fold(Real::INFINITY, Real::min)
     }
 
     #[test]
@@ -553,11 +554,11 @@ mod tests {
 
     /// Worst relative gain difference over the random systems at the given horizons in slowest
     /// closed-loop time constants (asserting finiteness up to 100 s on the way).
-    fn convergence_study(horizons_tc: &[f64]) -> Vec<(Kind, Vec<f64>)> {
+    fn convergence_study(horizons_tc: &[Real]) -> Vec<(Kind, Vec<Real>)> {
         let mut rng = ChaCha8Rng::seed_from_u64(22);
         let mut out = Vec::new();
         for kind in [Kind::Stable, Kind::Marginal, Kind::Unstable] {
-            let mut worst = vec![0.0f64; horizons_tc.len()];
+            let mut worst = vec![0.0 as Real; horizons_tc.len()];
             for trial in 0..30 {
                 let n = 2 + trial % 3;
                 let m = 1 + (trial / 3) % 2;
@@ -629,7 +630,7 @@ mod tests {
         assert_eq!(out, vec![Pole::Pair { alpha: 0.5, beta: 2.0 }, Pole::Real(1.0), Pole::Real(3.0)]);
         // N = 7 > 4: repeat from the slowest; the last single slot takes the pair's modulus.
         poles_from_eigenvalues(&re, &im, 0.0, 7, &mut out);
-        let modulus = (0.25f64 + 4.0).sqrt();
+        let modulus = (0.25 as Real + 4.0).sqrt();
         assert_eq!(
             out,
             vec![
@@ -697,7 +698,7 @@ mod tests {
         let mut ws = MpcWorkspace::new(3, 1, 3);
         let design = MpcDesign::new(2.0, 3);
         let mut bad = sys.a.clone();
-        bad[(1, 2)] = f64::NAN;
+        bad[(1, 2)] = Real::NAN;
         assert_eq!(ws.gain(&design, &bad, &sys.b, &sys.q, &sys.r).unwrap_err(), MpcError::NonFinite("A"));
         let short = MpcDesign::new(0.0, 3);
         assert!(matches!(ws.gain(&short, &sys.a, &sys.b, &sys.q, &sys.r), Err(MpcError::InvalidSetting(_))));

@@ -1,5 +1,6 @@
 //! The error-state Kalman filter: the shell of [`super`] with a covariance-based correction.
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use super::{ErrorStateFilter, EsCorrection, EsSettings, BIAS, HEADING, MAX_HEADING_VAR};
@@ -19,7 +20,7 @@ impl Eskf {
 
 /// The error-state transition over `dt` at the attitude `c_bn` (before the step):
 /// `Φ = [[I, −C dt], [0, I]]`.
-pub(crate) fn transition(c_bn: &Matrix3<f64>, dt: f64) -> Matrix6<f64> {
+pub(crate) fn transition(c_bn: &Matrix3<Real>, dt: Real) -> Matrix6<Real> {
     let mut phi = Matrix6::identity();
     phi.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-c_bn * dt));
     phi
@@ -27,7 +28,7 @@ pub(crate) fn transition(c_bn: &Matrix3<f64>, dt: f64) -> Matrix6<f64> {
 
 /// The covariance `p` carried over `dt` at the attitude `c_bn`: `Φ P Φᵀ + Q_d` ([`transition`],
 /// `Q_d = blkdiag(σ_g² dt I, σ_b² dt I)`), done blockwise, with the heading variance capped.
-pub(crate) fn propagate_covariance(p: &Matrix6<f64>, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> Matrix6<f64> {
+pub(crate) fn propagate_covariance(p: &Matrix6<Real>, s: &EsSettings, c_bn: &Matrix3<Real>, dt: Real) -> Matrix6<Real> {
     let g = -c_bn * dt;
     let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
     let pab = p.fixed_view::<3, 3>(0, 3).into_owned();
@@ -56,41 +57,41 @@ pub(crate) fn propagate_covariance(p: &Matrix6<f64>, s: &EsSettings, c_bn: &Matr
 /// The error-state covariance and its updates.
 #[derive(Clone, Copy, Debug)]
 pub struct KalmanCorrection {
-    p: Matrix6<f64>,
+    p: Matrix6<Real>,
 }
 
 impl EsCorrection for KalmanCorrection {
-    fn init(&mut self, _s: &EsSettings, p0: &Matrix6<f64>) {
+    fn init(&mut self, _s: &EsSettings, p0: &Matrix6<Real>) {
         self.p = *p0;
     }
 
-    fn reset_heading(&mut self, var: f64) {
+    fn reset_heading(&mut self, var: Real) {
         forget_heading(&mut self.p, var);
     }
 
     fn set_heading_observed(&mut self, _observed: bool) {}
 
-    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> u32 {
+    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<Real>, dt: Real) -> u32 {
         self.p = propagate_covariance(&self.p, s, c_bn, dt);
         0
     }
 
-    fn covariance(&self) -> &Matrix6<f64> {
+    fn covariance(&self) -> &Matrix6<Real> {
         &self.p
     }
 
-    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, i: usize, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
+    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<Real>, i: usize, nu: Real, r: Real, _dt: Real) -> Vector6<Real> {
         let s_inv = 1.0 / (self.p[(i, i)] + r);
-        let k: Vector6<f64> = self.p.column(i) * s_inv;
+        let k: Vector6<Real> = self.p.column(i) * s_inv;
         // P − K S Kᵀ = P − c cᵀ / S (c the column i), symmetric by construction, in place.
-        let c: Vector6<f64> = self.p.column(i).into_owned();
+        let c: Vector6<Real> = self.p.column(i).into_owned();
         self.p.ger(-s_inv, &c, &c, 1.0);
         k * nu
     }
 
-    fn heading(&mut self, _s: &EsSettings, c_bn: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
+    fn heading(&mut self, _s: &EsSettings, c_bn: &Matrix3<Real>, h: &Vector3<Real>, nu: Real, r: Real, _dt: Real) -> Vector6<Real> {
         // c = P hᵀ over the attitude columns, S = h P hᵀ + r with the full row.
-        let c: Vector6<f64> = self.p.fixed_columns::<3>(0) * h;
+        let c: Vector6<Real> = self.p.fixed_columns::<3>(0) * h;
         let s = h.dot(&c.fixed_rows::<3>(0)) + r;
         let mut k = c / s;
         // No tilt correction, and of the bias only the component about the vertical (body axes
@@ -119,7 +120,7 @@ impl EsCorrection for KalmanCorrection {
         k * nu
     }
 
-    fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
+    fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<Real>, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, _dt: Real) -> Option<Vector6<Real>> {
         vector_update(&mut self.p, h, nu, r)
     }
 
@@ -142,31 +143,31 @@ pub(crate) mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// Box-Muller normal sample.
-    pub fn normal<R: Rng>(rng: &mut R) -> f64 {
-        let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
-        let u2: f64 = rng.gen();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
+    pub fn normal<R: Rng>(rng: &mut R) -> Real {
+        let u1: Real = rng.gen_range(Real::EPSILON..1.0);
+        let u2: Real = rng.gen();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * crate::math::real::consts::PI * u2).cos()
     }
 
     pub struct Run {
-        pub t: Vec<f64>,
-        pub imu: Vec<[f64; 6]>,
-        pub mag: Vec<[f64; 3]>,
-        pub truth: Vec<Quaternion<f64>>,
+        pub t: Vec<Real>,
+        pub imu: Vec<[Real; 6]>,
+        pub mag: Vec<[Real; 3]>,
+        pub truth: Vec<Quaternion<Real>>,
     }
 
-    pub const FIELD: [f64; 3] = [20.0, 0.0, 45.0];
+    pub const FIELD: [Real; 3] = [20.0, 0.0, 45.0];
 
     /// Tumbling through every attitude (pitch through ±90° many times) at up to ~3 rad/s,
     /// with 8 s still periods ending every `rest_every` s (0: never), a gyro bias and sensor noise.
-    pub fn tumbling(n: usize, dt: f64, bias: Vector3<f64>, rest_every: f64, seed: u64) -> Run {
+    pub fn tumbling(n: usize, dt: Real, bias: Vector3<Real>, rest_every: Real, seed: u64) -> Run {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let g = Vector3::new(0.0, 0.0, 9.80665);
         let m_n = Vector3::from(FIELD);
         let mut q = quat_from_euler(&Euler::new(0.3, -0.2, 1.0));
         let mut run = Run { t: vec![], imu: vec![], mag: vec![], truth: vec![] };
         for k in 0..n {
-            let tk = k as f64 * dt;
+            let tk = k as Real * dt;
             let still = rest_every > 0.0 && (tk % rest_every) > rest_every - 8.0;
             let w = if still {
                 Vector3::zeros()
@@ -177,7 +178,7 @@ pub(crate) mod tests {
                 q = propagate_quat(&q, &w, dt);
             }
             let cnb = dcm_from_quat(&q).transpose();
-            let noise = |rng: &mut ChaCha8Rng, s: f64| Vector3::new(normal(rng) * s, normal(rng) * s, normal(rng) * s);
+            let noise = |rng: &mut ChaCha8Rng, s: Real| Vector3::new(normal(rng) * s, normal(rng) * s, normal(rng) * s);
             let wg = w + bias + noise(&mut rng, 0.005);
             let fa = -(cnb * g) + noise(&mut rng, 0.05);
             let mm = cnb * m_n + noise(&mut rng, 0.3);
@@ -189,13 +190,13 @@ pub(crate) mod tests {
         run
     }
 
-    pub fn rms(out: &[Output], truth: &[Quaternion<f64>], from: usize, what: fn(&Quaternion<f64>, &Quaternion<f64>) -> f64) -> f64 {
-        let s: f64 = out[from..].iter().zip(&truth[from..]).map(|(o, q)| what(&crate::driver::output_quat(o), q).powi(2)).sum();
-        (s / (out.len() - from) as f64).sqrt()
+    pub fn rms(out: &[Output], truth: &[Quaternion<Real>], from: usize, what: fn(&Quaternion<Real>, &Quaternion<Real>) -> Real) -> Real {
+        let s: Real = out[from..].iter().zip(&truth[from..]).map(|(o, q)| what(&crate::driver::output_quat(o), q).powi(2)).sum();
+        (s / (out.len() - from) as Real).sqrt()
     }
 
     /// Inclination error (rad): the angle between the estimated and true vertical in body axes.
-    pub fn inclination(a: &Quaternion<f64>, b: &Quaternion<f64>) -> f64 {
+    pub fn inclination(a: &Quaternion<Real>, b: &Quaternion<Real>) -> Real {
         let za = dcm_from_quat(a).row(2).transpose();
         let zb = dcm_from_quat(b).row(2).transpose();
         atan2(za.cross(&zb).norm(), za.dot(&zb))
@@ -203,16 +204,16 @@ pub(crate) mod tests {
 
     pub fn run_on<E: Estimator>(est: &mut E, r: &Run, mag: bool) -> Vec<Output> {
         let mut out = vec![Output::default(); r.t.len()];
-        let (tm, mg): (&[f64], &[[f64; 3]]) = if mag { (&r.t, &r.mag) } else { (&[], &[]) };
+        let (tm, mg): (&[Real], &[[Real; 3]]) = if mag { (&r.t, &r.mag) } else { (&[], &[]) };
         run(est, &Streams { t_imu: &r.t, imu: &r.imu, t_mag: tm, mag: mg, t_gps: &[], gps: &[] }, &mut out);
         out
     }
 
     /// The final one-sigma roll, pitch, yaw of `make()` on a still, level sensor with a
     /// magnetometer, both at `hz` for 60 s.
-    fn still_sigma<E: Estimator>(hz: f64, make: impl Fn() -> E) -> [f64; 3] {
+    fn still_sigma<E: Estimator>(hz: Real, make: impl Fn() -> E) -> [Real; 3] {
         let n = (60.0 * hz) as usize;
-        let t: Vec<f64> = (0..n).map(|k| k as f64 / hz).collect();
+        let t: Vec<Real> = (0..n).map(|k| k as Real / hz).collect();
         let imu = vec![[0.0, 0.0, 0.0, 0.0, 0.0, -9.80665]; n];
         let mag = vec![FIELD; n];
         let mut out = vec![Output::default(); n];
@@ -243,7 +244,7 @@ pub(crate) mod tests {
             let mut kc = KalmanCorrection { p: p0 };
             let dx = kc.heading(&s, &c_bn, &h, nu, r, 0.01);
             // The same gain, then every entry of (I − K h) P (I − K h)ᵀ + K r Kᵀ in one pass.
-            let c: Vector6<f64> = p0.fixed_columns::<3>(0) * h;
+            let c: Vector6<Real> = p0.fixed_columns::<3>(0) * h;
             let sv = h.dot(&c.fixed_rows::<3>(0)) + r;
             let mut k = c / sv;
             k[0] = 0.0;
@@ -268,7 +269,7 @@ pub(crate) mod tests {
         use crate::filter::euler::ekf::{Ekf, EkfSettings};
         let ekf = || Ekf::new(EkfSettings::default()).unwrap();
         let eskf = || Eskf::new(EsSettings::default()).unwrap();
-        let check = |name: &str, at: &dyn Fn(f64) -> [f64; 3]| {
+        let check = |name: &str, at: &dyn Fn(Real) -> [Real; 3]| {
             let base = at(100.0);
             for hz in [50.0, 1000.0] {
                 let s = at(hz);
@@ -289,7 +290,7 @@ pub(crate) mod tests {
         let mut f = Eskf::new(EsSettings::default()).unwrap();
         let out = run_on(&mut f, &r, true);
         let err = rms(&out, &r.truth, 20_000, quat_angle_between);
-        assert!(err < 1.0f64.to_radians(), "rms {} deg", err.to_degrees());
+        assert!(err < (1.0 as Real).to_radians(), "rms {} deg", err.to_degrees());
         // The 3 s low-pass of the specific force lags the tumbling a little, which shows in the
         // bias; per-sample levelling (accel_lp_tau = 0) has none of that lag.
         let b = Vector3::from(out.last().unwrap().gyro_bias);
@@ -313,16 +314,16 @@ pub(crate) mod tests {
         let dt = 0.01;
         let mut r = tumbling(30_000, dt, Vector3::new(0.01, -0.01, 0.005), 40.0, 3);
         let delay = 2;
-        let late: Vec<[f64; 6]> = (0..r.imu.len()).map(|k| r.imu[k.saturating_sub(delay)]).collect();
+        let late: Vec<[Real; 6]> = (0..r.imu.len()).map(|k| r.imu[k.saturating_sub(delay)]).collect();
         r.imu = late;
-        let err = |lead: f64| {
+        let err = |lead: Real| {
             let mut f = Eskf::new(EsSettings { output_lead: lead, ..Default::default() }).unwrap();
             let out = run_on(&mut f, &r, false);
             assert!(out.iter().all(|o| o.quat.iter().chain(&o.euler).all(|v| v.is_finite())));
             (rms(&out, &r.truth, 10_000, inclination), out)
         };
         let (e0, out0) = err(0.0);
-        let (e1, out1) = err(delay as f64 * dt);
+        let (e1, out1) = err(delay as Real * dt);
         assert!(e1 < 0.5 * e0, "lead: {} deg, none: {} deg", e1.to_degrees(), e0.to_degrees());
         // The lead changes the output only, not the filter: the same bias, and the led output
         // is the plain one carried ahead by the rate the sample was integrated with (corrected by
@@ -330,7 +331,7 @@ pub(crate) mod tests {
         for k in [10_000, 20_000, 29_999] {
             assert_eq!(out0[k].gyro_bias, out1[k].gyro_bias);
             let w = Vector3::new(r.imu[k][0], r.imu[k][1], r.imu[k][2]) - Vector3::from(out0[k - 1].gyro_bias);
-            let expect = propagate_quat(&crate::driver::output_quat(&out0[k]), &w, delay as f64 * dt);
+            let expect = propagate_quat(&crate::driver::output_quat(&out0[k]), &w, delay as Real * dt);
             assert!(quat_angle_between(&crate::driver::output_quat(&out1[k]), &expect) < 1e-12);
         }
         assert!(Eskf::new(EsSettings { output_lead: -0.01, ..Default::default() }).is_err());
@@ -380,9 +381,9 @@ pub(crate) mod tests {
         let out_c = run_on(&mut Eskf::new(s).unwrap(), &clean, true);
         let out_d = run_on(&mut Eskf::new(s).unwrap(), &disturbed, true);
         let incl = |o: &[Output]| rms(&o[15_000..21_000], &clean.truth[15_000..21_000], 0, inclination);
-        assert!((incl(&out_d) - incl(&out_c)).abs() < 0.05f64.to_radians(), "{} vs {}", incl(&out_d), incl(&out_c));
-        let worst = out_d[15_000..21_000].iter().zip(&clean.truth[15_000..21_000]).map(|(o, q)| quat_angle_between(&crate::driver::output_quat(o), q)).fold(0.0, f64::max);
-        assert!(worst < 3f64.to_radians(), "worst {} deg during the disturbance", worst.to_degrees());
+        assert!((incl(&out_d) - incl(&out_c)).abs() < (0.05 as Real).to_radians(), "{} vs {}", incl(&out_d), incl(&out_c));
+        let worst = out_d[15_000..21_000].iter().zip(&clean.truth[15_000..21_000]).map(|(o, q)| quat_angle_between(&crate::driver::output_quat(o), q)).fold(0.0, Real::max);
+        assert!(worst < (3 as Real).to_radians(), "worst {} deg during the disturbance", worst.to_degrees());
         let flagged = out_d[15_000..21_000].iter().filter(|o| o.flags & flags::MAG_DISTURBED != 0).count();
         assert!(flagged > 5_900, "{flagged} samples flagged");
         // Without the rejection the heading is pulled away.
@@ -391,7 +392,7 @@ pub(crate) mod tests {
         let out_off = run_on(&mut Eskf::new(s_off).unwrap(), &disturbed, true);
         let total = |o: &[Output]| rms(&o[15_000..21_000], &clean.truth[15_000..21_000], 0, quat_angle_between);
         assert!(total(&out_off) > 3.0 * total(&out_d));
-        assert!(rms(&out_d, &clean.truth, 30_000, quat_angle_between) < 1f64.to_radians());
+        assert!(rms(&out_d, &clean.truth, 30_000, quat_angle_between) < (1 as Real).to_radians());
     }
 
     #[test]
@@ -406,7 +407,7 @@ pub(crate) mod tests {
         assert!(rest > 3000, "{rest} rest samples");
         let b = Vector3::from(out.last().unwrap().gyro_bias);
         assert!((b - bias).norm() < 0.002, "bias {b}");
-        assert!(rms(&out, &r.truth, 10_000, inclination) < 0.5f64.to_radians());
+        assert!(rms(&out, &r.truth, 10_000, inclination) < (0.5 as Real).to_radians());
         // No rest samples in the moving parts.
         let mut f2 = Eskf::new(EsSettings::default()).unwrap();
         let moving = tumbling(5_000, 0.01, bias, 0.0, 4);
@@ -423,7 +424,7 @@ pub(crate) mod tests {
         let mut imu = vec![];
         for k in 0..3000 {
             let a = if (1000..1300).contains(&k) { 6.0 } else { 0.0 };
-            t.push(k as f64 * dt);
+            t.push(k as Real * dt);
             imu.push([0.0, 0.0, 0.0, a, 0.0, -g]);
         }
         let s = EsSettings { accel_lp_tau: 0.0, ..Default::default() }.with_disturbance(|d| d.accel_recover_time = 10.0);
@@ -432,7 +433,7 @@ pub(crate) mod tests {
         let mut f = Eskf::new(s_soft).unwrap();
         let mut out = vec![Output::default(); t.len()];
         run(&mut f, &Streams { t_imu: &t, imu: &imu, t_mag: &[], mag: &[], t_gps: &[], gps: &[] }, &mut out);
-        let worst = out.iter().map(|o| o.euler[1].abs()).fold(0.0, f64::max);
+        let worst = out.iter().map(|o| o.euler[1].abs()).fold(0.0, Real::max);
         assert!(worst < 1e-9, "pitch {worst}");
         assert!(out[1000..1300].iter().all(|o| o.flags & flags::ACCEL_REJECTED != 0));
         // With a recovery timeout shorter than the push, the accelerometer is used again.
@@ -447,10 +448,10 @@ pub(crate) mod tests {
     #[test]
     fn chunked_run_equals_single_run() {
         let r = tumbling(4000, 0.01, Vector3::new(0.01, 0.0, 0.0), 10.0, 5);
-        let t_mag: Vec<f64> = r.t.iter().step_by(3).map(|x| x + 0.004).collect();
-        let mag3: Vec<[f64; 3]> = r.mag.iter().step_by(3).copied().collect();
-        let gps_t: Vec<f64> = (0..40).map(|k| k as f64).collect();
-        let gps: Vec<[f64; 6]> = gps_t.iter().map(|_| [38.0, 46.0, 1350.0, 5.0, 1.0, 0.0]).collect();
+        let t_mag: Vec<Real> = r.t.iter().step_by(3).map(|x| x + 0.004).collect();
+        let mag3: Vec<[Real; 3]> = r.mag.iter().step_by(3).copied().collect();
+        let gps_t: Vec<Real> = (0..40).map(|k| k as Real).collect();
+        let gps: Vec<[Real; 6]> = gps_t.iter().map(|_| [38.0, 46.0, 1350.0, 5.0, 1.0, 0.0]).collect();
         let st = |a: usize, b: usize, am: usize, bm: usize, ag: usize, bg: usize| Streams {
             t_imu: &r.t[a..b], imu: &r.imu[a..b], t_mag: &t_mag[am..bm], mag: &mag3[am..bm], t_gps: &gps_t[ag..bg], gps: &gps[ag..bg],
         };
@@ -459,7 +460,7 @@ pub(crate) mod tests {
         let mut f = Eskf::new(EsSettings::default()).unwrap();
         let mut parts = Vec::new();
         for w in [0.0, 3.3, 17.0, 17.001, 33.0, 1e9].windows(2) {
-            let sel = |ts: &[f64]| (ts.partition_point(|&x| x < w[0]), ts.partition_point(|&x| x < w[1]));
+            let sel = |ts: &[Real]| (ts.partition_point(|&x| x < w[0]), ts.partition_point(|&x| x < w[1]));
             let ((a, b), (am, bm), (ag, bg)) = (sel(&r.t), sel(&t_mag), sel(&gps_t));
             let mut out = vec![Output::default(); b - a];
             run(&mut f, &st(a, b, am, bm, ag, bg), &mut out);
@@ -509,7 +510,7 @@ pub(crate) mod tests {
         }
         let sig = euler_sigma(&e, &dcm_from_quat(&q), &p);
         for k in 0..3 {
-            let mc = (acc[k] / n as f64).sqrt();
+            let mc = (acc[k] / n as Real).sqrt();
             assert!((mc / sig[k] - 1.0).abs() < 0.03, "axis {k}: {mc} vs {}", sig[k]);
         }
     }
@@ -546,7 +547,7 @@ pub(crate) mod tests {
         // The gain: P hᵀ / (h P hᵀ + r) with the tilt rows removed and the bias rows projected
         // on the body vertical.
         let h = Vector6::new(hr[0], hr[1], hr[2], 0.0, 0.0, 0.0);
-        let mut k: Vector6<f64> = p0 * h / ((h.transpose() * p0 * h)[0] + r);
+        let mut k: Vector6<Real> = p0 * h / ((h.transpose() * p0 * h)[0] + r);
         k[0] = 0.0;
         k[1] = 0.0;
         let up = c_bn.row(2).transpose();
@@ -563,8 +564,8 @@ pub(crate) mod tests {
     /// for the innovation `nu` of a measurement at the estimate `q` whose true attitude is
     /// `exp(φ) q`, with the row `row` at the estimate, for the heading-only model `h = e₃`
     /// and the full row.
-    fn heading_residuals(rng: &mut ChaCha8Rng, eps: f64, attitude: &dyn Fn(&mut ChaCha8Rng) -> Euler, nu: &dyn Fn(&Quaternion<f64>, &Quaternion<f64>) -> f64, row: &dyn Fn(&Quaternion<f64>) -> Vector3<f64>) -> (f64, f64) {
-        let (mut full, mut down) = (0.0f64, 0.0f64);
+    fn heading_residuals(rng: &mut ChaCha8Rng, eps: Real, attitude: &dyn Fn(&mut ChaCha8Rng) -> Euler, nu: &dyn Fn(&Quaternion<Real>, &Quaternion<Real>) -> Real, row: &dyn Fn(&Quaternion<Real>) -> Vector3<Real>) -> (Real, Real) {
+        let (mut full, mut down) = (0.0 as Real, 0.0 as Real);
         for _ in 0..300 {
             let q = quat_from_euler(&attitude(rng));
             let dir = Vector3::new(normal(rng), normal(rng), normal(rng)).normalize();
@@ -580,7 +581,7 @@ pub(crate) mod tests {
     #[test]
     fn mag_heading_row_is_the_exact_linearisation_at_every_dip() {
         let mut rng = ChaCha8Rng::seed_from_u64(10);
-        for dip_deg in [0.0f64, 30.0, 60.0, 66.0, 75.0, 80.0] {
+        for dip_deg in [0.0 as Real, 30.0, 60.0, 66.0, 75.0, 80.0] {
             let dip = dip_deg.to_radians();
             let mut s = EsSettings::default();
             s.aiding.declination = rng.gen_range(-0.4..0.4);
@@ -589,13 +590,13 @@ pub(crate) mod tests {
             let f = std::cell::RefCell::new(Eskf::new(s).unwrap());
             // The magnetometer reads the reference field in the true body frame; the filter
             // judges it in its estimated frame.
-            let nu = |q: &Quaternion<f64>, truth: &Quaternion<f64>| {
+            let nu = |q: &Quaternion<Real>, truth: &Quaternion<Real>| {
                 let m = dcm_from_quat(truth).transpose() * field;
                 let mut f = f.borrow_mut();
                 f.set_quat(*q);
                 f.mag_heading_innovation(&m, &(f.c_bn * m))
             };
-            let row = |q: &Quaternion<f64>| {
+            let row = |q: &Quaternion<Real>| {
                 let m = dcm_from_quat(q).transpose() * field;
                 heading_row(&(dcm_from_quat(q) * m))
             };
@@ -616,12 +617,12 @@ pub(crate) mod tests {
     #[test]
     fn course_heading_row_is_the_exact_linearisation() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        for pitch_deg in [0.0f64, 20.0, 45.0, 60.0] {
+        for pitch_deg in [0.0 as Real, 20.0, 45.0, 60.0] {
             let p = pitch_deg.to_radians();
             let att = |r: &mut ChaCha8Rng| Euler::new(r.gen_range(-3.1..3.1), if r.gen() { p } else { -p }, r.gen_range(-3.1..3.1));
             // The course of a vehicle moving along its body x axis, as the filter's innovation.
-            let nu = |q: &Quaternion<f64>, truth: &Quaternion<f64>| wrap_pi(heading_of(&dcm_from_quat(truth)) - heading_of(&dcm_from_quat(q)));
-            let row = |q: &Quaternion<f64>| heading_row(&dcm_from_quat(q).column(0).into_owned());
+            let nu = |q: &Quaternion<Real>, truth: &Quaternion<Real>| wrap_pi(heading_of(&dcm_from_quat(truth)) - heading_of(&dcm_from_quat(q)));
+            let row = |q: &Quaternion<Real>| heading_row(&dcm_from_quat(q).column(0).into_owned());
             let sec2 = 1.0 + p.tan().powi(2);
             for eps in [1e-2, 1e-3, 1e-4] {
                 let (full, down) = heading_residuals(&mut rng, eps, &att, &nu, &row);
@@ -642,15 +643,15 @@ pub(crate) mod tests {
         // accelerometer with about the same integrated error: the same lag. At 100 and 400 Hz
         // alike (time constants).
         let g = 9.80665;
-        let run = |order: u32, hz: f64, shake: bool| {
+        let run = |order: u32, hz: Real, shake: bool| {
             let dt = 1.0 / hz;
             let n = (60.0 * hz) as usize;
             let s = EsSettings { accel_lp_order: order, ..Default::default() }.with_disturbance(|d| d.rest_detection = false);
             let mut f = Eskf::new(s).unwrap();
-            let (mut worst, mut integral) = (0.0f64, 0.0);
+            let (mut worst, mut integral) = (0.0 as Real, 0.0);
             for k in 0..n {
-                let t = k as f64 * dt;
-                let a = if shake && t > 20.0 { 2.0 * (2.0 * core::f64::consts::PI * (t - 20.0)).cos() } else { 0.0 };
+                let t = k as Real * dt;
+                let a = if shake && t > 20.0 { 2.0 * (2.0 * crate::math::real::consts::PI * (t - 20.0)).cos() } else { 0.0 };
                 let w = if !shake && (20.0..20.1).contains(&t) { 0.5 } else { 0.0 };
                 f.update_imu(t, &Vector3::new(0.0, w, 0.0), &Vector3::new(a, 0.0, -g));
                 let o = f.take_output();
@@ -676,7 +677,7 @@ pub(crate) mod tests {
         s0.noise.tilt_noise = 0.0;
         assert!(Eskf::new(s0).is_err());
         assert!(Eskf::new(EsSettings::default().with_disturbance(|d| d.mag_norm_tol = -1.0)).is_err());
-        assert!(Eskf::new(EsSettings::default().with_disturbance(|d| d.rest_time = f64::NAN)).is_err());
+        assert!(Eskf::new(EsSettings::default().with_disturbance(|d| d.rest_time = Real::NAN)).is_err());
     }
 }
 

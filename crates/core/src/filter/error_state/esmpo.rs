@@ -10,6 +10,7 @@
 //! only: tilt alone until a heading source has been seen (6D), tilt and heading after. At rest
 //! the gyro measures the bias directly through a third design (`F = 0`, `H = I`).
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector2, Vector3, Vector6};
 
 use crate::flags;
@@ -25,11 +26,11 @@ use crate::observer::design::{validate_design, GainPolicy, GainStats, ModelMpo};
 pub struct EsmpoSettings {
     pub filter: EsSettings,
     /// Prediction horizon `T_p`, s.
-    pub horizon: f64,
+    pub horizon: Real,
     /// Kautz functions per dual input `N`.
     pub terms: usize,
     /// Exponential data weighting `α`, 1/s.
-    pub alpha: f64,
+    pub alpha: Real,
     /// When the gain is recomputed, as the settings `gain_policy` and `gain_param`: "every-step"
     /// (every IMU sample, as in the paper), "periodic" (every `gain_param` s) or "on-change" (when
     /// the linearisation, a measurement interval or the measurements' information has changed by
@@ -37,12 +38,12 @@ pub struct EsmpoSettings {
     pub policy: GainPolicy,
     /// Multiplier of the process weight `Q` in the design (moves the LQR poles inside the
     /// horizon when the noise-based weights give slower ones).
-    pub q_scale: f64,
+    pub q_scale: Real,
     /// Time constant with which the bias follows the gyro at rest, s: the rest design's process
     /// weight is its measurement weight over `rest_tau²`, so its gain is `1/rest_tau`. (The
     /// noise-based weight, a bias walk of 1e-5 rad/s/√s, would give minutes, where a Kalman
     /// filter converges quickly from its initial covariance; the MPO has no such transient.)
-    pub rest_tau: f64,
+    pub rest_tau: Real,
 }
 
 impl Default for EsmpoSettings {
@@ -79,11 +80,11 @@ impl Esmpo {
 
 /// Time without an accelerometer tilt measurement (s) after which the vector measurements'
 /// tilt weight is the design's.
-const TIME_WITHOUT_TILT: f64 = 2.0;
+const TIME_WITHOUT_TILT: Real = 2.0;
 
 /// A vector measurement's axis whose information `|h_i|²` is below this fraction of its mean
 /// over the axes (`1 − u_i²` for `−[u×]`: within 13° of the unobserved direction) is not used.
-const MIN_AXIS_INFORMATION: f64 = 0.05;
+const MIN_AXIS_INFORMATION: Real = 0.05;
 
 /// Which design a channel belongs to.
 const TILT: usize = 0;
@@ -93,31 +94,31 @@ const REST: usize = 2;
 /// The ESMPO's three designs and the covariance they imply.
 #[derive(Clone, Debug)]
 pub struct EsmpoCorrection {
-    q_scale: f64,
-    rest_tau: f64,
+    q_scale: Real,
+    rest_tau: Real,
     bias: bool,
     /// Tilt only (6D), tilt and heading (9D), bias at rest.
     models: [ModelMpo; 3],
     heading_observed: bool,
     /// Continuous-time weight of each measurement kind in the design now in force.
-    design_weight: [f64; 3],
+    design_weight: [Real; 3],
     /// Time since the last accelerometer tilt measurement, s; when there are none (an aircraft
     /// while GPS is fresh) the GPS acceleration's tilt pseudo-measurements set the tilt weight of
     /// the design instead (`gps_tilt_weight`).
-    time_without_tilt: f64,
-    gps_tilt_weight: f64,
+    time_without_tilt: Real,
+    gps_tilt_weight: Real,
     /// Covariance in body coordinates for gating and output.
-    p: Matrix6<f64>,
+    p: Matrix6<Real>,
     /// Variance of the unobserved heading (6D): a gyro random walk.
-    heading_var: f64,
-    c_bn: Matrix3<f64>,
+    heading_var: Real,
+    c_bn: Matrix3<Real>,
     /// The settings it was made with, for a reset and to tell a state of other settings.
     settings: EsmpoSettings,
 }
 
 /// The error-state model on the observed axes `axes` (0 north, 1 east, 2 down), with bias states
 /// when `bias`: states `φ_axes` then `z_axes`.
-fn build_error_state_model(m: &mut ModelMpo, na: usize, bias: bool, s: &EsSettings, q_scale: f64, weights: &[f64]) {
+fn build_error_state_model(m: &mut ModelMpo, na: usize, bias: bool, s: &EsSettings, q_scale: Real, weights: &[Real]) {
     m.f.fill(0.0);
     m.g.fill(0.0);
     m.qc.fill(0.0);
@@ -155,7 +156,7 @@ impl EsmpoCorrection {
             models,
             heading_observed: false,
             design_weight: [0.0; 3],
-            time_without_tilt: f64::INFINITY,
+            time_without_tilt: Real::INFINITY,
             gps_tilt_weight: 0.0,
             p: Matrix6::zeros(),
             heading_var: 0.0,
@@ -182,7 +183,7 @@ impl EsmpoCorrection {
 
     /// Sets the weights of the designs (the squared noise densities: continuous-time weights, the
     /// same at every rate) and refreshes the gains.
-    fn refresh(&mut self, s: &EsSettings, dt: f64) -> u32 {
+    fn refresh(&mut self, s: &EsSettings, dt: Real) -> u32 {
         let mut w = [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, s.disturbance.rest_bias_noise * s.disturbance.rest_bias_noise];
         if self.time_without_tilt > TIME_WITHOUT_TILT && self.gps_tilt_weight > 0.0 {
             w[0] = self.gps_tilt_weight;
@@ -217,7 +218,7 @@ impl EsmpoCorrection {
     }
 
     /// The body-coordinate covariance from the active design (`δb = Cᵀ z`).
-    fn update_covariance(&mut self, s: &EsSettings, dt: f64) {
+    fn update_covariance(&mut self, s: &EsSettings, dt: Real) {
         let active = self.active();
         let m = &self.models[active];
         if !m.has_gain() {
@@ -234,7 +235,7 @@ impl EsmpoCorrection {
             }
         }
         if na == 2 {
-            self.heading_var = (self.heading_var + s.noise.gyro_noise * s.noise.gyro_noise * dt).min(powi(core::f64::consts::PI, 2));
+            self.heading_var = (self.heading_var + s.noise.gyro_noise * s.noise.gyro_noise * dt).min(powi(crate::math::real::consts::PI, 2));
             pz[(HEADING, HEADING)] = self.heading_var;
             pz[(5, 5)] = s.noise.init_bias_sigma * s.noise.init_bias_sigma;
         }
@@ -245,7 +246,7 @@ impl EsmpoCorrection {
     }
 
     /// Increment of an attitude channel `i` (0..3) of the active design.
-    fn attitude_increment(&self, i: usize, nu: f64, r: f64, dt: f64, keep_tilt: bool) -> Vector6<f64> {
+    fn attitude_increment(&self, i: usize, nu: Real, r: Real, dt: Real, keep_tilt: bool) -> Vector6<Real> {
         let active = self.active();
         let na = if active == FULL { 3 } else { 2 };
         let mut dx = Vector6::zeros();
@@ -284,7 +285,7 @@ impl EsCorrection for EsmpoCorrection {
         self.settings == other.settings
     }
 
-    fn init(&mut self, s: &EsSettings, p0: &Matrix6<f64>) {
+    fn init(&mut self, s: &EsSettings, p0: &Matrix6<Real>) {
         self.p = *p0;
         self.heading_var = s.noise.init_heading_sigma * s.noise.init_heading_sigma;
         for m in &mut self.models {
@@ -292,7 +293,7 @@ impl EsCorrection for EsmpoCorrection {
         }
     }
 
-    fn reset_heading(&mut self, var: f64) {
+    fn reset_heading(&mut self, var: Real) {
         forget_heading(&mut self.p, var);
         self.heading_var = var;
     }
@@ -301,7 +302,7 @@ impl EsCorrection for EsmpoCorrection {
         self.heading_observed = observed;
     }
 
-    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> u32 {
+    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<Real>, dt: Real) -> u32 {
         self.c_bn = *c_bn;
         self.time_without_tilt += dt;
         let fl = self.refresh(s, dt);
@@ -309,11 +310,11 @@ impl EsCorrection for EsmpoCorrection {
         fl
     }
 
-    fn covariance(&self) -> &Matrix6<f64> {
+    fn covariance(&self) -> &Matrix6<Real> {
         &self.p
     }
 
-    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+    fn scalar(&mut self, _s: &EsSettings, _c: &Matrix3<Real>, i: usize, nu: Real, r: Real, dt: Real) -> Vector6<Real> {
         if i < BIAS {
             if i != HEADING {
                 self.time_without_tilt = 0.0;
@@ -329,7 +330,7 @@ impl EsCorrection for EsmpoCorrection {
         dx
     }
 
-    fn heading(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+    fn heading(&mut self, _s: &EsSettings, _c: &Matrix3<Real>, h: &Vector3<Real>, nu: Real, r: Real, dt: Real) -> Vector6<Real> {
         // The heading channel never corrects the tilt, so the tilt error it sees (`h_t · φ_t`)
         // is noise to it: its variance is added to the measurement's.
         let ht = Vector2::new(h[0], h[1]);
@@ -337,7 +338,7 @@ impl EsCorrection for EsmpoCorrection {
         self.attitude_increment(HEADING, nu, r + leak, dt, true)
     }
 
-    fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
+    fn vector(&mut self, _s: &EsSettings, _c: &Matrix3<Real>, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, dt: Real) -> Option<Vector6<Real>> {
         // The MPO's measurements are direct attitude-error observations: take the vector one
         // axis at a time, each by least squares on its own column with the innovation the
         // previous axes left, at its own variance `r / |h_i|²`. `ν = −[f×] φ` never observes φ
@@ -352,7 +353,7 @@ impl EsCorrection for EsmpoCorrection {
         }
         let mut rest = *nu;
         let mut dx = Vector6::zeros();
-        let mut tilt_var = [f64::INFINITY; 2];
+        let mut tilt_var = [Real::INFINITY; 2];
         for i in 0..3 {
             if i == HEADING && !self.heading_observed {
                 continue;
@@ -399,7 +400,7 @@ mod tests {
             let q = &probe.g * &probe.qc * probe.g.transpose();
             let kb = linalg::care(&probe.f.transpose(), &probe.h.transpose(), &q, &probe.r).unwrap();
             let l_kb = &kb.p * probe.h.transpose() * probe.r.clone().try_inverse().unwrap();
-            let slowest = 1.0 / kb.eig_re.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
+            let slowest = 1.0 / kb.eig_re.iter().map(|v| v.abs()).fold(Real::INFINITY, Real::min);
             for tc in [1.0, 3.0, 10.0, 30.0] {
                 let mut m = ModelMpo::new(n, n, na, MpcDesign::new(tc * slowest, n), GainPolicy::EveryStep);
                 build_error_state_model(&mut m, na, bias, &s, 1.0, &weights);
@@ -440,7 +441,7 @@ mod tests {
             let out = run_on(&mut f, &r, true);
             let err = rms(&out, &r.truth, 20_000, quat_angle_between);
             eprintln!("{policy:?}: rms {:.3} deg, {:?}", err.to_degrees(), f.correction().stats());
-            assert!(err < 1.5f64.to_radians(), "{policy:?}: rms {} deg", err.to_degrees());
+            assert!(err < (1.5 as Real).to_radians(), "{policy:?}: rms {} deg", err.to_degrees());
             let st = f.correction().stats();
             assert_eq!(st.failed, 0);
             assert!(out.iter().all(|o| o.flags & flags::GAIN_FAILED == 0 && o.quat.iter().all(|v| v.is_finite())));
@@ -455,6 +456,6 @@ mod tests {
         let out = run_on(&mut f, &tumbling(30_000, 0.01, bias, 20.0, 2), false);
         assert!(out.iter().all(|o| o.flags & flags::HEADING_UNINITIALISED != 0));
         let r6 = tumbling(30_000, 0.01, bias, 20.0, 2);
-        assert!(rms(&out, &r6.truth, 10_000, inclination) < 0.5f64.to_radians());
+        assert!(rms(&out, &r6.truth, 10_000, inclination) < (0.5 as Real).to_radians());
     }
 }

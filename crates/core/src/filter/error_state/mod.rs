@@ -42,6 +42,7 @@ pub mod esmpo;
 #[cfg(feature = "alloc")]
 pub mod smoother;
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
@@ -71,7 +72,7 @@ pub struct EsSettings {
     /// as it is). Rotated into NED with the estimate, the specific force averages to gravity
     /// whenever the velocity stays bounded (hand-held motion, vibration), so the filtered
     /// direction measures the tilt without the acceleration that corrupts single samples.
-    pub accel_lp_tau: f64,
+    pub accel_lp_tau: Real,
     /// Order of that low-pass: 1, one stage of `accel_lp_tau`; 2, two stages of `accel_lp_tau / 2`
     /// each, the same delay of a slowly turning direction (`accel_lp_tau`) with the attenuation
     /// of a motion at `f` Hz falling as `f⁻²` instead of `f⁻¹` (at 1 Hz and 3 s, 0.011 instead of
@@ -81,15 +82,15 @@ pub struct EsSettings {
     /// Use the whole magnetic field direction (tilt and heading) instead of the heading alone.
     pub mag_vector: bool,
     /// A channel rejected by the gate for this long, s, is accepted again.
-    pub gate_timeout: f64,
+    pub gate_timeout: Real,
     /// The output attitude is the estimate carried ahead by this time, s, at the rate of the
     /// latest gyro sample as integrated (bias-corrected; 0: the estimate itself). It compensates a known latency of the
     /// inertial samples against the true motion (a sensor's internal low-pass, a time offset
     /// to the reference system): causal, and the filter's own state is not changed.
-    pub output_lead: f64,
+    pub output_lead: Real,
     /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
     /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
-    pub max_imu_gap: f64,
+    pub max_imu_gap: Real,
 }
 
 impl Default for EsSettings {
@@ -142,28 +143,28 @@ pub const BIAS: usize = 3;
 /// How measurements correct the error state: the part in which the ESKF and the ESMPO differ.
 pub trait EsCorrection {
     /// Starts from the initial covariance `p0`.
-    fn init(&mut self, s: &EsSettings, p0: &Matrix6<f64>);
+    fn init(&mut self, s: &EsSettings, p0: &Matrix6<Real>);
     /// The heading was set outright with variance `var`: forget its correlations.
-    fn reset_heading(&mut self, var: f64);
+    fn reset_heading(&mut self, var: Real);
     /// Time update over `dt` at the attitude `c_bn` (before the step); returns status flags.
-    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, dt: f64) -> u32;
+    fn predict(&mut self, s: &EsSettings, c_bn: &Matrix3<Real>, dt: Real) -> u32;
     /// Whether the heading is observed (a magnetometer or course has been seen): the MPO's
     /// design depends on it.
     fn set_heading_observed(&mut self, observed: bool);
     /// Covariance used for gating and reported as uncertainty.
-    fn covariance(&self) -> &Matrix6<f64>;
+    fn covariance(&self) -> &Matrix6<Real>;
     /// Error-state increment for a direct measurement of state `i` with innovation `nu`,
     /// variance `r`, arriving every `dt_meas` s, at the attitude `c_bn`.
     #[allow(clippy::too_many_arguments)]
-    fn scalar(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, i: usize, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
+    fn scalar(&mut self, s: &EsSettings, c_bn: &Matrix3<Real>, i: usize, nu: Real, r: Real, dt_meas: Real) -> Vector6<Real>;
     /// Increment for a heading measurement `nu ≈ h · φ` ([`heading_row`]) with variance `r`:
     /// the tilt states `φ_N, φ_E` are left as they are (a heading source must never tilt the
     /// filter); the tilt terms of `h` enter the innovation variance.
     #[allow(clippy::too_many_arguments)]
-    fn heading(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Vector3<f64>, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
+    fn heading(&mut self, s: &EsSettings, c_bn: &Matrix3<Real>, h: &Vector3<Real>, nu: Real, r: Real, dt_meas: Real) -> Vector6<Real>;
     /// Increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`; `None` if it
     /// cannot be used.
-    fn vector(&mut self, s: &EsSettings, c_bn: &Matrix3<f64>, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
+    fn vector(&mut self, s: &EsSettings, c_bn: &Matrix3<Real>, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, dt_meas: Real) -> Option<Vector6<Real>>;
     /// The correction of a new filter of the same settings ([`ErrorStateFilter::reset`]).
     fn fresh(&self) -> Self
     where
@@ -177,7 +178,7 @@ pub trait EsCorrection {
 /// `roll`, `pitch`: the exact inverse, so a levelled tilt from [`Aiding::tilt`] gives back the
 /// levelled direction.
 #[inline]
-fn up_direction(roll: f64, pitch: f64) -> Vector3<f64> {
+fn up_direction(roll: Real, pitch: Real) -> Vector3<Real> {
     let (sf, cf, st, ct) = (sin(roll), cos(roll), sin(pitch), cos(pitch));
     Vector3::new(st, -sf * ct, -cf * ct)
 }
@@ -185,14 +186,14 @@ fn up_direction(roll: f64, pitch: f64) -> Vector3<f64> {
 /// The tilt error `(φ_N, φ_E)` (rad) that rotates the direction `u` (unit, NED) onto straight up
 /// `(0, 0, −1)`, exactly: `|φ|` is the angle between them.
 #[inline]
-fn tilt_error(u: &Vector3<f64>) -> (f64, f64) {
+fn tilt_error(u: &Vector3<Real>) -> (Real, Real) {
     // u × (0, 0, −1) = (−u_E, u_N, 0): horizontal, so the error has no heading part.
     let (ax, ay) = (-u[1], u[0]);
     let s = sqrt(ax * ax + ay * ay);
     let c = -u[2];
     // angle / s, by the series of atan(x)/x in x = s/c where it converges fast (errors below
     // 2°, x² < 1.3e-3: eight terms leave a remainder below 1e-23), atan2 beyond.
-    const INV_ODD: [f64; 8] = [1.0, 1.0 / 3.0, 1.0 / 5.0, 1.0 / 7.0, 1.0 / 9.0, 1.0 / 11.0, 1.0 / 13.0, 1.0 / 15.0];
+    const INV_ODD: [Real; 8] = [1.0, 1.0 / 3.0, 1.0 / 5.0, 1.0 / 7.0, 1.0 / 9.0, 1.0 / 11.0, 1.0 / 13.0, 1.0 / 15.0];
     let ratio = if c > 0.0 && s < 0.035 * c {
         let c_inv = 1.0 / c;
         let x = s * c_inv;
@@ -216,14 +217,14 @@ fn tilt_error(u: &Vector3<f64>) -> (f64, f64) {
 /// declination), for the course the body x axis (`h = (tan θ cos ψ, tan θ sin ψ, 1)`): a tilt
 /// error shows in the heading multiplied by the tangent of the vector's elevation.
 #[inline]
-pub(crate) fn heading_row(v: &Vector3<f64>) -> Vector3<f64> {
+pub(crate) fn heading_row(v: &Vector3<Real>) -> Vector3<Real> {
     let k = -v[2] / (v[0] * v[0] + v[1] * v[1]);
     Vector3::new(k * v[0], k * v[1], 1.0)
 }
 
 /// Heading of the body x axis, rad (for the course measurement; undefined when pointing up).
 #[inline]
-fn heading_of(c_bn: &Matrix3<f64>) -> f64 {
+fn heading_of(c_bn: &Matrix3<Real>) -> Real {
     atan2(c_bn[(1, 0)], c_bn[(0, 0)])
 }
 
@@ -234,17 +235,17 @@ const GPS_ACCEL_GATE: usize = 3;
 
 /// When the heading is unobserved its error is a pure gyro random walk; its variance is capped
 /// at this (rad²) so that the reported sigma stays meaningful (about 180°).
-const MAX_HEADING_VAR: f64 = core::f64::consts::PI * core::f64::consts::PI;
+const MAX_HEADING_VAR: Real = crate::math::real::consts::PI * crate::math::real::consts::PI;
 
 #[derive(Clone, Copy, Debug)]
 pub struct ErrorStateFilter<C: EsCorrection> {
     s: EsSettings,
     aiding: Aiding,
     corr: C,
-    q: Quaternion<f64>,
-    c_bn: Matrix3<f64>,
-    bias: Vector3<f64>,
-    t: f64,
+    q: Quaternion<Real>,
+    c_bn: Matrix3<Real>,
+    bias: Vector3<Real>,
+    t: Real,
     /// Typical intervals of the IMU, magnetometer and GPS streams, each its own.
     imu_interval: SampleInterval,
     mag_interval: SampleInterval,
@@ -253,11 +254,11 @@ pub struct ErrorStateFilter<C: EsCorrection> {
     gates: [TimeoutGate; 4],
     rest: RestDetector,
     /// Low-passed specific force in the estimated NED frame, m/s^2.
-    f_n_lp: Vector3<f64>,
+    f_n_lp: Vector3<Real>,
     /// The first stage of that low-pass when it has two (`accel_lp_order`), m/s^2.
-    f_n_lp1: Vector3<f64>,
+    f_n_lp1: Vector3<Real>,
     /// Latest bias-corrected body rate, rad/s.
-    rate: Vector3<f64>,
+    rate: Vector3<Real>,
     accel_rejection: AccelRejection,
     mag_monitor: MagMonitor,
     /// The magnetometer judged against the course, and its online calibration.
@@ -274,7 +275,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         settings.validate()?;
         // The accelerometer bound is applied here (with its recovery timeout), so the aiding
         // only levels and inflates the noise.
-        let aiding = AidingSettings { accel_reject: f64::MAX, ..settings.aiding };
+        let aiding = AidingSettings { accel_reject: Real::MAX, ..settings.aiding };
         Ok(Self {
             s: settings,
             aiding: Aiding::new(aiding),
@@ -315,30 +316,30 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     /// Body-to-NED attitude.
-    pub fn quat(&self) -> &Quaternion<f64> {
+    pub fn quat(&self) -> &Quaternion<Real> {
         &self.q
     }
 
-    pub fn gyro_bias(&self) -> &Vector3<f64> {
+    pub fn gyro_bias(&self) -> &Vector3<Real> {
         &self.bias
     }
 
-    pub fn covariance(&self) -> &Matrix6<f64> {
+    pub fn covariance(&self) -> &Matrix6<Real> {
         self.corr.covariance()
     }
 
-    fn set_quat(&mut self, q: Quaternion<f64>) {
+    fn set_quat(&mut self, q: Quaternion<Real>) {
         self.q = q * (1.0 / q.norm());
         self.c_bn = dcm_from_quat(&self.q);
     }
 
     /// As [`set_quat`](Self::set_quat) for a quaternion that is already unit.
-    fn set_unit_quat(&mut self, q: Quaternion<f64>) {
+    fn set_unit_quat(&mut self, q: Quaternion<Real>) {
         self.q = q;
         self.c_bn = dcm_from_quat(&self.q);
     }
 
-    fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+    fn initialise(&mut self, t: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) {
         let (roll, pitch) = tilt_from_accel(accel);
         let p0 = initial_covariance(&self.s.noise, self.s.aiding.gravity, gyro, accel);
         self.set_quat(quat_from_euler(&Euler::new(roll, pitch, 0.0)));
@@ -358,7 +359,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     /// Rotates the estimate about the vertical by `dpsi` (rad), the heading set outright.
-    fn set_heading(&mut self, dpsi: f64) {
+    fn set_heading(&mut self, dpsi: Real) {
         self.rotate(&Vector3::new(0.0, 0.0, dpsi));
         self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
         self.life.heading_set = true;
@@ -367,7 +368,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     /// Corrects the attitude by the NED rotation `phi`, and with it the NED specific-force
     /// filter, whose samples were rotated with the uncorrected attitude.
-    fn rotate(&mut self, phi: &Vector3<f64>) {
+    fn rotate(&mut self, phi: &Vector3<Real>) {
         self.rotate_by(&quat_exp(phi));
     }
 
@@ -375,17 +376,17 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     /// normalised, the Gibbs (Rodrigues) form of the small rotation, equal to `exp(φ/2)` up to
     /// `|φ|³/12` in angle (below 1e-7 rad for a correction of 0.01 rad) and free of
     /// trigonometric functions on the per-sample path.
-    fn correct_attitude(&mut self, phi: &Vector3<f64>) {
+    fn correct_attitude(&mut self, phi: &Vector3<Real>) {
         let h = phi * 0.5;
         let r = Quaternion::new(1.0, h[0], h[1], h[2]);
         self.rotate_by(&(r * (1.0 / r.norm())));
     }
 
-    fn rotate_by(&mut self, r: &Quaternion<f64>) {
+    fn rotate_by(&mut self, r: &Quaternion<Real>) {
         self.set_quat(r * self.q);
         // v' = v + 2w (u × v) + 2 u × (u × v) for the unit quaternion (w, u).
         let u = Vector3::new(r.i, r.j, r.k);
-        let turn = |v: &mut Vector3<f64>| {
+        let turn = |v: &mut Vector3<Real>| {
             let uv = u.cross(v);
             *v += uv * (2.0 * r.w) + u.cross(&uv) * 2.0;
         };
@@ -395,7 +396,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
         }
     }
 
-    fn apply(&mut self, dx: &Vector6<f64>) {
+    fn apply(&mut self, dx: &Vector6<Real>) {
         self.correct_attitude(&Vector3::new(dx[0], dx[1], dx[2]));
         if self.s.noise.gyro_bias {
             self.bias += Vector3::new(dx[3], dx[4], dx[5]);
@@ -411,7 +412,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     /// harmonic heading correction it is the calibrated heading of [`Aiding::heading`] minus
     /// the estimate's: `Aiding::heading` compensates the tilt with the estimate's own roll and
     /// pitch, so without a correction the two are the same quantity.
-    fn mag_heading_innovation(&self, m: &Vector3<f64>, m_n: &Vector3<f64>) -> f64 {
+    fn mag_heading_innovation(&self, m: &Vector3<Real>, m_n: &Vector3<Real>) -> Real {
         if self.s.aiding.heading_correction == [0.0; 5] {
             // The field's heading is close to the declination whenever the estimate is good.
             let dec = self.s.aiding.declination;
@@ -423,7 +424,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     /// Gated sequential update of the tilt states from a NED tilt error.
-    fn measure_tilt(&mut self, t: f64, nu: (f64, f64), r: f64, dt: f64) -> bool {
+    fn measure_tilt(&mut self, t: Real, nu: (Real, Real), r: Real, dt: Real) -> bool {
         let p = self.corr.covariance();
         let m2 = if self.s.noise.gate_sigma > 0.0 { nu.0 * nu.0 / (p[(0, 0)] + r) + nu.1 * nu.1 / (p[(1, 1)] + r) } else { 0.0 };
         if !self.gates[TILT_GATE].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
@@ -439,7 +440,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     /// Gated heading update `nu ≈ h · φ` that leaves the tilt alone.
     #[allow(clippy::too_many_arguments)]
-    fn measure_heading(&mut self, t: f64, nu: f64, h: &Vector3<f64>, r: f64, dt: f64, gate: usize) -> bool {
+    fn measure_heading(&mut self, t: Real, nu: Real, h: &Vector3<Real>, r: Real, dt: Real, gate: usize) -> bool {
         let m2 = if self.s.noise.gate_sigma > 0.0 {
             let paa = self.corr.covariance().fixed_view::<3, 3>(0, 0).into_owned();
             nu * nu / ((h.transpose() * paa * h)[0] + r)
@@ -455,7 +456,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     /// Gated vector update `nu ≈ H δx`.
-    fn measure_vector(&mut self, t: f64, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64, gate: usize) -> bool {
+    fn measure_vector(&mut self, t: Real, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, dt: Real, gate: usize) -> bool {
         let sm = h * self.corr.covariance() * h.transpose() + Matrix3::identity() * r;
         let Some(s_inv) = sm.try_inverse() else { return false };
         let m2 = (nu.transpose() * s_inv * nu)[0];
@@ -472,7 +473,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
     }
 
     /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] φ`.
-    fn velocity_delta_update(&mut self, t: f64, d: &VelocityDelta) -> bool {
+    fn velocity_delta_update(&mut self, t: Real, d: &VelocityDelta) -> bool {
         let mut h = Matrix3x6::zeros();
         h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&d.f_mean_n)));
         if d.vertical_weight != 1.0 {
@@ -484,7 +485,7 @@ impl<C: EsCorrection> ErrorStateFilter<C> {
 
     /// The whole field direction against the reference: `m_ref = exp(φ) m̂_n`, so
     /// `m_ref − m̂_n = −[m̂_n×] φ` (unit vectors).
-    fn measure_mag_vector(&mut self, t: f64, m: &Vector3<f64>, dip: f64, dt: f64) -> bool {
+    fn measure_mag_vector(&mut self, t: Real, m: &Vector3<Real>, dip: Real, dt: Real) -> bool {
         let m_n = self.c_bn * m;
         let u = m_n / m_n.norm();
         let dec = self.s.aiding.declination;
@@ -504,7 +505,7 @@ impl<C: EsCorrection + Clone> ErrorStateFilter<C> {
     /// the tilt and the gyro bias, with the uncertainty `init_heading_sigma` (its correlations
     /// dropped); a magnetometer or course sample no longer starts the heading, it corrects it.
     /// Refused before the start.
-    pub fn set_yaw(&mut self, yaw: f64) -> Result<(), &'static str> {
+    pub fn set_yaw(&mut self, yaw: Real) -> Result<(), &'static str> {
         lifecycle::check_yaw(yaw, &self.life)?;
         self.set_heading(wrap_pi(yaw - self.euler().yaw));
         Ok(())
@@ -524,43 +525,43 @@ impl<C: EsCorrection> GpsAided for ErrorStateFilter<C> {
     fn add_flags(&mut self, f: u32) {
         self.flags |= f;
     }
-    fn attitude(&mut self) -> Matrix3<f64> {
+    fn attitude(&mut self) -> Matrix3<Real> {
         self.c_bn
     }
-    fn heading(&mut self) -> f64 {
+    fn heading(&mut self) -> Real {
         heading_of(&self.c_bn)
     }
-    fn gps_interval(&mut self, t: f64) -> f64 {
+    fn gps_interval(&mut self, t: Real) -> Real {
         self.gps_interval.tick(t)
     }
-    fn set_heading_to(&mut self, yaw: f64) {
+    fn set_heading_to(&mut self, yaw: Real) {
         self.set_heading(wrap_pi(yaw - heading_of(&self.c_bn)));
     }
-    fn reset_heading_variance(&mut self, var: f64) {
+    fn reset_heading_variance(&mut self, var: Real) {
         self.corr.reset_heading(var);
     }
-    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+    fn measure_velocity_delta(&mut self, t: Real, d: &VelocityDelta) -> bool {
         self.velocity_delta_update(t, d)
     }
-    fn tilt_variance(&self) -> f64 {
+    fn tilt_variance(&self) -> Real {
         let p = self.corr.covariance();
         0.5 * (p[(0, 0)] + p[(1, 1)])
     }
-    fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
+    fn measure_course(&mut self, t: Real, nu: Real, r: Real, dt: Real) -> bool {
         // The course measures the heading of the body x axis.
         let h = heading_row(&self.c_bn.column(0).into_owned());
         self.measure_heading(t, nu, &h, r, dt, COURSE_GATE)
     }
-    fn course_noise(&self) -> f64 {
+    fn course_noise(&self) -> Real {
         self.s.noise.course_noise
     }
-    fn accel_meas_noise(&self) -> f64 {
+    fn accel_meas_noise(&self) -> Real {
         self.s.noise.accel_meas_noise
     }
 }
 
 impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
-    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+    fn update_imu(&mut self, t: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) {
         let dt = t - self.t;
         // The typical interval converts the noise densities; the time filters take the actual one.
         let dt_meas = self.imu_interval.tick(t);
@@ -646,7 +647,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         }
     }
 
-    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>) {
+    fn update_mag(&mut self, t: Real, mag: &Vector3<Real>) {
         if !self.s.aiding.use_mag {
             return;
         }
@@ -697,7 +698,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
         self.flags |= if used { flags::MAG_USED } else { flags::MAG_GATED };
     }
 
-    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+    fn update_gps(&mut self, t: Real, lla: &Vector3<Real>, vel_ned: &Vector3<Real>) {
         update_gps(self, t, lla, vel_ned);
     }
 
@@ -718,7 +719,7 @@ impl<C: EsCorrection> Estimator for ErrorStateFilter<C> {
 /// rate `rate`, with the gyro bias `bias`, the error covariance `p` and the flags `f`; the Euler
 /// angles are taken relative to `reference`, the previous row's.
 #[allow(clippy::too_many_arguments)]
-fn output_row(q: &Quaternion<f64>, c_bn: &Matrix3<f64>, rate: &Vector3<f64>, lead: f64, bias: &Vector3<f64>, p: &Matrix6<f64>, reference: &mut EulerReference, f: u32) -> Output {
+fn output_row(q: &Quaternion<Real>, c_bn: &Matrix3<Real>, rate: &Vector3<Real>, lead: Real, bias: &Vector3<Real>, p: &Matrix6<Real>, reference: &mut EulerReference, f: u32) -> Output {
     let (q, c_bn) = if lead > 0.0 {
         let q = propagate_quat(q, rate, lead);
         (q, dcm_from_quat(&q))
@@ -742,8 +743,8 @@ fn output_row(q: &Quaternion<f64>, c_bn: &Matrix3<f64>, rate: &Vector3<f64>, lea
 /// `(cψ, sψ, 0)/cθ`, `(−sψ, cψ, 0)`, `tθ (cψ, sψ, 0) + e3`; the sines and cosines come from
 /// `C` itself (`cθ cψ = C₀₀`, `cθ sψ = C₁₀`, `sθ = −C₂₀`). Near pitch ±90° roll and yaw are
 /// undefined and reported as π, the pitch from the pitch axis alone.
-pub fn euler_sigma(e: &Euler, c_bn: &Matrix3<f64>, p: &Matrix6<f64>) -> [f64; 3] {
-    let quad = |a: &Vector3<f64>| {
+pub fn euler_sigma(e: &Euler, c_bn: &Matrix3<Real>, p: &Matrix6<Real>) -> [Real; 3] {
+    let quad = |a: &Vector3<Real>| {
         let v = a[0] * a[0] * p[(0, 0)] + a[1] * a[1] * p[(1, 1)] + a[2] * a[2] * p[(2, 2)]
             + 2.0 * (a[0] * a[1] * p[(0, 1)] + a[0] * a[2] * p[(0, 2)] + a[1] * a[2] * p[(1, 2)]);
         sqrt(v.max(0.0))
@@ -754,7 +755,7 @@ pub fn euler_sigma(e: &Euler, c_bn: &Matrix3<f64>, p: &Matrix6<f64>) -> [f64; 3]
         let (cp, sp, tt) = (c_bn[(0, 0)] * sec, c_bn[(1, 0)] * sec, -c_bn[(2, 0)] * sec);
         [quad(&Vector3::new(cp * sec, sp * sec, 0.0)), quad(&Vector3::new(-sp, cp, 0.0)), quad(&Vector3::new(tt * cp, tt * sp, 1.0))]
     } else {
-        let pi = core::f64::consts::PI;
+        let pi = crate::math::real::consts::PI;
         [pi, quad(&Vector3::new(-sin(e.yaw), cos(e.yaw), 0.0)), pi]
     }
 }

@@ -19,6 +19,7 @@
 //! runs) and before the filter's start; those rows and the last one of each run are the
 //! filter's own.
 
+use crate::math::real::Real;
 use alloc::vec::Vec;
 use nalgebra::{Matrix3, Matrix6, Quaternion, Vector3, Vector6};
 
@@ -34,12 +35,12 @@ use crate::math::rotation::{dcm_from_quat, quat_exp, quat_log, EulerReference};
 #[derive(Clone, Copy, Debug)]
 struct Posterior {
     initialised: bool,
-    q: Quaternion<f64>,
-    c_bn: Matrix3<f64>,
-    bias: Vector3<f64>,
-    p: Matrix6<f64>,
+    q: Quaternion<Real>,
+    c_bn: Matrix3<Real>,
+    bias: Vector3<Real>,
+    p: Matrix6<Real>,
     /// The bias-corrected rate of the step, for the output lead.
-    rate: Vector3<f64>,
+    rate: Vector3<Real>,
 }
 
 impl Posterior {
@@ -51,9 +52,9 @@ impl Posterior {
 /// The smoothed state of one step.
 #[derive(Clone, Copy, Debug)]
 struct Smoothed {
-    q: Quaternion<f64>,
-    bias: Vector3<f64>,
-    p: Matrix6<f64>,
+    q: Quaternion<Real>,
+    bias: Vector3<Real>,
+    p: Matrix6<Real>,
 }
 
 /// Runs the filter and keeps, per output row, the posterior at the next IMU sample's
@@ -64,18 +65,18 @@ struct Recorder<'a> {
 }
 
 impl Estimator for Recorder<'_> {
-    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+    fn update_imu(&mut self, t: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) {
         if let Some(last) = self.posteriors.last_mut() {
             *last = Posterior::of(self.f);
         }
         self.f.update_imu(t, gyro, accel);
     }
 
-    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>) {
+    fn update_mag(&mut self, t: Real, mag: &Vector3<Real>) {
         self.f.update_mag(t, mag);
     }
 
-    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+    fn update_gps(&mut self, t: Real, lla: &Vector3<Real>, vel_ned: &Vector3<Real>) {
         self.f.update_gps(t, lla, vel_ned);
     }
 
@@ -92,7 +93,7 @@ impl Estimator for Recorder<'_> {
 /// `ps_next` of the next step and its error `dx_next` from the prediction. Without bias states
 /// (`bias` false, their variance zero) only the attitude block is smoothed. None when `p_pred`
 /// is not positive definite.
-pub(crate) fn rts_step(p: &Matrix6<f64>, cross: &Matrix6<f64>, p_pred: &Matrix6<f64>, ps_next: &Matrix6<f64>, dx_next: &Vector6<f64>, bias: bool) -> Option<(Vector6<f64>, Matrix6<f64>)> {
+pub(crate) fn rts_step(p: &Matrix6<Real>, cross: &Matrix6<Real>, p_pred: &Matrix6<Real>, ps_next: &Matrix6<Real>, dx_next: &Vector6<Real>, bias: bool) -> Option<(Vector6<Real>, Matrix6<Real>)> {
     let g = if bias {
         // G = cross P⁻⁻¹, from the Cholesky factor of P⁻: G ᵀ = P⁻⁻¹ crossᵀ.
         p_pred.cholesky()?.solve(&cross.transpose()).transpose()
@@ -110,7 +111,7 @@ pub(crate) fn rts_step(p: &Matrix6<f64>, cross: &Matrix6<f64>, p_pred: &Matrix6<
 /// The smoothed state of step `k` from its posterior `post`, the gyro sample `gyro` of the next
 /// step `dt` s later and that step's smoothed state `next`; the posterior itself when the step
 /// cannot be smoothed.
-fn smooth_step(s: &EsSettings, post: &Posterior, gyro: &Vector3<f64>, dt: f64, next: &Smoothed) -> Smoothed {
+fn smooth_step(s: &EsSettings, post: &Posterior, gyro: &Vector3<Real>, dt: Real, next: &Smoothed) -> Smoothed {
     // The filter's prediction, as it made it (none for a repeated timestamp).
     let (q_pred, p_pred, phi) = if dt > 0.0 {
         (propagate_quat(&post.q, &(gyro - post.bias), dt), propagate_covariance(&post.p, s, &post.c_bn, dt), transition(&post.c_bn, dt))
@@ -152,13 +153,13 @@ pub fn smooth(settings: EsSettings, streams: &Streams<'_>, segment: usize, out: 
     if n == 0 {
         return Ok(SmoothStats::default());
     }
-    let segment = if segment == 0 { (ceil(sqrt(n as f64)) as usize).max(1) } else { segment.min(n) };
+    let segment = if segment == 0 { (ceil(sqrt(n as Real)) as usize).max(1) } else { segment.min(n) };
     let t_last = streams.t_imu[n - 1];
     // Segment `c` holds the IMU rows [a, b) and the other samples processed between the
     // prediction of row a and that of row b: exactly those of one uninterrupted run.
     let bounds = |c: usize| (c * segment, ((c + 1) * segment).min(n));
     let part = |a: usize, b: usize| {
-        let sel = |ts: &[f64]| {
+        let sel = |ts: &[Real]| {
             let lo = if a == 0 { 0 } else { ts.partition_point(|&x| x < streams.t_imu[a]) };
             let hi = if b == n { ts.partition_point(|&x| x <= t_last) } else { ts.partition_point(|&x| x < streams.t_imu[b]) };
             (lo, hi)
@@ -235,15 +236,15 @@ mod tests {
     fn rts_step_gives_the_batch_posterior_of_a_linear_gaussian_system() {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let n = 12;
-        let rnd = |rng: &mut ChaCha8Rng, s: f64| Matrix6::from_fn(|_, _| rng.gen_range(-s..s));
-        let phis: Vec<Matrix6<f64>> = (0..n).map(|_| Matrix6::identity() + rnd(&mut rng, 0.2)).collect();
-        let hs: Vec<Matrix2x6<f64>> = (0..n).map(|_| Matrix2x6::from_fn(|_, _| rng.gen_range(-1.0..1.0))).collect();
+        let rnd = |rng: &mut ChaCha8Rng, s: Real| Matrix6::from_fn(|_, _| rng.gen_range(-s..s));
+        let phis: Vec<Matrix6<Real>> = (0..n).map(|_| Matrix6::identity() + rnd(&mut rng, 0.2)).collect();
+        let hs: Vec<Matrix2x6<Real>> = (0..n).map(|_| Matrix2x6::from_fn(|_, _| rng.gen_range(-1.0..1.0))).collect();
         let a = rnd(&mut rng, 1.0);
         let q = a * a.transpose() * 0.05 + Matrix6::identity() * 0.01;
         let r = nalgebra::Matrix2::new(0.2, 0.05, 0.05, 0.3);
         let p0 = Matrix6::identity() * 2.0;
         let m0 = Vector6::from_fn(|_, _| rng.gen_range(-1.0..1.0));
-        let ys: Vec<nalgebra::Vector2<f64>> = (0..n).map(|_| nalgebra::Vector2::new(normal(&mut rng), normal(&mut rng))).collect();
+        let ys: Vec<nalgebra::Vector2<Real>> = (0..n).map(|_| nalgebra::Vector2::new(normal(&mut rng), normal(&mut rng))).collect();
         // Forward: x_{k+1} = Φ_k x_k + w, y_k = H_k x_k + v.
         let (mut xf, mut pf, mut xp, mut pp) = (vec![], vec![], vec![], vec![]);
         let (mut x, mut p) = (m0, p0);
@@ -271,9 +272,9 @@ mod tests {
         }
         // The batch: minimise the sum of all squared, weighted residuals over the 6n states.
         let dim = 6 * n;
-        let mut info = DMatrix::<f64>::zeros(dim, dim);
-        let mut eta = DVector::<f64>::zeros(dim);
-        let mut add = |rows: &[(usize, DMatrix<f64>)], w: &DMatrix<f64>, y: &DVector<f64>| {
+        let mut info = DMatrix::<Real>::zeros(dim, dim);
+        let mut eta = DVector::<Real>::zeros(dim);
+        let mut add = |rows: &[(usize, DMatrix<Real>)], w: &DMatrix<Real>, y: &DVector<Real>| {
             for (i, ai) in rows {
                 for (j, aj) in rows {
                     let blk = ai.transpose() * w * aj;
@@ -284,7 +285,7 @@ mod tests {
                 e += ai.transpose() * w * y;
             }
         };
-        let dm = |m: &Matrix6<f64>| DMatrix::from_iterator(6, 6, m.iter().copied());
+        let dm = |m: &Matrix6<Real>| DMatrix::from_iterator(6, 6, m.iter().copied());
         add(&[(0, DMatrix::identity(6, 6))], &dm(&p0.try_inverse().unwrap()), &DVector::from_iterator(6, m0.iter().copied()));
         let qi = dm(&q.try_inverse().unwrap());
         for k in 0..n - 1 {
@@ -335,14 +336,14 @@ mod tests {
             worse += (0..3).filter(|&i| a.sigma[i] > b.sigma[i] * (1.0 + 1e-9)).count();
         }
         assert_eq!(worse, 0, "rows with a smoothed sigma above the filter's");
-        for (what, name) in [(quat_angle_between as fn(&Quaternion<f64>, &Quaternion<f64>) -> f64, "total"), (inclination, "inclination")] {
+        for (what, name) in [(quat_angle_between as fn(&Quaternion<Real>, &Quaternion<Real>) -> Real, "total"), (inclination, "inclination")] {
             let (ef, es) = (rms(&filtered, &r.truth, 1000, what), rms(&smoothed, &r.truth, 1000, what));
             eprintln!("{name}: filter {:.3}°, smoother {:.3}°", ef.to_degrees(), es.to_degrees());
             assert!(es < 0.8 * ef, "{name}: smoother {es} vs filter {ef}");
         }
         // The smoothed sigma is consistent with the smoothed error (within a factor of a few for
         // this nonlinear filter with unmodelled motion).
-        let ratio = rms(&smoothed, &r.truth, 1000, inclination) / (smoothed[1000..].iter().map(|o| o.sigma[0].powi(2) + o.sigma[1].powi(2)).sum::<f64>() / (n - 1000) as f64).sqrt();
+        let ratio = rms(&smoothed, &r.truth, 1000, inclination) / (smoothed[1000..].iter().map(|o| o.sigma[0].powi(2) + o.sigma[1].powi(2)).sum::<Real>() / (n - 1000) as Real).sqrt();
         assert!(ratio > 0.1 && ratio < 10.0, "error / sigma {ratio}");
     }
 
@@ -351,7 +352,7 @@ mod tests {
         // √n copies of the filter and √n posteriors, against n posteriors for a backward pass
         // that kept them all: four times the log takes twice the memory.
         let memory = |n: usize| {
-            let k = (n as f64).sqrt().ceil() as usize;
+            let k = (n as Real).sqrt().ceil() as usize;
             (n.div_ceil(k) * core::mem::size_of::<Eskf>() + k * core::mem::size_of::<Posterior>(), n * core::mem::size_of::<Posterior>())
         };
         let (hour, full) = memory(360_000);

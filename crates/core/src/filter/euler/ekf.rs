@@ -7,6 +7,7 @@
 //! scalar one; the GPS acceleration is a 3-vector update. With `gyro_bias = false` the bias
 //! block of the covariance stays zero, which is exactly the paper's 3-state filter.
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
@@ -30,7 +31,7 @@ impl Ekf {
 /// The time update `P ← F P Fᵀ + Q dt` of the error covariance of the Euler-angle state over
 /// `dt` s at the attitude `e` with the body rate `w` (rad/s): the EKF's, and the MPO's
 /// covariance of its actual (non-optimal) gain.
-pub(crate) fn propagate_covariance(p: &mut Matrix6<f64>, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) {
+pub(crate) fn propagate_covariance(p: &mut Matrix6<Real>, s: &FilterSettings, e: &Euler, w: &Vector3<Real>, dt: Real) {
     let (em, j, _) = linearisation(e, w);
     propagate_covariance_linearised(p, s, &em, &j, dt);
 }
@@ -42,7 +43,7 @@ pub(crate) fn propagate_covariance(p: &mut Matrix6<f64>, s: &FilterSettings, e: 
 /// ([`crate::math::kinematics::linearisation_sin_cos`]: `E₀₀ = 1`, `E₁₀ = E₂₀ = 0`, `J`'s last
 /// column and `J₁₁` zero) left out of the products: the terms they would add are exact zeros,
 /// so the sums are the full products' in the same order.
-pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSettings, em: &Matrix3<f64>, j: &Matrix3<f64>, dt: f64) {
+pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<Real>, s: &FilterSettings, em: &Matrix3<Real>, j: &Matrix3<Real>, dt: Real) {
     // Φ = [[φ00, φ01, 0], [φ10, 1, 0], [φ20, φ21, 1]].
     let (f00, f01, f10, f20, f21) = (1.0 + j[(0, 0)] * dt, j[(0, 1)] * dt, j[(1, 0)] * dt, j[(2, 0)] * dt, j[(2, 1)] * dt);
     // Γ = [[−dt, γ01, γ02], [0, γ11, γ12], [0, γ21, γ22]].
@@ -54,14 +55,14 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSe
     let pab = p.fixed_view::<3, 3>(0, 3).into_owned();
     let pbb = p.fixed_view::<3, 3>(3, 3).into_owned();
     // Φ M and Γ M, column by column.
-    let phi_mul = |m: &Matrix3<f64>| {
+    let phi_mul = |m: &Matrix3<Real>| {
         Matrix3::from_fn(|r, c| match r {
             0 => f00 * m[(0, c)] + f01 * m[(1, c)],
             1 => f10 * m[(0, c)] + m[(1, c)],
             _ => f20 * m[(0, c)] + f21 * m[(1, c)] + m[(2, c)],
         })
     };
-    let gam_mul = |m: &Matrix3<f64>| {
+    let gam_mul = |m: &Matrix3<Real>| {
         Matrix3::from_fn(|r, c| match r {
             0 => g00 * m[(0, c)] + g01 * m[(1, c)] + g02 * m[(2, c)],
             1 => g11 * m[(1, c)] + g12 * m[(2, c)],
@@ -106,13 +107,13 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<f64>, s: &FilterSe
 /// Largest variance of an Euler angle, rad²: an overflow guard, not a statement about the angle
 /// (anything beyond π² means "unknown"). No real run reaches it (the Euler MPO, diverged on
 /// BROAD's hand-held trial 18, reaches 4e11 rad²), and one step's growth from it cannot overflow.
-const MAX_ANGLE_VAR: f64 = 1e100;
+const MAX_ANGLE_VAR: Real = 1e100;
 
 /// Caps the angle variances at [`MAX_ANGLE_VAR`] by scaling the row and column of each one
 /// above it (a congruence with a diagonal matrix: `P` stays positive semi-definite). Without it,
 /// a diverged MPO, or body rates of 1e3-1e100 rad/s (absurd but finite input), let the
 /// linearised transition grow the covariance until it overflowed to inf and NaN.
-fn cap_angle_variances(p: &mut Matrix6<f64>) {
+fn cap_angle_variances(p: &mut Matrix6<Real>) {
     for i in 0..3 {
         let v = p[(i, i)];
         if v > MAX_ANGLE_VAR {
@@ -129,46 +130,46 @@ fn cap_angle_variances(p: &mut Matrix6<f64>) {
 /// The Kalman covariance and its updates.
 #[derive(Clone, Copy, Debug)]
 pub struct KalmanCorrection {
-    p: Matrix6<f64>,
+    p: Matrix6<Real>,
 }
 
 impl Correction for KalmanCorrection {
-    fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
+    fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<Real>) {
         self.p = *p0;
     }
 
-    fn reset_heading(&mut self, var: f64) {
+    fn reset_heading(&mut self, var: Real) {
         forget_heading(&mut self.p, var);
     }
 
-    fn reset_heading_bias(&mut self, var: f64) {
+    fn reset_heading_bias(&mut self, var: Real) {
         forget(&mut self.p, BIAS_Z, var);
     }
 
-    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
+    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<Real>, dt: Real) -> u32 {
         propagate_covariance(&mut self.p, s, e, w, dt);
         0
     }
 
-    fn predict_linearised(&mut self, s: &FilterSettings, _e: &Euler, em: &Matrix3<f64>, j: &Matrix3<f64>, _w: &Vector3<f64>, dt: f64) -> u32 {
+    fn predict_linearised(&mut self, s: &FilterSettings, _e: &Euler, em: &Matrix3<Real>, j: &Matrix3<Real>, _w: &Vector3<Real>, dt: Real) -> u32 {
         propagate_covariance_linearised(&mut self.p, s, em, j, dt);
         0
     }
 
-    fn covariance(&self) -> &Matrix6<f64> {
+    fn covariance(&self) -> &Matrix6<Real> {
         &self.p
     }
 
-    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, _dt: f64) -> Vector6<f64> {
+    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: Real, r: Real, _dt: Real) -> Vector6<Real> {
         let s = self.p[(i, i)] + r;
         let s_inv = 1.0 / s;
-        let c: Vector6<f64> = self.p.column(i).into_owned();
+        let c: Vector6<Real> = self.p.column(i).into_owned();
         // P − K S Kᵀ = P − c cᵀ / S (K = c / S), symmetric by construction, in place.
         self.p.ger(-s_inv, &c, &c, 1.0);
         c * (nu * s_inv)
     }
 
-    fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, _dt: f64) -> Option<Vector6<f64>> {
+    fn vector(&mut self, _s: &FilterSettings, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, _dt: Real) -> Option<Vector6<Real>> {
         vector_update(&mut self.p, h, nu, r)
     }
 
@@ -196,23 +197,24 @@ mod tests {
 
     /// Box-Muller normal samples, to avoid another dependency for tests.
     mod rand_distr_free {
+        use crate::math::real::Real;
         use rand::Rng;
-        pub fn normal<R: Rng>(rng: &mut R) -> f64 {
-            let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
-            let u2: f64 = rng.gen();
-            (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
+        pub fn normal<R: Rng>(rng: &mut R) -> Real {
+            let u1: Real = rng.gen_range(Real::EPSILON..1.0);
+            let u2: Real = rng.gen();
+            (-2.0 * u1.ln()).sqrt() * (2.0 * crate::math::real::consts::PI * u2).cos()
         }
     }
 
     /// A wobbling, turning sensor with a gyro bias; returns streams and the truth.
-    fn synthetic(n: usize, dt: f64, bias: Vector3<f64>, seed: u64) -> (Vec<f64>, Vec<[f64; 6]>, Vec<[f64; 3]>, Vec<Quaternion<f64>>) {
+    fn synthetic(n: usize, dt: Real, bias: Vector3<Real>, seed: u64) -> (Vec<Real>, Vec<[Real; 6]>, Vec<[Real; 3]>, Vec<Quaternion<Real>>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let g = Vector3::new(0.0, 0.0, 9.80665);
         let m_n = Vector3::new(26.4, 2.7, 39.9);
         let mut q = Quaternion::new(1.0, 0.0, 0.0, 0.0);
         let (mut t, mut imu, mut mag, mut truth) = (vec![], vec![], vec![], vec![]);
         for k in 0..n {
-            let tk = k as f64 * dt;
+            let tk = k as Real * dt;
             let w = Vector3::new(0.3 * (0.7 * tk).sin(), 0.2 * (0.5 * tk).cos(), 0.25 * (0.13 * tk).sin() + 0.1);
             if k > 0 {
                 q = propagate_quat(&q, &w, dt);
@@ -220,7 +222,7 @@ mod tests {
             let cnb = dcm_from_quat(&q).transpose();
             let f = -(cnb * g);
             let m = cnb * m_n;
-            let noise = |rng: &mut ChaCha8Rng, s: f64| Vector3::new(normal(rng) * s, normal(rng) * s, normal(rng) * s);
+            let noise = |rng: &mut ChaCha8Rng, s: Real| Vector3::new(normal(rng) * s, normal(rng) * s, normal(rng) * s);
             let wg = w + bias + noise(&mut rng, 0.003);
             let fa = f + noise(&mut rng, 0.02);
             let mm = m + noise(&mut rng, 0.1);
@@ -235,18 +237,18 @@ mod tests {
     /// Settings whose declination turns the synthetic field's magnetic heading into true heading.
     fn settings() -> EkfSettings {
         let mut s = EkfSettings::default();
-        s.aiding.declination = 2.7f64.atan2(26.4);
+        s.aiding.declination = (2.7 as Real).atan2(26.4);
         s
     }
 
-    fn rms_angle(out: &[Output], truth: &[Quaternion<f64>], from: usize) -> f64 {
+    fn rms_angle(out: &[Output], truth: &[Quaternion<Real>], from: usize) -> Real {
         let mut s = 0.0;
         for (o, q) in out[from..].iter().zip(&truth[from..]) {
             let qe = Quaternion::new(o.quat[0], o.quat[1], o.quat[2], o.quat[3]);
             let a = crate::math::rotation::quat_angle_between(&qe, q);
             s += a * a;
         }
-        (s / (out.len() - from) as f64).sqrt()
+        (s / (out.len() - from) as Real).sqrt()
     }
 
     #[test]
@@ -258,7 +260,7 @@ mod tests {
         let s = Streams { t_imu: &t, imu: &imu, t_mag: &t, mag: &mag, t_gps: &[], gps: &[] };
         run(&mut ekf, &s, &mut out);
         let err = rms_angle(&out, &truth, 10_000);
-        assert!(err < 0.5f64.to_radians(), "rms {} deg", err.to_degrees());
+        assert!(err < (0.5 as Real).to_radians(), "rms {} deg", err.to_degrees());
         let b = out.last().unwrap().gyro_bias;
         assert!((Vector3::from(b) - bias).norm() < 0.002, "bias {b:?}");
         assert!(out.iter().all(|o| o.quat.iter().all(|v| v.is_finite())));
@@ -276,10 +278,10 @@ mod tests {
     fn chunked_run_equals_single_run() {
         let (t, imu, mag, _) = synthetic(5_000, 0.01, Vector3::new(0.01, 0.0, 0.0), 2);
         // Magnetometer at a third of the rate, offset in time.
-        let t_mag: Vec<f64> = t.iter().step_by(3).map(|x| x + 0.004).collect();
-        let mag3: Vec<[f64; 3]> = mag.iter().step_by(3).copied().collect();
-        let gps_t: Vec<f64> = (0..50).map(|k| k as f64).collect();
-        let gps: Vec<[f64; 6]> = gps_t.iter().map(|_| [38.0, 46.0, 1350.0, 5.0, 1.0, 0.0]).collect();
+        let t_mag: Vec<Real> = t.iter().step_by(3).map(|x| x + 0.004).collect();
+        let mag3: Vec<[Real; 3]> = mag.iter().step_by(3).copied().collect();
+        let gps_t: Vec<Real> = (0..50).map(|k| k as Real).collect();
+        let gps: Vec<[Real; 6]> = gps_t.iter().map(|_| [38.0, 46.0, 1350.0, 5.0, 1.0, 0.0]).collect();
         let mut whole = vec![Output::default(); t.len()];
         let mut ekf = Ekf::new(settings()).unwrap();
         run(&mut ekf, &Streams { t_imu: &t, imu: &imu, t_mag: &t_mag, mag: &mag3, t_gps: &gps_t, gps: &gps }, &mut whole);
@@ -287,7 +289,7 @@ mod tests {
         let mut parts = Vec::new();
         let cuts = [0.0, 3.3, 17.0, 17.001, 33.0, 1e9];
         for w in cuts.windows(2) {
-            let sel = |ts: &[f64]| -> (usize, usize) {
+            let sel = |ts: &[Real]| -> (usize, usize) {
                 (ts.partition_point(|&x| x < w[0]), ts.partition_point(|&x| x < w[1]))
             };
             let (a, b) = sel(&t);
@@ -318,7 +320,7 @@ mod tests {
             let cnb = dcm_from_quat(&q).transpose();
             let f = -(cnb * g);
             let m = cnb * m_n;
-            t.push(k as f64 * dt);
+            t.push(k as Real * dt);
             imu.push([w[0], w[1], w[2] + 0.002 * normal(&mut rng), f[0], f[1], f[2]]);
             mag.push([m[0] + 0.2 * normal(&mut rng), m[1], m[2]]);
             truth.push(q);
@@ -326,12 +328,12 @@ mod tests {
         let mut ekf = Ekf::new(settings()).unwrap();
         let mut out = vec![Output::default(); n];
         run(&mut ekf, &Streams { t_imu: &t, imu: &imu, t_mag: &t, mag: &mag, t_gps: &[], gps: &[] }, &mut out);
-        let worst = out.iter().zip(&truth).skip(100).map(|(o, q)| wrap_pi(o.euler[2] - euler_from_quat(q).yaw).abs()).fold(0.0, f64::max);
-        assert!(worst < 2f64.to_radians(), "worst yaw error {} deg", worst.to_degrees());
+        let worst = out.iter().zip(&truth).skip(100).map(|(o, q)| wrap_pi(o.euler[2] - euler_from_quat(q).yaw).abs()).fold(0.0, Real::max);
+        assert!(worst < (2 as Real).to_radians(), "worst yaw error {} deg", worst.to_degrees());
     }
 
     /// A random symmetric positive definite covariance.
-    fn random_covariance(rng: &mut ChaCha8Rng) -> Matrix6<f64> {
+    fn random_covariance(rng: &mut ChaCha8Rng) -> Matrix6<Real> {
         let a = Matrix6::from_fn(|_, _| normal(rng));
         a * a.transpose() * 1e-3 + Matrix6::identity() * 1e-6
     }
@@ -340,7 +342,7 @@ mod tests {
     fn structured_propagation_equals_the_full_products() {
         // The blockwise F P Fᵀ + Q with full 3×3 products, the zeros and ones of Φ, Γ and E
         // multiplied out: the structured form must give the same numbers, bit for bit.
-        let full = |p: &Matrix6<f64>, s: &FilterSettings, em: &Matrix3<f64>, j: &Matrix3<f64>, dt: f64| {
+        let full = |p: &Matrix6<Real>, s: &FilterSettings, em: &Matrix3<Real>, j: &Matrix3<Real>, dt: Real| {
             let phi = Matrix3::identity() + j * dt;
             let gam = -em * dt;
             let paa = p.fixed_view::<3, 3>(0, 0).into_owned();
@@ -372,7 +374,7 @@ mod tests {
     fn invalid_settings_are_refused() {
         let noise = NoiseSettings::default();
         assert!(Ekf::new(EkfSettings { noise: NoiseSettings { tilt_noise: -1.0, ..noise }, ..Default::default() }).is_err());
-        assert!(Ekf::new(EkfSettings { noise: NoiseSettings { gyro_noise: f64::NAN, ..noise }, ..Default::default() }).is_err());
+        assert!(Ekf::new(EkfSettings { noise: NoiseSettings { gyro_noise: Real::NAN, ..noise }, ..Default::default() }).is_err());
         let mut a = EkfSettings::default();
         a.aiding.gravity = 0.0;
         assert!(Ekf::new(a).is_err());

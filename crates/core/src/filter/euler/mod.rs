@@ -16,6 +16,7 @@ pub mod ekf;
 #[cfg(feature = "design")]
 pub mod mpo;
 
+use crate::math::real::Real;
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::aiding::heading_sources::HeadingSources;
@@ -47,7 +48,7 @@ pub struct FilterSettings {
     /// the road impairments does not depend on it (tuning seeds 0-9, 400 s, EKF 0.356° / 0.357° /
     /// 0.356° at 2 / 4 / 8 s, over 30 s GPS outages 0.572° / 0.568° / 0.573°, MPO 0.811° at all
     /// three), while at 2 s the UMN Thor flight's MPO roll leaves its 2° bound (2.07° RMS).
-    pub gate_timeout: f64,
+    pub gate_timeout: Real,
     /// Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
     /// `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
     /// default (`mag_rejection` false): a raw field's norm varies by tens of percent as the
@@ -56,7 +57,7 @@ pub struct FilterSettings {
     pub mag_gate: DisturbanceSettings,
     /// An IMU interval longer than this, s, is an outage: the filter restarts from the next
     /// sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
-    pub max_imu_gap: f64,
+    pub max_imu_gap: Real,
 }
 
 impl Default for FilterSettings {
@@ -87,34 +88,34 @@ impl FilterSettings {
 /// How measurements correct the state: the part in which the EKF and the MPO differ.
 pub trait Correction {
     /// Starts from the initial covariance `p0`.
-    fn init(&mut self, s: &FilterSettings, p0: &Matrix6<f64>);
+    fn init(&mut self, s: &FilterSettings, p0: &Matrix6<Real>);
     /// The heading was set outright with variance `var`: forget its correlations.
-    fn reset_heading(&mut self, var: f64);
+    fn reset_heading(&mut self, var: Real);
     /// The gyro bias about the body z axis is unknown again to the variance `var`: forget its
     /// correlations. The EKF's; the MPO's gain is designed from its model, not from this
     /// covariance, which would only widen its gates.
-    fn reset_heading_bias(&mut self, _var: f64) {}
+    fn reset_heading_bias(&mut self, _var: Real) {}
     /// Time update over `dt` at the attitude `e` (before the step) with the bias-corrected body
     /// rate `w`; returns status flags (e.g. a failed gain computation).
-    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32;
+    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<Real>, dt: Real) -> u32;
     /// [`predict`](Self::predict) given the linearisation `(E, J)` of the Euler kinematics at
     /// `e` and `w` ([`crate::math::kinematics::linearisation`]), which the filter has evaluated
     /// already; by default it is evaluated again.
-    fn predict_linearised(&mut self, s: &FilterSettings, e: &Euler, _em: &Matrix3<f64>, _j: &Matrix3<f64>, w: &Vector3<f64>, dt: f64) -> u32 {
+    fn predict_linearised(&mut self, s: &FilterSettings, e: &Euler, _em: &Matrix3<Real>, _j: &Matrix3<Real>, w: &Vector3<Real>, dt: Real) -> u32 {
         self.predict(s, e, w, dt)
     }
     /// The covariance used for gating and reported as uncertainty.
-    fn covariance(&self) -> &Matrix6<f64>;
+    fn covariance(&self) -> &Matrix6<Real>;
     /// State increment for a direct measurement of state `i` (0 roll, 1 pitch, 2 yaw) with
     /// innovation `nu`, variance `r`, arriving every `dt_meas` seconds.
-    fn scalar(&mut self, s: &FilterSettings, i: usize, nu: f64, r: f64, dt_meas: f64) -> Vector6<f64>;
+    fn scalar(&mut self, s: &FilterSettings, i: usize, nu: Real, r: Real, dt_meas: Real) -> Vector6<Real>;
     /// A measurement of state `i` arrived (every `dt_meas` seconds) but was withheld, by a
     /// disturbance test or the gate: the measurement is there, only not trusted for now, which
     /// the MPO's design must tell from a measurement that does not come at all.
-    fn withheld(&mut self, _i: usize, _dt_meas: f64) {}
+    fn withheld(&mut self, _i: usize, _dt_meas: Real) {}
     /// State increment for a vector measurement `nu ≈ H δx` with isotropic variance `r`,
     /// arriving every `dt_meas` seconds; `None` if it cannot be used.
-    fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt_meas: f64) -> Option<Vector6<f64>>;
+    fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, dt_meas: Real) -> Option<Vector6<Real>>;
     /// The correction of a new filter of the same settings ([`EulerFilter::reset`]).
     fn fresh(&self) -> Self
     where
@@ -134,14 +135,14 @@ pub struct EulerFilter<C: Correction> {
     s: FilterSettings,
     aiding: Aiding,
     corr: C,
-    x: Vector6<f64>,
-    t: f64,
+    x: Vector6<Real>,
+    t: Real,
     life: Lifecycle,
     mag_monitor: MagMonitor,
     /// The magnetometer judged against the course, and its online calibration.
     sources: HeadingSources,
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
-    rate: Vector3<f64>,
+    rate: Vector3<Real>,
     gates: [TimeoutGate; 4],
     /// The tilt innovations (roll, pitch) and noise scale gathered over the judged span, and
     /// the tilt gate's verdict on the last span.
@@ -193,7 +194,7 @@ impl<C: Correction> EulerFilter<C> {
         Euler::new(self.x[0], self.x[1], self.x[2])
     }
 
-    pub fn covariance(&self) -> &Matrix6<f64> {
+    pub fn covariance(&self) -> &Matrix6<Real> {
         self.corr.covariance()
     }
 
@@ -203,7 +204,7 @@ impl<C: Correction> EulerFilter<C> {
         &self.trig
     }
 
-    fn initialise(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+    fn initialise(&mut self, t: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) {
         let (roll, pitch) = tilt_from_accel(accel);
         // The gyro bias (zero at the start) is kept by a restart after an IMU outage: a slow
         // quantity that the outage does not change.
@@ -223,13 +224,13 @@ impl<C: Correction> EulerFilter<C> {
 
     /// Sets the heading outright (first magnetometer or course sample): an initial guess of
     /// zero carries no information to keep.
-    fn set_heading(&mut self, yaw: f64) {
+    fn set_heading(&mut self, yaw: Real) {
         self.x[2] = wrap_pi(yaw);
         self.corr.reset_heading(self.s.noise.init_heading_sigma * self.s.noise.init_heading_sigma);
         self.life.heading_set = true;
     }
 
-    fn apply(&mut self, dx: &Vector6<f64>) {
+    fn apply(&mut self, dx: &Vector6<Real>) {
         self.x += dx;
         self.x[0] = wrap_pi(self.x[0]);
         self.x[2] = wrap_pi(self.x[2]);
@@ -239,7 +240,7 @@ impl<C: Correction> EulerFilter<C> {
     }
 
     /// Gated direct measurement of state `i`.
-    fn measure(&mut self, t: f64, i: usize, nu: f64, r: f64, dt_meas: f64, gate: usize) -> bool {
+    fn measure(&mut self, t: Real, i: usize, nu: Real, r: Real, dt_meas: Real, gate: usize) -> bool {
         let s = self.corr.covariance()[(i, i)] + r;
         if !self.gates[gate].pass(t, nu * nu / s, self.s.noise.gate_sigma, self.s.gate_timeout) {
             self.corr.withheld(i, dt_meas);
@@ -253,7 +254,7 @@ impl<C: Correction> EulerFilter<C> {
     /// The GPS acceleration update: `nu = φ × f̄_n = −[f̄_n×] M δe`, where `M` maps Euler-angle
     /// corrections to the NED rotation vector (columns: the roll axis `Rz Ry e1`, the pitch
     /// axis `Rz e2`, and `e3`).
-    fn velocity_delta_update(&mut self, t: f64, d: &VelocityDelta) -> bool {
+    fn velocity_delta_update(&mut self, t: Real, d: &VelocityDelta) -> bool {
         let (pitch, yaw) = (self.trig().pitch(), self.trig.yaw());
         let (st, ct) = (pitch.sin, pitch.cos);
         let (sp, cp) = (yaw.sin, yaw.cos);
@@ -283,7 +284,7 @@ impl<C: Correction> EulerFilter<C> {
 /// The calls that steer a running filter: reset, set the heading, take and restore the state.
 impl<C: Correction + Clone> EulerFilter<C> {
     /// Gyroscope bias estimate, rad/s (body).
-    pub fn gyro_bias(&self) -> Vector3<f64> {
+    pub fn gyro_bias(&self) -> Vector3<Real> {
         Vector3::new(self.x[3], self.x[4], self.x[5])
     }
 
@@ -292,7 +293,7 @@ impl<C: Correction + Clone> EulerFilter<C> {
     /// Sets the heading (yaw, rad, NED) outright, keeping roll, pitch and the gyro bias, with
     /// the uncertainty `init_heading_sigma` (its correlations dropped); a magnetometer or course
     /// sample no longer starts the heading, it corrects it. Refused before the start.
-    pub fn set_yaw(&mut self, yaw: f64) -> Result<(), &'static str> {
+    pub fn set_yaw(&mut self, yaw: Real) -> Result<(), &'static str> {
         lifecycle::check_yaw(yaw, &self.life)?;
         self.set_heading(yaw);
         Ok(())
@@ -312,16 +313,16 @@ impl<C: Correction> GpsAided for EulerFilter<C> {
     fn add_flags(&mut self, f: u32) {
         self.flags |= f;
     }
-    fn attitude(&mut self) -> Matrix3<f64> {
+    fn attitude(&mut self) -> Matrix3<Real> {
         self.trig().dcm()
     }
-    fn heading(&mut self) -> f64 {
+    fn heading(&mut self) -> Real {
         self.x[2]
     }
-    fn gps_interval(&mut self, t: f64) -> f64 {
+    fn gps_interval(&mut self, t: Real) -> Real {
         self.intervals[COURSE].tick(t)
     }
-    fn set_heading_to(&mut self, yaw: f64) {
+    fn set_heading_to(&mut self, yaw: Real) {
         // A heading that was set and is set again from the course: the magnetometer that steered
         // it is refuted. The bias about the vertical (a car's body z) was learned against that
         // magnetometer's heading as well, by as much as its turn-dependent error asked for, and
@@ -334,29 +335,29 @@ impl<C: Correction> GpsAided for EulerFilter<C> {
             self.corr.reset_heading_bias(sb * sb);
         }
     }
-    fn reset_heading_variance(&mut self, var: f64) {
+    fn reset_heading_variance(&mut self, var: Real) {
         self.corr.reset_heading(var);
     }
-    fn measure_velocity_delta(&mut self, t: f64, d: &VelocityDelta) -> bool {
+    fn measure_velocity_delta(&mut self, t: Real, d: &VelocityDelta) -> bool {
         self.velocity_delta_update(t, d)
     }
-    fn tilt_variance(&self) -> f64 {
+    fn tilt_variance(&self) -> Real {
         let p = self.corr.covariance();
         0.5 * (p[(0, 0)] + p[(1, 1)])
     }
-    fn measure_course(&mut self, t: f64, nu: f64, r: f64, dt: f64) -> bool {
+    fn measure_course(&mut self, t: Real, nu: Real, r: Real, dt: Real) -> bool {
         self.measure(t, 2, nu, r, dt, COURSE)
     }
-    fn course_noise(&self) -> f64 {
+    fn course_noise(&self) -> Real {
         self.s.noise.course_noise
     }
-    fn accel_meas_noise(&self) -> f64 {
+    fn accel_meas_noise(&self) -> Real {
         self.s.noise.accel_meas_noise
     }
 }
 
 impl<C: Correction> Estimator for EulerFilter<C> {
-    fn update_imu(&mut self, t: f64, gyro: &Vector3<f64>, accel: &Vector3<f64>) {
+    fn update_imu(&mut self, t: Real, gyro: &Vector3<Real>, accel: &Vector3<Real>) {
         let dt = t - self.t;
         let dt_tilt = self.intervals[TILT].tick(t);
         if self.life.restart_after_gap(dt, self.s.max_imu_gap) {
@@ -427,7 +428,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
     }
 
-    fn update_mag(&mut self, t: f64, mag: &Vector3<f64>) {
+    fn update_mag(&mut self, t: Real, mag: &Vector3<Real>) {
         if !self.s.aiding.use_mag {
             return;
         }
@@ -479,7 +480,7 @@ impl<C: Correction> Estimator for EulerFilter<C> {
         }
     }
 
-    fn update_gps(&mut self, t: f64, lla: &Vector3<f64>, vel_ned: &Vector3<f64>) {
+    fn update_gps(&mut self, t: Real, lla: &Vector3<Real>, vel_ned: &Vector3<Real>) {
         update_gps(self, t, lla, vel_ned);
     }
 

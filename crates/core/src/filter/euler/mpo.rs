@@ -34,6 +34,7 @@
 //! The gain design under the recomputation policy and the sampled-data correction are those of
 //! the generic [`ModelMpo`], shared with the error-state MPO ([`crate::filter::error_state::esmpo`]).
 
+use crate::math::real::Real;
 use nalgebra::{Matrix2x6, Matrix3x6, Matrix6, Matrix6x2, Matrix6x3, RowVector3, Vector2, Vector3, Vector6};
 #[cfg(test)]
 use nalgebra::Matrix3;
@@ -54,7 +55,7 @@ use crate::math::rotation::Euler;
 pub struct MpoSettings {
     pub filter: FilterSettings,
     /// Prediction horizon `T_p`, s.
-    pub horizon: f64,
+    pub horizon: Real,
     /// Kautz functions per dual input `N`.
     pub terms: usize,
     /// Exponential data weighting `α`, 1/s. The AHRS's closed-loop time constants (seconds for
@@ -62,7 +63,7 @@ pub struct MpoSettings {
     /// where the plain receding-horizon gain is up to hundreds of times weaker than the LQR gain
     /// and leaves the biases unobserved; weighting shifts every mode by `α`, so that `α T_p ≥ 5`
     /// puts the horizon beyond five weighted time constants while keeping the LQR limit.
-    pub alpha: f64,
+    pub alpha: Real,
     /// When the gain is recomputed, as the settings `gain_policy` and `gain_param`: "every-step"
     /// (every IMU sample, as in the paper), "periodic" (every `gain_param` s) or "on-change" (when
     /// the linearisation, a measurement interval or the measurements' information has changed by
@@ -70,7 +71,7 @@ pub struct MpoSettings {
     pub policy: GainPolicy,
     /// Multiplier of the process weight `Q` (the noise-based `FilterSettings`) in the design:
     /// the MPO's tuning knob between smoothing (small) and tracking (large).
-    pub q_scale: f64,
+    pub q_scale: Real,
 }
 
 impl Default for MpoSettings {
@@ -117,34 +118,34 @@ const GPS_KIND: usize = 2;
 /// ([`Correction::withheld`]): a hand-held sensor's accelerometer, rejected through seconds of
 /// fast motion, must not take the tilt out of the design, whose heading channel would then
 /// correct roll and pitch through the kinematics (BROAD trial 16 diverged so, 144°).
-const ABSENT_AFTER: f64 = 2.0;
+const ABSENT_AFTER: Real = 2.0;
 /// An absent direct channel stays in the design with its weight times this: no information to
 /// speak of, but every state stays detectable, so the dual problem keeps its solution.
-const ABSENT_WEIGHT: f64 = 1e6;
+const ABSENT_WEIGHT: Real = 1e6;
 
 #[derive(Clone, Debug)]
 pub struct MpoCorrection {
     /// The linearisation `(F, G = I, H, Q, R)` over the five channels and its gain.
     model: ModelMpo,
-    q_scale: f64,
+    q_scale: Real,
     /// States in the design: 6 with bias states, 3 without.
     n: usize,
     /// Continuous-time weight per channel of each kind in the gain in force: rad² s (tilt,
     /// heading), (m/s²)² s (GPS acceleration).
-    design_weight: [f64; 3],
+    design_weight: [Real; 3],
     /// Interval (s) of each kind as last measured, and the time since (s).
-    seen_dt: [f64; 3],
-    since: [f64; 3],
+    seen_dt: [Real; 3],
+    since: [Real; 3],
     /// The GPS acceleration's `H` (Euler coordinates) in its observable plane ([`gps_plane`])
     /// and its variance (m²/s⁴) at the last epoch.
-    gps_h: Matrix2x6<f64>,
+    gps_h: Matrix2x6<Real>,
     /// The heading (rad) at the last time update: it orients the GPS plane's axes.
-    yaw: f64,
-    gps_r: f64,
+    yaw: Real,
+    gps_r: Real,
     /// The direct channels' gain (6×3; rows of absent bias states are zero).
-    l: Matrix6x3<f64>,
+    l: Matrix6x3<Real>,
     /// The error covariance of this observer with its actual gains (module docs).
-    p: Matrix6<f64>,
+    p: Matrix6<Real>,
     /// The settings it was made with, for a reset and to tell a state of other settings.
     settings: MpoSettings,
 }
@@ -167,7 +168,7 @@ impl MpoCorrection {
             n,
             design_weight: [0.0; 3],
             seen_dt: [0.01, 0.01, 1.0],
-            since: [f64::INFINITY; 3],
+            since: [Real::INFINITY; 3],
             gps_h: Matrix2x6::zeros(),
             yaw: 0.0,
             gps_r: 1.0,
@@ -181,12 +182,12 @@ impl MpoCorrection {
     }
 
     /// The current gain of the direct channels `L` (6×3; rows of absent bias states are zero).
-    pub fn gain(&self) -> &Matrix6x3<f64> {
+    pub fn gain(&self) -> &Matrix6x3<Real> {
         &self.l
     }
 
     /// A direct measurement of state `i` arrived, every `dt` s: its kind is present.
-    fn measured(&mut self, i: usize, dt: f64) {
+    fn measured(&mut self, i: usize, dt: Real) {
         let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
         self.seen_dt[k] = dt;
         self.since[k] = 0.0;
@@ -198,13 +199,13 @@ impl MpoCorrection {
 
     /// Continuous-time weight per channel of each kind: the squared densities of the tilt and
     /// heading, the same at every rate; the GPS acceleration's per-fix variance times its interval.
-    fn weights(&self, s: &FilterSettings) -> [f64; 3] {
+    fn weights(&self, s: &FilterSettings) -> [Real; 3] {
         [s.noise.tilt_noise * s.noise.tilt_noise, s.noise.heading_noise * s.noise.heading_noise, self.gps_r * self.seen_dt[GPS_KIND]]
     }
 
     /// Sets `F`, `Q` (as `Q_c` with `G = I`) of the model at the attitude `e` with the body rate
     /// `w`, and `H`, `R` of the channels present.
-    fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>) {
+    fn linearise(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<Real>) {
         self.yaw = e.yaw;
         let (em, j, _) = linearisation(e, w);
         let qa = em * em.transpose() * (s.noise.gyro_noise * s.noise.gyro_noise * self.q_scale);
@@ -246,7 +247,7 @@ impl MpoCorrection {
     }
 
     /// Refreshes the gain by the policy; `false` if a computation failed.
-    fn refresh(&mut self, s: &FilterSettings, dt: f64) -> bool {
+    fn refresh(&mut self, s: &FilterSettings, dt: Real) -> bool {
         let result = self.model.refresh(dt);
         if matches!(result, Ok(true)) {
             self.design_weight = self.weights(s);
@@ -263,7 +264,7 @@ impl MpoCorrection {
 
     /// The exact sampled-data increment of one direct measurement of state `i` (module docs)
     /// with innovation `nu`, variance `r`, interval `dt` (s).
-    fn correct(&self, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+    fn correct(&self, i: usize, nu: Real, r: Real, dt: Real) -> Vector6<Real> {
         let k = if i == 2 { HEADING_KIND } else { TILT_KIND };
         // Continuous-time weight of the design over that of this measurement.
         let scale = self.design_weight[k] / (r * dt);
@@ -275,7 +276,7 @@ impl MpoCorrection {
     /// Joseph update of the error covariance for the correction `δx += K (y − H δx)` with the
     /// measurement noise `r I`: valid for any gain, so `P` stays the covariance of this
     /// observer's error, growing while nothing is measured (for gating and output).
-    fn joseph<const M: usize>(&mut self, k: &nalgebra::SMatrix<f64, 6, M>, h: &nalgebra::SMatrix<f64, M, 6>, r: f64) {
+    fn joseph<const M: usize>(&mut self, k: &nalgebra::SMatrix<Real, 6, M>, h: &nalgebra::SMatrix<Real, M, 6>, r: Real) {
         let a = Matrix6::identity() - k * h;
         let p = a * self.p * a.transpose() + k * k.transpose() * r;
         self.p = (p + p.transpose()) * 0.5;
@@ -291,7 +292,7 @@ impl MpoCorrection {
 /// depends on `f̄` relative to the vehicle's heading, not on the heading itself, as the design
 /// does not (`F` is independent of yaw), so the on-change policy sees a change of `H` only when
 /// the vehicle's acceleration changes, not while it turns. `None` without a plane (`f̄ ≈ 0`).
-fn gps_plane(h: &Matrix3x6<f64>, yaw: f64) -> Option<nalgebra::Matrix2x3<f64>> {
+fn gps_plane(h: &Matrix3x6<Real>, yaw: Real) -> Option<nalgebra::Matrix2x3<Real>> {
     let c = [0, 1, 2].map(|i| h.fixed_view::<3, 1>(0, i).into_owned());
     let u = [c[0].cross(&c[1]), c[0].cross(&c[2]), c[1].cross(&c[2])]
         .into_iter()
@@ -302,7 +303,7 @@ fn gps_plane(h: &Matrix3x6<f64>, yaw: f64) -> Option<nalgebra::Matrix2x3<f64>> {
     }
     // One sign for `f̄`'s direction, so the axes do not flip between epochs.
     let u = if u[2] < 0.0 { -u.normalize() } else { u.normalize() };
-    let along = |a: Vector3<f64>| a - u * u.dot(&a);
+    let along = |a: Vector3<Real>| a - u * u.dot(&a);
     let mut a1 = along(Vector3::new(cos(yaw), sin(yaw), 0.0));
     if a1.norm_squared() < 1e-6 {
         // `f̄` along the heading (never with gravity about): the lateral axis instead.
@@ -322,17 +323,17 @@ impl Correction for MpoCorrection {
         self.settings == other.settings
     }
 
-    fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<f64>) {
+    fn init(&mut self, _s: &FilterSettings, p0: &Matrix6<Real>) {
         self.p = *p0;
-        self.since = [f64::INFINITY; 3];
+        self.since = [Real::INFINITY; 3];
         self.model.reset();
     }
 
-    fn reset_heading(&mut self, var: f64) {
+    fn reset_heading(&mut self, var: Real) {
         forget_heading(&mut self.p, var);
     }
 
-    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<f64>, dt: f64) -> u32 {
+    fn predict(&mut self, s: &FilterSettings, e: &Euler, w: &Vector3<Real>, dt: Real) -> u32 {
         for t in &mut self.since {
             *t += dt;
         }
@@ -346,16 +347,16 @@ impl Correction for MpoCorrection {
         f
     }
 
-    fn covariance(&self) -> &Matrix6<f64> {
+    fn covariance(&self) -> &Matrix6<Real> {
         &self.p
     }
 
-    fn withheld(&mut self, i: usize, dt: f64) {
+    fn withheld(&mut self, i: usize, dt: Real) {
         // Measured, if not used: the kind stays in the design (not absent).
         self.measured(i, dt);
     }
 
-    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: f64, r: f64, dt: f64) -> Vector6<f64> {
+    fn scalar(&mut self, _s: &FilterSettings, i: usize, nu: Real, r: Real, dt: Real) -> Vector6<Real> {
         self.measured(i, dt);
         let g = self.correct(i, 1.0, r, dt);
         let mut h = nalgebra::RowVector6::zeros();
@@ -364,7 +365,7 @@ impl Correction for MpoCorrection {
         g * nu
     }
 
-    fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<f64>, nu: &Vector3<f64>, r: f64, dt: f64) -> Option<Vector6<f64>> {
+    fn vector(&mut self, s: &FilterSettings, h: &Matrix3x6<Real>, nu: &Vector3<Real>, r: Real, dt: Real) -> Option<Vector6<Real>> {
         // The GPS acceleration observes tilt, and heading whenever the vehicle accelerates
         // horizontally, through its full linearisation `H = −[f̄×] M`, in the two directions
         // it can see: its own channels of the design, refreshed (by the policy) for this
@@ -386,7 +387,7 @@ impl Correction for MpoCorrection {
         }
         let hp = self.gps_h;
         self.joseph(&k, &hp, r);
-        let nu2: Vector2<f64> = b * nu;
+        let nu2: Vector2<Real> = b * nu;
         Some(k * nu2)
     }
 }
@@ -413,14 +414,14 @@ mod tests {
         ] {
             let base = MpoSettings { q_scale: 100.0, terms: 6, ..Default::default() };
             let mut c = MpoCorrection::new(&base);
-            c.since = [0.0, 0.0, f64::INFINITY];
+            c.since = [0.0, 0.0, Real::INFINITY];
             c.linearise(&base.filter, &e, &w);
             assert!(c.design_now(&base.filter));
             let lqr = c.model.workspace().dual().lqr().unwrap();
-            let slowest = lqr.eig_re.iter().map(|v| v.abs()).fold(f64::INFINITY, f64::min);
+            let slowest = lqr.eig_re.iter().map(|v| v.abs()).fold(Real::INFINITY, Real::min);
             let s = MpoSettings { horizon: 10.0 / slowest, ..base };
             let mut c = MpoCorrection::new(&s);
-            c.since = [0.0, 0.0, f64::INFINITY];
+            c.since = [0.0, 0.0, Real::INFINITY];
             c.linearise(&s.filter, &e, &w);
             assert!(c.design_now(&s.filter), "failed at horizon {} s", s.horizon);
             let lqr = c.model.workspace().dual().lqr().unwrap();
@@ -437,28 +438,28 @@ mod tests {
     #[test]
     fn sampled_error_dynamics_are_stable() {
         use crate::linalg::expm;
-        let mut worst: f64 = 0.0;
+        let mut worst: Real = 0.0;
         for &imu_hz in &[50.0, 100.0, 200.0, 1000.0] {
             for &meas_hz in &[1.0, 10.0, 100.0, 1000.0] {
                 let dt = 1.0 / imu_hz;
                 let dm = 1.0 / meas_hz;
                 for k in 0..6 {
-                    let t = k as f64 * 7.0;
+                    let t = k as Real * 7.0;
                     let e = Euler::new(0.5 * (0.3 * t).sin(), 0.25 * (0.2 * t).cos(), 0.4 * t);
                     let w = Vector3::new(0.3 * (0.7 * t).cos(), 0.1 * (0.5 * t).sin(), 0.4);
                     let s = MpoSettings::default();
                     let mut c = MpoCorrection::new(&s);
                     c.seen_dt = [dm, dm, 1.0];
-                    c.since = [0.0, 0.0, f64::INFINITY];
+                    c.since = [0.0, 0.0, Real::INFINITY];
                     c.linearise(&s.filter, &e, &w);
                     assert!(c.design_now(&s.filter));
                     let f = expm(&(&c.model.f * dt)).unwrap();
                     let phi = Matrix6::from_fn(|r, q| f[(r, q)]);
-                    let mut corr = Matrix6::<f64>::identity();
+                    let mut corr = Matrix6::<Real>::identity();
                     for i in 0..3 {
                         let r = if i == 2 { s.filter.noise.heading_noise } else { s.filter.noise.tilt_noise };
                         let g = c.correct(i, 1.0, crate::model::noise::per_sample_variance(r, dm), dm);
-                        let mut ci = Matrix6::<f64>::identity();
+                        let mut ci = Matrix6::<Real>::identity();
                         for row in 0..6 {
                             ci[(row, i)] -= g[row];
                         }
@@ -466,8 +467,8 @@ mod tests {
                     }
                     // One period of the slower of the two streams.
                     let (imu_steps, corrections) = if dm >= dt { ((dm / dt).round() as i32, 1) } else { (1, (dt / dm).round() as i32) };
-                    let m: Matrix6<f64> = corr.pow(corrections as u32) * phi.pow(imu_steps as u32);
-                    let rho = m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, f64::max);
+                    let m: Matrix6<Real> = corr.pow(corrections as u32) * phi.pow(imu_steps as u32);
+                    let rho = m.complex_eigenvalues().iter().map(|z| z.norm()).fold(0.0, Real::max);
                     worst = worst.max(rho);
                     assert!(rho < 1.0, "spectral radius {rho} at imu {imu_hz} Hz, measurements {meas_hz} Hz");
                 }
@@ -496,7 +497,7 @@ mod tests {
             let m = Matrix3::new(ct * cp, -sp, 0.0, ct * sp, cp, 0.0, -st, 0.0, 1.0);
             let mut h = Matrix3x6::zeros();
             h.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&f_n) * m));
-            let r = 2.0 * 0.2f64.powi(2) + 0.05f64.powi(2);
+            let r = 2.0 * (0.2 as Real).powi(2) + (0.05 as Real).powi(2);
             let mut c = MpoCorrection::new(&s);
             c.init(&s.filter, &Matrix6::identity());
             c.linearise(&s.filter, &e, &w);
@@ -509,7 +510,7 @@ mod tests {
             let phi = Matrix6::from_fn(|a, b| phi[(a, b)]);
             // The gain acts on the projected residual `B ν = B H δx`.
             let step = (Matrix6::identity() - k * c.gps_h) * phi;
-            let mods: Vec<f64> = step.complex_eigenvalues().iter().map(|z| z.norm()).collect();
+            let mods: Vec<Real> = step.complex_eigenvalues().iter().map(|z| z.norm()).collect();
             assert!(mods.iter().all(|&m| m < 1.0 + 1e-6), "bank {bank}: moduli {mods:?}");
             let stuck = mods.iter().filter(|&&m| m > 0.999).count();
             assert_eq!(stuck, unit, "bank {bank}: moduli {mods:?}");
@@ -520,7 +521,7 @@ mod tests {
 
     /// The mean specific force (NED) and the GPS acceleration's `H = −[f̄×] M` in a
     /// coordinated turn at the attitude `e`.
-    fn turn_h(e: &Euler) -> (Vector3<f64>, Matrix3x6<f64>) {
+    fn turn_h(e: &Euler) -> (Vector3<Real>, Matrix3x6<Real>) {
         use crate::math::rotation::{dcm_from_euler, skew};
         let f_n = dcm_from_euler(e) * Vector3::new(0.0, 0.0, -9.80665 / e.roll.cos());
         let (st, ct, sp, cp) = (e.pitch.sin(), e.pitch.cos(), e.yaw.sin(), e.yaw.cos());
