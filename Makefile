@@ -24,11 +24,12 @@ paper: build
 chromium:
 	command -v chromium >/dev/null || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null)
 
-# Every test: the Rust core's (and its firmware builds: no std and no allocator, and the gain
-# design without std), the C library's with std (the C example runs on the one without std, in
-# tests/test_ffi.py) and the Python package's.
+# Every test: the Rust core's (and its firmware builds: no std and no allocator, in double and
+# single precision, and the gain design without std), the C library's with std (the C example
+# runs on the ones without std, f64 and f32, in tests/test_ffi.py) and the Python package's.
 test: build chromium
 	cargo build --release -p mpo-ahrs-core --no-default-features
+	cargo build --release -p mpo-ahrs-core --no-default-features --features f32
 	cargo build --release -p mpo-ahrs-core --no-default-features --features design
 	cargo build --release -p mpo-ahrs-ffi --features std
 	cargo test --release -p mpo-ahrs-core

@@ -1,6 +1,6 @@
 //! Fixed-size least squares of the calibration fits (no allocation, any `P`).
 
-use crate::math::real::Real;
+use crate::math::real::{Real, JACOBI_TOL, RANK_TOL, ZERO_COLUMN};
 use nalgebra::{SMatrix, SVector};
 
 use crate::math::fmath::fabs;
@@ -82,7 +82,7 @@ impl<const P: usize> SqrtInfo<P> {
         let mut x = SVector::<Real, P>::zeros();
         for i in (0..P).rev() {
             let d = a.r[(i, i)];
-            if !(fabs(d) > 1e-13 * dmax) {
+            if !(fabs(d) > RANK_TOL * dmax) {
                 return None;
             }
             let mut acc = a.z[i];
@@ -123,7 +123,7 @@ impl<const P: usize> SqrtInfo<P> {
     pub(super) fn cond_normalised(&self) -> Real {
         let norms: SVector<Real, P> = SVector::from_fn(|j, _| self.r.column(j).norm());
         let nmax = norms.max();
-        if !(nmax > 0.0) || norms.iter().any(|&c| !(c > 1e-12 * nmax)) {
+        if !(nmax > 0.0) || norms.iter().any(|&c| !(c > ZERO_COLUMN * nmax)) {
             return Real::INFINITY;
         }
         let a = SMatrix::<Real, P, P>::from_fn(|i, j| self.r[(i, j)] / norms[j]);
@@ -150,7 +150,7 @@ pub(super) fn singular_values<const P: usize>(mut a: SMatrix<Real, P, P>) -> SVe
                     gamma += a[(i, p)] * a[(i, q)];
                 }
                 let scale = libm::Libm::<Real>::sqrt(alpha * beta);
-                if !(scale > 0.0) || fabs(gamma) <= 1e-15 * scale {
+                if !(scale > 0.0) || fabs(gamma) <= JACOBI_TOL * scale {
                     continue;
                 }
                 off = off.max(fabs(gamma) / scale);
@@ -165,7 +165,7 @@ pub(super) fn singular_values<const P: usize>(mut a: SMatrix<Real, P, P>) -> SVe
                 }
             }
         }
-        if off <= 1e-15 {
+        if off <= JACOBI_TOL {
             break;
         }
     }

@@ -1,4 +1,5 @@
-//! Scalar maths: the platform's libm with `std` (faster) and the `libm` crate without, plus the
+//! Scalar maths in [`Real`]: the platform's libm with `std` (faster) and the `libm` crate without
+//! (its single- or double-precision function by the type), plus the
 //! sine and cosine of small angles by their series (faster than libm on the per-sample path,
 //! where the angles are a sample's rotation or correction).
 
@@ -11,7 +12,7 @@ macro_rules! unary {
             #[cfg(feature = "std")]
             { x.$name() }
             #[cfg(not(feature = "std"))]
-            { libm::$name(x) }
+            { libm::Libm::<Real>::$name(x) }
         }
     )*};
 }

@@ -42,7 +42,7 @@ pub mod esmpo;
 #[cfg(feature = "alloc")]
 pub mod smoother;
 
-use crate::math::real::Real;
+use crate::math::real::{Real, TINY};
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Quaternion, Vector3, Vector6};
 
 use crate::aiding::gps::{Aiding, AidingSettings, VelocityDelta};
@@ -202,7 +202,7 @@ fn tilt_error(u: &Vector3<Real>) -> (Real, Real) {
         let terms = if x2 <= 1.0 / 16384.0 { &INV_ODD[..4] } else { &INV_ODD[..] };
         let series = terms.iter().rev().fold(0.0, |acc, k| k - x2 * acc);
         series * c_inv
-    } else if s < 1e-300 {
+    } else if s < TINY {
         1.0
     } else {
         atan2(s, c) / s

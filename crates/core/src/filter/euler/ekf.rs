@@ -7,7 +7,7 @@
 //! scalar one; the GPS acceleration is a 3-vector update. With `gyro_bias = false` the bias
 //! block of the covariance stays zero, which is exactly the paper's 3-state filter.
 
-use crate::math::real::Real;
+use crate::math::real::{Real, MAX_ANGLE_VAR};
 use nalgebra::{Matrix3, Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::filter::euler::{Correction, EulerFilter, FilterSettings};
@@ -104,12 +104,8 @@ pub(crate) fn propagate_covariance_linearised(p: &mut Matrix6<Real>, s: &FilterS
     cap_angle_variances(p);
 }
 
-/// Largest variance of an Euler angle, rad²: an overflow guard, not a statement about the angle
-/// (anything beyond π² means "unknown"). No real run reaches it (the Euler MPO, diverged on
-/// BROAD's hand-held trial 18, reaches 4e11 rad²), and one step's growth from it cannot overflow.
-const MAX_ANGLE_VAR: Real = 1e100;
-
-/// Caps the angle variances at [`MAX_ANGLE_VAR`] by scaling the row and column of each one
+/// Caps the angle variances at [`MAX_ANGLE_VAR`] (no real run reaches it: the Euler MPO, diverged
+/// on BROAD's hand-held trial 18, reaches 4e11 rad²) by scaling the row and column of each one
 /// above it (a congruence with a diagonal matrix: `P` stays positive semi-definite). Without it,
 /// a diverged MPO, or body rates of 1e3-1e100 rad/s (absurd but finite input), let the
 /// linearised transition grow the covariance until it overflowed to inf and NaN.
