@@ -430,3 +430,19 @@ def stream_order(
             pending = i
     if pending is not None:
         yield "output", pending
+
+
+def event_lines(log: SensorLog) -> Iterator[str]:
+    """The log as the C example (crates/ffi/examples/replay.c) reads it: one event per line in
+    the order of :func:`stream_order`, values printed exactly (``repr``).
+
+    Lines: ``imu,t,gx,gy,gz,ax,ay,az``, ``mag,t,mx,my,mz``, ``gps,t,lat,lon,alt,vn,ve,vd`` and
+    ``out`` where the estimate of the IMU sample before it is read.
+    """
+    streams = {k: log[k] for k in ("imu", "mag", "gps") if k in log}
+    t = {k: s.t for k, s in streams.items()}
+    for kind, i in stream_order(t["imu"], t.get("mag"), t.get("gps")):
+        if kind == "output":
+            yield "out\n"
+        else:
+            yield ",".join([kind, repr(float(t[kind][i]))] + [repr(float(x)) for x in streams[kind].data[i]]) + "\n"

@@ -13,6 +13,8 @@
  *
  * With STATE_AT, the state after output row STATE_AT is copied into a second estimator, which
  * from then on is fed the same samples: its output must equal the first one's bit for bit.
+ *
+ * Compiled with -DMPO_AHRS_F32 it runs the single-precision library (built with the feature f32).
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -33,6 +35,11 @@ int main(int argc, char **argv) {
         fprintf(stderr, "usage: replay KIND PRESET DECLINATION_RAD IN.csv OUT.csv [STATE_AT]\n");
         return 2;
     }
+    if (mpo_ahrs_real_size() != sizeof(MpoAhrsReal)) {
+        fprintf(stderr, "replay: the library's reals have %u bytes, this program's %u: define MPO_AHRS_F32 exactly for the f32 library\n",
+                (unsigned)mpo_ahrs_real_size(), (unsigned)sizeof(MpoAhrsReal));
+        return 2;
+    }
     static const char *const kinds[] = {"ekf", "eskf", "mpo", "esmpo"};
     uint32_t kind = 0;
     while (kind < 4 && strcmp(argv[1], kinds[kind]) != 0) kind++;
@@ -49,7 +56,7 @@ int main(int argc, char **argv) {
         return 2;
     }
     /* Every setting of the kind is in settings.of; the aiding and noise parts every kind has. */
-    mpo_ahrs_settings_aiding(&settings)->declination = strtod(argv[3], NULL);
+    mpo_ahrs_settings_aiding(&settings)->declination = (MpoAhrsReal)strtod(argv[3], NULL);
     if ((st = mpo_ahrs_init(&ahrs, &settings)) != MPO_AHRS_OK) return fail("init", &ahrs, st);
 
     FILE *in = fopen(argv[4], "r"), *out = fopen(argv[5], "w");
@@ -65,9 +72,11 @@ int main(int argc, char **argv) {
     static MpoAhrsState saved;
     while (fgets(line, sizeof line, in)) {
         line_no++;
-        double v[7];
+        double d[7] = {0};
         char tag[4] = {0};
-        int n = sscanf(line, "%3[a-z],%lf,%lf,%lf,%lf,%lf,%lf,%lf", tag, &v[0], &v[1], &v[2], &v[3], &v[4], &v[5], &v[6]);
+        int n = sscanf(line, "%3[a-z],%lf,%lf,%lf,%lf,%lf,%lf,%lf", tag, &d[0], &d[1], &d[2], &d[3], &d[4], &d[5], &d[6]);
+        MpoAhrsReal v[7];
+        for (int k = 0; k < 7; k++) v[k] = (MpoAhrsReal)d[k];
         if (n >= 1 && strcmp(tag, "out") == 0) {
             MpoAhrsOutput o;
             if ((st = mpo_ahrs_output(&ahrs, &o)) != MPO_AHRS_OK) return fail("output", &ahrs, st);

@@ -139,6 +139,14 @@ const _: () = {
     }
 };
 
+/// The size in bytes of the library's real numbers (`MpoAhrsReal`): 8, or 4 for the library
+/// built with the feature `f32`, whose header users define `MPO_AHRS_F32`. A program checks it
+/// against `sizeof(MpoAhrsReal)` once: a mismatch would pass every number wrongly.
+#[no_mangle]
+pub extern "C" fn mpo_ahrs_real_size() -> usize {
+    size_of::<Real>()
+}
+
 /// Size of `MpoAhrs` and `MpoAhrsState` in 8-byte words.
 pub const MPO_AHRS_STORAGE_WORDS: usize = 1536;
 
@@ -568,7 +576,7 @@ fn check_sample(msg: &mut [u8; MESSAGE_LEN], stream: &str, t: Real, last: &mut R
 }
 
 /// # Safety
-/// `p` is NULL or points to 3 doubles.
+/// `p` is NULL or points to 3 reals (`MpoAhrsReal`).
 unsafe fn vec3<'a>(p: *const Real) -> Result<&'a [Real; 3], i32> {
     if p.is_null() {
         return Err(MPO_AHRS_ERR_NULL);
@@ -580,7 +588,7 @@ unsafe fn vec3<'a>(p: *const Real) -> Result<&'a [Real; 3], i32> {
 /// and `accel` (specific force, m/s^2), body frame.
 ///
 /// # Safety
-/// `ahrs` points to a set-up `MpoAhrs`; `gyro` and `accel` to 3 doubles each.
+/// `ahrs` points to a set-up `MpoAhrs`; `gyro` and `accel` to 3 reals (`MpoAhrsReal`) each.
 #[no_mangle]
 pub unsafe extern "C" fn mpo_ahrs_update_imu(ahrs: *mut MpoAhrs, t: Real, gyro: *const Real, accel: *const Real) -> i32 {
     status((|| {
@@ -609,7 +617,7 @@ pub unsafe extern "C" fn mpo_ahrs_update_imu_dt(ahrs: *mut MpoAhrs, dt: Real, gy
 /// One magnetometer sample at `t` (s), body frame, any consistent unit (uT).
 ///
 /// # Safety
-/// `ahrs` points to a set-up `MpoAhrs`; `mag` to 3 doubles.
+/// `ahrs` points to a set-up `MpoAhrs`; `mag` to 3 reals (`MpoAhrsReal`).
 #[no_mangle]
 pub unsafe extern "C" fn mpo_ahrs_update_mag(ahrs: *mut MpoAhrs, t: Real, mag: *const Real) -> i32 {
     status((|| {
@@ -625,7 +633,7 @@ pub unsafe extern "C" fn mpo_ahrs_update_mag(ahrs: *mut MpoAhrs, t: Real, mag: *
 /// One GPS fix at `t` (s): `lla` latitude (deg), longitude (deg), altitude (m); `vel_ned` (m/s).
 ///
 /// # Safety
-/// `ahrs` points to a set-up `MpoAhrs`; `lla` and `vel_ned` to 3 doubles each.
+/// `ahrs` points to a set-up `MpoAhrs`; `lla` and `vel_ned` to 3 reals (`MpoAhrsReal`) each.
 #[no_mangle]
 pub unsafe extern "C" fn mpo_ahrs_update_gps(ahrs: *mut MpoAhrs, t: Real, lla: *const Real, vel_ned: *const Real) -> i32 {
     status((|| {
