@@ -10,12 +10,16 @@
 //! `criterion_group!` at the bottom (groups `ekf`, `eskf`, `mpo`; `-- eskf/` runs one group).
 //! Measurement times are short so that the whole bench stays under about a minute.
 //!
+//! In single precision (the core's feature `f32`, without the MPOs, whose gain design is f64
+//! only) the same benches run with the groups named `ekf-f32`, `eskf-f32`:
+//!
+//!     cargo bench -p mpo-ahrs-core --no-default-features --features f32 --bench estimators
+//!
 //! Times are the benchmark thread's CPU time (`CLOCK_THREAD_CPUTIME_ID`), not wall-clock: on a
 //! machine shared with other jobs (or a VM whose host steals cycles) wall-clock medians of this
 //! single-threaded code swing by tens of percent between runs, while on an idle machine the two
 //! agree.
 
-use core::f64::consts::TAU;
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -23,22 +27,24 @@ use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use mpo_ahrs_core::driver::{run, Estimator, Output, Streams};
 use mpo_ahrs_core::filter::euler::ekf::{Ekf, EkfSettings};
+use mpo_ahrs_core::math::real::{consts::TAU, SINGLE};
 use mpo_ahrs_core::math::rotation::{dcm_from_euler, Euler};
+use mpo_ahrs_core::Real;
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Sample interval, s (100 Hz).
-const DT: f64 = 0.01;
+const DT: Real = 0.01;
 /// One minute at 100 Hz; the synthetic motion has exactly this period.
 const MINUTE: usize = 6000;
 
 /// Synthetic sensor data: IMU rows (gyro rad/s, specific force m/s^2, FRD) and magnetometer
 /// rows (uT), one of each per sample.
 struct Synthetic {
-    t: Vec<f64>,
-    imu: Vec<[f64; 6]>,
-    mag: Vec<[f64; 3]>,
+    t: Vec<Real>,
+    imu: Vec<[Real; 6]>,
+    mag: Vec<[Real; 3]>,
 }
 
 impl Synthetic {
@@ -49,10 +55,10 @@ impl Synthetic {
         let g_n = Vector3::new(0.0, 0.0, 9.80665);
         let m_n = Vector3::new(26.4, 2.7, 39.9);
         let bias = Vector3::new(0.004, -0.003, 0.002);
-        let mut noise = |s: f64| Vector3::new(rng.gen_range(-s..s), rng.gen_range(-s..s), rng.gen_range(-s..s));
+        let mut noise = |s: Real| Vector3::new(rng.gen_range(-s..s), rng.gen_range(-s..s), rng.gen_range(-s..s));
         let (mut t, mut imu, mut mag) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
         for k in 0..n {
-            let tk = k as f64 * DT;
+            let tk = k as Real * DT;
             let (wr, wp, wy) = (TAU / 20.0, TAU / 30.0, TAU / 60.0);
             let (roll, pitch, yaw) = (0.2 * (wr * tk).sin(), 0.1 * (wp * tk).sin(), wy * tk);
             let (droll, dpitch, dyaw) = (0.2 * wr * (wr * tk).cos(), 0.1 * wp * (wp * tk).cos(), wy);
@@ -71,7 +77,7 @@ impl Synthetic {
     }
 
     fn streams(&self, with_mag: bool) -> Streams<'_> {
-        let (t_mag, mag): (&[f64], &[[f64; 3]]) = if with_mag { (&self.t, &self.mag) } else { (&[], &[]) };
+        let (t_mag, mag): (&[Real], &[[Real; 3]]) = if with_mag { (&self.t, &self.mag) } else { (&[], &[]) };
         Streams { t_imu: &self.t, imu: &self.imu, t_mag, mag, t_gps: &[], gps: &[] }
     }
 }
@@ -170,26 +176,40 @@ fn configure(group: &mut Group<'_>) {
 }
 
 /// Benchmarks one step (one IMU + one magnetometer sample, then the output row the driver
-/// takes) of an estimator that has been running on the synthetic minute, cycling through it.
-fn bench_step<E: Estimator>(group: &mut Group<'_>, name: &str, mut est: E, data: &Synthetic, with_mag: bool) {
-    let mut out = vec![Output::default(); data.t.len()];
-    // Converged state: one minute first, then continue in time from there.
+/// takes) of an estimator that has been running on the synthetic minute: a copy of it runs
+/// through the second minute, then the next copy, and so on (only the steps are timed). Time
+/// thus stays within the second minute, where f32 too resolves the sample interval finely.
+fn bench_step<E: Estimator + Clone>(group: &mut Group<'_>, name: &str, mut est: E, data: &Synthetic, with_mag: bool) {
+    let n = data.t.len();
+    let mut out = vec![Output::default(); n];
     run(&mut est, &data.streams(with_mag), &mut out);
-    let mut k = data.t.len();
     group.throughput(Throughput::Elements(1));
     group.bench_function(name, |b| {
-        b.iter(|| {
-            let i = k % data.t.len();
-            let t = k as f64 * DT;
-            let r = &data.imu[i];
-            est.update_imu(t, &Vector3::new(r[0], r[1], r[2]), &Vector3::new(r[3], r[4], r[5]));
-            if with_mag {
-                est.update_mag(t, &Vector3::from(data.mag[i]));
+        b.iter_custom(|iters| {
+            let (mut ns, mut left) = (0, iters);
+            while left > 0 {
+                let mut e = est.clone();
+                let steps = left.min(n as u64) as usize;
+                let start = thread_cpu_ns();
+                for (i, r) in data.imu[..steps].iter().enumerate() {
+                    let t = (n + i) as Real * DT;
+                    e.update_imu(t, &Vector3::new(r[0], r[1], r[2]), &Vector3::new(r[3], r[4], r[5]));
+                    if with_mag {
+                        e.update_mag(t, &Vector3::from(data.mag[i]));
+                    }
+                    black_box(e.take_output());
+                }
+                ns += thread_cpu_ns() - start;
+                left -= steps as u64;
             }
-            k += 1;
-            black_box(est.take_output())
+            ns
         })
     });
+}
+
+/// A group's name: the estimator's, with `-f32` in single precision.
+fn group_name(estimator: &str) -> String {
+    if SINGLE { format!("{estimator}-f32") } else { estimator.to_string() }
 }
 
 /// Benchmarks `driver::run` over the whole minute from a fresh estimator made by `make`.
@@ -211,7 +231,7 @@ fn ekf_benches(c: &mut Criterion<ThreadCpuTime>) {
     let bias = EkfSettings::default();
     let mut no_bias = bias;
     no_bias.noise.gyro_bias = false;
-    let mut group = c.benchmark_group("ekf");
+    let mut group = c.benchmark_group(group_name("ekf"));
     configure(&mut group);
     bench_step(&mut group, "step 9D bias (imu+mag+output)", Ekf::new(bias).unwrap(), &data, true);
     bench_step(&mut group, "step 6D bias (imu+output)", Ekf::new(bias).unwrap(), &data, false);
@@ -228,7 +248,7 @@ fn eskf_benches(c: &mut Criterion<ThreadCpuTime>) {
 
     let data = Synthetic::new(MINUTE, 3);
     let s = EsSettings::default();
-    let mut group = c.benchmark_group("eskf");
+    let mut group = c.benchmark_group(group_name("eskf"));
     configure(&mut group);
     bench_step(&mut group, "step 9D bias (imu+mag+output)", Eskf::new(s).unwrap(), &data, true);
     bench_step(&mut group, "step 6D bias (imu+output)", Eskf::new(s).unwrap(), &data, false);
@@ -240,6 +260,7 @@ fn eskf_benches(c: &mut Criterion<ThreadCpuTime>) {
 /// The MPO: one gain computation on the AHRS linearisation (6 states, 3 measurements) and one
 /// observer step with the gain recomputed at every step, for the paper's horizons and terms;
 /// and one step with the default on-change policy.
+#[cfg(feature = "design")]
 fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
     use mpo_ahrs_core::math::kinematics::linearisation;
     use mpo_ahrs_core::observer::mpc::{MpcDesign, ObserverWorkspace};
@@ -289,9 +310,16 @@ fn mpo_benches(c: &mut Criterion<ThreadCpuTime>) {
     group.finish();
 }
 
+#[cfg(feature = "design")]
 criterion_group! {
     name = benches;
     config = Criterion::default().with_measurement(ThreadCpuTime);
     targets = ekf_benches, eskf_benches, mpo_benches
+}
+#[cfg(not(feature = "design"))]
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime);
+    targets = ekf_benches, eskf_benches
 }
 criterion_main!(benches);
