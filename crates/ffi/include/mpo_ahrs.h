@@ -9,6 +9,12 @@
 #include <stdint.h>
 #include <stdlib.h>
 
+#if defined(MPO_AHRS_F32)
+typedef float MpoAhrsReal;
+#else
+typedef double MpoAhrsReal;
+#endif
+
 // The Euler-angle extended Kalman filter.
 #define MPO_AHRS_EKF 0
 
@@ -147,27 +153,44 @@ typedef struct {
   // Judge the magnetometer against the GPS course where the course is a heading.
   bool mag_course_check;
   // Time constant of the running mean square of the magnetic-minus-course heading, s.
-  double mag_course_tau;
+  MpoAhrsReal mag_course_tau;
   // The magnetometer is distrusted when the RMS magnetic-minus-course heading exceeds this, rad.
-  double mag_course_max_rms;
+  MpoAhrsReal mag_course_max_rms;
   // A distrusted magnetometer is trusted again when the RMS falls below this, rad (below
   // `mag_course_max_rms`: the gap keeps a borderline magnetometer from switching on every fix).
-  double mag_course_trust_rms;
+  MpoAhrsReal mag_course_trust_rms;
   // Course fixes compared before a first verdict (and again after the correction changes).
   uint32_t mag_course_min_fixes;
   // Learn the magnetometer's calibration online against the GPS course: the level field model
   // (horizontal hard iron and the field's direction), then the harmonic deviation of its heading.
   bool online_harmonic;
+  // Learn the magnetometer's hard iron from the turns, without a heading reference
+  // ([`OnlineHardIron`]), and correct the field by it once published: for a vehicle whose
+  // course is not its heading, where the course-based calibration has nothing to learn against.
+  bool online_hard_iron;
+  // With `online_hard_iron`: leave the magnetometer out of the heading until the hard iron is
+  // published (a vehicle whose heading comes from GPS meanwhile, an aircraft's track).
+  bool mag_wait_for_hard_iron;
+  // The world model's field norm in the magnetometer's unit (0: unknown): a learned hard iron
+  // must leave a field within a quarter of it, and its vertical part is the fit's prior.
+  MpoAhrsReal expected_field_norm;
+  // The world model's dip, rad (down positive), with `expected_field_norm`.
+  MpoAhrsReal expected_field_dip;
+  // Correlation time of what the hard-iron fit leaves in the field (a switched load, soft
+  // iron, anomalies), s: the magnetic heading's noise density is at least the fit's RMS
+  // residual over the horizontal field times `√(2 τ)`, so that a magnetometer corrected only
+  // so far is weighted by what its correction leaves (0: by `heading_noise` alone).
+  MpoAhrsReal hard_iron_error_tau;
 } MpoAhrsHeadingSourceSettings;
 
 // Settings shared by all estimators for forming measurements. Units in the field names' docs.
 typedef struct {
   // Local gravity magnitude, m/s^2.
-  double gravity;
+  MpoAhrsReal gravity;
   // Skip the accelerometer update when `| |f_c| − g |` exceeds this, m/s^2.
-  double accel_reject;
+  MpoAhrsReal accel_reject;
   // Below the rejection bound the tilt noise is inflated by `1 + (dev / accel_soft)^2`, m/s^2.
-  double accel_soft;
+  MpoAhrsReal accel_soft;
   // Remove the kinematic acceleration estimated from GPS before levelling.
   bool accel_compensation;
   // The body velocity for the kinematic acceleration: "forward", `(V, 0, 0)` with `V` the GPS
@@ -175,13 +198,13 @@ typedef struct {
   // each fix and held until the next (keeps an aircraft's crab and climb).
   MpoAhrsBodyVelocity body_velocity;
   // GPS data older than this no longer aids (compensation and course), s.
-  double gps_timeout;
+  MpoAhrsReal gps_timeout;
   // GPS course is used only above this ground speed, m/s.
-  double gps_min_speed;
+  MpoAhrsReal gps_min_speed;
   // The course over ground is the heading (a car); false for an aircraft in wind.
   bool gps_course_is_heading;
   // Magnetic declination added to the magnetic heading, rad (east positive).
-  double declination;
+  MpoAhrsReal declination;
   // Without a magnetometer heading, the GPS track (the course over ground, above
   // `gps_min_speed`) starts the heading within [`TRACK_AS_HEADING_SIGMA`], where the course is
   // not a heading: an aircraft's track is its heading up to the crab angle, and its GPS
@@ -190,7 +213,7 @@ typedef struct {
   bool track_starts_heading;
   // Harmonic (swinging) calibration `[A, B, C, D, E]`, rad, added to the magnetic heading ψ as
   // `A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`; zeros for none.
-  double heading_correction[5];
+  MpoAhrsReal heading_correction[5];
   // Use the magnetometer at all.
   bool use_mag;
   // Form the GPS acceleration measurement ([`VelocityDelta`]) at each fix.
@@ -203,16 +226,25 @@ typedef struct {
   // norm from the accelerometer's over the same interval by more than this is a glitch and is
   // not used (levelling, compensation, course, GPS acceleration), m/s^2; 0 disables the check.
   // Norms, so that the test does not depend on the attitude estimate it protects.
-  double gps_max_accel_mismatch;
+  MpoAhrsReal gps_max_accel_mismatch;
   // After fixes have been rejected for this long, s, the next one starts afresh: the rejected
   // run may have been the truth and the accepted fix before it the glitch. Also the time after
   // which the GPS along-track acceleration, set aside for disagreeing with the accelerometer,
   // is used again.
-  double gps_glitch_recover;
+  MpoAhrsReal gps_glitch_recover;
+  // A fix whose horizontal acceleration since the last accepted fix (its velocity change over
+  // the interval) differs in magnitude from the accelerometer's, rotated into NED with the
+  // estimate, by more than this many standard deviations (the GPS noise and the filter's tilt
+  // uncertainty) is a glitch: set aside whole (`GPS_REJECTED`), for the compensation, the
+  // course and the next fix's velocity change alike; a run of such fixes is accepted after
+  // `gps_glitch_recover`. Also the allowance, in standard deviations of the position noise,
+  // of the horizontal step test of a position-only receiver. 0 disables the first; the step
+  // test then allows `gps_max_accel_mismatch` alone.
+  MpoAhrsReal gps_gate_sigma;
   // Each fix describes the vehicle this long before its timestamp, s (the receiver's latency):
   // the fix is compared with the estimate at its time of validity (the course with the heading
   // then, the velocity change with the accelerometer over the same instants).
-  double gps_latency;
+  MpoAhrsReal gps_latency;
   // The receiver reports positions only (NMEA GGA): the velocity columns are ignored and the
   // velocity is derived from successive positions, `(p_k − p_{k−1}) / Δt`, valid at the middle
   // of the interval, its noise `√2 gps_position_noise / Δt`; its vertical part is not used.
@@ -220,7 +252,7 @@ typedef struct {
   // Fix-to-fix (white) horizontal position noise of a position-only receiver, m: sets the
   // weight of the velocity derived from positions (course and GPS acceleration) and of the
   // levelling it compensates.
-  double gps_position_noise;
+  MpoAhrsReal gps_position_noise;
   // Whether to believe the magnetometer against the GPS course, and its online calibration.
   MpoAhrsHeadingSourceSettings heading_sources;
 } MpoAhrsAidingSettings;
@@ -235,32 +267,32 @@ typedef struct {
   // Estimate gyroscope biases (false: the paper's 3-state filter).
   bool gyro_bias;
   // Gyroscope white-noise density, rad/s/√Hz (angle random walk).
-  double gyro_noise;
+  MpoAhrsReal gyro_noise;
   // Gyroscope bias random-walk density, rad/s/√s.
-  double bias_walk;
+  MpoAhrsReal bias_walk;
   // Noise density of the gravity direction (roll/pitch) from the accelerometer, rad·√s: one
   // sample `Δ` s after the previous has the standard deviation `tilt_noise / √Δ`.
-  double tilt_noise;
+  MpoAhrsReal tilt_noise;
   // Noise density of the heading (or field direction) from the magnetometer, rad·√s: one sample
   // `Δ` s after the previous magnetometer sample (its own rate) has the standard deviation
   // `heading_noise / √Δ`. Large for the Euler filters: the error of a calibrated magnetometer is
   // mostly slow (residual distortion, disturbances), not white, so it must not outvote the GPS
   // course (car) or the GPS acceleration in turns (aircraft); chosen on seeds 0-3 of both
   // scenarios, distorted and calibrated as in `mpo-ahrs paper`, and undistorted (`bench/tune.py`).
-  double heading_noise;
+  MpoAhrsReal heading_noise;
   // GPS velocity noise per fix, m/s: the course's standard deviation is this over the ground
   // speed, and the GPS acceleration's is `sqrt(2)` times this over the fix interval.
-  double course_noise;
+  MpoAhrsReal course_noise;
   // Extra standard deviation of the GPS acceleration measurement, m/s^2 (vibration, model).
-  double accel_meas_noise;
+  MpoAhrsReal accel_meas_noise;
   // Innovations beyond this many standard deviations are rejected (0 disables gating).
-  double gate_sigma;
+  MpoAhrsReal gate_sigma;
   // Initial one-sigma uncertainty of roll and pitch, rad.
-  double init_tilt_sigma;
+  MpoAhrsReal init_tilt_sigma;
   // Initial one-sigma uncertainty of the heading, rad.
-  double init_heading_sigma;
+  MpoAhrsReal init_heading_sigma;
   // Initial one-sigma uncertainty of each gyro bias, rad/s.
-  double init_bias_sigma;
+  MpoAhrsReal init_bias_sigma;
 } MpoAhrsNoiseSettings;
 
 // Thresholds and time constants of the disturbance handling.
@@ -268,44 +300,45 @@ typedef struct {
   // Detect rest and then measure the gyro bias directly.
   bool rest_detection;
   // At rest the low-passed gyro reading stays below this norm, rad/s.
-  double rest_gyro;
-  // ... and the specific force within this distance of its low-passed value, m/s^2.
-  double rest_accel;
+  MpoAhrsReal rest_gyro;
+  // ... and the specific force, averaged over [`crate::model::noise::JUDGED_SPAN`], within
+  // this distance of its low-passed value, m/s^2.
+  MpoAhrsReal rest_accel;
   // ... for at least this long, s.
-  double rest_time;
+  MpoAhrsReal rest_time;
   // Time constant of the low-pass filters of rest detection, s.
-  double rest_filter_tau;
+  MpoAhrsReal rest_filter_tau;
   // Noise density of the bias measurement at rest (the low-passed gyro, one per IMU sample),
   // rad/s·√s: a sample `Δ` s after the previous has the standard deviation
   // `rest_bias_noise / √Δ`.
-  double rest_bias_noise;
+  MpoAhrsReal rest_bias_noise;
   // After the accelerometer has been rejected (`| |f| − g |` above `accel_reject`) for this
   // long, s, it is used again (with its inflated noise): a sustained acceleration must not
   // leave the tilt to the gyro for ever.
-  double accel_recover_time;
+  MpoAhrsReal accel_recover_time;
   // Reject magnetometer samples whose norm or dip angle disagrees with the learned field.
   bool mag_rejection;
   // Largest relative deviation of the field norm from the reference, dimensionless.
-  double mag_norm_tol;
+  MpoAhrsReal mag_norm_tol;
   // Largest deviation of the dip angle from the reference, rad.
-  double mag_dip_tol;
+  MpoAhrsReal mag_dip_tol;
   // Time constant with which the reference follows accepted samples, s.
-  double mag_ref_tau;
+  MpoAhrsReal mag_ref_tau;
   // A different field that stays consistent (within the same tolerances) for this long
   // while the sensor turns faster than `mag_new_min_gyro`, s, becomes the new reference (a
   // changed homogeneous environment). Counting only turning time tests the new field over
   // many orientations: a magnet attached to the sensor, whose sum with the earth's field
   // changes norm and dip as the sensor turns, is never accepted.
-  double mag_accept_time;
+  MpoAhrsReal mag_accept_time;
   // Turn rate above which the time of a candidate field counts, rad/s.
-  double mag_new_min_gyro;
+  MpoAhrsReal mag_new_min_gyro;
   // After a disturbance the field must agree with the reference for this long, s, before
   // it is used again: samples that agree by chance amid a disturbance are not used.
-  double mag_undisturbed_time;
+  MpoAhrsReal mag_undisturbed_time;
   // Time constant of a low-pass of the NED field before its norm and dip are judged, s (0:
   // each sample alone). The NED field of an undisturbed sensor is constant however it turns,
   // so averaging removes the sensor noise and lets the tolerances be a few times tighter.
-  double mag_lp_tau;
+  MpoAhrsReal mag_lp_tau;
 } MpoAhrsDisturbanceSettings;
 
 // Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
@@ -315,10 +348,11 @@ typedef struct {
   MpoAhrsAidingSettings aiding;
   MpoAhrsNoiseSettings noise;
   // A channel rejected by the gate for this long, s, is accepted again, so that a filter that
-  // has drifted away cannot lock itself out for good. 4 s: against 2 s, as good or better on
-  // the simulated car and flight (seeds 0-1, distorted: car EKF yaw 0.34° → 0.20°), and the
-  // Euler filters' old 200 rejections at a 50 Hz IMU.
-  double gate_timeout;
+  // has drifted away cannot lock itself out for good. 4 s for every vehicle: the car's yaw on
+  // the road impairments does not depend on it (tuning seeds 0-9, 400 s, EKF 0.356° / 0.357° /
+  // 0.356° at 2 / 4 / 8 s, over 30 s GPS outages 0.572° / 0.568° / 0.573°, MPO 0.811° at all
+  // three), while at 2 s the UMN Thor flight's MPO roll leaves its 2° bound (2.07° RMS).
+  MpoAhrsReal gate_timeout;
   // Online field-norm / dip gate of the magnetometer update ([`MagMonitor`]; only the
   // `mag_*` entries are used: `mag_norm_tol` relative, `mag_dip_tol` rad, times in s). Off by
   // default (`mag_rejection` false): a raw field's norm varies by tens of percent as the
@@ -327,7 +361,7 @@ typedef struct {
   MpoAhrsDisturbanceSettings mag_gate;
   // An IMU interval longer than this, s, is an outage: the filter restarts from the next
   // sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
-  double max_imu_gap;
+  MpoAhrsReal max_imu_gap;
 } MpoAhrsEkfSettings;
 
 // Noise model and measurement handling of the error-state estimators. For the EKF these are
@@ -340,19 +374,25 @@ typedef struct {
   // as it is). Rotated into NED with the estimate, the specific force averages to gravity
   // whenever the velocity stays bounded (hand-held motion, vibration), so the filtered
   // direction measures the tilt without the acceleration that corrupts single samples.
-  double accel_lp_tau;
+  MpoAhrsReal accel_lp_tau;
+  // Order of that low-pass: 1, one stage of `accel_lp_tau`; 2, two stages of `accel_lp_tau / 2`
+  // each, the same delay of a slowly turning direction (`accel_lp_tau`) with the attenuation
+  // of a motion at `f` Hz falling as `f⁻²` instead of `f⁻¹` (at 1 Hz and 3 s, 0.011 instead of
+  // 0.053): hand-held motion's accelerations of a second or so are averaged out five times
+  // better at no extra lag.
+  uint32_t accel_lp_order;
   // Use the whole magnetic field direction (tilt and heading) instead of the heading alone.
   bool mag_vector;
   // A channel rejected by the gate for this long, s, is accepted again.
-  double gate_timeout;
+  MpoAhrsReal gate_timeout;
   // The output attitude is the estimate carried ahead by this time, s, at the rate of the
   // latest gyro sample as integrated (bias-corrected; 0: the estimate itself). It compensates a known latency of the
   // inertial samples against the true motion (a sensor's internal low-pass, a time offset
   // to the reference system): causal, and the filter's own state is not changed.
-  double output_lead;
+  MpoAhrsReal output_lead;
   // An IMU interval longer than this, s, is an outage: the filter restarts from the next
   // sample ([`flags::IMU_GAP`]) instead of integrating that one gyro reading over the gap.
-  double max_imu_gap;
+  MpoAhrsReal max_imu_gap;
 } MpoAhrsEsSettings;
 
 // When an MPO recomputes its gain (`MpoAhrsMpoSettings::policy`): `tag` is
@@ -363,13 +403,13 @@ typedef struct {
 // it, and with the core's layout (checked in crates/ffi/src/lib.rs).
 typedef struct {
   uint32_t tag;
-  double param;
+  MpoAhrsReal param;
 } MpoAhrsGainPolicy;
 
 typedef struct {
   MpoAhrsEkfSettings filter;
   // Prediction horizon `T_p`, s.
-  double horizon;
+  MpoAhrsReal horizon;
   // Kautz functions per dual input `N`.
   size_t terms;
   // Exponential data weighting `α`, 1/s. The AHRS's closed-loop time constants (seconds for
@@ -377,7 +417,7 @@ typedef struct {
   // where the plain receding-horizon gain is up to hundreds of times weaker than the LQR gain
   // and leaves the biases unobserved; weighting shifts every mode by `α`, so that `α T_p ≥ 5`
   // puts the horizon beyond five weighted time constants while keeping the LQR limit.
-  double alpha;
+  MpoAhrsReal alpha;
   // When the gain is recomputed, as the settings `gain_policy` and `gain_param`: "every-step"
   // (every IMU sample, as in the paper), "periodic" (every `gain_param` s) or "on-change" (when
   // the linearisation, a measurement interval or the measurements' information has changed by
@@ -385,17 +425,17 @@ typedef struct {
   MpoAhrsGainPolicy policy;
   // Multiplier of the process weight `Q` (the noise-based `FilterSettings`) in the design:
   // the MPO's tuning knob between smoothing (small) and tracking (large).
-  double q_scale;
+  MpoAhrsReal q_scale;
 } MpoAhrsMpoSettings;
 
 typedef struct {
   MpoAhrsEsSettings filter;
   // Prediction horizon `T_p`, s.
-  double horizon;
+  MpoAhrsReal horizon;
   // Kautz functions per dual input `N`.
   size_t terms;
   // Exponential data weighting `α`, 1/s.
-  double alpha;
+  MpoAhrsReal alpha;
   // When the gain is recomputed, as the settings `gain_policy` and `gain_param`: "every-step"
   // (every IMU sample, as in the paper), "periodic" (every `gain_param` s) or "on-change" (when
   // the linearisation, a measurement interval or the measurements' information has changed by
@@ -403,12 +443,12 @@ typedef struct {
   MpoAhrsGainPolicy policy;
   // Multiplier of the process weight `Q` in the design (moves the LQR poles inside the
   // horizon when the noise-based weights give slower ones).
-  double q_scale;
+  MpoAhrsReal q_scale;
   // Time constant with which the bias follows the gyro at rest, s: the rest design's process
   // weight is its measurement weight over `rest_tau²`, so its gain is `1/rest_tau`. (The
   // noise-based weight, a bias walk of 1e-5 rad/s/√s, would give minutes, where a Kalman
   // filter converges quickly from its initial covariance; the MPO has no such transient.)
-  double rest_tau;
+  MpoAhrsReal rest_tau;
 } MpoAhrsEsmpoSettings;
 
 // The settings of one estimator kind: the core's own settings structs, every setting the
@@ -444,13 +484,13 @@ typedef struct {
 // One output row (C layout: the C interface hands it out as it is).
 typedef struct {
   // Body-to-NED attitude, scalar first.
-  double quat[4];
+  MpoAhrsReal quat[4];
   // Roll, pitch, yaw (rad); yaw in (−π, π].
-  double euler[3];
+  MpoAhrsReal euler[3];
   // Gyroscope bias estimate (rad/s, body).
-  double gyro_bias[3];
+  MpoAhrsReal gyro_bias[3];
   // One-sigma uncertainty of roll, pitch, yaw (rad) as the estimator sees it.
-  double sigma[3];
+  MpoAhrsReal sigma[3];
   // [`crate::flags`] bits.
   uint32_t flags;
 } MpoAhrsOutput;
@@ -463,9 +503,21 @@ typedef struct {
   uint64_t _opaque[MPO_AHRS_STORAGE_WORDS];
 } MpoAhrsState;
 
+// The shortest span, s, over which a per-sample test judges a sensor (the accelerometer's
+// deviation at rest, the Euler filters' tilt gate): the interval of a 100 Hz stream, at which
+// the tests' thresholds were set. A faster stream's samples are averaged over this span first,
+// so that its white noise, larger per sample, and the number of samples a threshold is tried on
+// do not change the verdict; at 100 Hz and below each sample is judged alone.
+#define JUDGED_SPAN 0.01
+
 #ifdef __cplusplus
 extern "C" {
 #endif // __cplusplus
+
+// The size in bytes of the library's real numbers (`MpoAhrsReal`): 8, or 4 for the library
+// built with the feature `f32`, whose header users define `MPO_AHRS_F32`. A program checks it
+// against `sizeof(MpoAhrsReal)` once: a mismatch would pass every number wrongly.
+size_t mpo_ahrs_real_size(void);
 
 // Fills `out` with the core's settings of estimator `kind` for the vehicle `preset`
 // (`"car"`, `"aircraft"`, `"unknown"`, ...: `mpo_ahrs_preset_name`).
@@ -519,26 +571,35 @@ const char *mpo_ahrs_last_error(const MpoAhrs *ahrs);
 // and `accel` (specific force, m/s^2), body frame.
 //
 // # Safety
-// `ahrs` points to a set-up `MpoAhrs`; `gyro` and `accel` to 3 doubles each.
-int32_t mpo_ahrs_update_imu(MpoAhrs *ahrs, double t, const double *gyro, const double *accel);
+// `ahrs` points to a set-up `MpoAhrs`; `gyro` and `accel` to 3 reals (`MpoAhrsReal`) each.
+int32_t mpo_ahrs_update_imu(MpoAhrs *ahrs,
+                            MpoAhrsReal t,
+                            const MpoAhrsReal *gyro,
+                            const MpoAhrsReal *accel);
 
 // As `mpo_ahrs_update_imu`, the sample `dt` seconds after the previous one (the first at `dt`).
 //
 // # Safety
 // As `mpo_ahrs_update_imu`.
-int32_t mpo_ahrs_update_imu_dt(MpoAhrs *ahrs, double dt, const double *gyro, const double *accel);
+int32_t mpo_ahrs_update_imu_dt(MpoAhrs *ahrs,
+                               MpoAhrsReal dt,
+                               const MpoAhrsReal *gyro,
+                               const MpoAhrsReal *accel);
 
 // One magnetometer sample at `t` (s), body frame, any consistent unit (uT).
 //
 // # Safety
-// `ahrs` points to a set-up `MpoAhrs`; `mag` to 3 doubles.
-int32_t mpo_ahrs_update_mag(MpoAhrs *ahrs, double t, const double *mag);
+// `ahrs` points to a set-up `MpoAhrs`; `mag` to 3 reals (`MpoAhrsReal`).
+int32_t mpo_ahrs_update_mag(MpoAhrs *ahrs, MpoAhrsReal t, const MpoAhrsReal *mag);
 
 // One GPS fix at `t` (s): `lla` latitude (deg), longitude (deg), altitude (m); `vel_ned` (m/s).
 //
 // # Safety
-// `ahrs` points to a set-up `MpoAhrs`; `lla` and `vel_ned` to 3 doubles each.
-int32_t mpo_ahrs_update_gps(MpoAhrs *ahrs, double t, const double *lla, const double *vel_ned);
+// `ahrs` points to a set-up `MpoAhrs`; `lla` and `vel_ned` to 3 reals (`MpoAhrsReal`) each.
+int32_t mpo_ahrs_update_gps(MpoAhrs *ahrs,
+                            MpoAhrsReal t,
+                            const MpoAhrsReal *lla,
+                            const MpoAhrsReal *vel_ned);
 
 // The current estimate into `out`, with the flags gathered since the previous call (which
 // this call clears): read it once after each IMU sample and the samples at its time.
@@ -560,7 +621,7 @@ int32_t mpo_ahrs_reset(MpoAhrs *ahrs);
 //
 // # Safety
 // `ahrs` points to a set-up `MpoAhrs`.
-int32_t mpo_ahrs_set_heading(MpoAhrs *ahrs, double yaw);
+int32_t mpo_ahrs_set_heading(MpoAhrs *ahrs, MpoAhrsReal yaw);
 
 // Copies the whole state of `ahrs` into `state` (released first if it holds an MPO's state
 // taken before).
