@@ -30,17 +30,18 @@ def test_presets_follow_the_vehicle():
                    "track_starts_heading": False, "q_scale": 3.0}
     air = _core.vehicle_preset("aircraft", "mpo", True)
     assert air == {"gps_course_is_heading": False, "body_velocity": "gps", "accel_when_gps": False,
-                   "track_starts_heading": True, "q_scale": 100.0, "heading_noise": 0.5,
-                   "online_hard_iron": True, "mag_wait_for_hard_iron": True}
+                   "track_starts_heading": True, "q_scale": 100.0, "heading_noise": 0.5}
     # The logs' name of an aircraft run; the MPO-only entries stay out of the other estimators.
     assert _core.vehicle_preset("flight", "ekf", True) == {k: air[k] for k in (
-        "gps_course_is_heading", "body_velocity", "accel_when_gps", "track_starts_heading", "online_hard_iron",
-        "mag_wait_for_hard_iron")}
+        "gps_course_is_heading", "body_velocity", "accel_when_gps", "track_starts_heading")}
+    # The error-state filters learn the hard iron in flight (the Euler filters only when asked).
+    assert _core.vehicle_preset("flight", "eskf")["mag_wait_for_hard_iron"] is True
     copter = {"gps_course_is_heading": False, "body_velocity": "gps", "accel_when_gps": False,
               "track_starts_heading": False, "online_hard_iron": True}
     # Only the ESKF weighs the learned hard iron's field by the fit's residual.
     assert _core.vehicle_preset("multicopter", "eskf") == {**copter, "hard_iron_error_tau": 30.0}
-    assert _core.vehicle_preset("multicopter", "esmpo") == _core.vehicle_preset("multicopter", "mpo") == copter
+    assert _core.vehicle_preset("multicopter", "esmpo") == copter
+    assert _core.vehicle_preset("multicopter", "mpo") == {k: v for k, v in copter.items() if k != "online_hard_iron"}
     assert "q_scale" not in _core.vehicle_preset("unknown", "mpo")
     assert _core.VEHICLES == KINDS
     assert set(VEHICLES) == set(KINDS) | {"flight", "fixed-wing", "hand-held"}

@@ -185,7 +185,14 @@ impl Vehicle {
 
     /// The Euler-angle filters' settings (EKF; the MPO's `filter`) of this vehicle on top of `base`.
     pub fn filter(self, base: FilterSettings) -> FilterSettings {
-        FilterSettings { aiding: self.aiding(base.aiding), ..base }
+        let mut aiding = self.aiding(base.aiding);
+        // The hard iron is learned by the error-state filters only: the Euler filters hold tilt
+        // poorly in flight while their magnetometer waits, and a position-only flight (seed 3)
+        // went from 0.48 / 0.62 / 6.1 deg (EKF) and 0.57 / 0.50 / 6.9 deg (MPO) to 0.80 / 1.05 /
+        // 8.5 and 1.9 / 1.9 / 32 deg with it.
+        aiding.heading_sources.online_hard_iron = false;
+        aiding.heading_sources.mag_wait_for_hard_iron = false;
+        FilterSettings { aiding, ..base }
     }
 
     /// The error-state filters' settings (ESKF; the ESMPO's `filter`) of this vehicle on top of
