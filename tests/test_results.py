@@ -150,7 +150,7 @@ def test_readme_headline_table_agrees_with_the_results_files() -> None:
     rounded to the digits the cell shows."""
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
     header = re.search(r"^\| \| ours ESKF \|.*$", readme, re.M).group(0)
-    columns = {"ours ESKF": ("broad-cv.json", "eskf"), "ours ESMPO": ("broad-cv-quick.json", "esmpo"),
+    columns = {"ours ESKF": ("broad-cv.json", "eskf"), "ours ESMPO": ("broad-cv.json", "esmpo"),
                "ours EKF": ("broad-cv.json", "ekf"), "VQF": ("broad-cv.json", "vqf"),
                "x-io Fusion": ("broad-cv.json", "fusion"), "offline VQF (non-causal)": ("broad-cv.json", "vqf-offline")}
     names = [c.strip() for c in header.strip("|").split("|")][1:]
@@ -181,13 +181,13 @@ def test_readme_headline_table_agrees_with_the_results_files() -> None:
             assert abs(float(shown) - figure(f, alg)) <= 0.5 * 10.0 ** -digits + 1e-9, (label, alg, cell)
 
 
-def test_transcribed_broad_figures_agree_with_a_real_run() -> None:
-    """broad-cv.json was transcribed from the page's figures; broad-peers.json is a real run of the peers (from
-    the benchmark's cache). Where both hold a figure they agree to the transcription's 3 decimals, with the same
-    parameters."""
-    transcribed = {(r["algorithm"], r["config"], r["dim"]): r for r in load(RESULTS / "broad-cv.json", "broad")["runs"]}
+def test_two_broad_runs_agree_where_they_overlap() -> None:
+    """broad-cv.json and broad-peers.json are two runs (the peers' from the benchmark's cache of an earlier
+    version): where both hold a figure they agree to 3 decimals, with the same parameters."""
+    cv = load(RESULTS / "broad-cv.json", "broad")
+    transcribed = {(r["algorithm"], r["config"], r["dim"]): r for r in cv["runs"]}
     real = load(RESULTS / "broad-peers.json", "broad")
-    assert "transcribed" not in real["provenance"]
+    assert "transcribed" not in real["provenance"] and "transcribed" not in cv["provenance"]
     compared = 0
     for run in real["runs"]:
         t = transcribed[(run["algorithm"], run["config"], run["dim"])]
