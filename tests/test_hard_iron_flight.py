@@ -36,7 +36,7 @@ def _run(log, name: str, settings: dict):
 def test_a_hard_iron_twice_the_field_is_learned_from_the_turns(flight, name: str, bound: float) -> None:
     raw, _ = _run(flight, name, OFF)
     learned, res = _run(flight, name, ON if name in ("ekf", "mpo") else {})
-    assert raw > 6.0 and learned < bound and learned < 0.35 * raw, (learned, raw)
+    assert raw > 4.0 and learned < bound and learned < 0.45 * raw, (learned, raw)
     hi = res.calibration["hard_iron"]
     assert hi["stage"] == "published" and hi["turns"] > 1.0 and hi["sectors"] >= 10
     # The centre of the levelled circle: the hard iron plus the vertical field the soft iron

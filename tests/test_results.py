@@ -43,7 +43,7 @@ def test_broad_tables_show_the_files_figures() -> None:
     # The best cross-validated causal 9D total is in bold, and only that one in its column.
     best = min(float(r[2]) for r, cfg in zip(rows, ["CV", "d"] * 3) if cfg == "CV")
     assert md.count(f"**{best:.3f}**") == 1
-    assert "`mpo-ahrs bench broad ../shared/data/broad --algorithms vqf vqf-offline fusion eskf ekf --cv loo`" in md
+    assert f"`{cv['provenance']['command']}`" in md
     assert broad_value("broad-cv.json", "eskf", "tagp", "9D", "total", None, RESULTS, "p") == \
         f"{next(r for r in cv['runs'] if (r['algorithm'], r['config'], r['dim']) == ('eskf', 'tagp', '9D'))['groups']['all_trials']['total']:.3f}"
 
@@ -194,6 +194,8 @@ def test_two_broad_runs_agree_where_they_overlap() -> None:
         assert t["params"] == run["params"]
         for group, metrics in t["groups"].items():
             for metric, value in metrics.items():
+                if not isinstance(value, float):
+                    continue
                 assert abs(run["groups"][group][metric] - value) <= 5e-4 + 1e-12, (run["algorithm"], group, metric)
                 compared += 1
     # Three peers, three configurations; per 9D run at least the total, per 6D run the inclination.
