@@ -6,6 +6,7 @@ sample by sample with each vehicle preset as the Python estimators do."""
 from __future__ import annotations
 
 import shutil
+import re
 import subprocess
 from pathlib import Path
 
@@ -102,7 +103,7 @@ def test_static_library_needs_no_std(replay: Path) -> None:
                  "mpo_ahrs_update_gps", "mpo_ahrs_output", "mpo_ahrs_reset", "mpo_ahrs_set_heading",
                  "mpo_ahrs_get_state", "mpo_ahrs_set_state", "mpo_ahrs_state_release", "mpo_ahrs_settings_default",
                  "mpo_ahrs_settings_aiding", "mpo_ahrs_settings_noise", "mpo_ahrs_release"):
-        assert f" {call}(" in header, call
+        assert re.search(rf"[ *]{call}\(", header), call
         assert f" T {call}\n" in symbols, call
     # No std: nothing of Rust's standard library (its allocator, threads, I/O) is in the archive.
     assert "__rust_alloc" not in symbols and "std::" not in subprocess.run(

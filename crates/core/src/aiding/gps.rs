@@ -1091,7 +1091,7 @@ mod tests {
         let v = Vector3::new(10.0, 0.0, 0.0);
         let fix = |a: &mut Aiding, t: Real, v: Vector3<Real>| {
             for _ in 0..100 {
-                a.record(t, &f_b, &Matrix3::identity());
+                a.record(t, &f_b, &Matrix3::identity(), &Vector3::zeros(), 0.0);
             }
             a.on_gps(t, &lla0(), &v, &Matrix3::identity())
         };
