@@ -32,7 +32,7 @@ use crate::math::kinematics::{linearisation_sin_cos, propagate_quat};
 use crate::math::rotation::euler_from_quat_near;
 use crate::model::measurement::{has_heading, horizontal_field, horizontal_field_sin_cos, tilt_from_accel};
 use crate::math::rotation::{skew, wrap_pi, Euler, EulerTrig};
-use crate::model::noise::{per_sample_variance, NoiseSettings, SampleBlock, SampleInterval};
+use crate::model::noise::{per_sample_variance, NoiseSettings, SampleInterval};
 
 /// Noise model and measurement handling shared by the EKF and the MPO. For the EKF these are
 /// the Kalman filter's noise statistics; for the MPO they are the weights `Q` and `R` of the
@@ -144,10 +144,6 @@ pub struct EulerFilter<C: Correction> {
     /// Latest bias-corrected gyro reading, rad/s (the monitor's turn rate).
     rate: Vector3<Real>,
     gates: [TimeoutGate; 4],
-    /// The tilt innovations (roll, pitch) and noise scale gathered over the judged span, and
-    /// the tilt gate's verdict on the last span.
-    tilt_block: SampleBlock,
-    tilt_pass: bool,
     /// Typical intervals of the accelerometer, magnetometer and GPS streams, each its own.
     intervals: [SampleInterval; 3],
     flags: u32,
@@ -169,8 +165,6 @@ impl<C: Correction> EulerFilter<C> {
             sources: HeadingSources::new(settings.aiding.heading_sources, settings.aiding.heading_correction, settings.aiding.declination),
             rate: Vector3::zeros(),
             gates: [TimeoutGate::default(); 4],
-            tilt_block: SampleBlock::default(),
-            tilt_pass: true,
             intervals: [SampleInterval::new(0.01), SampleInterval::new(0.01), SampleInterval::new(1.0)],
             flags: 0,
             trig: EulerTrig::new(&Euler::default()),
@@ -392,18 +386,12 @@ impl<C: Correction> Estimator for EulerFilter<C> {
                     self.flags |= flags::ACCEL_COMPENSATED;
                 }
                 let r = per_sample_variance(self.s.noise.tilt_noise, dt_tilt) * tilt.variance_scale;
-                // Roll and pitch are gated together: a disturbance shows in both. The gate
-                // judges the innovations averaged over the judged span against the variance of
-                // that average, the same at every rate (each sample alone at 100 Hz).
+                // Roll and pitch are gated together: a disturbance shows in both.
                 let nu_r = wrap_pi(tilt.roll - self.x[0]);
                 let nu_p = tilt.pitch - self.x[1];
-                if let Some(([mr, mp, scale], span)) = self.tilt_block.add([nu_r, nu_p, tilt.variance_scale], dt_tilt) {
-                    let p = self.corr.covariance();
-                    let rs = per_sample_variance(self.s.noise.tilt_noise, span) * scale;
-                    let m2 = mr * mr / (p[(0, 0)] + rs) + mp * mp / (p[(1, 1)] + rs);
-                    self.tilt_pass = self.gates[TILT].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout);
-                }
-                if self.tilt_pass {
+                let p = self.corr.covariance();
+                let m2 = nu_r * nu_r / (p[(0, 0)] + r) + nu_p * nu_p / (p[(1, 1)] + r);
+                if self.gates[TILT].pass(t, m2, self.s.noise.gate_sigma, self.s.gate_timeout) {
                     let dx = self.corr.scalar(&self.s, 0, nu_r, r, dt_tilt);
                     self.apply(&dx);
                     let nu_p = tilt.pitch - self.x[1];
